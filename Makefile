@@ -1,0 +1,23 @@
+# The two quick-start commands: `make example` and `make test`. Both build .venv on first use.
+VENV ?= .venv
+PYTHON ?= python3
+BIN := $(VENV)/bin
+
+$(BIN)/.installed: pyproject.toml
+	$(PYTHON) -m venv $(VENV)
+	$(BIN)/pip install --quiet --upgrade pip
+	$(BIN)/pip install --quiet -e ".[test]"
+	touch $@
+
+.PHONY: example test lint
+example: $(BIN)/.installed
+	$(BIN)/python examples/make_example_session.py examples/out/example.mcap
+	$(BIN)/spinefuse validate examples/out/example.mcap
+	$(BIN)/spinefuse inspect examples/out/example.mcap
+
+lint: $(BIN)/.installed
+	$(BIN)/ruff check spinefuse cli tests benchmarks examples
+	$(BIN)/mypy
+
+test: lint
+	$(BIN)/pytest

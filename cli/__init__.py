@@ -1,0 +1,1 @@
+"""The `spinefuse` command line: a thin Typer front end over the library."""

@@ -1,0 +1,64 @@
+"""Pieces every command shares: recording options, error mapping, consoles."""
+
+from __future__ import annotations
+
+import json
+import sys
+from collections.abc import Iterator
+from contextlib import contextmanager
+from pathlib import Path
+from typing import Annotated, Any
+
+import typer
+from rich.console import Console
+
+from spinefuse.errors import SpinefuseError
+from spinefuse.io import OpenOptions, load_mapping
+
+console = Console(highlight=False)
+err_console = Console(stderr=True, highlight=False)
+
+EXIT_ERROR = 1
+EXIT_INVALID = 2
+
+
+@contextmanager
+def user_errors() -> Iterator[None]:
+    """Turn library errors into one line on stderr and a non-zero exit."""
+    try:
+        yield
+    except SpinefuseError as exc:
+        err_console.print(f"Error: {exc}", markup=False, soft_wrap=True)
+        raise typer.Exit(EXIT_ERROR) from None
+
+
+def print_json(doc: Any) -> None:
+    sys.stdout.write(json.dumps(doc, indent=2, default=str) + "\n")
+
+
+TimeBaseOpt = Annotated[
+    str | None,
+    typer.Option(
+        "--time-base", help="Time base: 'log' (receive time, the default) or 'header' (header.stamp)."
+    ),
+]
+TopicOpt = Annotated[str | None, typer.Option(help="Topic to use for this role (overrides detection).")]
+MappingOpt = Annotated[
+    Path | None,
+    typer.Option(
+        "--mapping", help="Mapping file (JSON, data_schema/mapping.schema.json) with role overrides."
+    ),
+]
+FormatOpt = Annotated[
+    str | None, typer.Option("--format", help="Force a reader: mcap, rosbag1, rosbag2, plus, csv.")
+]
+
+
+def open_options(time_base: str | None, mapping: Path | None, **overrides: Any) -> OpenOptions:
+    """Options from a mapping file (if any) with command-line overrides on top."""
+    if time_base is not None and time_base.lower() not in ("log", "header"):
+        raise typer.BadParameter(
+            f"time base must be 'log' or 'header', not {time_base!r}", param_hint="--time-base"
+        )
+    base = load_mapping(mapping) if mapping is not None else OpenOptions()
+    return base.merged(time_base=time_base.lower() if time_base else None, **overrides)

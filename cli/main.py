@@ -1,0 +1,123 @@
+"""`spinefuse` commands. Each parses its arguments, calls one library function and renders the result."""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+from typing import Annotated
+
+import typer
+
+from spinefuse import __version__
+from spinefuse.io import open_session
+from spinefuse.io.validate import validate_recording
+
+from .common import (
+    EXIT_INVALID,
+    FormatOpt,
+    MappingOpt,
+    TimeBaseOpt,
+    TopicOpt,
+    console,
+    err_console,
+    open_options,
+    print_json,
+    user_errors,
+)
+from .render import session_tables, validation_table
+
+app = typer.Typer(
+    name="spinefuse",
+    help="Force-ultrasound fusion for robotic spine ultrasound.",
+    no_args_is_help=True,
+    add_completion=False,
+    pretty_exceptions_enable=False,
+)
+
+RecordingArg = Annotated[
+    Path,
+    typer.Argument(help="Recording: MCAP, ROS 1 .bag, ROS 2 bag folder or .db3, PLUS .mha/.mhd, or CSV."),
+]
+JsonOpt = Annotated[bool, typer.Option("--json", help="Print JSON instead of tables.")]
+TfOpt = Annotated[str | None, typer.Option(help="Child frame of the probe in /tf.")]
+
+
+@app.command()
+def inspect(
+    recording: RecordingArg,
+    json_out: JsonOpt = False,
+    time_base: TimeBaseOpt = None,
+    pose_topic: TopicOpt = None,
+    wrench_topic: TopicOpt = None,
+    frames_topic: TopicOpt = None,
+    probability_topic: TopicOpt = None,
+    tf_child_frame: TfOpt = None,
+    mapping: MappingOpt = None,
+    fmt: FormatOpt = None,
+) -> None:
+    """Show topics, types, counts, rates, roles, time base and gaps of a recording."""
+    with user_errors():
+        options = open_options(
+            time_base,
+            mapping,
+            pose_topic=pose_topic,
+            wrench_topic=wrench_topic,
+            frames_topic=frames_topic,
+            probability_topic=probability_topic,
+            tf_child_frame=tf_child_frame,
+        )
+        session = open_session(recording, options, fmt=fmt)
+    if json_out:
+        print_json(session.summary())
+        return
+    for item in session_tables(session):
+        console.print(item)
+
+
+@app.command()
+def validate(
+    recording: RecordingArg,
+    json_out: JsonOpt = False,
+    time_base: TimeBaseOpt = None,
+    pose_topic: TopicOpt = None,
+    wrench_topic: TopicOpt = None,
+    frames_topic: TopicOpt = None,
+    probability_topic: TopicOpt = None,
+    tf_child_frame: TfOpt = None,
+    mapping: MappingOpt = None,
+) -> None:
+    """Check a recording against data_schema; list every problem; exit 2 when there are errors."""
+    with user_errors():
+        options = open_options(
+            time_base,
+            mapping,
+            pose_topic=pose_topic,
+            wrench_topic=wrench_topic,
+            frames_topic=frames_topic,
+            probability_topic=probability_topic,
+            tf_child_frame=tf_child_frame,
+        )
+        report = validate_recording(recording, options)
+    if json_out:
+        print_json(report.to_dict())
+    else:
+        console.print(validation_table(report))
+    if not report.ok:
+        raise typer.Exit(EXIT_INVALID)
+
+
+@app.command()
+def version() -> None:
+    """Print the spinefuse version."""
+    console.print(f"spinefuse {__version__}")
+
+
+def run() -> None:
+    """Console entry point: never lets a traceback reach the user."""
+    try:
+        app()
+    except Exception as exc:  # a bug: say so in one line rather than dumping a traceback
+        err_console.print(
+            f"Error: internal error ({type(exc).__name__}: {exc}); please report it", markup=False
+        )
+        sys.exit(3)

@@ -1,0 +1,1 @@
+"""The recording contract: JSON Schemas, the topic-role table and example documents."""

@@ -1,0 +1,45 @@
+"""The one error hierarchy of spinefuse.
+
+Library code raises these; third-party exceptions are wrapped at the boundary with a message that names the
+file (and topic) and says what was expected. The CLI prints ``Error: <message>`` and exits non-zero.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+
+class SpinefuseError(Exception):
+    """Base of every error spinefuse raises on purpose."""
+
+
+class RecordingError(SpinefuseError):
+    """A recording cannot be read: missing, empty, truncated beyond repair, or in an unsupported format."""
+
+    def __init__(self, path: str | Path, message: str, *, topic: str | None = None) -> None:
+        self.path = Path(path)
+        self.topic = topic
+        self.detail = message
+        where = f"{self.path}" + (f", topic {topic!r}" if topic else "")
+        super().__init__(f"{where}: {message}")
+
+
+class RoleError(RecordingError):
+    """No stream (or no unambiguous stream) could be found for a required role such as pose or wrench."""
+
+
+class DecodeError(RecordingError):
+    """A message or frame could not be decoded (unknown type, unknown image encoding, corrupt payload)."""
+
+
+class SchemaError(SpinefuseError):
+    """A metadata, labels, manifest or mapping document does not follow data_schema."""
+
+    def __init__(self, source: str | Path, problems: list[str]) -> None:
+        self.source = str(source)
+        self.problems = problems
+        super().__init__(f"{source}: " + "; ".join(problems))
+
+
+class ConfigError(SpinefuseError):
+    """An option or configuration value is invalid."""

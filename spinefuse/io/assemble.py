@@ -1,0 +1,274 @@
+"""From the topics a container reader collected to a `Session`: role choice, decoding, time base, stats.
+
+Shared by the MCAP and rosbags readers. Role choice (documented in data_schema/README.md): an explicit
+override wins; otherwise the candidates of a role are ranked by (position in the role's default topic
+names, type priority, most messages, topic name), and the choice is reported with the other candidates.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from ..errors import RoleError
+from ..schema import topic_roles
+from .options import OpenOptions
+from .ros import (
+    ImageError,
+    MessageDecoder,
+    PoseSamples,
+    RawTopic,
+    decode_scalar,
+    decode_vectors,
+    tf_child_frames,
+)
+from .session import (
+    ROLES,
+    FrameSource,
+    FrameStream,
+    PoseTrack,
+    Role,
+    RoleChoice,
+    ScalarTrack,
+    Session,
+    StreamInfo,
+    TimeBase,
+    WrenchTrack,
+)
+from .timing import find_gaps, order_samples, rate_hz
+
+FrameSourceFactory = Callable[[RawTopic, "np.ndarray[Any, Any]", "np.ndarray[Any, Any]"], FrameSource]
+"""Builds the lazy frame source of a topic from the indices of the messages kept (in time order) and
+their times."""
+
+
+def rank_candidates(role: Role, topics: list[RawTopic]) -> list[RawTopic]:
+    """Candidates of `role`, best first (see the module docstring)."""
+    defaults = topic_roles()["roles"][role]["default_topics"]
+    found = [t for t in topics if t.spec is not None and t.spec.role == role and t.error is None]
+
+    def rank(t: RawTopic) -> tuple[int, int, int, str]:
+        named = defaults.index(t.topic) if t.topic in defaults else len(defaults)
+        return named, t.spec.priority if t.spec else 99, -len(t.log_t_ns), t.topic
+
+    return sorted(found, key=rank)
+
+
+def choose_tf_child(raw: RawTopic, decoder: MessageDecoder, wanted: str | None) -> tuple[str | None, str]:
+    """The child frame to follow in a TFMessage topic, and why."""
+    counts = tf_child_frames(raw.payloads or [], decoder, raw.msgtype)
+    if wanted is not None:
+        if wanted not in counts:
+            return (
+                None,
+                f"child frame {wanted!r} not in {raw.topic} (found: {', '.join(sorted(counts)) or 'none'})",
+            )
+        return wanted, f"child frame {wanted!r} as requested"
+    for name in topic_roles()["roles"]["pose"]["tf_child_frames"]:
+        if name in counts:
+            return name, f"child frame {name!r}: a known probe/flange frame name"
+    if not counts:
+        return None, "no transforms in the topic"
+    best = sorted(counts, key=lambda c: (-counts[c], c))[0]
+    return best, (
+        f"child frame {best!r}: the most frequent of {', '.join(sorted(counts))}; "
+        "name the probe frame with --tf-child-frame"
+    )
+
+
+def assemble_session(
+    path: Path,
+    fmt: str,
+    topics: list[RawTopic],
+    decoders: dict[str, MessageDecoder],
+    options: OpenOptions,
+    frame_source: FrameSourceFactory,
+    warnings: list[str],
+) -> Session:
+    """Choose a topic per role, decode it on the chosen time base and describe every topic."""
+    roles: dict[str, RoleChoice] = {}
+    used: dict[str, Role] = {}
+    session = Session(source=path, format=fmt, time_base=options.time_base, warnings=warnings)
+    tracks: dict[str, Any] = {}
+    stream_extra: dict[str, dict[str, Any]] = {}
+    by_name = {t.topic: t for t in topics}
+    for role in ROLES:
+        explicit = options.topic_for(role)
+        if explicit is not None:
+            raw = by_name.get(explicit)
+            if raw is None or raw.spec is None or raw.spec.role != role:
+                what = (
+                    "not in the recording"
+                    if raw is None
+                    else f"of type {raw.msgtype}, which cannot be {role}"
+                )
+                raise RoleError(
+                    path,
+                    f"{role} topic {explicit!r} is {what}; topics found: "
+                    + ", ".join(f"{t.topic} ({t.msgtype})" for t in topics),
+                )
+            if raw.error:
+                raise RoleError(path, raw.error, topic=raw.topic)
+            candidates = [raw]
+        else:
+            candidates = rank_candidates(role, topics)
+        choice: RoleChoice | None = None
+        for raw in candidates:
+            decoder = decoders[raw.encoding]
+            try:
+                track, extra, reason = _decode_role(role, raw, decoder, options, frame_source, session)
+            except (ImageError, ValueError, KeyError, AttributeError, TypeError, IndexError) as exc:
+                raw.error = f"cannot decode {raw.msgtype}: {exc}"
+                warnings.append(f"{raw.topic}: {raw.error}")
+                continue
+            if track is None:
+                warnings.append(f"{raw.topic}: {reason}")
+                continue
+            tracks[role] = track
+            stream_extra[raw.topic] = extra
+            used[raw.topic] = role
+            others = tuple(t.topic for t in candidates if t is not raw)
+            why = "requested" if explicit else reason
+            choice = RoleChoice(role, raw.topic, others, why)
+            break
+        if choice is None:
+            roles[role] = RoleChoice(
+                role, None, tuple(t.topic for t in candidates), _nothing_found(role, topics)
+            )
+        else:
+            roles[role] = choice
+    session.pose = tracks.get("pose")
+    session.wrench = tracks.get("wrench")
+    session.frames = tracks.get("frames")
+    session.probability = tracks.get("probability")
+    session.roles = tuple(roles[r] for r in ROLES)
+    session.streams = tuple(_stream_info(t, used.get(t.topic), stream_extra.get(t.topic, {})) for t in topics)
+    return session
+
+
+def _nothing_found(role: Role, topics: list[RawTopic]) -> str:
+    accepted = ", ".join(e["msgtype"] for e in topic_roles()["roles"][role]["types"])
+    found = ", ".join(sorted({t.msgtype for t in topics})) or "no topics"
+    failed = [f"{t.topic}: {t.error}" for t in topics if t.error and t.spec and t.spec.role == role]
+    tail = f"; unusable candidates: {'; '.join(failed)}" if failed else ""
+    return f"looked for {accepted}; found {found}{tail}"
+
+
+def _times(
+    raw: RawTopic, stamps: np.ndarray[Any, Any] | None, base: TimeBase, session: Session
+) -> np.ndarray[Any, Any]:
+    log = np.asarray(raw.log_t_ns, dtype=np.int64)
+    if base == "log":
+        return log
+    if stamps is None or len(stamps) != len(log) or np.any(stamps <= 0):
+        session.warnings.append(f"{raw.topic}: header stamps missing or zero; using log time for this topic")
+        return log
+    return np.asarray(stamps, dtype=np.int64)
+
+
+def _decode_role(
+    role: Role,
+    raw: RawTopic,
+    decoder: MessageDecoder,
+    options: OpenOptions,
+    frame_source: FrameSourceFactory,
+    session: Session,
+) -> tuple[Any, dict[str, Any], str]:
+    reason = f"type {raw.msgtype}" + (
+        ", a default topic name" if raw.topic in topic_roles()["roles"][role]["default_topics"] else ""
+    )
+    if role == "frames":
+        stamps = _head_stamps(raw)
+        t = _times(raw, stamps, options.time_base, session)
+        order = order_samples(t)
+        source = frame_source(raw, order.keep, t[order.keep])
+        first = source.read(0) if len(order.keep) else None
+        extra = {
+            "duplicates": order.duplicates,
+            "out_of_order": order.out_of_order,
+            "t": t[order.keep],
+            "frame_shape": None if first is None else tuple(first.shape),
+        }
+        stream = FrameStream(
+            source, topic=raw.topic, encoding=raw.msgtype, shape=None if first is None else tuple(first.shape)
+        )
+        return stream, extra, reason
+    if role == "probability":
+        assert raw.spec is not None
+        values = decode_scalar(raw, decoder, raw.spec)
+        t = _times(raw, None, options.time_base, session)
+        order = order_samples(t)
+        extra = {
+            "duplicates": order.duplicates,
+            "out_of_order": order.out_of_order,
+            "t": t[order.keep],
+            "nonfinite": int(np.count_nonzero(~np.isfinite(values))),
+        }
+        return ScalarTrack(t[order.keep], values[order.keep], "probability", raw.topic), extra, reason
+    assert raw.spec is not None
+    child = None
+    if raw.spec.kind == "tf":
+        child, why = choose_tf_child(raw, decoder, options.tf_child_frame)
+        if child is None:
+            return None, {}, why
+        reason = f"{reason}, {why}"
+    samples: PoseSamples = decode_vectors(raw, decoder, raw.spec, child)
+    log = np.asarray(raw.log_t_ns, dtype=np.int64)[samples.index]
+    t = (
+        log
+        if options.time_base == "log"
+        else _times(
+            RawTopic(raw.topic, raw.msgtype, raw.encoding, list(log)), samples.stamp_ns, "header", session
+        )
+    )
+    key = samples.values.view(np.int64).sum(axis=1)  # a cheap fingerprint of the sample for dedupe
+    order = order_samples(t, key)
+    v = samples.values[order.keep]
+    extra = {
+        "duplicates": order.duplicates,
+        "out_of_order": order.out_of_order,
+        "t": t[order.keep],
+        "nonfinite": int(np.count_nonzero(~np.all(np.isfinite(v), axis=1))),
+    }
+    if role == "pose":
+        return (
+            PoseTrack(t[order.keep], v[:, :3], v[:, 3:], raw.topic, samples.frame_id, samples.child_frame_id),
+            extra,
+            reason,
+        )
+    return WrenchTrack(t[order.keep], v[:, :3], v[:, 3:], raw.topic, samples.frame_id), extra, reason
+
+
+def _head_stamps(raw: RawTopic) -> np.ndarray[Any, Any] | None:
+    """Header stamps from the first bytes of each frame payload (CDR and ROS 1 put them at bytes 4–12)."""
+    heads = getattr(raw, "heads", None)
+    if not heads or raw.encoding == "json" or any(len(h) < 12 for h in heads):
+        return None
+    block = np.frombuffer(b"".join(h[:12] for h in heads), dtype=np.uint8).reshape(-1, 12)
+    sec = block[:, 4:8].copy().view("<i4" if raw.encoding == "cdr" else "<u4")[:, 0].astype(np.int64)
+    nsec = block[:, 8:12].copy().view("<u4")[:, 0].astype(np.int64)
+    return sec * 1_000_000_000 + nsec
+
+
+def _stream_info(raw: RawTopic, role: Role | None, extra: dict[str, Any]) -> StreamInfo:
+    t = extra.get("t", np.asarray(raw.log_t_ns, dtype=np.int64))
+    return StreamInfo(
+        topic=raw.topic,
+        msgtype=raw.msgtype,
+        count=len(raw.log_t_ns),
+        role=role,
+        declared_count=raw.declared_count,
+        encoding=raw.encoding,
+        rate_hz=rate_hz(t),
+        start_ns=int(t.min()) if len(t) else None,
+        end_ns=int(t.max()) if len(t) else None,
+        gaps=find_gaps(t) if role is not None else (),
+        duplicates=extra.get("duplicates", 0),
+        out_of_order=extra.get("out_of_order", 0),
+        nonfinite=extra.get("nonfinite", 0),
+        frame_shape=extra.get("frame_shape"),
+        error=raw.error,
+    )

@@ -1,0 +1,71 @@
+"""Timing of one stream: sorting, duplicate removal, rate and gaps. Shared by every reader."""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import numpy as np
+import numpy.typing as npt
+
+from .session import Gap, Int64Array
+
+GAP_FACTOR = 1.5
+"""An interval longer than this many typical sample periods is reported as a gap (one dropped frame at a
+steady rate doubles the interval, so it is caught)."""
+
+
+class Ordering(NamedTuple):
+    """Indices that put a stream in time order without exact duplicates, and what was dropped."""
+
+    keep: npt.NDArray[np.intp]
+    duplicates: int
+    out_of_order: int
+
+
+def order_samples(t_ns: Int64Array, payload_key: npt.NDArray[np.int64] | None = None) -> Ordering:
+    """Stable time order; samples whose time (and `payload_key`, when given) repeat the previous are dropped.
+
+    `out_of_order` counts samples that arrived earlier in time than their predecessor in the file.
+    """
+    t = np.asarray(t_ns, dtype=np.int64)
+    out_of_order = int(np.count_nonzero(np.diff(t) < 0)) if len(t) > 1 else 0
+    order = np.argsort(t, kind="stable")
+    ts = t[order]
+    dup = np.zeros(len(ts), dtype=bool)
+    if len(ts) > 1:
+        same = ts[1:] == ts[:-1]
+        if payload_key is not None:
+            keys = np.asarray(payload_key)[order]
+            same &= keys[1:] == keys[:-1]
+        dup[1:] = same
+    return Ordering(order[~dup], int(dup.sum()), out_of_order)
+
+
+def typical_period_ns(t_ns: Int64Array) -> float | None:
+    """Mean sample interval [ns] without the longest 1 % of intervals (so rare gaps do not inflate it and
+    bursty receive times do not shrink it, as a median would)."""
+    if len(t_ns) < 2:
+        return None
+    dt = np.diff(np.sort(np.asarray(t_ns, dtype=np.int64))).astype(np.float64)
+    if not np.any(dt > 0):
+        return None
+    kept = dt[dt <= np.percentile(dt, 99)] if len(dt) >= 100 else dt
+    period = float(kept.mean())
+    return period if period > 0 else None
+
+
+def rate_hz(t_ns: Int64Array) -> float | None:
+    """Typical sample rate [Hz], or None with fewer than two distinct times."""
+    period = typical_period_ns(t_ns)
+    return None if period is None else 1e9 / period
+
+
+def find_gaps(t_ns: Int64Array, factor: float = GAP_FACTOR) -> tuple[Gap, ...]:
+    """Intervals longer than `factor` × the typical period (frame drops, sensor dropouts)."""
+    period = typical_period_ns(t_ns)
+    if period is None or len(t_ns) < 3:
+        return ()
+    t = np.sort(np.asarray(t_ns, dtype=np.int64))
+    dt = np.diff(t)
+    idx = np.flatnonzero(dt > factor * period)
+    return tuple(Gap(int(t[i]), int(dt[i])) for i in idx)

@@ -1,0 +1,47 @@
+"""Access to the recording contract in data_schema/: JSON Schemas and the topic-role table."""
+
+from __future__ import annotations
+
+import json
+from functools import cache
+from importlib import resources
+from typing import Any, Literal
+
+import jsonschema
+
+DocumentKind = Literal["metadata", "labels", "manifest", "mapping"]
+
+_SCHEMA_FILES: dict[str, str] = {
+    "metadata": "session_metadata.schema.json",
+    "labels": "labels.schema.json",
+    "manifest": "cohort_manifest.schema.json",
+    "mapping": "mapping.schema.json",
+}
+
+
+def _read_json(name: str) -> Any:
+    return json.loads(resources.files("spinefuse.data_schema").joinpath(name).read_text())
+
+
+@cache
+def load_schema(kind: DocumentKind) -> dict[str, Any]:
+    """The JSON Schema for a document kind."""
+    schema: dict[str, Any] = _read_json(_SCHEMA_FILES[kind])
+    return schema
+
+
+@cache
+def topic_roles() -> dict[str, Any]:
+    """data_schema/topics.json: accepted message types per role, default topic names, units."""
+    table: dict[str, Any] = _read_json("topics.json")
+    return table
+
+
+def validate_document(doc: Any, kind: DocumentKind) -> list[str]:
+    """Every problem of `doc` against the schema of `kind`, as 'path: message' lines (empty when valid)."""
+    validator = jsonschema.Draft202012Validator(load_schema(kind))
+    problems = []
+    for err in sorted(validator.iter_errors(doc), key=lambda e: list(map(str, e.absolute_path))):
+        where = "/".join(str(p) for p in err.absolute_path) or "(document)"
+        problems.append(f"{where}: {err.message}")
+    return problems

@@ -1,0 +1,118 @@
+"""Every real recording opens as a Session or is refused with a RecordingError naming it.
+
+Topic types and counts must equal what MANIFEST.json (made with rosbags) lists, and every topic must
+yield as many messages as its container declares.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pytest
+
+from spinefuse.errors import RecordingError
+from spinefuse.io import open_session
+from spinefuse.io.ros import normalize_msgtype
+
+from ..conftest import EXTERNAL
+
+RECORDINGS = EXTERNAL / "recordings"
+MANIFEST: dict[str, dict[str, object]] = (
+    json.loads((RECORDINGS / "MANIFEST.json").read_text()) if (RECORDINGS / "MANIFEST.json").is_file() else {}
+)
+BAG_FOLDERS = sorted(str(p.parent.relative_to(RECORDINGS)) for p in RECORDINGS.rglob("metadata.yaml"))
+# Folders rosbags refuses as a whole: the serialization format named in metadata.yaml is not a real one.
+REFUSED_FOLDERS = {"ros2_rosbag2/rosbag2_tests/resources/mcap/wrong_rmw_test": "wrong_format"}
+
+
+@pytest.mark.parametrize("name", sorted(MANIFEST))
+def test_manifest_file_opens_or_is_refused_clearly(external: Path, name: str) -> None:
+    entry = MANIFEST[name]
+    path = RECORDINGS / name
+    if "topics" not in entry:
+        try:
+            session = open_session(path)
+        except RecordingError as exc:
+            assert str(path) in str(exc)
+            return
+        # rosbags could not read it, our own MCAP reader can: whatever it read must be consistent
+        assert all(s.declared_count in (None, s.count) for s in session.streams)
+        return
+    session = open_session(path)
+    found = {s.topic: s for s in session.streams}
+    topics = entry["topics"]
+    assert isinstance(topics, dict)
+    for topic, expected in topics.items():
+        assert topic in found, f"{topic} missing from {name}"
+        assert normalize_msgtype(found[topic].msgtype) == normalize_msgtype(expected["msgtype"])
+        assert found[topic].count == expected["count"]
+    assert set(found) == set(topics)
+
+
+@pytest.mark.parametrize("folder", BAG_FOLDERS)
+def test_bag_folder_reads_every_declared_message(external: Path, folder: str) -> None:
+    path = RECORDINGS / folder
+    if folder in REFUSED_FOLDERS:
+        with pytest.raises(RecordingError, match=REFUSED_FOLDERS[folder]) as info:
+            open_session(path)
+        assert str(path) in str(info.value)
+        return
+    session = open_session(path)
+    assert session.format == "rosbag2"
+    for stream in session.streams:
+        assert stream.count == stream.declared_count, stream.topic
+
+
+def test_every_recording_file_is_covered(external: Path) -> None:
+    """Nothing in the recordings folder escapes the conformance test above."""
+    files = {
+        str(p.relative_to(RECORDINGS))
+        for p in RECORDINGS.rglob("*")
+        if p.is_file() and p.suffix in (".bag", ".mcap", ".db3")
+    }
+    assert files <= set(MANIFEST), sorted(files - set(MANIFEST))
+
+
+def test_real_force_sensor_bag_has_a_wrench_at_50_hz_in_header_time(external: Path) -> None:
+    from spinefuse.io import OpenOptions
+
+    session = open_session(RECORDINGS / "tiago/force_sensor.bag", OpenOptions(time_base="header"))
+    assert session.wrench is not None
+    assert len(session.wrench) == 576
+    assert session.wrench.frame_id == "wrist_right_ft_link"
+    stream = session.stream("wrench")
+    assert stream is not None and stream.rate_hz is not None
+    assert 49.0 < stream.rate_hz < 51.0
+    assert stream.gaps == ()
+    assert session.pose is None
+    assert "WrenchStamped" in next(r.reason for r in session.roles if r.role == "pose")
+
+
+def test_real_pose_bag_picks_groundtruth_deterministically(external: Path) -> None:
+    session = open_session(RECORDINGS / "evo/ROS_example.bag")
+    choice = next(r for r in session.roles if r.role == "pose")
+    assert choice.topic == "groundtruth"  # most messages among three PoseStamped topics
+    assert set(choice.candidates) == {"ORB-SLAM", "S-PTAM"}
+    assert session.pose is not None and len(session.pose) == 12765
+
+
+def test_real_tf_pose_follows_a_named_child_frame(external: Path) -> None:
+    from spinefuse.io import OpenOptions
+
+    session = open_session(RECORDINGS / "evo/nav2_turtlebot.mcap")
+    choice = next(r for r in session.roles if r.role == "pose")
+    assert choice.topic == "/tf" and "child frame" in choice.reason
+    assert session.pose is not None
+    default_child = session.pose.child_frame_id
+    other = open_session(RECORDINGS / "evo/nav2_turtlebot.mcap", OpenOptions(tf_child_frame="odom"))
+    assert other.pose is not None and other.pose.child_frame_id == "odom"
+    assert default_child != "" and len(other.pose) > 0
+
+
+def test_real_raw_image_decodes(external: Path) -> None:
+    session = open_session(RECORDINGS / "qoi_image_transport/raw.bag")
+    assert session.frames is not None and len(session.frames) == 1
+    image = session.frames[0].image
+    assert image.shape == (480, 640, 3)
+    assert image.std() > 1.0
