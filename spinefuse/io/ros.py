@@ -156,10 +156,22 @@ def get_path(msg: Any, path: str) -> Any:
     return msg
 
 
-def header_stamp_ns(msg: Any) -> int | None:
+def find_header(msg: Any, path: str = "") -> Any:
+    """The message's std_msgs/Header: on the message itself, else on the first sub-message along `path`
+    that has one (iiwa's CartesianPose keeps it in `poseStamped.header`). None without any."""
+    node = msg
+    for part in ["", *path.split(".")] if path else [""]:
+        if part:
+            node = getattr(node, part, None)
+        header = getattr(node, "header", None)
+        if header is not None:
+            return header
+    return None
+
+
+def header_stamp_ns(msg: Any, path: str = "") -> int | None:
     """header.stamp as int64 ns (ROS 2 sec/nanosec, ROS 1 sec/nsec, or JSON), None without a header."""
-    header = getattr(msg, "header", None)
-    stamp = getattr(header, "stamp", None)
+    stamp = getattr(find_header(msg, path), "stamp", None)
     if stamp is None:
         return None
     nsec = getattr(stamp, "nanosec", getattr(stamp, "nsec", 0))
@@ -201,7 +213,9 @@ def _trailing_doubles(
         idx = np.flatnonzero(lengths == length)
         if length < stamp_at + 12 + 8 * n:
             return None
-        block = np.frombuffer(b"".join(payloads[int(i)] for i in idx), dtype=np.uint8).reshape(len(idx), length)
+        block = np.frombuffer(b"".join(payloads[int(i)] for i in idx), dtype=np.uint8).reshape(
+            len(idx), length
+        )
         if encoding == "cdr" and np.any(block[:, 1] != 1):
             return None  # big-endian or XCDR2 encapsulation: leave it to the generic decoder
         sec = block[:, stamp_at : stamp_at + 4].copy().view("<i4" if encoding == "cdr" else "<u4")[:, 0]
@@ -231,7 +245,7 @@ def decode_vectors(
     if not payloads:
         return PoseSamples(np.empty(0, np.int64), np.empty((0, n_out)), "")
     first = decoder.decode(payloads[0], raw.msgtype)
-    frame_id = str(getattr(getattr(first, "header", None), "frame_id", ""))
+    frame_id = str(getattr(find_header(first, spec.path), "frame_id", ""))
     fast = _FAST.get(raw.msgtype)
     if fast and decoder.encoding != "json" and spec.kind in ("pose", "wrench"):
         result = _trailing_doubles(payloads, decoder.encoding, fast)
@@ -243,7 +257,7 @@ def decode_vectors(
     values = np.empty((len(payloads), n_out), dtype=np.float64)
     for i, payload in enumerate(payloads):
         msg = decoder.decode(payload, raw.msgtype)
-        stamps[i] = header_stamp_ns(msg) or -1
+        stamps[i] = header_stamp_ns(msg, spec.path) or -1
         values[i] = _values(get_path(msg, spec.path), spec.kind)
     return PoseSamples(stamps, values, frame_id)
 
