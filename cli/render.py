@@ -29,6 +29,8 @@ def session_tables(session: Session) -> list[Table | str]:
             notes.append("frames " + "×".join(map(str, s.frame_shape)))
         if s.duplicates:
             notes.append(f"{s.duplicates} duplicates")
+        if s.conflicts:
+            notes.append(f"{s.conflicts} repeated times")
         if s.out_of_order:
             notes.append(f"{s.out_of_order} out of order")
         if s.nonfinite:

@@ -188,6 +188,7 @@ def _decode_role(
         first = source.read(0) if len(order.keep) else None
         extra = {
             "duplicates": order.duplicates,
+            "conflicts": order.conflicts,
             "out_of_order": order.out_of_order,
             "t": t[order.keep],
             "frame_shape": None if first is None else tuple(first.shape),
@@ -203,6 +204,7 @@ def _decode_role(
         order = order_samples(t)
         extra = {
             "duplicates": order.duplicates,
+            "conflicts": order.conflicts,
             "out_of_order": order.out_of_order,
             "t": t[order.keep],
             "nonfinite": int(np.count_nonzero(~np.isfinite(values))),
@@ -229,17 +231,32 @@ def _decode_role(
     v = samples.values[order.keep]
     extra = {
         "duplicates": order.duplicates,
+        "conflicts": order.conflicts,
         "out_of_order": order.out_of_order,
         "t": t[order.keep],
         "nonfinite": int(np.count_nonzero(~np.all(np.isfinite(v), axis=1))),
     }
     if role == "pose":
+        v[:, 3:] = _unit_quaternions(v[:, 3:], raw.topic, session)
         return (
             PoseTrack(t[order.keep], v[:, :3], v[:, 3:], raw.topic, samples.frame_id, samples.child_frame_id),
             extra,
             reason,
         )
     return WrenchTrack(t[order.keep], v[:, :3], v[:, 3:], raw.topic, samples.frame_id), extra, reason
+
+
+def _unit_quaternions(q: np.ndarray[Any, Any], topic: str, session: Session) -> np.ndarray[Any, Any]:
+    """Normalise orientations; say so when they were not unit length (zero ones become NaN)."""
+    norm = np.linalg.norm(q, axis=1, keepdims=True)
+    off = np.abs(norm[:, 0] - 1.0) > 1e-3
+    if np.any(off & np.isfinite(norm[:, 0])):
+        session.warnings.append(
+            f"{topic}: {int(off.sum())} orientations were not unit quaternions (norm up to "
+            f"{float(np.nanmax(norm)):.3g}); normalised"
+        )
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return np.where(norm > 0, q / norm, np.nan)
 
 
 def _head_stamps(raw: RawTopic) -> np.ndarray[Any, Any] | None:
@@ -267,6 +284,7 @@ def _stream_info(raw: RawTopic, role: Role | None, extra: dict[str, Any]) -> Str
         end_ns=int(t.max()) if len(t) else None,
         gaps=find_gaps(t) if role is not None else (),
         duplicates=extra.get("duplicates", 0),
+        conflicts=extra.get("conflicts", 0),
         out_of_order=extra.get("out_of_order", 0),
         nonfinite=extra.get("nonfinite", 0),
         frame_shape=extra.get("frame_shape"),

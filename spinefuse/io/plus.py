@@ -325,6 +325,7 @@ def _stream(
         end_ns=int(kept[-1]) if len(kept) else None,
         gaps=find_gaps(kept),
         duplicates=order.duplicates,
+        conflicts=order.conflicts,
         out_of_order=order.out_of_order,
         **kw,
     )

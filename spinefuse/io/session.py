@@ -210,6 +210,7 @@ class StreamInfo:
     end_ns: int | None = None
     gaps: tuple[Gap, ...] = ()
     duplicates: int = 0
+    conflicts: int = 0
     out_of_order: int = 0
     nonfinite: int = 0
     frame_shape: tuple[int, ...] | None = None
@@ -341,7 +342,10 @@ class Session:
             "end_ns": self.end_ns,
             "metadata": self.metadata,
             "labels": self.labels.to_dict() if self.labels else None,
-            "roles": [r.__dict__ | {"candidates": list(r.candidates)} for r in self.roles],
+            "roles": [
+                r.__dict__ | {"candidates": list(r.candidates)}
+                for r in sorted(self.roles, key=lambda r: ROLES.index(r.role))
+            ],
             "streams": [s.to_dict() for s in self.streams],
             "frames": None
             if self.frames is None

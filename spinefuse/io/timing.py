@@ -15,30 +15,41 @@ steady rate doubles the interval, so it is caught)."""
 
 
 class Ordering(NamedTuple):
-    """Indices that put a stream in time order without exact duplicates, and what was dropped."""
+    """Indices that put a stream in strictly increasing time order, and what was dropped.
+
+    `duplicates`: samples that repeat the previous sample's time and value; `conflicts`: samples that repeat
+    its time with another value (the first is kept, so that every track is strictly increasing).
+    """
 
     keep: npt.NDArray[np.intp]
     duplicates: int
     out_of_order: int
+    conflicts: int = 0
 
 
 def order_samples(t_ns: Int64Array, payload_key: npt.NDArray[np.int64] | None = None) -> Ordering:
-    """Stable time order; samples whose time (and `payload_key`, when given) repeat the previous are dropped.
+    """Stable time order, keeping the first sample of each time stamp.
 
-    `out_of_order` counts samples that arrived earlier in time than their predecessor in the file.
+    `payload_key` (a fingerprint per sample) tells exact duplicates from conflicting samples; without it
+    every repeated time counts as a duplicate. `out_of_order` counts samples that arrived earlier in time
+    than their predecessor in the file.
     """
     t = np.asarray(t_ns, dtype=np.int64)
     out_of_order = int(np.count_nonzero(np.diff(t) < 0)) if len(t) > 1 else 0
     order = np.argsort(t, kind="stable")
     ts = t[order]
-    dup = np.zeros(len(ts), dtype=bool)
+    repeat = np.zeros(len(ts), dtype=bool)
+    exact = np.zeros(len(ts), dtype=bool)
     if len(ts) > 1:
-        same = ts[1:] == ts[:-1]
-        if payload_key is not None:
+        repeat[1:] = ts[1:] == ts[:-1]
+        if payload_key is None:
+            exact = repeat
+        else:
             keys = np.asarray(payload_key)[order]
-            same &= keys[1:] == keys[:-1]
-        dup[1:] = same
-    return Ordering(order[~dup], int(dup.sum()), out_of_order)
+            # compare with the first sample of the run of equal times, which is the one kept
+            run_start = np.maximum.accumulate(np.where(repeat, 0, np.arange(len(ts))))
+            exact = repeat & (keys == keys[run_start])
+    return Ordering(order[~repeat], int(exact.sum()), out_of_order, int((repeat & ~exact).sum()))
 
 
 def typical_period_ns(t_ns: Int64Array) -> float | None:

@@ -122,6 +122,12 @@ def _check_streams(session: Session, report: ValidationReport) -> None:
             report.add("error", where, f"{info.role} stream has {info.count} sample(s)")
         if info.duplicates:
             report.add("warning", where, f"{info.duplicates} duplicate time stamps dropped")
+        if info.conflicts:
+            report.add(
+                "warning",
+                where,
+                f"{info.conflicts} samples repeat a time stamp with other values (the first kept)",
+            )
         if info.out_of_order:
             report.add("warning", where, f"{info.out_of_order} samples out of time order (sorted)")
         if info.nonfinite:

@@ -11,8 +11,10 @@ from pathlib import Path
 
 import pytest
 
+import numpy as np
+
 from spinefuse.errors import RecordingError
-from spinefuse.io import open_session
+from spinefuse.io import Session, open_session
 from spinefuse.io.ros import normalize_msgtype
 
 from ..conftest import EXTERNAL
@@ -24,6 +26,50 @@ MANIFEST: dict[str, dict[str, object]] = (
 BAG_FOLDERS = sorted(str(p.parent.relative_to(RECORDINGS)) for p in RECORDINGS.rglob("metadata.yaml"))
 # Folders rosbags refuses as a whole: the serialization format named in metadata.yaml is not a real one.
 REFUSED_FOLDERS = {"ros2_rosbag2/rosbag2_tests/resources/mcap/wrong_rmw_test": "wrong_format"}
+
+
+SPINE_US = EXTERNAL / "spine-us"
+SPINE_US_FILES = sorted(p.name for p in SPINE_US.glob("*") if p.name != "SHA256SUMS") if SPINE_US.is_dir() else []
+
+
+def assert_session_contract(session: Session) -> None:
+    """What every reader promises, whatever the format."""
+    json.dumps(session.summary())
+    assert session.time_base in ("log", "header")
+    assert [r.role for r in sorted(session.roles, key=lambda r: r.role)] == sorted(
+        ["pose", "wrench", "frames", "probability"]
+    )
+    by_role = {s.role: s for s in session.streams if s.role is not None}
+    for track, n_cols in ((session.pose, 3), (session.wrench, 3)):
+        if track is None:
+            continue
+        assert track.t_ns.dtype == np.int64
+        assert np.all(np.diff(track.t_ns) > 0), "tracks are strictly increasing in time"
+        values = track.position_m if n_cols == 3 and hasattr(track, "position_m") else track.force_n
+        assert values.shape == (len(track), 3) and values.dtype == np.float64
+    if session.pose is not None:
+        norms = np.linalg.norm(session.pose.orientation_xyzw, axis=1)
+        np.testing.assert_allclose(norms[np.isfinite(norms)], 1.0, atol=1e-3)
+    if session.frames is not None and len(session.frames):
+        assert np.all(np.diff(session.frames.t_ns) > 0)
+        first = session.frames[0]
+        assert first.image.shape == session.frames.shape
+        assert by_role["frames"].count >= len(session.frames)
+    for role, stream in by_role.items():
+        assert stream.role == role and stream.count >= 1
+
+
+@pytest.mark.parametrize("name", SPINE_US_FILES)
+def test_spine_us_file_opens_or_is_refused_clearly(external: Path, name: str) -> None:
+    path = SPINE_US / name
+    if path.suffix in (".csv", ".mha"):
+        session = open_session(path)
+        assert_session_contract(session)
+        assert session.pose is not None and len(session.pose) > 20
+        return
+    with pytest.raises(RecordingError) as info:
+        open_session(path)
+    assert str(path) in str(info.value)
 
 
 @pytest.mark.parametrize("name", sorted(MANIFEST))
@@ -40,6 +86,7 @@ def test_manifest_file_opens_or_is_refused_clearly(external: Path, name: str) ->
         assert all(s.declared_count in (None, s.count) for s in session.streams)
         return
     session = open_session(path)
+    assert_session_contract(session)
     found = {s.topic: s for s in session.streams}
     topics = entry["topics"]
     assert isinstance(topics, dict)
