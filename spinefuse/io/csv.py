@@ -257,8 +257,8 @@ def _stream(topic: str, role: Role, clock: _Clock, *arrays: FloatArray) -> Strea
     bad = int(np.count_nonzero(~np.all(np.isfinite(np.column_stack(arrays)), axis=1)))
     return StreamInfo(
         topic=f"csv:{topic}", msgtype="csv/columns", count=clock.valid, role=role, rate_hz=rate_hz(t),
-        start_ns=int(t[0]), end_ns=int(t[-1]), gaps=find_gaps(t), duplicates=o.duplicates, conflicts=o.conflicts,
-        out_of_order=o.out_of_order, nonfinite=bad,
+        start_ns=int(t[0]), end_ns=int(t[-1]), gaps=find_gaps(t), duplicates=o.duplicates,
+        conflicts=o.conflicts, out_of_order=o.out_of_order, nonfinite=bad,
     )  # fmt: skip
 
 
