@@ -16,7 +16,7 @@ example: $(BIN)/.installed
 	$(BIN)/spinefuse inspect examples/out/example.mcap
 
 lint: $(BIN)/.installed
-	$(BIN)/ruff check spinefuse cli tests benchmarks examples
+	$(BIN)/ruff check .
 	$(BIN)/mypy
 
 test: lint
