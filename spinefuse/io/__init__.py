@@ -89,19 +89,23 @@ def detect_format(path: Path) -> str:
     return by_suffix
 
 
-def _readers() -> dict[str, Callable[[Path, OpenOptions], Session]]:
-    from .csv import open_csv
-    from .mcap import open_mcap
-    from .plus import open_plus
+def _reader(fmt: str) -> Callable[[Path, OpenOptions], Session]:
+    """The reader function of a format, importing only its module (pandas, rosbags… load on demand)."""
+    if fmt == "mcap":
+        from .mcap import open_mcap
+
+        return open_mcap
+    if fmt == "plus":
+        from .plus import open_plus
+
+        return open_plus
+    if fmt == "csv":
+        from .csv import open_csv
+
+        return open_csv
     from .rosbag import open_rosbag
 
-    return {
-        "mcap": open_mcap,
-        "rosbag1": open_rosbag,
-        "rosbag2": open_rosbag,
-        "plus": open_plus,
-        "csv": open_csv,
-    }
+    return open_rosbag
 
 
 def open_session(path: str | Path, options: OpenOptions | None = None, *, fmt: str | None = None) -> Session:
@@ -115,7 +119,7 @@ def open_session(path: str | Path, options: OpenOptions | None = None, *, fmt: s
     if fmt not in FORMATS:
         raise RecordingError(path, f"unknown format {fmt!r} (one of {', '.join(FORMATS)})")
     try:
-        return _readers()[fmt](path, options or OpenOptions())
+        return _reader(fmt)(path, options or OpenOptions())
     except OSError as exc:
         raise RecordingError(path, f"cannot read: {exc.strerror or exc}") from exc
     except MemoryError as exc:

@@ -31,11 +31,11 @@ from .ros import (
     Encoding,
     MessageDecoder,
     RawTopic,
-    build_typestore,
+    add_definition,
     image_from_message,
+    new_typestore,
     normalize_msgtype,
     role_spec,
-    ros1_typestore,
 )
 from .session import FrameSource, Labels, Session
 from .sidecar import attach_sidecars
@@ -138,16 +138,12 @@ class _Scan:
         self.messages = 0
         self.orphans = 0
         self.damage: str | None = None
-        self.defs: dict[str, list[tuple[str, str, str]]] = {"cdr": [], "ros1": []}
         self.stores: dict[str, Any] = {}
 
     # --- channels and types -------------------------------------------------------------------------
     def _store(self, encoding: str) -> Any:
         if encoding not in self.stores:
-            if encoding == "ros1":
-                self.stores[encoding] = ros1_typestore([(n, t) for n, _, t in self.defs["ros1"]])
-            else:
-                self.stores[encoding], _ = build_typestore(self.defs["cdr"])
+            self.stores[encoding] = new_typestore("ros1" if encoding == "ros1" else "cdr")
         return self.stores[encoding]
 
     def add_channel(self, cid: int, schema_id: int, topic: str, message_encoding: str) -> None:
@@ -168,8 +164,9 @@ class _Scan:
                     if schema_encoding == "ros2idl"
                     else ("ros1msg" if encoding == "ros1" else "ros2msg")
                 )
-                self.defs[store_key].append((msgtype, fmt, text))
-                self.stores.pop(store_key, None)
+                failure = add_definition(self._store(store_key), msgtype, fmt, text)
+                if failure and msgtype not in self._store(store_key).fielddefs:
+                    raw.error = failure
             spec = (
                 role_spec(msgtype, self._store(store_key)) if encoding != "json" else role_spec(msgtype, None)
             )

@@ -78,35 +78,25 @@ class MessageDecoder:
         return self.typestore.deserialize_cdr(payload, msgtype)
 
 
-def build_typestore(definitions: Sequence[tuple[str, str, str]]) -> tuple[Any, dict[str, str]]:
-    """A typestore holding the standard ROS 2 types plus every (msgtype, format, text) definition given.
+def new_typestore(encoding: Encoding) -> Any:
+    """An empty store for ROS 1 payloads (every type comes from the recording), or one holding the
+    standard ROS 2 types for CDR."""
+    from rosbags.typesys import Stores, get_typestore
 
-    `format` is 'ros2msg', 'ros1msg' or 'ros2idl'. Returns the store and, per msgtype, why its definition
-    could not be used (those topics are reported, not fatal).
-    """
-    from rosbags.typesys import Stores, get_types_from_idl, get_types_from_msg, get_typestore
-
-    store = get_typestore(Stores.ROS2_HUMBLE)
-    failures: dict[str, str] = {}
-    for msgtype, fmt, text in definitions:
-        try:
-            types = get_types_from_idl(text) if fmt == "ros2idl" else get_types_from_msg(text, msgtype)
-            new = {k: v for k, v in types.items() if k not in store.fielddefs}
-            store.register(new)
-        except Exception as exc:  # rosbags raises several kinds for bad definitions
-            failures[msgtype] = f"cannot parse its embedded {fmt} definition ({exc})"
-    return store, failures
+    return get_typestore(Stores.EMPTY if encoding == "ros1" else Stores.ROS2_HUMBLE)
 
 
-def ros1_typestore(definitions: Sequence[tuple[str, str]]) -> Any:
-    """A typestore for ROS 1 payloads: every type from its own embedded definition (no ROS 2 defaults)."""
-    from rosbags.typesys import Stores, get_types_from_msg, get_typestore
+def add_definition(store: Any, msgtype: str, fmt: str, text: str) -> str | None:
+    """Register a type (and the types it embeds) from its definition text; types the store already has
+    are kept. `fmt` is 'ros2msg', 'ros1msg' or 'ros2idl'. Returns why it failed, or None."""
+    from rosbags.typesys import get_types_from_idl, get_types_from_msg
 
-    store = get_typestore(Stores.EMPTY)
-    for msgtype, text in definitions:
-        types = get_types_from_msg(text, msgtype)
+    try:
+        types = get_types_from_idl(text) if fmt == "ros2idl" else get_types_from_msg(text, msgtype)
         store.register({k: v for k, v in types.items() if k not in store.fielddefs})
-    return store
+    except Exception as exc:  # rosbags raises several kinds for bad definitions
+        return f"cannot parse its embedded {fmt} definition ({exc})"
+    return None
 
 
 def _known_specs() -> dict[str, RoleSpec]:

@@ -9,9 +9,8 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
-import pytest
-
 import numpy as np
+import pytest
 
 from spinefuse.errors import RecordingError
 from spinefuse.io import Session, open_session
@@ -29,7 +28,9 @@ REFUSED_FOLDERS = {"ros2_rosbag2/rosbag2_tests/resources/mcap/wrong_rmw_test": "
 
 
 SPINE_US = EXTERNAL / "spine-us"
-SPINE_US_FILES = sorted(p.name for p in SPINE_US.glob("*") if p.name != "SHA256SUMS") if SPINE_US.is_dir() else []
+SPINE_US_FILES = (
+    sorted(p.name for p in SPINE_US.glob("*") if p.name != "SHA256SUMS") if SPINE_US.is_dir() else []
+)
 
 
 def assert_session_contract(session: Session) -> None:
