@@ -13,11 +13,10 @@ from typing import Any
 
 import numpy as np
 
-from ..errors import RoleError
+from ..errors import DecodeError, RoleError
 from ..schema import topic_roles
 from .options import OpenOptions
 from .ros import (
-    ImageError,
     MessageDecoder,
     PoseSamples,
     RawTopic,
@@ -120,8 +119,9 @@ def assemble_session(
             decoder = decoders[raw.encoding]
             try:
                 track, extra, reason = _decode_role(role, raw, decoder, options, frame_source, session)
-            except (ImageError, ValueError, KeyError, AttributeError, TypeError, IndexError) as exc:
-                raw.error = f"cannot decode {raw.msgtype}: {exc}"
+            except (DecodeError, ValueError, KeyError, AttributeError, TypeError, IndexError) as exc:
+                detail = exc.detail if isinstance(exc, DecodeError) else str(exc)
+                raw.error = f"cannot decode {raw.msgtype}: {detail}"
                 warnings.append(f"{raw.topic}: {raw.error}")
                 continue
             if track is None:
@@ -194,7 +194,10 @@ def _decode_role(
             "frame_shape": None if first is None else tuple(first.shape),
         }
         stream = FrameStream(
-            source, topic=raw.topic, encoding=raw.msgtype, shape=None if first is None else tuple(first.shape)
+            source,
+            topic=raw.topic,
+            encoding=pixel_encoding(first),
+            shape=None if first is None else tuple(first.shape),
         )
         return stream, extra, reason
     if role == "probability":
@@ -244,6 +247,20 @@ def _decode_role(
             reason,
         )
     return WrenchTrack(t[order.keep], v[:, :3], v[:, 3:], raw.topic, samples.frame_id), extra, reason
+
+
+def pixel_encoding(image: np.ndarray[Any, Any] | None) -> str:
+    """The ROS name of what a frame stream delivers after decoding ('mono8', 'mono16', 'rgb8', …)."""
+    if image is None:
+        return ""
+    bits = 8 * image.dtype.itemsize
+    return (
+        f"mono{bits}"
+        if image.ndim == 2
+        else f"rgb{bits}"
+        if image.shape[2] == 3
+        else f"{image.shape[2]}ch{bits}"
+    )
 
 
 def _unit_quaternions(q: np.ndarray[Any, Any], topic: str, session: Session) -> np.ndarray[Any, Any]:

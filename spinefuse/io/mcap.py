@@ -23,7 +23,7 @@ from typing import Any, BinaryIO
 import numpy as np
 import numpy.typing as npt
 
-from ..errors import RecordingError
+from ..errors import DecodeError, RecordingError
 from ..log import logger
 from .assemble import assemble_session
 from .options import OpenOptions
@@ -109,18 +109,27 @@ class _Channel:
 
 
 def _inflate(data: bytes, compression: str, raw_size: int) -> bytes:
+    """Decompress a chunk; every failure becomes a ValueError saying what went wrong."""
     if raw_size > MAX_CHUNK_BYTES:
         raise ValueError(f"chunk declares {raw_size} uncompressed bytes (limit {MAX_CHUNK_BYTES})")
-    if compression == "zstd":
-        import zstandard
+    try:
+        if compression == "zstd":
+            import zstandard
 
-        return zstandard.ZstdDecompressor().decompress(data, max_output_size=raw_size)
-    if compression == "lz4":
-        import lz4.frame
+            out: bytes = zstandard.ZstdDecompressor().decompress(data, max_output_size=raw_size)
+        elif compression == "lz4":
+            import lz4.frame
 
-        out: bytes = lz4.frame.decompress(data)
-        return out
-    raise ValueError(f"unsupported chunk compression {compression!r} (zstd and lz4 are supported)")
+            out = lz4.frame.decompress(data)
+        else:
+            raise ValueError(f"unsupported chunk compression {compression!r} (zstd and lz4 are supported)")
+    except ValueError:
+        raise
+    except Exception as exc:  # zstandard.ZstdError, lz4's RuntimeError
+        raise ValueError(f"corrupt {compression} chunk: {exc}") from exc
+    if len(out) != raw_size:
+        raise ValueError(f"{compression} chunk inflates to {len(out)} bytes, not the declared {raw_size}")
+    return out
 
 
 class _Scan:
@@ -138,6 +147,7 @@ class _Scan:
         self.messages = 0
         self.orphans = 0
         self.damage: str | None = None
+        self.summary_damage: str | None = None
         self.stores: dict[str, Any] = {}
 
     # --- channels and types -------------------------------------------------------------------------
@@ -187,6 +197,14 @@ class _Scan:
             raw = RawTopic(topic, "(no schema)", encoding, error="channel has no schema")
         self.channels[cid] = _Channel(topic, encoding, msgtype, raw, frames)
         self.order.append(cid)
+
+    @staticmethod
+    def check_message(length: int, log_time: int) -> None:
+        """Refuse message records too short for their header or with a time past int64."""
+        if length < 22:
+            raise ValueError(f"message record of {length} bytes is shorter than its 22-byte header")
+        if log_time >= 1 << 63:
+            raise ValueError(f"message log time {log_time} does not fit int64 nanoseconds")
 
     def on_message(
         self,
@@ -261,7 +279,12 @@ class _Scan:
             if pos + 9 + length > len(blob):
                 break
             if op in (_OP_SCHEMA, _OP_CHANNEL, _OP_STATISTICS):
-                self.handle(op, blob[pos + 9 : pos + 9 + length])
+                try:
+                    self.handle(op, blob[pos + 9 : pos + 9 + length])
+                except (ValueError, UnicodeDecodeError) as exc:
+                    self.summary_damage = f"summary record at byte {summary_start + pos} is corrupt ({exc})"
+                    self.declared = None
+                    return
             pos += 9 + length
 
     def scan(self) -> None:
@@ -287,11 +310,14 @@ class _Scan:
                     f"record at byte {pos} (opcode {op:#04x}) declares {length} bytes but only "
                     f"{self.size - pos - 9} remain"
                 )
+                if op == _OP_CHUNK:
+                    self._salvage_chunk(pos + 9, file_read)
                 break
             body_at = pos + 9
             try:
                 if op == _OP_MESSAGE:
                     cid, _seq, log_time, _pub = _MSG_HEAD.unpack(f.read(_MSG_HEAD.size))
+                    self.check_message(length, log_time)
                     self.on_message(cid, log_time, body_at + 22, length - 22, file_read, None)
                 elif op == _OP_CHUNK:
                     self._chunk(body_at, length, file_read)
@@ -326,6 +352,21 @@ class _Scan:
         chunk = (records_at, records_len, compression, raw_size)
         self._records(0, len(data), lambda a, n: data[a : a + n], chunk, memoryview(data))
 
+    def _salvage_chunk(self, at: int, file_read: Any) -> None:
+        """Keep the complete messages of an uncompressed chunk that the file cuts short."""
+        try:
+            self.f.seek(at)
+            fixed = self.f.read(32)
+            comp_len = int.from_bytes(fixed[28:32], "little")
+            if len(fixed) < 32 or comp_len != 0:
+                return  # a compressed chunk cut short cannot be inflated
+            records_len = int.from_bytes(self.f.read(8), "little")
+            records_at = at + 32 + 8
+            available = max(0, min(records_len, self.size - records_at))
+            self._records(records_at, available, file_read, None, stop_at_end=True)
+        except (ValueError, struct.error, UnicodeDecodeError):
+            return
+
     def _records(
         self,
         start: int,
@@ -333,15 +374,19 @@ class _Scan:
         read: Any,
         chunk: tuple[int, int, str, int] | None,
         view: memoryview | None = None,
+        stop_at_end: bool = False,
     ) -> None:
         pos, end = start, start + total
         while pos + 9 <= end:
             head = read(pos, 9)
             op, length = head[0], int.from_bytes(head[1:9], "little")
             if pos + 9 + length > end:
+                if stop_at_end:
+                    return
                 raise ValueError(f"chunk record at {pos} declares {length} bytes past the chunk end")
             if op == _OP_MESSAGE:
                 cid, _seq, log_time, _pub = _MSG_HEAD.unpack(read(pos + 9, _MSG_HEAD.size))
+                self.check_message(length, log_time)
                 self.on_message(cid, log_time, pos + 9 + 22, length - 22, read, chunk)
             elif op in (_OP_SCHEMA, _OP_CHANNEL):
                 self.handle(op, read(pos + 9, length))
@@ -358,9 +403,11 @@ class _McapFrames(FrameSource):
         locations: list[_Location],
         decoder: MessageDecoder,
         msgtype: str,
+        topic: str,
     ) -> None:
         super().__init__(t_ns)
         self._path, self._locations, self._decoder, self._msgtype = path, locations, decoder, msgtype
+        self.topic = topic
         self._cached: tuple[int, bytes] | None = None
 
     def _payload(self, fd: int, loc: _Location) -> bytes:
@@ -371,13 +418,17 @@ class _McapFrames(FrameSource):
             self._cached = (at, _inflate(os.pread(fd, size, at), compression, raw_size))
         return self._cached[1][loc.offset : loc.offset + loc.length]
 
-    def _image(self, payload: bytes) -> npt.NDArray[Any]:
-        return image_from_message(self._decoder.decode(payload, self._msgtype), self._msgtype)
+    def _image(self, fd: int, index: int) -> npt.NDArray[Any]:
+        try:
+            payload = self._payload(fd, self._locations[index])
+            return image_from_message(self._decoder.decode(payload, self._msgtype), self._msgtype)
+        except (ValueError, OSError) as exc:  # ImageError is a ValueError
+            raise DecodeError(self._path, f"frame {index}: {exc}", topic=self.topic) from exc
 
     def read(self, index: int) -> npt.NDArray[Any]:
         fd = os.open(self._path, os.O_RDONLY)
         try:
-            return self._image(self._payload(fd, self._locations[index]))
+            return self._image(fd, index)
         finally:
             os.close(fd)
 
@@ -385,7 +436,7 @@ class _McapFrames(FrameSource):
         fd = os.open(self._path, os.O_RDONLY)
         try:
             for i in range(start, stop):
-                yield self._image(self._payload(fd, self._locations[i]))
+                yield self._image(fd, i)
         finally:
             os.close(fd)
             self._cached = None
@@ -408,6 +459,8 @@ def open_mcap(path: Path, options: OpenOptions) -> Session:
             raise RecordingError(path, f"damaged MCAP with nothing recoverable: {scan.damage}")
         warnings.append(f"damaged MCAP: {scan.damage}; recovered {scan.messages} messages")
         logger.warning("%s: %s", path, warnings[-1])
+    if scan.summary_damage:
+        warnings.append(f"{scan.summary_damage}; its declared counts were not used")
     if scan.orphans:
         warnings.append(f"{scan.orphans} messages on channels that were never declared were skipped")
     topics = []
@@ -426,7 +479,9 @@ def open_mcap(path: Path, options: OpenOptions) -> Session:
 
     def frame_source(raw: RawTopic, keep: npt.NDArray[np.intp], t_ns: npt.NDArray[np.int64]) -> FrameSource:
         locations = by_topic[raw.topic].frames or []
-        return _McapFrames(path, t_ns, [locations[i] for i in keep], decoders[raw.encoding], raw.msgtype)
+        return _McapFrames(
+            path, t_ns, [locations[i] for i in keep], decoders[raw.encoding], raw.msgtype, raw.topic
+        )
 
     session = assemble_session(path, "mcap", topics, decoders, options, frame_source, warnings)
     _attach_embedded(session, scan)
@@ -439,12 +494,19 @@ def _attach_embedded(session: Session, scan: _Scan) -> None:
     record = scan.metadata.get(METADATA_NAME)
     if record is not None:
         try:
-            session.metadata = json.loads(record.get("json", "{}"))
+            doc = json.loads(record.get("json", "{}"))
         except json.JSONDecodeError as exc:
             session.warnings.append(f"metadata record {METADATA_NAME!r} is not valid JSON: {exc}")
+        else:
+            if isinstance(doc, dict):
+                session.metadata = doc
+            else:
+                session.warnings.append(
+                    f"metadata record {METADATA_NAME!r} holds a {type(doc).__name__}, not an object"
+                )
     labels = scan.attachments.get(LABELS_ATTACHMENT)
     if labels is not None:
         try:
             session.labels = Labels.from_dict(json.loads(labels), source=f"{scan.path}#{LABELS_ATTACHMENT}")
-        except (json.JSONDecodeError, KeyError, TypeError) as exc:
+        except (ValueError, KeyError, TypeError) as exc:  # JSONDecodeError and UnicodeDecodeError included
             session.warnings.append(f"attachment {LABELS_ATTACHMENT!r} is not a valid labels document: {exc}")

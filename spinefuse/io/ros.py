@@ -71,11 +71,17 @@ class MessageDecoder:
         return self.encoding == "json" or msgtype in self.typestore.fielddefs
 
     def decode(self, payload: bytes | memoryview, msgtype: str) -> Any:
-        if self.encoding == "json":
-            return json.loads(bytes(payload), object_hook=lambda d: SimpleNamespace(**d))
-        if self.encoding == "ros1":
-            return self.typestore.deserialize_ros1(payload, msgtype)
-        return self.typestore.deserialize_cdr(payload, msgtype)
+        """The message object; a payload that does not decode raises ValueError saying why."""
+        try:
+            if self.encoding == "json":
+                return json.loads(bytes(payload), object_hook=lambda d: SimpleNamespace(**d))
+            if self.encoding == "ros1":
+                return self.typestore.deserialize_ros1(payload, msgtype)
+            return self.typestore.deserialize_cdr(payload, msgtype)
+        except ValueError:
+            raise
+        except Exception as exc:  # rosbags' SerdeError, struct.error, IndexError on short payloads
+            raise ValueError(f"payload of {len(payload)} bytes does not decode as {msgtype} ({exc})") from exc
 
 
 def new_typestore(encoding: Encoding) -> Any:

@@ -14,7 +14,7 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
-from ..errors import RecordingError
+from ..errors import DecodeError, RecordingError
 from .assemble import assemble_session
 from .options import OpenOptions
 from .ros import Encoding, MessageDecoder, RawTopic, image_from_message, normalize_msgtype, role_spec
@@ -54,16 +54,24 @@ class _BagFrames(FrameSource):
         self._paths, self._topic, self._msgtype = list(paths), topic, msgtype
         self._keep, self._t_log = keep, t_log
 
-    def _messages(self, start: int | None = None, stop: int | None = None) -> Iterator[tuple[int, Any]]:
+    def _messages(
+        self, start: int | None = None, stop: int | None = None
+    ) -> Iterator[tuple[Any, Any, bytes]]:
         with _reader(self._paths) as reader:
             conns = [c for c in reader.connections if c.topic == self._topic]
-            for conn, t, raw in reader.messages(connections=conns, start=start, stop=stop):
-                yield t, reader.deserialize(raw, conn.msgtype)
+            for conn, _t, raw in reader.messages(connections=conns, start=start, stop=stop):
+                yield reader, conn, raw
+
+    def _image(self, index: int, reader: Any, conn: Any, raw: bytes) -> npt.NDArray[Any]:
+        try:
+            return image_from_message(reader.deserialize(raw, conn.msgtype), self._msgtype)
+        except Exception as exc:  # rosbags' SerdeError, ImageError, short payloads
+            raise DecodeError(self._paths[0], f"frame {index}: {exc}", topic=self._topic) from exc
 
     def read(self, index: int) -> npt.NDArray[Any]:
         t = int(self._t_log[self._keep[index]])
-        for _t, msg in self._messages(t, t + 1):
-            return image_from_message(msg, self._msgtype)
+        for reader, conn, raw in self._messages(t, t + 1):
+            return self._image(index, reader, conn, raw)
         raise RecordingError(
             self._paths[0], f"frame {index} at {t} ns is no longer in the bag", topic=self._topic
         )
@@ -71,13 +79,13 @@ class _BagFrames(FrameSource):
     def iter_range(self, start: int, stop: int) -> Iterator[npt.NDArray[Any]]:
         if stop <= start:
             return
-        wanted = {int(i) for i in self._keep[start:stop]}
+        wanted = {int(k): i for i, k in enumerate(self._keep[start:stop], start=start)}
         first = int(self._t_log[self._keep[start]])
         offset = int(np.searchsorted(self._t_log, first, side="left"))
-        for position, (_t, msg) in enumerate(self._messages(first), start=offset):
-            if position in wanted:
-                yield image_from_message(msg, self._msgtype)
-                wanted.discard(position)
+        for position, (reader, conn, raw) in enumerate(self._messages(first), start=offset):
+            index = wanted.pop(position, None)
+            if index is not None:
+                yield self._image(index, reader, conn, raw)
             if not wanted:
                 return
 

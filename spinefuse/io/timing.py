@@ -72,11 +72,16 @@ def rate_hz(t_ns: Int64Array) -> float | None:
 
 
 def find_gaps(t_ns: Int64Array, factor: float = GAP_FACTOR) -> tuple[Gap, ...]:
-    """Intervals longer than `factor` × the typical period (frame drops, sensor dropouts)."""
+    """Intervals longer than `factor` × the typical period (frame drops, sensor dropouts).
+
+    For streams whose intervals jitter, the limit is raised to the period plus six robust standard
+    deviations of the intervals, so timing noise is not reported as gaps.
+    """
     period = typical_period_ns(t_ns)
     if period is None or len(t_ns) < 3:
         return ()
     t = np.sort(np.asarray(t_ns, dtype=np.int64))
     dt = np.diff(t)
-    idx = np.flatnonzero(dt > factor * period)
+    spread = 1.4826 * float(np.median(np.abs(dt - np.median(dt))))
+    idx = np.flatnonzero(dt > max(factor * period, period + 6.0 * spread))
     return tuple(Gap(int(t[i]), int(dt[i])) for i in idx)
