@@ -52,7 +52,7 @@ def test_inspect_json_describes_roles_and_counts(tmp_path: Path) -> None:
     }
     counts = {s["topic"]: s["count"] for s in doc["streams"]}
     assert counts == {"/spinefuse/pose": 200, "/spinefuse/wrench": 200, "/spinefuse/frames": 67}
-    assert doc["frames"] == {"count": 67, "shape": [8, 10], "encoding": "sensor_msgs/msg/Image"}
+    assert doc["frames"] == {"count": 67, "shape": [8, 10], "encoding": "mono8"}
     assert doc["time_base"] == "log"
     assert doc["duration_s"] == pytest.approx(1.99)
     assert doc["metadata"]["subject_id"] == "S07"
