@@ -78,19 +78,37 @@ def generate_session(path: Path, seconds: int) -> dict[str, Any]:
     t_pose = T0_NS + np.arange(n_pose, dtype=np.int64) * (1_000_000_000 // POSE_HZ)
 
     tw = (t_wrench - T0_NS) / 1e9
-    force = np.column_stack([0.3 * np.sin(2 * np.pi * 0.7 * tw), 0.2 * np.cos(2 * np.pi * 0.5 * tw),
-                             15.0 + 1.5 * np.sin(2 * np.pi * 0.25 * tw)])
+    force = np.column_stack(
+        [
+            0.3 * np.sin(2 * np.pi * 0.7 * tw),
+            0.2 * np.cos(2 * np.pi * 0.5 * tw),
+            15.0 + 1.5 * np.sin(2 * np.pi * 0.25 * tw),
+        ]
+    )
     force += rng.normal(0.0, 0.05, force.shape)
     torque = rng.normal(0.0, 0.01, (n_wrench, 3))
     tp = (t_pose - T0_NS) / 1e9
-    position = np.column_stack([0.45 + 0.002 * np.sin(2 * np.pi * 0.1 * tp), 0.020 * tp - 0.3,
-                                0.25 + 0.003 * np.sin(2 * np.pi * 0.25 * tp)])
+    position = np.column_stack(
+        [
+            0.45 + 0.002 * np.sin(2 * np.pi * 0.1 * tp),
+            0.020 * tp - 0.3,
+            0.25 + 0.003 * np.sin(2 * np.pi * 0.25 * tp),
+        ]
+    )
     half = 0.02 * np.sin(2 * np.pi * 0.05 * tp)
     quat = np.column_stack([np.sin(half), np.zeros(n_pose), np.zeros(n_pose), np.cos(half)])  # x y z w
 
-    metadata = {"schema_version": 1, "subject_id": "bench", "session_id": f"bench-{seconds}s",
-                "simulated": True, "simulator": {"name": "benchmarks/bench_read.py",
-                                                 "version": str(GENERATOR_VERSION), "seed": SEED + seconds}}
+    metadata = {
+        "schema_version": 1,
+        "subject_id": "bench",
+        "session_id": f"bench-{seconds}s",
+        "simulated": True,
+        "simulator": {
+            "name": "benchmarks/bench_read.py",
+            "version": str(GENERATOR_VERSION),
+            "seed": SEED + seconds,
+        },
+    }
     started = time.perf_counter()
     wi = pi = 0
     with SessionWriter(path, metadata=metadata) as writer:
@@ -109,8 +127,14 @@ def generate_session(path: Path, seconds: int) -> dict[str, Any]:
             writer.write_wrench(t_wrench[wi:], force[wi:], torque[wi:])
         if pi < n_pose:
             writer.write_pose(t_pose[pi:], position[pi:], quat[pi:])
-    return {"seconds": seconds, "generated": True, "generate_s": time.perf_counter() - started,
-            "frames": n_frames, "wrench": n_wrench, "pose": n_pose}
+    return {
+        "seconds": seconds,
+        "generated": True,
+        "generate_s": time.perf_counter() - started,
+        "frames": n_frames,
+        "wrench": n_wrench,
+        "pose": n_pose,
+    }
 
 
 def ensure_session(workdir: Path, seconds: int, regenerate: bool) -> tuple[Path, dict[str, Any]]:
@@ -185,20 +209,25 @@ def read_raw(path: Path) -> tuple[int, int]:
     return 0, total
 
 
-def time_alternating(sides: dict[str, Callable[[Path], tuple[int, int]]], path: Path, repeat: int
-                     ) -> dict[str, Any]:
+def time_alternating(
+    sides: dict[str, Callable[[Path], tuple[int, int]]], path: Path, repeat: int
+) -> dict[str, Any]:
     """Run each side `repeat` times, alternating (and rotating which goes first); best and all times."""
     names = list(sides)
     times: dict[str, list[float]] = {name: [] for name in names}
     results: dict[str, tuple[int, int]] = {}
     for r in range(repeat):
-        for name in names[r % len(names):] + names[: r % len(names)]:
+        for name in names[r % len(names) :] + names[: r % len(names)]:
             gc.collect()
             started = time.perf_counter()
             results[name] = sides[name](path)
             times[name].append(time.perf_counter() - started)
-    return {"best_s": {n: min(t) for n, t in times.items()}, "all_s": times,
-            "frames": {n: results[n][0] for n in names}, "checksum": {n: results[n][1] for n in names}}
+    return {
+        "best_s": {n: min(t) for n, t in times.items()},
+        "all_s": times,
+        "frames": {n: results[n][0] for n in names},
+        "checksum": {n: results[n][1] for n in names},
+    }
 
 
 def bench_throughput(path: Path, size_mb: float, repeat: int) -> dict[str, Any]:
@@ -206,18 +235,29 @@ def bench_throughput(path: Path, size_mb: float, repeat: int) -> dict[str, Any]:
     read_spinefuse(path)  # warm-up: imports, typestore compilation
     read_bare_mcap(path)
     sides: dict[str, Callable[[Path], tuple[int, int]]] = {
-        "spinefuse": read_spinefuse, "bare_mcap": read_bare_mcap, "open_only": open_only,
-        "raw_read": read_raw}
+        "spinefuse": read_spinefuse,
+        "bare_mcap": read_bare_mcap,
+        "open_only": open_only,
+        "raw_read": read_raw,
+    }
     run = time_alternating(sides, path, repeat)
     best = run["best_s"]
     ratio = best["spinefuse"] / best["bare_mcap"]
     checksums_agree = run["checksum"]["spinefuse"] == run["checksum"]["bare_mcap"]
     return {
-        "spinefuse_s": best["spinefuse"], "bare_mcap_s": best["bare_mcap"], "open_only_s": best["open_only"],
-        "raw_read_s": best["raw_read"], "spinefuse_frames_s": best["spinefuse"] - best["open_only"],
-        "spinefuse_mb_per_s": size_mb / best["spinefuse"], "bare_mcap_mb_per_s": size_mb / best["bare_mcap"],
-        "frames": run["frames"]["spinefuse"], "ratio": ratio, "target": TARGET_THROUGHPUT,
-        "met": ratio <= TARGET_THROUGHPUT, "checksums_agree": checksums_agree, "all_s": run["all_s"],
+        "spinefuse_s": best["spinefuse"],
+        "bare_mcap_s": best["bare_mcap"],
+        "open_only_s": best["open_only"],
+        "raw_read_s": best["raw_read"],
+        "spinefuse_frames_s": best["spinefuse"] - best["open_only"],
+        "spinefuse_mb_per_s": size_mb / best["spinefuse"],
+        "bare_mcap_mb_per_s": size_mb / best["bare_mcap"],
+        "frames": run["frames"]["spinefuse"],
+        "ratio": ratio,
+        "target": TARGET_THROUGHPUT,
+        "met": ratio <= TARGET_THROUGHPUT,
+        "checksums_agree": checksums_agree,
+        "all_s": run["all_s"],
     }
 
 
@@ -238,13 +278,17 @@ _SNIPPETS = {
     "import_reader": "import spinefuse.io, spinefuse.io.mcap, mcap.reader\n",
     # what open_session imports whatever the format (it loads every reader module)
     "import_all_readers": "import spinefuse.io, spinefuse.io.mcap, spinefuse.io.csv, spinefuse.io.plus, "
-                          "spinefuse.io.rosbag\n",
+    "spinefuse.io.rosbag\n",
     "open_only": "import sys\nfrom spinefuse.io import open_session\ns = open_session(sys.argv[1])\n",
-    "open_touch": ("import sys\nfrom spinefuse.io import open_session\ns = open_session(sys.argv[1])\n"
-                   "n = 0\nfor f in s.frames:\n    n += int(f.image[:, 0].sum())\n"),
-    "bare_mcap": ("import sys\nfrom mcap.reader import make_reader\n"
-                  "with open(sys.argv[1], 'rb') as f:\n"
-                  "    for _s, _c, m in make_reader(f).iter_messages():\n        len(m.data)\n"),
+    "open_touch": (
+        "import sys\nfrom spinefuse.io import open_session\ns = open_session(sys.argv[1])\n"
+        "n = 0\nfor f in s.frames:\n    n += int(f.image[:, 0].sum())\n"
+    ),
+    "bare_mcap": (
+        "import sys\nfrom mcap.reader import make_reader\n"
+        "with open(sys.argv[1], 'rb') as f:\n"
+        "    for _s, _c, m in make_reader(f).iter_messages():\n        len(m.data)\n"
+    ),
 }
 
 
@@ -279,15 +323,22 @@ def bench_memory(short: Path, long: Path, seconds: tuple[int, int]) -> dict[str,
     ratio = mib["open_touch_long"] / mib["open_touch_short"]
     base = mib["import_all_readers"]
     span = seconds[1] - seconds[0]
-    out.update({
-        "measure": "VmHWM" if out["import_spinefuse"]["vm_hwm_mib"] is not None else "ru_maxrss",
-        "ratio": ratio, "target": TARGET_MEMORY, "met": ratio <= TARGET_MEMORY,
-        "growth_over_import_mib": {"short": mib["open_touch_short"] - base,
-                                   "long": mib["open_touch_long"] - base},
-        "growth_mib_per_recorded_s": None if span == 0
-        else (mib["open_touch_long"] - mib["open_touch_short"]) / span,
-        "bare_mcap_ratio": mib["bare_mcap_long"] / mib["bare_mcap_short"],
-    })
+    out.update(
+        {
+            "measure": "VmHWM" if out["import_spinefuse"]["vm_hwm_mib"] is not None else "ru_maxrss",
+            "ratio": ratio,
+            "target": TARGET_MEMORY,
+            "met": ratio <= TARGET_MEMORY,
+            "growth_over_import_mib": {
+                "short": mib["open_touch_short"] - base,
+                "long": mib["open_touch_long"] - base,
+            },
+            "growth_mib_per_recorded_s": None
+            if span == 0
+            else (mib["open_touch_long"] - mib["open_touch_short"]) / span,
+            "bare_mcap_ratio": mib["bare_mcap_long"] / mib["bare_mcap_short"],
+        }
+    )
     return out
 
 
@@ -327,8 +378,11 @@ def bench_wrench(path: Path, repeat: int) -> dict[str, Any]:
     fast_values = vectorised()
     agree = bool(np.array_equal(fast_values, generic_to_array()))
     best: dict[str, float] = {}
-    cases: dict[str, Callable[[], Any]] = {"vectorised": vectorised, "generic": generic,
-                                          "generic_to_array": generic_to_array}
+    cases: dict[str, Callable[[], Any]] = {
+        "vectorised": vectorised,
+        "generic": generic,
+        "generic_to_array": generic_to_array,
+    }
     for name, fn in cases.items():
         times = []
         for _ in range(repeat):
@@ -338,7 +392,8 @@ def bench_wrench(path: Path, repeat: int) -> dict[str, Any]:
             times.append(time.perf_counter() - started)
         best[name] = min(times)
     return {
-        "messages": n, "values_agree": agree,
+        "messages": n,
+        "values_agree": agree,
         "vectorised_us_per_msg": best["vectorised"] / n * 1e6,
         "generic_deserialize_us_per_msg": best["generic"] / n * 1e6,
         "generic_to_array_us_per_msg": best["generic_to_array"] / n * 1e6,
@@ -357,8 +412,11 @@ def machine() -> dict[str, Any]:
             return "?"
 
     return {
-        "cpu_count": os.cpu_count(), "platform": platform.platform(), "machine": platform.machine(),
-        "processor": platform.processor(), "python": platform.python_version(),
+        "cpu_count": os.cpu_count(),
+        "platform": platform.platform(),
+        "machine": platform.machine(),
+        "processor": platform.processor(),
+        "python": platform.python_version(),
         **{name: installed(name) for name in ("numpy", "mcap", "rosbags", "spinefuse")},
     }
 
@@ -370,30 +428,52 @@ def print_report(res: dict[str, Any]) -> None:
         gen = f"generated in {s['generate_s']:.1f} s" if s["generated"] else "cached"
         print(f"session {s['seconds']:>3} s: {s['size_mb']:8.1f} MB ({gen})")
     print(f"\nthroughput (best of {res['repeat']}; one pixel per row of every frame in both)")
-    print(f"  {'session':>8} {'spinefuse s':>12} {'open s':>8} {'bare mcap s':>12} {'raw read s':>11} "
-          f"{'ratio':>7} {'target':>7}")
+    print(
+        f"  {'session':>8} {'spinefuse s':>12} {'open s':>8} {'bare mcap s':>12} {'raw read s':>11} "
+        f"{'ratio':>7} {'target':>7}"
+    )
     for label, t in res["throughput"].items():
-        print(f"  {label:>8} {t['spinefuse_s']:12.3f} {t['open_only_s']:8.3f} {t['bare_mcap_s']:12.3f} "
-              f"{t['raw_read_s']:11.3f} "
-              f"{t['ratio']:7.2f} {'<= ' + str(t['target']):>7}  {'ok' if t['met'] else 'MISSED'}"
-              + ("" if t["checksums_agree"] else "  (CHECKSUMS DIFFER)"))
+        print(
+            f"  {label:>8} {t['spinefuse_s']:12.3f} {t['open_only_s']:8.3f} {t['bare_mcap_s']:12.3f} "
+            f"{t['raw_read_s']:11.3f} "
+            f"{t['ratio']:7.2f} {'<= ' + str(t['target']):>7}  {'ok' if t['met'] else 'MISSED'}"
+            + ("" if t["checksums_agree"] else "  (CHECKSUMS DIFFER)")
+        )
     mem = res["memory"]
     print(f"\npeak RSS [MiB] of a fresh subprocess ({mem['measure']})")
-    keys = ("import_spinefuse", "import_reader", "import_all_readers", "open_only_short", "open_touch_short",
-            "bare_mcap_short", "open_only_long", "open_touch_long", "bare_mcap_long")
+    keys = (
+        "import_spinefuse",
+        "import_reader",
+        "import_all_readers",
+        "open_only_short",
+        "open_touch_short",
+        "bare_mcap_short",
+        "open_only_long",
+        "open_touch_long",
+        "bare_mcap_long",
+    )
     for key in keys:
         print(f"  {key:<18} {mem[key]['peak_mib']:8.1f}   ({mem[key]['wall_s']:.2f} s in the fresh process)")
     g = mem["growth_over_import_mib"]
-    print(f"  ratio long/short (open+touch) {mem['ratio']:.3f} (target <= {mem['target']}) "
-          f"{'ok' if mem['met'] else 'MISSED'}")
-    print(f"  growth over the imports of all readers: {g['short']:.1f} -> {g['long']:.1f} MiB"
-          + ("" if mem["growth_mib_per_recorded_s"] is None
-             else f" ({mem['growth_mib_per_recorded_s']:.3f} MiB per recorded second)"))
+    print(
+        f"  ratio long/short (open+touch) {mem['ratio']:.3f} (target <= {mem['target']}) "
+        f"{'ok' if mem['met'] else 'MISSED'}"
+    )
+    print(
+        f"  growth over the imports of all readers: {g['short']:.1f} -> {g['long']:.1f} MiB"
+        + (
+            ""
+            if mem["growth_mib_per_recorded_s"] is None
+            else f" ({mem['growth_mib_per_recorded_s']:.3f} MiB per recorded second)"
+        )
+    )
     w = res["wrench"]
-    print(f"\nwrench decode ({w['messages']} msgs): vectorised {w['vectorised_us_per_msg']:.2f} us/msg, "
-          f"generic deserialize_cdr {w['generic_deserialize_us_per_msg']:.2f} us/msg "
-          f"(+ to array {w['generic_to_array_us_per_msg']:.2f}); {w['speedup']:.0f}x"
-          + ("" if w["values_agree"] else "  (VALUES DIFFER)"))
+    print(
+        f"\nwrench decode ({w['messages']} msgs): vectorised {w['vectorised_us_per_msg']:.2f} us/msg, "
+        f"generic deserialize_cdr {w['generic_deserialize_us_per_msg']:.2f} us/msg "
+        f"(+ to array {w['generic_to_array_us_per_msg']:.2f}); {w['speedup']:.0f}x"
+        + ("" if w["values_agree"] else "  (VALUES DIFFER)")
+    )
     print()
     for line in res["missed"]:
         print(f"TARGET MISSED: {line}")
@@ -406,8 +486,12 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--seconds", type=int, default=60, help="length of the long session (the short is 10 s)")
     ap.add_argument("--out", type=Path, default=None, help="write all figures as JSON here")
     ap.add_argument("--repeat", type=int, default=3, help="timing repeats (best is kept)")
-    ap.add_argument("--workdir", type=Path, default=Path(tempfile.gettempdir()) / "spinefuse-bench",
-                    help="where generated sessions are cached (default: %(default)s)")
+    ap.add_argument(
+        "--workdir",
+        type=Path,
+        default=Path(tempfile.gettempdir()) / "spinefuse-bench",
+        help="where generated sessions are cached (default: %(default)s)",
+    )
     ap.add_argument("--regenerate", action="store_true", help="regenerate the sessions even if cached")
     args = ap.parse_args(argv)
     args.workdir.mkdir(parents=True, exist_ok=True)
@@ -415,8 +499,13 @@ def main(argv: list[str] | None = None) -> int:
 
     short, short_info = ensure_session(args.workdir, SHORT_SECONDS, args.regenerate)
     long, long_info = ensure_session(args.workdir, args.seconds, args.regenerate)
-    res: dict[str, Any] = {"date": dt.date.today().isoformat(), "machine": machine(), "repeat": repeat,
-                           "sessions": [short_info, long_info], "throughput": {}}
+    res: dict[str, Any] = {
+        "date": dt.date.today().isoformat(),
+        "machine": machine(),
+        "repeat": repeat,
+        "sessions": [short_info, long_info],
+        "throughput": {},
+    }
     for label, path, info in (("short", short, short_info), ("long", long, long_info)):
         print(f"throughput {label} ...", flush=True)
         figures = bench_throughput(path, info["size_mb"], repeat)
@@ -433,8 +522,10 @@ def main(argv: list[str] | None = None) -> int:
     if not res["memory"]["met"]:
         missed.append(f"memory ratio {res['memory']['ratio']:.3f} > {res['memory']['target']}")
     res["missed"] = missed
-    res["targets_met"] = {"throughput": all(t["met"] for t in res["throughput"].values()),
-                          "memory": res["memory"]["met"]}
+    res["targets_met"] = {
+        "throughput": all(t["met"] for t in res["throughput"].values()),
+        "memory": res["memory"]["met"],
+    }
     print_report(res)
     if args.out:
         args.out.write_text(json.dumps(res, indent=2) + "\n")

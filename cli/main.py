@@ -25,6 +25,7 @@ from .common import (
     user_errors,
 )
 from .render import session_tables, validation_table
+from .simulate import app as simulate_app
 
 app = typer.Typer(
     name="spinefuse",
@@ -33,6 +34,8 @@ app = typer.Typer(
     add_completion=False,
     pretty_exceptions_enable=False,
 )
+
+app.add_typer(simulate_app, name="simulate")
 
 RecordingArg = Annotated[
     Path,

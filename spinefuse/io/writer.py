@@ -37,6 +37,29 @@ _TYPES = {
 }
 
 
+def encode_stamped(
+    t_ns: npt.NDArray[np.int64], values: npt.NDArray[np.float64], frame_id: str
+) -> list[bytes]:
+    """CDR payloads (little endian) of Header-led messages ending in float64 fields, all at once.
+
+    The layout is that of PoseStamped (7 doubles) and WrenchStamped (6): encapsulation, stamp, frame_id,
+    padding to 8 bytes (counted after the encapsulation header), the doubles.
+    """
+    n = len(t_ns)
+    name = frame_id.encode() + b"\x00"
+    head = 4 + 4 + 4 + 4 + len(name)
+    offset = 4 + -(-(head - 4) // 8) * 8
+    block = np.zeros((n, offset + 8 * values.shape[1]), dtype=np.uint8)
+    block[:, 1] = 1  # CDR little endian
+    sec, nsec = np.divmod(np.asarray(t_ns, dtype=np.int64), 1_000_000_000)
+    block[:, 4:8] = sec.astype("<i4").view(np.uint8).reshape(n, 4)
+    block[:, 8:12] = nsec.astype("<u4").view(np.uint8).reshape(n, 4)
+    block[:, 12:16] = np.frombuffer(np.uint32(len(name)).astype("<u4").tobytes(), dtype=np.uint8)
+    block[:, 16:head] = np.frombuffer(name, dtype=np.uint8)
+    block[:, offset:] = np.ascontiguousarray(values, dtype="<f8").view(np.uint8).reshape(n, -1)
+    return [row.tobytes() for row in block]
+
+
 def _typestore() -> Any:
     from rosbags.typesys import Stores, get_typestore
 
@@ -110,6 +133,21 @@ class SessionWriter:
     def _cdr(self, msg: Any, msgtype: str) -> bytes:
         return bytes(self._store.serialize_cdr(msg, msgtype))
 
+    def _write_stamped(
+        self,
+        role: str,
+        topic: str | None,
+        frame_id: str,
+        t_ns: npt.ArrayLike,
+        values: npt.NDArray[np.float64],
+        log_t_ns: npt.ArrayLike | None,
+    ) -> None:
+        t = np.asarray(t_ns, dtype=np.int64)
+        log = t if log_t_ns is None else np.asarray(log_t_ns, dtype=np.int64)
+        cid = self._channel(role, topic)
+        for stamp, payload in zip(log, encode_stamped(t, values, frame_id), strict=True):
+            self._emit(cid, int(stamp), payload)
+
     def write_pose(
         self,
         t_ns: npt.ArrayLike,
@@ -120,17 +158,10 @@ class SessionWriter:
         log_t_ns: npt.ArrayLike | None = None,
     ) -> None:
         """Probe poses [m] in the base frame; `log_t_ns` (default: the header stamps) is the receive time."""
-        t = np.asarray(t_ns, dtype=np.int64)
-        log = t if log_t_ns is None else np.asarray(log_t_ns, dtype=np.int64)
-        p, q = np.asarray(position_m, dtype=float), np.asarray(orientation_xyzw, dtype=float)
-        cid, types = self._channel("pose", topic), self._store.types
-        for i in range(len(t)):
-            pose = types["geometry_msgs/msg/Pose"](
-                position=types["geometry_msgs/msg/Point"](x=p[i, 0], y=p[i, 1], z=p[i, 2]),
-                orientation=types["geometry_msgs/msg/Quaternion"](x=q[i, 0], y=q[i, 1], z=q[i, 2], w=q[i, 3]),
-            )
-            msg = types[_TYPES["pose"]](header=self._header(int(t[i]), self.frame_id), pose=pose)
-            self._emit(cid, int(log[i]), self._cdr(msg, _TYPES["pose"]))
+        values = np.c_[
+            np.asarray(position_m, dtype=np.float64), np.asarray(orientation_xyzw, dtype=np.float64)
+        ]
+        self._write_stamped("pose", topic, self.frame_id, t_ns, values, log_t_ns)
 
     def write_wrench(
         self,
@@ -142,17 +173,8 @@ class SessionWriter:
         log_t_ns: npt.ArrayLike | None = None,
     ) -> None:
         """Force [N] and torque [N·m] in the sensor frame."""
-        t = np.asarray(t_ns, dtype=np.int64)
-        log = t if log_t_ns is None else np.asarray(log_t_ns, dtype=np.int64)
-        f, m = np.asarray(force_n, dtype=float), np.asarray(torque_nm, dtype=float)
-        cid, types = self._channel("wrench", topic), self._store.types
-        vec = types["geometry_msgs/msg/Vector3"]
-        for i in range(len(t)):
-            wrench = types["geometry_msgs/msg/Wrench"](
-                force=vec(x=f[i, 0], y=f[i, 1], z=f[i, 2]), torque=vec(x=m[i, 0], y=m[i, 1], z=m[i, 2])
-            )
-            msg = types[_TYPES["wrench"]](header=self._header(int(t[i]), self.sensor_frame_id), wrench=wrench)
-            self._emit(cid, int(log[i]), self._cdr(msg, _TYPES["wrench"]))
+        values = np.c_[np.asarray(force_n, dtype=np.float64), np.asarray(torque_nm, dtype=np.float64)]
+        self._write_stamped("wrench", topic, self.sensor_frame_id, t_ns, values, log_t_ns)
 
     def write_frame(
         self,

@@ -1,0 +1,240 @@
+"""Simulated cohorts mirroring the paper's Table I, written with a cohort manifest.
+
+Preset 'paper' (corruptions on at the 'paper' rates):
+
+| dataset | subjects | sessions | set point [N] | speed [mm/s] | splits (subjects) |
+|---|---|---|---|---|---|
+| 1 | 19 | one transverse scan each (frames for the CNN) | 2 | 20 | 12 train / 3 val / 4 test |
+| 2 | 13 | 3 set points × 3 speeds each | 2, 10, 15 | 12, 20, 40 | 7 train / 2 val / 4 test |
+| 3 | 19 | one paramedian-sagittal sweep per level | 2 | 5 | 12 train / 3 val / 4 test |
+
+Subjects of different datasets are different simulated people. Each session's seed derives from the cohort
+seed and the session's index, so a cohort is the same whatever the number of workers.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from collections.abc import Callable, Sequence
+from concurrent.futures import ProcessPoolExecutor
+from dataclasses import dataclass, replace
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from ..errors import ConfigError
+from .anatomy import LEVELS, Subject, sample_subject
+from .corruptions import CorruptionRates
+from .dynamics import ScanProtocol
+from .session import SimulationConfig, simulate_session
+
+PAPER_SPLITS = {19: (12, 3, 4), 13: (7, 2, 4)}
+"""Train/val/test subject counts of the paper (Datasets 1 and 3: 19 subjects; Dataset 2: 13)."""
+
+
+@dataclass(frozen=True)
+class SessionPlan:
+    """One session to simulate: who, how, where, with which seed."""
+
+    kind: str  # "scan" or "sweep"
+    dataset: int
+    subject: Subject
+    protocol: ScanProtocol
+    relative_path: str
+    session_id: str
+    seed: int
+    level: str | None = None
+
+
+@dataclass(frozen=True)
+class CohortSpec:
+    """How many subjects per dataset, and the protocols of each."""
+
+    datasets: tuple[int, ...] = (1, 2, 3)
+    subjects: dict[int, int] | None = None
+    setpoints_n: tuple[float, ...] = (2.0, 10.0, 15.0)
+    speeds_mm_s: tuple[float, ...] = (12.0, 20.0, 40.0)
+
+    def n_subjects(self, dataset: int) -> int:
+        default = {1: 19, 2: 13, 3: 19}[dataset]
+        return (self.subjects or {}).get(dataset, default)
+
+
+def plan_cohort(spec: CohortSpec, seed: int) -> list[SessionPlan]:
+    """Every session of the cohort, in a fixed order."""
+    root = np.random.SeedSequence(seed)
+    subject_seeds, session_seeds = root.spawn(2)
+    subject_rng = np.random.default_rng(subject_seeds)
+    plans: list[SessionPlan] = []
+    for dataset in spec.datasets:
+        if dataset not in (1, 2, 3):
+            raise ConfigError(f"dataset {dataset} is not one of the paper's datasets 1, 2, 3")
+        for k in range(spec.n_subjects(dataset)):
+            subject = sample_subject(subject_rng, f"D{dataset}-S{k + 1:02d}")
+            for protocol, name, level in _protocols(spec, dataset, subject):
+                plans.append(
+                    SessionPlan(
+                        "sweep" if dataset == 3 else "scan",
+                        dataset,
+                        subject,
+                        protocol,
+                        f"dataset{dataset}/{subject.subject_id}/{name}.mcap",
+                        f"{subject.subject_id}-{name}",
+                        0,
+                        level,
+                    )
+                )
+    seeds = np.random.default_rng(session_seeds).integers(0, 2**31 - 1, len(plans))
+    return [replace(p, seed=int(s)) for p, s in zip(plans, seeds, strict=True)]
+
+
+def _protocols(
+    spec: CohortSpec, dataset: int, subject: Subject
+) -> list[tuple[ScanProtocol, str, str | None]]:
+    if dataset == 1:
+        return [(ScanProtocol(force_setpoint_n=2.0, speed_mm_s=20.0), "scan-2N-20mms", None)]
+    if dataset == 2:
+        return [
+            (ScanProtocol(force_setpoint_n=f, speed_mm_s=v), f"scan-{f:g}N-{v:g}mms", None)
+            for f in spec.setpoints_n
+            for v in spec.speeds_mm_s
+        ]
+    return [(ScanProtocol(force_setpoint_n=2.0, speed_mm_s=5.0), f"sweep-{level}", level) for level in LEVELS]
+
+
+def subject_splits(subject_ids: Sequence[str], rng: np.random.Generator, prefix: str) -> dict[str, list[str]]:
+    """Subject-level train/val/test splits (a subject is in exactly one): the paper's counts for its cohort
+    sizes, otherwise about 60/15/25 % with at least one subject in each of val and test from 3 subjects."""
+    ids = list(subject_ids)
+    order = [ids[i] for i in rng.permutation(len(ids))]
+    n = len(ids)
+    if n in PAPER_SPLITS:
+        n_train, n_val, _ = PAPER_SPLITS[n]
+    elif n >= 3:
+        n_test, n_val = max(1, round(0.25 * n)), max(1, round(0.15 * n))
+        n_train = n - n_test - n_val
+    else:  # one subject trains; a second one tests
+        n_train, n_val = 1, 0
+    return {
+        f"{prefix}train": sorted(order[:n_train]),
+        f"{prefix}val": sorted(order[n_train : n_train + n_val]),
+        f"{prefix}test": sorted(order[n_train + n_val :]),
+    }
+
+
+def run_plan(plan: SessionPlan, out_dir: Path, base: SimulationConfig) -> dict[str, Any]:
+    """Simulate one planned session and return its manifest entry."""
+    path = out_dir / plan.relative_path
+    path.parent.mkdir(parents=True, exist_ok=True)
+    if plan.kind == "sweep":
+        from .sweep import simulate_sweep
+
+        assert plan.level is not None
+        simulate_sweep(
+            plan.subject,
+            plan.level,
+            path,
+            config=replace(base, protocol=plan.protocol),
+            seed=plan.seed,
+            session_id=plan.session_id,
+            dataset=plan.dataset,
+        )
+    else:
+        simulate_session(
+            plan.subject,
+            path,
+            config=replace(base, protocol=plan.protocol),
+            seed=plan.seed,
+            session_id=plan.session_id,
+            dataset=plan.dataset,
+        )
+    return {
+        "session_id": plan.session_id,
+        "subject_id": plan.subject.subject_id,
+        "path": plan.relative_path,
+        "dataset": plan.dataset,
+        "force_setpoint_n": plan.protocol.force_setpoint_n,
+        "speed_mm_s": plan.protocol.speed_mm_s,
+    }
+
+
+def _run_one(args: tuple[SessionPlan, Path, SimulationConfig]) -> dict[str, Any]:
+    return run_plan(*args)
+
+
+def simulate_cohort(
+    out_dir: str | Path,
+    *,
+    spec: CohortSpec | None = None,
+    seed: int = 0,
+    frame_size: tuple[int, int] = (800, 600),
+    corruptions: CorruptionRates | None = None,
+    workers: int = 1,
+    progress: Callable[[int, int], None] | None = None,
+) -> Path:
+    """Simulate a cohort into `out_dir` and write `cohort.manifest.json`; returns the manifest's path."""
+    spec = spec or CohortSpec()
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    plans = plan_cohort(spec, seed)
+    base = SimulationConfig(
+        frame_size=frame_size,
+        corruptions=corruptions if corruptions is not None else CorruptionRates.preset("paper"),
+    )
+    entries: list[dict[str, Any]] = []
+    jobs = [(p, out, base) for p in plans]
+    if workers > 1:
+        with ProcessPoolExecutor(max_workers=workers) as pool:
+            for i, entry in enumerate(pool.map(_run_one, jobs), start=1):
+                entries.append(entry)
+                if progress:
+                    progress(i, len(jobs))
+    else:
+        for i, job in enumerate(jobs, start=1):
+            entries.append(_run_one(job))
+            if progress:
+                progress(i, len(jobs))
+    manifest = _manifest(plans, entries, spec, seed, frame_size)
+    path = out / "cohort.manifest.json"
+    tmp = path.with_name(f".{path.name}.partial")
+    tmp.write_text(json.dumps(manifest, indent=2) + "\n")
+    os.replace(tmp, path)
+    return path
+
+
+def _manifest(
+    plans: list[SessionPlan],
+    entries: list[dict[str, Any]],
+    spec: CohortSpec,
+    seed: int,
+    frame_size: tuple[int, int],
+) -> dict[str, Any]:
+    subjects: dict[str, Subject] = {p.subject.subject_id: p.subject for p in plans}
+    rng = np.random.default_rng(np.random.SeedSequence([seed, 7]))
+    splits: dict[str, list[str]] = {}
+    for dataset in spec.datasets:
+        ids = sorted({p.subject.subject_id for p in plans if p.dataset == dataset})
+        splits.update(subject_splits(ids, rng, f"d{dataset}-"))
+    return {
+        "schema_version": 1,
+        "name": f"spinefuse simulated cohort (seed {seed})",
+        "description": (
+            "SIMULATED data from spinefuse.sim mirroring Table I of the Force-Ultrasound Fusion paper "
+            f"(datasets {', '.join(map(str, spec.datasets))}); frames {frame_size[0]}×{frame_size[1]} px. "
+            "Not recordings of people."
+        ),
+        "subjects": [
+            {
+                "subject_id": s.subject_id,
+                "bmi": s.bmi,
+                "sex": s.sex,
+                "simulated": True,
+                "extra": {"muscularity": s.muscularity, "fat_mm": s.fat_mm},
+            }
+            for s in subjects.values()
+        ],
+        "sessions": entries,
+        "splits": splits,
+    }

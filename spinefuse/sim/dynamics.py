@@ -1,0 +1,218 @@
+"""Scan dynamics: the robot's motion along the spine, z force control on compliant tissue, the wrench.
+
+Model (1 kHz internal step):
+
+* Motion along the spine `s(t)`: hold in contact while the force settles, a trapezoidal velocity profile
+  (acceleration, constant protocol speed, deceleration), hold.
+* Back surface height `h(s)` = lordosis + bony relief carried through the soft tissue (`anatomy`), averaged
+  over the probe footprint along the spine; the relief is evaluated at the tissue compression the set point
+  causes, so a higher set point brings out sharper bony features.
+* Tissue: normal force `F_n = k δ + k₂ δ² + c δ̇` for indentation `δ = h(s) − z_probe` [mm].
+* Force control: an admittance law `ż_probe = −K (F_set − F_n)` with `K = 2π f_bw / k`, i.e. a closed loop
+  of finite bandwidth `f_bw`; it lags the surface, so bumps also show in the normal force.
+* The reaction is normal to the local surface (slope θ = dh/ds): a tangential component
+  `−F_n sin θ` that rises on the caudal flank of a spinous process, crosses zero at its apex and reverses on
+  the cranial flank, plus viscoelastic shear/friction: a first-order state that builds towards `−μ F_n`
+  after the start (the low-frequency drift the paper removes) and relaxes after the stop, plus the probe's
+  inertia during acceleration.
+* Subject motion (a corruption): brief displacements of the back surface.
+
+Sensor frame: z along the probe axis into the patient, y along the scan direction (cranial), x lateral;
+the sensor reports the force the environment exerts on the probe, so the contact force appears as −z.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+import numpy.typing as npt
+
+from .anatomy import Subject
+
+FloatArray = npt.NDArray[np.float64]
+SurfaceFunction = Callable[[FloatArray, float], FloatArray]
+"""Back surface height [mm] at positions along the path [mm], given the tissue compression [mm]."""
+
+
+@dataclass(frozen=True)
+class ScanProtocol:
+    """The scan the robot performs (paper's Table I values: 2, 10 or 15 N; 12, 20 or 40 mm/s)."""
+
+    force_setpoint_n: float = 10.0
+    speed_mm_s: float = 20.0
+    accel_mm_s2: float = 80.0
+    settle_s: float = 1.0
+    hold_end_s: float = 0.5
+    length_mm: float | None = None
+    """Distance travelled; default: from the sacrum to just past L1 for the subject."""
+
+
+@dataclass(frozen=True)
+class ContactModel:
+    """Probe-tissue contact and the robot's z force controller."""
+
+    bandwidth_hz: float = 2.5
+    stiffening_n_mm2: float = 0.08
+    damping_n_s_mm: float = 0.04
+    friction: float = 0.06
+    shear_time_s: float = 2.5
+    footprint_mm: float = 10.0
+    probe_mass_kg: float = 0.6
+    lever_m: float = 0.15
+    """Distance from the F/T sensor to the probe face (torques are this lever times the contact force)."""
+    roughness_mm: float = 0.05
+    """RMS height of skin roughness and micro-motion, correlated over ~6 mm along the back."""
+    initial_shear_n: float = 1.5
+    """Scale of the shear left by placing the probe (random sign and size), relaxing after the start."""
+
+
+@dataclass(frozen=True)
+class Motion:
+    """Subject-motion transients: times [s], durations [s] and surface displacements [mm]."""
+
+    times_s: tuple[float, ...] = ()
+    durations_s: tuple[float, ...] = ()
+    amplitudes_mm: tuple[float, ...] = ()
+    shear_n: tuple[float, ...] = ()
+
+
+@dataclass(frozen=True)
+class ScanState:
+    """The simulated scan on the internal time grid."""
+
+    t_s: FloatArray
+    s_mm: FloatArray
+    v_mm_s: FloatArray
+    z_probe_mm: FloatArray
+    indentation_mm: FloatArray
+    force_sensor_n: FloatArray
+    """(n, 3) force on the probe in the sensor frame (x lateral, y cranial, z into the patient) [N]."""
+    torque_sensor_nm: FloatArray
+    surface_mm: FloatArray
+    slope: FloatArray
+
+
+def motion_profile(protocol: ScanProtocol, length_mm: float, dt_s: float) -> tuple[FloatArray, FloatArray]:
+    """Position [mm] and speed [mm/s] along the spine for a trapezoidal profile with hold phases."""
+    v, a = protocol.speed_mm_s, protocol.accel_mm_s2
+    ramp_s = v / a
+    ramp_mm = 0.5 * a * ramp_s**2
+    if 2 * ramp_mm > length_mm:  # too short to reach speed: a triangular profile
+        ramp_s = float(np.sqrt(length_mm / a))
+        v = a * ramp_s
+        ramp_mm = length_mm / 2
+    cruise_s = (length_mm - 2 * ramp_mm) / v
+    total_s = protocol.settle_s + 2 * ramp_s + cruise_s + protocol.hold_end_s
+    t = np.arange(0.0, total_s, dt_s)
+    tm = t - protocol.settle_s
+    speed = np.clip(np.minimum(a * tm, np.minimum(v, a * (2 * ramp_s + cruise_s - tm))), 0.0, None)
+    s = np.concatenate([[0.0], np.cumsum(0.5 * (speed[1:] + speed[:-1]) * dt_s)])
+    return np.minimum(s, length_mm), speed
+
+
+def surface_height(
+    subject: Subject, s_grid: FloatArray, compression_mm: float, footprint_mm: float
+) -> FloatArray:
+    """Back surface height [mm] on `s_grid`, averaged over the probe footprint along the spine."""
+    h = subject.lordosis_height_mm(s_grid) + subject.surface_relief_mm(s_grid, compression_mm)
+    ds = float(s_grid[1] - s_grid[0])
+    width = max(1, round(footprint_mm / ds))
+    padded = np.pad(h, (width, width), mode="edge")
+    return np.asarray(np.convolve(padded, np.ones(width) / width, mode="same")[width:-width])
+
+
+def simulate_scan(
+    subject: Subject,
+    protocol: ScanProtocol,
+    contact: ContactModel | None = None,
+    motion: Motion | None = None,
+    dt_s: float = 1e-3,
+    rng: np.random.Generator | None = None,
+    surface: SurfaceFunction | None = None,
+) -> ScanState:
+    """Integrate the scan (explicit Euler at `dt_s`) and return the true state and sensor-frame wrench.
+
+    `rng` draws the skin roughness and the initial shear; without it both are zero (a noiseless scan).
+    `surface` replaces the surface along the spine (lordosis and bony relief) for other paths, such as a
+    lateral sweep; the path then starts at 0 and runs `protocol.length_mm`.
+    """
+    contact = contact or ContactModel()
+    motion = motion or Motion()
+    length = protocol.length_mm or subject.span_mm
+    s, v = motion_profile(protocol, length, dt_s)
+    t = np.arange(len(s), dtype=np.float64) * dt_s
+    k = subject.tissue_stiffness_n_mm
+    k2 = contact.stiffening_n_mm2
+    f_set = protocol.force_setpoint_n
+    static_indent = (-k + np.sqrt(k * k + 4 * k2 * f_set)) / (2 * k2)
+    grid = np.arange(-20.0, length + 20.0, 0.25)
+    height = (
+        surface_height(subject, grid, static_indent, contact.footprint_mm)
+        if surface is None
+        else surface(grid, static_indent)
+    )
+    initial_shear = 0.0
+    if rng is not None:
+        rough = np.convolve(rng.standard_normal(len(grid) + 48), np.hanning(49), mode="valid")[: len(grid)]
+        height = height + contact.roughness_mm * rough / max(float(rough.std()), 1e-9)
+        initial_shear = contact.initial_shear_n * (f_set / 10.0) * float(rng.uniform(-1.0, 1.0))
+    h = np.interp(s, grid, height)
+    slope = np.interp(s, grid, np.gradient(height, grid))
+    h = h + _motion_displacement(t, motion)
+    gain = 2 * np.pi * contact.bandwidth_hz / (k + 2 * k2 * static_indent)
+    n = len(t)
+    z = np.empty(n)
+    delta = np.empty(n)
+    f_n = np.empty(n)
+    z[0] = h[0] - static_indent
+    prev_delta = static_indent
+    for i in range(n):
+        d = max(0.0, h[i] - z[i])
+        rate = (d - prev_delta) / dt_s if i else 0.0
+        f = max(0.0, k * d + k2 * d * d + contact.damping_n_s_mm * rate)
+        delta[i], f_n[i], prev_delta = d, f, d
+        if i + 1 < n:
+            z[i + 1] = z[i] - gain * (f_set - f) * dt_s
+    theta = np.arctan(slope)
+    tangential = -f_n * np.sin(theta)
+    normal = f_n * np.cos(theta)
+    shear = _shear(v, f_n, contact, dt_s, initial_shear) + _motion_shear(t, motion)
+    accel_m_s2 = np.gradient(v, dt_s) * 1e-3
+    inertia = -contact.probe_mass_kg * accel_m_s2
+    fy = tangential + shear + inertia
+    force = np.c_[np.zeros(n), fy, -normal]
+    torque = np.c_[-contact.lever_m * fy, np.zeros(n), np.zeros(n)]
+    return ScanState(t, s, v, z, delta, force, torque, h, slope)
+
+
+def _shear(v: FloatArray, f_n: FloatArray, contact: ContactModel, dt_s: float, initial: float) -> FloatArray:
+    """Viscoelastic friction: first order towards −μ F_n while moving, back to zero at rest."""
+    target = -contact.friction * f_n * np.tanh(v / 2.0)
+    alpha = dt_s / contact.shear_time_s
+    out = np.empty_like(target)
+    state = initial
+    for i, goal in enumerate(target):
+        state += alpha * (goal - state)
+        out[i] = state
+    return out
+
+
+def _pulses(
+    t: FloatArray, times: tuple[float, ...], durations: tuple[float, ...], amplitudes: tuple[float, ...]
+) -> FloatArray:
+    out = np.zeros_like(t)
+    for t0, dur, amp in zip(times, durations, amplitudes, strict=True):
+        u = (t - t0) / dur
+        inside = (u >= 0) & (u <= 1)
+        out[inside] += amp * np.sin(np.pi * u[inside]) ** 2
+    return out
+
+
+def _motion_displacement(t: FloatArray, motion: Motion) -> FloatArray:
+    return _pulses(t, motion.times_s, motion.durations_s, motion.amplitudes_mm)
+
+
+def _motion_shear(t: FloatArray, motion: Motion) -> FloatArray:
+    return _pulses(t, motion.times_s, motion.durations_s, motion.shear_n or (0.0,) * len(motion.times_s))

@@ -1,0 +1,186 @@
+"""Paramedian-sagittal sweeps for facet-joint detection (the paper's Dataset 3).
+
+At a chosen level the probe is turned 90° about its axis (its long axis along the spine, convex, 7 cm) and
+swept laterally across the back at 5 mm/s under a light contact force, from `half_width_mm` on the
+subject's right to the same distance on the left. The truth: the facet joints of that level lie at
+± `facet_offset_mm` from the midline; the labels give each as a position along the sweep [mm] (from the
+first pose sample) and the time the probe centre crossed it.
+
+Lateral surface: a midline ridge over the spinous process (attenuated by tissue like the relief along the
+spine) between two paraspinal muscle bulges that grow with muscularity.
+"""
+
+from __future__ import annotations
+
+from dataclasses import replace
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from ..io.writer import SessionWriter
+from .anatomy import Subject
+from .corruptions import draw_corruptions
+from .dynamics import ScanProtocol, ScanState, simulate_scan
+from .session import (
+    EPOCH_NS,
+    FloatArray,
+    SimulatedSession,
+    SimulationConfig,
+    _metadata,
+    _rotation,
+    _stamps,
+    write_robot_streams,
+)
+
+SWEEP_PROTOCOL = ScanProtocol(force_setpoint_n=2.0, speed_mm_s=5.0, accel_mm_s2=20.0)
+
+
+def lateral_surface(subject: Subject, half_width_mm: float) -> Any:
+    """Surface height [mm] across the back at sweep positions (0 at the right end), given compression."""
+
+    def height(path_mm: FloatArray, compression_mm: float) -> FloatArray:
+        x = path_mm - half_width_mm
+        thickness = max(2.0, subject.skin_mm + subject.fat_mm - compression_mm)
+        ridge = 1.5 * np.exp(-thickness / 18.0) * (1.0 - 0.7 * subject.muscularity)
+        bulge = 1.0 + 3.0 * subject.muscularity
+        profile = ridge * np.exp(-0.5 * (x / 4.0) ** 2) + bulge * (
+            np.exp(-0.5 * ((x - 22.0) / 8.0) ** 2) + np.exp(-0.5 * ((x + 22.0) / 8.0) ** 2)
+        )
+        return np.asarray(profile)
+
+    return height
+
+
+def facet_labels(
+    subject: Subject, level: str, state: ScanState, half_width_mm: float, start_ns: int
+) -> dict[str, Any]:
+    """The truth of a sweep: the level's right and left facet planes along the sweep and in time."""
+    vertebra = next(v for v in subject.vertebrae if v.level == level)
+    facets = []
+    for side, x in (("right", -vertebra.facet_offset_mm), ("left", vertebra.facet_offset_mm)):
+        position = half_width_mm + x
+        idx = min(int(np.searchsorted(state.s_mm, position)), len(state.t_s) - 1)
+        facets.append(
+            {
+                "level": level,
+                "side": side,
+                "position_mm": round(position, 3),
+                "t_ns": start_ns + round(float(state.t_s[idx]) * 1e9),
+            }
+        )
+    return {
+        "schema_version": 1,
+        "levels": [],
+        "facets": facets,
+        "coordinate": {"axis": "scan arc length from the first pose sample", "time_base": "header"},
+        "annotator": "spinefuse.sim (ground truth from the simulated anatomy)",
+    }
+
+
+def simulate_sweep(
+    subject: Subject,
+    level: str,
+    out_path: str | Path,
+    *,
+    config: SimulationConfig | None = None,
+    seed: int = 0,
+    session_id: str | None = None,
+    dataset: int | str | None = 3,
+    half_width_mm: float = 35.0,
+) -> SimulatedSession:
+    """Simulate a lateral paramedian-sagittal sweep over `level` and write it as MCAP (atomically)."""
+    from .sagittal import SagittalRenderer, sagittal_config, sagittal_section
+
+    config = config or SimulationConfig(protocol=SWEEP_PROTOCOL)
+    if level not in {v.level for v in subject.vertebrae}:
+        raise ValueError(f"level {level!r} is not one of {', '.join(v.level for v in subject.vertebrae)}")
+    protocol = replace(config.protocol, length_mm=2 * half_width_mm)
+    out_path = Path(out_path)
+    rng = np.random.default_rng(seed)
+    duration_guess = protocol.settle_s + protocol.hold_end_s + 2 * half_width_mm / protocol.speed_mm_s + 1.0
+    corruptions = draw_corruptions(
+        rng,
+        config.corruptions,
+        bmi=subject.bmi,
+        duration_s=duration_guess,
+        n_frames=int(duration_guess * config.sensors.frame_rate_hz),
+    )
+    state = simulate_scan(
+        subject,
+        protocol,
+        config.contact,
+        corruptions.motion,
+        rng=rng,
+        surface=lateral_surface(subject, half_width_mm),
+    )
+    vertebra = next(v for v in subject.vertebrae if v.level == level)
+    start_ns = EPOCH_NS + int(rng.integers(0, 365 * 86_400)) * 1_000_000_000
+    labels = facet_labels(subject, level, state, half_width_mm, start_ns)
+    session_id = session_id or f"{subject.subject_id}-sweep-{level}"
+    sweep_config = replace(config, protocol=protocol)
+    metadata = _metadata(subject, sweep_config, seed, session_id, dataset, corruptions, float(state.t_s[-1]))
+    metadata["sweep_id"] = level
+    metadata["scan_direction"] = "right to left (lateral)"
+    metadata["probe"] = {
+        "model": "simulated convex array",
+        "type": "convex",
+        "orientation": "paramedian-sagittal",
+        "depth_mm": 70.0,
+    }
+    spine_dir = _rotation(config.heading_deg)[:, 1]
+    left = np.array([-spine_dir[1], spine_dir[0], 0.0])  # the prone subject's left, seen from above
+    origin = (
+        np.asarray(config.start_position_m)
+        + spine_dir * vertebra.centre_mm * 1e-3
+        - left * half_width_mm * 1e-3
+    )
+    n_frames = 0
+    with SessionWriter(
+        out_path, metadata=metadata, labels=labels, frame_id="base", sensor_frame_id="ft_sensor"
+    ) as w:
+        write_robot_streams(
+            w,
+            state,
+            sweep_config,
+            rng,
+            start_ns,
+            origin_m=origin,
+            path_dir=left,
+            probe_rotation=_rotation(config.heading_deg + 90.0),
+            wander_mm=0.3,
+        )
+        if config.frames:
+            width, height = config.frame_size
+            renderer = SagittalRenderer(
+                replace(sagittal_config(), width_px=width, height_px=height), seed=seed
+            )
+            t_frames = np.arange(0.0, float(state.t_s[-1]), 1.0 / config.sensors.frame_rate_hz)
+            header, log = _stamps(
+                rng,
+                t_frames,
+                config.sensors,
+                start_ns,
+                corruptions.frame_clock_offset_ms,
+                corruptions.frame_clock_skew_ppm,
+            )
+            path = np.interp(t_frames, state.t_s, state.s_mm)
+            squeeze = np.interp(t_frames, state.t_s, state.indentation_mm)
+            dropped = set(corruptions.dropped_frames)
+            for i in range(len(t_frames)):
+                if i in dropped:
+                    continue
+                section = sagittal_section(
+                    subject, vertebra.centre_mm, float(path[i]) - half_width_mm, float(squeeze[i])
+                )
+                image = renderer.render(
+                    section,
+                    visibility=corruptions.visibility,
+                    coupling=corruptions.coupling,
+                    device_noise=corruptions.device_noise,
+                )
+                w.write_frame(int(header[i]), image, log_t_ns=int(log[i]))
+                n_frames += 1
+    return SimulatedSession(
+        out_path, session_id, subject, corruptions, float(state.t_s[-1]), n_frames, labels, metadata
+    )
