@@ -11,7 +11,7 @@ $(BIN)/.installed: pyproject.toml
 
 .PHONY: example test lint
 example: $(BIN)/.installed
-	$(BIN)/python examples/make_example_session.py examples/out/example.mcap
+	$(BIN)/spinefuse simulate session --out examples/out/example.mcap --bmi 24 --frame-size 256x192 --seed 1
 	$(BIN)/spinefuse validate examples/out/example.mcap
 	$(BIN)/spinefuse inspect examples/out/example.mcap
 

@@ -88,7 +88,11 @@ class SessionWriter:
 
         self.path = Path(path)
         self._tmp = self.path.with_name(f".{self.path.name}.partial")
-        self._file = self._tmp.open("wb")
+        try:
+            self.path.parent.mkdir(parents=True, exist_ok=True)
+            self._file = self._tmp.open("wb")
+        except OSError as exc:
+            raise RecordingError(self.path, f"cannot write here: {exc.strerror or exc}") from exc
         kinds = {"none": CompressionType.NONE, "zstd": CompressionType.ZSTD, "lz4": CompressionType.LZ4}
         if compression not in kinds:
             raise RecordingError(

@@ -48,3 +48,16 @@ def test_a_failed_write_leaves_no_file(tmp_path: Path) -> None:
         writer.write_wrench([1, 2], np.zeros((2, 3)), np.zeros((2, 3)))
         raise RuntimeError("simulated failure half way")
     assert list(tmp_path.iterdir()) == []
+
+
+def test_missing_folders_are_created_and_unwritable_places_refused(tmp_path: Path) -> None:
+    from spinefuse.errors import RecordingError
+
+    out = tmp_path / "new" / "deeper" / "s.mcap"
+    with SessionWriter(out) as writer:
+        writer.write_wrench([1], np.zeros((1, 3)), np.zeros((1, 3)))
+    assert out.is_file()
+    blocker = tmp_path / "file"
+    blocker.write_text("not a folder")
+    with pytest.raises(RecordingError, match="cannot write here"):
+        SessionWriter(blocker / "s.mcap")
