@@ -26,6 +26,7 @@ from .common import (
 )
 from .render import session_tables, validation_table
 from .simulate import app as simulate_app
+from .train import app as train_app
 
 app = typer.Typer(
     name="spinefuse",
@@ -36,6 +37,7 @@ app = typer.Typer(
 )
 
 app.add_typer(simulate_app, name="simulate")
+app.add_typer(train_app, name="train")
 
 RecordingArg = Annotated[
     Path,

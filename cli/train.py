@@ -1,0 +1,101 @@
+"""`spinefuse train cnn`: the paper's frame-CNN study on a cohort manifest."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Annotated
+
+import typer
+from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+
+from spinefuse.errors import ConfigError
+from spinefuse.models.frames import TRAINING_MODES, TrainingMode
+from spinefuse.train.cnn import CNNTrainConfig
+from spinefuse.train.cnn_study import run_cnn_study, table_ii_markdown, table_iii_markdown
+
+from .common import console, user_errors
+
+app = typer.Typer(help="Train the models on labelled sessions.", no_args_is_help=True)
+
+
+@app.command("cnn")
+def cnn_cmd(
+    manifest: Annotated[
+        Path, typer.Argument(help="Cohort manifest (data_schema/cohort_manifest.schema.json).")
+    ],
+    out: Annotated[Path, typer.Option("--out", help="Output folder: checkpoints, tables, study.json.")],
+    arch: Annotated[
+        list[str] | None,
+        typer.Option("--arch", help="Architecture(s): resnet18, densenet121, vgg11_bn (default: all three)."),
+    ] = None,
+    mode: Annotated[
+        list[str] | None,
+        typer.Option("--mode", help="Training mode(s): finetune, last-layer, random (default: all three)."),
+    ] = None,
+    folds: Annotated[int, typer.Option(help="Cross-validation folds over the train+val subjects.")] = 5,
+    epochs: Annotated[int | None, typer.Option(help="Epochs per run (paper: 30).")] = None,
+    input_size: Annotated[int | None, typer.Option(help="Square input size [px] (paper: 224).")] = None,
+    dataset: Annotated[str, typer.Option(help="Manifest dataset to train on (paper: 1).")] = "1",
+    imagenet_weights: Annotated[
+        str | None,
+        typer.Option(
+            help="ImageNet weights for finetune/last-layer: a local state-dict file, or 'download'."
+        ),
+    ] = None,
+    quick: Annotated[
+        bool,
+        typer.Option(
+            "--quick", help="Minutes on a CPU: 3 epochs, 64 px, ≤150 frames per class, 2 folds unless given."
+        ),
+    ] = False,
+    seed: Annotated[int, typer.Option(help="Random seed.")] = 0,
+    threads: Annotated[int | None, typer.Option(help="Torch CPU threads.")] = None,
+) -> None:
+    """Cross-validate the frame CNNs (Table II) and test the best on held-out subjects (Table III)."""
+    with user_errors():
+        modes: list[TrainingMode] = []
+        for m in mode or list(TRAINING_MODES):
+            if m not in TRAINING_MODES:
+                raise ConfigError(f"unknown training mode {m!r} (one of {', '.join(TRAINING_MODES)})")
+            modes.append(m)
+        base = CNNTrainConfig.quick() if quick else CNNTrainConfig()
+        overrides: dict[str, object] = {"seed": seed, "threads": threads, "imagenet": imagenet_weights}
+        if epochs is not None:
+            overrides["epochs"] = epochs
+        if input_size is not None:
+            overrides["input_size"] = (input_size, input_size)
+        from dataclasses import replace
+
+        base = replace(base, **overrides)  # type: ignore[arg-type]
+        folds_used = 2 if quick and folds == 5 else folds
+        with Progress(
+            TextColumn("{task.description}"),
+            BarColumn(),
+            MofNCompleteColumn(),
+            TimeElapsedColumn(),
+            console=console,
+            transient=True,
+        ) as bar:
+            loading = bar.add_task("reading labelled frames", total=None)
+            training = bar.add_task("training", total=None, visible=False)
+
+            def on_epoch(label: str, done: int, total: int) -> None:
+                bar.update(training, description=label, completed=done, total=total, visible=True)
+
+            result = run_cnn_study(
+                manifest,
+                out,
+                architectures=arch or ["resnet18", "densenet121", "vgg11_bn"],
+                modes=modes,
+                folds=folds_used,
+                base=base,
+                dataset=int(dataset) if dataset.isdigit() else dataset,
+                progress=on_epoch,
+                load_progress=lambda done, total: bar.update(loading, completed=done, total=total),
+            )
+    assert result.best is not None and result.test is not None
+    if result.simulated:
+        console.print("Data: SIMULATED sessions (spinefuse.sim), not recordings of people.")
+    console.print(table_ii_markdown(result, folds_used), markup=False)
+    console.print(table_iii_markdown(result.test, result.best), markup=False)
+    console.print(f"checkpoint: {result.checkpoint}; tables in {out / 'tables.md'}")

@@ -1,0 +1,1 @@
+"""Models: the per-frame vertebra/gap CNNs (and, later, the fusion network) with their checkpoints."""

@@ -1,0 +1,217 @@
+"""Per-frame CNNs that tell a vertebra frame from an intervertebral-gap frame.
+
+A registry of the paper's three torchvision architectures (ResNet18, DenseNet121, VGG11-bn) with a
+2-class head, and the preprocessing that travels with their weights: B-mode frames (H×W, grayscale) are
+resized to the input size, scaled to [0, 1], replicated to three channels and normalised with the ImageNet
+statistics (what the ImageNet-initialised backbones expect).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any, Literal
+
+import numpy as np
+import numpy.typing as npt
+
+from ..errors import ConfigError
+
+CLASSES: tuple[str, ...] = ("gap", "vertebra")
+"""Output classes, in order: index 1 is the vertebra probability."""
+TrainingMode = Literal["finetune", "last-layer", "random"]
+TRAINING_MODES: tuple[TrainingMode, ...] = ("finetune", "last-layer", "random")
+"""The paper's modes: ImageNet init + fine-tune all layers; ImageNet init + last layer only; random init."""
+IMAGENET_MEAN = (0.485, 0.456, 0.406)
+IMAGENET_STD = (0.229, 0.224, 0.225)
+
+
+@dataclass(frozen=True)
+class Preprocessing:
+    """How frames become network input; stored in every checkpoint's sidecar."""
+
+    input_size: tuple[int, int] = (224, 224)
+    """(height, width) [px] the frames are resized to."""
+    mean: tuple[float, float, float] = IMAGENET_MEAN
+    std: tuple[float, float, float] = IMAGENET_STD
+    channels: int = 3
+    """Grayscale frames are replicated to this many channels."""
+
+    def to_dict(self) -> dict[str, Any]:
+        return {k: list(v) if isinstance(v, tuple) else v for k, v in asdict(self).items()}
+
+    @classmethod
+    def from_dict(cls, doc: dict[str, Any]) -> Preprocessing:
+        return cls(
+            input_size=(int(doc["input_size"][0]), int(doc["input_size"][1])),
+            mean=(float(doc["mean"][0]), float(doc["mean"][1]), float(doc["mean"][2])),
+            std=(float(doc["std"][0]), float(doc["std"][1]), float(doc["std"][2])),
+            channels=int(doc.get("channels", 3)),
+        )
+
+    def batch(self, images: list[npt.NDArray[Any]]) -> Any:
+        """A float32 tensor N×C×H×W from frames (H×W grayscale uint8/uint16, or H×W×3 RGB)."""
+        import torch
+        import torch.nn.functional as F  # noqa: N812
+
+        gray = [_to_gray(img) for img in images]
+        tensors = []
+        for shape in {g.shape for g in gray}:  # frames of a stream share a shape; handle mixed ones too
+            idx = [i for i, g in enumerate(gray) if g.shape == shape]
+            stacked = torch.from_numpy(np.stack([gray[i] for i in idx]))[:, None]
+            resized = F.interpolate(
+                stacked,
+                size=self.input_size,
+                mode="bilinear",
+                align_corners=False,
+                antialias=stacked.shape[-2] > self.input_size[0],
+            )
+            tensors.append((idx, resized))
+        out = torch.empty((len(images), 1, *self.input_size), dtype=torch.float32)
+        for idx, t in tensors:
+            out[idx] = t
+        out = out.expand(-1, self.channels, -1, -1)
+        mean = torch.tensor(self.mean[: self.channels], dtype=torch.float32).view(1, -1, 1, 1)
+        std = torch.tensor(self.std[: self.channels], dtype=torch.float32).view(1, -1, 1, 1)
+        return (out - mean) / std
+
+
+def _to_gray(image: npt.NDArray[Any]) -> npt.NDArray[np.float32]:
+    """A frame as float32 in [0, 1], one channel."""
+    img = np.asarray(image)
+    scale = 65535.0 if img.dtype == np.uint16 else 255.0 if img.dtype == np.uint8 else 1.0
+    if img.ndim == 3:
+        img = img[..., :3].astype(np.float32) @ np.array([0.299, 0.587, 0.114], dtype=np.float32)
+    return np.ascontiguousarray(img, dtype=np.float32) / np.float32(scale)
+
+
+@dataclass(frozen=True)
+class Architecture:
+    """A registered backbone: its torchvision builder name and how to reach its classification layer."""
+
+    name: str
+    builder: str
+    head: Callable[[Any], Any]
+    replace_head: Callable[[Any, int], None]
+    aliases: tuple[str, ...] = field(default_factory=tuple)
+
+
+def _resnet_head(model: Any) -> Any:
+    return model.fc
+
+
+def _resnet_replace(model: Any, n: int) -> None:
+    import torch.nn as nn
+
+    model.fc = nn.Linear(model.fc.in_features, n)
+
+
+def _densenet_head(model: Any) -> Any:
+    return model.classifier
+
+
+def _densenet_replace(model: Any, n: int) -> None:
+    import torch.nn as nn
+
+    model.classifier = nn.Linear(model.classifier.in_features, n)
+
+
+def _vgg_head(model: Any) -> Any:
+    return model.classifier[-1]
+
+
+def _vgg_replace(model: Any, n: int) -> None:
+    import torch.nn as nn
+
+    model.classifier[-1] = nn.Linear(model.classifier[-1].in_features, n)
+
+
+ARCHITECTURES: dict[str, Architecture] = {
+    a.name: a
+    for a in (
+        Architecture("resnet18", "resnet18", _resnet_head, _resnet_replace),
+        Architecture("densenet121", "densenet121", _densenet_head, _densenet_replace),
+        Architecture("vgg11_bn", "vgg11_bn", _vgg_head, _vgg_replace, ("vgg11-bn",)),
+    )
+}
+
+
+def architecture(name: str) -> Architecture:
+    """Look up an architecture by name (or alias); the error lists what exists."""
+    key = name.lower().replace("-", "_")
+    for arch in ARCHITECTURES.values():
+        if key == arch.name or name.lower() in arch.aliases:
+            return arch
+    raise ConfigError(f"unknown architecture {name!r} (one of {', '.join(ARCHITECTURES)})")
+
+
+def imagenet_state_dict(arch: Architecture, source: str | Path) -> dict[str, Any]:
+    """ImageNet weights for `arch` from a local file (.safetensors, or a .pth state dict read with
+    weights_only) or, when `source` is 'download', torchvision's download (needs a network)."""
+    import torch
+
+    if str(source) == "download":
+        from torchvision.models import get_model_weights
+
+        weights = get_model_weights(arch.builder).DEFAULT
+        try:
+            state: dict[str, Any] = weights.get_state_dict(progress=False, check_hash=True)
+        except Exception as exc:  # URLError, socket errors, hash mismatch: all mean "not available"
+            raise ConfigError(
+                f"ImageNet weights for {arch.name} could not be downloaded ({exc}); give a local file with "
+                f"--imagenet-weights PATH (a .safetensors or .pth state dict of torchvision's "
+                f"{arch.builder}), or train with --mode random"
+            ) from exc
+        return state
+    path = Path(source)
+    if not path.is_file():
+        raise ConfigError(
+            f"ImageNet weights file {path} not found; give a local .safetensors/.pth state dict of "
+            f"torchvision's {arch.builder}, or 'download' to fetch torchvision's weights when online"
+        )
+    try:
+        if path.suffix == ".safetensors":
+            from safetensors.torch import load_file
+
+            return dict(load_file(str(path)))
+        loaded = torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as exc:  # a corrupt or foreign file
+        raise ConfigError(f"{path}: not a readable state dict ({exc})") from exc
+    if not isinstance(loaded, dict):
+        raise ConfigError(f"{path}: expected a state dict, found {type(loaded).__name__}")
+    return loaded
+
+
+def build_frame_model(
+    name: str,
+    *,
+    mode: TrainingMode = "random",
+    imagenet: str | Path | None = None,
+    num_classes: int = len(CLASSES),
+) -> Any:
+    """A backbone with a `num_classes` head, initialised for a training `mode`.
+
+    'random': random init, all layers train. 'finetune' and 'last-layer': ImageNet init from `imagenet`
+    (a file or 'download'); 'last-layer' freezes everything but the new head.
+    """
+    import torchvision
+
+    if mode not in TRAINING_MODES:
+        raise ConfigError(f"unknown training mode {mode!r} (one of {', '.join(TRAINING_MODES)})")
+    arch = architecture(name)
+    model = getattr(torchvision.models, arch.builder)(weights=None)
+    if mode != "random":
+        if imagenet is None:
+            raise ConfigError(
+                f"mode {mode!r} starts from ImageNet weights: give --imagenet-weights PATH (a local "
+                "state dict file) or --imagenet-weights download (torchvision's download, needs a network)"
+            )
+        model.load_state_dict(imagenet_state_dict(arch, imagenet))
+    arch.replace_head(model, num_classes)
+    if mode == "last-layer":
+        for p in model.parameters():
+            p.requires_grad_(False)
+        for p in arch.head(model).parameters():
+            p.requires_grad_(True)
+    return model

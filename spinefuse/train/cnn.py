@@ -1,0 +1,258 @@
+"""Training the vertebra/gap frame CNN the paper's way, with subject-level cross-validation.
+
+Recipe (DESIGN.md §2): Adam, cross-entropy, lr 5e-4 decayed ×0.1 every 5 epochs, 30 epochs, class-balanced
+frames; ResNet18, DenseNet121 and VGG11-bn, each trained in three modes (ImageNet init + fine-tune all;
+ImageNet init + last layer only; random init). Epochs are selected on the validation subjects only.
+Every run saves a checkpoint (safetensors + JSON sidecar) after each epoch and resumes from it.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+from collections.abc import Callable
+from dataclasses import asdict, dataclass, field, replace
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import numpy.typing as npt
+
+from ..log import logger
+from ..models.checkpoint import file_sha256, load_state, read_sidecar, save_checkpoint, save_tensors
+from ..models.frames import CLASSES, Preprocessing, TrainingMode, architecture, build_frame_model
+from .data import FrameSet
+
+Progress = Callable[[str, int, int], None]
+"""progress(what, done, total)."""
+
+
+@dataclass(frozen=True)
+class CNNTrainConfig:
+    """Every tunable of a frame-CNN training run; the defaults are the paper's."""
+
+    architecture: str = "resnet18"
+    mode: TrainingMode = "finetune"
+    epochs: int = 30
+    lr: float = 5e-4
+    lr_step_epochs: int = 5
+    lr_gamma: float = 0.1
+    batch_size: int = 32
+    input_size: tuple[int, int] = (224, 224)
+    max_frames_per_class: int | None = None
+    seed: int = 0
+    threads: int | None = None
+    imagenet: str | None = None
+    """ImageNet weights: a local state-dict file, or 'download' (torchvision's download, needs a network)."""
+
+    @classmethod
+    def quick(cls, **overrides: Any) -> CNNTrainConfig:
+        """A profile that finishes in minutes on a 2-core CPU: 3 epochs, 64×64 input, ≤ 150 frames a class."""
+        base = cls(epochs=3, lr_step_epochs=2, input_size=(64, 64), max_frames_per_class=150, batch_size=32)
+        return replace(base, **overrides)
+
+    def key(self) -> str:
+        """A short hash of the settings that shape the weights (resuming requires the same key)."""
+        doc = asdict(self) | {"threads": None}
+        return hashlib.sha256(json.dumps(doc, sort_keys=True, default=str).encode()).hexdigest()[:12]
+
+
+@dataclass
+class RunResult:
+    """One trained model: its best validation epoch, accuracies and checkpoint."""
+
+    config: CNNTrainConfig
+    best_epoch: int
+    val_accuracy: float
+    history: list[dict[str, float]] = field(default_factory=list)
+    checkpoint: Path | None = None
+    resumed_from: int = 0
+
+
+def _torch_setup(config: CNNTrainConfig) -> Any:
+    import torch
+
+    if config.threads:
+        torch.set_num_threads(config.threads)
+    torch.manual_seed(config.seed)
+    return torch
+
+
+def _tensors(frames: FrameSet, preprocessing: Preprocessing) -> tuple[Any, Any]:
+    import torch
+
+    x = preprocessing.batch([img for img in frames.images])
+    return x, torch.from_numpy(frames.classes.astype(np.int64))
+
+
+def accuracy(model: Any, x: Any, y: Any, batch_size: int = 128) -> tuple[float, npt.NDArray[np.int64]]:
+    """Frame accuracy and predictions of `model` on tensors x, y."""
+    import torch
+
+    model.eval()
+    preds = []
+    with torch.inference_mode():
+        for start in range(0, len(x), batch_size):
+            preds.append(model(x[start : start + batch_size]).argmax(dim=1))
+    pred = torch.cat(preds).numpy() if preds else np.empty(0, dtype=np.int64)
+    return (float(np.mean(pred == y.numpy())) if len(pred) else float("nan")), pred.astype(np.int64)
+
+
+def train_model(
+    train: FrameSet,
+    val: FrameSet,
+    config: CNNTrainConfig,
+    run_dir: Path,
+    *,
+    progress: Progress | None = None,
+    label: str = "",
+) -> RunResult:
+    """Train one model, keep the epoch with the best validation accuracy, resume an interrupted run.
+
+    `run_dir` holds `last.safetensors` (with the optimiser state, for resuming) and `best.safetensors`.
+    """
+    torch = _torch_setup(config)
+    preprocessing = Preprocessing(input_size=config.input_size)
+    model = build_frame_model(config.architecture, mode=config.mode, imagenet=config.imagenet)
+    params = [p for p in model.parameters() if p.requires_grad]
+    optimiser = torch.optim.Adam(params, lr=config.lr)
+    scheduler = torch.optim.lr_scheduler.StepLR(
+        optimiser, step_size=config.lr_step_epochs, gamma=config.lr_gamma
+    )
+    x_train, y_train = _tensors(train, preprocessing)
+    x_val, y_val = _tensors(val, preprocessing)
+    result = RunResult(config, best_epoch=0, val_accuracy=-1.0)
+    start_epoch = _resume(run_dir, config, model, optimiser, scheduler, result)
+    loss_fn = torch.nn.CrossEntropyLoss()
+    generator = torch.Generator().manual_seed(config.seed)
+    for epoch in range(start_epoch, config.epochs):
+        model.train()
+        order = torch.randperm(len(x_train), generator=generator)
+        total = 0.0
+        for start in range(0, len(order), config.batch_size):
+            idx = order[start : start + config.batch_size]
+            optimiser.zero_grad()
+            loss = loss_fn(model(x_train[idx]), y_train[idx])
+            loss.backward()
+            optimiser.step()
+            total += float(loss.detach()) * len(idx)
+        scheduler.step()
+        val_acc, _ = accuracy(model, x_val, y_val)
+        result.history.append(
+            {"epoch": epoch + 1, "loss": total / max(1, len(order)), "val_accuracy": val_acc}
+        )
+        if val_acc > result.val_accuracy:
+            result.val_accuracy, result.best_epoch = val_acc, epoch + 1
+            result.checkpoint = save_checkpoint(
+                run_dir / "best", model, _sidecar(config, preprocessing, result, train, val)
+            )
+        _save_last(run_dir, config, model, optimiser, result, epoch + 1)
+        if progress:
+            progress(label, epoch + 1, config.epochs)
+    if result.checkpoint is None and (run_dir / "best.safetensors").is_file():
+        result.checkpoint = run_dir / "best.safetensors"
+    return result
+
+
+def _sidecar(
+    config: CNNTrainConfig, preprocessing: Preprocessing, result: RunResult, train: FrameSet, val: FrameSet
+) -> dict[str, Any]:
+    return {
+        "kind": "frame-classifier",
+        "architecture": architecture(config.architecture).name,
+        "classes": list(CLASSES),
+        "preprocessing": preprocessing.to_dict(),
+        "training": {
+            "config": asdict(config),
+            "train_subjects": sorted(set(train.subjects.tolist())),
+            "val_subjects": sorted(set(val.subjects.tolist())),
+            "train_frames": train.counts(),
+            "val_frames": val.counts(),
+        },
+        "metrics": {"val_accuracy": result.val_accuracy, "best_epoch": result.best_epoch},
+    }
+
+
+def _save_last(
+    run_dir: Path, config: CNNTrainConfig, model: Any, optimiser: Any, result: RunResult, epoch: int
+) -> None:
+    """The state to resume from: model weights, Adam moments (flattened into safetensors) and the history."""
+    import torch
+
+    tensors = {f"model.{k}": v for k, v in model.state_dict().items()}
+    for i, state in optimiser.state_dict()["state"].items():
+        for name, value in state.items():
+            tensors[f"optim.{i}.{name}"] = torch.as_tensor(value).reshape(-1) if name == "step" else value
+    save_tensors(
+        run_dir / "last",
+        tensors,
+        {
+            "kind": "training-state",
+            "key": config.key(),
+            "epoch": epoch,
+            "history": result.history,
+            "best_epoch": result.best_epoch,
+            "val_accuracy": result.val_accuracy,
+        },
+    )
+
+
+def _resume(
+    run_dir: Path, config: CNNTrainConfig, model: Any, optimiser: Any, scheduler: Any, result: RunResult
+) -> int:
+    last = run_dir / "last.safetensors"
+    if not last.is_file():
+        return 0
+    doc = read_sidecar(last)
+    if doc.get("key") != config.key():
+        logger.info("%s: settings changed since the saved run; starting again", run_dir)
+        return 0
+    state, _ = load_state(last)
+    model.load_state_dict({k[len("model.") :]: v for k, v in state.items() if k.startswith("model.")})
+    optim_state = optimiser.state_dict()
+    for key, value in state.items():
+        if key.startswith("optim."):
+            _, i, name = key.split(".", 2)
+            optim_state["state"].setdefault(int(i), {})[name] = value.reshape(()) if name == "step" else value
+    optimiser.load_state_dict(optim_state)
+    epoch = int(doc["epoch"])
+    scheduler.last_epoch = epoch
+    for group in optimiser.param_groups:
+        group["lr"] = config.lr * config.lr_gamma ** (epoch // config.lr_step_epochs)
+    result.history = list(doc.get("history", []))
+    result.best_epoch, result.val_accuracy = (
+        int(doc.get("best_epoch", 0)),
+        float(doc.get("val_accuracy", -1.0)),
+    )
+    result.resumed_from = epoch
+    if (run_dir / "best.safetensors").is_file():
+        result.checkpoint = run_dir / "best.safetensors"
+    logger.info("%s: resuming after epoch %d", run_dir, epoch)
+    return epoch
+
+
+def confusion(true: npt.NDArray[np.int64], pred: npt.NDArray[np.int64]) -> list[list[int]]:
+    """2×2 counts, rows = true class (gap, vertebra), columns = predicted class."""
+    return [
+        [int(np.sum((true == t) & (pred == p))) for p in range(len(CLASSES))] for t in range(len(CLASSES))
+    ]
+
+
+def evaluate_checkpoint(path: Path, frames: FrameSet) -> dict[str, Any]:
+    """Accuracy and confusion matrix of a saved model on `frames` (the held-out test subjects)."""
+    import torch
+
+    state, doc = load_state(path)
+    model = build_frame_model(doc["architecture"], mode="random")
+    model.load_state_dict(state)
+    preprocessing = Preprocessing.from_dict(doc["preprocessing"])
+    x, y = _tensors(frames, preprocessing)
+    with torch.inference_mode():
+        acc, pred = accuracy(model, x, y)
+    return {
+        "accuracy": acc,
+        "confusion": confusion(frames.classes, pred),
+        "n": len(frames),
+        "model_sha256": file_sha256(path),
+        "subjects": sorted(set(frames.subjects.tolist())),
+    }

@@ -1,0 +1,227 @@
+"""The paper's CNN study: k-fold cross-validation per architecture × mode (Table II) and the best model on
+held-out test subjects (Table III, a confusion matrix).
+
+Subjects: cross-validation runs over the manifest's train and val subjects of one dataset; the test
+subjects are never seen until the end. The final model trains on the train subjects, selects its epoch on
+the val subjects and is scored once on the test subjects.
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import json
+import os
+from collections.abc import Callable, Sequence
+from dataclasses import asdict, dataclass, field, replace
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from ..errors import ConfigError
+from ..models.frames import TRAINING_MODES, TrainingMode, architecture
+from .cnn import CNNTrainConfig, Progress, evaluate_checkpoint, train_model
+from .data import FrameSet, balanced, load_frames, read_manifest, subject_folds
+
+MODE_TITLES = {"random": "random init", "finetune": "fine-tune all", "last-layer": "last layer"}
+PAPER_TABLE_II = {
+    "resnet18": {"random": (0.817, 0.118), "finetune": (0.929, 0.006), "last-layer": (0.600, 0.02)},
+    "densenet121": {"random": (0.878, 0.047), "finetune": (0.890, 0.014), "last-layer": (0.577, 0.006)},
+    "vgg11_bn": {"random": (0.635, 0.15), "finetune": (0.878, 0.055), "last-layer": (0.63, 0.03)},
+}
+"""The paper's Table II (5-fold CV accuracy, mean and std), for side-by-side reports."""
+
+
+@dataclass
+class StudyResult:
+    """Fold accuracies per architecture and mode, the chosen model and its test scores."""
+
+    folds: dict[str, dict[str, list[float]]] = field(default_factory=dict)
+    best: tuple[str, str] | None = None
+    test: dict[str, Any] | None = None
+    checkpoint: Path | None = None
+    out_dir: Path | None = None
+    simulated: bool = False
+
+    def table_ii(self) -> list[dict[str, Any]]:
+        rows = []
+        for arch, modes in self.folds.items():
+            row: dict[str, Any] = {"architecture": arch}
+            for mode, accs in modes.items():
+                row[mode] = {"mean": float(np.mean(accs)), "std": float(np.std(accs)), "folds": accs}
+            rows.append(row)
+        return rows
+
+
+def _split_names(manifest_splits: dict[str, list[str]], dataset: int | str | None) -> tuple[str, str, str]:
+    prefix = f"d{dataset}-" if dataset is not None and f"d{dataset}-train" in manifest_splits else ""
+    names = (f"{prefix}train", f"{prefix}val", f"{prefix}test")
+    missing = [n for n in names if n not in manifest_splits]
+    if missing:
+        raise ConfigError(
+            f"the manifest has no split(s) {', '.join(missing)} (splits: "
+            f"{', '.join(manifest_splits) or 'none'})"
+        )
+    return names
+
+
+def run_cnn_study(
+    manifest_path: str | Path,
+    out_dir: str | Path,
+    *,
+    architectures: Sequence[str] = ("resnet18", "densenet121", "vgg11_bn"),
+    modes: Sequence[TrainingMode] = TRAINING_MODES,
+    folds: int = 5,
+    base: CNNTrainConfig | None = None,
+    dataset: int | str | None = 1,
+    progress: Progress | None = None,
+    load_progress: Callable[[int, int], None] | None = None,
+) -> StudyResult:
+    """Cross-validate every architecture × mode, then train and test the best; write tables to `out_dir`."""
+    base = base or CNNTrainConfig()
+    archs = [architecture(a).name for a in architectures]
+    for mode in modes:
+        if mode != "random" and base.imagenet is None:
+            raise ConfigError(
+                f"mode {mode!r} starts from ImageNet weights: pass --imagenet-weights PATH (a local state "
+                "dict file) or --imagenet-weights download (torchvision's download, needs a network), "
+                "or choose --mode random"
+            )
+    manifest = read_manifest(manifest_path)
+    train_name, val_name, test_name = _split_names(manifest.splits, dataset)
+    train_subjects, val_subjects = (
+        manifest.subjects(train_name, dataset),
+        manifest.subjects(val_name, dataset),
+    )
+    test_subjects = manifest.subjects(test_name, dataset)
+    cv_subjects = sorted(set(train_subjects) | set(val_subjects))
+    if not test_subjects:
+        raise ConfigError(f"split {test_name!r} has no subjects of dataset {dataset}: nothing to test on")
+    wanted = set(cv_subjects) | set(test_subjects)
+    sessions = [
+        s for s in manifest.sessions if s.subject_id in wanted and (dataset is None or s.dataset == dataset)
+    ]
+    frames = load_frames(sessions, base.input_size, progress=load_progress)
+    out = Path(out_dir)
+    result = StudyResult(out_dir=out, simulated=frames.simulated)
+    groups = subject_folds(cv_subjects, folds, base.seed)
+
+    def pick(subjects: Sequence[str]) -> FrameSet:
+        return frames.subset(np.isin(frames.subjects, list(subjects)))
+
+    for arch in archs:
+        for mode in modes:
+            config = replace(base, architecture=arch, mode=mode)
+            accs = []
+            for k, val_group in enumerate(groups):
+                train_group = [s for s in cv_subjects if s not in val_group]
+                train_set = balanced(pick(train_group), config.seed + k, config.max_frames_per_class)
+                val_set = balanced(pick(val_group), config.seed + k, config.max_frames_per_class)
+                run = train_model(
+                    train_set,
+                    val_set,
+                    config,
+                    out / "cv" / f"{arch}-{mode}" / f"fold{k + 1}",
+                    progress=progress,
+                    label=f"{arch} {mode} fold {k + 1}/{folds}",
+                )
+                accs.append(run.val_accuracy)
+            result.folds.setdefault(arch, {})[mode] = accs
+    best_arch, best_mode = max(
+        ((a, m) for a in archs for m in modes), key=lambda am: float(np.mean(result.folds[am[0]][am[1]]))
+    )
+    result.best = (best_arch, best_mode)
+    final_config = replace(base, architecture=best_arch, mode=best_mode)
+    final = train_model(
+        balanced(pick(train_subjects), base.seed, base.max_frames_per_class),
+        balanced(pick(val_subjects), base.seed, base.max_frames_per_class),
+        final_config,
+        out / "final",
+        progress=progress,
+        label=f"final {best_arch} {best_mode}",
+    )
+    assert final.checkpoint is not None
+    result.checkpoint = final.checkpoint
+    result.test = evaluate_checkpoint(final.checkpoint, balanced(pick(test_subjects), base.seed))
+    write_study(result, out, base, folds, manifest.path)
+    return result
+
+
+def table_ii_markdown(result: StudyResult, folds: int) -> str:
+    """Table II layout: rows architectures, columns modes, mean ± std of k-fold accuracy (ours vs paper)."""
+    modes = [m for m in ("random", "finetune", "last-layer") if any(m in v for v in result.folds.values())]
+    head = "| architecture | " + " | ".join(
+        f"{MODE_TITLES[m]} (ours) | {MODE_TITLES[m]} (paper)" for m in modes
+    )
+    lines = [head + " |", "|---" * (1 + 2 * len(modes)) + "|"]
+    for arch, by_mode in result.folds.items():
+        cells = []
+        for m in modes:
+            accs = by_mode.get(m)
+            ours = f"{np.mean(accs):.3f} ± {np.std(accs):.3f}" if accs else "—"
+            paper = PAPER_TABLE_II.get(arch, {}).get(m)
+            cells += [ours, f"{paper[0]:.3f} ± {paper[1]:.3f}" if paper else "—"]
+        lines.append(f"| {arch} | " + " | ".join(cells) + " |")
+    return f"{folds}-fold cross-validation accuracy over subjects\n\n" + "\n".join(lines) + "\n"
+
+
+def table_iii_markdown(test: dict[str, Any], best: tuple[str, str]) -> str:
+    """Table III layout: the confusion matrix of the best model on the test subjects."""
+    (gg, gv), (vg, vv) = test["confusion"]
+    return (
+        f"Best model: {best[0]} ({MODE_TITLES[best[1]]}); test subjects {', '.join(test['subjects'])}; "
+        f"n = {test['n']} frames; accuracy {test['accuracy']:.3f} (paper: 0.938, n = 1,392)\n\n"
+        "| true \\ predicted | gap | vertebra |\n|---|---|---|\n"
+        f"| gap | {gg} | {gv} |\n| vertebra | {vg} | {vv} |\n"
+    )
+
+
+def write_study(result: StudyResult, out: Path, base: CNNTrainConfig, folds: int, manifest: Path) -> None:
+    """tables.md, table_ii.csv and study.json, each written whole (temporary name, then renamed)."""
+    out.mkdir(parents=True, exist_ok=True)
+    assert result.best is not None and result.test is not None
+    data = (
+        "SIMULATED sessions (spinefuse.sim), not recordings of people"
+        if result.simulated
+        else "recorded sessions"
+    )
+    text = (
+        f"# Frame CNN study\n\nData: {data}, from {manifest}.\n\n"
+        + table_ii_markdown(result, folds)
+        + "\n"
+        + table_iii_markdown(result.test, result.best)
+    )
+    rows = io.StringIO()
+    writer = csv.writer(rows)
+    writer.writerow(["architecture", "mode", "mean_accuracy", "std_accuracy", "fold_accuracies"])
+    for arch, by_mode in result.folds.items():
+        for mode, accs in by_mode.items():
+            writer.writerow(
+                [
+                    arch,
+                    mode,
+                    f"{np.mean(accs):.4f}",
+                    f"{np.std(accs):.4f}",
+                    " ".join(f"{a:.4f}" for a in accs),
+                ]
+            )
+    doc = {
+        "manifest": str(manifest),
+        "simulated": result.simulated,
+        "config": asdict(base),
+        "folds": folds,
+        "table_ii": result.table_ii(),
+        "best": list(result.best),
+        "test": result.test,
+        "checkpoint": str(result.checkpoint),
+        "paper_table_ii": PAPER_TABLE_II,
+    }
+    for name, content in (
+        ("tables.md", text),
+        ("table_ii.csv", rows.getvalue()),
+        ("study.json", json.dumps(doc, indent=2, default=str) + "\n"),
+    ):
+        tmp = out / f".{name}.partial"
+        tmp.write_text(content)
+        os.replace(tmp, out / name)

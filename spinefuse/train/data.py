@@ -1,0 +1,208 @@
+"""Labelled frames for the vertebra/gap CNN, drawn from sessions and their level labels.
+
+A frame is a *vertebra* frame when the probe centre lies within a labelled level segment, a *gap* frame
+when it lies between two labelled levels; frames over the sacrum (before the first level) or past the last
+level are left out, as are frames within `margin_mm` of a segment boundary (ambiguous). Positions come
+from the label times when the labels carry them (robot clock, compared with frame receive times), otherwise
+from the pose: the frame's position along the scan in mm.
+
+Subjects, not frames, are split: a subject's frames are all in one fold.
+"""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import numpy.typing as npt
+
+from ..errors import ConfigError, SchemaError
+from ..io import Labels, Session, open_session
+from ..schema import validate_document
+
+GAP, VERTEBRA = 0, 1
+
+
+@dataclass(frozen=True)
+class ManifestSession:
+    """One session of a cohort manifest, with its path resolved."""
+
+    session_id: str
+    subject_id: str
+    path: Path
+    dataset: int | str | None
+
+
+@dataclass(frozen=True)
+class Manifest:
+    """A cohort manifest (data_schema/cohort_manifest.schema.json)."""
+
+    path: Path
+    sessions: tuple[ManifestSession, ...]
+    splits: dict[str, list[str]]
+
+    def subjects(self, split: str | None = None, dataset: int | str | None = None) -> list[str]:
+        """Subject ids of a split (all subjects when None), optionally of one dataset only."""
+        ids = {s.subject_id for s in self.sessions if dataset is None or s.dataset == dataset}
+        if split is not None:
+            if split not in self.splits:
+                raise ConfigError(f"{self.path}: no split named {split!r} (splits: {', '.join(self.splits)})")
+            ids &= set(self.splits[split])
+        return sorted(ids)
+
+
+def read_manifest(path: str | Path) -> Manifest:
+    """Read and check a cohort manifest; session paths are relative to the manifest's folder."""
+    path = Path(path)
+    try:
+        doc = json.loads(path.read_text())
+    except (OSError, json.JSONDecodeError) as exc:
+        raise SchemaError(path, [f"cannot read the manifest as JSON: {exc}"]) from exc
+    problems = validate_document(doc, "manifest")
+    seen: dict[str, str] = {}
+    for name, members in doc.get("splits", {}).items() if isinstance(doc, dict) else []:
+        for subject in members:
+            if subject in seen:
+                problems.append(f"splits: subject {subject!r} is in both {seen[subject]!r} and {name!r}")
+            seen[subject] = name
+    if problems:
+        raise SchemaError(path, problems)
+    sessions = tuple(
+        ManifestSession(
+            s["session_id"], s["subject_id"], (path.parent / s["path"]).resolve(), s.get("dataset")
+        )
+        for s in doc["sessions"]
+    )
+    return Manifest(path, sessions, dict(doc.get("splits", {})))
+
+
+def subject_folds(subjects: Sequence[str], k: int, seed: int) -> list[list[str]]:
+    """`k` disjoint groups of subjects of near-equal size (a subject-level k-fold split)."""
+    if k < 2:
+        raise ConfigError(f"cross-validation needs at least 2 folds, not {k}")
+    if len(subjects) < k:
+        raise ConfigError(f"{k}-fold cross-validation needs at least {k} subjects, found {len(subjects)}")
+    order = [subjects[i] for i in np.random.default_rng(seed).permutation(len(subjects))]
+    return [sorted(order[i::k]) for i in range(k)]
+
+
+def frame_classes(session: Session, labels: Labels, margin_mm: float = 1.0) -> npt.NDArray[np.int64]:
+    """Per frame of `session`: VERTEBRA, GAP, or -1 (left out). See the module docstring."""
+    if session.frames is None:
+        return np.empty(0, dtype=np.int64)
+    t = session.frames.t_ns
+    levels = sorted(labels.levels, key=lambda seg: seg.start_mm if seg.start_mm is not None else 0.0)
+    if not levels:
+        return np.full(len(t), -1, dtype=np.int64)
+    if all(seg.start_ns is not None and seg.end_ns is not None for seg in levels):
+        speed_mm_s = float(session.metadata.get("speed_mm_s", 20.0))
+        position = t.astype(np.float64) / 1e6 * speed_mm_s  # ns → mm at the scan speed, for the margin only
+        bounds = [(seg.start_ns / 1e6 * speed_mm_s, seg.end_ns / 1e6 * speed_mm_s) for seg in levels]  # type: ignore[operator]
+    else:
+        from ..signals.grid import fit_spine_axis, position_along_mm
+
+        if session.pose is None:
+            raise ConfigError(f"{session.source}: labels in mm need a pose stream to place the frames")
+        position = position_along_mm(fit_spine_axis(session.pose), session.pose, t)
+        bounds = [
+            (float(seg.start_mm), float(seg.end_mm))
+            for seg in levels
+            if seg.start_mm is not None and seg.end_mm is not None
+        ]
+    out = np.full(len(t), -1, dtype=np.int64)
+    first, last = bounds[0][0], bounds[-1][1]
+    out[(position > first) & (position < last)] = GAP
+    for start, end in bounds:
+        out[(position >= start) & (position <= end)] = VERTEBRA
+    edges = np.array([e for b in bounds for e in b])
+    near = np.min(np.abs(position[:, None] - edges[None, :]), axis=1) < margin_mm
+    out[near] = -1
+    return out
+
+
+@dataclass
+class FrameSet:
+    """Frames resized to the network input (uint8, N×H×W), their classes and subjects."""
+
+    images: npt.NDArray[np.uint8]
+    classes: npt.NDArray[np.int64]
+    subjects: npt.NDArray[np.str_]
+    simulated: bool = False
+    """True when every session the frames come from says it is simulated."""
+
+    def __len__(self) -> int:
+        return len(self.classes)
+
+    def subset(self, mask: npt.NDArray[np.bool_]) -> FrameSet:
+        return FrameSet(self.images[mask], self.classes[mask], self.subjects[mask], self.simulated)
+
+    def counts(self) -> dict[str, int]:
+        return {"gap": int(np.sum(self.classes == GAP)), "vertebra": int(np.sum(self.classes == VERTEBRA))}
+
+
+def balanced(frames: FrameSet, seed: int, max_per_class: int | None = None) -> FrameSet:
+    """Undersample to the same number of frames per class (at most `max_per_class`)."""
+    rng = np.random.default_rng(seed)
+    idx = [np.flatnonzero(frames.classes == c) for c in (GAP, VERTEBRA)]
+    n = min(len(i) for i in idx)
+    if max_per_class is not None:
+        n = min(n, max_per_class)
+    keep = np.sort(np.concatenate([rng.choice(i, size=n, replace=False) for i in idx]))
+    mask = np.zeros(len(frames), dtype=bool)
+    mask[keep] = True
+    return frames.subset(mask)
+
+
+def load_frames(
+    sessions: Sequence[ManifestSession],
+    input_size: tuple[int, int],
+    *,
+    margin_mm: float = 1.0,
+    progress: Callable[[int, int], None] | None = None,
+) -> FrameSet:
+    """Every labelled frame of `sessions`, resized to `input_size` (height, width) and kept as uint8."""
+    import torch
+    import torch.nn.functional as F  # noqa: N812
+
+    images: list[npt.NDArray[np.uint8]] = []
+    classes: list[npt.NDArray[np.int64]] = []
+    subjects: list[str] = []
+    simulated = True
+    for k, entry in enumerate(sessions, start=1):
+        session = open_session(entry.path)
+        simulated &= bool(session.metadata.get("simulated", False))
+        if session.labels is None or session.frames is None:
+            raise ConfigError(f"{entry.path}: training needs frames and level labels")
+        cls = frame_classes(session, session.labels, margin_mm)
+        wanted = np.flatnonzero(cls >= 0)
+        chosen = set(wanted.tolist())
+        batch: list[npt.NDArray[Any]] = []
+        for i, frame in enumerate(session.frames):
+            if i in chosen:
+                batch.append(np.asarray(frame.image))
+        for start in range(0, len(batch), 64):
+            part = [_gray_u8(b) for b in batch[start : start + 64]]
+            t = torch.from_numpy(np.stack(part)).float()[:, None]
+            resized = F.interpolate(t, size=input_size, mode="bilinear", align_corners=False, antialias=True)
+            images.append(resized[:, 0].round().clamp(0, 255).to(torch.uint8).numpy())
+        classes.append(cls[wanted])
+        subjects.extend([entry.subject_id] * len(wanted))
+        if progress:
+            progress(k, len(sessions))
+    if not images:
+        raise ConfigError("no labelled frames in the chosen sessions")
+    return FrameSet(np.concatenate(images), np.concatenate(classes), np.array(subjects), simulated)
+
+
+def _gray_u8(image: npt.NDArray[Any]) -> npt.NDArray[np.uint8]:
+    img = np.asarray(image)
+    if img.ndim == 3:
+        img = img[..., :3].astype(np.float32) @ np.array([0.299, 0.587, 0.114], dtype=np.float32)
+    if img.dtype == np.uint16:
+        img = img / 257.0
+    out: npt.NDArray[np.uint8] = np.clip(img, 0, 255).astype(np.uint8)
+    return out

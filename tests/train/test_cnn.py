@@ -1,0 +1,132 @@
+"""Frame-CNN training: labels from sessions, subject-level folds, balancing, the study, resume, weights."""
+
+from __future__ import annotations
+
+import json
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from spinefuse.errors import ConfigError
+from spinefuse.io import open_session
+from spinefuse.models.checkpoint import load_state, save_tensors
+from spinefuse.models.frames import build_frame_model
+from spinefuse.sim.cohort import CohortSpec, simulate_cohort
+from spinefuse.train.cnn import CNNTrainConfig, train_model
+from spinefuse.train.cnn_study import run_cnn_study
+from spinefuse.train.data import GAP, VERTEBRA, balanced, frame_classes, load_frames, read_manifest, subject_folds
+
+TINY = CNNTrainConfig(mode="random", epochs=2, lr_step_epochs=1, input_size=(32, 32), max_frames_per_class=40,
+                      batch_size=16, threads=2)
+
+
+@pytest.fixture(scope="module")
+def cohort(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    out = tmp_path_factory.mktemp("cohort")
+    return simulate_cohort(out, spec=CohortSpec(datasets=(1,), subjects={1: 3}), seed=4, frame_size=(64, 48))
+
+
+def test_frame_classes_follow_the_labels(cohort: Path) -> None:
+    manifest = read_manifest(cohort)
+    session = open_session(manifest.sessions[0].path)
+    assert session.labels is not None and session.frames is not None
+    classes = frame_classes(session, session.labels, margin_mm=1.0)
+    t = session.frames.t_ns
+    for seg in session.labels.levels:
+        assert seg.start_ns is not None and seg.end_ns is not None
+        inside = (t > seg.start_ns + 0.1e9) & (t < seg.end_ns - 0.1e9)  # well inside: 2 mm at 20 mm/s
+        assert np.all(classes[inside] == VERTEBRA)
+    first = session.labels.levels[0]
+    assert first.start_ns is not None
+    assert np.all(classes[t < first.start_ns] == -1)  # sacrum frames are left out
+    assert np.sum(classes == GAP) > 20 and np.sum(classes == VERTEBRA) > 20
+
+
+def test_subject_folds_are_disjoint_and_complete() -> None:
+    subjects = [f"S{i}" for i in range(11)]
+    folds = subject_folds(subjects, 5, seed=3)
+    assert sorted(s for f in folds for s in f) == sorted(subjects)
+    assert sorted(len(f) for f in folds) == [2, 2, 2, 2, 3]
+    with pytest.raises(ConfigError, match="needs at least 5 subjects, found 3"):
+        subject_folds(subjects[:3], 5, seed=0)
+
+
+def test_balancing_equalises_the_classes(cohort: Path) -> None:
+    frames = load_frames(read_manifest(cohort).sessions, (32, 32))
+    assert frames.simulated and frames.images.dtype == np.uint8 and frames.images.shape[1:] == (32, 32)
+    even = balanced(frames, seed=0)
+    counts = even.counts()
+    assert counts["gap"] == counts["vertebra"] == min(frames.counts().values())
+    assert balanced(frames, seed=0, max_per_class=25).counts() == {"gap": 25, "vertebra": 25}
+
+
+def test_study_writes_tables_and_a_loadable_checkpoint(cohort: Path, tmp_path: Path) -> None:
+    result = run_cnn_study(cohort, tmp_path / "study", architectures=["resnet18"], modes=["random"], folds=2,
+                           base=TINY)
+    accs = result.folds["resnet18"]["random"]
+    assert len(accs) == 2 and all(0.0 <= a <= 1.0 for a in accs)
+    assert result.test is not None and result.best == ("resnet18", "random")
+    (gg, gv), (vg, vv) = result.test["confusion"]
+    assert gg + gv == vg + vv == result.test["n"] // 2  # the test frames are class-balanced
+    assert result.test["accuracy"] == pytest.approx((gg + vv) / result.test["n"])
+    tables = (tmp_path / "study" / "tables.md").read_text()
+    assert "SIMULATED" in tables and "| resnet18 | " in tables and "0.817 ± 0.118" in tables
+    assert "| gap | " in tables and "| vertebra | " in tables
+    doc = json.loads((tmp_path / "study" / "study.json").read_text())
+    assert doc["simulated"] is True and doc["table_ii"][0]["random"]["folds"] == accs
+    assert result.checkpoint is not None
+    state, sidecar = load_state(result.checkpoint)
+    assert sidecar["architecture"] == "resnet18" and sidecar["classes"] == ["gap", "vertebra"]
+    assert sidecar["preprocessing"]["input_size"] == [32, 32]
+    assert set(sidecar["training"]["train_subjects"]).isdisjoint(result.test["subjects"])
+    model = build_frame_model("resnet18")
+    model.load_state_dict(state)
+
+
+def test_an_interrupted_run_resumes(cohort: Path, tmp_path: Path) -> None:
+    frames = balanced(load_frames(read_manifest(cohort).sessions, (32, 32)), seed=0, max_per_class=30)
+    config = replace(TINY, epochs=3)
+
+    class Stop(Exception):
+        pass
+
+    def stop_after_first(label: str, done: int, total: int) -> None:
+        if done == 1:
+            raise Stop
+
+    with pytest.raises(Stop):
+        train_model(frames, frames, config, tmp_path / "run", progress=stop_after_first)
+    resumed = train_model(frames, frames, config, tmp_path / "run")
+    assert resumed.resumed_from == 1
+    assert [h["epoch"] for h in resumed.history] == [1, 2, 3]
+    fresh = train_model(frames, frames, replace(config, lr=1e-3), tmp_path / "run")  # other settings: restart
+    assert fresh.resumed_from == 0
+
+
+def test_imagenet_modes_need_weights_and_say_how(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    with pytest.raises(ConfigError, match="--imagenet-weights PATH .* or --imagenet-weights download"):
+        build_frame_model("resnet18", mode="finetune")
+    from torchvision.models import ResNet18_Weights
+
+    def offline(*args: object, **kwargs: object) -> None:
+        raise OSError("network is unreachable")
+
+    monkeypatch.setattr(ResNet18_Weights.IMAGENET1K_V1.__class__, "get_state_dict", offline)
+    with pytest.raises(ConfigError, match="could not be downloaded .*--imagenet-weights PATH"):
+        build_frame_model("resnet18", mode="finetune", imagenet="download")
+    with pytest.raises(ConfigError, match="not found"):
+        build_frame_model("resnet18", mode="finetune", imagenet=str(tmp_path / "missing.safetensors"))
+
+
+def test_local_imagenet_file_and_last_layer_mode(tmp_path: Path) -> None:
+    backbone = build_frame_model("resnet18", num_classes=1000)
+    path = save_tensors(tmp_path / "imagenet", backbone.state_dict(), {"note": "stand-in ImageNet weights"})
+    model = build_frame_model("resnet18", mode="last-layer", imagenet=str(path))
+    trainable = [name for name, p in model.named_parameters() if p.requires_grad]
+    assert trainable == ["fc.weight", "fc.bias"]
+    assert model.fc.out_features == 2
+    import torch
+
+    assert torch.equal(model.conv1.weight, backbone.conv1.weight)
