@@ -243,32 +243,41 @@ def simulate_session(
             wander_mm=0.6,
         )
         if config.frames:
-            n_frames = _write_frames(w, scanned, state, config, corruptions, rng, start_ns, seed, progress)
+            n_frames = write_frame_stream(
+                w,
+                state,
+                config,
+                corruptions,
+                rng,
+                start_ns,
+                _transverse_renderer(scanned, config, corruptions, seed),
+                progress,
+            )
     return SimulatedSession(out_path, session_id, subject, corruptions, duration, n_frames, labels, metadata)
 
 
-def _write_frames(
+FrameRenderer = Callable[[float, float], npt.NDArray[np.uint8]]
+"""A frame from the probe's position along its path [mm] and the tissue compression [mm]."""
+
+
+def write_frame_stream(
     w: SessionWriter,
-    subject: Subject,
     state: ScanState,
     config: SimulationConfig,
     corruptions: SessionCorruptions,
     rng: np.random.Generator,
     start_ns: int,
-    seed: int,
-    progress: Callable[[int, int], None] | None,
+    render: FrameRenderer,
+    progress: Callable[[int, int], None] | None = None,
 ) -> int:
-    from .bmode import BModeConfig, BModeRenderer
-
+    """Frames at the frame rate on the frame grabber's clock, dropped frames left out; returns how many."""
     sensors = config.sensors
-    width, height = config.frame_size
-    renderer = BModeRenderer(BModeConfig(width_px=width, height_px=height), seed=seed)
     t_frames = np.arange(0.0, float(state.t_s[-1]), 1.0 / sensors.frame_rate_hz)
     header, log = _stamps(
         rng, t_frames, sensors, start_ns, corruptions.frame_clock_offset_ms, corruptions.frame_clock_skew_ppm
     )
     dropped = set(corruptions.dropped_frames)
-    s = np.interp(t_frames, state.t_s, state.s_mm)
+    along = np.interp(t_frames, state.t_s, state.s_mm)
     squeeze = np.interp(t_frames, state.t_s, state.indentation_mm)
     written = 0
     for i in range(len(t_frames)):
@@ -276,16 +285,28 @@ def _write_frames(
             progress(i + 1, len(t_frames))
         if i in dropped:
             continue
-        section = cross_section(subject, float(s[i]), float(squeeze[i]))
-        image = renderer.render(
-            section,
+        w.write_frame(int(header[i]), render(float(along[i]), float(squeeze[i])), log_t_ns=int(log[i]))
+        written += 1
+    return written
+
+
+def _transverse_renderer(
+    subject: Subject, config: SimulationConfig, corruptions: SessionCorruptions, seed: int
+) -> FrameRenderer:
+    from .bmode import BModeConfig, BModeRenderer
+
+    width, height = config.frame_size
+    renderer = BModeRenderer(BModeConfig(width_px=width, height_px=height), seed=seed)
+
+    def render(s_mm: float, squeeze_mm: float) -> npt.NDArray[np.uint8]:
+        return renderer.render(
+            cross_section(subject, s_mm, squeeze_mm),
             visibility=corruptions.visibility,
             coupling=corruptions.coupling,
             device_noise=corruptions.device_noise,
         )
-        w.write_frame(int(header[i]), image, log_t_ns=int(log[i]))
-        written += 1
-    return written
+
+    return render
 
 
 def _metadata(

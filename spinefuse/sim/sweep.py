@@ -17,6 +17,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+import numpy.typing as npt
 
 from ..io.writer import SessionWriter
 from .anatomy import Subject
@@ -29,7 +30,7 @@ from .session import (
     SimulationConfig,
     _metadata,
     _rotation,
-    _stamps,
+    write_frame_stream,
     write_robot_streams,
 )
 
@@ -155,32 +156,17 @@ def simulate_sweep(
             renderer = SagittalRenderer(
                 replace(sagittal_config(), width_px=width, height_px=height), seed=seed
             )
-            t_frames = np.arange(0.0, float(state.t_s[-1]), 1.0 / config.sensors.frame_rate_hz)
-            header, log = _stamps(
-                rng,
-                t_frames,
-                config.sensors,
-                start_ns,
-                corruptions.frame_clock_offset_ms,
-                corruptions.frame_clock_skew_ppm,
-            )
-            path = np.interp(t_frames, state.t_s, state.s_mm)
-            squeeze = np.interp(t_frames, state.t_s, state.indentation_mm)
-            dropped = set(corruptions.dropped_frames)
-            for i in range(len(t_frames)):
-                if i in dropped:
-                    continue
-                section = sagittal_section(
-                    subject, vertebra.centre_mm, float(path[i]) - half_width_mm, float(squeeze[i])
-                )
-                image = renderer.render(
+
+            def render(path_mm: float, squeeze_mm: float) -> npt.NDArray[np.uint8]:
+                section = sagittal_section(subject, vertebra.centre_mm, path_mm - half_width_mm, squeeze_mm)
+                return renderer.render(
                     section,
                     visibility=corruptions.visibility,
                     coupling=corruptions.coupling,
                     device_noise=corruptions.device_noise,
                 )
-                w.write_frame(int(header[i]), image, log_t_ns=int(log[i]))
-                n_frames += 1
+
+            n_frames = write_frame_stream(w, state, sweep_config, corruptions, rng, start_ns, render)
     return SimulatedSession(
         out_path, session_id, subject, corruptions, float(state.t_s[-1]), n_frames, labels, metadata
     )
