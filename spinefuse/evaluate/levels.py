@@ -1,0 +1,505 @@
+"""Vertebral level localisation: the label scheme of the fusion network and the paper's scoring (Table IV).
+
+Label scheme (one class per sample of the spatial grid along the spine, `N_CLASSES` = 7):
+
+| class | name       | meaning                                                                   |
+|-------|------------|---------------------------------------------------------------------------|
+| 0     | background | before the first labelled lumbar level (sacrum) and past the last one     |
+| 1     | L5         | inside L5's labelled extent (its spinous process)                         |
+| 2     | L4         | inside L4's labelled extent                                               |
+| 3     | L3         | inside L3's labelled extent                                               |
+| 4     | L2         | inside L2's labelled extent                                               |
+| 5     | L1         | inside L1's labelled extent                                               |
+| 6     | gap        | intervertebral gap: between the first and last labelled level, in none    |
+
+Sample i at grid position x_i [mm] lies inside a labelled extent [start_mm, end_mm) when
+start_mm ≤ x_i < end_mm. Labels of S1 and T12 (allowed by data_schema) are not lumbar levels: their samples
+are background (or gap, if they lie between two lumbar levels). Sample i stands for the grid cell between
+the midpoints to its neighbours (± half a step on an equally spaced grid, as `signals.grid.SpatialGrid`), so
+a run of samples s … e − 1 spans [edge_s, edge_e) [mm].
+
+Scoring (Tirindelli et al., Table IV):
+- The prediction of a level is the run of samples predicted as that level's class. When the level is
+  predicted in several runs, the **longest run** is its prediction (the earliest on ties). The union's span
+  is not used: one stray sample far away would stretch it over the neighbouring levels and drag its centre,
+  whereas the longest run is the single contiguous estimate a user (or the robot) would go to. How many runs
+  there were is reported (`LevelScore.n_runs`); `min_length` can merge short runs away first.
+- IoU is computed over grid samples: the samples of that run against those of the labelled extent.
+- A level is correctly classified when that IoU **exceeds** 0.5 (strictly greater: the paper's "exceeds
+  0.5"); IoU = 0.5 exactly is not correct.
+- Distance: |centre of the predicted run − centre of the labelled extent| [mm], for every predicted level
+  whether correct or not. A level never predicted has IoU 0, is not correct and has no distance.
+- Predicted levels that are not labelled in the session are reported separately (`extra_levels`).
+- Frame accuracy is over all 7 classes; F1@k and the edit score over the level classes only
+  (`LEVEL_BG_CLASSES` = background and gap are background-like), with MS-TCN semantics (see `segments`).
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+from itertools import pairwise
+from typing import Any, NamedTuple
+
+import numpy as np
+import numpy.typing as npt
+
+from ..errors import SchemaError
+from ..io.session import Labels, LevelSegment
+from .segments import (
+    OVERLAPS,
+    Segment,
+    SegmentCounts,
+    as_classes,
+    edit_score,
+    frame_accuracy,
+    segment_counts,
+    segment_iou,
+    segments_from_classes,
+    smooth_classes,
+)
+
+FloatArray = npt.NDArray[np.float64]
+Int64Array = npt.NDArray[np.int64]
+
+BACKGROUND = 0
+LEVEL_CLASSES: dict[str, int] = {"L5": 1, "L4": 2, "L3": 3, "L2": 4, "L1": 5}
+GAP = 6
+N_CLASSES = 7
+CLASS_NAMES: tuple[str, ...] = ("background", "L5", "L4", "L3", "L2", "L1", "gap")
+"""Name of each class, indexed by class."""
+LEVELS: tuple[str, ...] = tuple(LEVEL_CLASSES)
+"""The scored lumbar levels, caudal to cranial (the scan's order)."""
+LEVEL_BG_CLASSES: tuple[int, ...] = (BACKGROUND, GAP)
+"""Classes left out of the segment metrics (F1@k, edit) for level localisation."""
+NON_LUMBAR_LEVELS: frozenset[str] = frozenset({"S1", "T12"})
+"""Level names data_schema allows that are not scored; their samples are background."""
+CORRECT_IOU = 0.5
+"""A level is correct when its IoU is strictly greater than this."""
+
+
+def _grid(grid_positions_mm: npt.ArrayLike) -> FloatArray:
+    x = np.asarray(grid_positions_mm, dtype=np.float64)
+    if x.ndim != 1 or x.size == 0:
+        raise ValueError(f"grid positions must be a non-empty 1D array [mm], got shape {x.shape}")
+    if not np.all(np.isfinite(x)) or np.any(np.diff(x) <= 0):
+        raise ValueError("grid positions [mm] must be finite and strictly increasing")
+    return x
+
+
+def cell_edges_mm(grid_positions_mm: npt.ArrayLike) -> FloatArray:
+    """The n + 1 edges [mm] of the cells of n grid samples: midpoints, the outer ones half a step out."""
+    x = _grid(grid_positions_mm)
+    if x.size == 1:
+        return np.array([x[0], x[0]])
+    mid = (x[1:] + x[:-1]) / 2.0
+    return np.concatenate(([x[0] - (x[1] - x[0]) / 2.0], mid, [x[-1] + (x[-1] - x[-2]) / 2.0]))
+
+
+def lumbar_extents(labels: Labels) -> list[tuple[str, float, float]]:
+    """The labelled lumbar levels as (level, start_mm, end_mm), sorted along the scan.
+
+    Raises SchemaError for unknown names, missing or empty mm extents, repeated or overlapping levels.
+    """
+    source = labels.source or "labels"
+    out: list[tuple[str, float, float]] = []
+    for seg in labels.levels:
+        if seg.level in NON_LUMBAR_LEVELS:
+            continue
+        if seg.level not in LEVEL_CLASSES:
+            raise SchemaError(source, [f"unknown level {seg.level!r}; expected one of {', '.join(LEVELS)}"])
+        if seg.start_mm is None or seg.end_mm is None:
+            raise SchemaError(source, [f"level {seg.level} has no start_mm/end_mm; scoring needs mm extents"])
+        start, end = float(seg.start_mm), float(seg.end_mm)
+        if not (np.isfinite(start) and np.isfinite(end) and end > start):
+            raise SchemaError(source, [f"level {seg.level}: end_mm ({end}) must exceed start_mm ({start})"])
+        if any(seg.level == o[0] for o in out):
+            raise SchemaError(source, [f"level {seg.level} is labelled more than once"])
+        out.append((seg.level, start, end))
+    out.sort(key=lambda e: e[1])
+    for a, b in pairwise(out):
+        if b[1] < a[2]:
+            raise SchemaError(source, [f"levels {a[0]} and {b[0]} overlap ({a[2]} > {b[1]} mm)"])
+    return out
+
+
+def labels_to_classes(labels: Labels, grid_positions_mm: npt.ArrayLike) -> Int64Array:
+    """The per-sample target class (see the module's label scheme) of the labelled mm extents."""
+    x = _grid(grid_positions_mm)
+    out = np.full(x.size, BACKGROUND, dtype=np.int64)
+    extents = lumbar_extents(labels)
+    if not extents:
+        return out
+    out[(x >= extents[0][1]) & (x < max(e[2] for e in extents))] = GAP
+    for level, start, end in extents:
+        out[(x >= start) & (x < end)] = LEVEL_CLASSES[level]
+    return out
+
+
+class PredictedLevel(NamedTuple):
+    """The prediction of one level: its chosen run in samples [start, end) and in mm [start_mm, end_mm)."""
+
+    level: str
+    start: int
+    end: int
+    start_mm: float
+    end_mm: float
+    n_runs: int
+
+    @property
+    def centre_mm(self) -> float:
+        return (self.start_mm + self.end_mm) / 2.0
+
+    def to_dict(self) -> dict[str, Any]:
+        return {
+            "level": self.level,
+            "start_mm": self.start_mm,
+            "end_mm": self.end_mm,
+            "start_sample": self.start,
+            "end_sample": self.end,
+            "n_runs": self.n_runs,
+        }
+
+
+def predicted_levels(
+    pred_classes: npt.ArrayLike, grid_positions_mm: npt.ArrayLike, *, min_length: int = 1
+) -> dict[str, PredictedLevel]:
+    """Each predicted level's longest run (earliest on ties), caudal to cranial by class.
+
+    `min_length` > 1 first merges runs shorter than that many samples (`segments.segments_from_classes`).
+    """
+    classes = as_classes(pred_classes)
+    edges = cell_edges_mm(grid_positions_mm)
+    if edges.size != classes.size + 1:
+        raise ValueError(f"{classes.size} predicted classes for {edges.size - 1} grid positions")
+    runs: dict[int, list[Segment]] = {}
+    for seg in segments_from_classes(classes, min_length):
+        runs.setdefault(seg.label, []).append(seg)
+    out: dict[str, PredictedLevel] = {}
+    for level, cls in LEVEL_CLASSES.items():
+        if cls not in runs:
+            continue
+        best = max(runs[cls], key=lambda s: (s.length, -s.start))
+        out[level] = PredictedLevel(
+            level, best.start, best.end, float(edges[best.start]), float(edges[best.end]), len(runs[cls])
+        )
+    return out
+
+
+def classes_to_labels(
+    pred_classes: npt.ArrayLike, grid_positions_mm: npt.ArrayLike, *, min_length: int = 1, source: str = ""
+) -> Labels:
+    """Level extents [mm] of a predicted class sequence (the inverse of `labels_to_classes`, per level's
+    longest run): on a grid whose cell edges are the labelled boundaries it gives those labels back."""
+    found = predicted_levels(pred_classes, grid_positions_mm, min_length=min_length)
+    return Labels(
+        levels=tuple(LevelSegment(p.level, start_mm=p.start_mm, end_mm=p.end_mm) for p in found.values()),
+        source=source,
+    )
+
+
+class LevelScore(NamedTuple):
+    """Score of one labelled level. Extents in mm along the scan; IoU over grid samples."""
+
+    level: str
+    labelled_mm: tuple[float, float]
+    predicted_mm: tuple[float, float] | None
+    iou: float
+    correct: bool
+    distance_mm: float | None
+    n_runs: int = 0
+
+    def to_dict(self) -> dict[str, Any]:
+        return {
+            "level": self.level,
+            "labelled_start_mm": self.labelled_mm[0],
+            "labelled_end_mm": self.labelled_mm[1],
+            "predicted_start_mm": None if self.predicted_mm is None else self.predicted_mm[0],
+            "predicted_end_mm": None if self.predicted_mm is None else self.predicted_mm[1],
+            "iou": self.iou,
+            "correct": self.correct,
+            "distance_mm": self.distance_mm,
+            "n_runs": self.n_runs,
+        }
+
+
+def _check_lengths(classes: Int64Array, x: FloatArray) -> None:
+    if classes.size != x.size:
+        raise ValueError(f"{classes.size} predicted classes for {x.size} grid positions")
+
+
+def score_levels(
+    pred_classes: npt.ArrayLike,
+    grid_positions_mm: npt.ArrayLike,
+    labels: Labels,
+    *,
+    min_length: int = 1,
+) -> list[LevelScore]:
+    """Score every labelled lumbar level (sorted along the scan) against a predicted class per grid sample."""
+    classes, x = as_classes(pred_classes), _grid(grid_positions_mm)
+    _check_lengths(classes, x)
+    found = predicted_levels(classes, x, min_length=min_length)
+    scores: list[LevelScore] = []
+    for level, start_mm, end_mm in lumbar_extents(labels):
+        inside = np.flatnonzero((x >= start_mm) & (x < end_mm))
+        pred = found.get(level)
+        if pred is None:
+            scores.append(LevelScore(level, (start_mm, end_mm), None, 0.0, False, None, 0))
+            continue
+        iou = 0.0
+        if inside.size:
+            iou = segment_iou(
+                Segment(0, pred.start, pred.end), Segment(0, int(inside[0]), int(inside[-1]) + 1)
+            )
+        distance = abs(pred.centre_mm - (start_mm + end_mm) / 2.0)
+        scores.append(
+            LevelScore(
+                level,
+                (start_mm, end_mm),
+                (pred.start_mm, pred.end_mm),
+                iou,
+                iou > CORRECT_IOU,
+                distance,
+                pred.n_runs,
+            )
+        )
+    return scores
+
+
+def extra_levels(
+    pred_classes: npt.ArrayLike,
+    grid_positions_mm: npt.ArrayLike,
+    labels: Labels,
+    *,
+    min_length: int = 1,
+) -> list[PredictedLevel]:
+    """Predicted lumbar levels that the labels do not contain (their longest runs)."""
+    labelled = {e[0] for e in lumbar_extents(labels)}
+    found = predicted_levels(pred_classes, grid_positions_mm, min_length=min_length)
+    return [p for level, p in found.items() if level not in labelled]
+
+
+def _k_key(k: float) -> str:
+    return f"{k:.2f}"
+
+
+@dataclass(frozen=True)
+class SessionScores:
+    """Scores of one session and one method. Frame accuracy [%], F1@k and edit × 100, distances [mm]."""
+
+    levels: tuple[LevelScore, ...]
+    extra_levels: tuple[PredictedLevel, ...] = ()
+    frame_accuracy: float = float("nan")
+    f1_counts: Mapping[float, SegmentCounts] = field(default_factory=dict)
+    edit: float = float("nan")
+    session: str = ""
+    min_length: int = 1
+
+    @property
+    def n_correct(self) -> int:
+        return sum(1 for s in self.levels if s.correct)
+
+    @property
+    def n_levels(self) -> int:
+        return len(self.levels)
+
+    @property
+    def distances_mm(self) -> list[float]:
+        """Distances [mm] of the predicted labelled levels."""
+        return [s.distance_mm for s in self.levels if s.distance_mm is not None]
+
+    @property
+    def mean_distance_mm(self) -> float | None:
+        d = self.distances_mm
+        return float(np.mean(d)) if d else None
+
+    @property
+    def f1(self) -> dict[float, float]:
+        """F1@k × 100 per threshold k."""
+        return {k: c.f1 for k, c in self.f1_counts.items()}
+
+    def to_dict(self) -> dict[str, Any]:
+        return {
+            "session": self.session,
+            "min_length": self.min_length,
+            "n_correct": self.n_correct,
+            "n_levels": self.n_levels,
+            "mean_distance_mm": self.mean_distance_mm,
+            "frame_accuracy_pct": self.frame_accuracy,
+            "f1": {_k_key(k): v for k, v in self.f1.items()},
+            "f1_counts": {_k_key(k): c._asdict() for k, c in self.f1_counts.items()},
+            "edit": self.edit,
+            "levels": [s.to_dict() for s in self.levels],
+            "extra_levels": [p.to_dict() for p in self.extra_levels],
+        }
+
+
+def score_session(
+    pred_classes: npt.ArrayLike,
+    grid_positions_mm: npt.ArrayLike,
+    labels: Labels,
+    *,
+    session: str = "",
+    min_length: int = 1,
+    overlaps: Sequence[float] = OVERLAPS,
+) -> SessionScores:
+    """All scores of one session: per level, extra levels, frame accuracy, F1@k and edit (level classes).
+
+    With `min_length` > 1 the prediction is smoothed once (`segments.smooth_classes`) and every score is
+    computed on the smoothed sequence.
+    """
+    x = _grid(grid_positions_mm)
+    classes = smooth_classes(pred_classes, min_length)
+    _check_lengths(classes, x)
+    target = labels_to_classes(labels, x)
+    return SessionScores(
+        levels=tuple(score_levels(classes, x, labels)),
+        extra_levels=tuple(extra_levels(classes, x, labels)),
+        frame_accuracy=frame_accuracy(classes, target),
+        f1_counts={k: segment_counts(classes, target, k, LEVEL_BG_CLASSES) for k in overlaps},
+        edit=edit_score(classes, target, LEVEL_BG_CLASSES),
+        session=session,
+        min_length=min_length,
+    )
+
+
+class PaperRow(NamedTuple):
+    """One method's row of the paper's Table IV: correct / levels and distance mean ± std [mm]."""
+
+    n_correct: int
+    n_levels: int
+    distance_mean_mm: float
+    distance_std_mm: float
+
+
+PAPER_TABLE_IV: dict[str, PaperRow] = {
+    "force": PaperRow(18, 20, 5.97, 5.91),
+    "us": PaperRow(16, 20, 3.22, 3.07),
+    "fusion": PaperRow(20, 20, 3.47, 2.78),
+}
+"""Tirindelli et al., Table IV: 5 unseen subjects, 20 levels."""
+METHOD_NAMES: dict[str, str] = {"force": "Force", "us": "US", "fusion": "Fusion"}
+
+
+class TableIVRow(NamedTuple):
+    """One method over a cohort: correct levels summed over sessions, distances over all predicted levels."""
+
+    method: str
+    n_sessions: int
+    n_correct: int
+    n_levels: int
+    n_distances: int
+    distance_mean_mm: float | None
+    distance_std_mm: float | None
+
+    @property
+    def paper(self) -> PaperRow | None:
+        return PAPER_TABLE_IV.get(self.method.lower())
+
+
+def _fmt_distance(mean: float | None, std: float | None) -> str:
+    if mean is None:
+        return "–"
+    return f"{mean:.2f} ± {std:.2f}" if std is not None else f"{mean:.2f}"
+
+
+def _opt(v: float | int | None) -> str:
+    return "" if v is None else str(v)
+
+
+@dataclass(frozen=True)
+class TableIV:
+    """The paper's Table IV for our sessions; `ddof` is the delta degrees of freedom of the std."""
+
+    rows: tuple[TableIVRow, ...]
+    ddof: int = 0
+
+    def to_markdown(self) -> str:
+        """Paper's numbers beside ours, one row per method."""
+        lines = [
+            "| Method | Correctly classified (paper) | Correctly classified (ours) "
+            "| Distance [mm] (paper) | Distance [mm] (ours) |",
+            "|---|---|---|---|---|",
+        ]
+        for r in self.rows:
+            p = r.paper
+            lines.append(
+                f"| {METHOD_NAMES.get(r.method.lower(), r.method)} "
+                f"| {f'{p.n_correct}/{p.n_levels}' if p else '–'} | {r.n_correct}/{r.n_levels} "
+                f"| {_fmt_distance(p.distance_mean_mm, p.distance_std_mm) if p else '–'} "
+                f"| {_fmt_distance(r.distance_mean_mm, r.distance_std_mm)} |"
+            )
+        return "\n".join(lines) + "\n"
+
+    def to_csv(self) -> str:
+        """One line per method: ours, then the paper's (empty where the paper has no such method)."""
+        buf = io.StringIO()
+        w = csv.writer(buf, lineterminator="\n")
+        w.writerow(
+            [
+                "method",
+                "n_sessions",
+                "n_correct",
+                "n_levels",
+                "n_distances",
+                "distance_mean_mm",
+                "distance_std_mm",
+                "paper_n_correct",
+                "paper_n_levels",
+                "paper_distance_mean_mm",
+                "paper_distance_std_mm",
+            ]
+        )
+        for r in self.rows:
+            p = r.paper
+            w.writerow(
+                [
+                    r.method,
+                    r.n_sessions,
+                    r.n_correct,
+                    r.n_levels,
+                    r.n_distances,
+                    _opt(r.distance_mean_mm),
+                    _opt(r.distance_std_mm),
+                    *(("", "", "", "") if p is None else p),
+                ]
+            )
+        return buf.getvalue()
+
+    def to_dict(self) -> dict[str, Any]:
+        return {
+            "ddof": self.ddof,
+            "rows": [
+                r._asdict() | {"paper": None if r.paper is None else r.paper._asdict()} for r in self.rows
+            ],
+        }
+
+
+def table_iv(rows: Mapping[str, Sequence[SessionScores]], *, ddof: int = 0) -> TableIV:
+    """Table IV over a cohort: per method, correct/levels summed over sessions and the distance mean ± std
+    [mm] over all predicted levels (`ddof` 0: numpy's population std; the paper does not say which).
+
+    Methods the paper reports (force, US, fusion; case-insensitive) come first in its order, others after.
+    """
+    order = list(PAPER_TABLE_IV)
+    methods = sorted(rows, key=lambda m: order.index(m.lower()) if m.lower() in order else len(order))
+    out: list[TableIVRow] = []
+    for method in methods:
+        sessions = rows[method]
+        d = [v for s in sessions for v in s.distances_mm]
+        mean = float(np.mean(d)) if d else None
+        std = float(np.std(d, ddof=ddof)) if len(d) > ddof else None
+        out.append(
+            TableIVRow(
+                method,
+                len(sessions),
+                sum(s.n_correct for s in sessions),
+                sum(s.n_levels for s in sessions),
+                len(d),
+                mean,
+                std,
+            )
+        )
+    return TableIV(tuple(out), ddof)
