@@ -43,3 +43,8 @@ class SchemaError(SpinefuseError):
 
 class ConfigError(SpinefuseError):
     """An option or configuration value is invalid."""
+
+
+class SignalError(SpinefuseError):
+    """A 1D signal along the spine cannot be derived: missing or unusable pose or wrench, a probe that
+    does not move, no finite samples to resample."""
