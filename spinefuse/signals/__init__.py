@@ -1,0 +1,1 @@
+"""From a Session to 1D signals along the spine: the spatial grid, the force signal, the ultrasound signal."""

@@ -1,0 +1,506 @@
+"""The force signal: the tangential (along-spine) contact force, filtered, normalised, on the spatial grid.
+
+Pipeline (DESIGN.md §2): take the force component along the scan direction; remove the drift (start/stop
+friction build-up, thermal drift) by subtracting a 2nd-order Butterworth low-pass; low-pass the result;
+resample on the grid; normalise to [0, 1]. Filter semantics, in one place:
+
+* A cut-off is where the single pass of the Butterworth design has gain 1/√2 (−3 dB). Applied zero-phase
+  (`sosfiltfilt`, forward and backward) the gain there is 0.5 (−6 dB) and nothing is shifted; applied
+  causally (`sosfilt`, what an online system can do) it stays 1/√2 but the output lags (a 0.3 Hz 2nd-order
+  low-pass delays by ~0.75 s, i.e. 15 mm at 20 mm/s). `ForceFilterConfig.zero_phase` records which ran.
+* `domain='time'`: cut-offs in Hz, applied over the whole recording on a uniform time base (so start and
+  stop transients are part of the drift the first stage removes), then resampled on the grid.
+  `domain='space'`: cut-offs in cycles/mm, applied on the grid after resampling.
+* `normalised=True`: cut-offs are fractions of the Nyquist frequency of the samples they were designed for
+  (`scipy.signal.butter`'s `Wn`), see `ForceFilterConfig`.
+
+Gaps: missing or non-finite wrench samples are interpolated on the uniform time base before filtering
+(never NaN into a filter); holes up to `max_bridge_s` count as bridged, longer ones are masked on the grid
+after filtering (NaN in `values`, False in `valid`).
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass, field
+from typing import Any, ClassVar, Literal
+
+import numpy as np
+import numpy.typing as npt
+from scipy.signal import butter, sosfilt, sosfilt_zi, sosfiltfilt
+from scipy.spatial.transform import Rotation, Slerp
+
+from ..errors import ConfigError, SignalError
+from ..io.session import PoseTrack, Session, WrenchTrack
+from .grid import SpatialGrid, SpineAxis, fit_spine_axis, make_grid, position_along_mm, resample
+
+FloatArray = npt.NDArray[np.float64]
+Int64Array = npt.NDArray[np.int64]
+BoolArray = npt.NDArray[np.bool_]
+FilterDomain = Literal["time", "space"]
+
+_IDENTITY_XYZW = np.array([0.0, 0.0, 0.0, 1.0])
+
+
+@dataclass(frozen=True)
+class ForceFilterConfig:
+    """How the force signal is filtered. Presets: `paper`, `paper-causal`, `authors-code`, `spatial`.
+
+    `drift_cutoff` and `lowpass_cutoff` are in Hz for `domain='time'` and in cycles/mm for
+    `domain='space'`; with `normalised=True` they are fractions of a Nyquist frequency (`butter`'s Wn):
+    for 'time', of the wrench's own (uniformly resampled) rate, so Wn = 0.05 at 500 Hz is 12.5 Hz; for
+    'space', of an equally spaced position grid with as many points as the recording has samples at
+    `pairing_rate_hz` (the wrench's own sample count when None), i.e. step = scanned range / (n − 1).
+    """
+
+    name: str = "paper"
+    domain: FilterDomain = "time"
+    drift_cutoff: float = 0.05
+    """Cut-off of the low-pass whose output is subtracted as drift [Hz | cycles/mm | × Nyquist]."""
+    lowpass_cutoff: float = 0.3
+    """Cut-off of the smoothing low-pass [Hz | cycles/mm | × Nyquist]."""
+    order: int = 2
+    zero_phase: bool = True
+    """True: `sosfiltfilt` (offline, no shift, −6 dB at the cut-off); False: causal `sosfilt` (−3 dB, lag)."""
+    normalised: bool = False
+    pairing_rate_hz: float | None = None
+    """For normalised spatial cut-offs: the rate [Hz] whose sample count sets the grid the Wn refer to."""
+    max_bridge_s: float = 0.5
+    """Wrench holes up to this long [s] are bridged by interpolation; longer ones are masked."""
+    selection_band_mm: tuple[float, float] = (15.0, 80.0)
+    """Spatial band [mm, wavelengths] in which force components are compared when the frame is in doubt."""
+    note: str = ""
+
+    PRESETS: ClassVar[tuple[str, ...]] = ("paper", "paper-causal", "authors-code", "spatial")
+
+    def __post_init__(self) -> None:
+        if self.domain not in ("time", "space"):
+            raise ConfigError(f"force filter domain must be 'time' or 'space', got {self.domain!r}")
+        for label, value in (("drift_cutoff", self.drift_cutoff), ("lowpass_cutoff", self.lowpass_cutoff)):
+            if not np.isfinite(value) or value <= 0 or (self.normalised and value >= 1):
+                bound = "in (0, 1)" if self.normalised else "positive"
+                raise ConfigError(f"force filter {label} must be {bound}, got {value!r}")
+        if self.order < 1:
+            raise ConfigError(f"force filter order must be at least 1, got {self.order}")
+
+    @property
+    def cutoff_unit(self) -> str:
+        if self.normalised:
+            return "fraction of Nyquist"
+        return "Hz" if self.domain == "time" else "cycles/mm"
+
+    @classmethod
+    def preset(cls, name: str) -> ForceFilterConfig:
+        """A named preset (see the module docstring and each preset's `note`)."""
+        if name == "paper":
+            return cls(
+                name="paper",
+                note="Paper: drift = 2nd-order Butterworth low-pass 0.05 Hz, subtracted; low-pass 0.3 Hz; "
+                "applied zero-phase offline (the paper does not say; a causal filter would shift the force "
+                "by ~0.75 s, a speed-dependent distance along the spine).",
+            )
+        if name == "paper-causal":
+            return cls(
+                name="paper-causal",
+                zero_phase=False,
+                note="The paper's cut-offs applied causally (sosfilt), as an online system would.",
+            )
+        if name == "authors-code":
+            return cls(
+                name="authors-code",
+                domain="space",
+                drift_cutoff=0.01,
+                lowpass_cutoff=0.05,
+                normalised=True,
+                pairing_rate_hz=30.0,
+                note="mariatirindelli/FacetJointNavigation: force paired with the 30 fps image stream, "
+                "interpolated on an equally spaced position grid with as many points as samples, then "
+                "butter(2, Wn) + filtfilt with Wn = 0.01 (drift, subtracted) and 0.05 (smoothing) of that "
+                "grid's Nyquist.",
+            )
+        if name == "spatial":
+            return cls(
+                name="spatial",
+                domain="space",
+                drift_cutoff=1.0 / 150.0,
+                lowpass_cutoff=1.0 / 15.0,
+                note="Cut-offs fixed along the spine, so speed does not move them: levels are 30-45 mm "
+                "apart (1/45-1/30 cycles/mm); the 1/150 cycles/mm drift high-pass keeps >= 0.99 of the "
+                "level fundamental, the 1/15 cycles/mm low-pass >= 0.94 of it and some of the "
+                "spinous-process flank shape (15-22 mm extents) while removing what is shorter.",
+            )
+        raise ConfigError(f"unknown force filter preset {name!r} (known: {', '.join(cls.PRESETS)})")
+
+    def to_dict(self) -> dict[str, Any]:
+        out = asdict(self)
+        out["selection_band_mm"] = list(self.selection_band_mm)
+        out["cutoff_unit"] = self.cutoff_unit
+        return out
+
+
+@dataclass(frozen=True, eq=False)
+class ForceSignal:
+    """The force signal on a grid.
+
+    `values` in [0, 1] (NaN where masked), `filtered_n` before normalisation [N], `raw_n` the unfiltered
+    tangential force [N], `valid` False over long wrench gaps, `bridged_fraction` the fraction of grid cells
+    whose force was interpolated over a short gap, `config` the filter config plus the cut-offs that ran.
+    """
+
+    grid: SpatialGrid
+    values: FloatArray
+    raw_n: FloatArray
+    filtered_n: FloatArray
+    valid: BoolArray
+    config: dict[str, Any]
+    description: str
+    bridged_fraction: float
+    axis: SpineAxis
+    warnings: list[str] = field(default_factory=list)
+
+
+# --------------------------------------------------------------------------------------------- filters
+
+
+def _sos(cutoff: float, rate: float, order: int) -> FloatArray:
+    wn = cutoff / (rate / 2.0)
+    if not 0.0 < wn < 1.0:
+        raise ConfigError(
+            f"cut-off {cutoff:g} lies outside (0, Nyquist = {rate / 2:g}) for samples at rate {rate:g}"
+        )
+    return np.asarray(butter(order, wn, output="sos"), dtype=np.float64)
+
+
+def lowpass(
+    x: npt.ArrayLike, cutoff: float, rate: float, *, order: int = 2, zero_phase: bool = True
+) -> FloatArray:
+    """Butterworth low-pass of evenly spaced samples; `cutoff` and `rate` in one unit (Hz and Hz, or
+    cycles/mm and samples/mm).
+
+    Zero-phase (`sosfiltfilt` of the residual of a least-squares line, extended evenly by one cut-off period
+    or the whole signal, line added back): gain 0.5 at the cut-off. Causal (`sosfilt`, started in steady
+    state at the first value): gain 1/√2 at the cut-off.
+    """
+    data = np.asarray(x, dtype=np.float64)
+    if data.ndim != 1:
+        raise ValueError("lowpass expects a 1D signal")
+    if len(data) < 3:
+        return data.copy()
+    sos = _sos(cutoff, rate, order)
+    if zero_phase:
+        # A zero-phase low-pass passes a straight line unchanged, so filter the residual of the
+        # least-squares line and add the line back: ramps stay exact to the ends, and the even extension
+        # of the residual does not hinge on one (noisy) end sample as an odd extension would.
+        index = np.arange(len(data), dtype=np.float64)
+        line = np.polyval(np.polyfit(index, data, 1), index)
+        padlen = min(len(data) - 1, int(np.ceil(rate / cutoff)))
+        smooth = sosfiltfilt(sos, data - line, padtype="even", padlen=padlen)
+        return np.asarray(smooth + line, dtype=np.float64)
+    zi = sosfilt_zi(sos) * data[0]
+    out, _ = sosfilt(sos, data, zi=zi)
+    return np.asarray(out, dtype=np.float64)
+
+
+def remove_drift(
+    x: npt.ArrayLike, cutoff: float, rate: float, *, order: int = 2, zero_phase: bool = True
+) -> FloatArray:
+    """`x` minus its Butterworth low-pass at `cutoff` (units as in `lowpass`)."""
+    data = np.asarray(x, dtype=np.float64)
+    return data - lowpass(data, cutoff, rate, order=order, zero_phase=zero_phase)
+
+
+def band_filter(
+    x: npt.ArrayLike,
+    drift_cutoff: float,
+    lowpass_cutoff: float,
+    rate: float,
+    *,
+    order: int = 2,
+    zero_phase: bool = True,
+) -> FloatArray:
+    """The force pipeline's two stages: drift removal at `drift_cutoff`, then low-pass at `lowpass_cutoff`."""
+    undrifted = remove_drift(x, drift_cutoff, rate, order=order, zero_phase=zero_phase)
+    return lowpass(undrifted, lowpass_cutoff, rate, order=order, zero_phase=zero_phase)
+
+
+# ------------------------------------------------------------------------------------ tangential force
+
+
+def _orientation_known(pose: PoseTrack | None) -> bool:
+    if pose is None or len(pose) < 1:
+        return False
+    q = pose.orientation_xyzw
+    ok = np.all(np.isfinite(q), axis=1)
+    if not np.any(ok):
+        return False
+    # readers write the identity for recordings without orientation (probe z up is not a scan pose)
+    return not bool(np.all(q[ok] == _IDENTITY_XYZW))
+
+
+def _rotations_at(pose: PoseTrack, t_ns: Int64Array) -> Rotation:
+    q = pose.orientation_xyzw
+    ok = np.all(np.isfinite(q), axis=1) & (np.linalg.norm(np.nan_to_num(q), axis=1) > 1e-9)
+    t_pose, index = np.unique(pose.t_ns[ok], return_index=True)
+    rotations = Rotation.from_quat(q[ok][index])
+    if len(t_pose) == 1:
+        return Rotation.from_quat(np.tile(rotations.as_quat(), (len(t_ns), 1)))
+    ref = t_pose[0]
+    xp = (t_pose - ref).astype(np.float64) * 1e-9
+    x = np.clip((t_ns - ref).astype(np.float64) * 1e-9, xp[0], xp[-1])
+    return Slerp(xp, rotations)(x)
+
+
+def _band_rms(s_mm: FloatArray, values: FloatArray, band_mm: tuple[float, float]) -> float:
+    """RMS [N] of `values` (sampled at positions `s_mm`) within the band of wavelengths `band_mm`."""
+    ok = np.isfinite(s_mm) & np.isfinite(values)
+    if int(ok.sum()) < 3:
+        return 0.0
+    try:
+        grid = make_grid(s_mm[ok], 1.0)
+    except SignalError:
+        return float(np.std(values[ok]))
+    x = resample(s_mm[ok], values[ok], grid)
+    x = np.where(np.isfinite(x), x, np.nanmean(x))
+    short, long = sorted(band_mm)
+    return float(np.sqrt(np.mean(band_filter(x - x.mean(), 1.0 / long, 1.0 / short, 1.0) ** 2)))
+
+
+def _rz(yaw_deg: float) -> FloatArray:
+    c, s = np.cos(np.deg2rad(yaw_deg)), np.sin(np.deg2rad(yaw_deg))
+    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+
+
+def tangential_component(
+    source: Session | WrenchTrack,
+    axis: SpineAxis,
+    pose: PoseTrack | None = None,
+    *,
+    sensor_yaw_deg: float | None = None,
+    band_mm: tuple[float, float] = (15.0, 80.0),
+) -> tuple[Int64Array, FloatArray, str]:
+    """The force along the scan direction [N] at the wrench times [ns], and how it was obtained.
+
+    With probe orientation: the sensor-frame force is rotated into the probe frame by the sensor's mounting
+    yaw about the probe z axis (`sensor_yaw_deg`; None: assume 0 and check), then into the base frame by
+    the pose orientation (slerp at each wrench time), and projected on `axis.direction`. The sign is that
+    of the simulator (spinefuse.sim.dynamics): the force the tissue exerts on the probe, positive cranially
+    (towards the end of the scan); over a spinous process it is negative on the caudal flank, crosses zero
+    at the apex and positive on the cranial flank.
+
+    Check (only when `sensor_yaw_deg` is None): the base-frame force must be plausible for a transverse
+    sweep: the mean (contact) force roughly normal to the axis, and more force in the spatial band
+    `band_mm` along the axis than across it. When the check fails, or when the pose has no orientation
+    (absent, or all identity as readers write for recordings without it), the sensor axis (x or y) with
+    the larger RMS in that band is used instead, with its sign as the sensor reports it (or from the pose,
+    where it maps onto the axis). The returned description says which.
+    """
+    wrench = source.wrench if isinstance(source, Session) else source
+    if pose is None and isinstance(source, Session):
+        pose = source.pose
+    if wrench is None or len(wrench) == 0:
+        raise SignalError("no wrench: the force signal needs the force/torque stream")
+    if pose is None:
+        raise SignalError("no probe pose: the tangential force needs positions along the scan")
+    t_ns = wrench.t_ns
+    force = np.asarray(wrench.force_n, dtype=np.float64)
+    ok = np.all(np.isfinite(force), axis=1)
+    if int(ok.sum()) < 2:
+        raise SignalError(f"the wrench has {int(ok.sum())} finite force sample(s)")
+    s_mm = position_along_mm(axis, pose, t_ns)
+    frame = wrench.frame_id or "the sensor frame"
+    out = np.full(len(t_ns), np.nan)
+    reason = "the pose carries no orientation"
+    rotations: Rotation | None = None
+    if _orientation_known(pose):
+        rotations = _rotations_at(pose, t_ns[ok])
+        yaw = 0.0 if sensor_yaw_deg is None else float(sensor_yaw_deg)
+        base = rotations.apply(force[ok] @ _rz(yaw).T)
+        along = base @ axis.direction
+        desc = (
+            f"force along the spine axis: {frame} force rotated by a {yaw:g} deg mounting yaw and the pose "
+            "orientation (slerp) into the base frame, projected on the axis"
+        )
+        if sensor_yaw_deg is not None:
+            out[ok] = along
+            return t_ns, out, desc + " (mounting yaw given)"
+        normal = base.mean(axis=0)
+        normal_dir = normal / max(float(np.linalg.norm(normal)), 1e-12)
+        tilt = abs(float(normal_dir @ axis.direction))
+        across_dir = np.cross(normal_dir, axis.direction)
+        across_dir /= max(float(np.linalg.norm(across_dir)), 1e-12)
+        rms_along = _band_rms(s_mm[ok], along, band_mm)
+        rms_across = _band_rms(s_mm[ok], base @ across_dir, band_mm)
+        check = f"band RMS along {rms_along:.3g} N, across {rms_across:.3g} N; mean force·axis {tilt:.2f}"
+        if tilt <= 0.5 and rms_along >= rms_across:
+            out[ok] = along
+            return t_ns, out, f"{desc} ({check})"
+        reason = f"the pose-rotated force is implausible for a transverse sweep ({check})"
+    rms = [_band_rms(s_mm[ok], force[ok, k], band_mm) for k in (0, 1)]
+    k = int(np.argmax(rms))
+    sign, sign_from = 1.0, "as the sensor reports it"
+    if rotations is not None:
+        mapped = float(np.mean(rotations.apply(np.eye(3)[k]) @ axis.direction))
+        if abs(mapped) > 0.5:
+            sign, sign_from = float(np.sign(mapped)), "from the pose"
+    out[ok] = sign * force[ok, k]
+    name = "xy"[k]
+    desc = (
+        f"force along sensor {name} of {frame} (fallback: {reason}); band RMS x {rms[0]:.3g} N, "
+        f"y {rms[1]:.3g} N in {band_mm[0]:g}-{band_mm[1]:g} mm; sign {sign_from}"
+    )
+    return t_ns, out, desc
+
+
+# ---------------------------------------------------------------------------------------- force signal
+
+
+def _uniform(
+    t_ns: Int64Array, x: FloatArray, max_bridge_s: float
+) -> tuple[Int64Array, FloatArray, BoolArray, BoolArray, float]:
+    """`x` on a uniform time base at the median sample period over the wrench's span: interpolated values,
+    masks of samples in holes bridged (≤ `max_bridge_s`) and in longer holes, and the rate [Hz]."""
+    finite = np.isfinite(x)
+    tf, xf = t_ns[finite], x[finite]
+    dt_ns = int(np.median(np.diff(t_ns))) if len(t_ns) > 1 else 0
+    if dt_ns <= 0:
+        raise SignalError("wrench time stamps do not advance")
+    start, stop = int(t_ns[0]), int(t_ns[-1])
+    t_u = start + dt_ns * np.arange((stop - start) // dt_ns + 1, dtype=np.int64)
+    values = np.interp((t_u - start).astype(np.float64), (tf - start).astype(np.float64), xf)
+    # the hole a uniform sample sits in: the span between the finite samples around it
+    j = np.searchsorted(tf, t_u, side="right")
+    prev = np.where(j > 0, tf[np.clip(j - 1, 0, len(tf) - 1)], start - dt_ns)
+    nxt = np.where(j < len(tf), tf[np.clip(j, 0, len(tf) - 1)], stop + dt_ns)
+    hole_ns = nxt - prev
+    in_hole = hole_ns > 2 * dt_ns
+    long_hole = hole_ns > max_bridge_s * 1e9
+    return t_u, values, in_hole & ~long_hole, in_hole & long_hole, 1e9 / dt_ns
+
+
+def _cruise_speed_mm_s(axis: SpineAxis, pose: PoseTrack) -> float:
+    """Mean speed [mm/s] over the middle 90% of the scanned range."""
+    s = position_along_mm(axis, pose, pose.t_ns)
+    ok = np.isfinite(s)
+    s, t = s[ok], pose.t_ns[ok]
+    lo, hi = np.nanmin(s), np.nanmax(s)
+    a = int(np.argmax(s > lo + 0.05 * (hi - lo)))
+    b = len(s) - 1 - int(np.argmax(s[::-1] < lo + 0.95 * (hi - lo)))
+    duration = (int(t[b]) - int(t[a])) * 1e-9
+    return float((s[b] - s[a]) / duration) if duration > 0 else float("nan")
+
+
+def _effective_cutoffs(
+    config: ForceFilterConfig,
+    rate: float,
+    grid: SpatialGrid,
+    n_wrench: int,
+    duration_s: float,
+    span_mm: float,
+    speed_mm_s: float,
+) -> tuple[float, float, dict[str, Any]]:
+    """The drift and low-pass cut-offs that run, in the filter's unit (Hz for 'time', cycles/mm for
+    'space'), and a record of them in both units (converted at the cruise speed)."""
+    if config.domain == "time":
+        nyquist = rate / 2.0
+        drift_hz = config.drift_cutoff * nyquist if config.normalised else config.drift_cutoff
+        low_hz = config.lowpass_cutoff * nyquist if config.normalised else config.lowpass_cutoff
+        drift_mm, low_mm = drift_hz / speed_mm_s, low_hz / speed_mm_s
+        drift, low, filter_rate, unit = drift_hz, low_hz, rate, "Hz"
+    else:
+        if config.normalised:
+            n_ref = round(duration_s * config.pairing_rate_hz) + 1 if config.pairing_rate_hz else n_wrench
+            ref_step = span_mm / max(n_ref - 1, 1)
+            drift_mm = config.drift_cutoff * 0.5 / ref_step
+            low_mm = config.lowpass_cutoff * 0.5 / ref_step
+        else:
+            drift_mm, low_mm = config.drift_cutoff, config.lowpass_cutoff
+        drift_hz, low_hz = drift_mm * speed_mm_s, low_mm * speed_mm_s
+        drift, low, filter_rate, unit = drift_mm, low_mm, 1.0 / grid.step_mm, "samples/mm"
+    record: dict[str, Any] = {
+        "filter_rate": filter_rate,
+        "filter_rate_unit": unit,
+        "drift_cutoff_hz": drift_hz,
+        "lowpass_cutoff_hz": low_hz,
+        "drift_cutoff_cycles_per_mm": drift_mm,
+        "lowpass_cutoff_cycles_per_mm": low_mm,
+        "cruise_speed_mm_s": speed_mm_s,
+    }
+    return drift, low, record
+
+
+def _normalise(x: FloatArray, valid: BoolArray) -> tuple[FloatArray, str | None]:
+    out = np.full(len(x), np.nan)
+    lo, hi = float(np.min(x[valid])), float(np.max(x[valid]))
+    if hi - lo <= 1e-12 * max(1.0, abs(hi)):
+        out[valid] = 0.0
+        return out, "the filtered force is constant over the grid; normalised to 0"
+    out[valid] = (x[valid] - lo) / (hi - lo)
+    return out, None
+
+
+def force_signal(
+    session: Session,
+    grid: SpatialGrid | None = None,
+    config: ForceFilterConfig | None = None,
+    axis: SpineAxis | None = None,
+    *,
+    sensor_yaw_deg: float | None = None,
+) -> ForceSignal:
+    """The force signal of `session` on `grid` (default: 1 mm over the scanned range) with `config`
+    (default: the `paper` preset). `axis` defaults to `fit_spine_axis(session.pose)`; `sensor_yaw_deg`
+    is passed to `tangential_component`. Normalisation to [0, 1] uses the valid grid cells.
+    """
+    config = config or ForceFilterConfig.preset("paper")
+    pose, wrench = session.pose, session.wrench
+    if pose is None:
+        raise SignalError(f"{session.source}: no probe pose; the force signal needs positions along the scan")
+    if wrench is None:
+        raise SignalError(f"{session.source}: no wrench stream; the force signal needs forces")
+    axis = axis or fit_spine_axis(pose)
+    t_w, tangential, description = tangential_component(
+        session, axis, pose, sensor_yaw_deg=sensor_yaw_deg, band_mm=config.selection_band_mm
+    )
+    t_u, x_u, bridged_u, masked_u, rate = _uniform(t_w, tangential, config.max_bridge_s)
+    s_u = position_along_mm(axis, pose, t_u)
+    if grid is None:
+        grid = make_grid(position_along_mm(axis, pose, pose.t_ns))
+    raw = resample(s_u, x_u, grid)
+    valid = (resample(s_u, (~masked_u).astype(np.float64), grid) >= 0.5) & np.isfinite(raw)
+    bridged = resample(s_u, bridged_u.astype(np.float64), grid) >= 0.5
+    if not np.any(valid):
+        raise SignalError(f"{session.source}: no grid cell has valid force samples")
+    speed = _cruise_speed_mm_s(axis, pose)
+    duration_s = (int(t_w[-1]) - int(t_w[0])) * 1e-9
+    drift, low, effective = _effective_cutoffs(config, rate, grid, len(t_w), duration_s, axis.span_mm, speed)
+    if config.domain == "time":
+        filtered_u = band_filter(x_u, drift, low, rate, order=config.order, zero_phase=config.zero_phase)
+        filtered = resample(s_u, filtered_u, grid)
+    else:
+        finite = np.isfinite(raw)
+        x = np.interp(grid.positions_mm, grid.positions_mm[finite], raw[finite])
+        filtered = band_filter(
+            x, drift, low, 1.0 / grid.step_mm, order=config.order, zero_phase=config.zero_phase
+        )
+    valid &= np.isfinite(filtered)
+    values, warning = _normalise(filtered, valid)
+    masked = ~valid
+    raw = np.where(valid, raw, np.nan)
+    filtered = np.where(valid, filtered, np.nan)
+    bridged_fraction = float(np.mean(bridged & valid))
+    record = config.to_dict() | {"effective": effective, "grid": grid.to_dict(), "axis": axis.to_dict()}
+    summary = (
+        f"{description}; filter '{config.name}' ({config.domain} domain, "
+        f"{'zero-phase sosfiltfilt' if config.zero_phase else 'causal sosfilt'}); "
+        f"{bridged_fraction:.1%} of the grid bridged over short gaps, {float(np.mean(masked)):.1%} masked"
+    )
+    return ForceSignal(
+        grid=grid,
+        values=values,
+        raw_n=raw,
+        filtered_n=filtered,
+        valid=valid,
+        config=record,
+        description=summary,
+        bridged_fraction=bridged_fraction,
+        axis=axis,
+        warnings=[warning] if warning else [],
+    )
