@@ -16,10 +16,25 @@ from spinefuse.models.frames import build_frame_model
 from spinefuse.sim.cohort import CohortSpec, simulate_cohort
 from spinefuse.train.cnn import CNNTrainConfig, train_model
 from spinefuse.train.cnn_study import run_cnn_study
-from spinefuse.train.data import GAP, VERTEBRA, balanced, frame_classes, load_frames, read_manifest, subject_folds
+from spinefuse.train.data import (
+    GAP,
+    VERTEBRA,
+    balanced,
+    frame_classes,
+    load_frames,
+    read_manifest,
+    subject_folds,
+)
 
-TINY = CNNTrainConfig(mode="random", epochs=2, lr_step_epochs=1, input_size=(32, 32), max_frames_per_class=40,
-                      batch_size=16, threads=2)
+TINY = CNNTrainConfig(
+    mode="random",
+    epochs=2,
+    lr_step_epochs=1,
+    input_size=(32, 32),
+    max_frames_per_class=40,
+    batch_size=16,
+    threads=2,
+)
 
 
 @pytest.fixture(scope="module")
@@ -63,8 +78,9 @@ def test_balancing_equalises_the_classes(cohort: Path) -> None:
 
 
 def test_study_writes_tables_and_a_loadable_checkpoint(cohort: Path, tmp_path: Path) -> None:
-    result = run_cnn_study(cohort, tmp_path / "study", architectures=["resnet18"], modes=["random"], folds=2,
-                           base=TINY)
+    result = run_cnn_study(
+        cohort, tmp_path / "study", architectures=["resnet18"], modes=["random"], folds=2, base=TINY
+    )
     accs = result.folds["resnet18"]["random"]
     assert len(accs) == 2 and all(0.0 <= a <= 1.0 for a in accs)
     assert result.test is not None and result.best == ("resnet18", "random")
@@ -89,14 +105,14 @@ def test_an_interrupted_run_resumes(cohort: Path, tmp_path: Path) -> None:
     frames = balanced(load_frames(read_manifest(cohort).sessions, (32, 32)), seed=0, max_per_class=30)
     config = replace(TINY, epochs=3)
 
-    class Stop(Exception):
+    class StopError(Exception):
         pass
 
     def stop_after_first(label: str, done: int, total: int) -> None:
         if done == 1:
-            raise Stop
+            raise StopError
 
-    with pytest.raises(Stop):
+    with pytest.raises(StopError):
         train_model(frames, frames, config, tmp_path / "run", progress=stop_after_first)
     resumed = train_model(frames, frames, config, tmp_path / "run")
     assert resumed.resumed_from == 1
@@ -106,7 +122,7 @@ def test_an_interrupted_run_resumes(cohort: Path, tmp_path: Path) -> None:
 
 
 def test_imagenet_modes_need_weights_and_say_how(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
-    with pytest.raises(ConfigError, match="--imagenet-weights PATH .* or --imagenet-weights download"):
+    with pytest.raises(ConfigError, match=r"--imagenet-weights PATH .* or --imagenet-weights download"):
         build_frame_model("resnet18", mode="finetune")
     from torchvision.models import ResNet18_Weights
 
@@ -114,7 +130,7 @@ def test_imagenet_modes_need_weights_and_say_how(tmp_path: Path, monkeypatch: py
         raise OSError("network is unreachable")
 
     monkeypatch.setattr(ResNet18_Weights.IMAGENET1K_V1.__class__, "get_state_dict", offline)
-    with pytest.raises(ConfigError, match="could not be downloaded .*--imagenet-weights PATH"):
+    with pytest.raises(ConfigError, match=r"could not be downloaded .*--imagenet-weights PATH"):
         build_frame_model("resnet18", mode="finetune", imagenet="download")
     with pytest.raises(ConfigError, match="not found"):
         build_frame_model("resnet18", mode="finetune", imagenet=str(tmp_path / "missing.safetensors"))
