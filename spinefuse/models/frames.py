@@ -55,7 +55,7 @@ class Preprocessing:
         import torch
         import torch.nn.functional as F  # noqa: N812
 
-        gray = [_to_gray(img) for img in images]
+        gray = [to_gray(img) for img in images]
         tensors = []
         for shape in {g.shape for g in gray}:  # frames of a stream share a shape; handle mixed ones too
             idx = [i for i, g in enumerate(gray) if g.shape == shape]
@@ -77,7 +77,7 @@ class Preprocessing:
         return (out - mean) / std
 
 
-def _to_gray(image: npt.NDArray[Any]) -> npt.NDArray[np.float32]:
+def to_gray(image: npt.NDArray[Any]) -> npt.NDArray[np.float32]:
     """A frame as float32 in [0, 1], one channel."""
     img = np.asarray(image)
     scale = 65535.0 if img.dtype == np.uint16 else 255.0 if img.dtype == np.uint8 else 1.0

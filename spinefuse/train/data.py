@@ -22,6 +22,7 @@ import numpy.typing as npt
 
 from ..errors import ConfigError, SchemaError
 from ..io import Labels, Session, open_session
+from ..models.frames import to_gray
 from ..schema import validate_document
 
 GAP, VERTEBRA = 0, 1
@@ -185,7 +186,7 @@ def load_frames(
             if i in chosen:
                 batch.append(np.asarray(frame.image))
         for start in range(0, len(batch), 64):
-            part = [_gray_u8(b) for b in batch[start : start + 64]]
+            part = [to_gray(b) * np.float32(255.0) for b in batch[start : start + 64]]
             t = torch.from_numpy(np.stack(part)).float()[:, None]
             resized = F.interpolate(t, size=input_size, mode="bilinear", align_corners=False, antialias=True)
             images.append(resized[:, 0].round().clamp(0, 255).to(torch.uint8).numpy())
@@ -196,13 +197,3 @@ def load_frames(
     if not images:
         raise ConfigError("no labelled frames in the chosen sessions")
     return FrameSet(np.concatenate(images), np.concatenate(classes), np.array(subjects), simulated)
-
-
-def _gray_u8(image: npt.NDArray[Any]) -> npt.NDArray[np.uint8]:
-    img = np.asarray(image)
-    if img.ndim == 3:
-        img = img[..., :3].astype(np.float32) @ np.array([0.299, 0.587, 0.114], dtype=np.float32)
-    if img.dtype == np.uint16:
-        img = img / 257.0
-    out: npt.NDArray[np.uint8] = np.clip(img, 0, 255).astype(np.uint8)
-    return out
