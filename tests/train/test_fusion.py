@@ -1,0 +1,81 @@
+"""Fusion training: the three variants share the network; training learns levels on simulated signals."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from spinefuse.io import Labels, LevelSegment
+from spinefuse.models.checkpoint import load_state
+from spinefuse.models.mstcn import MSTCN, MSTCNConfig
+from spinefuse.train.fusion import FusionTrainConfig, make_sequence, predict, train_fusion
+
+
+def _sequence(k: int, rng: np.random.Generator, force_noise: float, us_noise: float):  # type: ignore[no-untyped-def]
+    """Signals of a simulated scan: levels ~36 mm apart; force bumps and US plateaus over each level."""
+    x = np.arange(0.0, 230.0, 1.0)
+    centres = 45.0 + 36.0 * np.arange(5) + rng.normal(0, 2, 5)
+    half = rng.uniform(8, 10, 5)
+    levels = tuple(
+        LevelSegment(name, float(c - h), float(c + h))
+        for name, c, h in zip(("L5", "L4", "L3", "L2", "L1"), centres, half, strict=True)
+    )
+    inside = np.zeros_like(x)
+    for c, h in zip(centres, half, strict=True):
+        inside += np.exp(-0.5 * ((x - c) / h) ** 4)
+    force = 0.5 + 0.4 * np.sin(np.pi * np.clip(inside, 0, 1)) + force_noise * rng.standard_normal(len(x))
+    us = np.clip(inside, 0, 1) + us_noise * rng.standard_normal(len(x))
+    valid = np.ones(len(x), dtype=bool)
+    return make_sequence(f"s{k}", f"S{k}", x, force, us, valid, Labels(levels=levels))
+
+
+def test_sequence_classes_follow_the_labels() -> None:
+    seq = _sequence(0, np.random.default_rng(0), 0.0, 0.0)
+    first = seq.labels.levels[0]
+    assert seq.inputs.shape == (2, 230) and seq.inputs.dtype == np.float32
+    assert seq.classes[int(first.start_mm) + 2] == 1  # L5
+    assert seq.classes[0] == 0 and seq.classes[-1] == 0  # background before L5 and after L1
+    gap_at = int((seq.labels.levels[0].end_mm + seq.labels.levels[1].start_mm) / 2)
+    assert seq.classes[gap_at] == 6
+
+
+def test_fusion_learns_levels_on_held_out_sequences(tmp_path: Path) -> None:
+    rng = np.random.default_rng(1)
+    train = [_sequence(k, rng, 0.05, 0.1) for k in range(6)]
+    val = [_sequence(10 + k, rng, 0.05, 0.1) for k in range(2)]
+    test = [_sequence(20 + k, rng, 0.05, 0.1) for k in range(3)]
+    config = FusionTrainConfig(variant="fusion", epochs=25, seed=0, network=MSTCNConfig(n_layers=6))
+    run = train_fusion(train, val, config, tmp_path / "fusion")
+    assert run.checkpoint is not None and run.best_epoch >= 1
+    state, sidecar = load_state(run.checkpoint)
+    model = MSTCN(MSTCNConfig(**sidecar["network"]))
+    model.load_state_dict(state)
+    from spinefuse.evaluate.levels import score_levels
+
+    correct = sum(
+        s.correct
+        for seq in test
+        for s in score_levels(predict(model, seq, "fusion"), seq.positions_mm, seq.labels)
+    )
+    # chance is ~0 of 15: a level must be named right and overlap its extent by more than half
+    assert correct >= 10, correct
+
+
+def test_single_modality_variants_use_one_channel(tmp_path: Path) -> None:
+    rng = np.random.default_rng(2)
+    seqs = [_sequence(k, rng, 0.05, 0.1) for k in range(3)]
+    for variant in ("force", "us"):
+        run = train_fusion(
+            seqs[:2],
+            seqs[2:],
+            FusionTrainConfig(
+                variant=variant,
+                epochs=1,  # type: ignore[arg-type]
+                network=MSTCNConfig(n_layers=3),
+            ),
+            tmp_path / variant,
+        )
+        assert run.checkpoint is not None
+        _, sidecar = load_state(run.checkpoint)
+        assert sidecar["network"]["in_channels"] == 1 and sidecar["inputs"] == [variant]
