@@ -31,11 +31,39 @@ def _session(path: Path, *, moving: bool = True, metadata: dict[str, object] | N
     return path
 
 
-@pytest.mark.parametrize("command", ["inspect", "validate", "version"])
-def test_every_command_has_help(command: str) -> None:
-    result = runner.invoke(app, [command, "--help"])
+def _commands(group: object, prefix: tuple[str, ...] = ()) -> list[tuple[str, ...]]:
+    """Every leaf command of the Typer app, as argument tuples."""
+    import typer.main
+
+    click_group = typer.main.get_command(group) if not hasattr(group, "commands") else group
+    found: list[tuple[str, ...]] = []
+    for name, command in getattr(click_group, "commands", {}).items():
+        if hasattr(command, "commands"):
+            found += _commands(command, (*prefix, name))
+        else:
+            found.append((*prefix, name))
+    return found
+
+
+def test_the_command_tree_is_what_we_document() -> None:
+    assert sorted(_commands(app)) == sorted(
+        [
+            ("inspect",),
+            ("validate",),
+            ("version",),
+            ("simulate", "session"),
+            ("simulate", "cohort"),
+            ("train", "cnn"),
+        ]
+    )
+
+
+@pytest.mark.parametrize("command", _commands(app))
+def test_every_command_has_help(command: tuple[str, ...]) -> None:
+    result = runner.invoke(app, [*command, "--help"])
     assert result.exit_code == 0
     assert "Usage" in result.output
+    assert len(result.output.strip().splitlines()) > 4
 
 
 def test_inspect_json_describes_roles_and_counts(tmp_path: Path) -> None:
