@@ -86,6 +86,12 @@ def session_cmd(
     with user_errors():
         if sex not in (None, "female", "male"):
             raise ConfigError(f"sex must be 'female' or 'male', not {sex!r}")
+        if not speed > 0 or (setpoint is not None and not setpoint > 0):
+            raise ConfigError("--speed and --setpoint must be positive (mm/s, N)")
+        if bmi is not None and not 15.0 <= bmi <= 45.0:
+            raise ConfigError(f"--bmi {bmi:g} is outside the simulator's range 15-45 kg/m²")
+        if muscularity is not None and not 0.0 <= muscularity <= 1.0:
+            raise ConfigError(f"--muscularity must lie in [0, 1], not {muscularity:g}")
         subject = sample_subject(
             np.random.default_rng(seed), subject_id, bmi=bmi, sex=sex, muscularity=muscularity
         )

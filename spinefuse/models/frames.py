@@ -183,6 +183,20 @@ def imagenet_state_dict(arch: Architecture, source: str | Path) -> dict[str, Any
     return loaded
 
 
+def _legacy_densenet_keys(state: dict[str, Any]) -> dict[str, Any]:
+    """torchvision's published DenseNet weights name layers 'norm.1'; the module calls them 'norm1'."""
+    import re
+
+    pattern = re.compile(
+        r"^(.*denselayer\d+\.(?:norm|relu|conv))\.((?:[12])\.(?:weight|bias|running_mean|running_var))$"
+    )
+    out = {}
+    for key, value in state.items():
+        match = pattern.match(key)
+        out[match.group(1) + match.group(2) if match else key] = value
+    return out
+
+
 def build_frame_model(
     name: str,
     *,
@@ -207,7 +221,14 @@ def build_frame_model(
                 f"mode {mode!r} starts from ImageNet weights: give --imagenet-weights PATH (a local "
                 "state dict file) or --imagenet-weights download (torchvision's download, needs a network)"
             )
-        model.load_state_dict(imagenet_state_dict(arch, imagenet))
+        state = _legacy_densenet_keys(imagenet_state_dict(arch, imagenet))
+        try:
+            model.load_state_dict(state)
+        except RuntimeError as exc:
+            raise ConfigError(
+                f"the ImageNet weights {imagenet} do not fit {arch.name} (give a state dict of torchvision's "
+                f"{arch.builder}): {str(exc).splitlines()[0]}"
+            ) from None
     arch.replace_head(model, num_classes)
     if mode == "last-layer":
         for p in model.parameters():

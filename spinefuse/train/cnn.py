@@ -18,6 +18,7 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
+from ..errors import ConfigError
 from ..log import logger
 from ..models.checkpoint import file_sha256, load_state, read_sidecar, save_checkpoint, save_tensors
 from ..models.frames import CLASSES, Preprocessing, TrainingMode, architecture, build_frame_model
@@ -111,8 +112,19 @@ def train_model(
 
     `run_dir` holds `last.safetensors` (with the optimiser state, for resuming) and `best.safetensors`.
     """
+    if config.epochs < 1:
+        raise ConfigError(f"training needs at least 1 epoch, not {config.epochs}")
+    for name, part in (("training", train), ("validation", val)):
+        if len(part) == 0 or min(part.counts().values()) == 0:
+            raise ConfigError(
+                f"{label or run_dir}: the {name} subjects have no frames of one class "
+                f"({part.counts()}); check the splits and labels"
+            )
     torch = _torch_setup(config)
     preprocessing = Preprocessing(input_size=config.input_size)
+    data_key = (
+        ",".join(sorted(set(train.subjects.tolist()))) + "|" + ",".join(sorted(set(val.subjects.tolist())))
+    )
     model = build_frame_model(config.architecture, mode=config.mode, imagenet=config.imagenet)
     params = [p for p in model.parameters() if p.requires_grad]
     optimiser = torch.optim.Adam(params, lr=config.lr)
@@ -122,9 +134,13 @@ def train_model(
     x_train, y_train = _tensors(train, preprocessing)
     x_val, y_val = _tensors(val, preprocessing)
     result = RunResult(config, best_epoch=0, val_accuracy=-1.0)
-    start_epoch = _resume(run_dir, config, model, optimiser, scheduler, result)
+    start_epoch = _resume(run_dir, config, data_key, model, optimiser, scheduler, result)
     loss_fn = torch.nn.CrossEntropyLoss()
     generator = torch.Generator().manual_seed(config.seed)
+    for _ in range(
+        start_epoch
+    ):  # the shuffles of the epochs already run, so a resumed run continues the same
+        torch.randperm(len(x_train), generator=generator)
     for epoch in range(start_epoch, config.epochs):
         model.train()
         order = torch.randperm(len(x_train), generator=generator)
@@ -146,7 +162,7 @@ def train_model(
             result.checkpoint = save_checkpoint(
                 run_dir / "best", model, _sidecar(config, preprocessing, result, train, val)
             )
-        _save_last(run_dir, config, model, optimiser, result, epoch + 1)
+        _save_last(run_dir, config, data_key, model, optimiser, result, epoch + 1)
         if progress:
             progress(label, epoch + 1, config.epochs)
     if result.checkpoint is None and (run_dir / "best.safetensors").is_file():
@@ -174,7 +190,13 @@ def _sidecar(
 
 
 def _save_last(
-    run_dir: Path, config: CNNTrainConfig, model: Any, optimiser: Any, result: RunResult, epoch: int
+    run_dir: Path,
+    config: CNNTrainConfig,
+    data_key: str,
+    model: Any,
+    optimiser: Any,
+    result: RunResult,
+    epoch: int,
 ) -> None:
     """The state to resume from: model weights, Adam moments (flattened into safetensors) and the history."""
     import torch
@@ -189,6 +211,7 @@ def _save_last(
         {
             "kind": "training-state",
             "key": config.key(),
+            "data": data_key,
             "epoch": epoch,
             "history": result.history,
             "best_epoch": result.best_epoch,
@@ -198,14 +221,20 @@ def _save_last(
 
 
 def _resume(
-    run_dir: Path, config: CNNTrainConfig, model: Any, optimiser: Any, scheduler: Any, result: RunResult
+    run_dir: Path,
+    config: CNNTrainConfig,
+    data_key: str,
+    model: Any,
+    optimiser: Any,
+    scheduler: Any,
+    result: RunResult,
 ) -> int:
     last = run_dir / "last.safetensors"
     if not last.is_file():
         return 0
     doc = read_sidecar(last)
-    if doc.get("key") != config.key():
-        logger.info("%s: settings changed since the saved run; starting again", run_dir)
+    if doc.get("key") != config.key() or doc.get("data") != data_key:
+        logger.info("%s: settings or subjects changed since the saved run; starting again", run_dir)
         return 0
     state, _ = load_state(last)
     model.load_state_dict({k[len("model.") :]: v for k, v in state.items() if k.startswith("model.")})

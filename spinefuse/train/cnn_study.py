@@ -88,6 +88,13 @@ def run_cnn_study(
                 "dict file) or --imagenet-weights download (torchvision's download, needs a network), "
                 "or choose --mode random"
             )
+    if base.epochs < 1:
+        raise ConfigError(f"training needs at least 1 epoch, not {base.epochs}")
+    if any(m != "random" for m in modes):
+        from ..models.frames import build_frame_model
+
+        for arch in archs:  # fail before hours of training if the weights do not fit an architecture
+            build_frame_model(arch, mode="finetune", imagenet=base.imagenet)
     manifest = read_manifest(manifest_path)
     train_name, val_name, test_name = _split_names(manifest.splits, dataset)
     train_subjects, val_subjects = (

@@ -65,7 +65,8 @@ def read_manifest(path: str | Path) -> Manifest:
         raise SchemaError(path, [f"cannot read the manifest as JSON: {exc}"]) from exc
     problems = validate_document(doc, "manifest")
     seen: dict[str, str] = {}
-    for name, members in doc.get("splits", {}).items() if isinstance(doc, dict) else []:
+    splits = doc.get("splits", {}) if isinstance(doc, dict) else {}
+    for name, members in splits.items() if isinstance(splits, dict) else []:
         for subject in members:
             if subject in seen:
                 problems.append(f"splits: subject {subject!r} is in both {seen[subject]!r} and {name!r}")
@@ -96,14 +97,19 @@ def frame_classes(session: Session, labels: Labels, margin_mm: float = 1.0) -> n
     if session.frames is None:
         return np.empty(0, dtype=np.int64)
     t = session.frames.t_ns
-    levels = sorted(labels.levels, key=lambda seg: seg.start_mm if seg.start_mm is not None else 0.0)
+    levels = list(labels.levels)
     if not levels:
         return np.full(len(t), -1, dtype=np.int64)
     if all(seg.start_ns is not None and seg.end_ns is not None for seg in levels):
+        levels.sort(key=lambda seg: seg.start_ns or 0)
         speed_mm_s = float(session.metadata.get("speed_mm_s", 20.0))
-        position = t.astype(np.float64) / 1e6 * speed_mm_s  # ns → mm at the scan speed, for the margin only
-        bounds = [(seg.start_ns / 1e6 * speed_mm_s, seg.end_ns / 1e6 * speed_mm_s) for seg in levels]  # type: ignore[operator]
+        position = t.astype(np.float64) / 1e9 * speed_mm_s  # ns → mm at the scan speed (for the margin)
+        bounds = [
+            (float(seg.start_ns or 0) / 1e9 * speed_mm_s, float(seg.end_ns or 0) / 1e9 * speed_mm_s)
+            for seg in levels
+        ]
     else:
+        levels.sort(key=lambda seg: seg.start_mm if seg.start_mm is not None else 0.0)
         from ..signals.grid import fit_spine_axis, position_along_mm
 
         if session.pose is None:

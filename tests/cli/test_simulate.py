@@ -75,3 +75,15 @@ def test_bad_options_are_one_line_errors(tmp_path: Path) -> None:
         assert result.exit_code == 1, args
         assert result.stderr.strip() == message
     assert not (tmp_path / "a.mcap").exists()
+
+
+def test_out_of_range_protocols_are_refused(tmp_path: Path) -> None:
+    out = tmp_path / "a.mcap"
+    for args, message in (
+        (["--speed", "0"], "Error: --speed and --setpoint must be positive (mm/s, N)"),
+        (["--muscularity", "3"], "Error: --muscularity must lie in [0, 1], not 3"),
+        (["--bmi", "80"], "Error: --bmi 80 is outside the simulator's range 15-45 kg/m²"),
+    ):
+        result = runner.invoke(app, ["simulate", "session", "--out", str(out), *args])
+        assert result.exit_code == 1 and result.stderr.strip() == message
+    assert not out.exists()

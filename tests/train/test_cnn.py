@@ -146,3 +146,56 @@ def test_local_imagenet_file_and_last_layer_mode(tmp_path: Path) -> None:
     import torch
 
     assert torch.equal(model.conv1.weight, backbone.conv1.weight)
+
+
+def test_boundary_frames_within_the_margin_are_left_out(cohort: Path) -> None:
+    session = open_session(read_manifest(cohort).sessions[0].path)
+    assert session.labels is not None and session.frames is not None
+    none = frame_classes(session, session.labels, margin_mm=0.0)
+    wide = frame_classes(session, session.labels, margin_mm=3.0)
+    dropped = int(np.sum((none >= 0) & (wide < 0)))
+    # 10 boundaries, ±3 mm at 20 mm/s and 30 fps: about 9 frames each
+    assert 60 <= dropped <= 110, dropped
+
+
+def test_mismatched_imagenet_weights_are_a_clear_error(tmp_path: Path) -> None:
+    wrong = save_tensors(
+        tmp_path / "resnet", build_frame_model("resnet18", num_classes=1000).state_dict(), {}
+    )
+    with pytest.raises(ConfigError, match="do not fit vgg11_bn"):
+        build_frame_model("vgg11_bn", mode="finetune", imagenet=str(wrong))
+
+
+def test_torchvisions_legacy_densenet_names_are_mapped() -> None:
+    from spinefuse.models.frames import _legacy_densenet_keys
+
+    mapped = _legacy_densenet_keys(
+        {
+            "features.denseblock1.denselayer1.norm.1.weight": 1,
+            "features.denseblock2.denselayer3.conv.2.weight": 2,
+            "features.norm5.bias": 3,
+        }
+    )
+    assert mapped == {
+        "features.denseblock1.denselayer1.norm1.weight": 1,
+        "features.denseblock2.denselayer3.conv2.weight": 2,
+        "features.norm5.bias": 3,
+    }
+
+
+def test_a_manifest_with_malformed_splits_is_a_schema_error(tmp_path: Path) -> None:
+    from spinefuse.errors import SchemaError
+
+    path = tmp_path / "m.json"
+    path.write_text(json.dumps({"schema_version": 1, "sessions": [], "splits": []}))
+    with pytest.raises(SchemaError, match="splits"):
+        read_manifest(path)
+
+
+def test_training_refuses_an_empty_validation_set(cohort: Path, tmp_path: Path) -> None:
+    frames = balanced(load_frames(read_manifest(cohort).sessions, (32, 32)), seed=0, max_per_class=10)
+    empty = frames.subset(np.zeros(len(frames), dtype=bool))
+    with pytest.raises(ConfigError, match="validation subjects have no frames of one class"):
+        train_model(frames, empty, TINY, tmp_path / "run")
+    with pytest.raises(ConfigError, match="at least 1 epoch"):
+        train_model(frames, frames, replace(TINY, epochs=0), tmp_path / "run")
