@@ -171,3 +171,38 @@ def train_fusion(
         if progress:
             progress(epoch, config.epochs)
     return run
+
+
+def session_sequence(
+    session: Any,
+    frame_model: Any | None,
+    *,
+    session_id: str,
+    subject_id: str,
+    force_config: Any | None = None,
+    us_config: Any | None = None,
+    step_mm: float = 1.0,
+) -> Sequence1D:
+    """The two signals of a labelled session on its 1 mm grid: force from the wrench; ultrasound from the
+    frames scored by `frame_model` (or the recorded probability stream when `frame_model` is None)."""
+    from ..models.scoring import score_frames
+    from ..signals.force import force_signal
+    from ..signals.grid import fit_spine_axis, make_grid, position_along_mm
+    from ..signals.ultrasound import session_ultrasound_signal
+
+    if session.labels is None:
+        raise ConfigError(f"{session.source}: fusion training needs level labels")
+    axis = fit_spine_axis(session.pose)
+    grid = make_grid(position_along_mm(axis, session.pose, session.pose.t_ns), step_mm=step_mm)
+    force = force_signal(session, grid, force_config, axis)
+    scores = score_frames(frame_model, session.frames) if frame_model is not None else None
+    us = session_ultrasound_signal(session, scores, grid, us_config, axis)
+    return make_sequence(
+        session_id,
+        subject_id,
+        grid.positions_mm,
+        force.values,
+        us.values,
+        force.valid & us.valid,
+        session.labels,
+    )

@@ -79,3 +79,35 @@ def test_single_modality_variants_use_one_channel(tmp_path: Path) -> None:
         assert run.checkpoint is not None
         _, sidecar = load_state(run.checkpoint)
         assert sidecar["network"]["in_channels"] == 1 and sidecar["inputs"] == [variant]
+
+
+def test_a_simulated_session_becomes_a_labelled_sequence(tmp_path: Path) -> None:
+    from spinefuse.io import open_session
+    from spinefuse.models.checkpoint import save_checkpoint
+    from spinefuse.models.frames import Preprocessing, build_frame_model
+    from spinefuse.models.scoring import load_frame_model
+    from spinefuse.sim.anatomy import sample_subject
+    from spinefuse.sim.session import SimulationConfig, simulate_session
+    from spinefuse.train.fusion import session_sequence
+
+    subject = sample_subject(np.random.default_rng(5), "S5")
+    simulate_session(subject, tmp_path / "s.mcap", config=SimulationConfig(frame_size=(48, 36)), seed=5)
+    weights = save_checkpoint(
+        tmp_path / "cnn",
+        build_frame_model("resnet18"),
+        {
+            "architecture": "resnet18",
+            "classes": ["gap", "vertebra"],
+            "preprocessing": Preprocessing(input_size=(32, 32)).to_dict(),
+        },
+    )
+    seq = session_sequence(
+        open_session(tmp_path / "s.mcap"), load_frame_model(weights), session_id="s", subject_id="S5"
+    )
+    assert seq.inputs.shape[0] == 2 and seq.inputs.shape[1] == len(seq.positions_mm) > 150
+    assert np.all(np.isfinite(seq.inputs))
+    assert seq.valid.mean() > 0.9
+    # every labelled level appears in the target, in order, and the sacrum is background
+    present = [c for c in (1, 2, 3, 4, 5) if np.any(seq.classes == c)]
+    assert present == [1, 2, 3, 4, 5]
+    assert seq.classes[0] in (0, -100)
