@@ -83,7 +83,7 @@ def main(out: Path) -> None:
     centres = [v.centre_mm for v in subject.vertebrae]
     half_window = 0.5 * float(np.mean(np.diff(centres)))
     configs = {name: ForceFilterConfig.preset(name) for name in PRESETS}
-    # the brief's reading of the authors' Wn (fractions of the 500 Hz wrench's Nyquist): table only
+    # the other reading of the authors' Wn (fractions of the 500 Hz wrench's Nyquist): table only
     literal = ForceFilterConfig(
         name="authors-Wn-of-wrench-Nyquist",
         domain="time",

@@ -180,7 +180,7 @@ def test_missing_and_extra_levels() -> None:
     assert [e.level for e in ss.extra_levels] == ["L2"]
 
 
-def test_session_scores_on_brief_example() -> None:
+def test_session_scores_on_a_worked_example() -> None:
     # true [0,0,1,1,1,6,6,2,2,0] from labels L5 [2, 5), L4 [7, 9) on a 1 mm grid
     lab = labels(("L5", 2.0, 5.0), ("L4", 7.0, 9.0))
     x = grid(10)

@@ -107,7 +107,7 @@ def test_frame_accuracy() -> None:
         frame_accuracy([], [])
 
 
-def test_f1_brief_example_iou_exactly_half_is_a_hit() -> None:
+def test_f1_worked_example_iou_exactly_half_is_a_hit() -> None:
     # level segments (bg 0 and 6 left out):
     #   true: 1 [2,5), 2 [7,9)     pred: 1 [1,4), 2 [7,8)
     #   IoU(1): |[2,4)| / |[1,5)| = 2/4 = 0.5;  IoU(2): |[7,8)| / |[7,9)| = 1/2 = 0.5
