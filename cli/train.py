@@ -99,3 +99,62 @@ def cnn_cmd(
     console.print(table_ii_markdown(result, folds_used), markup=False)
     console.print(table_iii_markdown(result.test, result.best), markup=False)
     console.print(f"checkpoint: {result.checkpoint}; tables in {out / 'tables.md'}")
+
+
+@app.command("fusion")
+def fusion_cmd(
+    manifest: Annotated[Path, typer.Argument(help="Cohort manifest with train/val/test subject splits.")],
+    cnn: Annotated[
+        Path, typer.Option("--cnn", help="Frame-CNN checkpoint (.safetensors) scoring the frames.")
+    ],
+    out: Annotated[Path, typer.Option("--out", help="Output folder: checkpoints, fusion.md, fusion.json.")],
+    variant: Annotated[
+        list[str] | None, typer.Option("--variant", help="fusion, force, us (default: all).")
+    ] = None,
+    seeds: Annotated[int, typer.Option(help="Seeds per variant (mean ± spread reported).")] = 3,
+    epochs: Annotated[int, typer.Option(help="Epochs per run (paper: 110).")] = 110,
+    dataset: Annotated[str, typer.Option(help="Manifest dataset (paper: 2).")] = "2",
+) -> None:
+    """Train force-only, US-only and fusion MS-TCNs alike and score held-out subjects (Table IV)."""
+    from spinefuse.train.fusion import VARIANTS, FusionTrainConfig, Variant
+    from spinefuse.train.fusion_study import load_sequences, run_fusion_study, table_iv_markdown
+
+    with user_errors():
+        chosen: list[Variant] = []
+        for v in variant or list(VARIANTS):
+            if v not in VARIANTS:
+                raise ConfigError(f"unknown variant {v!r} (one of {', '.join(VARIANTS)})")
+            chosen.append(v)
+        if seeds < 1 or epochs < 1:
+            raise ConfigError("--seeds and --epochs must be at least 1")
+        with Progress(
+            TextColumn("{task.description}"),
+            BarColumn(),
+            MofNCompleteColumn(),
+            TimeElapsedColumn(),
+            console=console,
+            transient=True,
+        ) as bar:
+            loading = bar.add_task("signals of the sessions", total=None)
+            sequences, simulated = load_sequences(
+                manifest,
+                cnn,
+                int(dataset) if dataset.isdigit() else dataset,
+                progress=lambda done, total: bar.update(loading, completed=done, total=total),
+            )
+            training = bar.add_task("training", total=None)
+            study = run_fusion_study(
+                sequences,
+                out,
+                variants=chosen,
+                seeds=tuple(range(seeds)),
+                base=FusionTrainConfig(epochs=epochs),
+                simulated=simulated,
+                progress=lambda label, done, total: bar.update(
+                    training, description=label, completed=done, total=total
+                ),
+            )
+    if simulated:
+        console.print("Data: SIMULATED sessions (spinefuse.sim), not recordings of people.")
+    console.print(table_iv_markdown(study, 0), markup=False)
+    console.print(f"all seeds: {out / 'fusion.md'}")

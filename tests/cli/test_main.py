@@ -54,6 +54,7 @@ def test_the_command_tree_is_what_we_document() -> None:
             ("simulate", "session"),
             ("simulate", "cohort"),
             ("train", "cnn"),
+            ("train", "fusion"),
         ]
     )
 

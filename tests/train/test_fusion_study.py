@@ -1,0 +1,42 @@
+"""The fusion study end to end on a tiny simulated cohort: sequences, three variants, Table IV files."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+from spinefuse.models.checkpoint import save_checkpoint
+from spinefuse.models.frames import Preprocessing, build_frame_model
+from spinefuse.models.mstcn import MSTCNConfig
+from spinefuse.sim.cohort import CohortSpec, simulate_cohort
+from spinefuse.train.fusion import FusionTrainConfig
+from spinefuse.train.fusion_study import load_sequences, run_fusion_study
+
+
+def test_fusion_study_writes_table_iv_for_each_variant(tmp_path: Path) -> None:
+    spec = CohortSpec(datasets=(2,), subjects={2: 3}, setpoints_n=(10.0,), speeds_mm_s=(40.0,))
+    manifest = simulate_cohort(tmp_path / "cohort", spec=spec, seed=3, frame_size=(40, 30))
+    cnn = save_checkpoint(
+        tmp_path / "cnn",
+        build_frame_model("resnet18"),
+        {
+            "architecture": "resnet18",
+            "classes": ["gap", "vertebra"],
+            "preprocessing": Preprocessing(input_size=(32, 32)).to_dict(),
+        },
+    )
+    sequences, simulated = load_sequences(manifest, cnn, dataset=2)
+    assert simulated and {k: len(v) for k, v in sequences.items()} == {"train": 1, "val": 1, "test": 1}
+    base = FusionTrainConfig(epochs=2, network=MSTCNConfig(n_layers=3))
+    study = run_fusion_study(sequences, tmp_path / "fusion", seeds=(0, 1), base=base, simulated=simulated)
+    assert set(study.scores) == {"fusion", "force", "us"}
+    for variant, by_seed in study.scores.items():
+        assert set(by_seed) == {0, 1}
+        assert all(len(per) == 1 and per[0].n_levels == 5 for per in by_seed.values()), variant
+    text = (tmp_path / "fusion" / "fusion.md").read_text()
+    assert (
+        "SIMULATED" in text and "| fusion | " in text and "18/20" in text
+    )  # the paper's numbers beside ours
+    doc = json.loads((tmp_path / "fusion" / "fusion.json").read_text())
+    assert set(doc["correct_by_seed"]) == {"fusion", "force", "us"}
+    assert all(len(v) == 2 for v in doc["correct_by_seed"].values())
