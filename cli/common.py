@@ -11,6 +11,7 @@ from typing import Annotated, Any
 
 import typer
 from rich.console import Console
+from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 
 from spinefuse.errors import SpinefuseError
 from spinefuse.io import OpenOptions, load_mapping
@@ -30,6 +31,18 @@ def user_errors() -> Iterator[None]:
     except SpinefuseError as exc:
         err_console.print(f"Error: {exc}", markup=False, soft_wrap=True)
         raise typer.Exit(EXIT_ERROR) from None
+
+
+def progress_bar() -> Progress:
+    """The bar every long command shows (cleared when done)."""
+    return Progress(
+        TextColumn("{task.description}"),
+        BarColumn(),
+        MofNCompleteColumn(),
+        TimeElapsedColumn(),
+        console=console,
+        transient=True,
+    )
 
 
 def print_json(doc: Any) -> None:

@@ -7,7 +7,6 @@ from typing import Annotated
 
 import numpy as np
 import typer
-from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
 
 from spinefuse.errors import ConfigError
 from spinefuse.sim.anatomy import sample_subject
@@ -16,7 +15,7 @@ from spinefuse.sim.corruptions import CorruptionRates
 from spinefuse.sim.dynamics import ScanProtocol
 from spinefuse.sim.session import SimulationConfig, simulate_session
 
-from .common import console, user_errors
+from .common import console, progress_bar, user_errors
 
 app = typer.Typer(
     help="Simulate subjects and robotic scans (output is marked as simulated).", no_args_is_help=True
@@ -49,17 +48,6 @@ def _rates(name: str) -> CorruptionRates:
         return CorruptionRates.preset(name)
     except ValueError as exc:
         raise ConfigError(str(exc)) from None
-
-
-def _progress() -> Progress:
-    return Progress(
-        TextColumn("{task.description}"),
-        BarColumn(),
-        MofNCompleteColumn(),
-        TimeRemainingColumn(),
-        console=console,
-        transient=True,
-    )
 
 
 @app.command("session")
@@ -101,7 +89,7 @@ def session_cmd(
             corruptions=_rates(corruptions),
             frame_size=parse_frame_size(frame_size),
         )
-        with _progress() as bar:
+        with progress_bar() as bar:
             task = bar.add_task("simulating frames", total=None)
             result = simulate_session(
                 subject,
@@ -145,7 +133,7 @@ def cohort_cmd(
         spec = CohortSpec(
             datasets=chosen, subjects=None if subjects is None else dict.fromkeys(chosen, subjects)
         )
-        with _progress() as bar:
+        with progress_bar() as bar:
             task = bar.add_task("simulating sessions", total=None)
             manifest = simulate_cohort(
                 out,

@@ -6,14 +6,13 @@ from pathlib import Path
 from typing import Annotated
 
 import typer
-from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 
 from spinefuse.errors import ConfigError
 from spinefuse.models.frames import TRAINING_MODES, TrainingMode
 from spinefuse.train.cnn import CNNTrainConfig
 from spinefuse.train.cnn_study import run_cnn_study, table_ii_markdown, table_iii_markdown
 
-from .common import console, user_errors
+from .common import console, progress_bar, user_errors
 
 app = typer.Typer(help="Train the models on labelled sessions.", no_args_is_help=True)
 
@@ -68,14 +67,7 @@ def cnn_cmd(
 
         base = replace(base, **overrides)  # type: ignore[arg-type]
         folds_used = 2 if quick and folds == 5 else folds
-        with Progress(
-            TextColumn("{task.description}"),
-            BarColumn(),
-            MofNCompleteColumn(),
-            TimeElapsedColumn(),
-            console=console,
-            transient=True,
-        ) as bar:
+        with progress_bar() as bar:
             loading = bar.add_task("reading labelled frames", total=None)
             training = bar.add_task("training", total=None, visible=False)
 
@@ -127,14 +119,7 @@ def fusion_cmd(
             chosen.append(v)
         if seeds < 1 or epochs < 1:
             raise ConfigError("--seeds and --epochs must be at least 1")
-        with Progress(
-            TextColumn("{task.description}"),
-            BarColumn(),
-            MofNCompleteColumn(),
-            TimeElapsedColumn(),
-            console=console,
-            transient=True,
-        ) as bar:
+        with progress_bar() as bar:
             loading = bar.add_task("signals of the sessions", total=None)
             sequences, simulated = load_sequences(
                 manifest,
