@@ -41,6 +41,25 @@ FilterDomain = Literal["time", "space"]
 _IDENTITY_XYZW = np.array([0.0, 0.0, 0.0, 1.0])
 
 
+def cutoff_unit(domain: str, normalised: bool) -> str:
+    """The unit of a filter's cut-offs: Hz (time), cycles/mm (space) or a fraction of the Nyquist."""
+    if normalised:
+        return "fraction of Nyquist"
+    return "Hz" if domain == "time" else "cycles/mm"
+
+
+def check_filter_settings(kind: str, domain: str, normalised: bool, order: int, **cutoffs: float) -> None:
+    """Refuse a filter configuration (of the `kind` signal) that cannot run, naming the bad field."""
+    if domain not in ("time", "space"):
+        raise ConfigError(f"{kind} filter domain must be 'time' or 'space', got {domain!r}")
+    for label, value in cutoffs.items():
+        if not np.isfinite(value) or value <= 0 or (normalised and value >= 1):
+            bound = "in (0, 1)" if normalised else "positive"
+            raise ConfigError(f"{kind} filter {label} must be {bound}, got {value!r}")
+    if order < 1:
+        raise ConfigError(f"{kind} filter order must be at least 1, got {order}")
+
+
 @dataclass(frozen=True)
 class ForceFilterConfig:
     """How the force signal is filtered. Presets: `paper`, `paper-causal`, `authors-code`, `spatial`.
@@ -73,20 +92,18 @@ class ForceFilterConfig:
     PRESETS: ClassVar[tuple[str, ...]] = ("paper", "paper-causal", "authors-code", "spatial")
 
     def __post_init__(self) -> None:
-        if self.domain not in ("time", "space"):
-            raise ConfigError(f"force filter domain must be 'time' or 'space', got {self.domain!r}")
-        for label, value in (("drift_cutoff", self.drift_cutoff), ("lowpass_cutoff", self.lowpass_cutoff)):
-            if not np.isfinite(value) or value <= 0 or (self.normalised and value >= 1):
-                bound = "in (0, 1)" if self.normalised else "positive"
-                raise ConfigError(f"force filter {label} must be {bound}, got {value!r}")
-        if self.order < 1:
-            raise ConfigError(f"force filter order must be at least 1, got {self.order}")
+        check_filter_settings(
+            "force",
+            self.domain,
+            self.normalised,
+            self.order,
+            drift_cutoff=self.drift_cutoff,
+            lowpass_cutoff=self.lowpass_cutoff,
+        )
 
     @property
     def cutoff_unit(self) -> str:
-        if self.normalised:
-            return "fraction of Nyquist"
-        return "Hz" if self.domain == "time" else "cycles/mm"
+        return cutoff_unit(self.domain, self.normalised)
 
     @classmethod
     def preset(cls, name: str) -> ForceFilterConfig:

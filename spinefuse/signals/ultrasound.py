@@ -27,7 +27,7 @@ import numpy.typing as npt
 
 from ..errors import ConfigError, SignalError
 from ..io.session import ScalarTrack, Session
-from .force import lowpass
+from .force import check_filter_settings, cutoff_unit, lowpass
 from .grid import SpatialGrid, SpineAxis, fit_spine_axis, make_grid, position_along_mm, resample
 
 if TYPE_CHECKING:
@@ -68,14 +68,9 @@ class UltrasoundFilterConfig:
     PRESETS: ClassVar[tuple[str, ...]] = ("paper", "paper-causal", "authors-code", "spatial")
 
     def __post_init__(self) -> None:
-        if self.domain not in ("time", "space"):
-            raise ConfigError(f"ultrasound filter domain must be 'time' or 'space', got {self.domain!r}")
-        cut = self.lowpass_cutoff
-        if not np.isfinite(cut) or cut <= 0 or (self.normalised and cut >= 1):
-            bound = "in (0, 1)" if self.normalised else "positive"
-            raise ConfigError(f"ultrasound filter lowpass_cutoff must be {bound}, got {cut!r}")
-        if self.order < 1:
-            raise ConfigError(f"ultrasound filter order must be at least 1, got {self.order}")
+        check_filter_settings(
+            "ultrasound", self.domain, self.normalised, self.order, lowpass_cutoff=self.lowpass_cutoff
+        )
         if self.time_step_s is not None and not self.time_step_s > 0:
             raise ConfigError(f"time_step_s must be positive, got {self.time_step_s!r}")
         if self.stride < 1:
@@ -83,9 +78,7 @@ class UltrasoundFilterConfig:
 
     @property
     def cutoff_unit(self) -> str:
-        if self.normalised:
-            return "fraction of Nyquist"
-        return "Hz" if self.domain == "time" else "cycles/mm"
+        return cutoff_unit(self.domain, self.normalised)
 
     @classmethod
     def preset(cls, name: str) -> UltrasoundFilterConfig:
