@@ -9,11 +9,17 @@ $(BIN)/.installed: pyproject.toml
 	$(BIN)/pip install --quiet -e ".[test]"
 	touch $@
 
+MODELS ?= examples/out/models
+
 .PHONY: example test lint
-example: $(BIN)/.installed
+# The main job: simulate a session, train the default models once (cached in $(MODELS)), analyse the session.
+example: $(MODELS)/bundle.json
 	$(BIN)/spinefuse simulate session --out examples/out/example.mcap --bmi 24 --frame-size 256x192 --seed 1
 	$(BIN)/spinefuse validate examples/out/example.mcap
-	$(BIN)/spinefuse inspect examples/out/example.mcap
+	$(BIN)/spinefuse analyze examples/out/example.mcap --models $(MODELS) --out examples/out/example-report
+
+$(MODELS)/bundle.json: $(BIN)/.installed
+	$(BIN)/spinefuse train default --out $(MODELS)
 
 lint: $(BIN)/.installed
 	$(BIN)/ruff check .

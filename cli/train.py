@@ -106,8 +106,15 @@ def fusion_cmd(
     seeds: Annotated[int, typer.Option(help="Seeds per variant (mean ± spread reported).")] = 3,
     epochs: Annotated[int, typer.Option(help="Epochs per run (paper: 110).")] = 110,
     dataset: Annotated[str, typer.Option(help="Manifest dataset (paper: 2).")] = "2",
+    signals: Annotated[
+        str, typer.Option(help="Filter preset of both signals: authors-code, paper, paper-causal, spatial.")
+    ] = "authors-code",
+    test_sessions: Annotated[
+        str, typer.Option(help="Test sessions: 'optimal' (10/15 N by BMI, 20 mm/s, as the paper) or 'all'.")
+    ] = "optimal",
 ) -> None:
     """Train force-only, US-only and fusion MS-TCNs alike and score held-out subjects (Table IV)."""
+    from spinefuse.signals.settings import SignalSettings
     from spinefuse.train.fusion import VARIANTS, FusionTrainConfig, Variant
     from spinefuse.train.fusion_study import load_sequences, run_fusion_study, table_iv_markdown
 
@@ -119,27 +126,130 @@ def fusion_cmd(
             chosen.append(v)
         if seeds < 1 or epochs < 1:
             raise ConfigError("--seeds and --epochs must be at least 1")
+        if test_sessions not in ("optimal", "all"):
+            raise ConfigError(f"--test-sessions must be 'optimal' or 'all', not {test_sessions!r}")
+        settings = SignalSettings.preset(signals)
         with progress_bar() as bar:
             loading = bar.add_task("signals of the sessions", total=None)
-            sequences, simulated = load_sequences(
+            data = load_sequences(
                 manifest,
                 cnn,
                 int(dataset) if dataset.isdigit() else dataset,
                 progress=lambda done, total: bar.update(loading, completed=done, total=total),
+                settings=settings,
+                test_sessions="optimal" if test_sessions == "optimal" else "all",
             )
             training = bar.add_task("training", total=None)
             study = run_fusion_study(
-                sequences,
+                data.sequences,
                 out,
                 variants=chosen,
                 seeds=tuple(range(seeds)),
                 base=FusionTrainConfig(epochs=epochs),
-                simulated=simulated,
+                simulated=data.simulated,
+                settings=settings,
+                conditions=data.conditions,
                 progress=lambda label, done, total: bar.update(
                     training, description=label, completed=done, total=total
                 ),
             )
-    if simulated:
+    if data.simulated:
         console.print("Data: SIMULATED sessions (spinefuse.sim), not recordings of people.")
     console.print(table_iv_markdown(study, 0), markup=False)
     console.print(f"all seeds: {out / 'fusion.md'}")
+
+
+@app.command("default")
+def default_cmd(
+    out: Annotated[
+        Path | None,
+        typer.Option(
+            "--out", help="Bundle folder (default: $SPINEFUSE_MODELS or ~/.cache/spinefuse/models)."
+        ),
+    ] = None,
+    subjects: Annotated[int, typer.Option(help="Simulated subjects (train/val/test split by subject).")] = 8,
+    epochs: Annotated[int, typer.Option(help="Epochs of each level localiser.")] = 40,
+    seed: Annotated[int, typer.Option(help="Random seed: the same seed gives the same cohort.")] = 0,
+) -> None:
+    """Train the default model bundle on a small SIMULATED cohort (a few minutes on a CPU)."""
+    import json
+    from dataclasses import replace
+
+    from spinefuse.fusion.bundle import default_models_dir
+    from spinefuse.train.default import DefaultModelsConfig, train_default_models
+
+    with user_errors():
+        if epochs < 1:
+            raise ConfigError("--epochs must be at least 1")
+        config = replace(DefaultModelsConfig(), subjects=subjects, fusion_epochs=epochs, seed=seed)
+        target = out if out is not None else default_models_dir()
+        with progress_bar() as bar:
+            task = bar.add_task("simulating", total=None)
+            path = train_default_models(
+                target,
+                config,
+                progress=lambda stage, done, total: bar.update(
+                    task, description=stage, completed=done, total=total
+                ),
+            )
+    held_out = json.loads(path.read_text())["trained_on"]["held_out"]
+    console.print("Trained on SIMULATED sessions (spinefuse.sim), not recordings of people.")
+    console.print(f"held-out frame CNN accuracy: {held_out['frame_cnn_accuracy']:.3f}")
+    for variant, r in held_out["localisers"].items():
+        console.print(f"held-out {variant}: {r['correct_levels']}/{r['levels']} levels correctly classified")
+    console.print(f"bundle: {path}", markup=False)
+
+
+@app.command("facet")
+def facet_cmd(
+    manifest: Annotated[
+        Path, typer.Argument(help="Cohort manifest with Dataset 3 sweeps and d3-train/val/test splits.")
+    ],
+    out: Annotated[
+        Path, typer.Option("--out", help="Output folder: facet.safetensors, facets.md, facets.json.")
+    ],
+    quick: Annotated[
+        bool, typer.Option("--quick", help="Minutes on a CPU: 3 epochs, 64 px, ≤150 frames per class.")
+    ] = False,
+    epochs: Annotated[int | None, typer.Option(help="Epochs (paper's CNN recipe: 30).")] = None,
+    seed: Annotated[int, typer.Option(help="Random seed.")] = 0,
+    dataset: Annotated[str, typer.Option(help="Manifest dataset of the sweeps (paper: 3).")] = "3",
+    imagenet_weights: Annotated[
+        str | None,
+        typer.Option(
+            help="Start from ImageNet weights (a local state-dict file, or 'download'); default: random."
+        ),
+    ] = None,
+    threads: Annotated[int | None, typer.Option(help="Torch CPU threads.")] = None,
+) -> None:
+    """Train the facet / non-facet ResNet18; score facet planes on the test subjects (paper: 37/40 < 5 mm)."""
+    from spinefuse.train.facet import facet_train_config, train_facet
+
+    with user_errors():
+        if epochs is not None and epochs < 1:
+            raise ConfigError("--epochs must be at least 1")
+        overrides: dict[str, object] = {"seed": seed, "threads": threads}
+        if epochs is not None:
+            overrides["epochs"] = epochs
+        if imagenet_weights is not None:
+            overrides |= {"mode": "finetune", "imagenet": imagenet_weights}
+        config = facet_train_config(quick, **overrides)
+        with progress_bar() as bar:
+            task = bar.add_task("reading frames", total=None)
+            result = train_facet(
+                manifest,
+                out,
+                config,
+                int(dataset) if dataset.isdigit() else dataset,
+                progress=lambda label, done, total: bar.update(
+                    task, description=label, completed=done, total=total
+                ),
+            )
+    if result.simulated:
+        console.print("Data: SIMULATED sessions (spinefuse.sim), not recordings of people.")
+    console.print(result.table.markdown(), markup=False)
+    console.print(
+        f"test facet-frame accuracy {result.test_frames['accuracy']:.3f}; mean plane error "
+        f"{result.mean_error_mm:.2f} mm (chance {result.chance_mean_error_mm:.2f} mm)"
+    )
+    console.print(f"checkpoint: {result.checkpoint}; table in {out / 'facets.md'}", markup=False)

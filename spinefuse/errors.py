@@ -48,3 +48,18 @@ class ConfigError(SpinefuseError):
 class SignalError(SpinefuseError):
     """A 1D signal along the spine cannot be derived: missing or unusable pose or wrench, a probe that
     does not move, no finite samples to resample."""
+
+
+class SafetyStop(SpinefuseError):  # noqa: N818 - a stop, not an error in the program
+    """The capture driver stopped the robot, or refused to move it: a force over the limit, a target or pose
+    outside the workspace, a command stream that fell silent, no contact where one was expected.
+
+    `reason` names the rule ('force', 'workspace', 'watchdog', 'contact', 'timeout', 'latched'); `values`
+    holds the numbers behind it (e.g. ``force_n`` and ``limit_n``).
+    """
+
+    def __init__(self, reason: str, message: str, **values: float) -> None:
+        self.reason = reason
+        self.detail = message
+        self.values = dict(values)
+        super().__init__(f"safety stop ({reason}): {message}")

@@ -15,3 +15,34 @@ def external() -> Path:
     if not EXTERNAL.is_dir():
         pytest.skip(f"real data folder {EXTERNAL} is absent")
     return EXTERNAL
+
+
+@pytest.fixture(scope="session")
+def tiny_bundle(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """A model bundle from the default recipe, shrunk to seconds (3 simulated subjects, 1 CNN epoch at
+    32 px, 3 localiser epochs): real models, not good ones."""
+    from spinefuse.train.cnn import CNNTrainConfig
+    from spinefuse.train.default import DefaultModelsConfig, train_default_models
+
+    config = DefaultModelsConfig(
+        subjects=3,
+        frame_size=(48, 36),
+        cnn=CNNTrainConfig.quick(mode="random", epochs=1, input_size=(32, 32), max_frames_per_class=60),
+        fusion_epochs=3,
+        seed=4,
+    )
+    return train_default_models(tmp_path_factory.mktemp("models") / "bundle", config).parent
+
+
+@pytest.fixture(scope="session")
+def labelled_session(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """A short simulated scan with frames, force and level labels."""
+    import numpy as np
+
+    from spinefuse.sim.anatomy import sample_subject
+    from spinefuse.sim.session import SimulationConfig, simulate_session
+
+    path = tmp_path_factory.mktemp("sessions") / "scan.mcap"
+    subject = sample_subject(np.random.default_rng(5), "S-test")
+    simulate_session(subject, path, config=SimulationConfig(frame_size=(48, 36)), seed=5, session_id="scan")
+    return path

@@ -13,7 +13,7 @@ from __future__ import annotations
 
 import json
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -36,6 +36,8 @@ class ManifestSession:
     subject_id: str
     path: Path
     dataset: int | str | None
+    force_setpoint_n: float | None = None
+    speed_mm_s: float | None = None
 
 
 @dataclass(frozen=True)
@@ -45,6 +47,8 @@ class Manifest:
     path: Path
     sessions: tuple[ManifestSession, ...]
     splits: dict[str, list[str]]
+    bmi: dict[str, float] = field(default_factory=dict)
+    """Body-mass index [kg/m²] of the subjects that have one."""
 
     def subjects(self, split: str | None = None, dataset: int | str | None = None) -> list[str]:
         """Subject ids of a split (all subjects when None), optionally of one dataset only."""
@@ -75,11 +79,17 @@ def read_manifest(path: str | Path) -> Manifest:
         raise SchemaError(path, problems)
     sessions = tuple(
         ManifestSession(
-            s["session_id"], s["subject_id"], (path.parent / s["path"]).resolve(), s.get("dataset")
+            s["session_id"],
+            s["subject_id"],
+            (path.parent / s["path"]).resolve(),
+            s.get("dataset"),
+            s.get("force_setpoint_n"),
+            s.get("speed_mm_s"),
         )
         for s in doc["sessions"]
     )
-    return Manifest(path, sessions, dict(doc.get("splits", {})))
+    bmi = {s["subject_id"]: float(s["bmi"]) for s in doc.get("subjects", []) if "bmi" in s}
+    return Manifest(path, sessions, dict(doc.get("splits", {})), bmi)
 
 
 def subject_folds(subjects: Sequence[str], k: int, seed: int) -> list[list[str]]:

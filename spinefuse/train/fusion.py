@@ -12,49 +12,29 @@ from __future__ import annotations
 from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
-from typing import Any, Literal
+from typing import Any
 
 import numpy as np
-import numpy.typing as npt
 
 from ..errors import ConfigError
-from ..evaluate.levels import N_CLASSES, labels_to_classes, score_levels
-from ..io import Labels
+from ..evaluate.levels import N_CLASSES, score_levels
+from ..fusion.sequence import CHANNELS, VARIANTS, Sequence1D, Variant, make_sequence, predict, tensors
 from ..models.checkpoint import save_checkpoint
 from ..models.mstcn import MSTCN, MSTCNConfig, mstcn_loss
+from ..signals.settings import SignalSettings
 
-Variant = Literal["fusion", "force", "us"]
-VARIANTS: tuple[Variant, ...] = ("fusion", "force", "us")
-CHANNELS: dict[Variant, tuple[int, ...]] = {"fusion": (0, 1), "force": (0,), "us": (1,)}
-
-
-@dataclass(frozen=True)
-class Sequence1D:
-    """Signals of one session on its grid: inputs 2×T (force, US), classes T (-100 where unlabelled)."""
-
-    session_id: str
-    subject_id: str
-    positions_mm: npt.NDArray[np.float64]
-    inputs: npt.NDArray[np.float32]
-    classes: npt.NDArray[np.int64]
-    valid: npt.NDArray[np.bool_]
-    labels: Labels
-
-
-def make_sequence(
-    session_id: str,
-    subject_id: str,
-    positions_mm: npt.NDArray[np.float64],
-    force: npt.NDArray[np.float64],
-    us: npt.NDArray[np.float64],
-    valid: npt.NDArray[np.bool_],
-    labels: Labels,
-) -> Sequence1D:
-    """Stack the two signals (NaN → 0 and masked) and derive the per-sample classes from the labels."""
-    inputs = np.nan_to_num(np.vstack([force, us]).astype(np.float32))
-    classes = labels_to_classes(labels, positions_mm).astype(np.int64)
-    classes = np.where(valid, classes, -100)
-    return Sequence1D(session_id, subject_id, positions_mm, inputs, classes, valid, labels)
+__all__ = [
+    "CHANNELS",
+    "VARIANTS",
+    "FusionRun",
+    "FusionTrainConfig",
+    "Sequence1D",
+    "Variant",
+    "make_sequence",
+    "predict",
+    "session_sequence",
+    "train_fusion",
+]
 
 
 @dataclass(frozen=True)
@@ -78,38 +58,27 @@ class FusionRun:
     checkpoint: Path | None = None
 
 
-def _tensors(seq: Sequence1D, variant: Variant) -> tuple[Any, Any, Any]:
-    import torch
-
-    x = torch.from_numpy(seq.inputs[list(CHANNELS[variant])])[None]
-    y = torch.from_numpy(seq.classes)[None]
-    mask = torch.from_numpy(seq.valid.astype(np.float32))[None, None]
-    return x, y, mask
-
-
-def predict(model: Any, seq: Sequence1D, variant: Variant) -> npt.NDArray[np.int64]:
-    """Per-sample classes from the last stage."""
-    import torch
-
-    model.eval()
-    x, _, mask = _tensors(seq, variant)
-    with torch.inference_mode():
-        out = model(x, mask)[-1, 0].argmax(dim=0).numpy()
-    return np.asarray(out, dtype=np.int64)
-
-
 def train_fusion(
     train: Sequence[Sequence1D],
     val: Sequence[Sequence1D],
     config: FusionTrainConfig,
     out_path: Path,
     progress: Callable[[int, int], None] | None = None,
+    *,
+    signals: SignalSettings | None = None,
+    simulated: bool | None = None,
 ) -> FusionRun:
-    """Train one variant; save the best validation epoch as `out_path` (.safetensors + sidecar)."""
+    """Train one variant; save the best validation epoch as `out_path` (.safetensors + sidecar).
+
+    `signals` (the settings the sequences were made with) and `simulated` (whether they come from simulated
+    sessions) are recorded in the sidecar, so that analysis can make its signals the same way."""
     import torch
 
     if not train or not val:
         raise ConfigError("fusion training needs at least one training and one validation sequence")
+    unlabelled = [s.session_id for s in (*train, *val) if s.labels is None]
+    if unlabelled:
+        raise ConfigError(f"fusion training needs labelled sequences; unlabelled: {', '.join(unlabelled)}")
     torch.manual_seed(config.seed)
     network = MSTCNConfig(
         **(asdict(config.network) | {"in_channels": len(CHANNELS[config.variant]), "n_classes": N_CLASSES})
@@ -122,7 +91,7 @@ def train_fusion(
         model.train()
         total = 0.0
         for i in order_rng.permutation(len(train)):
-            x, y, mask = _tensors(train[int(i)], config.variant)
+            x, y, mask = tensors(train[int(i)], config.variant)
             optimiser.zero_grad()
             loss = mstcn_loss(model(x, mask), y, mask)
             loss.backward()  # type: ignore[no-untyped-call]
@@ -130,10 +99,11 @@ def train_fusion(
             total += float(loss.detach())
         correct, val_loss = 0, 0.0
         for seq in val:
-            x, y, mask = _tensors(seq, config.variant)
+            x, y, mask = tensors(seq, config.variant)
             model.eval()
             with torch.inference_mode():
                 val_loss += float(mstcn_loss(model(x, mask), y, mask))
+            assert seq.labels is not None
             scores = score_levels(predict(model, seq, config.variant), seq.positions_mm, seq.labels)
             correct += sum(s.correct for s in scores)
         run.history.append(
@@ -156,7 +126,9 @@ def train_fusion(
                     "variant": config.variant,
                     "inputs": ["force", "us"] if config.variant == "fusion" else [config.variant],
                     "class_scheme": "evaluate.levels (0 background, 1-5 L5..L1, 6 gap)",
+                    "signals": signals.to_dict() if signals else None,
                     "training": {
+                        "simulated": simulated,
                         "config": asdict(config),
                         "train": [s.session_id for s in train],
                         "val": [s.session_id for s in val],
@@ -179,30 +151,23 @@ def session_sequence(
     *,
     session_id: str,
     subject_id: str,
-    force_config: Any | None = None,
-    us_config: Any | None = None,
-    step_mm: float = 1.0,
+    settings: SignalSettings | None = None,
 ) -> Sequence1D:
-    """The two signals of a labelled session on its 1 mm grid: force from the wrench; ultrasound from the
-    frames scored by `frame_model` (or the recorded probability stream when `frame_model` is None)."""
-    from ..models.scoring import score_frames
-    from ..signals.force import force_signal
-    from ..signals.grid import fit_spine_axis, make_grid, position_along_mm
-    from ..signals.ultrasound import session_ultrasound_signal
+    """The two signals of a labelled session on its grid: force from the wrench; ultrasound from the frames
+    scored by `frame_model` (or the recorded probability stream when `frame_model` is None)."""
+    from ..signals.session import session_signals
 
     if session.labels is None:
         raise ConfigError(f"{session.source}: fusion training needs level labels")
-    axis = fit_spine_axis(session.pose)
-    grid = make_grid(position_along_mm(axis, session.pose, session.pose.t_ns), step_mm=step_mm)
-    force = force_signal(session, grid, force_config, axis)
-    scores = score_frames(frame_model, session.frames) if frame_model is not None else None
-    us = session_ultrasound_signal(session, scores, grid, us_config, axis)
+    signals = session_signals(session, frame_model, settings)
+    if signals.force is None or signals.us is None:
+        raise ConfigError(f"{session.source}: fusion training needs both signals ({signals.missing})")
     return make_sequence(
         session_id,
         subject_id,
-        grid.positions_mm,
-        force.values,
-        us.values,
-        force.valid & us.valid,
+        signals.grid.positions_mm,
+        signals.force.values,
+        signals.us.values,
+        signals.force.valid & signals.us.valid,
         session.labels,
     )

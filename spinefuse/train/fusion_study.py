@@ -12,20 +12,26 @@ import os
 from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
+from typing import Any, Literal, NamedTuple
 
 import numpy as np
+import numpy.typing as npt
 
 from ..errors import ConfigError
-from ..evaluate.levels import SessionScores, score_session, table_iv
+from ..evaluate.levels import BACKGROUND, METHOD_NAMES, N_CLASSES, SessionScores, score_session, table_iv
 from ..io import open_session
 from ..models.checkpoint import load_state
 from ..models.mstcn import MSTCN, MSTCNConfig
 from ..models.scoring import load_frame_model
+from ..protocol import is_optimal
+from ..signals.settings import SignalSettings
 from .cnn_study import _split_names
-from .data import read_manifest
+from .data import ManifestSession, read_manifest
 from .fusion import VARIANTS, FusionTrainConfig, Sequence1D, Variant, predict, session_sequence, train_fusion
 
-METHOD_NAMES: dict[Variant, str] = {"force": "force", "us": "US", "fusion": "fusion"}
+Int64Array = npt.NDArray[np.int64]
+PRIOR = "position prior"
+"""Name of the no-signal baseline row (`position_prior`)."""
 
 
 @dataclass
@@ -35,6 +41,10 @@ class FusionStudy:
     scores: dict[Variant, dict[int, list[SessionScores]]] = field(default_factory=dict)
     checkpoints: dict[Variant, dict[int, str]] = field(default_factory=dict)
     simulated: bool = False
+    prior: list[SessionScores] = field(default_factory=list)
+    """Test scores of the no-signal `position_prior` baseline."""
+    conditions: dict[str, str] = field(default_factory=dict)
+    """Per test session: subject, protocol and the corruptions drawn (from its metadata)."""
 
     def correct_by_seed(self) -> dict[Variant, list[int]]:
         return {
@@ -43,42 +53,121 @@ class FusionStudy:
         }
 
 
+TestSessions = Literal["all", "optimal"]
+
+
+class StudyData(NamedTuple):
+    """What `load_sequences` read: sequences per split, whether all are simulated, conditions per session."""
+
+    sequences: dict[str, list[Sequence1D]]
+    simulated: bool
+    conditions: dict[str, str]
+
+
 def load_sequences(
     manifest_path: str | Path,
     cnn_checkpoint: str | Path,
     dataset: int | str | None,
     progress: Callable[[int, int], None] | None = None,
-) -> tuple[dict[str, list[Sequence1D]], bool]:
-    """Sequences of the train, val and test subjects, and whether every session is simulated."""
+    *,
+    settings: SignalSettings | None = None,
+    test_sessions: TestSessions = "all",
+) -> StudyData:
+    """Sequences of the train, val and test subjects, whether every session is simulated, and each
+    session's conditions.
+
+    `test_sessions='optimal'` keeps, of the test subjects, only the sessions at the paper's optimal
+    parameters (`protocol.is_optimal`: 10 or 15 N by BMI, 20 mm/s), as the paper tested."""
     manifest = read_manifest(manifest_path)
     names = _split_names(manifest.splits, dataset)
     frame_model = load_frame_model(cnn_checkpoint)
     out: dict[str, list[Sequence1D]] = {}
-    sessions = [s for s in manifest.sessions if dataset is None or s.dataset == dataset]
-    simulated = True
-    done = 0
+    chosen: list[tuple[str, ManifestSession]] = []
     for split in names:
+        part = split.rsplit("-", 1)[-1]
+        out[part] = []
         members = set(manifest.subjects(split, dataset))
-        out[split.rsplit("-", 1)[-1]] = []
-        for entry in sessions:
-            if entry.subject_id not in members:
+        for entry in manifest.sessions:
+            if entry.subject_id not in members or (dataset is not None and entry.dataset != dataset):
                 continue
-            session = open_session(entry.path)
-            simulated &= bool(session.metadata.get("simulated", False))
-            out[split.rsplit("-", 1)[-1]].append(
-                session_sequence(
-                    session, frame_model, session_id=entry.session_id, subject_id=entry.subject_id
+            if (
+                part == "test"
+                and test_sessions == "optimal"
+                and not is_optimal(
+                    manifest.bmi.get(entry.subject_id), entry.force_setpoint_n, entry.speed_mm_s
                 )
+            ):
+                continue
+            chosen.append((part, entry))
+    simulated = True
+    conditions: dict[str, str] = {}
+    for done, (part, entry) in enumerate(chosen, start=1):
+        session = open_session(entry.path)
+        simulated &= bool(session.metadata.get("simulated", False))
+        conditions[entry.session_id] = describe_conditions(session.metadata)
+        out[part].append(
+            session_sequence(
+                session,
+                frame_model,
+                session_id=entry.session_id,
+                subject_id=entry.subject_id,
+                settings=settings,
             )
-            done += 1
-            if progress:
-                progress(done, len(sessions))
+        )
+        if progress:
+            progress(done, len(chosen))
     for split in ("train", "val", "test"):
         if not out.get(split):
             raise ConfigError(
                 f"{manifest_path}: no labelled sessions of dataset {dataset} in split {split!r}"
+                + (" at the optimal parameters" if split == "test" and test_sessions == "optimal" else "")
             )
-    return out, simulated
+    return StudyData(out, simulated, conditions)
+
+
+def describe_conditions(metadata: dict[str, Any]) -> str:
+    """One line on what a session was up against: BMI, set point, speed, and simulated corruptions."""
+    parts = []
+    for key, fmt in (("bmi", "BMI {:.1f}"), ("force_setpoint_n", "{:g} N"), ("speed_mm_s", "{:g} mm/s")):
+        if isinstance(metadata.get(key), int | float):
+            parts.append(fmt.format(metadata[key]))
+    extra = metadata.get("extra", {}) if isinstance(metadata.get("extra"), dict) else {}
+    c = extra.get("corruptions", {}) if isinstance(extra.get("corruptions"), dict) else {}
+    if c.get("visibility", 1.0) < 0.999:
+        parts.append(f"US visibility {c['visibility']:.2f}")
+    if c.get("coupling", 1.0) < 0.999:
+        parts.append(f"coupling {c['coupling']:.2f}")
+    if c.get("device_noise", 0.0) > 0:
+        parts.append(f"device noise {c['device_noise']:.2f}")
+    events = c.get("motion", {}).get("events", 0) if isinstance(c.get("motion"), dict) else 0
+    if events:
+        parts.append(f"{events} subject-motion event{'s' if events > 1 else ''}")
+    if c.get("muscularity_boost", 0.0) > 0:
+        parts.append(f"muscular (+{c['muscularity_boost']:.2f})")
+    if c.get("dropped_frames", 0):
+        parts.append(f"{c['dropped_frames']} dropped frames")
+    if c.get("frame_clock_skew_ppm", 0.0):
+        parts.append(f"clock skew {c['frame_clock_skew_ppm']:g} ppm")
+    return ", ".join(parts) or "no recorded conditions"
+
+
+def position_prior(train: Sequence[Sequence1D], step_mm: float = 1.0) -> Callable[[Sequence1D], Int64Array]:
+    """A baseline that ignores both signals: at each position along the scan [mm from its start], the class
+    most often labelled there in the training sequences (background beyond them). It measures how much of a
+    score the scan's fixed start over the sacrum gives away."""
+    votes: dict[int, npt.NDArray[np.int64]] = {}
+    for seq in train:
+        cells = np.round((seq.positions_mm - seq.positions_mm[0]) / step_mm).astype(np.int64)
+        for cell, cls in zip(cells, seq.classes, strict=True):
+            if cls >= 0:
+                votes.setdefault(int(cell), np.zeros(N_CLASSES, dtype=np.int64))[cls] += 1
+    table = {cell: int(np.argmax(v)) for cell, v in votes.items()}
+
+    def classify(seq: Sequence1D) -> Int64Array:
+        cells = np.round((seq.positions_mm - seq.positions_mm[0]) / step_mm).astype(np.int64)
+        return np.array([table.get(int(c), BACKGROUND) for c in cells], dtype=np.int64)
+
+    return classify
 
 
 def run_fusion_study(
@@ -89,12 +178,26 @@ def run_fusion_study(
     seeds: Sequence[int] = (0, 1, 2),
     base: FusionTrainConfig | None = None,
     simulated: bool = False,
+    settings: SignalSettings | None = None,
+    conditions: dict[str, str] | None = None,
     progress: Callable[[str, int, int], None] | None = None,
 ) -> FusionStudy:
-    """Train every variant with every seed (same settings), score the test sequences, write the tables."""
+    """Train every variant with every seed (same settings), score the test sequences, write the tables.
+
+    `settings` are the signal settings the sequences were made with (recorded in every checkpoint)."""
     base = base or FusionTrainConfig()
     out = Path(out_dir)
+    test = sequences["test"]
+    unlabelled = [seq.session_id for seq in test if seq.labels is None]
+    if unlabelled:
+        raise ConfigError(f"test sequences without labels: {', '.join(unlabelled)}")
     study = FusionStudy(simulated=simulated)
+    study.conditions = {seq.session_id: (conditions or {}).get(seq.session_id, "") for seq in test}
+    prior = position_prior(sequences["train"])
+    study.prior = [
+        score_session(prior(seq), seq.positions_mm, seq.labels, session=seq.session_id)  # type: ignore[arg-type]
+        for seq in test
+    ]
     for variant in variants:
         for seed in seeds:
             config = replace(base, variant=variant, seed=seed)
@@ -105,7 +208,13 @@ def run_fusion_study(
                     progress(label, done, total)
 
             run = train_fusion(
-                sequences["train"], sequences["val"], config, out / variant / f"seed{seed}", progress=on_epoch
+                sequences["train"],
+                sequences["val"],
+                config,
+                out / variant / f"seed{seed}",
+                progress=on_epoch,
+                signals=settings,
+                simulated=simulated,
             )
             assert run.checkpoint is not None
             state, sidecar = load_state(run.checkpoint)
@@ -113,9 +222,12 @@ def run_fusion_study(
             model.load_state_dict(state)
             scores = [
                 score_session(
-                    predict(model, seq, variant), seq.positions_mm, seq.labels, session=seq.session_id
+                    predict(model, seq, variant),
+                    seq.positions_mm,
+                    seq.labels,  # type: ignore[arg-type]
+                    session=seq.session_id,
                 )
-                for seq in sequences["test"]
+                for seq in test
             ]
             study.scores.setdefault(variant, {})[seed] = scores
             study.checkpoints.setdefault(variant, {})[seed] = str(run.checkpoint)
@@ -125,7 +237,42 @@ def run_fusion_study(
 
 def table_iv_markdown(study: FusionStudy, seed: int) -> str:
     rows = {METHOD_NAMES[v]: by_seed[seed] for v, by_seed in study.scores.items()}
+    if study.prior:
+        rows[PRIOR] = study.prior
     return table_iv(rows).to_markdown()
+
+
+def failures_markdown(study: FusionStudy) -> str:
+    """Per method and seed, every test level not correctly classified: where, why, and the session's
+    conditions."""
+    lines = [
+        "| method | seed | session | level | IoU | predicted [mm] | labelled [mm] | conditions |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
+    rows: list[tuple[str, str, list[SessionScores]]] = [
+        (METHOD_NAMES[v], str(seed), per)
+        for v, by_seed in study.scores.items()
+        for seed, per in by_seed.items()
+    ]
+    rows.append((PRIOR, "-", study.prior))
+    for method, seed, per in rows:
+        for scores in per:
+            for level in scores.levels:
+                if level.correct:
+                    continue
+                pred = (
+                    "not predicted"
+                    if level.predicted_mm is None
+                    else "{:.0f}–{:.0f}".format(*level.predicted_mm)
+                )
+                lines.append(
+                    f"| {method} | {seed} | {scores.session} | {level.level} | {level.iou:.2f} | {pred} | "
+                    f"{level.labelled_mm[0]:.0f}–{level.labelled_mm[1]:.0f} | "
+                    f"{study.conditions.get(scores.session, '')} |"
+                )
+    if len(lines) == 2:
+        return "No test level was missed.\n"
+    return "\n".join(lines) + "\n"
 
 
 def write_fusion_study(study: FusionStudy, out: Path, base: FusionTrainConfig, seeds: Sequence[int]) -> None:
@@ -145,12 +292,19 @@ def write_fusion_study(study: FusionStudy, out: Path, base: FusionTrainConfig, s
             f"| {METHOD_NAMES[variant]} | {', '.join(f'{c}/{total}' for c in counts)} | "
             f"{np.mean(counts):.1f} ± {np.std(counts):.1f} of {total} |"
         )
+    if study.prior:
+        total = sum(s.n_levels for s in study.prior)
+        lines.append(f"| {PRIOR} (no signal) | {sum(s.n_correct for s in study.prior)}/{total} | — |")
     for seed in seeds:
         lines.append(f"\n## Table IV, seed {seed}\n\n{table_iv_markdown(study, seed)}")
+    lines.append(f"\n## Levels not correctly classified\n\n{failures_markdown(study)}")
+    lines.append("## Test sessions\n\n" + "\n".join(f"- {k}: {v}" for k, v in study.conditions.items()))
     doc = {
         "simulated": study.simulated,
         "settings": asdict(base),
         "correct_by_seed": correct,
+        "position_prior": [x.to_dict() for x in study.prior],
+        "conditions": study.conditions,
         "checkpoints": study.checkpoints,
         "sessions": {
             v: {str(s): [x.to_dict() for x in per] for s, per in by_seed.items()}

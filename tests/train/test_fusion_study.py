@@ -5,6 +5,9 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
+import pytest
+
+from spinefuse.errors import ConfigError
 from spinefuse.models.checkpoint import save_checkpoint
 from spinefuse.models.frames import Preprocessing, build_frame_model
 from spinefuse.models.mstcn import MSTCNConfig
@@ -13,10 +16,8 @@ from spinefuse.train.fusion import FusionTrainConfig
 from spinefuse.train.fusion_study import load_sequences, run_fusion_study
 
 
-def test_fusion_study_writes_table_iv_for_each_variant(tmp_path: Path) -> None:
-    spec = CohortSpec(datasets=(2,), subjects={2: 3}, setpoints_n=(10.0,), speeds_mm_s=(40.0,))
-    manifest = simulate_cohort(tmp_path / "cohort", spec=spec, seed=3, frame_size=(40, 30))
-    cnn = save_checkpoint(
+def _cnn(tmp_path: Path) -> Path:
+    return save_checkpoint(
         tmp_path / "cnn",
         build_frame_model("resnet18"),
         {
@@ -25,18 +26,40 @@ def test_fusion_study_writes_table_iv_for_each_variant(tmp_path: Path) -> None:
             "preprocessing": Preprocessing(input_size=(32, 32)).to_dict(),
         },
     )
-    sequences, simulated = load_sequences(manifest, cnn, dataset=2)
+
+
+def test_fusion_study_writes_table_iv_for_each_variant(tmp_path: Path) -> None:
+    spec = CohortSpec(datasets=(2,), subjects={2: 3}, setpoints_n=(10.0,), speeds_mm_s=(40.0,))
+    manifest = simulate_cohort(tmp_path / "cohort", spec=spec, seed=3, frame_size=(40, 30))
+    cnn = _cnn(tmp_path)
+    sequences, simulated, conditions = load_sequences(manifest, cnn, dataset=2)
     assert simulated and {k: len(v) for k, v in sequences.items()} == {"train": 1, "val": 1, "test": 1}
+    assert set(conditions) == {s.session_id for part in sequences.values() for s in part}
+    assert all("10 N, 40 mm/s" in c for c in conditions.values()), conditions
     base = FusionTrainConfig(epochs=2, network=MSTCNConfig(n_layers=3))
-    study = run_fusion_study(sequences, tmp_path / "fusion", seeds=(0, 1), base=base, simulated=simulated)
+    study = run_fusion_study(
+        sequences, tmp_path / "fusion", seeds=(0, 1), base=base, simulated=simulated, conditions=conditions
+    )
     assert set(study.scores) == {"fusion", "force", "us"}
     for variant, by_seed in study.scores.items():
         assert set(by_seed) == {0, 1}
         assert all(len(per) == 1 and per[0].n_levels == 5 for per in by_seed.values()), variant
     text = (tmp_path / "fusion" / "fusion.md").read_text()
     assert (
-        "SIMULATED" in text and "| fusion | " in text and "18/20" in text
+        "SIMULATED" in text and "| Fusion | " in text and "18/20" in text
     )  # the paper's numbers beside ours
+    assert "| position prior | " in text and "## Levels not correctly classified" in text
+    test_id = sequences["test"][0].session_id
+    assert f"- {test_id}: BMI " in text
+    assert len(study.prior) == 1 and study.prior[0].n_levels == 5
     doc = json.loads((tmp_path / "fusion" / "fusion.json").read_text())
+    assert doc["conditions"] == {test_id: conditions[test_id]}
     assert set(doc["correct_by_seed"]) == {"fusion", "force", "us"}
     assert all(len(v) == 2 for v in doc["correct_by_seed"].values())
+
+
+def test_optimal_test_sessions_need_the_papers_parameters(tmp_path: Path) -> None:
+    spec = CohortSpec(datasets=(2,), subjects={2: 3}, setpoints_n=(10.0,), speeds_mm_s=(40.0,))
+    manifest = simulate_cohort(tmp_path / "cohort", spec=spec, seed=3, frame_size=(40, 30))
+    with pytest.raises(ConfigError, match="split 'test' at the optimal parameters"):
+        load_sequences(manifest, _cnn(tmp_path), dataset=2, test_sessions="optimal")

@@ -1,0 +1,104 @@
+"""`spinefuse analyze`: one recording → the three methods → report files and a short table."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Annotated
+
+import typer
+from rich.table import Table
+
+from spinefuse.errors import ConfigError
+
+from .common import (
+    FormatOpt,
+    MappingOpt,
+    TimeBaseOpt,
+    TopicOpt,
+    console,
+    err_console,
+    open_options,
+    print_json,
+    progress_bar,
+    user_errors,
+)
+
+
+def analyze(
+    recording: Annotated[
+        Path,
+        typer.Argument(help="Recording: MCAP, ROS 1 .bag, ROS 2 bag folder or .db3, PLUS .mha/.mhd, or CSV."),
+    ],
+    models: Annotated[
+        Path | None,
+        typer.Option(
+            "--models",
+            help="Model bundle folder (bundle.json). Default: $SPINEFUSE_MODELS or "
+            "~/.cache/spinefuse/models, made by `spinefuse train default`.",
+        ),
+    ] = None,
+    out: Annotated[
+        Path | None,
+        typer.Option("--out", help="Report folder (default: <recording>-report beside the recording)."),
+    ] = None,
+    stride: Annotated[int, typer.Option(help="Score every N-th frame; the rest are interpolated.")] = 3,
+    reliance: Annotated[
+        bool, typer.Option(help="Measure which modality the fusion relied on (two extra passes).")
+    ] = True,
+    json_out: Annotated[bool, typer.Option("--json", help="Print report.json instead of the table.")] = False,
+    time_base: TimeBaseOpt = None,
+    pose_topic: TopicOpt = None,
+    wrench_topic: TopicOpt = None,
+    frames_topic: TopicOpt = None,
+    probability_topic: TopicOpt = None,
+    mapping: MappingOpt = None,
+    fmt: FormatOpt = None,
+) -> None:
+    """Locate L5…L1 by force only, ultrasound only and fusion; score them when labelled; write reports."""
+    from spinefuse.analyze import AnalyzeOptions, analyze_session
+    from spinefuse.fusion.bundle import default_models_dir, load_bundle
+    from spinefuse.models.scoring import ScoringConfig
+    from spinefuse.report import report_dict, terminal_table, write_report
+
+    with user_errors():
+        options = open_options(
+            time_base,
+            mapping,
+            pose_topic=pose_topic,
+            wrench_topic=wrench_topic,
+            frames_topic=frames_topic,
+            probability_topic=probability_topic,
+        )
+        if stride < 1:
+            raise ConfigError("--stride must be at least 1")
+        bundle = load_bundle(models if models is not None else default_models_dir())
+        target = out if out is not None else recording.with_name(f"{recording.name.rsplit('.', 1)[0]}-report")
+        with progress_bar() as bar:
+            task = bar.add_task("analysing", total=None)
+            analysis = analyze_session(
+                recording,
+                bundle,
+                AnalyzeOptions(scoring=ScoringConfig(stride=stride), reliance=reliance),
+                open_options=options,
+                progress=lambda stage, done, total: bar.update(
+                    task, description=stage, completed=done, total=total
+                ),
+                fmt=fmt,
+            )
+        files = write_report(analysis, target)
+    if json_out:
+        print_json(report_dict(analysis))
+        return
+    if analysis.simulated:
+        console.print("Data: SIMULATED session (spinefuse.sim), not a recording of a person.")
+    for warning in analysis.warnings:
+        err_console.print(f"Warning: {warning}", markup=False)
+    headers, rows = terminal_table(analysis)
+    table = Table(*headers, title=f"Levels of {recording.name}")
+    for row in rows:
+        table.add_row(*row)
+    console.print(table)
+    for method in analysis.methods.values():
+        if not method.ran:
+            console.print(f"{method.name}: not run ({method.reason})", markup=False)
+    console.print(f"report: {files.html} (also report.md, report.json, levels.csv, levels.png)", markup=False)

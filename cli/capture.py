@@ -1,0 +1,168 @@
+"""`spinefuse capture`: record a new session with a robot (or the simulated one) under the safety limits."""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+from typing import Annotated
+
+import numpy as np
+import numpy.typing as npt
+import typer
+
+from spinefuse.errors import ConfigError
+from spinefuse.io import open_session
+from spinefuse.robot import CaptureProtocol, SafetyLimits, run_capture
+from spinefuse.robot.backend import RobotBackend
+from spinefuse.robot.protocol import Vec3
+from spinefuse.robot.sim_backend import SimBackend, SimBackendConfig
+from spinefuse.sim.anatomy import sample_subject
+
+from .common import console, progress_bar, user_errors
+from .simulate import FrameSizeOpt, SeedOpt, parse_frame_size
+
+BACKENDS = ("sim", "ros2")
+
+
+def _vector(text: str, option: str) -> Vec3:
+    try:
+        values = [float(v) for v in text.split(",")]
+    except ValueError:
+        values = []
+    if len(values) != 3 or not all(math.isfinite(v) for v in values):
+        raise ConfigError(f"{option} must be three comma-separated numbers x,y,z, not {text!r}")
+    return (values[0], values[1], values[2])
+
+
+def _vector_of(values: npt.ArrayLike) -> Vec3:
+    x, y, z = (float(v) for v in np.asarray(values, dtype=np.float64).reshape(3))
+    return (x, y, z)
+
+
+def _backend(
+    name: str, bmi: float | None, seed: int, frame_size: str, grabber: str
+) -> tuple[RobotBackend, SimBackend | None]:
+    if name not in BACKENDS:
+        raise ConfigError(f"unknown backend {name!r} (one of: {', '.join(BACKENDS)})")
+    if name == "sim":
+        if bmi is not None and not 15.0 <= bmi <= 45.0:
+            raise ConfigError(f"--bmi {bmi:g} is outside the simulator's range 15-45 kg/m²")
+        subject = sample_subject(np.random.default_rng(seed), "SIM-01", bmi=bmi)
+        sim = SimBackend(subject, SimBackendConfig(frame_size=parse_frame_size(frame_size)), seed=seed)
+        return sim, sim
+    from spinefuse.robot.grabber import VideoCaptureGrabber
+    from spinefuse.robot.ros2_backend import Ros2Backend, Ros2Config
+
+    width, height = parse_frame_size(frame_size)
+    source: int | str = int(grabber) if grabber.isdigit() else grabber
+    config = Ros2Config()
+    ros = Ros2Backend(config)  # fails with a ConfigError where ROS 2 is missing, before the grabber opens
+    try:
+        ros.attach_grabber(VideoCaptureGrabber(source, width=width, height=height, clock=ros.now_ns))
+    except Exception:
+        ros.close()
+        raise
+    return ros, None
+
+
+def capture(
+    out: Annotated[
+        Path, typer.Option("--out", help="Output MCAP file (written only when the capture completes).")
+    ],
+    backend: Annotated[
+        str,
+        typer.Option("--backend", help="'sim' (simulated robot and subject) or 'ros2' (lbr_fri_ros2_stack)."),
+    ] = "sim",
+    bmi: Annotated[
+        float | None,
+        typer.Option(
+            help="Subject BMI [kg/m²]: picks the set point (10 N below 23, 15 N from 23); sim: drawn."
+        ),
+    ] = None,
+    setpoint: Annotated[
+        float | None, typer.Option("--setpoint", help="Force set point [N] (default: from --bmi).")
+    ] = None,
+    speed: Annotated[float, typer.Option("--speed", help="Scan speed [mm/s].")] = 20.0,
+    length: Annotated[
+        float | None, typer.Option("--length", help="Scan length [mm] (sim default: sacrum to past L1).")
+    ] = None,
+    start: Annotated[
+        str | None,
+        typer.Option("--start", help="Start position x,y,z [m, robot base] over the sacrum (sim: preset)."),
+    ] = None,
+    direction: Annotated[
+        str | None, typer.Option("--direction", help="Scan direction x,y,z (unit vector, base frame).")
+    ] = None,
+    max_force: Annotated[float, typer.Option("--max-force", help="Force limit [N]: a hard stop.")] = 25.0,
+    max_speed: Annotated[float, typer.Option("--max-speed", help="Speed cap [mm/s]: commands clamp.")] = 50.0,
+    frame_size: FrameSizeOpt = "800x600",
+    seed: SeedOpt = 0,
+    subject_id: Annotated[str | None, typer.Option(help="Subject id for the metadata.")] = None,
+    grabber: Annotated[
+        str, typer.Option("--grabber", help="ros2: OpenCV frame grabber device index or path.")
+    ] = "0",
+) -> None:
+    """Capture one transverse scan from the sacrum: approach, scan at the set point and speed, write MCAP."""
+    with user_errors():
+        if backend not in BACKENDS:
+            raise ConfigError(f"unknown backend {backend!r} (one of: {', '.join(BACKENDS)})")
+        if bmi is None and setpoint is None and backend != "sim":
+            raise ConfigError("give --bmi (the set point follows from it) or --setpoint")
+        robot, sim = _backend(backend, bmi, seed, frame_size, grabber)
+        try:
+            if sim is not None:
+                bmi = sim.subject.bmi if bmi is None else bmi
+                start_m = _vector(start, "--start") if start else _vector_of(sim.position_over(0.0))
+                direction_v = (
+                    _vector(direction, "--direction") if direction else _vector_of(sim.spine_direction)
+                )
+                length_mm = length if length is not None else float(round(sim.scan_length_mm))
+            else:
+                if start is None:
+                    raise ConfigError("--start x,y,z is needed with a real robot (a point over the sacrum)")
+                start_m = _vector(start, "--start")
+                direction_v = _vector(direction or "0,1,0", "--direction")
+                length_mm = length if length is not None else 200.0
+            if bmi is not None:
+                protocol = CaptureProtocol.for_bmi(
+                    bmi,
+                    start_m,
+                    force_setpoint_n=setpoint,
+                    scan_direction=direction_v,
+                    length_mm=length_mm,
+                    speed_mm_s=speed,
+                )
+            elif setpoint is not None:
+                protocol = CaptureProtocol(
+                    start_position_m=start_m,
+                    scan_direction=direction_v,
+                    length_mm=length_mm,
+                    speed_mm_s=speed,
+                    force_setpoint_n=setpoint,
+                )
+            else:
+                raise ConfigError("give --bmi (the set point follows from it) or --setpoint")
+            limits = SafetyLimits(max_force_n=max_force, max_speed_mm_s=max_speed)
+            with progress_bar() as bar:
+                task = bar.add_task("scanning (mm)", total=protocol.length_mm)
+                path = run_capture(
+                    robot,
+                    protocol,
+                    limits,
+                    out,
+                    subject_id=subject_id,
+                    progress=lambda done, total: bar.update(task, completed=round(done), total=round(total)),
+                )
+        finally:
+            robot.close()
+        session = open_session(path)
+    meta = session.metadata
+    what = "SIMULATED capture" if meta.get("simulated") else "capture"
+    levels = len(session.labels.levels) if session.labels is not None else 0
+    n_frames = len(session.frames) if session.frames is not None else 0
+    console.print(
+        f"wrote {path}: {what} of subject {meta['subject_id']}"
+        + (f" (BMI {meta['bmi']:g})" if "bmi" in meta else "")
+        + f", {meta['force_setpoint_n']:g} N, {meta['speed_mm_s']:g} mm/s, {session.duration_s:.1f} s, "
+        f"{n_frames} frames" + (f", {levels} labelled levels" if session.labels is not None else "")
+    )

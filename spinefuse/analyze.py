@@ -1,0 +1,264 @@
+"""`analyze`: one recording → signals → force-only, US-only and fusion level localisation → scores.
+
+The road of DESIGN.md §3 for one session, with what each stage took. Nothing here writes files
+(`spinefuse.report` does). A method that cannot run on the session (a missing stream, a missing model)
+is kept with the reason, and the others still run.
+"""
+
+from __future__ import annotations
+
+import platform
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from datetime import UTC, datetime
+from pathlib import Path
+from typing import Any, NamedTuple
+
+import numpy as np
+import numpy.typing as npt
+
+from . import __version__
+from .errors import SignalError
+from .evaluate.levels import METHOD_NAMES, SessionScores, score_session
+from .fusion.bundle import ModelBundle
+from .fusion.localiser import Localisation, localise
+from .fusion.sequence import CHANNELS, VARIANTS, Sequence1D, Variant, make_sequence
+from .io import Labels, OpenOptions, Session, open_session
+from .io.fingerprint import input_sha256
+from .models.scoring import ScoringConfig
+from .signals.grid import position_along_mm
+from .signals.session import SessionSignals, session_signals
+
+FloatArray = npt.NDArray[np.float64]
+Progress = Callable[[str, int, int], None]
+"""progress(stage, done, total)."""
+
+
+@dataclass(frozen=True)
+class AnalyzeOptions:
+    """Settings of an analysis besides the models (which bring their own signal settings)."""
+
+    scoring: ScoringConfig = field(default_factory=ScoringConfig)
+    reliance: bool = True
+    """Measure which input the fusion prediction relied on (two extra forward passes)."""
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"scoring": self.scoring.to_dict(), "reliance": self.reliance}
+
+
+class LevelResult(NamedTuple):
+    """One predicted level of one method. Positions along the scan [mm]; `base_position_m` is where the
+    probe was (robot base frame [m]) when it passed the level's centre: the robot's target."""
+
+    level: str
+    start_mm: float
+    end_mm: float
+    centre_mm: float
+    confidence: float
+    n_runs: int
+    base_position_m: tuple[float, float, float] | None
+    reliance: dict[str, float] | None
+
+    def to_dict(self) -> dict[str, Any]:
+        out = self._asdict()
+        out["base_position_m"] = list(self.base_position_m) if self.base_position_m else None
+        return out
+
+
+@dataclass(frozen=True, eq=False)
+class MethodResult:
+    """One method on the session: its prediction and, with labels, its scores; or why it did not run."""
+
+    variant: Variant
+    reason: str | None = None
+    localisation: Localisation | None = None
+    levels: tuple[LevelResult, ...] = ()
+    scores: SessionScores | None = None
+
+    @property
+    def name(self) -> str:
+        return METHOD_NAMES[self.variant]
+
+    @property
+    def ran(self) -> bool:
+        return self.localisation is not None
+
+
+@dataclass(frozen=True, eq=False)
+class Analysis:
+    """Everything `analyze_session` found, with its provenance."""
+
+    source: Path
+    input_sha256: str
+    session: dict[str, Any]
+    simulated: bool
+    labels: Labels | None
+    signals: SessionSignals
+    methods: dict[Variant, MethodResult]
+    models: dict[str, Any]
+    options: dict[str, Any]
+    timings_s: dict[str, float]
+    software: dict[str, str]
+    created: str
+    warnings: tuple[str, ...] = ()
+
+    @property
+    def positions_mm(self) -> FloatArray:
+        return self.signals.grid.positions_mm
+
+    @property
+    def duration_s(self) -> float:
+        return float(self.session.get("duration_s") or 0.0)
+
+
+def software_versions() -> dict[str, str]:
+    import numpy
+    import scipy
+    import torch
+
+    return {
+        "spinefuse": __version__,
+        "python": platform.python_version(),
+        "numpy": numpy.__version__,
+        "scipy": scipy.__version__,
+        "torch": str(torch.__version__),
+    }
+
+
+def _base_positions(session: Session, signals: SessionSignals) -> tuple[FloatArray, FloatArray] | None:
+    """Positions along the scan [mm] of every finite pose sample, and those samples [m]."""
+    pose = session.pose
+    if pose is None:
+        return None
+    s = position_along_mm(signals.axis, pose, pose.t_ns)
+    keep = np.isfinite(s) & np.all(np.isfinite(pose.position_m), axis=1)
+    return (s[keep], pose.position_m[keep]) if np.any(keep) else None
+
+
+def _variant_sequence(
+    signals: SessionSignals, variant: Variant, session_id: str, labels: Labels | None
+) -> Sequence1D | str:
+    """The input sequence of `variant`, or the reason it cannot be made."""
+    needs = [("force", signals.force), ("us", signals.us)]
+    missing = [
+        signals.missing.get(name, f"no {name} signal")
+        for k, (name, sig) in enumerate(needs)
+        if k in CHANNELS[variant] and sig is None
+    ]
+    if missing:
+        return "; ".join(missing)
+    n = signals.grid.n
+    force = signals.force.values if signals.force is not None else np.zeros(n)
+    us = signals.us.values if signals.us is not None else np.zeros(n)
+    valid = np.ones(n, dtype=bool)
+    if 0 in CHANNELS[variant] and signals.force is not None:
+        valid &= signals.force.valid
+    if 1 in CHANNELS[variant] and signals.us is not None:
+        valid &= signals.us.valid
+    if not np.any(valid):
+        return "no grid sample has valid inputs"
+    return make_sequence(session_id, "", signals.grid.positions_mm, force, us, valid, labels)
+
+
+def _level_results(loc: Localisation, where: tuple[FloatArray, FloatArray] | None) -> tuple[LevelResult, ...]:
+    out = []
+    for name, est in loc.levels.items():
+        base: tuple[float, float, float] | None = None
+        if where is not None:
+            s, xyz = where
+            p = xyz[int(np.argmin(np.abs(s - est.centre_mm)))]
+            base = (float(p[0]), float(p[1]), float(p[2]))
+        out.append(
+            LevelResult(
+                name,
+                est.start_mm,
+                est.end_mm,
+                est.centre_mm,
+                est.confidence,
+                est.n_runs,
+                base,
+                loc.level_reliance(name),
+            )
+        )
+    return tuple(out)
+
+
+def analyze_session(
+    path: str | Path,
+    bundle: ModelBundle,
+    options: AnalyzeOptions | None = None,
+    *,
+    open_options: OpenOptions | None = None,
+    fmt: str | None = None,
+    progress: Progress | None = None,
+) -> Analysis:
+    """Analyse one recording with the models of `bundle`. Raises `SpinefuseError` (e.g. `RecordingError`)
+    when the recording cannot be read or has no probe pose; a missing force or ultrasound stream only
+    stops the methods that need it. `fmt` forces a reader (as `io.open_session`)."""
+    options = options or AnalyzeOptions()
+    timings: dict[str, float] = {}
+    start = time.perf_counter()
+    path = Path(path)
+    session = open_session(path, open_options, fmt=fmt)
+    timings["open"] = time.perf_counter() - start
+    start = time.perf_counter()
+    digest = input_sha256(path)
+    timings["hash"] = time.perf_counter() - start
+
+    def on_frames(done: int, total: int) -> None:
+        if progress:
+            progress("scoring frames", done, total)
+
+    start = time.perf_counter()
+    signals = session_signals(
+        session, bundle.frame_model, bundle.settings, scoring=options.scoring, progress=on_frames
+    )
+    timings["signals"] = time.perf_counter() - start
+    timings.update({f"signals.{k}": v for k, v in signals.timings_s.items()})
+    session_id = str(session.metadata.get("session_id") or path.stem)
+    where = _base_positions(session, signals)
+    methods: dict[Variant, MethodResult] = {}
+    start = time.perf_counter()
+    for k, variant in enumerate(VARIANTS, start=1):
+        if progress:
+            progress("locating levels", k - 1, len(VARIANTS))
+        localiser = bundle.localisers.get(variant)
+        if localiser is None:
+            methods[variant] = MethodResult(variant, reason=f"the model bundle has no {variant} localiser")
+            continue
+        seq = _variant_sequence(signals, variant, session_id, session.labels)
+        if isinstance(seq, str):
+            methods[variant] = MethodResult(variant, reason=seq)
+            continue
+        loc = localise(localiser, seq, reliance=options.reliance)
+        scores = None
+        if session.labels is not None and session.labels.levels:
+            scores = score_session(loc.classes, seq.positions_mm, session.labels, session=session_id)
+        methods[variant] = MethodResult(variant, None, loc, _level_results(loc, where), scores)
+    timings["localise"] = time.perf_counter() - start
+    if not any(m.ran for m in methods.values()):
+        reasons = "; ".join(f"{m.name}: {m.reason}" for m in methods.values())
+        raise SignalError(f"{path}: no method could run ({reasons})")
+    warnings = [
+        *(signals.force.warnings if signals.force else []),
+        *(signals.us.warnings if signals.us else []),
+    ]
+    simulated = bool(session.metadata.get("simulated", False))
+    if bundle.trained_on_simulated and not simulated:
+        warnings.append("the models were trained on SIMULATED sessions only; this recording is not simulated")
+    return Analysis(
+        source=path,
+        input_sha256=digest,
+        session=session.summary(),
+        simulated=simulated,
+        labels=session.labels if session.labels and session.labels.levels else None,
+        signals=signals,
+        methods=methods,
+        models=bundle.describe(),
+        options=options.to_dict() | {"signals": bundle.settings.to_dict()},
+        timings_s=timings,
+        software=software_versions(),
+        created=datetime.now(UTC).isoformat(timespec="seconds"),
+        warnings=tuple(warnings),
+    )

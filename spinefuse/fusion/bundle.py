@@ -1,0 +1,145 @@
+"""A model bundle: the frame CNN and the three level localisers that `analyze` runs together.
+
+A bundle is a folder with `bundle.json` naming its checkpoints (paths relative to the folder), the signal
+settings every localiser was trained with, and what the models were trained on:
+
+    bundle.json
+    frame_cnn.safetensors (+ .json sidecar)      optional: without it, frames are not scored
+    fusion.safetensors, force.safetensors, us.safetensors (+ sidecars)
+
+Any subset of the three localisers is allowed. `spinefuse train default` writes one.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+from ..errors import ConfigError
+from ..signals.settings import SignalSettings
+from .localiser import Localiser, load_localiser
+from .sequence import VARIANTS, Variant
+
+if TYPE_CHECKING:
+    from ..models.scoring import FrameModel
+
+BUNDLE_FILE = "bundle.json"
+BUNDLE_KIND = "spinefuse-model-bundle"
+MODELS_ENV = "SPINEFUSE_MODELS"
+"""Environment variable naming the bundle `analyze` uses when none is given."""
+
+
+def default_models_dir() -> Path:
+    """`$SPINEFUSE_MODELS`, else `$XDG_CACHE_HOME/spinefuse/models` (`~/.cache/spinefuse/models`)."""
+    if os.environ.get(MODELS_ENV):
+        return Path(os.environ[MODELS_ENV])
+    cache = Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache")
+    return cache / "spinefuse" / "models"
+
+
+@dataclass(frozen=True, eq=False)
+class ModelBundle:
+    """Loaded models of a bundle and its description."""
+
+    root: Path
+    frame_model: FrameModel | None
+    localisers: dict[Variant, Localiser]
+    settings: SignalSettings
+    info: dict[str, Any] = field(default_factory=dict)
+
+    @property
+    def trained_on_simulated(self) -> bool | None:
+        value = self.info.get("trained_on", {}).get("simulated")
+        return bool(value) if value is not None else None
+
+    def describe(self) -> dict[str, Any]:
+        """JSON-ready provenance (paths and hashes, no weights)."""
+        return {
+            "root": str(self.root),
+            "frame_cnn": self.frame_model.describe() if self.frame_model else None,
+            "localisers": {v: loc.describe() for v, loc in self.localisers.items()},
+            "signals": self.settings.to_dict(),
+            "trained_on": self.info.get("trained_on"),
+            "created_by": self.info.get("created_by"),
+        }
+
+
+def write_bundle(
+    root: str | Path,
+    *,
+    localisers: dict[Variant, Path],
+    settings: SignalSettings,
+    frame_cnn: Path | None = None,
+    trained_on: dict[str, Any] | None = None,
+    created_by: str = "",
+) -> Path:
+    """Write `bundle.json` in `root` naming checkpoints inside it; returns its path."""
+    root = Path(root)
+    paths: dict[str, Path | None] = {"frame_cnn": frame_cnn}
+    paths.update({str(v): p for v, p in localisers.items()})
+    relative: dict[str, str | None] = {}
+    for name, path in paths.items():
+        if path is None:
+            relative[name] = None
+            continue
+        try:
+            relative[name] = str(Path(path).with_suffix(".safetensors").resolve().relative_to(root.resolve()))
+        except ValueError as exc:
+            raise ConfigError(f"{path}: a bundle's checkpoints must lie inside its folder {root}") from exc
+    doc = {
+        "schema_version": 1,
+        "kind": BUNDLE_KIND,
+        "frame_cnn": relative.pop("frame_cnn"),
+        "localisers": relative,
+        "signals": settings.to_dict(),
+        "trained_on": trained_on or {},
+        "created_by": created_by,
+    }
+    out = root / BUNDLE_FILE
+    tmp = root / f".{BUNDLE_FILE}.partial"
+    tmp.write_text(json.dumps(doc, indent=2, default=str) + "\n")
+    os.replace(tmp, out)
+    return out
+
+
+def load_bundle(root: str | Path) -> ModelBundle:
+    """Load every model of the bundle in `root`; each localiser must have been trained with the bundle's
+    signal settings."""
+    from ..models.scoring import load_frame_model
+
+    root = Path(root)
+    doc_path = root / BUNDLE_FILE if root.is_dir() or not root.suffix else root
+    root = doc_path.parent
+    if not doc_path.is_file():
+        raise ConfigError(
+            f"{root}: no model bundle here (no {BUNDLE_FILE}); train one with "
+            f"`spinefuse train default --out {root}` or pass --models DIR"
+        )
+    try:
+        doc = json.loads(doc_path.read_text())
+    except (OSError, json.JSONDecodeError) as exc:
+        raise ConfigError(f"{doc_path}: not readable as JSON ({exc})") from exc
+    if not isinstance(doc, dict) or doc.get("kind") != BUNDLE_KIND:
+        raise ConfigError(f"{doc_path}: not a spinefuse model bundle (kind {BUNDLE_KIND!r} expected)")
+    settings = SignalSettings.from_dict(doc.get("signals") or {})
+    localisers: dict[Variant, Localiser] = {}
+    for variant, rel in (doc.get("localisers") or {}).items():
+        if variant not in VARIANTS:
+            raise ConfigError(f"{doc_path}: unknown localiser variant {variant!r}")
+        if rel is None:
+            continue
+        loc = load_localiser(root / rel)
+        trained_with = loc.sidecar.get("signals")
+        if trained_with is not None and SignalSettings.from_dict(trained_with) != settings:
+            raise ConfigError(
+                f"{loc.path}: trained with other signal settings than {doc_path} states; the signals "
+                "would not be made the way the model expects"
+            )
+        localisers[variant] = loc
+    if not localisers:
+        raise ConfigError(f"{doc_path}: the bundle names no level localiser")
+    frame_model = load_frame_model(root / doc["frame_cnn"]) if doc.get("frame_cnn") else None
+    return ModelBundle(root, frame_model, localisers, settings, doc)

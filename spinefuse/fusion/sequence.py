@@ -1,0 +1,82 @@
+"""Inputs of the level localiser: one session's two signals on its spatial grid, with classes and mask.
+
+Channels are (force, ultrasound), in that order; a variant reads the channels it names (`CHANNELS`).
+Invalid samples are 0 in the inputs and masked out of the network and the loss.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any, Literal
+
+import numpy as np
+import numpy.typing as npt
+
+from ..evaluate.levels import labels_to_classes
+from ..io import Labels
+
+Variant = Literal["fusion", "force", "us"]
+VARIANTS: tuple[Variant, ...] = ("fusion", "force", "us")
+CHANNELS: dict[Variant, tuple[int, ...]] = {"fusion": (0, 1), "force": (0,), "us": (1,)}
+CHANNEL_NAMES: tuple[str, str] = ("force", "us")
+IGNORE = -100
+"""Class of samples without a label (ignored by the loss)."""
+
+
+@dataclass(frozen=True)
+class Sequence1D:
+    """Signals of one session on its grid: inputs 2×T (force, US), classes T (`IGNORE` where unlabelled)."""
+
+    session_id: str
+    subject_id: str
+    positions_mm: npt.NDArray[np.float64]
+    inputs: npt.NDArray[np.float32]
+    classes: npt.NDArray[np.int64]
+    valid: npt.NDArray[np.bool_]
+    labels: Labels | None
+
+
+def make_sequence(
+    session_id: str,
+    subject_id: str,
+    positions_mm: npt.NDArray[np.float64],
+    force: npt.NDArray[np.float64],
+    us: npt.NDArray[np.float64],
+    valid: npt.NDArray[np.bool_],
+    labels: Labels | None,
+) -> Sequence1D:
+    """Stack the two signals (NaN → 0 and masked) and derive the per-sample classes from the labels."""
+    inputs = np.nan_to_num(np.vstack([force, us]).astype(np.float32))
+    if labels is None:
+        classes = np.full(len(positions_mm), IGNORE, dtype=np.int64)
+    else:
+        classes = labels_to_classes(labels, positions_mm).astype(np.int64)
+    classes = np.where(valid, classes, IGNORE)
+    return Sequence1D(session_id, subject_id, positions_mm, inputs, classes, valid, labels)
+
+
+def tensors(seq: Sequence1D, variant: Variant) -> tuple[Any, Any, Any]:
+    """(x 1×C×T, classes 1×T, mask 1×1×T) torch tensors of `seq` for `variant`."""
+    import torch
+
+    x = torch.from_numpy(seq.inputs[list(CHANNELS[variant])])[None]
+    y = torch.from_numpy(seq.classes)[None]
+    mask = torch.from_numpy(seq.valid.astype(np.float32))[None, None]
+    return x, y, mask
+
+
+def probabilities(model: Any, seq: Sequence1D, variant: Variant) -> npt.NDArray[np.float64]:
+    """Class probabilities C×T of the last stage (softmax), in eval mode without gradients."""
+    import torch
+
+    model.eval()
+    x, _, mask = tensors(seq, variant)
+    with torch.inference_mode():
+        logits = model(x, mask)[-1, 0]
+        out = torch.softmax(logits, dim=0).numpy()
+    return np.asarray(out, dtype=np.float64)
+
+
+def predict(model: Any, seq: Sequence1D, variant: Variant) -> npt.NDArray[np.int64]:
+    """Per-sample classes from the last stage."""
+    return np.asarray(probabilities(model, seq, variant).argmax(axis=0), dtype=np.int64)

@@ -1,0 +1,44 @@
+"""Reports of one analysed session (`spinefuse.analyze.Analysis`).
+
+`write_report(analysis, out_dir)` writes, whole or not at all:
+
+- report.json: everything the analysis found, strict JSON (NaN as null): provenance (software versions,
+  input SHA-256, model hashes, signal settings), the signals on the grid, per method its levels, per-sample
+  classes and probabilities, scores and the labels (`report_dict`);
+- levels.csv: one row per method × level, predicted and labelled (`levels_rows`);
+- levels.png: the signals along the scan and each method's predicted levels (`result_figure`,
+  `figure_data`);
+- report.md and report.html: the same readable report, the HTML self-contained (`report_markdown`,
+  `report_html`).
+
+`terminal_table` is the short level × method table the CLI prints. Positions are along the scan [mm] from
+the first probe pose; robot base positions in metres in the data files and millimetres in the pages.
+"""
+
+from __future__ import annotations
+
+from .document import REPORT_VERSION, json_ready, levels_csv, levels_rows, report_dict, report_json
+from .figure import figure_data, figure_png, result_figure
+from .html import report_html
+from .markdown import TerminalTable, report_markdown, terminal_table
+from .write import FILE_NAMES, ReportFiles, render_report, write_report
+
+__all__ = [
+    "FILE_NAMES",
+    "REPORT_VERSION",
+    "ReportFiles",
+    "TerminalTable",
+    "figure_data",
+    "figure_png",
+    "json_ready",
+    "levels_csv",
+    "levels_rows",
+    "render_report",
+    "report_dict",
+    "report_html",
+    "report_json",
+    "report_markdown",
+    "result_figure",
+    "terminal_table",
+    "write_report",
+]

@@ -1,0 +1,89 @@
+"""Both signals of one session on a common grid, doing what can be done when a stream is missing.
+
+`session_signals` never fails because one modality is missing: the reason is recorded instead and the
+other signal is still computed. Without a probe pose there is no position along the spine and nothing to
+compute (`SignalError`).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import TYPE_CHECKING, Any
+
+from ..errors import SignalError
+from ..io.session import Session
+from .force import ForceSignal, force_signal
+from .grid import SpatialGrid, SpineAxis, fit_spine_axis, make_grid, position_along_mm
+from .settings import SignalSettings
+from .ultrasound import UltrasoundSignal, session_ultrasound_signal
+
+if TYPE_CHECKING:
+    from ..models.scoring import FrameModel, ScoringConfig
+
+
+@dataclass(frozen=True, eq=False)
+class SessionSignals:
+    """The grid, the spine axis and the signals; `missing` names why a signal is absent."""
+
+    grid: SpatialGrid
+    axis: SpineAxis
+    force: ForceSignal | None
+    us: UltrasoundSignal | None
+    settings: SignalSettings
+    missing: dict[str, str] = field(default_factory=dict)
+    timings_s: dict[str, float] = field(default_factory=dict)
+
+
+def session_signals(
+    session: Session,
+    frame_model: FrameModel | None,
+    settings: SignalSettings | None = None,
+    *,
+    scoring: ScoringConfig | None = None,
+    progress: Callable[[int, int], None] | None = None,
+) -> SessionSignals:
+    """Force and ultrasound signals of `session`. Frames are scored with `frame_model` when both exist;
+    otherwise a recorded probability stream is used; otherwise the ultrasound signal is missing."""
+    import time
+
+    from ..models.scoring import score_frames
+
+    settings = settings or SignalSettings()
+    if session.pose is None:
+        raise SignalError(f"{session.source}: no probe pose; positions along the spine cannot be computed")
+    axis = fit_spine_axis(session.pose)
+    grid = make_grid(position_along_mm(axis, session.pose, session.pose.t_ns), step_mm=settings.step_mm)
+    missing: dict[str, str] = {}
+    timings: dict[str, float] = {}
+    force: ForceSignal | None = None
+    start = time.perf_counter()
+    if session.wrench is None:
+        missing["force"] = "the session has no wrench (force/torque) stream"
+    else:
+        try:
+            force = force_signal(session, grid, settings.force, axis)
+        except SignalError as exc:
+            missing["force"] = str(exc)
+    timings["force_signal"] = time.perf_counter() - start
+    scores: Any = None
+    start = time.perf_counter()
+    has_frames = session.frames is not None and len(session.frames) > 0
+    if has_frames and frame_model is not None:
+        assert session.frames is not None
+        scores = score_frames(frame_model, session.frames, scoring, progress=progress)
+    timings["frame_scoring"] = time.perf_counter() - start
+    start = time.perf_counter()
+    us: UltrasoundSignal | None = None
+    if scores is None and session.probability is None:
+        if not has_frames:
+            missing["us"] = "the session has no ultrasound frames and no recorded probability stream"
+        else:
+            missing["us"] = "no frame CNN to score the frames (and no recorded probability stream)"
+    else:
+        try:
+            us = session_ultrasound_signal(session, scores, grid, settings.us, axis)
+        except SignalError as exc:
+            missing["us"] = str(exc)
+    timings["us_signal"] = time.perf_counter() - start
+    return SessionSignals(grid, axis, force, us, settings, missing, timings)

@@ -1,0 +1,61 @@
+"""The signal settings a level localiser was trained with, kept with its weights and reused at analysis.
+
+A localiser only makes sense on signals made the way its training signals were: the same force and
+ultrasound filters and grid step. `SignalSettings` travels in checkpoint sidecars and model bundles.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field, fields
+from typing import Any
+
+from ..errors import ConfigError
+from .force import ForceFilterConfig
+from .ultrasound import UltrasoundFilterConfig
+
+DEFAULT_PRESET = "authors-code"
+"""Filter preset of the default models: what the paper's authors' code runs (see `signals.force`); the
+paper's text values (preset 'paper', 0.3 Hz on the time axis) erase the vertebral pattern above ~10 mm/s."""
+
+
+def _from_dict(cls: type[Any], doc: dict[str, Any], what: str) -> Any:
+    known = {f.name for f in fields(cls)}
+    values = {k: v for k, v in doc.items() if k in known}
+    if "selection_band_mm" in values:
+        values["selection_band_mm"] = tuple(values["selection_band_mm"])
+    try:
+        return cls(**values)
+    except (TypeError, ConfigError) as exc:
+        raise ConfigError(f"unusable {what} filter settings {doc!r}: {exc}") from exc
+
+
+@dataclass(frozen=True)
+class SignalSettings:
+    """Force filter, ultrasound filter and grid step [mm] of the signals along the spine."""
+
+    force: ForceFilterConfig = field(default_factory=lambda: ForceFilterConfig.preset(DEFAULT_PRESET))
+    us: UltrasoundFilterConfig = field(default_factory=lambda: UltrasoundFilterConfig.preset(DEFAULT_PRESET))
+    step_mm: float = 1.0
+
+    def __post_init__(self) -> None:
+        if not self.step_mm > 0:
+            raise ConfigError(f"grid step must be positive, got {self.step_mm!r} mm")
+
+    @classmethod
+    def preset(cls, name: str, step_mm: float = 1.0) -> SignalSettings:
+        """Both filters from the same named preset (`paper`, `paper-causal`, `authors-code`, `spatial`)."""
+        return cls(ForceFilterConfig.preset(name), UltrasoundFilterConfig.preset(name), step_mm)
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"force": self.force.to_dict(), "us": self.us.to_dict(), "step_mm": self.step_mm}
+
+    @classmethod
+    def from_dict(cls, doc: dict[str, Any]) -> SignalSettings:
+        try:
+            return cls(
+                _from_dict(ForceFilterConfig, doc["force"], "force"),
+                _from_dict(UltrasoundFilterConfig, doc["us"], "ultrasound"),
+                float(doc.get("step_mm", 1.0)),
+            )
+        except (KeyError, TypeError, ValueError) as exc:
+            raise ConfigError(f"unusable signal settings {doc!r}: {exc}") from exc

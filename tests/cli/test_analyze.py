@@ -1,0 +1,61 @@
+"""`spinefuse analyze` and `spinefuse train default` on the command line: files, table, exit codes."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pytest
+from typer.testing import CliRunner
+
+from spinefuse_cli.main import app
+
+runner = CliRunner()
+
+
+def test_analyze_writes_every_report_file(labelled_session: Path, tiny_bundle: Path, tmp_path: Path) -> None:
+    out = tmp_path / "report"
+    result = runner.invoke(
+        app, ["analyze", str(labelled_session), "--models", str(tiny_bundle), "--out", str(out)]
+    )
+    assert result.exit_code == 0, result.output
+    assert sorted(p.name for p in out.iterdir()) == sorted(
+        ["report.json", "levels.csv", "levels.png", "report.md", "report.html"]
+    )
+    assert "SIMULATED" in result.output and "Levels of scan.mcap" in result.output
+    doc = json.loads((out / "report.json").read_text())
+    hashes = json.loads((tiny_bundle / "bundle.json").read_text())
+    assert set(doc["methods"]) == set(hashes["localisers"])
+
+
+def test_analyze_json_and_default_out(
+    labelled_session: Path, tiny_bundle: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    copy = tmp_path / "s.mcap"
+    copy.write_bytes(labelled_session.read_bytes())
+    monkeypatch.setenv("SPINEFUSE_MODELS", str(tiny_bundle))
+    result = runner.invoke(app, ["analyze", str(copy), "--json", "--stride", "5", "--no-reliance"])
+    assert result.exit_code == 0, result.output
+    doc = json.loads(result.stdout)
+    assert doc["options"]["scoring"]["stride"] == 5 and doc["options"]["reliance"] is False
+    assert (tmp_path / "s-report" / "report.html").is_file()
+
+
+def test_analyze_errors_are_one_line(
+    tmp_path: Path, tiny_bundle: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    monkeypatch.setenv("SPINEFUSE_MODELS", str(tmp_path / "no-models"))
+    missing_models = runner.invoke(app, ["analyze", str(tmp_path / "x.mcap")])
+    assert missing_models.exit_code == 1
+    assert missing_models.output.count("Error:") == 1 and "spinefuse train default" in missing_models.output
+    broken = tmp_path / "broken.mcap"
+    broken.write_bytes(b"not a recording at all")
+    result = runner.invoke(app, ["analyze", str(broken), "--models", str(tiny_bundle)])
+    assert result.exit_code == 1 and result.output.count("Error:") == 1 and "broken.mcap" in result.output
+    assert not (tmp_path / "broken-report").exists()
+    bad_stride = runner.invoke(app, ["analyze", str(broken), "--models", str(tiny_bundle), "--stride", "0"])
+    assert bad_stride.exit_code == 1 and "--stride" in bad_stride.output
+    assert (
+        runner.invoke(app, ["train", "default", "--subjects", "2", "--out", str(tmp_path / "m")]).exit_code
+        == 1
+    )

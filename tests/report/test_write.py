@@ -1,0 +1,85 @@
+"""write_report: the five files, consistent with each other, written whole or not at all."""
+
+from __future__ import annotations
+
+import base64
+import json
+from pathlib import Path
+
+import pytest
+
+import spinefuse.report.write as write_module
+from spinefuse.analyze import Analysis
+from spinefuse.report import (
+    FILE_NAMES,
+    ReportFiles,
+    levels_csv,
+    report_html,
+    report_json,
+    report_markdown,
+    write_report,
+)
+
+NAMES = {"report.json", "levels.csv", "levels.png", "report.md", "report.html"}
+
+
+def test_write_report_writes_the_five_files(analysis: Analysis, tmp_path: Path) -> None:
+    out = tmp_path / "new" / "report"
+    files = write_report(analysis, out)
+    assert isinstance(files, ReportFiles) and files == ReportFiles(*(out / n for n in FILE_NAMES))
+    assert {p.name for p in out.iterdir()} == NAMES == {p.name for p in files}
+    doc = json.loads(files.json.read_text(), parse_constant=lambda c: pytest.fail(f"{c} in report.json"))
+    assert doc["input_sha256"] == analysis.input_sha256
+    assert files.csv.read_text() == levels_csv(analysis)
+    png = files.png.read_bytes()
+    assert png.startswith(b"\x89PNG\r\n\x1a\n")
+    assert files.json.read_text() == report_json(analysis)
+    assert files.md.read_text() == report_markdown(analysis, figure_name="levels.png")
+    assert files.html.read_text() == report_html(analysis, png)
+    assert f"data:image/png;base64,{base64.b64encode(png).decode()}" in files.html.read_text()
+
+    files.json.write_text("old")
+    assert write_report(analysis, out) == files  # overwrites in place
+    assert files.json.read_text() != "old" and {p.name for p in out.iterdir()} == NAMES
+
+
+def test_a_failing_renderer_writes_nothing(
+    analysis: Analysis, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    def broken(*args: object, **kwargs: object) -> str:
+        raise RuntimeError("renderer broke")
+
+    monkeypatch.setattr(write_module, "report_html", broken)
+    with pytest.raises(RuntimeError, match="renderer broke"):
+        write_report(analysis, tmp_path / "missing")
+    assert not (tmp_path / "missing").exists()
+
+    out = tmp_path / "existing"
+    out.mkdir()
+    (out / "report.json").write_text("old")
+    with pytest.raises(RuntimeError, match="renderer broke"):
+        write_report(analysis, out)
+    assert [p.name for p in out.iterdir()] == ["report.json"] and (out / "report.json").read_text() == "old"
+
+
+def test_a_failing_write_leaves_no_file_and_no_temporary(
+    analysis: Analysis, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    real = write_module._write_temp
+    written: list[Path] = []
+
+    def fails_on_the_fourth(path: Path, data: bytes) -> None:
+        if len(written) == 3:
+            path.write_bytes(data[:10])  # a partial temporary, as a full disk would leave
+            raise OSError(28, "No space left on device")
+        real(path, data)
+        written.append(path)
+
+    monkeypatch.setattr(write_module, "_write_temp", fails_on_the_fourth)
+    out = tmp_path / "out"
+    out.mkdir()
+    (out / "levels.csv").write_text("old")
+    with pytest.raises(OSError, match="No space left"):
+        write_report(analysis, out)
+    assert len(written) == 3 and all(p.parent == out and p.name.endswith(".partial") for p in written)
+    assert [p.name for p in out.iterdir()] == ["levels.csv"] and (out / "levels.csv").read_text() == "old"
