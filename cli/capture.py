@@ -11,11 +11,14 @@ import numpy.typing as npt
 import typer
 
 from spinefuse.errors import ConfigError
+from spinefuse.evaluate.levels import LEVELS
+from spinefuse.fusion.bundle import default_models_dir
 from spinefuse.io import open_session
 from spinefuse.robot import CaptureProtocol, SafetyLimits, run_capture
 from spinefuse.robot.backend import RobotBackend
 from spinefuse.robot.protocol import Vec3
 from spinefuse.robot.sim_backend import SimBackend, SimBackendConfig
+from spinefuse.robot.target import TargetResult, capture_at_level
 from spinefuse.sim.anatomy import sample_subject
 
 from .common import console, progress_bar, user_errors
@@ -101,11 +104,31 @@ def capture(
     grabber: Annotated[
         str, typer.Option("--grabber", help="ros2: OpenCV frame grabber device index or path.")
     ] = "0",
+    target: Annotated[
+        str | None,
+        typer.Option(
+            "--target",
+            help="Then go to this level (L5…L1, found by `analyze`), turn 90° and record the facet sweep.",
+        ),
+    ] = None,
+    models: Annotated[
+        Path | None, typer.Option("--models", help="With --target: model bundle (default as `analyze`).")
+    ] = None,
+    sweep_out: Annotated[
+        Path | None,
+        typer.Option(
+            "--sweep-out", help="With --target: the sweep's MCAP (default: <out>-sweep-<level>.mcap)."
+        ),
+    ] = None,
 ) -> None:
-    """Capture one transverse scan from the sacrum: approach, scan at the set point and speed, write MCAP."""
+    """Capture one transverse scan from the sacrum (approach, scan at the set point and speed, write MCAP);
+    with --target, then locate that level, turn 90° and record the paramedian-sagittal facet sweep."""
     with user_errors():
         if backend not in BACKENDS:
             raise ConfigError(f"unknown backend {backend!r} (one of: {', '.join(BACKENDS)})")
+        if target is not None and target.upper() not in LEVELS:
+            raise ConfigError(f"--target must be one of {', '.join(LEVELS)}, not {target!r}")
+        target = target.upper() if target is not None else None
         if bmi is None and setpoint is None and backend != "sim":
             raise ConfigError("give --bmi (the set point follows from it) or --setpoint")
         robot, sim = _backend(backend, bmi, seed, frame_size, grabber)
@@ -145,14 +168,34 @@ def capture(
             limits = SafetyLimits(max_force_n=max_force, max_speed_mm_s=max_speed)
             with progress_bar() as bar:
                 task = bar.add_task("scanning (mm)", total=protocol.length_mm)
-                path = run_capture(
-                    robot,
-                    protocol,
-                    limits,
-                    out,
-                    subject_id=subject_id,
-                    progress=lambda done, total: bar.update(task, completed=round(done), total=round(total)),
-                )
+
+                def on_progress(stage: str, done: float, total: float) -> None:
+                    bar.update(task, description=f"{stage} (mm)", completed=round(done), total=round(total))
+
+                result: TargetResult | None = None
+                if target is None:
+                    path = run_capture(
+                        robot,
+                        protocol,
+                        limits,
+                        out,
+                        subject_id=subject_id,
+                        progress=lambda done, total: on_progress("scanning", done, total),
+                    )
+                else:
+                    result = capture_at_level(
+                        robot,
+                        protocol,
+                        limits,
+                        out,
+                        sweep_out or out.with_name(f"{out.stem}-sweep-{target}.mcap"),
+                        models if models is not None else default_models_dir(),
+                        target,
+                        report_dir=out.with_name(f"{out.stem}-report"),
+                        subject_id=subject_id,
+                        progress=on_progress,
+                    )
+                    path = result.scan_path
         finally:
             robot.close()
         session = open_session(path)
@@ -166,3 +209,11 @@ def capture(
         + f", {meta['force_setpoint_n']:g} N, {meta['speed_mm_s']:g} mm/s, {session.duration_s:.1f} s, "
         f"{n_frames} frames" + (f", {levels} labelled levels" if session.labels is not None else "")
     )
+    if result is not None:
+        x, y, z = (1e3 * v for v in result.position_base_m)
+        console.print(
+            f"{result.level} found by {result.method} at {result.centre_mm:.1f} mm along the scan "
+            f"(confidence {result.confidence:.2f}); swept there (base {x:.1f}, {y:.1f}, {z:.1f} mm): "
+            f"{result.sweep_path}; scan report in {result.report_dir}",
+            markup=False,
+        )
