@@ -184,6 +184,37 @@ def _level_results(loc: Localisation, where: tuple[FloatArray, FloatArray] | Non
     return tuple(out)
 
 
+def locate_levels(
+    session: Session,
+    signals: SessionSignals,
+    bundle: ModelBundle,
+    session_id: str,
+    *,
+    reliance: bool = True,
+    progress: Progress | None = None,
+) -> dict[Variant, MethodResult]:
+    """Run every localiser of `bundle` that the signals allow; score against the session's labels."""
+    where = _base_positions(session, signals)
+    methods: dict[Variant, MethodResult] = {}
+    for k, variant in enumerate(VARIANTS, start=1):
+        if progress:
+            progress("locating levels", k - 1, len(VARIANTS))
+        localiser = bundle.localisers.get(variant)
+        if localiser is None:
+            methods[variant] = MethodResult(variant, reason=f"the model bundle has no {variant} localiser")
+            continue
+        seq = _variant_sequence(signals, variant, session_id, session.labels)
+        if isinstance(seq, str):
+            methods[variant] = MethodResult(variant, reason=seq)
+            continue
+        loc = localise(localiser, seq, reliance=reliance)
+        scores = None
+        if session.labels is not None and session.labels.levels:
+            scores = score_session(loc.classes, seq.positions_mm, session.labels, session=session_id)
+        methods[variant] = MethodResult(variant, None, loc, _level_results(loc, where), scores)
+    return methods
+
+
 def analyze_session(
     path: str | Path,
     bundle: ModelBundle,
@@ -217,25 +248,10 @@ def analyze_session(
     timings["signals"] = time.perf_counter() - start
     timings.update({f"signals.{k}": v for k, v in signals.timings_s.items()})
     session_id = str(session.metadata.get("session_id") or path.stem)
-    where = _base_positions(session, signals)
-    methods: dict[Variant, MethodResult] = {}
     start = time.perf_counter()
-    for k, variant in enumerate(VARIANTS, start=1):
-        if progress:
-            progress("locating levels", k - 1, len(VARIANTS))
-        localiser = bundle.localisers.get(variant)
-        if localiser is None:
-            methods[variant] = MethodResult(variant, reason=f"the model bundle has no {variant} localiser")
-            continue
-        seq = _variant_sequence(signals, variant, session_id, session.labels)
-        if isinstance(seq, str):
-            methods[variant] = MethodResult(variant, reason=seq)
-            continue
-        loc = localise(localiser, seq, reliance=options.reliance)
-        scores = None
-        if session.labels is not None and session.labels.levels:
-            scores = score_session(loc.classes, seq.positions_mm, session.labels, session=session_id)
-        methods[variant] = MethodResult(variant, None, loc, _level_results(loc, where), scores)
+    methods = locate_levels(
+        session, signals, bundle, session_id, reliance=options.reliance, progress=progress
+    )
     timings["localise"] = time.perf_counter() - start
     if not any(m.ran for m in methods.values()):
         reasons = "; ".join(f"{m.name}: {m.reason}" for m in methods.values())

@@ -327,6 +327,39 @@ class Session:
         start, end = self.start_ns, self.end_ns
         return 0.0 if start is None or end is None else (end - start) / 1e9
 
+    def until(self, t_ns: int) -> Session:
+        """The session as it was known at time `t_ns` [ns]: every sample and frame stamped at or before it
+        (what an online system has seen). Metadata, labels and stream descriptions are kept."""
+        from dataclasses import replace
+
+        def upto(times: Int64Array) -> int:
+            return int(np.searchsorted(times, t_ns, side="right"))
+
+        pose = wrench = probability = None
+        if self.pose is not None:
+            k = upto(self.pose.t_ns)
+            pose = replace(
+                self.pose,
+                t_ns=self.pose.t_ns[:k],
+                position_m=self.pose.position_m[:k],
+                orientation_xyzw=self.pose.orientation_xyzw[:k],
+            )
+        if self.wrench is not None:
+            k = upto(self.wrench.t_ns)
+            wrench = replace(
+                self.wrench,
+                t_ns=self.wrench.t_ns[:k],
+                force_n=self.wrench.force_n[:k],
+                torque_nm=self.wrench.torque_nm[:k],
+            )
+        if self.probability is not None:
+            k = upto(self.probability.t_ns)
+            probability = replace(
+                self.probability, t_ns=self.probability.t_ns[:k], values=self.probability.values[:k]
+            )
+        frames = self.frames[: upto(self.frames.t_ns)] if self.frames is not None else None
+        return replace(self, pose=pose, wrench=wrench, probability=probability, frames=frames)
+
     def stream(self, role: Role) -> StreamInfo | None:
         """The `StreamInfo` that fills `role`, if any."""
         return next((s for s in self.streams if s.role == role), None)

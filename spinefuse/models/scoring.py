@@ -94,12 +94,19 @@ class FrameModel:
     sidecar: dict[str, Any]
     weights_sha256: str
     path: Path | None = None
+    positive_class: str = VERTEBRA
+    """The class whose probability `score_frames` returns ('vertebra'; 'facet' for the facet classifier)."""
     _prepared: dict[tuple[str, bool], Any] = field(default_factory=dict, repr=False, compare=False)
 
     @property
     def vertebra_index(self) -> int:
         """Index of the 'vertebra' class in the network output."""
         return self.classes.index(VERTEBRA)
+
+    @property
+    def positive_index(self) -> int:
+        """Index of `positive_class` in the network output (the column `score_frames` returns)."""
+        return self.classes.index(self.positive_class)
 
     def describe(self) -> dict[str, Any]:
         """A JSON-ready record for reports (no weights)."""
@@ -109,6 +116,7 @@ class FrameModel:
             "preprocessing": self.preprocessing.to_dict(),
             "weights_sha256": self.weights_sha256,
             "path": str(self.path) if self.path else None,
+            "positive_class": self.positive_class,
         }
 
 
@@ -168,10 +176,11 @@ def _refuse_pickle(path: Path) -> None:
             )
 
 
-def load_frame_model(path: str | Path) -> FrameModel:
+def load_frame_model(path: str | Path, *, positive_class: str = VERTEBRA) -> FrameModel:
     """Load a frame classifier from `path` (.safetensors, its .json sidecar, or the stem of both).
 
     The sidecar names the architecture, classes and preprocessing; the weights must match its hash.
+    `positive_class` (one of the sidecar's classes) is the class `score_frames` gives the probability of.
     Pickle-based files (.pt, .pth, ...) are refused with a `ConfigError`.
     """
     path = Path(path)
@@ -184,8 +193,10 @@ def load_frame_model(path: str | Path) -> FrameModel:
             f"{weights}: the sidecar names no 'architecture' (one of resnet18, densenet121, ...)"
         )
     classes = tuple(str(c) for c in doc.get("classes", CLASSES))
-    if VERTEBRA not in classes:
-        raise ConfigError(f"{weights}: the sidecar's classes {list(classes)} have no {VERTEBRA!r} class")
+    if positive_class not in classes:
+        raise ConfigError(
+            f"{weights}: the sidecar's classes {list(classes)} have no {positive_class!r} class"
+        )
     if "preprocessing" not in doc:
         raise ConfigError(f"{weights}: the sidecar has no 'preprocessing' (input size, normalisation)")
     try:
@@ -203,7 +214,7 @@ def load_frame_model(path: str | Path) -> FrameModel:
         ) from exc
     module.eval()
     sha = str(doc.get("weights_sha256") or file_sha256(weights))
-    return FrameModel(module, preprocessing, arch.name, classes, doc, sha, weights)
+    return FrameModel(module, preprocessing, arch.name, classes, doc, sha, weights, positive_class)
 
 
 def resolve_device(device: str) -> str:
@@ -263,7 +274,8 @@ def score_frames(
     *,
     progress: Progress | None = None,
 ) -> FrameScores:
-    """Vertebra probability (softmax) of every `config.stride`-th frame of `frames`, in batches.
+    """Probability (softmax) of the model's `positive_class` ('vertebra' unless the model was loaded for
+    another class) of every `config.stride`-th frame of `frames`, in batches.
 
     `progress(done, total)` is called after each batch with the number of stream frames passed so far.
     """
@@ -277,7 +289,7 @@ def score_frames(
             preprocessing, input_size=(int(config.input_size[0]), int(config.input_size[1]))
         )
     net = _prepared_module(model, device, config.optimize)
-    column = model.vertebra_index
+    column = model.positive_index
     channels_last = config.optimize
     n = len(frames)
     times: list[int] = []
@@ -327,3 +339,75 @@ def _run(
     logits = net(x)
     p = torch.softmax(logits.float(), dim=1)[:, column]
     return np.asarray(p.cpu().numpy(), dtype=np.float64)
+
+
+class IncrementalScorer:
+    """Scores frames as they arrive (online use), keeping what `score_frames` would return at the end.
+
+    `offer(frame, index)` scores the frame when `index` is a multiple of the stride; `finish(frames)` scores
+    the stream's last frame if it was skipped and returns the `FrameScores` of the whole stream, the same
+    frames as `score_frames` with the same stride (probabilities equal to ~1e-6: batches differ).
+    """
+
+    def __init__(self, model: FrameModel, config: ScoringConfig | None = None) -> None:
+        self.model = model
+        self.config = config or ScoringConfig()
+        self.device = resolve_device(self.config.device)
+        self._net = _prepared_module(model, self.device, self.config.optimize)
+        self._preprocessing = model.preprocessing
+        if self.config.input_size is not None:
+            size = (int(self.config.input_size[0]), int(self.config.input_size[1]))
+            self._preprocessing = replace(self._preprocessing, input_size=size)
+        self._times: list[int] = []
+        self._probs: list[float] = []
+        self._last_index = -1
+
+    def _score(self, frame: Frame) -> float:
+        import torch
+
+        previous = torch.get_num_threads()
+        torch.set_num_threads(self.config.threads)
+        try:
+            with torch.inference_mode():
+                p = _run(
+                    self._net,
+                    self._preprocessing,
+                    [frame],
+                    self.model.positive_index,
+                    self.device,
+                    self.config.optimize,
+                )
+        finally:
+            torch.set_num_threads(previous)
+        self._times.append(frame.t_ns)
+        self._probs.append(float(p[0]))
+        return float(p[0])
+
+    def offer(self, frame: Frame, index: int) -> float | None:
+        """Score frame `index` of the stream if the stride asks for it; its probability, or None."""
+        self._last_index = index
+        return self._score(frame) if index % self.config.stride == 0 else None
+
+    def scores(self, frame_t_ns: npt.ArrayLike) -> FrameScores:
+        """The frames scored so far, as `FrameScores` over the stream's frames up to now (`frame_t_ns`)."""
+        preprocessing = self._preprocessing
+        return FrameScores(
+            t_ns=np.asarray(self._times, dtype=np.int64),
+            probability=np.asarray(self._probs, dtype=np.float64),
+            frame_t_ns=np.asarray(frame_t_ns, dtype=np.int64).copy(),
+            stride=self.config.stride,
+            config=self.config.to_dict()
+            | {"device": self.device, "input_size": list(preprocessing.input_size)},
+            model=self.model.describe(),
+        )
+
+    def finish(self, frames: FrameStream) -> FrameScores:
+        """Score the last frame if the stride skipped it; the scores of the whole stream."""
+        n = len(frames)
+        if (
+            n
+            and (not self._times or self._times[-1] != int(frames.t_ns[n - 1]))
+            and (n - 1) % self.config.stride
+        ):
+            self._score(frames[n - 1])
+        return self.scores(frames.t_ns)

@@ -9,7 +9,7 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING
 
 from ..errors import SignalError
 from ..io.session import Session
@@ -19,7 +19,7 @@ from .settings import SignalSettings
 from .ultrasound import UltrasoundSignal, session_ultrasound_signal
 
 if TYPE_CHECKING:
-    from ..models.scoring import FrameModel, ScoringConfig
+    from ..models.scoring import FrameModel, FrameScores, ScoringConfig
 
 
 @dataclass(frozen=True, eq=False)
@@ -41,10 +41,12 @@ def session_signals(
     settings: SignalSettings | None = None,
     *,
     scoring: ScoringConfig | None = None,
+    scores: FrameScores | None = None,
     progress: Callable[[int, int], None] | None = None,
 ) -> SessionSignals:
-    """Force and ultrasound signals of `session`. Frames are scored with `frame_model` when both exist;
-    otherwise a recorded probability stream is used; otherwise the ultrasound signal is missing."""
+    """Force and ultrasound signals of `session`. Frames are scored with `frame_model` when both exist
+    (or `scores` of them are given, e.g. from an online scorer); otherwise a recorded probability stream is
+    used; otherwise the ultrasound signal is missing."""
     import time
 
     from ..models.scoring import score_frames
@@ -66,10 +68,9 @@ def session_signals(
         except SignalError as exc:
             missing["force"] = str(exc)
     timings["force_signal"] = time.perf_counter() - start
-    scores: Any = None
     start = time.perf_counter()
     has_frames = session.frames is not None and len(session.frames) > 0
-    if has_frames and frame_model is not None:
+    if scores is None and has_frames and frame_model is not None:
         assert session.frames is not None
         scores = score_frames(frame_model, session.frames, scoring, progress=progress)
     timings["frame_scoring"] = time.perf_counter() - start

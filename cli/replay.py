@@ -1,0 +1,70 @@
+"""`spinefuse replay`: stream a recording at its acquisition rate through the online pipeline."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Annotated
+
+import typer
+
+from .common import console, print_json, progress_bar, user_errors
+
+
+def replay(
+    recording: Annotated[Path, typer.Argument(help="Recording with frames (any format `inspect` reads).")],
+    rate: Annotated[float, typer.Option(help="Playback speed: 1 = acquisition rate, 0 = no waiting.")] = 1.0,
+    models: Annotated[
+        Path | None, typer.Option("--models", help="Model bundle (default: as `spinefuse analyze`).")
+    ] = None,
+    update_every: Annotated[float, typer.Option(help="Online estimate every this many seconds [s].")] = 1.0,
+    stride: Annotated[int, typer.Option(help="Score every N-th frame (as offline).")] = 3,
+    json_out: Annotated[bool, typer.Option("--json", help="Print the result as JSON.")] = False,
+) -> None:
+    """Replay at acquisition rate with causal, incremental processing; latency, keeping up, vs offline."""
+    from spinefuse.analyze import AnalyzeOptions
+    from spinefuse.fusion.bundle import default_models_dir, load_bundle
+    from spinefuse.models.scoring import ScoringConfig
+    from spinefuse.replay import FINAL_TOLERANCE_MM, ReplayOptions, replay_session
+
+    with user_errors():
+        options = ReplayOptions(
+            rate=rate,
+            update_every_s=update_every,
+            analyze=AnalyzeOptions(scoring=ScoringConfig(stride=stride), reliance=False),
+        )
+        bundle = load_bundle(models if models is not None else default_models_dir())
+        with progress_bar() as bar:
+            task = bar.add_task("replaying frames", total=None)
+            result = replay_session(
+                recording,
+                bundle,
+                options,
+                progress=lambda done, total: bar.update(task, completed=done, total=total),
+            )
+    if json_out:
+        print_json(result.to_dict())
+        return
+    lat = result.latency_summary()
+    for u in result.updates:
+        found = ", ".join(f"{k} {v:.0f} mm" for k, v in u.levels_mm.items()) or (u.note or "no level yet")
+        console.print(
+            f"t = {u.t_s:5.1f} s ({u.frames} frames, {u.compute_s * 1e3:.0f} ms): {found}", markup=False
+        )
+    if lat["p50_ms"] is not None:
+        console.print(
+            f"frame latency p50 {lat['p50_ms']:.1f} ms, p95 {lat['p95_ms']:.1f} ms, "
+            f"max {lat['max_ms']:.1f} ms over {result.frame_latency_ms.size} scored frames"
+        )
+    console.print(
+        f"compute {result.busy_s:.1f} s for {result.duration_s:.1f} s of stream: "
+        + ("keeps up" if result.keeps_up else "does NOT keep up")
+        + f" at acquisition rate (wall {result.wall_s:.1f} s at rate {result.rate:g})"
+    )
+    worst = result.max_centre_difference_mm
+    console.print(
+        "final online result "
+        + ("equals" if result.agrees_with_offline else "DIFFERS from")
+        + f" offline analyze (same levels: {result.same_levels}; largest centre difference "
+        + (f"{worst:.3f} mm" if worst is not None else "—")
+        + f"; tolerance {FINAL_TOLERANCE_MM:g} mm)"
+    )

@@ -1,0 +1,170 @@
+"""Is fusion at least as good as the better single modality? The paper's claim, checked on SIMULATED data.
+
+    python examples/fusion_claim.py --manifest cohort/cohort.manifest.json --cnn cnn/final/best.safetensors \
+        --out claim/ [--epochs 15] [--seeds 3] [--signals authors-code]
+
+The cohort is simulated (`spinefuse simulate cohort --preset paper --datasets 1,2`, corruptions on at the
+'paper' rates); the frame CNN is one trained on its Dataset 1 (`spinefuse train cnn`). Force-only,
+US-only and fusion MS-TCNs are trained alike on the Dataset 2 training subjects (epoch chosen on the
+validation subjects) and tested on the held-out test subjects: at the paper's optimal parameters (10/15 N
+by BMI, 20 mm/s: the paper's Table IV) and at every set point and speed (harder: 2 N contact, 40 mm/s).
+Writes claim.md (verdict per seed and test set, correct levels by condition, the no-signal position prior,
+every missed level with its session's conditions) and the fusion study files under study/. The signals of
+the sessions are cached in sequences.npz (computing them is most of the time).
+Nothing here is tuned to make fusion win: the simulator, recipe and settings are the project's defaults.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+import numpy as np
+
+from spinefuse.evaluate.levels import METHOD_NAMES, SessionScores, table_iv
+from spinefuse.io import Labels
+from spinefuse.protocol import is_optimal
+from spinefuse.signals.settings import SignalSettings
+from spinefuse.train.data import read_manifest
+from spinefuse.train.fusion import FusionTrainConfig, Sequence1D
+from spinefuse.train.fusion_study import StudyData, load_sequences, run_fusion_study
+
+
+def save(data: StudyData, path: Path) -> None:
+    arrays: dict[str, np.ndarray] = {}
+    index = []
+    for split, seqs in data.sequences.items():
+        for k, s in enumerate(seqs):
+            key = f"{split}-{k}"
+            index.append(
+                {
+                    "key": key,
+                    "split": split,
+                    "session_id": s.session_id,
+                    "subject_id": s.subject_id,
+                    "labels": s.labels.to_dict() if s.labels else None,
+                }
+            )
+            arrays[f"{key}.positions"] = s.positions_mm
+            arrays[f"{key}.inputs"] = s.inputs
+            arrays[f"{key}.classes"] = s.classes
+            arrays[f"{key}.valid"] = s.valid
+    meta = {"index": index, "simulated": data.simulated, "conditions": data.conditions}
+    np.savez_compressed(path, meta=np.array(json.dumps(meta)), **arrays)
+
+
+def load(path: Path) -> StudyData:
+    z = np.load(path)
+    meta = json.loads(str(z["meta"]))
+    out: dict[str, list[Sequence1D]] = {"train": [], "val": [], "test": []}
+    for e in meta["index"]:
+        k = e["key"]
+        labels = Labels.from_dict(e["labels"]) if e["labels"] else None
+        out[e["split"]].append(
+            Sequence1D(
+                e["session_id"],
+                e["subject_id"],
+                z[f"{k}.positions"],
+                z[f"{k}.inputs"],
+                z[f"{k}.classes"],
+                z[f"{k}.valid"],
+                labels,
+            )
+        )
+    return StudyData(out, meta["simulated"], meta["conditions"])
+
+
+def counts(per: list[SessionScores], keep: set[str]) -> tuple[int, int]:
+    chosen = [s for s in per if s.session in keep]
+    return sum(s.n_correct for s in chosen), sum(s.n_levels for s in chosen)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
+    parser.add_argument("--manifest", type=Path, required=True)
+    parser.add_argument("--cnn", type=Path, required=True)
+    parser.add_argument("--out", type=Path, required=True)
+    parser.add_argument("--epochs", type=int, default=15)
+    parser.add_argument("--seeds", type=int, default=3)
+    parser.add_argument("--signals", default="authors-code")
+    args = parser.parse_args()
+    args.out.mkdir(parents=True, exist_ok=True)
+    settings = SignalSettings.preset(args.signals)
+    cache = args.out / f"sequences-{args.signals}.npz"
+    if cache.is_file():
+        data = load(cache)
+    else:
+        data = load_sequences(args.manifest, args.cnn, 2, settings=settings, test_sessions="all")
+        save(data, cache)
+    manifest = read_manifest(args.manifest)
+    entries = {s.session_id: s for s in manifest.sessions}
+    test_ids = [s.session_id for s in data.sequences["test"]]
+    optimal = {
+        i
+        for i in test_ids
+        if is_optimal(
+            manifest.bmi.get(entries[i].subject_id), entries[i].force_setpoint_n, entries[i].speed_mm_s
+        )
+    }
+    seeds = tuple(range(args.seeds))
+    study = run_fusion_study(
+        data.sequences,
+        args.out / "study",
+        seeds=seeds,
+        base=FusionTrainConfig(epochs=args.epochs),
+        simulated=data.simulated,
+        settings=settings,
+        conditions=data.conditions,
+    )
+    lines = [
+        "# Fusion vs the better single modality (SIMULATED data)\n",
+        f"Cohort: {args.manifest} (simulated, corruptions on); frame CNN {args.cnn}; "
+        f"signals '{args.signals}'; "
+        f"{args.epochs} epochs per run, seeds {list(seeds)}; train {len(data.sequences['train'])} / val "
+        f"{len(data.sequences['val'])} sequences; test subjects "
+        f"{sorted({s.subject_id for s in data.sequences['test']})}.\n",
+    ]
+    conditions = sorted({(entries[i].force_setpoint_n, entries[i].speed_mm_s) for i in test_ids})
+    for name, keep in (
+        ("optimal parameters (the paper's Table IV protocol)", optimal),
+        ("every set point and speed", set(test_ids)),
+    ):
+        lines.append(f"\n## Test sessions at {name}: {len(keep)} sessions\n")
+        lines.append(
+            "| seed | force | US | fusion | position prior | fusion ≥ better single? |\n"
+            "|---|---|---|---|---|---|"
+        )
+        for seed in seeds:
+            c = {v: counts(study.scores[v][seed], keep) for v in ("force", "us", "fusion")}
+            prior = counts(study.prior, keep)
+            verdict = "yes" if c["fusion"][0] >= max(c["force"][0], c["us"][0]) else "NO"
+            lines.append(
+                f"| {seed} | "
+                + " | ".join(f"{a}/{b}" for a, b in c.values())
+                + f" | {prior[0]}/{prior[1]} | {verdict} |"
+            )
+        rows = {
+            METHOD_NAMES[v]: [s for s in study.scores[v][0] if s.session in keep]
+            for v in ("force", "us", "fusion")
+        }
+        lines.append("\nTable IV layout, seed 0:\n\n" + table_iv(rows).to_markdown())
+    lines.append("\n## Correct levels by condition (seed 0; force / US / fusion / prior)\n")
+    lines.append("| set point [N] | speed [mm/s] | force | US | fusion | prior |\n|---|---|---|---|---|---|")
+    for f, v in conditions:
+        keep = {i for i in test_ids if (entries[i].force_setpoint_n, entries[i].speed_mm_s) == (f, v)}
+        cells = [counts(study.scores[m][0], keep) for m in ("force", "us", "fusion")] + [
+            counts(study.prior, keep)
+        ]
+        lines.append(f"| {f:g} | {v:g} | " + " | ".join(f"{a}/{b}" for a, b in cells) + " |")
+    lines.append(
+        f"\nEvery missed level, per method and seed, with the conditions: {args.out / 'study' / 'fusion.md'}."
+    )
+    (args.out / "claim.md").write_text("\n".join(lines) + "\n")
+    print("\n".join(lines))
+
+
+if __name__ == "__main__":
+    main()

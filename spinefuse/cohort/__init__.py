@@ -1,0 +1,51 @@
+"""Cohort runs: `analyze` over every session of a cohort manifest, cached and resumable, on this machine
+(serial or a process pool) or a Dask cluster, and the cohort's tables.
+
+- `run_cohort(manifest, bundle_dir, out_dir, ...)` → `CohortRun` (see `run`); results under
+  ``OUT/sessions/<session>/`` keyed by input, configuration and model hashes (see `cache`), the run's
+  summary in ``OUT/run.json``;
+- `write_cohort_report(out_dir)` → `CohortReport`: tables per subject, BMI group, set point, speed and
+  split, as CSV, Markdown and self-contained HTML under ``OUT/report/`` (see `aggregate`).
+"""
+
+from __future__ import annotations
+
+from .aggregate import (
+    GROUPINGS,
+    REPORT_DIR,
+    CohortReport,
+    CohortReportFiles,
+    CohortResults,
+    CohortSession,
+    GroupRow,
+    group_rows,
+    load_results,
+    write_cohort_report,
+)
+from .cache import CacheKey, config_sha256, is_complete, models_sha256, session_dir
+from .run import SUMMARY_FILE, CohortJob, CohortRun, CohortTask, SessionOutcome, process_session, run_cohort
+
+__all__ = [
+    "GROUPINGS",
+    "REPORT_DIR",
+    "SUMMARY_FILE",
+    "CacheKey",
+    "CohortJob",
+    "CohortReport",
+    "CohortReportFiles",
+    "CohortResults",
+    "CohortRun",
+    "CohortSession",
+    "CohortTask",
+    "GroupRow",
+    "SessionOutcome",
+    "config_sha256",
+    "group_rows",
+    "is_complete",
+    "load_results",
+    "models_sha256",
+    "process_session",
+    "run_cohort",
+    "session_dir",
+    "write_cohort_report",
+]

@@ -1,0 +1,240 @@
+"""The result cache of a cohort run: one folder per session, keyed by what the result depends on.
+
+A session's result depends on three things, each hashed (SHA-256):
+
+- its input: the recording's content (`io.fingerprint.input_sha256`), not its path or mtime;
+- the configuration: `AnalyzeOptions.to_dict()` and the bundle's signal settings, less the torch thread
+  count (`ScoringConfig.threads`), which changes how fast, not what is computed;
+- the models: every weight hash of the bundle with the architecture and preprocessing around it, not the
+  bundle's path (a bundle copied to a cluster's shared disk keeps its key).
+
+The session's key is the SHA-256 of the three (and of `CACHE_VERSION`). Its results live in
+``OUT/sessions/<session>/``: the report files of `spinefuse.report.write_report`, `result.json` (what the
+cohort tables need) and, written last, `key.json` (the key, its parts and the size of every file). A
+result is reused when `key.json` holds the same key and every file it lists is there with its size.
+
+A session is analysed into the hidden folder ``OUT/sessions/.<session>.partial`` and renamed into place
+only when complete, so a run that is killed leaves no half result where a result belongs; the next run
+removes the leftover and analyses the session again.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import re
+import secrets
+import shutil
+from dataclasses import dataclass
+from datetime import UTC, datetime
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+from .. import __version__
+
+if TYPE_CHECKING:
+    from ..analyze import AnalyzeOptions
+    from ..signals.settings import SignalSettings
+
+CACHE_VERSION = 1
+"""Bumped when what a cached result contains changes: every older result is then recomputed."""
+SESSIONS_DIR = "sessions"
+KEY_FILE = "key.json"
+RESULT_FILE = "result.json"
+PARTIAL_SUFFIX = ".partial"
+EXECUTION_ONLY_SCORING = ("threads",)
+"""`ScoringConfig` fields left out of the configuration hash: they do not change the results."""
+
+_UNSAFE = re.compile(r"[^A-Za-z0-9._-]")
+
+
+def sha256_json(doc: Any) -> str:
+    """SHA-256 of a JSON document in canonical form (sorted keys, no spaces)."""
+    text = json.dumps(doc, sort_keys=True, separators=(",", ":"), default=str, allow_nan=True)
+    return hashlib.sha256(text.encode()).hexdigest()
+
+
+def config_document(options: AnalyzeOptions, settings: SignalSettings) -> dict[str, Any]:
+    """What of the configuration a result depends on: the analysis options and the signal settings."""
+    doc = options.to_dict()
+    doc["scoring"] = {k: v for k, v in doc["scoring"].items() if k not in EXECUTION_ONLY_SCORING}
+    return {"analyze": doc, "signals": settings.to_dict()}
+
+
+def config_sha256(options: AnalyzeOptions, settings: SignalSettings) -> str:
+    return sha256_json(config_document(options, settings))
+
+
+def models_document(description: dict[str, Any]) -> dict[str, Any]:
+    """What of a bundle (`ModelBundle.describe()`) a result depends on: weights hashes, architectures,
+    preprocessing, signal settings; no paths and no training notes."""
+    cnn = description.get("frame_cnn")
+    cnn_keys = ("architecture", "classes", "preprocessing", "weights_sha256", "positive_class")
+    return {
+        "frame_cnn": None if cnn is None else {k: cnn.get(k) for k in cnn_keys},
+        "localisers": {
+            variant: {k: loc.get(k) for k in ("variant", "weights_sha256", "network", "signals")}
+            for variant, loc in sorted((description.get("localisers") or {}).items())
+        },
+        "signals": description.get("signals"),
+    }
+
+
+def models_sha256(description: dict[str, Any]) -> str:
+    return sha256_json(models_document(description))
+
+
+@dataclass(frozen=True)
+class CacheKey:
+    """The three hashes a session's result depends on, and the key made of them."""
+
+    input_sha256: str
+    config_sha256: str
+    models_sha256: str
+
+    @property
+    def digest(self) -> str:
+        return sha256_json(
+            {
+                "cache_version": CACHE_VERSION,
+                "input": self.input_sha256,
+                "config": self.config_sha256,
+                "models": self.models_sha256,
+            }
+        )
+
+    def to_dict(self) -> dict[str, Any]:
+        return {
+            "key": self.digest,
+            "cache_version": CACHE_VERSION,
+            "input_sha256": self.input_sha256,
+            "config_sha256": self.config_sha256,
+            "models_sha256": self.models_sha256,
+        }
+
+
+def session_dirname(session_id: str) -> str:
+    """A folder name for a session id: the id itself when it is a safe name, else the id with unsafe
+    characters replaced and a short hash of the id appended (so that two ids never share a folder)."""
+    name = _UNSAFE.sub("_", session_id).lstrip(".")
+    if name == session_id and name:
+        return name
+    return f"{name or 'session'}-{hashlib.sha256(session_id.encode()).hexdigest()[:8]}"
+
+
+def session_dir(out_dir: Path, session_id: str) -> Path:
+    return out_dir / SESSIONS_DIR / session_dirname(session_id)
+
+
+def partial_dir(out_dir: Path, session_id: str) -> Path:
+    return out_dir / SESSIONS_DIR / f".{session_dirname(session_id)}{PARTIAL_SUFFIX}"
+
+
+def read_key(result_dir: Path) -> dict[str, Any] | None:
+    """The `key.json` of a result folder, or None when it is missing or unreadable."""
+    try:
+        doc = json.loads((result_dir / KEY_FILE).read_text())
+    except (OSError, ValueError):
+        return None
+    return doc if isinstance(doc, dict) else None
+
+
+def is_complete(result_dir: Path, key: CacheKey) -> bool:
+    """Whether `result_dir` holds a whole result for `key`: `key.json` with that key, and every file it
+    lists present with the size it had when written."""
+    doc = read_key(result_dir)
+    if doc is None or doc.get("key") != key.digest or not isinstance(doc.get("files"), dict):
+        return False
+    for name, size in doc["files"].items():
+        path = result_dir / name
+        try:
+            if path.parent != result_dir or path.stat().st_size != size:
+                return False
+        except OSError:
+            return False
+    return True
+
+
+def _fsync_dir(path: Path) -> None:
+    try:
+        fd = os.open(path, os.O_RDONLY)
+    except OSError:
+        return
+    try:
+        os.fsync(fd)
+    except OSError:
+        pass
+    finally:
+        os.close(fd)
+
+
+def write_file(path: Path, data: bytes) -> None:
+    """Write `data` to `path` and flush it to disk (the folder is a temporary one: no rename needed)."""
+    with path.open("wb") as f:
+        f.write(data)
+        f.flush()
+        os.fsync(f.fileno())
+
+
+def write_key(result_dir: Path, key: CacheKey, **extra: Any) -> Path:
+    """Write `key.json` last into a result folder: the key, its parts, the size of every other file."""
+    files = {
+        p.name: p.stat().st_size for p in sorted(result_dir.iterdir()) if p.is_file() and p.name != KEY_FILE
+    }
+    doc = key.to_dict() | {
+        "files": files,
+        "spinefuse": __version__,
+        "written": datetime.now(UTC).isoformat(timespec="seconds"),
+    }
+    doc.update(extra)
+    path = result_dir / KEY_FILE
+    write_file(path, (json.dumps(doc, indent=2, default=str) + "\n").encode())
+    return path
+
+
+def fresh_partial(out_dir: Path, session_id: str) -> Path:
+    """An empty temporary folder for a session's result (a leftover of a killed run is removed)."""
+    tmp = partial_dir(out_dir, session_id)
+    if tmp.exists():
+        shutil.rmtree(tmp)
+    tmp.mkdir(parents=True)
+    return tmp
+
+
+def commit(partial: Path, final: Path) -> None:
+    """Move a complete result folder into place, replacing an older result of the session.
+
+    A folder cannot be replaced in one rename, so the old one is first renamed aside (hidden) and removed
+    after; a crash between the two renames leaves no result (the next run recomputes), never a mix."""
+    old: Path | None = None
+    if final.exists():
+        old = final.with_name(f".{final.name}.old-{secrets.token_hex(4)}")
+        os.replace(final, old)
+    os.replace(partial, final)
+    _fsync_dir(final.parent)
+    if old is not None:
+        shutil.rmtree(old, ignore_errors=True)
+
+
+def discard(partial: Path) -> None:
+    shutil.rmtree(partial, ignore_errors=True)
+
+
+def write_files_atomically(out_dir: Path, files: dict[str, bytes]) -> dict[str, Path]:
+    """Write several files into `out_dir` (created if missing), all or none: each goes to a temporary
+    name first, and only when all are written are they renamed into place."""
+    out_dir.mkdir(parents=True, exist_ok=True)
+    token = f"{os.getpid()}.{secrets.token_hex(4)}"
+    temps: list[tuple[Path, Path]] = []
+    try:
+        for name, data in files.items():
+            tmp = out_dir / f".{name}.{token}{PARTIAL_SUFFIX}"
+            temps.append((tmp, out_dir / name))
+            write_file(tmp, data)
+        for tmp, path in temps:
+            os.replace(tmp, path)
+    finally:
+        for tmp, _ in temps:
+            tmp.unlink(missing_ok=True)
+    return {name: out_dir / name for name in files}

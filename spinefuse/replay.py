@@ -1,0 +1,226 @@
+"""`replay`: a recording streamed at its acquisition rate through the pipeline run online.
+
+As the paper did to mimic the clinic, frames are released at the times they were recorded (× `rate`;
+`rate=0`: as fast as possible). Online means causal and incremental: each frame is scored once as it
+arrives (every `stride`-th, as offline), and every `update_every_s` of session time the signals and the
+localisers are run on what has arrived so far — nothing from the future. Measured: the latency of each
+scored frame (its arrival to its probability), the compute time of each update, whether the pipeline keeps
+up, and at the end the result on the whole stream against offline `analyze_session`.
+
+The final online result uses the same frames, filters and models as offline, so it equals offline up to
+float rounding of single-frame vs batched scoring (`FINAL_TOLERANCE`).
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import numpy.typing as npt
+
+from .analyze import AnalyzeOptions, MethodResult, analyze_session, locate_levels
+from .errors import ConfigError, SignalError
+from .fusion.bundle import ModelBundle
+from .fusion.sequence import Variant
+from .io import OpenOptions, open_session
+from .models.scoring import IncrementalScorer
+from .signals.session import session_signals
+
+FloatArray = npt.NDArray[np.float64]
+FINAL_TOLERANCE_MM = 1.0
+"""Online and offline level centres may differ by at most this [mm] (one grid step) at the end."""
+
+
+@dataclass(frozen=True)
+class ReplayOptions:
+    """`rate`: playback speed (1 = acquisition rate, 0 = no waiting); updates every `update_every_s` of
+    session time [s]."""
+
+    rate: float = 1.0
+    update_every_s: float = 1.0
+    analyze: AnalyzeOptions = field(default_factory=lambda: AnalyzeOptions(reliance=False))
+
+    def __post_init__(self) -> None:
+        if not self.rate >= 0:
+            raise ConfigError(f"replay rate must be ≥ 0, not {self.rate!r}")
+        if not self.update_every_s > 0:
+            raise ConfigError(f"update interval must be positive, not {self.update_every_s!r} s")
+
+
+@dataclass(frozen=True)
+class ReplayUpdate:
+    """The online estimate at session time `t_s` [s]: levels found so far (centre [mm] along the scan) by
+    the method trusted first (fusion, else force, else US), and what computing it took [s]."""
+
+    t_s: float
+    frames: int
+    method: str | None
+    levels_mm: dict[str, float]
+    compute_s: float
+    note: str = ""
+
+
+@dataclass(frozen=True)
+class ReplayResult:
+    source: Path
+    duration_s: float
+    rate: float
+    frame_latency_ms: FloatArray
+    updates: tuple[ReplayUpdate, ...]
+    busy_s: float
+    """Compute time of all scoring and updates [s]."""
+    wall_s: float
+    final: dict[Variant, MethodResult]
+    offline: dict[Variant, MethodResult]
+    max_centre_difference_mm: float | None
+    same_levels: bool
+
+    @property
+    def keeps_up(self) -> bool:
+        """Whether the compute fits in the stream's time at acquisition rate (busy < duration)."""
+        return self.busy_s < self.duration_s
+
+    @property
+    def agrees_with_offline(self) -> bool:
+        d = self.max_centre_difference_mm
+        return self.same_levels and (d is None or d <= FINAL_TOLERANCE_MM)
+
+    def latency_summary(self) -> dict[str, float | None]:
+        lat = self.frame_latency_ms
+        if lat.size == 0:
+            return {"p50_ms": None, "p95_ms": None, "max_ms": None}
+        return {
+            "p50_ms": float(np.percentile(lat, 50)),
+            "p95_ms": float(np.percentile(lat, 95)),
+            "max_ms": float(lat.max()),
+        }
+
+    def to_dict(self) -> dict[str, Any]:
+        return {
+            "source": str(self.source),
+            "duration_s": self.duration_s,
+            "rate": self.rate,
+            "scored_frames": int(self.frame_latency_ms.size),
+            "latency": self.latency_summary(),
+            "busy_s": self.busy_s,
+            "wall_s": self.wall_s,
+            "keeps_up": self.keeps_up,
+            "updates": [u.__dict__ for u in self.updates],
+            "final_levels": {v: [lv.to_dict() for lv in m.levels] for v, m in self.final.items()},
+            "max_centre_difference_mm": self.max_centre_difference_mm,
+            "same_levels": self.same_levels,
+            "agrees_with_offline": self.agrees_with_offline,
+            "tolerance_mm": FINAL_TOLERANCE_MM,
+        }
+
+
+def _trusted(methods: dict[Variant, MethodResult]) -> MethodResult | None:
+    for variant in ("fusion", "force", "us"):
+        method = methods.get(variant)
+        if method is not None and method.ran:
+            return method
+    return None
+
+
+def compare(
+    online: dict[Variant, MethodResult], offline: dict[Variant, MethodResult]
+) -> tuple[bool, float | None]:
+    """Whether both found the same levels per method, and the largest centre difference [mm]."""
+    same, worst = True, None
+    for variant, off in offline.items():
+        on = online.get(variant)
+        a = {lv.level: lv.centre_mm for lv in off.levels}
+        b = {lv.level: lv.centre_mm for lv in on.levels} if on is not None else {}
+        same &= a.keys() == b.keys()
+        for level in a.keys() & b.keys():
+            d = abs(a[level] - b[level])
+            worst = d if worst is None else max(worst, d)
+    return same, worst
+
+
+def replay_session(
+    path: str | Path,
+    bundle: ModelBundle,
+    options: ReplayOptions | None = None,
+    *,
+    open_options: OpenOptions | None = None,
+    clock: Callable[[], float] = time.perf_counter,
+    sleep: Callable[[float], None] = time.sleep,
+    progress: Callable[[int, int], None] | None = None,
+) -> ReplayResult:
+    """Stream `path` through the online pipeline (see the module docstring); compare with offline."""
+    options = options or ReplayOptions()
+    path = Path(path)
+    session = open_session(path, open_options)
+    if session.frames is None or len(session.frames) == 0 or bundle.frame_model is None:
+        raise ConfigError(f"{path}: replay needs ultrasound frames and a frame CNN in the model bundle")
+    frames = session.frames
+    session_id = str(session.metadata.get("session_id") or path.stem)
+    scorer = IncrementalScorer(bundle.frame_model, options.analyze.scoring)
+    t0 = int(frames.t_ns[0])
+    latencies: list[float] = []
+    updates: list[ReplayUpdate] = []
+    busy = 0.0
+    wall_start = clock()
+    next_update_s = options.update_every_s
+    n = len(frames)
+    for index, frame in enumerate(frames):
+        t_s = (frame.t_ns - t0) / 1e9
+        if options.rate > 0:
+            due = wall_start + t_s / options.rate
+            wait = due - clock()
+            if wait > 0:
+                sleep(wait)
+            arrival = max(due, wall_start)
+        else:
+            arrival = clock()
+        start = clock()
+        if scorer.offer(frame, index) is not None:
+            done = clock()
+            latencies.append((done - arrival) * 1e3)
+            busy += done - start
+        if t_s >= next_update_s or index == n - 1:
+            next_update_s += options.update_every_s
+            start = clock()
+            seen = session.until(frame.t_ns)
+            assert seen.frames is not None
+            try:
+                signals = session_signals(
+                    seen, bundle.frame_model, bundle.settings, scores=scorer.scores(seen.frames.t_ns)
+                )
+                methods = locate_levels(seen, signals, bundle, session_id, reliance=False)
+                best = _trusted(methods)
+                note = "" if best else "no method could run yet"
+                levels = {lv.level: lv.centre_mm for lv in best.levels} if best else {}
+            except SignalError as exc:
+                best, levels, note = None, {}, str(exc)
+            compute = clock() - start
+            busy += compute
+            updates.append(ReplayUpdate(t_s, index + 1, best.name if best else None, levels, compute, note))
+        if progress:
+            progress(index + 1, n)
+    start = clock()
+    final_scores = scorer.finish(frames)
+    signals = session_signals(session, bundle.frame_model, bundle.settings, scores=final_scores)
+    final = locate_levels(session, signals, bundle, session_id, reliance=False)
+    busy += clock() - start
+    wall = clock() - wall_start
+    offline = analyze_session(path, bundle, options.analyze, open_options=open_options).methods
+    same, worst = compare(final, offline)
+    return ReplayResult(
+        source=path,
+        duration_s=(int(frames.t_ns[-1]) - t0) / 1e9,
+        rate=options.rate,
+        frame_latency_ms=np.asarray(latencies, dtype=np.float64),
+        updates=tuple(updates),
+        busy_s=busy,
+        wall_s=wall,
+        final=final,
+        offline=offline,
+        max_centre_difference_mm=worst,
+        same_levels=same,
+    )

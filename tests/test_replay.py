@@ -1,0 +1,87 @@
+"""`replay_session`: causal online updates, latency measured, the final result equal to offline."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+from typer.testing import CliRunner
+
+from spinefuse.errors import ConfigError
+from spinefuse.fusion.bundle import load_bundle
+from spinefuse.io import open_session
+from spinefuse.replay import FINAL_TOLERANCE_MM, ReplayOptions, replay_session
+from spinefuse_cli.main import app
+
+
+class FakeClock:
+    """A clock that only moves when the replay sleeps or 'computes' (1 ms per reading)."""
+
+    def __init__(self) -> None:
+        self.now = 0.0
+        self.slept = 0.0
+
+    def __call__(self) -> float:
+        self.now += 1e-3
+        return self.now
+
+    def sleep(self, seconds: float) -> None:
+        self.slept += seconds
+        self.now += seconds
+
+
+def test_online_updates_see_only_the_past_and_end_as_offline(
+    labelled_session: Path, tiny_bundle: Path
+) -> None:
+    bundle = load_bundle(tiny_bundle)
+    clock = FakeClock()
+    result = replay_session(
+        labelled_session, bundle, ReplayOptions(rate=1.0, update_every_s=2.0), clock=clock, sleep=clock.sleep
+    )
+    # paced at acquisition rate: the replay waited for the frames (nearly the whole stream's duration)
+    assert clock.slept > 0.8 * result.duration_s and result.wall_s >= result.duration_s
+    times = [u.t_s for u in result.updates]
+    assert times == sorted(times) and times[0] >= 2.0 and len(times) >= int(result.duration_s / 2.0)
+    frames = [u.frames for u in result.updates]
+    session = open_session(labelled_session)
+    assert session.frames is not None
+    assert frames == sorted(frames) and frames[-1] == len(session.frames)  # the last update sees every frame
+    # each scored frame: every 3rd (default stride); the fake clock makes latency a few 1 ms ticks
+    assert result.frame_latency_ms.size >= frames[-1] // 3
+    assert np.all(result.frame_latency_ms > 0) and np.all(result.frame_latency_ms < 50)
+    assert result.same_levels and result.agrees_with_offline
+    assert result.max_centre_difference_mm is None or result.max_centre_difference_mm <= FINAL_TOLERANCE_MM
+    for variant, method in result.offline.items():
+        online = result.final[variant]
+        assert method.localisation is not None and online.localisation is not None
+        assert np.mean(method.localisation.classes == online.localisation.classes) > 0.99, variant
+    doc = result.to_dict()
+    assert doc["keeps_up"] == (result.busy_s < result.duration_s) and doc["agrees_with_offline"]
+
+
+def test_early_updates_report_what_is_missing(labelled_session: Path, tiny_bundle: Path) -> None:
+    clock = FakeClock()
+    result = replay_session(
+        labelled_session,
+        load_bundle(tiny_bundle),
+        ReplayOptions(rate=0.0, update_every_s=0.5),
+        clock=clock,
+        sleep=clock.sleep,
+    )
+    assert clock.slept == 0.0
+    first = result.updates[0]
+    assert first.t_s < 0.6 and (first.note or first.levels_mm == {})
+
+
+def test_bad_options_and_cli(labelled_session: Path, tiny_bundle: Path) -> None:
+    with pytest.raises(ConfigError, match="rate"):
+        ReplayOptions(rate=-1.0)
+    with pytest.raises(ConfigError, match="update interval"):
+        ReplayOptions(update_every_s=0.0)
+    runner = CliRunner()
+    ok = runner.invoke(app, ["replay", str(labelled_session), "--rate", "0", "--models", str(tiny_bundle)])
+    assert ok.exit_code == 0, ok.output
+    assert "offline analyze" in ok.output and "frame latency p50" in ok.output
+    bad = runner.invoke(app, ["replay", str(labelled_session), "--rate", "-2", "--models", str(tiny_bundle)])
+    assert bad.exit_code == 1 and bad.output.count("Error:") == 1
