@@ -12,6 +12,9 @@ from spinefuse import __version__
 from spinefuse.io import open_session
 from spinefuse.io.validate import validate_recording
 
+from .analyze import analyze
+from .capture import capture
+from .cohort import app as cohort_app
 from .common import (
     EXIT_INVALID,
     FormatOpt,
@@ -24,7 +27,9 @@ from .common import (
     print_json,
     user_errors,
 )
+from .facet import facet
 from .render import session_tables, validation_table
+from .replay import replay
 from .simulate import app as simulate_app
 from .train import app as train_app
 
@@ -36,6 +41,11 @@ app = typer.Typer(
     pretty_exceptions_enable=False,
 )
 
+app.command()(analyze)
+app.command()(capture)
+app.command()(facet)
+app.command()(replay)
+app.add_typer(cohort_app, name="cohort")
 app.add_typer(simulate_app, name="simulate")
 app.add_typer(train_app, name="train")
 

@@ -247,9 +247,11 @@ def facet_cmd(
             )
     if result.simulated:
         console.print("Data: SIMULATED sessions (spinefuse.sim), not recordings of people.")
-    console.print(result.table.markdown(), markup=False)
+    console.print(result.table.markdown(), markup=False, soft_wrap=True)
     console.print(
         f"test facet-frame accuracy {result.test_frames['accuracy']:.3f}; mean plane error "
         f"{result.mean_error_mm:.2f} mm (chance {result.chance_mean_error_mm:.2f} mm)"
     )
-    console.print(f"checkpoint: {result.checkpoint}; table in {out / 'facets.md'}", markup=False)
+    console.print(
+        f"checkpoint: {result.checkpoint}; table in {out / 'facets.md'}", markup=False, soft_wrap=True
+    )

@@ -174,6 +174,20 @@ def balanced(frames: FrameSet, seed: int, max_per_class: int | None = None) -> F
     return frames.subset(mask)
 
 
+def resize_frames(batch: Sequence[npt.NDArray[Any]], input_size: tuple[int, int]) -> npt.NDArray[np.uint8]:
+    """Frames as grayscale uint8 at `input_size` (height, width): bilinear with antialiasing, 64 at a time."""
+    import torch
+    import torch.nn.functional as F  # noqa: N812
+
+    parts = []
+    for start in range(0, len(batch), 64):
+        gray = [to_gray(b) * np.float32(255.0) for b in batch[start : start + 64]]
+        t = torch.from_numpy(np.stack(gray)).float()[:, None]
+        resized = F.interpolate(t, size=input_size, mode="bilinear", align_corners=False, antialias=True)
+        parts.append(resized[:, 0].round().clamp(0, 255).to(torch.uint8).numpy())
+    return np.concatenate(parts) if parts else np.empty((0, *input_size), dtype=np.uint8)
+
+
 def load_frames(
     sessions: Sequence[ManifestSession],
     input_size: tuple[int, int],
@@ -182,9 +196,6 @@ def load_frames(
     progress: Callable[[int, int], None] | None = None,
 ) -> FrameSet:
     """Every labelled frame of `sessions`, resized to `input_size` (height, width) and kept as uint8."""
-    import torch
-    import torch.nn.functional as F  # noqa: N812
-
     images: list[npt.NDArray[np.uint8]] = []
     classes: list[npt.NDArray[np.int64]] = []
     subjects: list[str] = []
@@ -197,15 +208,8 @@ def load_frames(
         cls = frame_classes(session, session.labels, margin_mm)
         wanted = np.flatnonzero(cls >= 0)
         chosen = set(wanted.tolist())
-        batch: list[npt.NDArray[Any]] = []
-        for i, frame in enumerate(session.frames):
-            if i in chosen:
-                batch.append(np.asarray(frame.image))
-        for start in range(0, len(batch), 64):
-            part = [to_gray(b) * np.float32(255.0) for b in batch[start : start + 64]]
-            t = torch.from_numpy(np.stack(part)).float()[:, None]
-            resized = F.interpolate(t, size=input_size, mode="bilinear", align_corners=False, antialias=True)
-            images.append(resized[:, 0].round().clamp(0, 255).to(torch.uint8).numpy())
+        batch = [np.asarray(frame.image) for i, frame in enumerate(session.frames) if i in chosen]
+        images.append(resize_frames(batch, input_size))
         classes.append(cls[wanted])
         subjects.extend([entry.subject_id] * len(wanted))
         if progress:

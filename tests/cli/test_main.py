@@ -51,10 +51,18 @@ def test_the_command_tree_is_what_we_document() -> None:
             ("inspect",),
             ("validate",),
             ("version",),
+            ("analyze",),
+            ("capture",),
+            ("facet",),
+            ("replay",),
+            ("cohort", "run"),
+            ("cohort", "report"),
             ("simulate", "session"),
             ("simulate", "cohort"),
             ("train", "cnn"),
             ("train", "fusion"),
+            ("train", "default"),
+            ("train", "facet"),
         ]
     )
 

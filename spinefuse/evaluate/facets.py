@@ -1,0 +1,276 @@
+"""Facet-joint planes from a paramedian-sagittal sweep, and the paper's facet scoring.
+
+The facet application (DESIGN.md §2): at the chosen level the probe turns 90° and sweeps laterally across
+the back; a frame classifier gives each frame a facet probability, and the two most probable frames are
+the left and right facet planes.
+
+`detect_facet_planes` picks, along the sweep, the most probable frame, then the most probable *peak*
+(a sample at least as probable as its neighbours along the sweep) at least `min_separation_mm` away from
+it: the two facet joints of one vertebra lie on either side of the midline (simulated offsets 14–20 mm, so
+28–40 mm apart), and the frames beside the first peak, which are just as bright, must not become the second
+plane.
+
+Side convention: positions are along the sweep, from the first pose sample, increasing in the direction of
+travel (`spinefuse.signals.grid`). The plane crossed first (smaller position) is `first_side`. The
+simulator (`spinefuse.sim.sweep`, metadata `scan_direction: "right to left (lateral)"`) sweeps from the
+subject's right to the subject's left (data_schema: `side` is the subject's side), so the default first
+side is 'right'; `first_side_of` reads a recording's `scan_direction` ('left to right …' makes 'left' the
+first side).
+
+Scoring (the paper): the error of a plane is the absolute distance [mm] along the sweep between the
+detected and the labelled plane of the same side; a plane within 5 mm is clinically effective. The paper,
+4 test subjects × 5 vertebrae × 2 facets = 40: 37/40 within 5 mm at 2.08 ± 2.63 mm, the other 3 at
+8.43 ± 8.98 mm. Standard deviations here are numpy's population std (`ddof=0`) unless told otherwise; the
+paper does not say which.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterable, Mapping, Sequence
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+import numpy.typing as npt
+
+from ..errors import ConfigError, SignalError
+from ..io.session import FacetPlane
+
+FloatArray = npt.NDArray[np.float64]
+
+SIDES: tuple[str, str] = ("right", "left")
+"""The subject's sides, in the simulator's sweep order (right to left)."""
+DEFAULT_MIN_SEPARATION_MM = 15.0
+"""Default minimum distance [mm] between the two planes: about half the smallest expected distance
+between a vertebra's left and right facet joints (simulated 28–40 mm)."""
+CLINICAL_THRESHOLD_MM = 5.0
+"""A facet plane within this distance [mm] of the labelled one is clinically effective (the paper)."""
+
+
+@dataclass(frozen=True)
+class DetectedPlane:
+    """One detected facet plane: the side, its position along the sweep [mm], its probability and the index
+    of its sample in the arrays given to `detect_facet_planes`."""
+
+    side: str
+    position_mm: float
+    probability: float
+    index: int
+
+    def to_dict(self) -> dict[str, Any]:
+        return {
+            "side": self.side,
+            "position_mm": self.position_mm,
+            "probability": self.probability,
+            "index": self.index,
+        }
+
+
+def first_side_of(scan_direction: str | None) -> str:
+    """The side crossed first by a lateral sweep whose metadata `scan_direction` is given: 'left' for
+    'left to right …', otherwise 'right' (the simulator's 'right to left (lateral)', and the default)."""
+    text = (scan_direction or "").strip().lower()
+    return "left" if text.startswith("left") else "right"
+
+
+def _other(side: str) -> str:
+    if side not in SIDES:
+        raise ConfigError(f"side must be 'left' or 'right', not {side!r}")
+    return SIDES[1 - SIDES.index(side)]
+
+
+def detect_facet_planes(
+    positions_mm: npt.ArrayLike,
+    probability: npt.ArrayLike,
+    min_separation_mm: float = DEFAULT_MIN_SEPARATION_MM,
+    *,
+    first_side: str = "right",
+) -> dict[str, DetectedPlane]:
+    """The left and right facet planes of one sweep: {side: DetectedPlane}.
+
+    Plane 1 is the most probable sample; plane 2 the most probable peak (a sample at least as probable as
+    its neighbours along the sweep, the ends compared with their one neighbour) lying at least
+    `min_separation_mm` from plane 1; when no peak lies that far, the most probable such sample. The plane
+    at the smaller position is `first_side` (see the module docstring). Samples with a non-finite position
+    or probability are ignored; ties go to the earlier sample. Raises `SignalError` when no two samples lie
+    `min_separation_mm` apart.
+    """
+    s = np.asarray(positions_mm, dtype=np.float64)
+    p = np.asarray(probability, dtype=np.float64)
+    if s.shape != p.shape or s.ndim != 1:
+        raise ValueError(f"positions {s.shape} and probabilities {p.shape} must be 1-D of one length")
+    if not np.isfinite(min_separation_mm) or min_separation_mm <= 0:
+        raise ConfigError(
+            f"the minimum separation must be a positive number of mm, not {min_separation_mm!r}"
+        )
+    other = _other(first_side)
+    ok = np.flatnonzero(np.isfinite(s) & np.isfinite(p))
+    if len(ok) < 2:
+        raise SignalError(f"{len(ok)} frame(s) with a finite position and probability; two planes need 2")
+    ok = ok[np.argsort(s[ok], kind="stable")]  # sample indices in sweep order
+    ss, pp = s[ok], p[ok]
+    first = int(np.argmax(pp))
+    far = np.abs(ss - ss[first]) >= min_separation_mm
+    if not np.any(far):
+        raise SignalError(
+            f"the sweep spans {float(np.ptp(ss)):.1f} mm: no two frames lie the minimum separation "
+            f"({min_separation_mm:g} mm) apart"
+        )
+    left_ok = np.r_[True, pp[1:] >= pp[:-1]]
+    right_ok = np.r_[pp[:-1] >= pp[1:], True]
+    candidates = far & left_ok & right_ok
+    if not np.any(candidates):
+        candidates = far
+    masked = np.where(candidates, pp, -np.inf)
+    second = int(np.argmax(masked))
+    lo, hi = sorted((first, second), key=lambda k: (ss[k], k))
+    return {
+        first_side: DetectedPlane(first_side, float(ss[lo]), float(pp[lo]), int(ok[lo])),
+        other: DetectedPlane(other, float(ss[hi]), float(pp[hi]), int(ok[hi])),
+    }
+
+
+def labelled_positions(labels: Iterable[FacetPlane], level: str | None = None) -> dict[str, float]:
+    """{side: position_mm} of labelled facet planes (of `level` only, when given). A side labelled twice
+    raises `ConfigError`; planes without a position are left out (convert their `t_ns` first)."""
+    out: dict[str, float] = {}
+    for plane in labels:
+        if (level is not None and plane.level != level) or plane.position_mm is None:
+            continue
+        if plane.side in out:
+            raise ConfigError(
+                f"the labels give the {plane.side} facet plane twice"
+                + (f" for {level}" if level else "")
+                + "; pick a level"
+            )
+        out[plane.side] = float(plane.position_mm)
+    return out
+
+
+def facet_errors(
+    detected: Mapping[str, DetectedPlane | float],
+    labels: Iterable[FacetPlane] | Mapping[str, float],
+    level: str | None = None,
+) -> dict[str, float]:
+    """Per side labelled in both: |detected − labelled| position along the sweep [mm].
+
+    `labels` are `FacetPlane`s (with `position_mm`; of `level` only, when given) or {side: position_mm}.
+    """
+    truth = dict(labels) if isinstance(labels, Mapping) else labelled_positions(labels, level)
+    out: dict[str, float] = {}
+    for side in SIDES:
+        if side in detected and side in truth:
+            d = detected[side]
+            position = d.position_mm if isinstance(d, DetectedPlane) else float(d)
+            out[side] = abs(position - float(truth[side]))
+    return out
+
+
+@dataclass(frozen=True)
+class FacetTable:
+    """The paper's facet summary: planes within the threshold with their error mean ± std [mm], and the
+    others with theirs. Means and stds are None where a group is empty."""
+
+    n: int
+    within: int
+    within_mean_mm: float | None
+    within_std_mm: float | None
+    beyond: int
+    beyond_mean_mm: float | None
+    beyond_std_mm: float | None
+    threshold_mm: float = CLINICAL_THRESHOLD_MM
+    ddof: int = 0
+
+    def to_dict(self) -> dict[str, Any]:
+        return {
+            "n": self.n,
+            "within": self.within,
+            "within_mean_mm": self.within_mean_mm,
+            "within_std_mm": self.within_std_mm,
+            "beyond": self.beyond,
+            "beyond_mean_mm": self.beyond_mean_mm,
+            "beyond_std_mm": self.beyond_std_mm,
+            "threshold_mm": self.threshold_mm,
+            "ddof": self.ddof,
+        }
+
+    def markdown(self, paper: FacetTable | None = None, title: str = "ours") -> str:
+        """Rows within / beyond the threshold: planes of n and error mean ± std [mm], ours and the paper's."""
+        paper = PAPER_FACETS if paper is None else paper
+        t = f"{self.threshold_mm:g} mm"
+        lines = [
+            f"| facet planes | {title}: planes | {title}: error [mm] | paper: planes | paper: error [mm] |",
+            "|---|---|---|---|---|",
+        ]
+        for name, mine, theirs in (
+            (f"within {t}", self._group(True), paper._group(True)),
+            (f"beyond {t}", self._group(False), paper._group(False)),
+        ):
+            lines.append(
+                f"| {name} | {mine[0]}/{self.n} | {_fmt(mine[1], mine[2])} "
+                f"| {theirs[0]}/{paper.n} | {_fmt(theirs[1], theirs[2])} |"
+            )
+        return "\n".join(lines) + "\n"
+
+    def _group(self, within: bool) -> tuple[int, float | None, float | None]:
+        if within:
+            return self.within, self.within_mean_mm, self.within_std_mm
+        return self.beyond, self.beyond_mean_mm, self.beyond_std_mm
+
+
+def _fmt(mean: float | None, std: float | None) -> str:
+    if mean is None:
+        return "–"
+    return f"{mean:.2f} ± {std:.2f}" if std is not None else f"{mean:.2f}"
+
+
+PAPER_FACETS = FacetTable(
+    n=40,
+    within=37,
+    within_mean_mm=2.08,
+    within_std_mm=2.63,
+    beyond=3,
+    beyond_mean_mm=8.43,
+    beyond_std_mm=8.98,
+)
+"""The paper's facet result: 4 test subjects × 5 vertebrae × 2 facets."""
+
+
+def facet_table(
+    errors: Sequence[float], threshold_mm: float = CLINICAL_THRESHOLD_MM, *, ddof: int = 0
+) -> FacetTable:
+    """Count the errors [mm] below `threshold_mm` (strictly: '< 5 mm is clinically effective') and give the
+    mean ± std (numpy, `ddof`) of those within and of those beyond. Non-finite errors raise `ValueError`."""
+    e = np.asarray(list(errors), dtype=np.float64)
+    if not np.all(np.isfinite(e)):
+        raise ValueError("facet errors must be finite numbers of mm")
+    inside, outside = e[e < threshold_mm], e[e >= threshold_mm]
+
+    def stats(v: FloatArray) -> tuple[float | None, float | None]:
+        if len(v) == 0:
+            return None, None
+        return float(np.mean(v)), (float(np.std(v, ddof=ddof)) if len(v) > ddof else None)
+
+    (wm, ws), (bm, bs) = stats(inside), stats(outside)
+    return FacetTable(len(e), len(inside), wm, ws, len(outside), bm, bs, float(threshold_mm), ddof)
+
+
+def chance_errors(
+    positions_mm: npt.ArrayLike,
+    labels: Mapping[str, float],
+    min_separation_mm: float = DEFAULT_MIN_SEPARATION_MM,
+    *,
+    first_side: str = "right",
+    draws: int = 200,
+    seed: int = 0,
+) -> list[float]:
+    """The errors [mm] of an uninformed detector on one sweep: `draws` times, independent uniform random
+    probabilities per frame, planes picked by `detect_facet_planes`; every side's error of every draw.
+    The baseline a trained classifier has to beat (its expected table is `facet_table` of these)."""
+    s = np.asarray(positions_mm, dtype=np.float64)
+    rng = np.random.default_rng(seed)
+    out: list[float] = []
+    for _ in range(draws):
+        planes = detect_facet_planes(s, rng.random(len(s)), min_separation_mm, first_side=first_side)
+        out.extend(facet_errors(planes, labels).values())
+    return out
