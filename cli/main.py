@@ -28,8 +28,10 @@ from .common import (
     user_errors,
 )
 from .facet import facet
+from .figures import figures
 from .render import session_tables, validation_table
 from .replay import replay
+from .reproduce import reproduce
 from .simulate import app as simulate_app
 from .train import app as train_app
 
@@ -45,6 +47,8 @@ app.command()(analyze)
 app.command()(capture)
 app.command()(facet)
 app.command()(replay)
+app.command()(figures)
+app.command()(reproduce)
 app.add_typer(cohort_app, name="cohort")
 app.add_typer(simulate_app, name="simulate")
 app.add_typer(train_app, name="train")

@@ -55,6 +55,8 @@ def test_the_command_tree_is_what_we_document() -> None:
             ("capture",),
             ("facet",),
             ("replay",),
+            ("figures",),
+            ("reproduce",),
             ("cohort", "run"),
             ("cohort", "report"),
             ("simulate", "session"),
