@@ -157,7 +157,7 @@ def table_iv_result(fusion: dict[str, Any], seed: str | None = None) -> FigureRe
     caption = (
         f"{sim_prefix(simulated)}Table IV: vertebral levels correctly classified (overlap > 0.5) and "
         f"distance between predicted and labelled level centres [mm] on {n_sessions} test session(s) at "
-        f"the optimal parameters (seed {seed} of {', '.join(seeds)}), ours beside the paper's "
+        f"the optimal parameters (seed {seed}; seeds run: {', '.join(seeds)}), ours beside the paper's "
         "(5 unseen subjects, 20 levels)."
     )
     per_seed = "\n".join(

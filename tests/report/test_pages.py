@@ -68,7 +68,7 @@ def test_markdown_and_html_show_why_a_method_did_not_run(no_frames: Analysis) ->
     assert md.count(f"Not run: {reason}") == 2 and html.count(f"<p>Not run: {reason}</p>") == 2
     assert "| ultrasound | missing |  | " + reason + " |" in md
     assert "](fig.png)" in md
-    assert "Not scored (did not run): fusion, US." in md
+    assert "Not scored (did not run): Fusion, US." in md
     assert table_iv({"force": [no_frames.methods["force"].scores]}).to_markdown() in md  # type: ignore[list-item]
 
 
@@ -146,7 +146,7 @@ def test_html_and_markdown_escape_text(analysis: Analysis) -> None:
 
 def test_terminal_table(analysis: Analysis, unlabelled: Analysis, no_frames: Analysis) -> None:
     headers, rows = terminal_table(analysis)
-    assert headers == ["Level", "fusion", "force", "US"]
+    assert headers == ["Level", "Fusion", "Force", "US"]
     assert [r[0] for r in rows] == ["L5", "L4", "L3", "L2", "L1", "correct"]
     for j, method in enumerate(analysis.methods.values(), start=1):
         assert method.scores is not None
