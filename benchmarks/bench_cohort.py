@@ -42,16 +42,30 @@ def make_cohort(root: Path, n: int, frame_size: tuple[int, int]) -> Path:
 
 
 def results_of(out: Path) -> dict[str, Any]:
-    """Per session: every method's scores, and its levels with the confidences to 1e-6 (torch on other
-    thread counts may differ in the last bits)."""
-    found: dict[str, Any] = {}
-    for p in sorted((out / "sessions").glob("*/result.json")):
-        doc = json.loads(p.read_text())
-        for m in doc["methods"].values():
-            for level in m["levels"]:
-                level["confidence"] = round(level["confidence"], 6)
-        found[p.parent.name] = doc
-    return found
+    """Per session: `result.json` (every method's scores and levels)."""
+    return {
+        p.parent.name: json.loads(p.read_text()) for p in sorted((out / "sessions").glob("*/result.json"))
+    }
+
+
+def compare_results(a: dict[str, Any], b: dict[str, Any]) -> dict[str, Any]:
+    """How two runs' results differ: sessions whose levels (names and extents) or scores differ, and the
+    largest confidence difference. Torch on other thread counts differs in the last bits, which can flip an
+    argmax where two classes are nearly tied (untrained weights are nearly tied everywhere)."""
+    differing, worst = [], 0.0
+    for sid in sorted(set(a) | set(b)):
+        ma, mb = a.get(sid, {}).get("methods", {}), b.get(sid, {}).get("methods", {})
+        same = ma.keys() == mb.keys()
+        for v in ma.keys() & mb.keys():
+            la = {x["level"]: x for x in ma[v]["levels"]}
+            lb = {x["level"]: x for x in mb[v]["levels"]}
+            same &= la.keys() == lb.keys() and ma[v].get("scores") == mb[v].get("scores")
+            for k in la.keys() & lb.keys():
+                same &= (la[k]["start_mm"], la[k]["end_mm"]) == (lb[k]["start_mm"], lb[k]["end_mm"])
+                worst = max(worst, abs(la[k]["confidence"] - lb[k]["confidence"]))
+        if not same:
+            differing.append(sid)
+    return {"sessions": len(set(a) | set(b)), "differing": differing, "max_confidence_diff": worst}
 
 
 def main() -> None:
@@ -115,7 +129,12 @@ def main() -> None:
         start = time.perf_counter()
         rerun = run_cohort(manifest, bundle, serial)
         results["runs"]["cached rerun"] = {"wall_s": time.perf_counter() - start, "counts": rerun.counts}
-        same = results_of(serial) == results_of(pool) == results_of(dask)
+        ref = results_of(serial)
+        results["vs_serial"] = {
+            "pool": compare_results(ref, results_of(pool)),
+            "dask": compare_results(ref, results_of(dask)),
+        }
+        same = all(not c["differing"] for c in results["vs_serial"].values())
         results["results_identical"] = same
 
     r = results["runs"]
@@ -127,7 +146,13 @@ def main() -> None:
         f"Dask LocalCluster ({args.workers} workers) / local pool: {results['dask_overhead']:.2f}x wall "
         f"(cluster start {results['dask_cluster_start_s']:.1f} s, not counted); "
         f"cached rerun {r['cached rerun']['wall_s']:.2f} s; "
-        f"results identical across executors: {'yes' if results['results_identical'] else 'NO'}"
+        "results identical across executors: "
+        + ("yes" if results["results_identical"] else "NO")
+        + "".join(
+            f"; {name} vs serial: {len(c['differing'])}/{c['sessions']} sessions differ, "
+            f"max confidence difference {c['max_confidence_diff']:.2g}"
+            for name, c in results["vs_serial"].items()
+        )
     )
     if args.out:
         args.out.write_text(json.dumps(results, indent=2) + "\n")
