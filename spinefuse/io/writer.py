@@ -229,6 +229,14 @@ class SessionWriter:
                 self._cdr(self._store.types[_TYPES["probability"]](data=float(v)), _TYPES["probability"]),
             )
 
+    def set_metadata(self, metadata: dict[str, Any] | None) -> None:
+        """Replace the session metadata written at `close` (e.g. completed once a capture has finished)."""
+        self._metadata = metadata
+
+    def set_labels(self, labels: Labels | dict[str, Any] | None) -> None:
+        """Replace the labels written at `close`."""
+        self._labels = labels
+
     def close(self) -> None:
         """Write metadata and labels, finish the file and move it into place."""
         if self._closed:

@@ -46,13 +46,10 @@ class Recorder:
         sensor_frame_id: str = "ft_sensor",
     ) -> None:
         self.path = Path(path)
-        # SessionWriter serialises these two documents when it closes: they are completed in place.
         self._metadata: dict[str, Any] = dict(metadata)
         self._labels: dict[str, Any] | None = {} if expect_labels else None
         self._writer = SessionWriter(
             self.path,
-            metadata=self._metadata,
-            labels=self._labels,
             frame_id=base_frame_id,
             sensor_frame_id=sensor_frame_id,
         )
@@ -150,6 +147,8 @@ class Recorder:
             raise SchemaError(self.path, problems)
         self._done = True
         self.recording = False
+        self._writer.set_metadata(self._metadata)
+        self._writer.set_labels(self._labels)
         self._writer.close()
         return self.path
 

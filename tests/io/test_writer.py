@@ -61,3 +61,21 @@ def test_missing_folders_are_created_and_unwritable_places_refused(tmp_path: Pat
     blocker.write_text("not a folder")
     with pytest.raises(RecordingError, match="cannot write here"):
         SessionWriter(blocker / "s.mcap")
+
+
+def test_metadata_and_labels_set_before_close_are_written(tmp_path: Path) -> None:
+    from spinefuse.io import open_session
+
+    path = tmp_path / "s.mcap"
+    n = 50
+    t = 1_000_000_000 + np.arange(n, dtype=np.int64) * 10_000_000
+    with SessionWriter(path, metadata={"schema_version": 1, "subject_id": "early"}) as w:
+        w.write_pose(
+            t, np.c_[np.zeros(n), np.linspace(0, 0.1, n), np.zeros(n)], np.tile([0, 0, 0, 1.0], (n, 1))
+        )
+        w.set_metadata({"schema_version": 1, "subject_id": "S2", "bmi": 25.5})
+        w.set_labels({"schema_version": 1, "levels": [{"level": "L5", "start_mm": 10.0, "end_mm": 25.0}]})
+    session = open_session(path)
+    assert session.metadata["subject_id"] == "S2" and session.metadata["bmi"] == 25.5
+    assert session.labels is not None
+    assert [(s.level, s.start_mm, s.end_mm) for s in session.labels.levels] == [("L5", 10.0, 25.0)]
