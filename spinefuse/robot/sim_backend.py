@@ -424,11 +424,9 @@ class SimBackend:
         x_mm = rel[0] * ld[0] + rel[1] * ld[1] + rel[2] * ld[2]
         h, slope_s, slope_x = self._surface(s_mm, x_mm, self._delta)
         delta = max(0.0, h - rel[2])
-        k, k2 = self.subject.tissue_stiffness_n_mm, contact.stiffening_n_mm2
         f_n = 0.0
         if delta > 0.0:
-            rate = (delta - self._delta) / dt
-            f_n = max(0.0, k * delta + k2 * delta * delta + contact.damping_n_s_mm * rate)
+            f_n = contact.reaction_n(self.subject.tissue_stiffness_n_mm, delta, (delta - self._delta) / dt)
         self._delta = delta
         f_n += self._spike_force(t_s)
         # reaction along the surface normal (base frame; up is +z)
@@ -438,7 +436,7 @@ class SimBackend:
         # viscoelastic friction against the horizontal motion [mm/s]
         vx, vy = v[0] * 1e3, v[1] * 1e3
         speed = math.hypot(vx, vy)
-        gain = contact.friction * f_n * math.tanh(speed / 2.0) / speed if speed > 1e-9 else 0.0
+        gain = float(contact.friction_target_n(f_n, speed)) / speed if speed > 1e-9 else 0.0
         target = (-gain * vx, -gain * vy, 0.0)
         relax = dt / contact.shear_time_s
         self._shear = [x + (g - x) * relax for x, g in zip(self._shear, target, strict=True)]

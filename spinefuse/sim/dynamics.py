@@ -67,6 +67,19 @@ class ContactModel:
     initial_shear_n: float = 1.5
     """Scale of the shear left by placing the probe (random sign and size), relaxing after the start."""
 
+    def reaction_n(self, stiffness_n_mm: float, indent_mm: float, rate_mm_s: float) -> float:
+        """Normal reaction [N] of tissue of `stiffness_n_mm` indented by `indent_mm` [mm] at `rate_mm_s`:
+        the nonlinear Kelvin-Voigt law k δ + k₂ δ² + c δ̇, never pulling."""
+        k = stiffness_n_mm
+        return max(
+            0.0,
+            k * indent_mm + self.stiffening_n_mm2 * indent_mm * indent_mm + self.damping_n_s_mm * rate_mm_s,
+        )
+
+    def friction_target_n(self, normal_n: FloatArray | float, speed_mm_s: FloatArray | float) -> FloatArray:
+        """Size [N] the viscoelastic friction relaxes towards (against the motion), μ F_n tanh(v / 2 mm/s)."""
+        return np.asarray(self.friction * normal_n * np.tanh(np.asarray(speed_mm_s) / 2.0))
+
 
 @dataclass(frozen=True)
 class Motion:
@@ -171,7 +184,7 @@ def simulate_scan(
     for i in range(n):
         d = max(0.0, h[i] - z[i])
         rate = (d - prev_delta) / dt_s if i else 0.0
-        f = max(0.0, k * d + k2 * d * d + contact.damping_n_s_mm * rate)
+        f = contact.reaction_n(k, d, rate)
         delta[i], f_n[i], prev_delta = d, f, d
         if i + 1 < n:
             z[i + 1] = z[i] - gain * (f_set - f) * dt_s
@@ -189,7 +202,7 @@ def simulate_scan(
 
 def _shear(v: FloatArray, f_n: FloatArray, contact: ContactModel, dt_s: float, initial: float) -> FloatArray:
     """Viscoelastic friction: first order towards −μ F_n while moving, back to zero at rest."""
-    target = -contact.friction * f_n * np.tanh(v / 2.0)
+    target = -contact.friction_target_n(f_n, v)
     alpha = dt_s / contact.shear_time_s
     out = np.empty_like(target)
     state = initial
