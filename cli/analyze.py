@@ -13,6 +13,10 @@ from spinefuse.errors import ConfigError
 from .common import (
     FormatOpt,
     MappingOpt,
+    ModelsOpt,
+    RecordingArg,
+    RelianceOpt,
+    StrideOpt,
     TimeBaseOpt,
     TopicOpt,
     console,
@@ -25,26 +29,14 @@ from .common import (
 
 
 def analyze(
-    recording: Annotated[
-        Path,
-        typer.Argument(help="Recording: MCAP, ROS 1 .bag, ROS 2 bag folder or .db3, PLUS .mha/.mhd, or CSV."),
-    ],
-    models: Annotated[
-        Path | None,
-        typer.Option(
-            "--models",
-            help="Model bundle folder (bundle.json). Default: $SPINEFUSE_MODELS or "
-            "~/.cache/spinefuse/models, made by `spinefuse train default`.",
-        ),
-    ] = None,
+    recording: RecordingArg,
+    models: ModelsOpt = None,
     out: Annotated[
         Path | None,
         typer.Option("--out", help="Report folder (default: <recording>-report beside the recording)."),
     ] = None,
-    stride: Annotated[int, typer.Option(help="Score every N-th frame; the rest are interpolated.")] = 3,
-    reliance: Annotated[
-        bool, typer.Option(help="Measure which modality the fusion relied on (two extra passes).")
-    ] = True,
+    stride: StrideOpt = 3,
+    reliance: RelianceOpt = True,
     json_out: Annotated[bool, typer.Option("--json", help="Print report.json instead of the table.")] = False,
     time_base: TimeBaseOpt = None,
     pose_topic: TopicOpt = None,

@@ -11,7 +11,16 @@ from rich.table import Table
 
 from spinefuse.errors import ConfigError
 
-from .common import EXIT_ERROR, console, err_console, progress_bar, user_errors
+from .common import (
+    EXIT_ERROR,
+    ModelsOpt,
+    RelianceOpt,
+    StrideOpt,
+    console,
+    err_console,
+    progress_bar,
+    user_errors,
+)
 
 if TYPE_CHECKING:
     from spinefuse.cohort import CohortReport, SessionOutcome
@@ -66,14 +75,7 @@ def run_cmd(
     out: Annotated[
         Path, typer.Option("--out", help="Output folder: sessions/<id>/ reports, run.json, report/ tables.")
     ],
-    models: Annotated[
-        Path | None,
-        typer.Option(
-            "--models",
-            help="Model bundle folder (bundle.json). Default: $SPINEFUSE_MODELS or "
-            "~/.cache/spinefuse/models, made by `spinefuse train default`.",
-        ),
-    ] = None,
+    models: ModelsOpt = None,
     workers: Annotated[int, typer.Option(help="Local worker processes (each loads the models once).")] = 1,
     scheduler: Annotated[
         str | None,
@@ -87,10 +89,8 @@ def run_cmd(
     split: Annotated[
         str | None, typer.Option(help="Only the sessions of the subjects in this manifest split.")
     ] = None,
-    stride: Annotated[int, typer.Option(help="Score every N-th frame; the rest are interpolated.")] = 3,
-    reliance: Annotated[
-        bool, typer.Option(help="Measure which modality the fusion relied on (two extra passes).")
-    ] = True,
+    stride: StrideOpt = 3,
+    reliance: RelianceOpt = True,
     threads: Annotated[
         int | None,
         typer.Option(help="Torch threads per session (default: cores / workers locally, 1 on Dask)."),

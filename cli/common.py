@@ -75,3 +75,21 @@ def open_options(time_base: str | None, mapping: Path | None, **overrides: Any) 
         )
     base = load_mapping(mapping) if mapping is not None else OpenOptions()
     return base.merged(time_base=time_base.lower() if time_base else None, **overrides)
+
+
+RecordingArg = Annotated[
+    Path,
+    typer.Argument(help="Recording: MCAP, ROS 1 .bag, ROS 2 bag folder or .db3, PLUS .mha/.mhd, or CSV."),
+]
+ModelsOpt = Annotated[
+    Path | None,
+    typer.Option(
+        "--models",
+        help="Model bundle folder (bundle.json). Default: $SPINEFUSE_MODELS or ~/.cache/spinefuse/models, "
+        "made by `spinefuse train default`.",
+    ),
+]
+StrideOpt = Annotated[int, typer.Option(help="Score every N-th frame; the rest are interpolated.")]
+RelianceOpt = Annotated[
+    bool, typer.Option(help="Measure which modality the fusion relied on (two extra passes).")
+]

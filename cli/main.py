@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import sys
-from pathlib import Path
 from typing import Annotated
 
 import typer
@@ -19,6 +18,7 @@ from .common import (
     EXIT_INVALID,
     FormatOpt,
     MappingOpt,
+    RecordingArg,
     TimeBaseOpt,
     TopicOpt,
     console,
@@ -53,10 +53,6 @@ app.add_typer(cohort_app, name="cohort")
 app.add_typer(simulate_app, name="simulate")
 app.add_typer(train_app, name="train")
 
-RecordingArg = Annotated[
-    Path,
-    typer.Argument(help="Recording: MCAP, ROS 1 .bag, ROS 2 bag folder or .db3, PLUS .mha/.mhd, or CSV."),
-]
 JsonOpt = Annotated[bool, typer.Option("--json", help="Print JSON instead of tables.")]
 TfOpt = Annotated[str | None, typer.Option(help="Child frame of the probe in /tf.")]
 

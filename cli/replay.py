@@ -7,17 +7,15 @@ from typing import Annotated
 
 import typer
 
-from .common import console, print_json, progress_bar, user_errors
+from .common import ModelsOpt, StrideOpt, console, print_json, progress_bar, user_errors
 
 
 def replay(
     recording: Annotated[Path, typer.Argument(help="Recording with frames (any format `inspect` reads).")],
     rate: Annotated[float, typer.Option(help="Playback speed: 1 = acquisition rate, 0 = no waiting.")] = 1.0,
-    models: Annotated[
-        Path | None, typer.Option("--models", help="Model bundle (default: as `spinefuse analyze`).")
-    ] = None,
+    models: ModelsOpt = None,
     update_every: Annotated[float, typer.Option(help="Online estimate every this many seconds [s].")] = 1.0,
-    stride: Annotated[int, typer.Option(help="Score every N-th frame (as offline).")] = 3,
+    stride: StrideOpt = 3,
     json_out: Annotated[bool, typer.Option("--json", help="Print the result as JSON.")] = False,
 ) -> None:
     """Replay at acquisition rate with causal, incremental processing; latency, keeping up, vs offline."""

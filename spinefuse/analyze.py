@@ -85,6 +85,15 @@ class MethodResult:
         return self.localisation is not None
 
 
+TRUST_ORDER: tuple[Variant, ...] = ("fusion", "force", "us")
+"""Whose levels to act on: fusion when it ran, else force-only, else US-only."""
+
+
+def by_trust(methods: dict[Variant, MethodResult]) -> list[MethodResult]:
+    """The methods that ran, in `TRUST_ORDER`."""
+    return [methods[v] for v in TRUST_ORDER if v in methods and methods[v].ran]
+
+
 @dataclass(frozen=True, eq=False)
 class Analysis:
     """Everything `analyze_session` found, with its provenance."""

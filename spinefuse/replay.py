@@ -22,7 +22,7 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
-from .analyze import AnalyzeOptions, MethodResult, analyze_session, locate_levels
+from .analyze import AnalyzeOptions, MethodResult, analyze_session, by_trust, locate_levels
 from .errors import ConfigError, SignalError
 from .fusion.bundle import ModelBundle
 from .fusion.sequence import Variant
@@ -118,14 +118,6 @@ class ReplayResult:
         }
 
 
-def _trusted(methods: dict[Variant, MethodResult]) -> MethodResult | None:
-    for variant in ("fusion", "force", "us"):
-        method = methods.get(variant)
-        if method is not None and method.ran:
-            return method
-    return None
-
-
 def compare(
     online: dict[Variant, MethodResult], offline: dict[Variant, MethodResult]
 ) -> tuple[bool, float | None]:
@@ -193,7 +185,7 @@ def replay_session(
                     seen, bundle.frame_model, bundle.settings, scores=scorer.scores(seen.frames.t_ns)
                 )
                 methods = locate_levels(seen, signals, bundle, session_id, reliance=False)
-                best = _trusted(methods)
+                best = next(iter(by_trust(methods)), None)
                 note = "" if best else "no method could run yet"
                 levels = {lv.level: lv.centre_mm for lv in best.levels} if best else {}
             except SignalError as exc:

@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import os
 from collections.abc import Callable, Iterator
+from contextlib import contextmanager
 from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -279,51 +280,35 @@ def score_frames(
 
     `progress(done, total)` is called after each batch with the number of stream frames passed so far.
     """
+    scorer = IncrementalScorer(model, config)
+    n = len(frames)
+    with _torch_threads(scorer.config.threads):
+        batch: list[Frame] = []
+        for index, frame in _strided(frames, scorer.config.stride):
+            batch.append(frame)
+            if len(batch) == scorer.config.batch_size:
+                scorer.score_batch(batch)
+                batch = []
+                if progress:
+                    progress(index + 1, n)
+        if batch:
+            scorer.score_batch(batch)
+        if progress:
+            progress(n, n)
+    return scorer.scores(frames.t_ns)
+
+
+@contextmanager
+def _torch_threads(threads: int) -> Iterator[None]:
+    """Torch intra-op threads set to `threads` inside, restored afterwards."""
     import torch
 
-    config = config or ScoringConfig()
-    device = resolve_device(config.device)
-    preprocessing = model.preprocessing
-    if config.input_size is not None:
-        preprocessing = replace(
-            preprocessing, input_size=(int(config.input_size[0]), int(config.input_size[1]))
-        )
-    net = _prepared_module(model, device, config.optimize)
-    column = model.positive_index
-    channels_last = config.optimize
-    n = len(frames)
-    times: list[int] = []
-    probs: list[FloatArray] = []
-    previous_threads = torch.get_num_threads()
-    torch.set_num_threads(config.threads)
+    previous = torch.get_num_threads()
+    torch.set_num_threads(threads)
     try:
-        with torch.inference_mode():
-            batch: list[Frame] = []
-            last_index = -1
-            for index, frame in _strided(frames, config.stride):
-                batch.append(frame)
-                last_index = index
-                if len(batch) == config.batch_size:
-                    probs.append(_run(net, preprocessing, batch, column, device, channels_last))
-                    times.extend(f.t_ns for f in batch)
-                    batch = []
-                    if progress:
-                        progress(last_index + 1, n)
-            if batch:
-                probs.append(_run(net, preprocessing, batch, column, device, channels_last))
-                times.extend(f.t_ns for f in batch)
-            if progress:
-                progress(n, n)
+        yield
     finally:
-        torch.set_num_threads(previous_threads)
-    return FrameScores(
-        t_ns=np.asarray(times, dtype=np.int64),
-        probability=np.concatenate(probs) if probs else np.empty(0, dtype=np.float64),
-        frame_t_ns=np.asarray(frames.t_ns, dtype=np.int64).copy(),
-        stride=config.stride,
-        config=config.to_dict() | {"device": device, "input_size": list(preprocessing.input_size)},
-        model=model.describe(),
-    )
+        torch.set_num_threads(previous)
 
 
 def _run(
@@ -342,7 +327,7 @@ def _run(
 
 
 class IncrementalScorer:
-    """Scores frames as they arrive (online use), keeping what `score_frames` would return at the end.
+    """Scores frames as they arrive (online use) or batch by batch (`score_frames`), keeping what it scored.
 
     `offer(frame, index)` scores the frame when `index` is a multiple of the stride; `finish(frames)` scores
     the stream's last frame if it was skipped and returns the `FrameScores` of the whole stream, the same
@@ -359,45 +344,41 @@ class IncrementalScorer:
             size = (int(self.config.input_size[0]), int(self.config.input_size[1]))
             self._preprocessing = replace(self._preprocessing, input_size=size)
         self._times: list[int] = []
-        self._probs: list[float] = []
-        self._last_index = -1
+        self._probs: list[FloatArray] = []
 
-    def _score(self, frame: Frame) -> float:
+    def score_batch(self, batch: list[Frame]) -> FloatArray:
+        """Probabilities of `batch` (one forward pass), kept with their times. Torch threads as they are."""
         import torch
 
-        previous = torch.get_num_threads()
-        torch.set_num_threads(self.config.threads)
-        try:
-            with torch.inference_mode():
-                p = _run(
-                    self._net,
-                    self._preprocessing,
-                    [frame],
-                    self.model.positive_index,
-                    self.device,
-                    self.config.optimize,
-                )
-        finally:
-            torch.set_num_threads(previous)
-        self._times.append(frame.t_ns)
-        self._probs.append(float(p[0]))
-        return float(p[0])
+        with torch.inference_mode():
+            p = _run(
+                self._net,
+                self._preprocessing,
+                batch,
+                self.model.positive_index,
+                self.device,
+                self.config.optimize,
+            )
+        self._times.extend(f.t_ns for f in batch)
+        self._probs.append(p)
+        return p
 
     def offer(self, frame: Frame, index: int) -> float | None:
         """Score frame `index` of the stream if the stride asks for it; its probability, or None."""
-        self._last_index = index
-        return self._score(frame) if index % self.config.stride == 0 else None
+        if index % self.config.stride:
+            return None
+        with _torch_threads(self.config.threads):
+            return float(self.score_batch([frame])[0])
 
     def scores(self, frame_t_ns: npt.ArrayLike) -> FrameScores:
         """The frames scored so far, as `FrameScores` over the stream's frames up to now (`frame_t_ns`)."""
-        preprocessing = self._preprocessing
         return FrameScores(
             t_ns=np.asarray(self._times, dtype=np.int64),
-            probability=np.asarray(self._probs, dtype=np.float64),
+            probability=np.concatenate(self._probs) if self._probs else np.empty(0, dtype=np.float64),
             frame_t_ns=np.asarray(frame_t_ns, dtype=np.int64).copy(),
             stride=self.config.stride,
             config=self.config.to_dict()
-            | {"device": self.device, "input_size": list(preprocessing.input_size)},
+            | {"device": self.device, "input_size": list(self._preprocessing.input_size)},
             model=self.model.describe(),
         )
 
@@ -406,8 +387,9 @@ class IncrementalScorer:
         n = len(frames)
         if (
             n
-            and (not self._times or self._times[-1] != int(frames.t_ns[n - 1]))
             and (n - 1) % self.config.stride
+            and (not self._times or self._times[-1] != int(frames.t_ns[n - 1]))
         ):
-            self._score(frames[n - 1])
+            with _torch_threads(self.config.threads):
+                self.score_batch([frames[n - 1]])
         return self.scores(frames.t_ns)

@@ -383,6 +383,18 @@ def _measured(line: LineResult, driver: RobotDriver) -> dict[str, Any]:
     }
 
 
+def open_recorder(driver: RobotDriver, path: str | Path, metadata: dict[str, Any]) -> Recorder:
+    """A recorder into `path` in the backend's frames, expecting labels when the backend knows the truth."""
+    info = driver.backend.info
+    return Recorder(
+        path,
+        metadata,
+        expect_labels=isinstance(driver.backend, TruthSource),
+        base_frame_id=info.base_frame_id,
+        sensor_frame_id=info.sensor_frame_id,
+    )
+
+
 # ---------------------------------------------------------------------- the two phases
 def run_capture(
     backend: RobotBackend | RobotDriver,
@@ -437,13 +449,7 @@ def run_capture(
             recorded_ns=driver.now_ns(),
             extra=extra_metadata,
         )
-        recorder = Recorder(
-            out_path,
-            metadata,
-            expect_labels=truth is not None,
-            base_frame_id=info.base_frame_id,
-            sensor_frame_id=info.sensor_frame_id,
-        )
+        recorder = open_recorder(driver, out_path, metadata)
         line = scan_line(
             driver,
             protocol.direction,

@@ -13,15 +13,11 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from ..errors import SignalError
-from .backend import RobotBackend, TruthSource
-from .capture import as_driver, capture_metadata, run_capture, sweep_at
+from .backend import RobotBackend
+from .capture import as_driver, capture_metadata, open_recorder, run_capture, sweep_at
 from .driver import RobotDriver
 from .protocol import CaptureProtocol
-from .recorder import Recorder
 from .safety import SafetyLimits
-
-TRUST_ORDER = ("fusion", "force", "us")
-"""Which method's level is used: fusion when it ran, else force, else ultrasound."""
 
 
 @dataclass(frozen=True)
@@ -53,7 +49,7 @@ def capture_at_level(
 ) -> TargetResult:
     """Scan, locate `level` (e.g. 'L3') with the bundle's models, sweep there. Raises `SignalError` when no
     method found the level (the robot does not move to a guess); the scan file is kept in that case."""
-    from ..analyze import analyze_session
+    from ..analyze import analyze_session, by_trust
     from ..fusion.bundle import load_bundle
 
     bundle = load_bundle(bundle_dir)  # before the robot moves: a missing bundle stops nothing mid-way
@@ -69,10 +65,7 @@ def capture_at_level(
 
         write_report(analysis, report_dir)
     chosen = None
-    for variant in TRUST_ORDER:
-        method = analysis.methods.get(variant)  # type: ignore[call-overload]
-        if method is None or not method.ran:
-            continue
+    for method in by_trust(analysis.methods):
         found = {lv.level: lv for lv in method.levels}
         if level in found and found[level].base_position_m is not None:
             chosen = (method.name, found[level])
@@ -85,7 +78,6 @@ def capture_at_level(
     name, target = chosen
     assert target.base_position_m is not None
     info = driver.backend.info
-    truth = driver.backend if isinstance(driver.backend, TruthSource) else None
     metadata = capture_metadata(
         info,
         protocol,
@@ -95,13 +87,7 @@ def capture_at_level(
         recorded_ns=driver.now_ns(),
         extra={"target": {"level": level, "method": name, "centre_mm": target.centre_mm, "scan": scan.name}},
     )
-    recorder = Recorder(
-        sweep_path,
-        metadata,
-        expect_labels=truth is not None,
-        base_frame_id=info.base_frame_id,
-        sensor_frame_id=info.sensor_frame_id,
-    )
+    recorder = open_recorder(driver, sweep_path, metadata)
     try:
         sweep_at(driver, target.base_position_m, protocol, limits, recorder, progress=stage("sweeping"))
         sweep = recorder.close()

@@ -19,15 +19,13 @@ from typing import Any
 from ..errors import ConfigError
 from ..evaluate.levels import METHOD_NAMES, score_session
 from ..fusion.bundle import write_bundle
+from ..fusion.localiser import load_localiser
 from ..fusion.sequence import VARIANTS, Variant, predict
-from ..io import open_session
-from ..models.checkpoint import load_state
-from ..models.mstcn import MSTCN, MSTCNConfig
-from ..models.scoring import load_frame_model
 from ..signals.settings import SignalSettings
 from .cnn import CNNTrainConfig, evaluate_checkpoint, train_model
-from .data import ManifestSession, balanced, load_frames, read_manifest
-from .fusion import FusionTrainConfig, Sequence1D, session_sequence, train_fusion
+from .data import balanced, load_frames, read_manifest
+from .fusion import FusionTrainConfig, train_fusion
+from .fusion_study import load_sequences
 
 Progress = Callable[[str, int, int], None]
 """progress(stage, done, total)."""
@@ -50,25 +48,6 @@ class DefaultModelsConfig:
 
     def to_dict(self) -> dict[str, Any]:
         return asdict(self) | {"signals": self.signals.to_dict()}
-
-
-def _sequences(
-    entries: list[ManifestSession], frame_model: Any, settings: SignalSettings, tick: Callable[[], None]
-) -> list[Sequence1D]:
-    out = []
-    for entry in entries:
-        session = open_session(entry.path)
-        out.append(
-            session_sequence(
-                session,
-                frame_model,
-                session_id=entry.session_id,
-                subject_id=entry.subject_id,
-                settings=settings,
-            )
-        )
-        tick()
-    return out
 
 
 def train_default_models(
@@ -154,16 +133,14 @@ def _build(work: Path, config: DefaultModelsConfig, report: Progress) -> Path:
     shutil.copy(cnn_run.checkpoint.with_suffix(".json"), cnn_path.with_suffix(".json"))
     shutil.rmtree(work / "cnn")  # per-epoch states (with the optimiser) are not part of the bundle
     cnn_test = evaluate_checkpoint(cnn_path, frames["test"])
-    frame_model = load_frame_model(cnn_path)
 
-    total = sum(len(v) for v in entries.values())
-    done = [0]
-
-    def tick() -> None:
-        done[0] += 1
-        report("signals of the sessions", done[0], total)
-
-    seqs = {part: _sequences(entries[part], frame_model, config.signals, tick) for part in entries}
+    seqs = load_sequences(
+        manifest_path,
+        cnn_path,
+        2,
+        lambda d, t: report("signals of the sessions", d, t),
+        settings=config.signals,
+    ).sequences
     localisers: dict[Variant, Path] = {}
     held_out: dict[str, Any] = {}
     for variant in VARIANTS:
@@ -182,9 +159,7 @@ def _build(work: Path, config: DefaultModelsConfig, report: Progress) -> Path:
         )
         assert run.checkpoint is not None
         localisers[variant] = run.checkpoint
-        state, sidecar = load_state(run.checkpoint)
-        model = MSTCN(MSTCNConfig(**sidecar["network"]))
-        model.load_state_dict(state)
+        model = load_localiser(run.checkpoint).module
         scores = [
             score_session(predict(model, s, variant), s.positions_mm, s.labels, session=s.session_id)  # type: ignore[arg-type]
             for s in seqs["test"]

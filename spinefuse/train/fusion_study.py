@@ -19,9 +19,8 @@ import numpy.typing as npt
 
 from ..errors import ConfigError
 from ..evaluate.levels import BACKGROUND, METHOD_NAMES, N_CLASSES, SessionScores, score_session, table_iv
+from ..fusion.localiser import load_localiser
 from ..io import open_session
-from ..models.checkpoint import load_state
-from ..models.mstcn import MSTCN, MSTCNConfig
 from ..models.scoring import load_frame_model
 from ..protocol import is_optimal
 from ..signals.settings import SignalSettings
@@ -217,9 +216,7 @@ def run_fusion_study(
                 simulated=simulated,
             )
             assert run.checkpoint is not None
-            state, sidecar = load_state(run.checkpoint)
-            model = MSTCN(MSTCNConfig(**sidecar["network"]))
-            model.load_state_dict(state)
+            model = load_localiser(run.checkpoint).module
             scores = [
                 score_session(
                     predict(model, seq, variant),
