@@ -13,6 +13,7 @@ from spinefuse.sim.anatomy import sample_subject
 from spinefuse.sim.cohort import CohortSpec, simulate_cohort
 from spinefuse.sim.corruptions import CorruptionRates
 from spinefuse.sim.dynamics import ScanProtocol
+from spinefuse.sim.families import Family, draw_session_config, get_family, list_families, session_rng
 from spinefuse.sim.session import SimulationConfig, simulate_session
 
 from .common import console, progress_bar, user_errors
@@ -30,6 +31,20 @@ FrameSizeOpt = Annotated[
 ]
 SeedOpt = Annotated[int, typer.Option("--seed", help="Random seed: the same seed gives the same files.")]
 CorruptOpt = Annotated[str, typer.Option("--corruptions", help="Corruption rates: 'none' or 'paper'.")]
+FamilyOpt = Annotated[
+    str | None,
+    typer.Option(
+        "--family",
+        help=f"Randomisation family: {', '.join(list_families())} (default: none, the paper's simulator).",
+    ),
+]
+
+
+def _family(name: str | None) -> Family:
+    try:
+        return get_family(name or "paper")
+    except ValueError as exc:
+        raise ConfigError(str(exc)) from None
 
 
 def parse_frame_size(text: str) -> tuple[int, int]:
@@ -69,6 +84,7 @@ def session_cmd(
     corruptions: CorruptOpt = "none",
     seed: SeedOpt = 0,
     subject_id: Annotated[str, typer.Option(help="Subject id written into the metadata.")] = "SIM-01",
+    family: FamilyOpt = None,
 ) -> None:
     """Simulate one transverse scan from the sacrum to L1 and write it as MCAP."""
     with user_errors():
@@ -80,8 +96,14 @@ def session_cmd(
             raise ConfigError(f"--bmi {bmi:g} is outside the simulator's range 15-45 kg/m²")
         if muscularity is not None and not 0.0 <= muscularity <= 1.0:
             raise ConfigError(f"--muscularity must lie in [0, 1], not {muscularity:g}")
+        fam = _family(family)
         subject = sample_subject(
-            np.random.default_rng(seed), subject_id, bmi=bmi, sex=sex, muscularity=muscularity
+            np.random.default_rng(seed),
+            subject_id,
+            bmi=bmi,
+            sex=sex,
+            muscularity=muscularity,
+            ranges=fam.anatomy,
         )
         force = setpoint if setpoint is not None else (15.0 if subject.bmi > 23 else 10.0)
         config = SimulationConfig(
@@ -89,6 +111,7 @@ def session_cmd(
             corruptions=_rates(corruptions),
             frame_size=parse_frame_size(frame_size),
         )
+        config = draw_session_config(fam, subject, config, session_rng(seed))
         with progress_bar() as bar:
             task = bar.add_task("simulating frames", total=None)
             result = simulate_session(
@@ -100,8 +123,8 @@ def session_cmd(
             )
     console.print(
         f"wrote {result.path}: SIMULATED subject {subject.subject_id} (BMI {subject.bmi}, "
-        f"{subject.sex}), {force:g} N, {speed:g} mm/s, {result.duration_s:.1f} s, "
-        f"{result.n_frames} frames, {len(result.labels['levels'])} labelled levels"
+        f"{subject.sex}), {force:g} N, {result.metadata['speed_mm_s']:g} mm/s, {result.duration_s:.1f} s, "
+        f"{result.n_frames} frames, {len(result.labels['levels'])} labelled levels, family {fam.name}"
     )
 
 
@@ -117,6 +140,7 @@ def cohort_cmd(
     corruptions: CorruptOpt = "paper",
     seed: SeedOpt = 0,
     workers: Annotated[int, typer.Option(help="Parallel worker processes.")] = 1,
+    family: FamilyOpt = None,
 ) -> None:
     """Simulate a cohort mirroring the paper's Table I and write its manifest."""
     with user_errors():
@@ -143,5 +167,6 @@ def cohort_cmd(
                 corruptions=_rates(corruptions),
                 workers=workers,
                 progress=lambda done, total: bar.update(task, completed=done, total=total),
+                family=None if family is None else _family(family),
             )
-    console.print(f"wrote SIMULATED cohort {manifest}")
+    console.print(f"wrote SIMULATED cohort {manifest} (family {family or 'none'})")

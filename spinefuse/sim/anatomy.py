@@ -65,6 +65,10 @@ class Subject:
     tissue_stiffness_n_mm: float
     seed: int = 0
     extra: dict[str, float] = field(default_factory=dict)
+    tip_rounding_mm: float = 3.0
+    """How much deeper a spinous process's tip lies at the ends of its extent than in its middle [mm]."""
+    sacrum_tilt: float = 0.0
+    """Slope of the sacral plate [mm depth per mm]: it lies deeper towards the caudal end (0: flat)."""
 
     @property
     def span_mm(self) -> float:
@@ -85,12 +89,12 @@ class Subject:
         +inf where only soft tissue lies within reach (interspinous gaps reach down to the laminae)."""
         depth = np.full(s_mm.shape, np.inf)
         sac = s_mm <= self.sacrum_end_mm
-        depth[sac] = self.sacrum_depth_mm
+        depth[sac] = self.sacrum_depth_mm + self.sacrum_tilt * (self.sacrum_end_mm - s_mm[sac])
         for v in self.vertebrae:
             u = (s_mm - v.centre_mm) / (v.extent_mm / 2)
             inside = np.abs(u) <= 1.0
             # a rounded tip: deepest at the edges of its extent, shallowest in the middle
-            depth[inside] = np.minimum(depth[inside], v.tip_depth_mm + 3.0 * u[inside] ** 2)
+            depth[inside] = np.minimum(depth[inside], v.tip_depth_mm + self.tip_rounding_mm * u[inside] ** 2)
         return depth
 
     def surface_relief_mm(self, s_mm: FloatArray, compression_mm: float = 0.0) -> FloatArray:
@@ -125,6 +129,63 @@ class Subject:
         return np.asarray(-4.0 * self.lordosis_mm * x * (1.0 - x))
 
 
+Range = tuple[float, float]
+"""A closed interval (low, high) a value is drawn from uniformly."""
+
+
+@dataclass(frozen=True)
+class AnatomyRanges:
+    """Ranges the anatomy of a simulated subject is drawn from (uniform unless stated); the defaults are the
+    simulator's original adult population, so `sample_subject` without ranges is unchanged.
+
+    Sources of the numbers (approximate population values, rounded):
+
+    * Level spacing (centre to centre of neighbouring lumbar spinous processes): lumbar vertebral body height
+      ~26–29 mm plus intervertebral disc ~9–12 mm gives ~35–40 mm in adults (Zhou et al. 2000, "Geometrical
+      dimensions of the lumbar vertebrae – analysis of data from digitised CT images", Eur Spine J 9:242–248;
+      Panjabi et al. 1992, "Human lumbar vertebrae: quantitative three-dimensional anatomy", Spine
+      17:299–306); smaller adults and degenerated (narrowed) discs bring it to ~30 mm. Spine phantoms are
+      often scaled or simplified: 25–45 mm covers both.
+    * Spinous-process height along the spine at its tip ~15–22 mm (Panjabi et al. 1992 give ~ 15–20 mm for
+      the lumbar spinous-process height); `extent_mm`.
+    * Tip-to-lamina depth (how far the spinous process stands proud of the laminae) ~14–20 mm (same source:
+      spinous-process length ~ 30 mm of which the superficial part is imaged); `process_height_mm`.
+    * Lumbar lordosis: the back surface is concave by a few mm to ~15 mm over the lumbar span.
+    * Sacrum: the plate is flat in the transverse plane and tilts deeper caudally (sacral slope ~ 30–50° of
+      the S1 endplate, of which the dorsal surface under the probe shows a few tenths of a mm per mm).
+    """
+
+    bmi: Range = (20.0, 30.0)
+    spacing_mm: Range = (32.0, 40.0)
+    spacing_jitter_mm: float = 1.5
+    """Level-to-level variation of the spacing (std) [mm]."""
+    spacing_limits_mm: Range | None = None
+    """If set, every individual spacing is clipped into this range [mm] (a family's stated range)."""
+    male_scale: float = 1.05
+    """Male vertebrae are a few per cent larger (spacing, extent, facet offset) [factor]."""
+    extent_mm: Range = (15.0, 22.0)
+    tip_depth_extra_mm: Range = (1.0, 4.0)
+    """Tip depth below the fat layer, before 0.3 × muscle is added [mm]."""
+    tip_width_mm: Range = (6.0, 10.0)
+    process_height_mm: Range = (14.0, 20.0)
+    """Depth of the laminae below the tip [mm]."""
+    facet_offset_mm: Range = (14.0, 20.0)
+    sacrum_end_mm: Range = (22.0, 32.0)
+    sacrum_extra_depth_mm: Range = (4.0, 8.0)
+    """Depth of the sacral plate below the muscle layer [mm]."""
+    lordosis_mm: Range = (2.0, 8.0)
+    tip_rounding_mm: Range | None = None
+    """Rounding of the tip along the spine [mm] (None: the fixed 3 mm of the original model, not drawn)."""
+    sacrum_tilt: Range | None = None
+    """Caudal tilt of the sacral plate [mm/mm] (None: flat, not drawn)."""
+    fat_per_bmi_mm: float = 1.5
+    """Subcutaneous fat per BMI unit above 18 [mm] (ultrasound soft-tissue thickness studies)."""
+
+
+def _u(rng: np.random.Generator, r: Range) -> float:
+    return float(rng.uniform(r[0], r[1]))
+
+
 def sample_subject(
     rng: np.random.Generator,
     subject_id: str,
@@ -132,40 +193,49 @@ def sample_subject(
     bmi: float | None = None,
     sex: str | None = None,
     muscularity: float | None = None,
+    ranges: AnatomyRanges | None = None,
 ) -> Subject:
-    """Draw a subject with anatomically plausible, randomly varied geometry (see the module docstring)."""
-    bmi = float(rng.uniform(20.0, 30.0)) if bmi is None else float(bmi)
+    """Draw a subject with anatomically plausible, randomly varied geometry (see the module docstring and
+    `AnatomyRanges`; without `ranges`, the original adult population)."""
+    r = ranges or AnatomyRanges()
+    bmi = _u(rng, r.bmi) if bmi is None else float(bmi)
     sex = str(rng.choice(["female", "male"])) if sex is None else sex
     muscularity = float(rng.beta(2.0, 4.0)) if muscularity is None else float(muscularity)
-    scale = 1.05 if sex == "male" else 1.0
-    spacing = rng.uniform(32.0, 40.0) * scale
-    skin = float(rng.uniform(1.5, 2.5))
-    fat = float(np.clip(1.5 * (bmi - 18.0) + rng.normal(0.0, 2.0), 2.0, None)) * (
+    scale = r.male_scale if sex == "male" else 1.0
+    spacing = _u(rng, r.spacing_mm) * scale
+    skin = _u(rng, (1.5, 2.5))
+    fat = float(np.clip(r.fat_per_bmi_mm * (bmi - 18.0) + rng.normal(0.0, 2.0), 2.0, None)) * (
         1.15 if sex == "female" else 1.0
     )
     muscle = float(rng.uniform(3.0, 6.0) + 4.0 * muscularity)
-    sacrum_end = float(rng.uniform(22.0, 32.0))
-    sacrum_depth = skin + fat + muscle + float(rng.uniform(4.0, 8.0))
+    sacrum_end = _u(rng, r.sacrum_end_mm)
+    sacrum_depth = skin + fat + muscle + _u(rng, r.sacrum_extra_depth_mm)
     vertebrae = []
     centre = sacrum_end + spacing * float(rng.uniform(0.55, 0.7))
     for level in LEVELS:
-        extent = float(rng.uniform(15.0, 22.0)) * scale
-        tip = skin + fat + float(rng.uniform(1.0, 4.0)) + 0.3 * muscle
+        extent = _u(rng, r.extent_mm) * scale
+        tip = skin + fat + _u(rng, r.tip_depth_extra_mm) + 0.3 * muscle
         vertebrae.append(
             Vertebra(
                 level=level,
                 centre_mm=round(centre, 3),
                 extent_mm=round(extent, 3),
                 tip_depth_mm=round(tip, 3),
-                tip_width_mm=round(float(rng.uniform(6.0, 10.0)), 3),
-                lamina_depth_mm=round(tip + float(rng.uniform(14.0, 20.0)), 3),
-                facet_offset_mm=round(float(rng.uniform(14.0, 20.0)) * scale, 3),
+                tip_width_mm=round(_u(rng, r.tip_width_mm), 3),
+                lamina_depth_mm=round(tip + _u(rng, r.process_height_mm), 3),
+                facet_offset_mm=round(_u(rng, r.facet_offset_mm) * scale, 3),
             )
         )
-        centre += spacing + float(rng.normal(0.0, 1.5))
+        step = spacing + float(rng.normal(0.0, r.spacing_jitter_mm))
+        if r.spacing_limits_mm is not None:
+            step = float(np.clip(step, *r.spacing_limits_mm))
+        centre += step
     stiffness = float(
         np.clip(2.2 - 0.05 * (bmi - 20.0) + 1.2 * muscularity + rng.normal(0.0, 0.15), 0.8, None)
     )
+    lordosis = _u(rng, r.lordosis_mm)
+    rounding = 3.0 if r.tip_rounding_mm is None else _u(rng, r.tip_rounding_mm)
+    tilt = 0.0 if r.sacrum_tilt is None else _u(rng, r.sacrum_tilt)
     return Subject(
         subject_id=subject_id,
         bmi=round(bmi, 2),
@@ -176,9 +246,11 @@ def sample_subject(
         muscle_mm=round(muscle, 3),
         sacrum_end_mm=round(sacrum_end, 3),
         sacrum_depth_mm=round(sacrum_depth, 3),
-        lordosis_mm=round(float(rng.uniform(2.0, 8.0)), 3),
+        lordosis_mm=round(lordosis, 3),
         vertebrae=tuple(vertebrae),
         tissue_stiffness_n_mm=round(stiffness, 3),
+        tip_rounding_mm=round(rounding, 3),
+        sacrum_tilt=round(tilt, 4),
     )
 
 
@@ -233,6 +305,9 @@ def cross_section(subject: Subject, s_mm: float, compression_mm: float = 0.0) ->
         tip_presence=presence,
         lamina_depth_mm=max(subject.skin_mm + 2.0, nearest.lamina_depth_mm - squeeze),
         lamina_offset_mm=nearest.facet_offset_mm,
-        sacrum_depth_mm=max(subject.skin_mm + 1.0, subject.sacrum_depth_mm - squeeze),
+        sacrum_depth_mm=max(
+            subject.skin_mm + 1.0,
+            subject.sacrum_depth_mm + subject.sacrum_tilt * max(0.0, subject.sacrum_end_mm - s_mm) - squeeze,
+        ),
         level=level if level not in (None, "S") else None,
     )

@@ -8,6 +8,9 @@ Preset 'paper' (corruptions on at the 'paper' rates):
 | 2 | 13 | 3 set points × 3 speeds each | 2, 10, 15 | 12, 20, 40 | 7 train / 2 val / 4 test |
 | 3 | 19 | one paramedian-sagittal sweep per level | 2 | 5 | 12 train / 3 val / 4 test |
 
+A randomisation family (`families.py`) may be given: subjects come from its anatomy ranges, each session
+draws its randomisation from its own seed, and `family.json` beside the manifest records the ranges.
+
 Subjects of different datasets are different simulated people. Each session's seed derives from the cohort
 seed and the session's index, so a cohort is the same whatever the number of workers.
 """
@@ -25,10 +28,14 @@ from typing import Any
 import numpy as np
 
 from ..errors import ConfigError
-from .anatomy import LEVELS, Subject, sample_subject
+from .anatomy import LEVELS, AnatomyRanges, Subject, sample_subject
 from .corruptions import CorruptionRates
 from .dynamics import ScanProtocol
+from .families import Family, draw_session_config, get_family, session_rng
 from .session import SimulationConfig, simulate_session
+
+FAMILY_FILE = "family.json"
+"""Written beside the manifest of a family's cohort: the family's name, description and ranges."""
 
 PAPER_SPLITS = {19: (12, 3, 4), 13: (7, 2, 4)}
 """Train/val/test subject counts of the paper (Datasets 1 and 3: 19 subjects; Dataset 2: 13)."""
@@ -62,8 +69,9 @@ class CohortSpec:
         return (self.subjects or {}).get(dataset, default)
 
 
-def plan_cohort(spec: CohortSpec, seed: int) -> list[SessionPlan]:
-    """Every session of the cohort, in a fixed order."""
+def plan_cohort(spec: CohortSpec, seed: int, anatomy: AnatomyRanges | None = None) -> list[SessionPlan]:
+    """Every session of the cohort, in a fixed order; subjects drawn from `anatomy` (default: the original
+    adult population)."""
     root = np.random.SeedSequence(seed)
     subject_seeds, session_seeds = root.spawn(2)
     subject_rng = np.random.default_rng(subject_seeds)
@@ -72,7 +80,7 @@ def plan_cohort(spec: CohortSpec, seed: int) -> list[SessionPlan]:
         if dataset not in (1, 2, 3):
             raise ConfigError(f"dataset {dataset} is not one of the paper's datasets 1, 2, 3")
         for k in range(spec.n_subjects(dataset)):
-            subject = sample_subject(subject_rng, f"D{dataset}-S{k + 1:02d}")
+            subject = sample_subject(subject_rng, f"D{dataset}-S{k + 1:02d}", ranges=anatomy)
             for protocol, name, level in _protocols(spec, dataset, subject):
                 plans.append(
                     SessionPlan(
@@ -124,10 +132,17 @@ def subject_splits(subject_ids: Sequence[str], rng: np.random.Generator, prefix:
     }
 
 
-def run_plan(plan: SessionPlan, out_dir: Path, base: SimulationConfig) -> dict[str, Any]:
-    """Simulate one planned session and return its manifest entry."""
+def run_plan(
+    plan: SessionPlan, out_dir: Path, base: SimulationConfig, family: Family | None = None
+) -> dict[str, Any]:
+    """Simulate one planned session (randomised by `family`, if given) and return its manifest entry."""
     path = out_dir / plan.relative_path
     path.parent.mkdir(parents=True, exist_ok=True)
+    config = replace(base, protocol=plan.protocol)
+    if family is not None:
+        config = draw_session_config(
+            family, plan.subject, config, session_rng(plan.seed), transverse=plan.kind != "sweep"
+        )
     if plan.kind == "sweep":
         from .sweep import simulate_sweep
 
@@ -136,7 +151,7 @@ def run_plan(plan: SessionPlan, out_dir: Path, base: SimulationConfig) -> dict[s
             plan.subject,
             plan.level,
             path,
-            config=replace(base, protocol=plan.protocol),
+            config=config,
             seed=plan.seed,
             session_id=plan.session_id,
             dataset=plan.dataset,
@@ -145,22 +160,23 @@ def run_plan(plan: SessionPlan, out_dir: Path, base: SimulationConfig) -> dict[s
         simulate_session(
             plan.subject,
             path,
-            config=replace(base, protocol=plan.protocol),
+            config=config,
             seed=plan.seed,
             session_id=plan.session_id,
             dataset=plan.dataset,
         )
-    return {
+    entry: dict[str, Any] = {
         "session_id": plan.session_id,
         "subject_id": plan.subject.subject_id,
         "path": plan.relative_path,
         "dataset": plan.dataset,
-        "force_setpoint_n": plan.protocol.force_setpoint_n,
-        "speed_mm_s": plan.protocol.speed_mm_s,
+        "force_setpoint_n": config.protocol.force_setpoint_n,
+        "speed_mm_s": config.protocol.speed_mm_s,
     }
+    return entry
 
 
-def _run_one(args: tuple[SessionPlan, Path, SimulationConfig]) -> dict[str, Any]:
+def _run_one(args: tuple[SessionPlan, Path, SimulationConfig, Family | None]) -> dict[str, Any]:
     return run_plan(*args)
 
 
@@ -173,18 +189,23 @@ def simulate_cohort(
     corruptions: CorruptionRates | None = None,
     workers: int = 1,
     progress: Callable[[int, int], None] | None = None,
+    family: str | Family | None = None,
 ) -> Path:
-    """Simulate a cohort into `out_dir` and write `cohort.manifest.json`; returns the manifest's path."""
+    """Simulate a cohort into `out_dir` and write `cohort.manifest.json`; returns the manifest's path.
+
+    `family` (a name from `families.list_families()` or a `Family`) draws the subjects from its anatomy and
+    randomises every session; the manifest records the family and its ranges."""
     spec = spec or CohortSpec()
+    fam = None if family is None else get_family(family)
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    plans = plan_cohort(spec, seed)
+    plans = plan_cohort(spec, seed, None if fam is None else fam.anatomy)
     base = SimulationConfig(
         frame_size=frame_size,
         corruptions=corruptions if corruptions is not None else CorruptionRates.preset("paper"),
     )
     entries: list[dict[str, Any]] = []
-    jobs = [(p, out, base) for p in plans]
+    jobs = [(p, out, base, fam) for p in plans]
     if workers > 1:
         with ProcessPoolExecutor(max_workers=workers) as pool:
             for i, entry in enumerate(pool.map(_run_one, jobs), start=1):
@@ -197,6 +218,11 @@ def simulate_cohort(
             if progress:
                 progress(i, len(jobs))
     manifest = _manifest(plans, entries, spec, seed, frame_size)
+    if fam is not None:
+        manifest["name"] = f"spinefuse simulated cohort, family {fam.name} (seed {seed})"
+        manifest["description"] += f" Randomisation family {fam.name!r}: {fam.description}."
+        family_doc = out / FAMILY_FILE
+        family_doc.write_text(json.dumps({"seed": seed, **fam.describe()}, indent=2) + "\n")
     path = out / "cohort.manifest.json"
     tmp = path.with_name(f".{path.name}.partial")
     tmp.write_text(json.dumps(manifest, indent=2) + "\n")

@@ -16,6 +16,8 @@ Model (1 kHz internal step):
   after the start (the low-frequency drift the paper removes) and relaxes after the stop, plus the probe's
   inertia during acceleration.
 * Subject motion (a corruption): brief displacements of the back surface.
+* Optionally (domain randomisation): a start further along the spine, pauses and small reversals of the
+  motion (`event_profile`), a delayed force feedback (`ContactModel.lag_s`).
 
 Sensor frame: z along the probe axis into the patient, y along the scan direction (cranial), x lateral;
 the sensor reports the force the environment exerts on the probe, so the contact force appears as −z.
@@ -46,7 +48,14 @@ class ScanProtocol:
     settle_s: float = 1.0
     hold_end_s: float = 0.5
     length_mm: float | None = None
-    """Distance travelled; default: from the sacrum to just past L1 for the subject."""
+    """Distance travelled; default: from the start to just past L1 for the subject."""
+    start_mm: float = 0.0
+    """Where along the spine the scan starts [mm] (0: the caudal end of the subject's model, over the sacrum;
+    beyond the sacrum's end: a partial scan that misses it)."""
+    pauses: tuple[tuple[float, float], ...] = ()
+    """Stops during the cruise: (distance travelled when it stops [mm], how long it stands [s])."""
+    reversals: tuple[tuple[float, float], ...] = ()
+    """Small reversals: (distance travelled when it turns [mm], how far it goes back [mm]), then on."""
 
 
 @dataclass(frozen=True)
@@ -66,6 +75,8 @@ class ContactModel:
     """RMS height of skin roughness and micro-motion, correlated over ~6 mm along the back."""
     initial_shear_n: float = 1.5
     """Scale of the shear left by placing the probe (random sign and size), relaxing after the start."""
+    lag_s: float = 0.0
+    """Delay of the force feedback in the controller [s] (sensor filtering and transport)."""
 
     def reaction_n(self, stiffness_n_mm: float, indent_mm: float, rate_mm_s: float) -> float:
         """Normal reaction [N] of tissue of `stiffness_n_mm` indented by `indent_mm` [mm] at `rate_mm_s`:
@@ -125,6 +136,49 @@ def motion_profile(protocol: ScanProtocol, length_mm: float, dt_s: float) -> tup
     return np.minimum(s, length_mm), speed
 
 
+def _trapezoid(distance_mm: float, v: float, a: float, dt_s: float) -> FloatArray:
+    """Speed samples [mm/s] of one trapezoidal (or triangular) move over `distance_mm` (> 0)."""
+    ramp_s = v / a
+    ramp_mm = 0.5 * a * ramp_s**2
+    if 2 * ramp_mm > distance_mm:
+        ramp_s = float(np.sqrt(distance_mm / a))
+        v = a * ramp_s
+        ramp_mm = distance_mm / 2
+    total_s = 2 * ramp_s + (distance_mm - 2 * ramp_mm) / v
+    t = np.arange(0.0, total_s, dt_s)
+    return np.asarray(np.clip(np.minimum(a * t, np.minimum(v, a * (total_s - t))), 0.0, None))
+
+
+def event_profile(protocol: ScanProtocol, length_mm: float, dt_s: float) -> tuple[FloatArray, FloatArray]:
+    """Position [mm, from the start] and signed speed [mm/s] of a scan with pauses and small reversals: a
+    trapezoidal move to each event, a stand or a move back and on, then on to `length_mm`; hold phases at
+    both ends. The position is the integral of the speed, so it is exact for whatever the moves are."""
+    v, a = protocol.speed_mm_s, protocol.accel_mm_s2
+    events = sorted(
+        [(p, "pause", d) for p, d in protocol.pauses if 0.0 < p < length_mm]
+        + [(p, "reverse", b) for p, b in protocol.reversals if 0.0 < p < length_mm]
+    )
+    pieces: list[FloatArray] = [np.zeros(round(protocol.settle_s / dt_s))]
+    at = 0.0
+    for position, kind, amount in events:
+        if position > at:
+            pieces.append(_trapezoid(position - at, v, a, dt_s))
+            at = position
+        if kind == "pause":
+            pieces.append(np.zeros(max(1, round(amount / dt_s))))
+        elif amount > 0:
+            back = min(amount, at)
+            pieces.append(-_trapezoid(back, v, a, dt_s))
+            pieces.append(np.zeros(max(1, round(0.2 / dt_s))))  # the controller turns round
+            at -= back
+    if length_mm > at:
+        pieces.append(_trapezoid(length_mm - at, v, a, dt_s))
+    pieces.append(np.zeros(round(protocol.hold_end_s / dt_s)))
+    speed = np.concatenate(pieces)
+    s = np.concatenate([[0.0], np.cumsum(0.5 * (speed[1:] + speed[:-1]) * dt_s)])
+    return s, speed
+
+
 def surface_height(
     subject: Subject, s_grid: FloatArray, compression_mm: float, footprint_mm: float
 ) -> FloatArray:
@@ -153,14 +207,20 @@ def simulate_scan(
     """
     contact = contact or ContactModel()
     motion = motion or Motion()
-    length = protocol.length_mm or subject.span_mm
-    s, v = motion_profile(protocol, length, dt_s)
+    start = protocol.start_mm
+    length = protocol.length_mm or (subject.span_mm - start)
+    if protocol.pauses or protocol.reversals:
+        s, v = event_profile(protocol, length, dt_s)
+    else:
+        s, v = motion_profile(protocol, length, dt_s)
+    if start:
+        s = s + start
     t = np.arange(len(s), dtype=np.float64) * dt_s
     k = subject.tissue_stiffness_n_mm
     k2 = contact.stiffening_n_mm2
     f_set = protocol.force_setpoint_n
     static_indent = (-k + np.sqrt(k * k + 4 * k2 * f_set)) / (2 * k2)
-    grid = np.arange(-20.0, length + 20.0, 0.25)
+    grid = np.arange(-20.0, length + 20.0, 0.25) + start
     height = (
         surface_height(subject, grid, static_indent, contact.footprint_mm)
         if surface is None
@@ -181,13 +241,15 @@ def simulate_scan(
     f_n = np.empty(n)
     z[0] = h[0] - static_indent
     prev_delta = static_indent
+    lag = max(0, round(contact.lag_s / dt_s))
     for i in range(n):
         d = max(0.0, h[i] - z[i])
         rate = (d - prev_delta) / dt_s if i else 0.0
         f = contact.reaction_n(k, d, rate)
         delta[i], f_n[i], prev_delta = d, f, d
         if i + 1 < n:
-            z[i + 1] = z[i] - gain * (f_set - f) * dt_s
+            seen = f if lag == 0 else (f_n[i - lag] if i >= lag else f_set)
+            z[i + 1] = z[i] - gain * (f_set - seen) * dt_s
     theta = np.arctan(slope)
     tangential = -f_n * np.sin(theta)
     normal = f_n * np.cos(theta)

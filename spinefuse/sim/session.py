@@ -19,7 +19,9 @@ import numpy.typing as npt
 from .. import __version__
 from ..io.writer import SessionWriter
 from .anatomy import Subject, cross_section
+from .bmode import BModeConfig
 from .corruptions import CorruptionRates, SessionCorruptions, draw_corruptions
+from .display import DisplayConfig, FrameGrabber
 from .dynamics import ContactModel, ScanProtocol, ScanState, simulate_scan
 
 FloatArray = npt.NDArray[np.float64]
@@ -40,6 +42,13 @@ class SensorConfig:
     """Scale of the F/T sensor's slow thermal drift [N/s] (random sign per axis)."""
     stamp_jitter_ms: float = 0.1
     latency_ms: tuple[float, float] = (1.0, 1.6)
+    force_offset_n: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    """Residual bias of the force reading after taring (x, y, z) [N]."""
+    torque_offset_nm: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    """Residual bias of the torque reading (x, y, z) [N m]."""
+    reports: str = "on_probe"
+    """Sign convention: 'on_probe' (the force the tissue exerts on the probe: contact along −z, friction
+    against the motion) or 'on_tissue' (the force the probe exerts on the tissue: every sign flipped)."""
 
 
 @dataclass(frozen=True)
@@ -58,6 +67,17 @@ class SimulationConfig:
     start_position_m: tuple[float, float, float] = (0.55, -0.10, 0.25)
     sensor_yaw_deg: float = 0.0
     """Rotation of the F/T sensor about the probe axis relative to the scan direction."""
+    bmode: BModeConfig | None = None
+    """Scanner and tissue parameters of the frames (None: the paper's probe at `frame_size`); rendered at
+    the size the `display` asks for."""
+    display: DisplayConfig | None = None
+    """Frame grabber: letterbox, overlays, resolution, JPEG (None: the raw scanner image fills the frame)."""
+    stiffness_scale: float = 1.0
+    """Multiplies the subject's tissue stiffness (between-session variation of contact mechanics)."""
+    coupling: float = 1.0
+    """Baseline gel coupling [0, 1] (below 1: reverberation bands near the skin), times the corruptions'."""
+    randomisation: dict[str, Any] | None = None
+    """What a randomisation family drew for this session, recorded in the metadata (`extra.randomisation`)."""
 
 
 @dataclass(frozen=True)
@@ -150,29 +170,40 @@ def write_robot_streams(
     force = np.column_stack([np.interp(t_ft, state.t_s, state.force_sensor_n[:, i]) for i in range(3)])
     torque = np.column_stack([np.interp(t_ft, state.t_s, state.torque_sensor_nm[:, i]) for i in range(3)])
     drift = np.outer(t_ft, rng.uniform(-1.0, 1.0, 3) * sensors.thermal_drift_n_s)
+    if sensors.reports == "on_tissue":  # the probe's force on the tissue: the reaction, reversed
+        force, torque = -force, -torque
+    elif sensors.reports != "on_probe":
+        raise ValueError(f"unknown sensor convention {sensors.reports!r} (on_probe, on_tissue)")
     force = (force + drift) @ sensor_rot.T + rng.normal(0.0, sensors.force_noise_n, force.shape)
     torque = torque @ sensor_rot.T + rng.normal(0.0, sensors.torque_noise_nm, torque.shape)
+    if any(sensors.force_offset_n) or any(sensors.torque_offset_nm):
+        force = force + np.asarray(sensors.force_offset_n)
+        torque = torque + np.asarray(sensors.torque_offset_nm)
     header, log = _stamps(rng, t_ft, sensors, start_ns)
     w.write_wrench(header, force, torque, log_t_ns=log)
 
 
 def _crossing_times(state: ScanState, s_mm: float) -> float:
-    """First time [s] the probe centre reaches `s_mm`."""
-    idx = int(np.searchsorted(state.s_mm, s_mm, side="left"))
-    return float(state.t_s[min(idx, len(state.t_s) - 1)])
+    """First time [s] the probe centre reaches `s_mm` (the scan may pause or reverse a little)."""
+    reached = state.s_mm >= s_mm
+    idx = int(np.argmax(reached)) if reached.any() else len(state.t_s) - 1
+    return float(state.t_s[idx])
 
 
 def level_labels(subject: Subject, state: ScanState, start_ns: int) -> dict[str, Any]:
-    """The truth: each level's spinous-process extent along the scan [mm] and when the probe crossed it."""
+    """The truth: each level's spinous-process extent along the scan [mm, from where the scan starts] and
+    when the probe first crossed it. Only levels whose whole extent the probe passed over are labelled: a
+    scan that starts above the sacrum or stops before L1 lacks the levels it did not scan."""
     levels = []
+    s0, s_min, s_max = float(state.s_mm[0]), float(state.s_mm.min()), float(state.s_mm.max())
     for v in subject.vertebrae:
-        if v.end_mm > state.s_mm[-1]:
+        if v.end_mm > s_max or v.start_mm < s_min:
             continue
         levels.append(
             {
                 "level": v.level,
-                "start_mm": round(v.start_mm, 3),
-                "end_mm": round(v.end_mm, 3),
+                "start_mm": round(v.start_mm - s0, 3),
+                "end_mm": round(v.end_mm - s0, 3),
                 "start_ns": start_ns + round(_crossing_times(state, v.start_mm) * 1e9),
                 "end_ns": start_ns + round(_crossing_times(state, v.end_mm) * 1e9),
             }
@@ -204,7 +235,7 @@ def simulate_session(
     out_path = Path(out_path)
     rng = np.random.default_rng(seed)
     protocol = config.protocol
-    preview_length = protocol.length_mm or subject.span_mm
+    preview_length = protocol.length_mm or (subject.span_mm - protocol.start_mm)
     approx_duration = protocol.settle_s + protocol.hold_end_s + preview_length / protocol.speed_mm_s + 1.0
     n_frames_approx = int(approx_duration * config.sensors.frame_rate_hz)
     corruptions = draw_corruptions(
@@ -216,6 +247,10 @@ def simulate_session(
             subject,
             muscularity=min(1.0, subject.muscularity + corruptions.muscularity_boost),
             tissue_stiffness_n_mm=subject.tissue_stiffness_n_mm * (1 + corruptions.muscularity_boost),
+        )
+    if config.stiffness_scale != 1.0:
+        scanned = replace(
+            scanned, tissue_stiffness_n_mm=scanned.tissue_stiffness_n_mm * config.stiffness_scale
         )
     state = simulate_scan(scanned, protocol, config.contact, corruptions.motion, rng=rng)
     session_id = (
@@ -293,18 +328,25 @@ def write_frame_stream(
 def _transverse_renderer(
     subject: Subject, config: SimulationConfig, corruptions: SessionCorruptions, seed: int
 ) -> FrameRenderer:
-    from .bmode import BModeConfig, BModeRenderer
+    from .bmode import BModeRenderer
 
     width, height = config.frame_size
-    renderer = BModeRenderer(BModeConfig(width_px=width, height_px=height), seed=seed)
+    grabber = None
+    if config.display is not None and not config.display.is_identity:
+        grabber = FrameGrabber(config.display, config.frame_size, seed=seed + 1)
+    render_w, render_h = grabber.render_size if grabber is not None else (width, height)
+    scanner = (config.bmode or BModeConfig()).with_frame_size(render_w, render_h)
+    renderer = BModeRenderer(scanner, seed=seed)
+    coupling = corruptions.coupling * config.coupling
 
     def render(s_mm: float, squeeze_mm: float) -> npt.NDArray[np.uint8]:
-        return renderer.render(
+        image = renderer.render(
             cross_section(subject, s_mm, squeeze_mm),
             visibility=corruptions.visibility,
-            coupling=corruptions.coupling,
+            coupling=coupling,
             device_noise=corruptions.device_noise,
         )
+        return image if grabber is None else grabber.grab(image)
 
     return render
 
@@ -332,7 +374,7 @@ def _metadata(
             "model": "simulated linear array",
             "type": "linear",
             "orientation": "transverse",
-            "depth_mm": 40.0,
+            "depth_mm": (config.bmode or BModeConfig()).depth_mm,
         },
         "robot": {
             "model": "simulated (KUKA LBR iiwa 7 R800 protocol)",
@@ -359,6 +401,8 @@ def _metadata(
             "sensor_yaw_deg": config.sensor_yaw_deg,
         },
     }
+    if config.randomisation is not None:
+        doc["extra"]["randomisation"] = config.randomisation
     if dataset is not None:
         doc["dataset"] = dataset
     return doc

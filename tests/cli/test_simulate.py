@@ -51,6 +51,18 @@ def test_simulate_cohort_writes_a_manifest(tmp_path: Path) -> None:
     assert [s["path"] for s in manifest["sessions"]] == ["dataset1/D1-S01/scan-2N-20mms.mcap"]
 
 
+def test_simulate_session_with_a_family_records_its_draw(tmp_path: Path) -> None:
+    out = tmp_path / "f.mcap"
+    args = ["simulate", "session", "--out", str(out), "--frame-size", "40x30", "--seed", "2"]
+    result = runner.invoke(app, [*args, "--family", "foreign-sensor"])
+    assert result.exit_code == 0, result.output
+    assert "family foreign-sensor" in result.stdout
+    drawn = open_session(out).metadata["extra"]["randomisation"]
+    assert drawn["family"] == "foreign-sensor" and drawn["contact"]["reports"] == "on_tissue"
+    bad = runner.invoke(app, [*args, "--family", "nope"])
+    assert bad.exit_code != 0 and "unknown randomisation family 'nope'" in bad.output
+
+
 def test_bad_options_are_one_line_errors(tmp_path: Path) -> None:
     cases = [
         (
