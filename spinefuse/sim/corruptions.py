@@ -3,6 +3,32 @@
 A rate is the probability that a session suffers the corruption (frame drops: the fraction of frames
 lost). What was drawn is written into the session metadata (`extra.corruptions`), so a failure can be
 traced to its cause.
+
+Where the sizes come from (each a physical range; none was chosen or moved to produce any accuracy — the
+difficulty a study measures is whatever follows from these):
+
+* Visibility falls with BMI: subcutaneous fat thickens by ~1.5 mm per BMI unit (`anatomy`), and fat both
+  attenuates and aberrates (sound speed ~1450 m/s in fat against ~1580 m/s in muscle defocuses the beam),
+  so bone echoes weaken and haze fills the shadows; visibility 1 − 0.04 (BMI − 22), at least 0.5, i.e. about
+  −20 % at BMI 27, −30 % at BMI 30. Poor spinous-process visibility in high-BMI subjects is the paper's first
+  failure mode of the US modality.
+* Poor visibility (device noise, poor gel coupling): visibility × 0.2–0.5, coupling 0.5–0.9 (the gel layer
+  thins or traps air: a loss of up to ~10 dB and reverberation bands), electronic noise 0.2–0.5 of the
+  renderer's `noise_db` (high gain on a deep target).
+* Subject motion during the ~10 s breath hold: 1–3 events of 0.3–1 s that lift or drop the back by 1–3 mm
+  (residual breathing and postural shifts displace the lumbar back surface by a few millimetres) with a
+  shear of 1–3 N as the skin drags the probe.
+* Muscular subjects: muscularity +0.5–0.9 and tissue stiffness × (1.5–1.9): tense, bulky paraspinals carry
+  the transverse probe over the midline and flatten the force peaks (the paper's failure mode of the force
+  modality).
+* Frame drops: USB frame grabbers lose single frames and, one time in five, short bursts of 2–5 under load.
+* Clock skew: a grabber stamped by an unsynchronised PC clock is off by tens of ms (±40 ms); a clock that
+  counts frames at a nominal 30 fps while the video runs at 29.97 fps drifts by 1000 ppm, hence up to
+  ±800 ppm (crystal oscillators alone give ±20–100 ppm).
+
+The `paper` preset's rates (a quarter of sessions with poor visibility, a fifth with motion, 15 % muscular,
+0.5 % frames lost, a fifth with skewed clocks) are plausible frequencies for a volunteer cohort, stated here
+as assumptions: they were not fitted to the paper's 18/20 (force) and 16/20 (US).
 """
 
 from __future__ import annotations

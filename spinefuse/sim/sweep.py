@@ -107,8 +107,13 @@ def simulate_sweep(
         duration_s=duration_guess,
         n_frames=int(duration_guess * config.sensors.frame_rate_hz),
     )
+    scanned = subject
+    if config.stiffness_scale != 1.0:
+        scanned = replace(
+            subject, tissue_stiffness_n_mm=subject.tissue_stiffness_n_mm * config.stiffness_scale
+        )
     state = simulate_scan(
-        subject,
+        scanned,
         protocol,
         config.contact,
         corruptions.motion,

@@ -275,3 +275,19 @@ def test_phantom_frames_look_unlike_invivo_frames(tmp_path: Path) -> None:
             row_spread.append(float(np.std(np.diff(profile))))
         spreads[family] = float(np.mean(row_spread))
     assert spreads["phantom"] < spreads["invivo"], spreads
+
+
+def test_a_family_randomises_the_sensing_of_lateral_sweeps(tmp_path: Path) -> None:
+    from spinefuse.sim.sweep import SWEEP_PROTOCOL, simulate_sweep
+
+    fam = get_family("foreign-sensor")
+    subject = sample_subject(np.random.default_rng(2), "S2", ranges=fam.anatomy)
+    base = SimulationConfig(protocol=SWEEP_PROTOCOL, frame_size=(32, 24))
+    config = draw_session_config(fam, subject, base, session_rng(2), transverse=False)
+    assert config.protocol == SWEEP_PROTOCOL and config.bmode is None  # geometry and images untouched
+    result = simulate_sweep(subject, "L3", tmp_path / "sweep.mcap", config=config, seed=2)
+    session = open_session(result.path)
+    assert session.wrench is not None and session.labels is not None
+    assert np.median(session.wrench.force_n[:, 2]) > 1.0  # the probe's force on the tissue: +z
+    assert session.metadata["extra"]["randomisation"]["contact"]["reports"] == "on_tissue"
+    assert len(session.labels.facets) == 2
