@@ -69,10 +69,13 @@ class CohortSpec:
         return (self.subjects or {}).get(dataset, default)
 
 
-def plan_cohort(spec: CohortSpec, seed: int, anatomy: AnatomyRanges | None = None) -> list[SessionPlan]:
+def plan_cohort(
+    spec: CohortSpec, seed: int, anatomy: AnatomyRanges | None = None, salt: int | None = None
+) -> list[SessionPlan]:
     """Every session of the cohort, in a fixed order; subjects drawn from `anatomy` (default: the original
-    adult population)."""
-    root = np.random.SeedSequence(seed)
+    adult population). A `salt` (a family's `seed_salt`) gives other subjects and session seeds for the same
+    cohort seed, so that two families' cohorts never share a simulated person."""
+    root = np.random.SeedSequence(seed if salt is None else [seed, salt])
     subject_seeds, session_seeds = root.spawn(2)
     subject_rng = np.random.default_rng(subject_seeds)
     plans: list[SessionPlan] = []
@@ -199,7 +202,7 @@ def simulate_cohort(
     fam = None if family is None else get_family(family)
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    plans = plan_cohort(spec, seed, None if fam is None else fam.anatomy)
+    plans = plan_cohort(spec, seed, *((None, None) if fam is None else (fam.anatomy, fam.seed_salt)))
     base = SimulationConfig(
         frame_size=frame_size,
         corruptions=corruptions if corruptions is not None else CorruptionRates.preset("paper"),

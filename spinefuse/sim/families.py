@@ -17,6 +17,9 @@ the real recordings: `examples/sim_vs_real.py` measures the gaps and reports the
 The labels stay exact under every draw: they come from the anatomy and the simulated motion (a level is
 labelled only when the probe passed over all of it), never from the images or the force.
 
+Cohorts of different families drawn with the same seed have different subjects (`Family.seed_salt`), so a
+leave-one-family-out study never meets a training subject again in its test family.
+
 A session's draw comes from its own seed (a stream separate from the one the session's physics uses), and is
 written into its metadata (`extra.randomisation`, with `extra.family`). The family `paper` draws nothing: its
 sessions are byte-identical to the unrandomised simulator's.
@@ -24,6 +27,7 @@ sessions are byte-identical to the unrandomised simulator's.
 
 from __future__ import annotations
 
+import zlib
 from dataclasses import asdict, dataclass, field, replace
 from typing import Any
 
@@ -151,6 +155,12 @@ class Family:
             and self.contact == ContactRanges()
             and self.scan == ScanRanges()
         )
+
+    @property
+    def seed_salt(self) -> int | None:
+        """Mixed into a cohort's seed so that families never share subjects (None for a family that draws
+        nothing: its cohort is the unrandomised one)."""
+        return None if self.draws_nothing else zlib.crc32(self.name.encode())
 
     def describe(self) -> dict[str, Any]:
         """The family's ranges, JSON-ready (for manifests and reports)."""

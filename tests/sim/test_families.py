@@ -291,3 +291,18 @@ def test_a_family_randomises_the_sensing_of_lateral_sweeps(tmp_path: Path) -> No
     assert np.median(session.wrench.force_n[:, 2]) > 1.0  # the probe's force on the tissue: +z
     assert session.metadata["extra"]["randomisation"]["contact"]["reports"] == "on_tissue"
     assert len(session.labels.facets) == 2
+
+
+def test_families_never_share_subjects_for_the_same_seed() -> None:
+    from spinefuse.sim.cohort import plan_cohort
+
+    spec = CohortSpec(datasets=(1,), subjects={1: 4})
+    people = {}
+    for name in ("invivo", "foreign-sensor", "fast-scan"):
+        fam = get_family(name)
+        plans = plan_cohort(spec, 0, fam.anatomy, fam.seed_salt)
+        people[name] = {(p.subject.bmi, p.subject.vertebrae[0].centre_mm) for p in plans}
+        assert len({p.seed for p in plans}) == len(plans)
+    assert not people["invivo"] & people["foreign-sensor"]
+    assert not people["invivo"] & people["fast-scan"]
+    assert get_family("paper").seed_salt is None
