@@ -38,6 +38,13 @@ def analyze(
     stride: StrideOpt = 3,
     reliance: RelianceOpt = True,
     json_out: Annotated[bool, typer.Option("--json", help="Print report.json instead of the table.")] = False,
+    annotate: Annotated[
+        Path | None,
+        typer.Option(
+            "--annotate",
+            help="Also write an MCAP with the recording's channels and the levels as Foxglove messages.",
+        ),
+    ] = None,
     time_base: TimeBaseOpt = None,
     pose_topic: TopicOpt = None,
     wrench_topic: TopicOpt = None,
@@ -78,6 +85,13 @@ def analyze(
                 fmt=fmt,
             )
         files = write_report(analysis, target)
+        annotated = None
+        if annotate is not None:
+            from spinefuse.io import open_session
+            from spinefuse.report.annotate import write_annotated_mcap
+
+            session = open_session(recording, options, fmt=fmt)
+            annotated = write_annotated_mcap(analysis, session, annotate)
     if json_out:
         print_json(report_dict(analysis))
         return
@@ -94,3 +108,12 @@ def analyze(
         if not method.ran:
             console.print(f"{method.name}: not run ({method.reason})", markup=False)
     console.print(f"report: {files.html} (also report.md, report.json, levels.csv, levels.png)", markup=False)
+    if annotated is not None:
+        copied = (
+            "no input channels" if annotated.copied == "none" else f"{annotated.copied_messages} messages"
+        )
+        console.print(
+            f"annotated: {annotated.path} ({copied} copied; {annotated.annotations} frame annotations, "
+            f"{annotated.events} level events)",
+            markup=False,
+        )
