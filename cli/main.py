@@ -29,6 +29,7 @@ from .common import (
 )
 from .facet import facet
 from .figures import figures
+from .label import label
 from .render import session_tables, validation_table
 from .replay import replay
 from .reproduce import reproduce
@@ -48,6 +49,7 @@ app.command()(capture)
 app.command()(facet)
 app.command()(replay)
 app.command()(figures)
+app.command()(label)
 app.command()(reproduce)
 app.add_typer(cohort_app, name="cohort")
 app.add_typer(simulate_app, name="simulate")

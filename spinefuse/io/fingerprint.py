@@ -10,11 +10,14 @@ from ..errors import RecordingError
 
 def input_sha256(path: str | Path) -> str:
     """Hex SHA-256 of a recording: of the file, or of a folder's files (relative names and contents, in
-    sorted order) for a bag folder."""
+    sorted order) for a bag folder, leaving out the sidecars (`session.*.json` and their backups) that
+    describe the recording rather than belong to it."""
     path = Path(path)
     digest = hashlib.sha256()
     if path.is_dir():
-        files = sorted(p for p in path.rglob("*") if p.is_file())
+        files = sorted(
+            p for p in path.rglob("*") if p.is_file() and not (p.parent == path and _is_sidecar(p.name))
+        )
     elif path.is_file():
         files = [path]
     else:
@@ -29,3 +32,7 @@ def input_sha256(path: str | Path) -> str:
         except OSError as exc:
             raise RecordingError(file, f"cannot be read ({exc})") from exc
     return digest.hexdigest()
+
+
+def _is_sidecar(name: str) -> bool:
+    return name.startswith(("session.", ".session.")) and ".json" in name

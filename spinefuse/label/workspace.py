@@ -1,0 +1,155 @@
+"""What the labelling page edits: one recording's frames and signals along the scan and its level extents.
+
+`open_workspace` reads the recording, makes the force (and, with a frame model or a recorded probability
+stream, the ultrasound) signal on the scan's grid, places every frame along the scan [mm], and picks the
+extents to start from, in this order: a draft left by an interrupted edit, the labels file, the model
+bundle's prediction (the most trusted method that ran), nothing.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+import numpy.typing as npt
+
+from ..errors import SchemaError
+from ..io import OpenOptions, Session, open_session
+from ..io.fingerprint import input_sha256
+from ..signals.grid import position_along_mm
+from ..signals.session import session_signals
+from .document import Extent, extents_of, labels_path, read_labels
+
+if TYPE_CHECKING:
+    from ..fusion.bundle import ModelBundle
+
+
+def draft_path(labels_file: Path) -> Path:
+    """Where unsaved edits are kept between saves (`<name>.labels.draft.json`)."""
+    return labels_file.with_name(labels_file.name.replace(".labels.json", ".labels.draft.json"))
+
+
+@dataclass
+class LabelWorkspace:
+    """One recording prepared for labelling. Positions along the scan [mm], times in ns."""
+
+    recording: Path
+    sha256: str
+    session: Session
+    labels_file: Path
+    frame_t_ns: npt.NDArray[np.int64]
+    frame_positions_mm: npt.NDArray[np.float64]
+    grid_mm: npt.NDArray[np.float64]
+    force: npt.NDArray[np.float64] | None
+    us: npt.NDArray[np.float64] | None
+    initial: list[Extent]
+    initial_source: str
+    prediction: list[Extent] | None = None
+    notes: list[str] = field(default_factory=list)
+
+    def current(self) -> tuple[list[Extent], str]:
+        """The extents to show now (draft, else labels file, else prediction) and where they come from."""
+        return _initial(self.labels_file, self.sha256, self.prediction, [])
+
+    @property
+    def draft_file(self) -> Path:
+        return draft_path(self.labels_file)
+
+    def page_data(self) -> dict[str, Any]:
+        """Everything the page draws, as plain JSON (NaN as null)."""
+
+        def clean(values: npt.NDArray[np.float64] | None) -> list[float | None] | None:
+            if values is None:
+                return None
+            return [float(v) if np.isfinite(v) else None for v in values]
+
+        levels, source = self.current()
+        return {
+            "recording": self.recording.name,
+            "sha256": self.sha256,
+            "labels_file": str(self.labels_file),
+            "frames": {
+                "count": len(self.frame_t_ns),
+                "t_ns": self.frame_t_ns.tolist(),
+                "position_mm": clean(self.frame_positions_mm),
+            },
+            "grid_mm": clean(self.grid_mm),
+            "force": clean(self.force),
+            "us": clean(self.us),
+            "levels": [e.__dict__ for e in levels],
+            "initial_source": source,
+            "notes": self.notes,
+        }
+
+
+def _initial(
+    labels_file: Path, sha: str, prediction: list[Extent] | None, notes: list[str]
+) -> tuple[list[Extent], str]:
+    draft = draft_path(labels_file)
+    if draft.is_file():
+        try:
+            doc = json.loads(draft.read_text(encoding="utf-8"))
+            if doc.get("recording_sha256") == sha:
+                notes.append(f"unsaved edits restored from {draft.name}")
+                return [Extent(**e) for e in doc["levels"]], "draft"
+            notes.append(f"{draft.name} was made on another recording and is ignored")
+        except (OSError, ValueError, KeyError, TypeError) as exc:
+            notes.append(f"{draft.name} cannot be read ({exc}) and is ignored")
+    if labels_file.is_file():
+        return extents_of(read_labels(labels_file, sha)), "labels file"
+    if prediction:
+        return prediction, "model prediction"
+    return [], "none"
+
+
+def open_workspace(
+    recording: str | Path,
+    options: OpenOptions | None = None,
+    *,
+    bundle: ModelBundle | None = None,
+    labels_file: Path | None = None,
+    fmt: str | None = None,
+) -> LabelWorkspace:
+    """Prepare `recording` for labelling. Raises `SpinefuseError` for an unreadable recording, a session
+    without probe pose, or a labels file that is invalid or was made on another recording."""
+    recording = Path(recording)
+    session = open_session(recording, options, fmt=fmt)
+    sha = input_sha256(recording)
+    target = labels_file or labels_path(recording)
+    notes: list[str] = []
+    prediction: list[Extent] | None = None
+    if bundle is not None and not target.is_file():
+        from ..analyze import analyze_session, by_trust
+
+        analysis = analyze_session(recording, bundle, open_options=options, fmt=fmt)
+        signals = analysis.signals
+        trusted = by_trust(analysis.methods)
+        if trusted:
+            prediction = [Extent(lv.level, lv.start_mm, lv.end_mm) for lv in trusted[0].levels]
+            notes.append(f"levels start from the {trusted[0].name} prediction of the model bundle")
+    else:
+        signals = session_signals(session, None)
+    frames = session.frames
+    t_ns = np.asarray(frames.t_ns, dtype=np.int64) if frames is not None else np.zeros(0, dtype=np.int64)
+    if session.pose is None:  # session_signals has refused already; kept for the type checker
+        raise SchemaError(recording, ["no probe pose"])
+    positions = position_along_mm(signals.axis, session.pose, t_ns) if len(t_ns) else np.zeros(0)
+    initial, source = _initial(target, sha, prediction, notes)
+    return LabelWorkspace(
+        recording=recording,
+        sha256=sha,
+        session=session,
+        labels_file=target,
+        frame_t_ns=t_ns,
+        frame_positions_mm=np.asarray(positions, dtype=np.float64),
+        grid_mm=signals.grid.positions_mm,
+        force=signals.force.values if signals.force is not None else None,
+        us=signals.us.values if signals.us is not None else None,
+        initial=initial,
+        initial_source=source,
+        prediction=prediction,
+        notes=notes,
+    )
