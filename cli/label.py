@@ -30,6 +30,10 @@ def label(
     export_csv: Annotated[
         Path | None, typer.Option("--export-csv", help="Write the saved labels as a per-frame CSV; no page.")
     ] = None,
+    into_mcap: Annotated[
+        Path | None,
+        typer.Option("--into-mcap", help="Write a copy of the MCAP with the saved labels attached; no page."),
+    ] = None,
     annotator: Annotated[str, typer.Option(help="Who labels (recorded in the labels file).")] = "",
     browser: Annotated[bool, typer.Option(help="Open the page in the default browser.")] = True,
     time_base: TimeBaseOpt = None,
@@ -37,35 +41,30 @@ def label(
     fmt: FormatOpt = None,
 ) -> None:
     """Label the vertebral levels of a recording on a local web page (Ctrl-C to stop serving)."""
-    from spinefuse.label import LabelServer, labels_document, open_workspace, save_labels
-    from spinefuse.label.document import extents_from_frames, read_frame_csv
+    from spinefuse.label import LabelServer, open_workspace
+    from spinefuse.label.document import write_labelled_copy
+    from spinefuse.label.workspace import export_frame_labels, import_frame_labels, saved_labels
 
     with user_errors():
         options = open_options(time_base, mapping)
         bundle = None
-        if models is not None and import_csv is None and export_csv is None:
+        if models is not None and import_csv is None and export_csv is None and into_mcap is None:
             from spinefuse.fusion.bundle import load_bundle
 
             bundle = load_bundle(models)
         workspace = open_workspace(recording, options, bundle=bundle, labels_file=labels, fmt=fmt)
         if import_csv is not None:
-            classes = read_frame_csv(import_csv, workspace.frame_t_ns)
-            extents = extents_from_frames(classes, workspace.frame_positions_mm, str(import_csv))
-            doc = labels_document(extents, workspace.sha256, annotator=annotator)
-            backup = save_labels(workspace.labels_file, doc)
+            n, backup = import_frame_labels(workspace, import_csv, annotator)
             kept = f" (previous file kept as {backup})" if backup else ""
-            console.print(f"{len(extents)} levels written to {workspace.labels_file}{kept}", markup=False)
+            console.print(f"{n} levels written to {workspace.labels_file}{kept}", markup=False)
             return
         if export_csv is not None:
-            from spinefuse.errors import ConfigError
-            from spinefuse.label.document import extents_of, frame_csv, read_labels
-
-            if not workspace.labels_file.is_file():
-                raise ConfigError(f"{workspace.labels_file}: no labels to export")
-            extents = extents_of(read_labels(workspace.labels_file, workspace.sha256))
-            text = frame_csv(extents, workspace.frame_t_ns, workspace.frame_positions_mm)
-            export_csv.write_text(text, encoding="utf-8")
-            console.print(f"{len(workspace.frame_t_ns)} frames written to {export_csv}", markup=False)
+            n = export_frame_labels(workspace, export_csv)
+            console.print(f"{n} frames written to {export_csv}", markup=False)
+            return
+        if into_mcap is not None:
+            write_labelled_copy(recording, saved_labels(workspace), into_mcap)
+            console.print(f"{into_mcap}: a copy of {recording.name} with its labels attached", markup=False)
             return
         server = LabelServer(workspace, port=port, annotator=annotator)
     for note in workspace.notes:

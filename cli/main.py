@@ -35,6 +35,7 @@ from .replay import replay
 from .reproduce import reproduce
 from .simulate import app as simulate_app
 from .train import app as train_app
+from .train_bundle import train_bundle_cmd
 
 app = typer.Typer(
     name="spinefuse",
@@ -53,6 +54,7 @@ app.command()(label)
 app.command()(reproduce)
 app.add_typer(cohort_app, name="cohort")
 app.add_typer(simulate_app, name="simulate")
+train_app.command("bundle")(train_bundle_cmd)
 app.add_typer(train_app, name="train")
 
 JsonOpt = Annotated[bool, typer.Option("--json", help="Print JSON instead of tables.")]

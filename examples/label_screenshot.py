@@ -31,7 +31,9 @@ def main() -> None:
     with tempfile.TemporaryDirectory() as tmp:
         path = Path(tmp) / "scan.mcap"
         subject = sample_subject(np.random.default_rng(3), "S-shot")
-        simulate_session(subject, path, config=SimulationConfig(frame_size=(256, 192)), seed=3, session_id="scan")
+        simulate_session(
+            subject, path, config=SimulationConfig(frame_size=(256, 192)), seed=3, session_id="scan"
+        )
         workspace = open_workspace(path)
         truth = workspace.session.labels
         extents = [Extent(s.level, s.start_mm, s.end_mm) for s in truth.levels if s.level != "S1"][:4]
@@ -42,12 +44,16 @@ def main() -> None:
         options.binary_location = shutil.which("chromium") or "chromium"
         for flag in ("--headless=new", "--no-sandbox", "--disable-gpu", "--window-size=1400,760"):
             options.add_argument(flag)
-        page = webdriver.Chrome(options=options, service=webdriver.ChromeService(shutil.which("chromedriver")))
+        page = webdriver.Chrome(
+            options=options, service=webdriver.ChromeService(shutil.which("chromedriver"))
+        )
         try:
             page.get(server.url)
             time.sleep(2.0)
-            page.execute_script("spinefuse.state.selected = 1; document.getElementById('scrub').value = 140;"
-                                "document.getElementById('scrub').dispatchEvent(new Event('input'));")
+            page.execute_script(
+                "spinefuse.state.selected = 1; document.getElementById('scrub').value = 140;"
+                "document.getElementById('scrub').dispatchEvent(new Event('input'));"
+            )
             time.sleep(1.0)
             args.out.parent.mkdir(parents=True, exist_ok=True)
             page.save_screenshot(str(args.out))

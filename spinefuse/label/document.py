@@ -87,8 +87,7 @@ def labels_document(
         "coordinate": {"axis": "scan arc length from the first pose sample"},
         "recording_sha256": recording_sha256,
         "levels": [
-            {"level": e.level, "start_mm": _down(e.start_mm), "end_mm": _up(e.end_mm)}
-            for e in ordered
+            {"level": e.level, "start_mm": _down(e.start_mm), "end_mm": _up(e.end_mm)} for e in ordered
         ],
     }
     if annotator:
@@ -245,3 +244,38 @@ def frame_csv(
                 name = "gap"
         writer.writerow([i, t, name])
     return buffer.getvalue()
+
+
+def write_labelled_copy(recording: Path, doc: dict[str, Any], out: Path) -> Path:
+    """A copy of the MCAP `recording` at `out` with `doc` as its labels attachment (any old one replaced);
+    every other record is copied unchanged. Written to a temporary name and renamed when complete."""
+    from mcap.writer import CompressionType, Writer
+
+    from .. import __version__
+    from ..errors import ConfigError
+    from ..io.copy import copy_records, input_kind, recording_profile
+    from ..io.mcap import LABELS_ATTACHMENT
+
+    if input_kind(recording) != "mcap":
+        raise ConfigError(
+            f"{recording}: labels go into a copy of an MCAP only; this recording keeps a sidecar"
+        )
+    if out.resolve() == recording.resolve():
+        raise ConfigError(f"{out}: the labelled copy must not overwrite the recording")
+    problems = validate_document(doc, "labels")
+    if problems:
+        raise SchemaError(out, problems)
+    tmp = out.with_name(f".{out.name}.partial")
+    try:
+        with tmp.open("wb") as f:
+            writer = Writer(f, compression=CompressionType.NONE)
+            writer.start(profile=recording_profile(recording), library=f"spinefuse {__version__}")
+            copy_records(recording, writer, skip_attachments={LABELS_ATTACHMENT})
+            writer.add_attachment(0, 0, LABELS_ATTACHMENT, "application/json", json.dumps(doc).encode())
+            writer.finish()  # type: ignore[no-untyped-call]
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, out)
+    finally:
+        tmp.unlink(missing_ok=True)
+    return out

@@ -133,7 +133,10 @@ def _handler(server: LabelServer) -> type[BaseHTTPRequestHandler]:
             self.send_header("Content-Length", str(len(body)))
             self.send_header("Cache-Control", "no-store")
             self.end_headers()
-            self.wfile.write(body)
+            try:
+                self.wfile.write(body)
+            except (BrokenPipeError, ConnectionResetError):
+                logger.debug("label page: the browser went away before %s was answered", self.path)
 
         def _json(self, doc: Any, status: int = HTTPStatus.OK) -> None:
             self._send(status, json.dumps(doc).encode(), "application/json")

@@ -16,12 +16,22 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 import numpy.typing as npt
 
-from ..errors import SchemaError
+from ..errors import ConfigError, SchemaError
 from ..io import OpenOptions, Session, open_session
 from ..io.fingerprint import input_sha256
 from ..signals.grid import position_along_mm
 from ..signals.session import session_signals
-from .document import Extent, extents_of, labels_path, read_labels
+from .document import (
+    Extent,
+    extents_from_frames,
+    extents_of,
+    frame_csv,
+    labels_document,
+    labels_path,
+    read_frame_csv,
+    read_labels,
+    save_labels,
+)
 
 if TYPE_CHECKING:
     from ..fusion.bundle import ModelBundle
@@ -153,3 +163,29 @@ def open_workspace(
         prediction=prediction,
         notes=notes,
     )
+
+
+def import_frame_labels(
+    workspace: LabelWorkspace, csv_path: Path, annotator: str = ""
+) -> tuple[int, Path | None]:
+    """Save the levels of a per-frame CSV as the workspace's labels; returns (levels, backup or None)."""
+    classes = read_frame_csv(csv_path, workspace.frame_t_ns)
+    extents = extents_from_frames(classes, workspace.frame_positions_mm, str(csv_path))
+    backup = save_labels(
+        workspace.labels_file, labels_document(extents, workspace.sha256, annotator=annotator)
+    )
+    return len(extents), backup
+
+
+def saved_labels(workspace: LabelWorkspace) -> dict[str, Any]:
+    """The workspace's saved labels document; `ConfigError` when there is none yet."""
+    if not workspace.labels_file.is_file():
+        raise ConfigError(f"{workspace.labels_file}: no saved labels yet")
+    return read_labels(workspace.labels_file, workspace.sha256)
+
+
+def export_frame_labels(workspace: LabelWorkspace, out: Path) -> int:
+    """Write the saved labels as a per-frame CSV at `out`; returns the number of frames."""
+    text = frame_csv(extents_of(saved_labels(workspace)), workspace.frame_t_ns, workspace.frame_positions_mm)
+    out.write_text(text, encoding="utf-8")
+    return len(workspace.frame_t_ns)

@@ -33,8 +33,9 @@ import numpy as np
 import numpy.typing as npt
 
 from .. import __version__
-from ..errors import ConfigError, RecordingError
+from ..errors import ConfigError
 from ..evaluate.levels import CLASS_NAMES
+from ..io.copy import copy_records, recording_profile
 from ..signals.grid import position_along_mm
 
 if TYPE_CHECKING:
@@ -231,85 +232,6 @@ def _events(lookup: _Lookup) -> list[tuple[int, bytes]]:
     return out
 
 
-def _copy_mcap(source: Path, writer: Any) -> int:
-    from mcap.reader import make_reader
-
-    n = 0
-    with source.open("rb") as f:
-        reader = make_reader(f)
-        schemas: dict[int, int] = {}
-        channels: dict[int, int] = {}
-        for schema, channel, message in reader.iter_messages(log_time_order=False):
-            if channel.id not in channels:
-                schema_id = 0
-                if schema is not None:
-                    if schema.id not in schemas:
-                        schemas[schema.id] = writer.register_schema(schema.name, schema.encoding, schema.data)
-                    schema_id = schemas[schema.id]
-                channels[channel.id] = writer.register_channel(
-                    channel.topic, channel.message_encoding, schema_id, dict(channel.metadata)
-                )
-            writer.add_message(
-                channels[channel.id],
-                log_time=message.log_time,
-                data=message.data,
-                publish_time=message.publish_time,
-                sequence=message.sequence,
-            )
-            n += 1
-    with source.open("rb") as f:
-        reader = make_reader(f)
-        for attachment in reader.iter_attachments():
-            writer.add_attachment(
-                attachment.create_time,
-                attachment.log_time,
-                attachment.name,
-                attachment.media_type,
-                attachment.data,
-            )
-    with source.open("rb") as f:
-        reader = make_reader(f)
-        for record in reader.iter_metadata():
-            writer.add_metadata(record.name, dict(record.metadata))
-    return n
-
-
-def _copy_bag(source: Path, writer: Any) -> tuple[str, int]:
-    from rosbags.highlevel import AnyReader
-    from rosbags.typesys import Stores, get_typestore
-
-    from ..io.rosbag import STORAGE_SUFFIXES
-
-    bag = source.parent if source.suffix in STORAGE_SUFFIXES else source
-    with AnyReader([bag], default_typestore=get_typestore(Stores.ROS2_HUMBLE)) as reader:
-        ros1 = bag.is_file()
-        channels: dict[int, int] = {}
-        for conn in reader.connections:
-            msgdef = getattr(conn.msgdef, "data", "") or ""
-            if not msgdef and not ros1:
-                try:
-                    msgdef, _ = reader.typestore.generate_msgdef(conn.msgtype, ros_version=2)
-                except Exception:
-                    msgdef = ""
-            name = conn.msgtype.replace("/msg/", "/") if ros1 else conn.msgtype
-            schema = writer.register_schema(name, "ros1msg" if ros1 else "ros2msg", msgdef.encode())
-            meta = {"md5sum": conn.digest} if ros1 else {}
-            channels[conn.id] = writer.register_channel(conn.topic, "ros1" if ros1 else "cdr", schema, meta)
-        n = 0
-        for conn, t_ns, raw in reader.messages():
-            writer.add_message(channels[conn.id], log_time=int(t_ns), data=bytes(raw), publish_time=int(t_ns))
-            n += 1
-    return ("ros1" if ros1 else "ros2"), n
-
-
-def _input_kind(source: Path) -> str:
-    if source.is_dir() or source.suffix in (".bag", ".db3"):
-        return "bag"
-    with source.open("rb") as f:
-        magic = f.read(8)
-    return "mcap" if magic.startswith(b"\x89MCAP") else "none"
-
-
 def write_annotated_mcap(analysis: Analysis, session: Session, out: str | Path) -> AnnotatedMcap:
     """Write the input's channels and the analysis of `analysis` (made from `session`) to `out` (.mcap).
 
@@ -328,7 +250,6 @@ def write_annotated_mcap(analysis: Analysis, session: Session, out: str | Path) 
     source = Path(analysis.source)
     if out.resolve() == source.resolve():
         raise ConfigError(f"{out}: the annotated MCAP must not overwrite the recording it annotates")
-    kind = _input_kind(source)
     lookup = _Lookup(analysis, session)
     tmp = out.with_name(f".{out.name}.partial")
     counts = {"copied": 0, "annotations": 0, "scan": 0, "events": 0}
@@ -336,22 +257,8 @@ def write_annotated_mcap(analysis: Analysis, session: Session, out: str | Path) 
     try:
         with tmp.open("wb") as f:
             writer = Writer(f, compression=CompressionType.NONE)
-            profile = ""
-            if kind == "mcap":
-                from mcap.reader import make_reader
-
-                with source.open("rb") as src:
-                    profile = make_reader(src).get_header().profile
-            writer.start(profile=profile, library=f"spinefuse {__version__}")
-            try:
-                if kind == "mcap":
-                    counts["copied"], copied = _copy_mcap(source, writer), "mcap"
-                elif kind == "bag":
-                    copied, counts["copied"] = _copy_bag(source, writer)
-            except RecordingError:
-                raise
-            except Exception as exc:
-                raise RecordingError(source, f"its channels cannot be copied into {out}: {exc}") from exc
+            writer.start(profile=recording_profile(source), library=f"spinefuse {__version__}")
+            copied, counts["copied"] = copy_records(source, writer)
             channels = {}
             for topic, encoding, schema_name, schema_encoding, schema_data in (
                 (ANNOTATIONS_TOPIC, "protobuf", *_foxglove_schema(ImageAnnotations)),

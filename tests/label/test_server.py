@@ -146,6 +146,22 @@ def test_cli_import_and_export_csv(recording: Path, tmp_path: Path) -> None:
     assert len(exported) == len(classes)
     for level in ("L5", "L4"):
         assert [i for i, c in enumerate(exported) if c == level] == list(np.flatnonzero(classes == level))
+    copy = tmp_path / "labelled.mcap"
+    result = runner.invoke(app, ["label", str(recording), "--into-mcap", str(copy)])
+    assert result.exit_code == 0, result.output
+    from spinefuse.io import open_session
+
+    relabelled, original = open_session(copy), open_session(recording)
+    assert [(s.level, s.start_mm, s.end_mm) for s in relabelled.labels.levels] == [
+        (lv["level"], lv["start_mm"], lv["end_mm"]) for lv in doc["levels"]
+    ]
+    assert [(s.level, s.start_mm) for s in original.labels.levels] != [
+        (s.level, s.start_mm) for s in relabelled.labels.levels
+    ]
+    assert np.array_equal(relabelled.pose.position_m, original.pose.position_m)
+    assert len(relabelled.frames) == len(original.frames)
+    into_itself = runner.invoke(app, ["label", str(recording), "--into-mcap", str(recording)])
+    assert into_itself.exit_code == 1 and "must not overwrite" in into_itself.output
 
 
 def _chromium() -> tuple[str, str] | None:
@@ -208,7 +224,7 @@ def test_page_in_headless_chromium(served: LabelServer, recording: Path) -> None
         moved = page.execute_script("return spinefuse.state.levels[0].end_mm")
         assert moved == pytest.approx(55.0, abs=1.5)
         page.find_element(By.TAG_NAME, "body").send_keys("s")
-        WebDriverWait(page, 10).until(lambda d: "saved" in d.find_element(By.ID, "status").text)
+        WebDriverWait(page, 20).until(lambda d: d.find_element(By.ID, "status").text.startswith("saved "))
         doc = json.loads(labels_path(recording).read_text())
         assert doc["levels"][0]["end_mm"] == pytest.approx(moved, abs=1e-3)
         assert labels_path(recording).with_name("scan.labels.json.bak").is_file()

@@ -177,7 +177,7 @@ def test_ros1_bag_channels_are_copied(external: Path, tmp_path: Path, annotated:
     """A real ROS 1 bag: each connection becomes a ros1msg schema and a ros1 channel, bytes unchanged."""
     from rosbags.highlevel import AnyReader
 
-    from spinefuse.report.annotate import _copy_bag
+    from spinefuse.io.copy import copy_records
 
     bag = external / "recordings" / "tiago" / "force_sensor.bag"
     from mcap.writer import Writer
@@ -186,7 +186,7 @@ def test_ros1_bag_channels_are_copied(external: Path, tmp_path: Path, annotated:
     with out.open("wb") as f:
         writer = Writer(f)
         writer.start(profile="ros1", library="test")
-        kind, n = _copy_bag(bag, writer)
+        kind, n = copy_records(bag, writer)
         writer.finish()
     assert kind == "ros1"
     with AnyReader([bag]) as reader:

@@ -1,0 +1,72 @@
+"""`spinefuse train bundle`: labelled recordings of a cohort manifest → a model bundle for `analyze`."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Annotated
+
+import typer
+
+from .common import console, progress_bar, user_errors
+
+
+def train_bundle_cmd(
+    manifest: Annotated[Path, typer.Argument(help="Cohort manifest (data_schema) of labelled sessions.")],
+    out: Annotated[
+        Path, typer.Option("--out", help="Bundle folder to write (refused if it holds anything else).")
+    ],
+    folds: Annotated[int, typer.Option(help="Subject-level folds of the frame CNN's cross-validation.")] = 3,
+    epochs: Annotated[int, typer.Option(help="Epochs of the frame CNN.")] = 6,
+    fusion_epochs: Annotated[int, typer.Option(help="Epochs of each level localiser (paper: 110).")] = 40,
+    input_size: Annotated[int, typer.Option(help="Square CNN input size in pixels (paper: 224).")] = 64,
+    arch: Annotated[
+        str, typer.Option("--arch", help="Frame CNN: resnet18, densenet121, vgg11_bn.")
+    ] = "resnet18",
+    dataset: Annotated[str | None, typer.Option(help="Only this manifest dataset (default: all).")] = None,
+    seed: Annotated[int, typer.Option(help="Random seed (splits, initialisation, shuffles).")] = 0,
+) -> None:
+    """Train the frame CNN (with subject-level CV) and the three localisers; resumable when interrupted."""
+    from dataclasses import replace
+
+    from spinefuse.train.bundle import BundleTrainConfig, train_bundle
+    from spinefuse.train.cnn import CNNTrainConfig
+
+    with user_errors():
+        base = BundleTrainConfig()
+        config = replace(
+            base,
+            cnn=CNNTrainConfig.quick(
+                architecture=arch,
+                mode="random",
+                epochs=epochs,
+                input_size=(input_size, input_size),
+                max_frames_per_class=base.cnn.max_frames_per_class,
+                seed=seed,
+            ),
+            folds=folds,
+            fusion_epochs=fusion_epochs,
+            seed=seed,
+            dataset=int(dataset) if dataset is not None and dataset.isdigit() else dataset,
+        )
+        with progress_bar() as bar:
+            task = bar.add_task("reading the manifest", total=None)
+            path = train_bundle(
+                manifest,
+                out,
+                config,
+                progress=lambda stage, done, total: bar.update(
+                    task, description=stage, completed=done, total=total
+                ),
+            )
+    import json
+
+    trained = json.loads(path.read_text())["trained_on"]
+    cv = trained["frame_cnn_cv"]
+    if cv.get("folds"):
+        k = len(cv["folds"])
+        console.print(f"frame CNN {k}-fold CV accuracy: {cv['mean_accuracy']:.3f} ± {cv['std_accuracy']:.3f}")
+    held = trained["held_out"]
+    console.print(f"held-out frame CNN accuracy: {held['frame_cnn_accuracy']:.3f}")
+    for variant, r in held["localisers"].items():
+        console.print(f"held-out {variant}: {r['correct_levels']}/{r['levels']} levels correctly classified")
+    console.print(f"bundle: {path}", markup=False)

@@ -1,0 +1,330 @@
+"""One command from a lab's labelled recordings to a model bundle (`spinefuse train bundle`).
+
+From a cohort manifest (data_schema/cohort_manifest.schema.json) whose sessions carry level labels:
+
+1. subjects split into train / val / test: the manifest's `train`, `val` and `test` splits when it has all
+   three, else by subject with a fixed seed (about 20 % test, 20 % val, at least one subject each);
+2. the frame CNN's subject-level k-fold cross-validation over the train and val subjects (accuracy of each
+   fold's model at its last epoch on the fold's own subjects: no epoch is picked on the fold it reports);
+3. the frame CNN for the bundle: trained on the train subjects, its epoch chosen on the val subjects;
+4. the force-only, US-only and fusion localisers on the signals the new CNN makes, epochs chosen on val;
+5. held-out scores on the test subjects (frame accuracy, levels correct per method) into bundle.json.
+
+Resumable: the work lives in `<out>.building/` beside the target until the bundle is complete; every
+finished stage is recorded in its `stages.json` with the recipe's hash, and a rerun with the same recipe
+and manifest skips it (the CNN runs also resume inside an interrupted epoch loop). A finished bundle
+replaces `out` only when `out` is absent or is a bundle.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import math
+import shutil
+from collections.abc import Callable, Sequence
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from ..errors import ConfigError
+from ..evaluate.levels import METHOD_NAMES, score_session
+from ..fusion.bundle import write_bundle
+from ..fusion.localiser import load_localiser
+from ..fusion.sequence import VARIANTS, Sequence1D, Variant, predict
+from ..io import open_session
+from ..models.scoring import load_frame_model
+from ..signals.settings import SignalSettings
+from .cnn import CNNTrainConfig, evaluate_checkpoint, train_model
+from .data import Manifest, ManifestSession, balanced, load_frames, read_manifest, subject_folds
+from .fusion import FusionTrainConfig, session_sequence, train_fusion
+
+Progress = Callable[[str, int, int], None]
+"""progress(stage, done, total)."""
+
+MIN_TRAIN_SUBJECTS = 1
+SPLITS = ("train", "val", "test")
+
+
+@dataclass(frozen=True)
+class BundleTrainConfig:
+    """The recipe of `train_bundle` (recorded in bundle.json)."""
+
+    cnn: CNNTrainConfig = field(
+        default_factory=lambda: CNNTrainConfig.quick(mode="random", epochs=6, max_frames_per_class=600)
+    )
+    folds: int = 3
+    """Subject-level folds of the frame CNN's cross-validation (0 or 1: none)."""
+    fusion_epochs: int = 40
+    signals: SignalSettings = field(default_factory=SignalSettings)
+    seed: int = 0
+    dataset: int | str | None = None
+    """Only the manifest's sessions of this dataset (None: all)."""
+
+    def to_dict(self) -> dict[str, Any]:
+        return asdict(self) | {"signals": self.signals.to_dict()}
+
+    def needed_subjects(self) -> int:
+        """Labelled subjects the recipe needs: test + val + train, and enough for the folds."""
+        return max(len(SPLITS) - 1 + MIN_TRAIN_SUBJECTS, self.folds if self.folds > 1 else 0)
+
+
+def _labelled(manifest: Manifest, dataset: int | str | None) -> tuple[list[ManifestSession], list[str]]:
+    """Sessions with frames and at least one labelled level, and why each other session was left out."""
+    keep: list[ManifestSession] = []
+    skipped: list[str] = []
+    for entry in manifest.sessions:
+        if dataset is not None and entry.dataset != dataset:
+            continue
+        session = open_session(entry.path)
+        if session.labels is None or not session.labels.levels:
+            skipped.append(f"{entry.session_id}: no level labels")
+        elif session.frames is None or session.pose is None or session.wrench is None:
+            skipped.append(f"{entry.session_id}: needs frames, pose and wrench")
+        else:
+            keep.append(entry)
+    return keep, skipped
+
+
+def split_subjects(manifest: Manifest, subjects: Sequence[str], seed: int) -> dict[str, list[str]]:
+    """Train / val / test subjects: the manifest's own splits when it names all three, else by seed."""
+    present = set(subjects)
+    if all(name in manifest.splits for name in SPLITS):
+        split = {name: sorted(present & set(manifest.splits[name])) for name in SPLITS}
+        if all(split.values()):
+            return split
+    order = [subjects[i] for i in np.random.default_rng(seed).permutation(len(subjects))]
+    n_test = max(1, math.ceil(0.2 * len(order)))
+    n_val = max(1, math.ceil(0.2 * len(order)))
+    return {
+        "test": sorted(order[:n_test]),
+        "val": sorted(order[n_test : n_test + n_val]),
+        "train": sorted(order[n_test + n_val :]),
+    }
+
+
+class _Stages:
+    """`stages.json` in the work folder: what finished, under which recipe hash."""
+
+    def __init__(self, work: Path, key: str) -> None:
+        self.path = work / "stages.json"
+        self.key = key
+        self.done: dict[str, Any] = {}
+        if self.path.is_file():
+            try:
+                doc = json.loads(self.path.read_text())
+            except (OSError, json.JSONDecodeError) as exc:
+                raise ConfigError(
+                    f"{self.path}: cannot read the record of finished stages ({exc}); "
+                    "delete the folder to start afresh"
+                ) from exc
+            if doc.get("key") == key:
+                self.done = dict(doc.get("stages", {}))
+
+    def get(self, stage: str) -> Any:
+        return self.done.get(stage)
+
+    def finish(self, stage: str, result: Any) -> None:
+        self.done[stage] = result
+        tmp = self.path.with_name(".stages.json.partial")
+        tmp.write_text(json.dumps({"key": self.key, "stages": self.done}, indent=2))
+        tmp.replace(self.path)
+
+
+def _recipe_key(config: BundleTrainConfig, manifest: Path, sessions: Sequence[ManifestSession]) -> str:
+    doc = {
+        "config": config.to_dict(),
+        "manifest": str(manifest.resolve()),
+        "sessions": [[s.session_id, s.subject_id, str(s.path)] for s in sessions],
+    }
+    return hashlib.sha256(json.dumps(doc, sort_keys=True, default=str).encode()).hexdigest()[:16]
+
+
+def _stage(report: Progress, stage: str) -> Callable[..., None]:
+    """A progress callback (`(done, total)` or `(label, done, total)`) reporting under `stage`."""
+
+    def callback(*args: Any) -> None:
+        report(stage, int(args[-2]), int(args[-1]))
+
+    return callback
+
+
+def _check_out(out: Path) -> None:
+    if out.exists() and not (out / "bundle.json").is_file():
+        raise ConfigError(f"{out} exists and is not a model bundle (no bundle.json); choose another --out")
+
+
+def train_bundle(
+    manifest_path: str | Path,
+    out_dir: str | Path,
+    config: BundleTrainConfig | None = None,
+    *,
+    progress: Progress | None = None,
+) -> Path:
+    """Train a bundle from the labelled sessions of a manifest into `out_dir`; returns bundle.json's path.
+
+    Raises `ConfigError` when the manifest has too few labelled subjects (the message says how many are
+    needed and which sessions were left out), or when `out_dir` exists and is not a bundle."""
+    config = config or BundleTrainConfig()
+    manifest_path = Path(manifest_path)
+    out = Path(out_dir)
+    _check_out(out)
+    manifest = read_manifest(manifest_path)
+    sessions, skipped = _labelled(manifest, config.dataset)
+    subjects = sorted({s.subject_id for s in sessions})
+    need = config.needed_subjects()
+    if len(subjects) < need:
+        why = f" (left out: {'; '.join(skipped)})" if skipped else ""
+        folds = f", and at least {config.folds} for {config.folds}-fold CV" if config.folds > 1 else ""
+        raise ConfigError(
+            f"{manifest_path}: {len(subjects)} labelled subject(s) ({', '.join(subjects) or 'none'}); "
+            f"training a bundle needs at least {need}: one to test, one to validate, "
+            f"{need - 2} to train{folds}"
+            f". Label more recordings with `spinefuse label`{why}"
+        )
+    work = out.with_name(f".{out.name}.building")
+    work.mkdir(parents=True, exist_ok=True)
+    stages = _Stages(work, _recipe_key(config, manifest_path, sessions))
+
+    def report(stage: str, done: int, total: int) -> None:
+        if progress:
+            progress(stage, done, total)
+
+    split = split_subjects(manifest, subjects, config.seed)
+    entries = {part: [s for s in sessions if s.subject_id in split[part]] for part in SPLITS}
+    cnn = config.cnn
+
+    def frames_of(part_entries: Sequence[ManifestSession]) -> Any:
+        return balanced(load_frames(part_entries, cnn.input_size), config.seed, cnn.max_frames_per_class)
+
+    cv = stages.get("cv")
+    if cv is None:
+        cv = {"folds": []}
+        if config.folds > 1:
+            pool = split["train"] + split["val"]
+            for k, fold in enumerate(subject_folds(pool, config.folds, config.seed), start=1):
+                others = [s for s in sessions if s.subject_id in pool and s.subject_id not in fold]
+                held = [s for s in sessions if s.subject_id in fold]
+                run = train_model(
+                    frames_of(others),
+                    frames_of(held),
+                    cnn,
+                    work / "cv" / f"fold{k}",
+                    progress=_stage(report, f"frame CNN, fold {k}/{config.folds}"),
+                    label=f"fold {k}",
+                )
+                cv["folds"].append({"subjects": fold, "last_epoch_accuracy": run.history[-1]["val_accuracy"]})
+            accs = [f["last_epoch_accuracy"] for f in cv["folds"]]
+            cv |= {"mean_accuracy": float(np.mean(accs)), "std_accuracy": float(np.std(accs))}
+        stages.finish("cv", cv)
+        shutil.rmtree(work / "cv", ignore_errors=True)
+
+    cnn_path = work / "frame_cnn.safetensors"
+    frame_cnn = stages.get("frame_cnn")
+    if frame_cnn is None or not cnn_path.is_file():
+        run = train_model(
+            frames_of(entries["train"]),
+            frames_of(entries["val"]),
+            cnn,
+            work / "cnn",
+            progress=lambda _l, d, t: report("frame CNN for the bundle", d, t),
+            label="bundle frame CNN",
+        )
+        assert run.checkpoint is not None
+        shutil.copy(run.checkpoint, cnn_path)
+        shutil.copy(run.checkpoint.with_suffix(".json"), cnn_path.with_suffix(".json"))
+        test = evaluate_checkpoint(cnn_path, frames_of(entries["test"]))
+        frame_cnn = {
+            "best_epoch": run.best_epoch,
+            "val_accuracy": run.val_accuracy,
+            "test_accuracy": test["accuracy"],
+        }
+        stages.finish("frame_cnn", frame_cnn)
+        shutil.rmtree(work / "cnn", ignore_errors=True)
+
+    model = load_frame_model(cnn_path)
+    seqs: dict[str, list[Sequence1D]] = {part: [] for part in SPLITS}
+    todo = [(part, e) for part in SPLITS for e in entries[part]]
+    simulated = True
+    for done, (part, entry) in enumerate(todo, start=1):
+        session = open_session(entry.path)
+        simulated &= bool(session.metadata.get("simulated", False))
+        seqs[part].append(
+            session_sequence(
+                session,
+                model,
+                session_id=entry.session_id,
+                subject_id=entry.subject_id,
+                settings=config.signals,
+            )
+        )
+        report("signals of the sessions", done, len(todo))
+
+    localisers: dict[Variant, Path] = {}
+    held_out: dict[str, Any] = {}
+    for variant in VARIANTS:
+        path = work / f"{variant}.safetensors"
+        result = stages.get(variant)
+        if result is None or not path.is_file():
+            fusion_run = train_fusion(
+                seqs["train"],
+                seqs["val"],
+                FusionTrainConfig(variant=variant, epochs=config.fusion_epochs, seed=config.seed),
+                work / variant,
+                progress=_stage(report, f"{METHOD_NAMES[variant]} localiser"),
+                signals=config.signals,
+                simulated=simulated,
+            )
+            assert fusion_run.checkpoint is not None
+            net = load_localiser(fusion_run.checkpoint).module
+            scores = [
+                score_session(
+                    predict(net, s, variant),
+                    s.positions_mm,
+                    s.labels,  # type: ignore[arg-type]
+                    session=s.session_id,
+                )
+                for s in seqs["test"]
+            ]
+            result = {
+                "best_epoch": fusion_run.best_epoch,
+                "correct_levels": sum(s.n_correct for s in scores),
+                "levels": sum(s.n_levels for s in scores),
+            }
+            stages.finish(variant, result)
+        localisers[variant] = work / variant
+        held_out[variant] = result
+
+    bundle_json = write_bundle(
+        work,
+        localisers=localisers,
+        settings=config.signals,
+        frame_cnn=cnn_path,
+        trained_on={
+            "simulated": simulated,
+            "description": f"labelled sessions of {manifest_path.name}"
+            + (" (SIMULATED)" if simulated else ""),
+            "manifest": str(manifest_path.resolve()),
+            "recipe": config.to_dict(),
+            "subjects": split,
+            "sessions": {part: [s.session_id for s in v] for part, v in entries.items()},
+            "left_out": skipped,
+            "frame_cnn_cv": cv,
+            "held_out": {"frame_cnn_accuracy": frame_cnn["test_accuracy"], "localisers": held_out},
+        },
+        created_by="spinefuse train bundle",
+    )
+    (work / "stages.json").unlink(missing_ok=True)
+    _check_out(out)
+    if out.exists():
+        old = out.with_name(f".{out.name}.old")
+        shutil.rmtree(old, ignore_errors=True)
+        out.rename(old)
+        work.rename(out)
+        shutil.rmtree(old, ignore_errors=True)
+    else:
+        out.parent.mkdir(parents=True, exist_ok=True)
+        work.rename(out)
+    return out / bundle_json.name
