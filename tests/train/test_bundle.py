@@ -58,7 +58,7 @@ def test_split_is_by_subject_and_uses_the_manifests_splits(cohort: Path) -> None
     manifest = read_manifest(cohort)
     subjects = manifest.subjects()
     split = split_subjects(manifest, subjects, seed=0)
-    assert sorted(sum(split.values(), [])) == subjects
+    assert sorted(s for part in split.values() for s in part) == subjects
     assert all(split.values())
     assert len(split["test"]) == len(split["val"]) == 1 and len(split["train"]) == 2
     assert split == split_subjects(manifest, subjects, seed=0)
@@ -86,36 +86,36 @@ def test_bundle_trains_analyses_and_resumes(cohort: Path, tmp_path: Path) -> Non
     out = tmp_path / "lab-models"
     seen: list[str] = []
 
-    class Interrupt(Exception):
+    class StopTrainingError(Exception):
         pass
 
     def interrupting(stage: str, done: int, total: int) -> None:
         seen.append(stage)
-        if stage.startswith("Fusion localiser"):
-            raise Interrupt
+        if stage.startswith("US localiser"):  # the last of VARIANTS
+            raise StopTrainingError
 
-    with pytest.raises(Interrupt):
+    with pytest.raises(StopTrainingError):
         train_bundle(cohort, out, TINY, progress=interrupting)
     work = tmp_path / ".lab-models.building"
     stages = json.loads((work / "stages.json").read_text())["stages"]
-    assert {"cv", "frame_cnn", "force", "us"} <= set(stages) and "fusion" not in stages
+    assert {"cv", "frame_cnn", "fusion", "force"} <= set(stages) and "us" not in stages
     assert not out.exists()
 
     rerun: list[str] = []
     path = train_bundle(cohort, out, TINY, progress=lambda s, d, t: rerun.append(s))
-    assert not any(s.startswith(("frame CNN", "Force localiser", "US localiser")) for s in rerun)
-    assert any(s.startswith("Fusion localiser") for s in rerun)
+    assert not any(s.startswith(("frame CNN", "Force localiser", "Fusion localiser")) for s in rerun)
+    assert any(s.startswith("US localiser") for s in rerun)
     assert not work.exists()
 
     doc = json.loads(path.read_text())
     trained = doc["trained_on"]
     assert doc["created_by"] == "spinefuse train bundle" and trained["simulated"] is True
     split = trained["subjects"]
-    assert sorted(sum(split.values(), [])) == read_manifest(cohort).subjects()
+    assert sorted(s for part in split.values() for s in part) == read_manifest(cohort).subjects()
     assert not set(split["test"]) & (set(split["train"]) | set(split["val"]))
     cv = trained["frame_cnn_cv"]
     assert len(cv["folds"]) == 2 and 0.0 <= cv["mean_accuracy"] <= 1.0
-    assert sorted(sum((f["subjects"] for f in cv["folds"]), [])) == sorted(split["train"] + split["val"])
+    assert sorted(s for f in cv["folds"] for s in f["subjects"]) == sorted(split["train"] + split["val"])
     held = trained["held_out"]["localisers"]
     n_test_levels = held["fusion"]["levels"]
     assert n_test_levels >= 4 and all(held[v]["levels"] == n_test_levels for v in ("force", "us"))
