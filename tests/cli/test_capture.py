@@ -18,7 +18,7 @@ def test_capture_with_the_sim_backend_writes_a_valid_session(tmp_path: Path) -> 
     args = ["--backend", "sim", "--bmi", "24", "--out", str(out), "--frame-size", "64x48", "--length", "40"]
     result = runner.invoke(app, ["capture", *args, "--seed", "2"])
     assert result.exit_code == 0, result.output
-    assert "SIMULATED capture of subject SIM-01 (BMI 24), 15 N, 20 mm/s" in result.stdout
+    assert "SIMULATED capture of subject SIM-01 (BMI 24), 15 N, 20 mm/s" in " ".join(result.stdout.split())
     assert runner.invoke(app, ["validate", str(out)]).exit_code == 0
     session = open_session(out)
     assert session.metadata["force_setpoint_n"] == 15.0 and session.metadata["simulated"] is True
