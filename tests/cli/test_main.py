@@ -56,6 +56,7 @@ def test_the_command_tree_is_what_we_document() -> None:
             ("facet",),
             ("replay",),
             ("figures",),
+            ("label",),
             ("reproduce",),
             ("cohort", "run"),
             ("cohort", "report"),
@@ -65,6 +66,7 @@ def test_the_command_tree_is_what_we_document() -> None:
             ("train", "fusion"),
             ("train", "default"),
             ("train", "facet"),
+            ("train", "bundle"),
         ]
     )
 
