@@ -346,7 +346,7 @@ def bench_memory(short: Path, long: Path, seconds: tuple[int, int]) -> dict[str,
 def bench_wrench(path: Path, repeat: int) -> dict[str, Any]:
     from mcap.reader import make_reader
 
-    from spinefuse.io.ros import MessageDecoder, RawTopic, decode_vectors, new_typestore, role_spec
+    from spinefuse.io.ros import MessageDecoder, RawTopic, decode_vectors, new_typestore, role_specs
 
     payloads: list[bytes] = []
     log_t: list[int] = []
@@ -356,9 +356,8 @@ def bench_wrench(path: Path, repeat: int) -> dict[str, Any]:
             log_t.append(message.log_time)
     store = new_typestore("cdr")
     decoder = MessageDecoder(store, "cdr")
-    spec = role_spec(WRENCH_TYPE, store)
-    assert spec is not None and spec.role == "wrench"
-    raw = RawTopic(WRENCH_TOPIC, WRENCH_TYPE, "cdr", log_t_ns=log_t, payloads=payloads, spec=spec)
+    spec = role_specs(WRENCH_TYPE, store)["wrench"]
+    raw = RawTopic(WRENCH_TOPIC, WRENCH_TYPE, "cdr", log_t_ns=log_t, payloads=payloads, specs={"wrench": spec})
     n = len(payloads)
 
     def vectorised() -> npt.NDArray[np.float64]:

@@ -42,16 +42,19 @@ def session_tables(session: Session) -> list[Table | str]:
             s.msgtype,
             str(s.count),
             _rate(s.rate_hz),
-            s.role or "",
+            ", ".join(s.roles) or s.role or "",
             str(len(s.gaps)),
             "; ".join(notes),
         )
     lines.append(topics)
     roles = Table(title="Roles", title_justify="left")
-    for col in ("role", "stream", "why", "other candidates"):
+    for col in ("role", "stream", "field", "why", "other candidates"):
         roles.add_column(col)
     for r in session.roles:
-        roles.add_row(r.role, r.topic or "[yellow]none[/yellow]", r.reason, ", ".join(r.candidates))
+        field = r.field or ""
+        if r.passed_over:
+            field += "; passed over: " + "; ".join(r.passed_over)
+        roles.add_row(r.role, r.topic or "[yellow]none[/yellow]", field, r.reason, ", ".join(r.candidates))
     lines.append(roles)
     if session.metadata:
         subject = session.metadata.get("subject_id", "?")

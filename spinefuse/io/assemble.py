@@ -3,6 +3,8 @@
 Shared by the MCAP and rosbags readers. Role choice (documented in data_schema/README.md): an explicit
 override wins; otherwise the candidates of a role are ranked by (position in the role's default topic
 names, type priority, most messages, topic name), and the choice is reported with the other candidates.
+One topic can fill several roles (a custom message carrying both a pose and a wrench); inside a message the
+field is found by structure (see `structure.py`), and the chosen field and those passed over are reported.
 """
 
 from __future__ import annotations
@@ -37,6 +39,7 @@ from .session import (
     TimeBase,
     WrenchTrack,
 )
+from .structure import TARGETS
 from .timing import find_gaps, order_samples, rate_hz
 
 FrameSourceFactory = Callable[[RawTopic, "np.ndarray[Any, Any]", "np.ndarray[Any, Any]"], FrameSource]
@@ -47,11 +50,11 @@ their times."""
 def rank_candidates(role: Role, topics: list[RawTopic]) -> list[RawTopic]:
     """Candidates of `role`, best first (see the module docstring)."""
     defaults = topic_roles()["roles"][role]["default_topics"]
-    found = [t for t in topics if t.spec is not None and t.spec.role == role and t.error is None]
+    found = [t for t in topics if role in t.specs and t.error is None and role not in t.role_errors]
 
     def rank(t: RawTopic) -> tuple[int, int, int, str]:
         named = defaults.index(t.topic) if t.topic in defaults else len(defaults)
-        return named, t.spec.priority if t.spec else 99, -len(t.log_t_ns), t.topic
+        return named, t.specs[role].priority, -len(t.log_t_ns), t.topic
 
     return sorted(found, key=rank)
 
@@ -89,7 +92,7 @@ def assemble_session(
 ) -> Session:
     """Choose a topic per role, decode it on the chosen time base and describe every topic."""
     roles: dict[str, RoleChoice] = {}
-    used: dict[str, Role] = {}
+    used: dict[str, list[Role]] = {}
     session = Session(source=path, format=fmt, time_base=options.time_base, warnings=warnings)
     tracks: dict[str, Any] = {}
     stream_extra: dict[str, dict[str, Any]] = {}
@@ -98,7 +101,7 @@ def assemble_session(
         explicit = options.topic_for(role)
         if explicit is not None:
             raw = by_name.get(explicit)
-            if raw is None or raw.spec is None or raw.spec.role != role:
+            if raw is None or raw.spec(role) is None:
                 what = (
                     "not in the recording"
                     if raw is None
@@ -121,18 +124,19 @@ def assemble_session(
                 track, extra, reason = _decode_role(role, raw, decoder, options, frame_source, session)
             except (DecodeError, ValueError, KeyError, AttributeError, TypeError, IndexError) as exc:
                 detail = exc.detail if isinstance(exc, DecodeError) else str(exc)
-                raw.error = f"cannot decode {raw.msgtype}: {detail}"
-                warnings.append(f"{raw.topic}: {raw.error}")
+                raw.role_errors[role] = f"cannot decode {raw.msgtype}: {detail}"
+                warnings.append(f"{raw.topic}: {raw.role_errors[role]}")
                 continue
             if track is None:
                 warnings.append(f"{raw.topic}: {reason}")
                 continue
             tracks[role] = track
-            stream_extra[raw.topic] = extra
-            used[raw.topic] = role
+            stream_extra.setdefault(raw.topic, {}).update(extra)
+            used.setdefault(raw.topic, []).append(role)
             others = tuple(t.topic for t in candidates if t is not raw)
             why = "requested" if explicit else reason
-            choice = RoleChoice(role, raw.topic, others, why)
+            spec = raw.specs[role]
+            choice = RoleChoice(role, raw.topic, others, why, spec.describe(), spec.passed_over)
             break
         if choice is None:
             roles[role] = RoleChoice(
@@ -145,14 +149,23 @@ def assemble_session(
     session.frames = tracks.get("frames")
     session.probability = tracks.get("probability")
     session.roles = tuple(roles[r] for r in ROLES)
-    session.streams = tuple(_stream_info(t, used.get(t.topic), stream_extra.get(t.topic, {})) for t in topics)
+    session.streams = tuple(
+        _stream_info(t, used.get(t.topic, []), stream_extra.get(t.topic, {})) for t in topics
+    )
     return session
 
 
 def _nothing_found(role: Role, topics: list[RawTopic]) -> str:
     accepted = ", ".join(e["msgtype"] for e in topic_roles()["roles"][role]["types"])
+    carried = ", ".join(t for t, target in TARGETS.items() if target.role == role)
+    if carried:
+        accepted += f", or any message carrying {carried}"
     found = ", ".join(sorted({t.msgtype for t in topics})) or "no topics"
-    failed = [f"{t.topic}: {t.error}" for t in topics if t.error and t.spec and t.spec.role == role]
+    failed = [
+        f"{t.topic}: {t.error or t.role_errors.get(role)}"
+        for t in topics
+        if role in t.specs and (t.error or role in t.role_errors)
+    ]
     tail = f"; unusable candidates: {'; '.join(failed)}" if failed else ""
     return f"looked for {accepted}; found {found}{tail}"
 
@@ -180,8 +193,11 @@ def _decode_role(
     reason = f"type {raw.msgtype}" + (
         ", a default topic name" if raw.topic in topic_roles()["roles"][role]["default_topics"] else ""
     )
+    spec = raw.specs[role]
+    if spec.node:
+        reason += f", field {spec.describe()}"
     if role == "frames":
-        stamps = _head_stamps(raw)
+        stamps = _head_stamps(raw) if spec.header_at_front else None
         t = _times(raw, stamps, options.time_base, session)
         order = order_samples(t)
         source = frame_source(raw, order.keep, t[order.keep])
@@ -201,8 +217,7 @@ def _decode_role(
         )
         return stream, extra, reason
     if role == "probability":
-        assert raw.spec is not None
-        values = decode_scalar(raw, decoder, raw.spec)
+        values = decode_scalar(raw, decoder, spec)
         t = _times(raw, None, options.time_base, session)
         order = order_samples(t)
         extra = {
@@ -213,14 +228,13 @@ def _decode_role(
             "nonfinite": int(np.count_nonzero(~np.isfinite(values))),
         }
         return ScalarTrack(t[order.keep], values[order.keep], "probability", raw.topic), extra, reason
-    assert raw.spec is not None
     child = None
-    if raw.spec.kind == "tf":
+    if spec.kind == "tf":
         child, why = choose_tf_child(raw, decoder, options.tf_child_frame)
         if child is None:
             return None, {}, why
         reason = f"{reason}, {why}"
-    samples: PoseSamples = decode_vectors(raw, decoder, raw.spec, child)
+    samples: PoseSamples = decode_vectors(raw, decoder, spec, child)
     log = np.asarray(raw.log_t_ns, dtype=np.int64)[samples.index]
     t = (
         log
@@ -287,13 +301,18 @@ def _head_stamps(raw: RawTopic) -> np.ndarray[Any, Any] | None:
     return sec * 1_000_000_000 + nsec
 
 
-def _stream_info(raw: RawTopic, role: Role | None, extra: dict[str, Any]) -> StreamInfo:
+def _stream_info(raw: RawTopic, roles: list[Role], extra: dict[str, Any]) -> StreamInfo:
     t = extra.get("t", np.asarray(raw.log_t_ns, dtype=np.int64))
+    role = roles[0] if roles else None
+    errors = [raw.error] if raw.error else []
+    errors += [e for r, e in raw.role_errors.items() if r not in roles]
     return StreamInfo(
         topic=raw.topic,
         msgtype=raw.msgtype,
         count=len(raw.log_t_ns),
         role=role,
+        roles=tuple(r for r in ROLES if r in roles),
+        fields={r: spec.describe() for r, spec in raw.specs.items() if spec.kind != "scalar"},
         declared_count=raw.declared_count,
         encoding=raw.encoding,
         rate_hz=rate_hz(t),
@@ -305,5 +324,5 @@ def _stream_info(raw: RawTopic, role: Role | None, extra: dict[str, Any]) -> Str
         out_of_order=extra.get("out_of_order", 0),
         nonfinite=extra.get("nonfinite", 0),
         frame_shape=extra.get("frame_shape"),
-        error=raw.error,
+        error="; ".join(errors) or None,
     )

@@ -31,11 +31,12 @@ from .ros import (
     Encoding,
     MessageDecoder,
     RawTopic,
+    RoleSpec,
     add_definition,
-    image_from_message,
+    frame_image,
     new_typestore,
     normalize_msgtype,
-    role_spec,
+    role_specs,
 )
 from .session import FrameSource, Labels, Session
 from .sidecar import attach_sidecars
@@ -177,14 +178,11 @@ class _Scan:
                 failure = add_definition(self._store(store_key), msgtype, fmt, text)
                 if failure and msgtype not in self._store(store_key).fielddefs:
                     raw.error = failure
-            spec = (
-                role_spec(msgtype, self._store(store_key)) if encoding != "json" else role_spec(msgtype, None)
-            )
-            raw.spec = spec
-            if spec is not None and spec.role == "frames":
+            raw.specs = role_specs(msgtype, self._store(store_key) if encoding != "json" else None)
+            if "frames" in raw.specs:
                 frames = []
                 raw.heads = []
-            elif spec is not None:
+            elif raw.wants_payloads:
                 raw.payloads = []
         elif encoding is None:
             raw = RawTopic(
@@ -403,10 +401,12 @@ class _McapFrames(FrameSource):
         locations: list[_Location],
         decoder: MessageDecoder,
         msgtype: str,
+        spec: RoleSpec,
         topic: str,
     ) -> None:
         super().__init__(t_ns)
         self._path, self._locations, self._decoder, self._msgtype = path, locations, decoder, msgtype
+        self._spec = spec
         self.topic = topic
         self._cached: tuple[int, bytes] | None = None
 
@@ -421,7 +421,7 @@ class _McapFrames(FrameSource):
     def _image(self, fd: int, index: int) -> npt.NDArray[Any]:
         try:
             payload = self._payload(fd, self._locations[index])
-            return image_from_message(self._decoder.decode(payload, self._msgtype), self._msgtype)
+            return frame_image(self._decoder.decode(payload, self._msgtype), self._spec)
         except (ValueError, OSError) as exc:  # ImageError is a ValueError
             raise DecodeError(self._path, f"frame {index}: {exc}", topic=self.topic) from exc
 
@@ -480,7 +480,13 @@ def open_mcap(path: Path, options: OpenOptions) -> Session:
     def frame_source(raw: RawTopic, keep: npt.NDArray[np.intp], t_ns: npt.NDArray[np.int64]) -> FrameSource:
         locations = by_topic[raw.topic].frames or []
         return _McapFrames(
-            path, t_ns, [locations[i] for i in keep], decoders[raw.encoding], raw.msgtype, raw.topic
+            path,
+            t_ns,
+            [locations[i] for i in keep],
+            decoders[raw.encoding],
+            raw.msgtype,
+            raw.specs["frames"],
+            raw.topic,
         )
 
     session = assemble_session(path, "mcap", topics, decoders, options, frame_source, warnings)

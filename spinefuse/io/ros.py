@@ -1,8 +1,16 @@
 """ROS messages, whatever the container: types from embedded definitions, role specs and decoding.
 
 Containers (MCAP, ROS 1 bags, ROS 2 bags) hand over raw payloads; this module turns them into arrays.
-Stamped pose and wrench messages have a fixed layout once their frame_id length is fixed, so batches of
-equal-length payloads are decoded with one `numpy` view instead of one Python call per message.
+What a message type carries is found by structure (`structure.py`: a PoseStamped, Pose, TransformStamped,
+Transform, WrenchStamped, Wrench, Image or CompressedImage at any depth, with its std_msgs/Header, whatever
+the fields are named; several candidates of one role are ranked by name hint, depth, definition order).
+`data_schema/topics.json` adds the priority of known types and the types read by a fixed path (tf2_msgs
+TFMessage, std_msgs Float32/Float64).
+
+Decoding: when the values are the last float64 of every payload and the header leads it (PoseStamped,
+WrenchStamped, and any custom type laid out like them), batches of equal-length payloads are decoded with
+one `numpy` view; otherwise each payload is deserialised once and the values and stamp read along the
+paths found for its type.
 """
 
 from __future__ import annotations
@@ -12,6 +20,8 @@ import io
 import json
 from collections.abc import Sequence
 from dataclasses import dataclass, field
+from functools import cache
+from operator import attrgetter
 from types import SimpleNamespace
 from typing import Any, Literal
 
@@ -19,7 +29,8 @@ import numpy as np
 import numpy.typing as npt
 
 from ..schema import topic_roles
-from .session import Role
+from .session import ROLES, Role
+from .structure import choose, find_candidates
 
 Encoding = Literal["cdr", "ros1", "json"]
 
@@ -34,12 +45,33 @@ def normalize_msgtype(name: str) -> str:
 
 @dataclass(frozen=True)
 class RoleSpec:
-    """How a message type fills a role: where the value sits (`path`), what kind it is, its priority."""
+    """How a message type fills a role.
+
+    `path`: where the values sit (a Pose, Transform, Wrench, image, the TFMessage `transforms` or a scalar);
+    `kind`: what they are; `priority`: the type's rank among topics (topics.json; types found only by
+    structure rank 5). `header_path`: the header that stamps them (None without one); `header_at_front`:
+    its stamp is at bytes 4–12 of every payload; `tail_doubles`: the values are the payload's last
+    `tail_doubles` float64 (enables the batch decode). `node`/`found_type`: the message matched by
+    structure, and `passed_over` the other candidates of the role in the type, each with why.
+    """
 
     role: Role
     kind: str
     path: str
     priority: int
+    header_path: str | None = None
+    header_at_front: bool = False
+    tail_doubles: int | None = None
+    node: str = ""
+    found_type: str = ""
+    passed_over: tuple[str, ...] = ()
+
+    def describe(self) -> str:
+        """The chosen field, for reports: 'poseStamped.pose (geometry_msgs/PoseStamped poseStamped)'."""
+        if not self.found_type:
+            return self.path or "(the message)"
+        node = f" {self.node}" if self.node else ""
+        return f"{self.path or '(the message)'} ({self.found_type.replace('/msg/', '/')}{node})"
 
 
 @dataclass
@@ -56,8 +88,17 @@ class RawTopic:
     payloads: list[bytes] | None = None
     heads: list[bytes] | None = None
     declared_count: int | None = None
-    spec: RoleSpec | None = None
+    specs: dict[Role, RoleSpec] = field(default_factory=dict)
     error: str | None = None
+    role_errors: dict[Role, str] = field(default_factory=dict)
+
+    def spec(self, role: Role) -> RoleSpec | None:
+        return self.specs.get(role)
+
+    @property
+    def wants_payloads(self) -> bool:
+        """Pose, wrench and probability candidates keep whole payloads (frames only their heads)."""
+        return bool(self.specs) and "frames" not in self.specs
 
 
 class MessageDecoder:
@@ -105,73 +146,86 @@ def add_definition(store: Any, msgtype: str, fmt: str, text: str) -> str | None:
     return None
 
 
-def _known_specs() -> dict[str, RoleSpec]:
-    specs: dict[str, RoleSpec] = {}
+GENERIC_PRIORITY = 5
+"""Rank of a type that topics.json does not list, found by structure alone: after every listed type."""
+
+
+@dataclass(frozen=True)
+class _TableEntry:
+    kind: str
+    path: str | None
+    priority: int
+
+
+@cache
+def _table() -> dict[str, dict[Role, _TableEntry]]:
+    """topics.json by message type: kind, fixed path (tf and scalars only) and priority per role."""
+    out: dict[str, dict[Role, _TableEntry]] = {}
     for role, table in topic_roles()["roles"].items():
         for entry in table["types"]:
-            specs[entry["msgtype"]] = RoleSpec(role, entry["kind"], entry.get("path", ""), entry["priority"])
-    return specs
+            out.setdefault(entry["msgtype"], {})[role] = _TableEntry(
+                entry["kind"], entry.get("path"), entry["priority"]
+            )
+    return out
 
 
-_GENERIC = {
-    "geometry_msgs/msg/Pose": ("pose", "pose"),
-    "geometry_msgs/msg/Transform": ("pose", "transform"),
-    "geometry_msgs/msg/Wrench": ("wrench", "wrench"),
-}
+@cache
+def _standard_fielddefs() -> dict[str, Any]:
+    """The standard ROS 2 types, for messages without embedded definitions (JSON encoding)."""
+    return dict(new_typestore("cdr").fielddefs)
 
 
-def role_spec(msgtype: str, typestore: Any) -> RoleSpec | None:
-    """The role a message type can fill: from data_schema/topics.json, else by finding a Pose, Transform or
-    Wrench field (not inside an array) up to three levels deep. Generic matches rank below known types."""
-    known = _known_specs().get(msgtype)
-    if known is not None:
-        return known
-    fielddefs = getattr(typestore, "fielddefs", {})
-
-    def search(name: str, prefix: str, depth: int) -> RoleSpec | None:
-        if depth > 3 or name not in fielddefs:
-            return None
-        for fname, (nodetype, detail) in fielddefs[name][1]:
-            if int(nodetype) != 2:  # rosbags Nodetype.NAME: a nested message, not an array or base type
+def role_specs(msgtype: str, typestore: Any) -> dict[Role, RoleSpec]:
+    """Every role a message type can fill, in role order (see the module docstring and structure.py)."""
+    fielddefs = getattr(typestore, "fielddefs", None) or _standard_fielddefs()
+    table = _table().get(msgtype, {})
+    out: dict[Role, RoleSpec] = {}
+    for role, entry in table.items():
+        if entry.path is not None:
+            header = "header" if entry.kind == "tf" else None
+            out[role] = RoleSpec(role, entry.kind, entry.path, entry.priority, header_path=header)
+    if msgtype in fielddefs:
+        chosen = choose(find_candidates(msgtype, fielddefs))
+        if "frames" in chosen:
+            chosen = {"frames": chosen["frames"]}
+        for role, (best, others) in chosen.items():
+            if role in out:
                 continue
-            path = f"{prefix}{fname}"
-            if detail in _GENERIC:
-                role, kind = _GENERIC[detail]
-                return RoleSpec(role, kind, path, 5)  # type: ignore[arg-type]
-            found = search(detail, path + ".", depth + 1)
-            if found:
-                return found
-        return None
-
-    return search(msgtype, "", 0)
-
-
-def get_path(msg: Any, path: str) -> Any:
-    for part in path.split(".") if path else []:
-        msg = getattr(msg, part)
-    return msg
+            known = table.get(role)
+            out[role] = RoleSpec(
+                role,
+                best.kind,
+                best.path,
+                known.priority if known else GENERIC_PRIORITY,
+                header_path=best.header_path,
+                header_at_front=best.header_at_front,
+                tail_doubles=best.tail_doubles,
+                node=best.node,
+                found_type=best.found_type,
+                passed_over=tuple(f"{c.describe()}: {why}" for c, why in others),
+            )
+    return {r: out[r] for r in ROLES if r in out}
 
 
-def find_header(msg: Any, path: str = "") -> Any:
-    """The message's std_msgs/Header: on the message itself, else on the first sub-message along `path`
-    that has one (iiwa's CartesianPose keeps it in `poseStamped.header`). None without any."""
-    node = msg
-    for part in ["", *path.split(".")] if path else [""]:
-        if part:
-            node = getattr(node, part, None)
-        header = getattr(node, "header", None)
-        if header is not None:
-            return header
-    return None
+def get_path(msg: Any, path: str | None) -> Any:
+    """The sub-message at a dotted field path ('' or None: the message itself)."""
+    return attrgetter(path)(msg) if path else msg
 
 
-def header_stamp_ns(msg: Any, path: str = "") -> int | None:
-    """header.stamp as int64 ns (ROS 2 sec/nanosec, ROS 1 sec/nsec, or JSON), None without a header."""
-    stamp = getattr(find_header(msg, path), "stamp", None)
+def stamp_ns(header: Any) -> int | None:
+    """A header's stamp as int64 ns (ROS 2 sec/nanosec, ROS 1 sec/nsec, or JSON), None without one."""
+    stamp = getattr(header, "stamp", None)
     if stamp is None:
         return None
     nsec = getattr(stamp, "nanosec", getattr(stamp, "nsec", 0))
     return int(stamp.sec) * 1_000_000_000 + int(nsec)
+
+
+def header_stamp_ns(msg: Any, header_path: str | None = "header") -> int | None:
+    """The stamp of the header at `header_path` in `msg` as int64 ns; None without one."""
+    if header_path is None:
+        return None
+    return stamp_ns(get_path(msg, header_path))
 
 
 class PoseSamples:
@@ -193,30 +247,34 @@ class PoseSamples:
 
 
 def _trailing_doubles(
-    payloads: Sequence[bytes], encoding: Encoding, n: int
+    payloads: Sequence[bytes], encoding: Encoding, n: int, stamped: bool
 ) -> tuple[npt.NDArray[np.int64], npt.NDArray[np.float64]] | None:
-    """Header stamp and the trailing `n` float64 of Header-led messages, vectorised per payload length.
+    """Header stamp and the trailing `n` float64 of each payload, vectorised per payload length.
 
-    Valid for messages laid out as Header then `n` doubles (PoseStamped, WrenchStamped): with the length
-    fixed, every offset is fixed. Returns None when a payload is too short or big-endian CDR shows up.
+    Valid for messages whose values are their last `n` doubles and, when `stamped`, whose header leads
+    (PoseStamped, WrenchStamped, custom types laid out like them): the values end the payload and the stamp
+    sits at bytes 4–12 whatever lies between. Without a header the stamps are -1. Returns None when a payload
+    is too short or big-endian CDR shows up.
     """
     count = len(payloads)
-    stamps = np.empty(count, dtype=np.int64)
+    stamps = np.full(count, -1, dtype=np.int64)
     values = np.empty((count, n), dtype=np.float64)
     lengths = np.fromiter((len(p) for p in payloads), dtype=np.int64, count=count)
     stamp_at = 4  # CDR: after the 4-byte encapsulation header; ROS 1: after the uint32 seq
+    shortest = stamp_at + 12 + 8 * n if stamped else 8 * n + (4 if encoding == "cdr" else 0)
     for length in np.unique(lengths):
         idx = np.flatnonzero(lengths == length)
-        if length < stamp_at + 12 + 8 * n:
+        if length < shortest:
             return None
         block = np.frombuffer(b"".join(payloads[int(i)] for i in idx), dtype=np.uint8).reshape(
             len(idx), length
         )
         if encoding == "cdr" and np.any(block[:, 1] != 1):
             return None  # big-endian or XCDR2 encapsulation: leave it to the generic decoder
-        sec = block[:, stamp_at : stamp_at + 4].copy().view("<i4" if encoding == "cdr" else "<u4")[:, 0]
-        nsec = block[:, stamp_at + 4 : stamp_at + 8].copy().view("<u4")[:, 0]
-        stamps[idx] = sec.astype(np.int64) * 1_000_000_000 + nsec.astype(np.int64)
+        if stamped:
+            sec = block[:, stamp_at : stamp_at + 4].copy().view("<i4" if encoding == "cdr" else "<u4")[:, 0]
+            nsec = block[:, stamp_at + 4 : stamp_at + 8].copy().view("<u4")[:, 0]
+            stamps[idx] = sec.astype(np.int64) * 1_000_000_000 + nsec.astype(np.int64)
         values[idx] = block[:, length - 8 * n :].copy().view("<f8")
     return stamps, values
 
@@ -229,9 +287,6 @@ def _quat(q: Any) -> list[float]:
     return [float(q.x), float(q.y), float(q.z), float(q.w)]
 
 
-_FAST = {"geometry_msgs/msg/PoseStamped": 7, "geometry_msgs/msg/WrenchStamped": 6}
-
-
 def decode_vectors(
     raw: RawTopic, decoder: MessageDecoder, spec: RoleSpec, tf_child: str | None = None
 ) -> PoseSamples:
@@ -240,22 +295,24 @@ def decode_vectors(
     n_out = 6 if spec.role == "wrench" else 7
     if not payloads:
         return PoseSamples(np.empty(0, np.int64), np.empty((0, n_out)), "")
-    first = decoder.decode(payloads[0], raw.msgtype)
-    frame_id = str(getattr(find_header(first, spec.path), "frame_id", ""))
-    fast = _FAST.get(raw.msgtype)
-    if fast and decoder.encoding != "json" and spec.kind in ("pose", "wrench"):
-        result = _trailing_doubles(payloads, decoder.encoding, fast)
-        if result is not None and _agrees(result, payloads, decoder, raw.msgtype, spec):
-            return PoseSamples(result[0], result[1], frame_id)
     if spec.kind == "tf":
         return _decode_tf(payloads, decoder, raw.msgtype, tf_child)
+    first = decoder.decode(payloads[0], raw.msgtype)
+    header = get_path(first, spec.header_path) if spec.header_path is not None else None
+    frame_id = str(getattr(header, "frame_id", ""))
+    child = str(getattr(get_path(first, spec.node), "child_frame_id", "")) if spec.kind == "transform" else ""
+    stamped = spec.header_path is not None
+    if spec.tail_doubles == n_out and decoder.encoding != "json" and (spec.header_at_front or not stamped):
+        result = _trailing_doubles(payloads, decoder.encoding, n_out, stamped)
+        if result is not None and _agrees(result, payloads, decoder, raw.msgtype, spec):
+            return PoseSamples(result[0], result[1], frame_id, child)
     stamps = np.full(len(payloads), -1, dtype=np.int64)
     values = np.empty((len(payloads), n_out), dtype=np.float64)
     for i, payload in enumerate(payloads):
         msg = decoder.decode(payload, raw.msgtype)
-        stamps[i] = header_stamp_ns(msg, spec.path) or -1
+        stamps[i] = header_stamp_ns(msg, spec.header_path) or -1
         values[i] = _values(get_path(msg, spec.path), spec.kind)
-    return PoseSamples(stamps, values, frame_id)
+    return PoseSamples(stamps, values, frame_id, child)
 
 
 def _values(part: Any, kind: str) -> list[float]:
@@ -277,7 +334,10 @@ def _agrees(
     for i in {0, len(payloads) - 1}:
         msg = decoder.decode(payloads[i], msgtype)
         expected = np.array(_values(get_path(msg, spec.path), spec.kind))
-        if header_stamp_ns(msg) != result[0][i] or not np.array_equal(expected, result[1][i], equal_nan=True):
+        stamp = header_stamp_ns(msg, spec.header_path)
+        if (-1 if stamp is None else stamp) != result[0][i]:
+            return False
+        if not np.array_equal(expected, result[1][i], equal_nan=True):
             return False
     return True
 
@@ -317,9 +377,9 @@ def _decode_tf(
 
 def decode_scalar(raw: RawTopic, decoder: MessageDecoder, spec: RoleSpec) -> npt.NDArray[np.float64]:
     """Decode a scalar topic (std_msgs Float32/Float64 `data`)."""
+    value = attrgetter(spec.path)
     return np.array(
-        [float(get_path(decoder.decode(p, raw.msgtype), spec.path)) for p in raw.payloads or []],
-        dtype=np.float64,
+        [float(value(decoder.decode(p, raw.msgtype))) for p in raw.payloads or []], dtype=np.float64
     )
 
 
@@ -338,6 +398,11 @@ _RAW_LAYOUT = {
     "bgra8": (np.uint8, 4),
     "8uc3": (np.uint8, 3),
 }
+
+
+def frame_image(msg: Any, spec: RoleSpec) -> npt.NDArray[Any]:
+    """Pixels of the image a frames message carries at `spec.path` (see `image_from_message`)."""
+    return image_from_message(get_path(msg, spec.path), spec.found_type or "sensor_msgs/msg/Image")
 
 
 def image_from_message(msg: Any, msgtype: str) -> npt.NDArray[Any]:

@@ -17,7 +17,7 @@ import numpy.typing as npt
 from ..errors import DecodeError, RecordingError
 from .assemble import assemble_session
 from .options import OpenOptions
-from .ros import Encoding, MessageDecoder, RawTopic, image_from_message, normalize_msgtype, role_spec
+from .ros import Encoding, MessageDecoder, RawTopic, RoleSpec, frame_image, normalize_msgtype, role_specs
 from .session import FrameSource, Session
 from .sidecar import attach_sidecars
 
@@ -48,10 +48,10 @@ class _BagFrames(FrameSource):
         t_log: npt.NDArray[np.int64],
         keep: npt.NDArray[np.intp],
         t_ns: npt.NDArray[np.int64],
-        msgtype: str,
+        spec: RoleSpec,
     ) -> None:
         super().__init__(t_ns)
-        self._paths, self._topic, self._msgtype = list(paths), topic, msgtype
+        self._paths, self._topic, self._spec = list(paths), topic, spec
         self._keep, self._t_log = keep, t_log
 
     def _messages(
@@ -64,7 +64,7 @@ class _BagFrames(FrameSource):
 
     def _image(self, index: int, reader: Any, conn: Any, raw: bytes) -> npt.NDArray[Any]:
         try:
-            return image_from_message(reader.deserialize(raw, conn.msgtype), self._msgtype)
+            return frame_image(reader.deserialize(raw, conn.msgtype), self._spec)
         except Exception as exc:  # rosbags' SerdeError, ImageError, short payloads
             raise DecodeError(self._paths[0], f"frame {index}: {exc}", topic=self._topic) from exc
 
@@ -101,18 +101,15 @@ def _collect(reader: Any) -> tuple[list[RawTopic], int]:
         raw = topics.get(conn.topic)
         if raw is None:
             raw = RawTopic(conn.topic, msgtype, encoding, declared_count=0)
-            raw.spec = (
-                role_spec(conn.msgtype, reader.typestore)
-                if conn.msgtype in reader.typestore.fielddefs
-                else None
-            )
+            if conn.msgtype in reader.typestore.fielddefs:
+                raw.specs = role_specs(conn.msgtype, reader.typestore)
             if conn.msgtype not in reader.typestore.fielddefs:
                 unsupported[conn.topic] = (
                     f"type {conn.msgtype} has no definition in the bag or the ROS 2 defaults"
                 )
-            if raw.spec is not None and raw.spec.role == "frames":
+            if "frames" in raw.specs:
                 raw.heads = []
-            elif raw.spec is not None:
+            elif raw.wants_payloads:
                 raw.payloads = []
             topics[conn.topic] = raw
         raw.declared_count = (raw.declared_count or 0) + int(conn.msgcount)
@@ -169,7 +166,8 @@ def open_rosbag(path: Path, options: OpenOptions) -> Session:
     fmt = "rosbag2" if is2 else "rosbag1"
 
     def frame_source(raw: RawTopic, keep: npt.NDArray[np.intp], t_ns: npt.NDArray[np.int64]) -> FrameSource:
-        return _BagFrames(paths, raw.topic, np.asarray(raw.log_t_ns, dtype=np.int64), keep, t_ns, raw.msgtype)
+        spec = raw.specs["frames"]
+        return _BagFrames(paths, raw.topic, np.asarray(raw.log_t_ns, dtype=np.int64), keep, t_ns, spec)
 
     session = assemble_session(path, fmt, topics, decoders, options, frame_source, warnings)
     attach_sidecars(session, options)

@@ -215,9 +215,14 @@ class StreamInfo:
     nonfinite: int = 0
     frame_shape: tuple[int, ...] | None = None
     error: str | None = None
+    roles: tuple[Role, ...] = ()
+    """Every role the topic fills (`role` is the first; one message type can carry a pose and a wrench)."""
+    fields: dict[str, str] = field(default_factory=dict)
+    """Per role the topic can fill, the field read (found by structure) and the type found there."""
 
     def to_dict(self) -> dict[str, Any]:
         out = {k: v for k, v in self.__dict__.items()}
+        out["roles"] = list(self.roles)
         out["gaps"] = [{"start_ns": g.start_ns, "duration_s": g.duration_ns / 1e9} for g in self.gaps]
         out["frame_shape"] = list(self.frame_shape) if self.frame_shape else None
         return out
@@ -231,6 +236,10 @@ class RoleChoice:
     topic: str | None
     candidates: tuple[str, ...]
     reason: str
+    field: str | None = None
+    """The field of the chosen topic's messages that is read, with the type found there."""
+    passed_over: tuple[str, ...] = ()
+    """Other fields of the same messages that could fill the role, each with the rule that passed it over."""
 
 
 @dataclass(frozen=True)
@@ -362,7 +371,7 @@ class Session:
 
     def stream(self, role: Role) -> StreamInfo | None:
         """The `StreamInfo` that fills `role`, if any."""
-        return next((s for s in self.streams if s.role == role), None)
+        return next((s for s in self.streams if s.role == role or role in s.roles), None)
 
     def summary(self) -> dict[str, Any]:
         """A JSON-ready description (what `spinefuse inspect --json` prints)."""
@@ -376,7 +385,7 @@ class Session:
             "metadata": self.metadata,
             "labels": self.labels.to_dict() if self.labels else None,
             "roles": [
-                r.__dict__ | {"candidates": list(r.candidates)}
+                r.__dict__ | {"candidates": list(r.candidates), "passed_over": list(r.passed_over)}
                 for r in sorted(self.roles, key=lambda r: ROLES.index(r.role))
             ],
             "streams": [s.to_dict() for s in self.streams],
