@@ -357,7 +357,9 @@ def bench_wrench(path: Path, repeat: int) -> dict[str, Any]:
     store = new_typestore("cdr")
     decoder = MessageDecoder(store, "cdr")
     spec = role_specs(WRENCH_TYPE, store)["wrench"]
-    raw = RawTopic(WRENCH_TOPIC, WRENCH_TYPE, "cdr", log_t_ns=log_t, payloads=payloads, specs={"wrench": spec})
+    raw = RawTopic(
+        WRENCH_TOPIC, WRENCH_TYPE, "cdr", log_t_ns=log_t, payloads=payloads, specs={"wrench": spec}
+    )
     n = len(payloads)
 
     def vectorised() -> npt.NDArray[np.float64]:

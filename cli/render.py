@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from rich.markup import escape
 from rich.table import Table
 
 from spinefuse.io import Session
@@ -48,14 +49,15 @@ def session_tables(session: Session) -> list[Table | str]:
         )
     lines.append(topics)
     roles = Table(title="Roles", title_justify="left")
-    for col in ("role", "stream", "field", "why", "other candidates"):
+    for col in ("role", "stream", "why", "other candidates"):
         roles.add_column(col)
     for r in session.roles:
-        field = r.field or ""
-        if r.passed_over:
-            field += "; passed over: " + "; ".join(r.passed_over)
-        roles.add_row(r.role, r.topic or "[yellow]none[/yellow]", field, r.reason, ", ".join(r.candidates))
+        roles.add_row(r.role, r.topic or "[yellow]none[/yellow]", r.reason, ", ".join(r.candidates))
     lines.append(roles)
+    for r in session.roles:
+        if r.topic is not None and r.field:
+            passed = "".join(f"; passed over {other}" for other in r.passed_over)
+            lines.append(escape(f"{r.role}: field {r.field} of {r.topic}{passed}"))
     if session.metadata:
         subject = session.metadata.get("subject_id", "?")
         lines.append(f"metadata: subject {subject}, {len(session.metadata)} fields")

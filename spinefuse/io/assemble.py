@@ -157,9 +157,9 @@ def assemble_session(
 
 def _nothing_found(role: Role, topics: list[RawTopic]) -> str:
     accepted = ", ".join(e["msgtype"] for e in topic_roles()["roles"][role]["types"])
-    carried = ", ".join(t for t, target in TARGETS.items() if target.role == role)
+    carried = [t.rsplit("/", 1)[-1] for t, target in TARGETS.items() if target.role == role]
     if carried:
-        accepted += f", or any message carrying {carried}"
+        accepted += f", or a message carrying one of {', '.join(carried)}"
     found = ", ".join(sorted({t.msgtype for t in topics})) or "no topics"
     failed = [
         f"{t.topic}: {t.error or t.role_errors.get(role)}"
@@ -194,8 +194,6 @@ def _decode_role(
         ", a default topic name" if raw.topic in topic_roles()["roles"][role]["default_topics"] else ""
     )
     spec = raw.specs[role]
-    if spec.node:
-        reason += f", field {spec.describe()}"
     if role == "frames":
         stamps = _head_stamps(raw) if spec.header_at_front else None
         t = _times(raw, stamps, options.time_base, session)

@@ -306,10 +306,53 @@ def decode_vectors(
         result = _trailing_doubles(payloads, decoder.encoding, n_out, stamped)
         if result is not None and _agrees(result, payloads, decoder, raw.msgtype, spec):
             return PoseSamples(result[0], result[1], frame_id, child)
+    get, with_stamp = _row_getter(spec, first)
+    decode, msgtype = decoder.decode, raw.msgtype
+    try:
+        rows = [get(decode(payload, msgtype)) for payload in payloads]
+    except (AttributeError, TypeError):  # a JSON message without some field: read it the slow way
+        return _decode_each(payloads, decoder, msgtype, spec, n_out, frame_id, child)
+    table = np.array(rows, dtype=np.float64).reshape(len(payloads), -1)
+    stamps = np.full(len(payloads), -1, dtype=np.int64)
+    if with_stamp:
+        stamps = table[:, n_out].astype(np.int64) * 1_000_000_000 + table[:, n_out + 1].astype(np.int64)
+        stamps[stamps == 0] = -1
+    return PoseSamples(stamps, np.ascontiguousarray(table[:, :n_out]), frame_id, child)
+
+
+_FIELDS = {
+    "wrench": ("force.x", "force.y", "force.z", "torque.x", "torque.y", "torque.z"),
+    "transform": ("translation.x", "translation.y", "translation.z", *(f"rotation.{c}" for c in "xyzw")),
+    "pose": ("position.x", "position.y", "position.z", *(f"orientation.{c}" for c in "xyzw")),
+}
+
+
+def _row_getter(spec: RoleSpec, first: Any) -> tuple[Any, bool]:
+    """One C-level getter of a message's values (and header sec, nsec when it has a stamp): the decode loop
+    then costs one deserialise and one call per message."""
+    prefix = f"{spec.path}." if spec.path else ""
+    names = [prefix + name for name in _FIELDS[spec.kind]]
+    stamp = None if spec.header_path is None else getattr(get_path(first, spec.header_path), "stamp", None)
+    if stamp is not None:
+        nsec = "nanosec" if hasattr(stamp, "nanosec") else "nsec"
+        names += [f"{spec.header_path}.stamp.sec", f"{spec.header_path}.stamp.{nsec}"]
+    return attrgetter(*names), stamp is not None
+
+
+def _decode_each(
+    payloads: Sequence[bytes],
+    decoder: MessageDecoder,
+    msgtype: str,
+    spec: RoleSpec,
+    n_out: int,
+    frame_id: str,
+    child: str,
+) -> PoseSamples:
+    """Message by message, tolerating messages without a header or stamp."""
     stamps = np.full(len(payloads), -1, dtype=np.int64)
     values = np.empty((len(payloads), n_out), dtype=np.float64)
     for i, payload in enumerate(payloads):
-        msg = decoder.decode(payload, raw.msgtype)
+        msg = decoder.decode(payload, msgtype)
         stamps[i] = header_stamp_ns(msg, spec.header_path) or -1
         values[i] = _values(get_path(msg, spec.path), spec.kind)
     return PoseSamples(stamps, values, frame_id, child)

@@ -172,3 +172,52 @@ def test_console_script_prints_no_traceback(tmp_path: Path) -> None:
     )
     assert proc.returncode == 1
     assert proc.stderr.strip() == f"Error: {empty}: the file is empty (0 bytes)"
+
+
+def _iiwa_wrench_mcap(path: Path) -> Path:
+    """An MCAP of iiwa_stack's current CartesianWrench (header, wrench, inaccuracy), defined inside it."""
+    from mcap.writer import Writer
+    from rosbags.typesys import Stores, get_types_from_msg, get_typestore
+
+    msgtype = "iiwa_msgs/msg/CartesianWrench"
+    store = get_typestore(Stores.ROS2_HUMBLE)
+    text = "std_msgs/Header header\ngeometry_msgs/Wrench wrench\ngeometry_msgs/Wrench inaccuracy\n"
+    store.register(get_types_from_msg(text, msgtype))
+    t = store.types
+    vec = t["geometry_msgs/msg/Vector3"]
+    with path.open("wb") as f:
+        writer = Writer(f)
+        writer.start(profile="ros2")
+        schema = writer.register_schema(
+            msgtype, "ros2msg", store.generate_msgdef(msgtype, ros_version=2)[0].encode()
+        )
+        channel = writer.register_channel("/iiwa/state/CartesianWrench", "cdr", schema)
+        for i in range(5):
+            header = t["std_msgs/msg/Header"](
+                stamp=t["builtin_interfaces/msg/Time"](sec=i, nanosec=0), frame_id="ee"
+            )
+            wrench = t["geometry_msgs/msg/Wrench"](
+                force=vec(x=0.0, y=float(i), z=-10.0), torque=vec(x=0, y=0, z=0)
+            )
+            msg = t[msgtype](header=header, wrench=wrench, inaccuracy=wrench)
+            data = bytes(store.serialize_cdr(msg, msgtype))
+            writer.add_message(channel, log_time=i * 10**9, data=data, publish_time=i * 10**9)
+        writer.finish()
+    return path
+
+
+def test_inspect_says_which_field_was_read_and_which_was_passed_over(tmp_path: Path) -> None:
+    path = _iiwa_wrench_mcap(tmp_path / "iiwa.mcap")
+    doc = json.loads(runner.invoke(app, ["inspect", str(path), "--json"]).stdout)
+    wrench = next(r for r in doc["roles"] if r["role"] == "wrench")
+    assert wrench["field"] == "wrench (geometry_msgs/Wrench wrench)"
+    assert wrench["passed_over"] == [
+        "inaccuracy (geometry_msgs/Wrench): named like a command, target or error "
+        "(the chosen one: neutral name)"
+    ]
+    result = runner.invoke(app, ["inspect", str(path)], terminal_width=200)
+    assert result.exit_code == 0, result.output
+    assert (
+        "wrench: field wrench (geometry_msgs/Wrench wrench) of /iiwa/state/CartesianWrench; passed over "
+        "inaccuracy (geometry_msgs/Wrench): named like a command" in " ".join(result.stdout.split())
+    )

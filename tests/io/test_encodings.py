@@ -1,7 +1,8 @@
 """Message encodings and custom types: ros1 and JSON MCAP, ROS 1 bags and ROS 2 bags with embedded types.
 
-The custom types (iiwa_stack's CartesianPose/CartesianWrench, and an unknown type holding a Wrench) are
-defined only inside the recordings, as a lab's own messages would be.
+The custom types (iiwa_stack's current CartesianPose/CartesianWrench, and an unknown type holding a Wrench)
+are defined only inside the recordings, as a lab's own messages would be. The older iiwa layouts, lbr_fri_idl
+and nested wrappers are in test_structure.py.
 """
 
 from __future__ import annotations
@@ -21,21 +22,13 @@ IIWA_POSE = """geometry_msgs/PoseStamped poseStamped
 RedundancyInformation redundancy
 ================================================================================
 MSG: iiwa_msgs/RedundancyInformation
+float64 e1
 int32 status
 int32 turn
-float64 e1
 """
 IIWA_WRENCH = """std_msgs/Header header
 geometry_msgs/Wrench wrench
-CartesianQuantity inaccuracy
-================================================================================
-MSG: iiwa_msgs/CartesianQuantity
-float32 x
-float32 y
-float32 z
-float32 a
-float32 b
-float32 c
+geometry_msgs/Wrench inaccuracy
 """
 PROBE_STATE = """std_msgs/Header header
 string mode
@@ -106,7 +99,9 @@ def _messages(store: Any, ros1: bool) -> list[tuple[str, str, int, Any]]:
         wrench = types["geometry_msgs/msg/Wrench"](
             force=vec(x=force[i, 0], y=force[i, 1], z=force[i, 2]), torque=vec(x=0.0, y=0.0, z=0.0)
         )
-        q = types["iiwa_msgs/msg/CartesianQuantity"](x=0.0, y=0.0, z=0.0, a=0.0, b=0.0, c=0.0)
+        q = types["geometry_msgs/msg/Wrench"](
+            force=vec(x=0.5, y=0.5, z=0.5), torque=vec(x=0.01, y=0.01, z=0.01)
+        )
         out.append(
             (
                 "/iiwa/state/CartesianWrench",
