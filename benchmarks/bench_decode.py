@@ -1,6 +1,7 @@
 """Decode benchmark: pose/wrench payloads of standard and custom layouts, against bare deserialisation.
 
-For each layout, `N` payloads are serialised in memory (CDR) and decoded three ways, best of `--repeat`:
+For each layout, `N` payloads are serialised in memory (CDR) and decoded three ways, alternating, best of
+`--repeat` rounds:
 
 * `decode_vectors` (what the readers use: the batch numpy view when the values end the payload and the
   header leads it, else one deserialise per message and the values read along the paths found by structure);
@@ -103,14 +104,17 @@ def _hand_written(role: str, path: str) -> Callable[[Any], list[float]]:
     return pose
 
 
-def _best(fn: Callable[[], Any], repeat: int) -> float:
-    times = []
+def _best_interleaved(cases: dict[str, Callable[[], Any]], repeat: int) -> dict[str, float]:
+    """Best time of each case over `repeat` rounds, the cases alternating within each round (so that load
+    from other processes falls on all of them alike)."""
+    times: dict[str, list[float]] = {name: [] for name in cases}
     for _ in range(repeat):
-        gc.collect()
-        started = time.perf_counter()
-        fn()
-        times.append(time.perf_counter() - started)
-    return min(times)
+        for name, fn in cases.items():
+            gc.collect()
+            started = time.perf_counter()
+            fn()
+            times[name].append(time.perf_counter() - started)
+    return {name: min(t) for name, t in times.items()}
 
 
 def bench_layout(name: str, n: int, repeat: int) -> dict[str, Any]:
@@ -143,11 +147,7 @@ def bench_layout(name: str, n: int, repeat: int) -> dict[str, Any]:
         return out
 
     agree = bool(np.array_equal(structural(), by_name()))
-    t = {
-        "decode_vectors": _best(structural, repeat),
-        "bare": _best(bare, repeat),
-        "by_name": _best(by_name, repeat),
-    }
+    t = _best_interleaved({"decode_vectors": structural, "bare": bare, "by_name": by_name}, repeat)
     batch = spec.tail_doubles is not None and spec.header_at_front
     ratio = t["decode_vectors"] / t["bare"]
     return {

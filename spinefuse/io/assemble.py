@@ -117,6 +117,9 @@ def assemble_session(
             candidates = [raw]
         else:
             candidates = rank_candidates(role, topics)
+        wanted = options.field_for(role)
+        if wanted is not None:
+            candidates = _with_field(path, role, wanted, candidates)
         choice: RoleChoice | None = None
         for raw in candidates:
             decoder = decoders[raw.encoding]
@@ -134,7 +137,9 @@ def assemble_session(
             stream_extra.setdefault(raw.topic, {}).update(extra)
             used.setdefault(raw.topic, []).append(role)
             others = tuple(t.topic for t in candidates if t is not raw)
-            why = "requested" if explicit else reason
+            why = ("requested" if explicit else reason) + (
+                f", field {wanted!r} as requested" if wanted else ""
+            )
             spec = raw.specs[role]
             choice = RoleChoice(role, raw.topic, others, why, spec.describe(), spec.passed_over)
             break
@@ -153,6 +158,22 @@ def assemble_session(
         _stream_info(t, used.get(t.topic, []), stream_extra.get(t.topic, {})) for t in topics
     )
     return session
+
+
+def _with_field(path: Path, role: Role, wanted: str, candidates: list[RawTopic]) -> list[RawTopic]:
+    """The candidates whose type has the requested field, each set to read it; none is an error."""
+    kept = []
+    for raw in candidates:
+        spec = raw.specs[role].with_field(wanted)
+        if spec is not None:
+            raw.specs[role] = spec
+            kept.append(raw)
+    if candidates and not kept:
+        found = "; ".join(
+            f"{t.topic}: {', '.join(t.specs[role].fields()) or '(the message)'}" for t in candidates
+        )
+        raise RoleError(path, f"no {role} candidate has a field {wanted!r}; fields found: {found}")
+    return kept
 
 
 def _nothing_found(role: Role, topics: list[RawTopic]) -> str:

@@ -15,9 +15,12 @@ from .session import TimeBase
 class OpenOptions:
     """Options every reader understands; the ones that do not apply to a format are ignored.
 
-    Topic overrides name the stream for a role; `tf_child_frame` picks the probe frame in `/tf`;
-    `csv_columns` maps CSV roles to column names (see data_schema/README.md, "CSV traces").
-    `position_unit` / `time_unit` describe CSV columns ('m' or 'mm'; 's', 'ms', 'us' or 'ns').
+    Topic overrides name the stream for a role; `fields` names, per role, the field read inside its
+    messages (a path `spinefuse inspect` lists, e.g. {"pose": "reading.commanded_pose"}), in place of the
+    rule that picks among several candidates (data_schema/README.md, "Decoding by structure");
+    `tf_child_frame` picks the probe frame in `/tf`; `csv_columns` maps CSV roles to column names (see
+    data_schema/README.md, "CSV traces"). `position_unit` / `time_unit` describe CSV columns ('m' or 'mm';
+    's', 'ms', 'us' or 'ns').
     """
 
     time_base: TimeBase = "log"
@@ -26,6 +29,7 @@ class OpenOptions:
     frames_topic: str | None = None
     probability_topic: str | None = None
     tf_child_frame: str | None = None
+    fields: dict[str, str] = field(default_factory=dict)
     csv_columns: dict[str, Any] = field(default_factory=dict)
     position_unit: str | None = None
     time_unit: str | None = None
@@ -34,6 +38,10 @@ class OpenOptions:
 
     def topic_for(self, role: str) -> str | None:
         value = getattr(self, f"{role}_topic", None)
+        return value if isinstance(value, str) else None
+
+    def field_for(self, role: str) -> str | None:
+        value = self.fields.get(role)
         return value if isinstance(value, str) else None
 
     def merged(self, **overrides: Any) -> OpenOptions:

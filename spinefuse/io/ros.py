@@ -19,7 +19,7 @@ import base64
 import io
 import json
 from collections.abc import Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from functools import cache
 from operator import attrgetter
 from types import SimpleNamespace
@@ -30,7 +30,7 @@ import numpy.typing as npt
 
 from ..schema import topic_roles
 from .session import ROLES, Role
-from .structure import choose, find_candidates
+from .structure import Candidate, choose, find_candidates
 
 Encoding = Literal["cdr", "ros1", "json"]
 
@@ -65,6 +65,8 @@ class RoleSpec:
     node: str = ""
     found_type: str = ""
     passed_over: tuple[str, ...] = ()
+    alternatives: tuple[RoleSpec, ...] = ()
+    """The candidates passed over, as specs of their own (for a requested field)."""
 
     def describe(self) -> str:
         """The chosen field, for reports: 'poseStamped.pose (geometry_msgs/PoseStamped poseStamped)'."""
@@ -72,6 +74,24 @@ class RoleSpec:
             return self.path or "(the message)"
         node = f" {self.node}" if self.node else ""
         return f"{self.path or '(the message)'} ({self.found_type.replace('/msg/', '/')}{node})"
+
+    def label(self) -> str:
+        """The found field and its type: 'reading.pose (geometry_msgs/PoseStamped)'."""
+        return f"{self.node or '(the message)'} ({self.found_type.replace('/msg/', '/')})"
+
+    def fields(self) -> list[str]:
+        """The paths that can be requested for this role: the chosen field's, then the others'."""
+        return [s.node or s.path for s in (self, *self.alternatives) if s.node or s.path]
+
+    def with_field(self, wanted: str) -> RoleSpec | None:
+        """The candidate whose found field (or value path) is `wanted`, the others passed over as not
+        requested; None when the type has no such candidate."""
+        every = (self, *self.alternatives)
+        for spec in every:
+            if wanted in (spec.node, spec.path):
+                others = tuple(f"{s.label()}: not the requested field" for s in every if s is not spec)
+                return replace(spec, passed_over=others, alternatives=())
+        return None
 
 
 @dataclass
@@ -192,19 +212,27 @@ def role_specs(msgtype: str, typestore: Any) -> dict[Role, RoleSpec]:
             if role in out:
                 continue
             known = table.get(role)
-            out[role] = RoleSpec(
-                role,
-                best.kind,
-                best.path,
-                known.priority if known else GENERIC_PRIORITY,
-                header_path=best.header_path,
-                header_at_front=best.header_at_front,
-                tail_doubles=best.tail_doubles,
-                node=best.node,
-                found_type=best.found_type,
+            priority = known.priority if known else GENERIC_PRIORITY
+            out[role] = replace(
+                _spec_of(best, priority),
                 passed_over=tuple(f"{c.describe()}: {why}" for c, why in others),
+                alternatives=tuple(_spec_of(c, priority) for c, _ in others),
             )
     return {r: out[r] for r in ROLES if r in out}
+
+
+def _spec_of(c: Candidate, priority: int) -> RoleSpec:
+    return RoleSpec(
+        c.role,
+        c.kind,
+        c.path,
+        priority,
+        header_path=c.header_path,
+        header_at_front=c.header_at_front,
+        tail_doubles=c.tail_doubles,
+        node=c.node,
+        found_type=c.found_type,
+    )
 
 
 def get_path(msg: Any, path: str | None) -> Any:

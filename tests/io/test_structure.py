@@ -552,3 +552,34 @@ def test_image_inside_an_unknown_wrapper_is_a_frames_stream(tmp_path: Path, cont
     assert header.frames is not None
     np.testing.assert_array_equal(header.frames.t_ns, T0 + np.arange(4) * 50_000_000 + 7)
     assert any(w.startswith("/us/frame: header stamps missing") for w in header.warnings)
+
+
+def test_a_requested_field_replaces_the_rule(tmp_path: Path) -> None:
+    store = _store(False, {"lab_msgs/msg/ProbeState": PROBE_STATE})
+    path = _write("mcap_cdr", tmp_path / "lab.mcap", store, _probe_messages(store, False))
+    mapping = tmp_path / "mapping.json"
+    mapping.write_text('{"time_base": "header", "fields": {"pose": "reading.commanded_pose"}}')
+    from spinefuse.io.options import load_mapping
+
+    session = open_session(path, load_mapping(mapping))
+    assert session.pose is not None and session.wrench is not None
+    np.testing.assert_array_equal(session.pose.position_m, np.full((N, 3), 9.0))
+    np.testing.assert_array_equal(session.pose.t_ns, _truth().t_ns - 7_000_000)
+    np.testing.assert_array_equal(session.wrench.force_n, _truth().force_n)  # the wrench keeps its rule
+    choice = next(r for r in session.roles if r.role == "pose")
+    assert choice.field == "reading.commanded_pose.pose (geometry_msgs/PoseStamped reading.commanded_pose)"
+    assert choice.passed_over == ("reading.pose (geometry_msgs/PoseStamped): not the requested field",)
+    assert choice.reason.endswith("field 'reading.commanded_pose' as requested")
+
+
+def test_a_requested_field_that_no_candidate_has_lists_the_fields(tmp_path: Path) -> None:
+    from spinefuse.errors import RoleError
+
+    store = _store(False, {"lab_msgs/msg/ProbeState": PROBE_STATE})
+    path = _write("mcap_cdr", tmp_path / "lab.mcap", store, _probe_messages(store, False))
+    with pytest.raises(RoleError) as info:
+        open_session(path, OpenOptions(fields={"pose": "reading.target"}))
+    message = str(info.value)
+    assert str(path) in message
+    assert "no pose candidate has a field 'reading.target'" in message
+    assert "/lab/probe_state: reading.pose, reading.commanded_pose" in message
