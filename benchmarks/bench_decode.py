@@ -120,7 +120,14 @@ def _best_interleaved(cases: dict[str, Callable[[], Any]], repeat: int) -> dict[
 def bench_layout(name: str, n: int, repeat: int) -> dict[str, Any]:
     from rosbags.typesys import get_types_from_msg
 
-    from spinefuse.io.ros import MessageDecoder, RawTopic, decode_vectors, new_typestore, role_specs
+    from spinefuse.io.ros import (
+        MessageDecoder,
+        RawTopic,
+        batch_offset,
+        decode_vectors,
+        new_typestore,
+        role_specs,
+    )
 
     msgtype, text, role = LAYOUTS[name]
     store = new_typestore("cdr")
@@ -148,7 +155,7 @@ def bench_layout(name: str, n: int, repeat: int) -> dict[str, Any]:
 
     agree = bool(np.array_equal(structural(), by_name()))
     t = _best_interleaved({"decode_vectors": structural, "bare": bare, "by_name": by_name}, repeat)
-    batch = spec.tail_doubles is not None and spec.header_at_front
+    batch = batch_offset(spec, "cdr", width) is not None
     ratio = t["decode_vectors"] / t["bare"]
     return {
         "layout": name,

@@ -7,10 +7,12 @@ the fields are named; several candidates of one role are ranked by name hint, de
 `data_schema/topics.json` adds the priority of known types and the types read by a fixed path (tf2_msgs
 TFMessage, std_msgs Float32/Float64).
 
-Decoding: when the values are the last float64 of every payload and the header leads it (PoseStamped,
-WrenchStamped, and any custom type laid out like them), batches of equal-length payloads are decoded with
-one `numpy` view; otherwise each payload is deserialised once and the values and stamp read along the
-paths found for its type.
+Decoding: when the values are float64 followed only by fixed-size fields and the header leads the message
+(PoseStamped, WrenchStamped, both iiwa_msgs layouts of CartesianPose and CartesianWrench, any custom type
+laid out like them), the values sit at a fixed distance from the end of every payload and the stamp at bytes
+4–12, so batches of equal-length payloads are decoded with one `numpy` view (checked against the generic
+decoder on the first, middle and last message). Otherwise each payload is deserialised once and the values
+and stamp read with one getter along the paths found for its type.
 """
 
 from __future__ import annotations
@@ -30,7 +32,7 @@ import numpy.typing as npt
 
 from ..schema import topic_roles
 from .session import ROLES, Role
-from .structure import Candidate, choose, find_candidates
+from .structure import Candidate, choose, find_candidates, trailing_bytes
 
 Encoding = Literal["cdr", "ros1", "json"]
 
@@ -50,8 +52,9 @@ class RoleSpec:
     `path`: where the values sit (a Pose, Transform, Wrench, image, the TFMessage `transforms` or a scalar);
     `kind`: what they are; `priority`: the type's rank among topics (topics.json; types found only by
     structure rank 5). `header_path`: the header that stamps them (None without one); `header_at_front`:
-    its stamp is at bytes 4–12 of every payload; `tail_doubles`: the values are the payload's last
-    `tail_doubles` float64 (enables the batch decode). `node`/`found_type`: the message matched by
+    its stamp is at bytes 4–12 of every payload; `value_doubles`: the values are that many float64 and
+    nothing else; `trailing`: (size, alignment) of the fixed-size primitives after them, None when something
+    of variable size follows (both enable the batch decode). `node`/`found_type`: the message matched by
     structure, and `passed_over` the other candidates of the role in the type, each with why.
     """
 
@@ -61,7 +64,8 @@ class RoleSpec:
     priority: int
     header_path: str | None = None
     header_at_front: bool = False
-    tail_doubles: int | None = None
+    value_doubles: int | None = None
+    trailing: tuple[tuple[int, int], ...] | None = None
     node: str = ""
     found_type: str = ""
     passed_over: tuple[str, ...] = ()
@@ -229,7 +233,8 @@ def _spec_of(c: Candidate, priority: int) -> RoleSpec:
         priority,
         header_path=c.header_path,
         header_at_front=c.header_at_front,
-        tail_doubles=c.tail_doubles,
+        value_doubles=c.value_doubles,
+        trailing=c.trailing,
         node=c.node,
         found_type=c.found_type,
     )
@@ -275,21 +280,23 @@ class PoseSamples:
 
 
 def _trailing_doubles(
-    payloads: Sequence[bytes], encoding: Encoding, n: int, stamped: bool
+    payloads: Sequence[bytes], encoding: Encoding, n: int, stamped: bool, after: int = 0
 ) -> tuple[npt.NDArray[np.int64], npt.NDArray[np.float64]] | None:
-    """Header stamp and the trailing `n` float64 of each payload, vectorised per payload length.
+    """Header stamp and the `n` float64 that end `after` bytes before the end of each payload, vectorised
+    per payload length.
 
-    Valid for messages whose values are their last `n` doubles and, when `stamped`, whose header leads
-    (PoseStamped, WrenchStamped, custom types laid out like them): the values end the payload and the stamp
-    sits at bytes 4–12 whatever lies between. Without a header the stamps are -1. Returns None when a payload
-    is too short or big-endian CDR shows up.
+    Valid for messages whose values are `n` doubles followed by `after` bytes of fixed-size fields and, when
+    `stamped`, whose header leads (PoseStamped, WrenchStamped, iiwa_msgs CartesianPose and CartesianWrench,
+    custom types laid out like them): the stamp sits at bytes 4–12 and the values at a fixed distance from
+    the end, whatever lies between. Without a header the stamps are -1. Returns None when a payload is too
+    short or big-endian CDR shows up.
     """
     count = len(payloads)
     stamps = np.full(count, -1, dtype=np.int64)
     values = np.empty((count, n), dtype=np.float64)
     lengths = np.fromiter((len(p) for p in payloads), dtype=np.int64, count=count)
     stamp_at = 4  # CDR: after the 4-byte encapsulation header; ROS 1: after the uint32 seq
-    shortest = stamp_at + 12 + 8 * n if stamped else 8 * n + (4 if encoding == "cdr" else 0)
+    shortest = after + (stamp_at + 12 + 8 * n if stamped else 8 * n + (4 if encoding == "cdr" else 0))
     for length in np.unique(lengths):
         idx = np.flatnonzero(lengths == length)
         if length < shortest:
@@ -303,7 +310,7 @@ def _trailing_doubles(
             sec = block[:, stamp_at : stamp_at + 4].copy().view("<i4" if encoding == "cdr" else "<u4")[:, 0]
             nsec = block[:, stamp_at + 4 : stamp_at + 8].copy().view("<u4")[:, 0]
             stamps[idx] = sec.astype(np.int64) * 1_000_000_000 + nsec.astype(np.int64)
-        values[idx] = block[:, length - 8 * n :].copy().view("<f8")
+        values[idx] = block[:, length - after - 8 * n : length - after].copy().view("<f8")
     return stamps, values
 
 
@@ -330,8 +337,9 @@ def decode_vectors(
     frame_id = str(getattr(header, "frame_id", ""))
     child = str(getattr(get_path(first, spec.node), "child_frame_id", "")) if spec.kind == "transform" else ""
     stamped = spec.header_path is not None
-    if spec.tail_doubles == n_out and decoder.encoding != "json" and (spec.header_at_front or not stamped):
-        result = _trailing_doubles(payloads, decoder.encoding, n_out, stamped)
+    after = batch_offset(spec, decoder.encoding, n_out)
+    if after is not None:
+        result = _trailing_doubles(payloads, decoder.encoding, n_out, stamped, after)
         if result is not None and _agrees(result, payloads, decoder, raw.msgtype, spec):
             return PoseSamples(result[0], result[1], frame_id, child)
     get, with_stamp = _row_getter(spec, first)
@@ -346,6 +354,15 @@ def decode_vectors(
         stamps = table[:, n_out].astype(np.int64) * 1_000_000_000 + table[:, n_out + 1].astype(np.int64)
         stamps[stamps == 0] = -1
     return PoseSamples(stamps, np.ascontiguousarray(table[:, :n_out]), frame_id, child)
+
+
+def batch_offset(spec: RoleSpec, encoding: Encoding, n_out: int) -> int | None:
+    """Bytes between the values and the payload's end when the batch decode applies, else None."""
+    if encoding == "json" or spec.value_doubles != n_out or spec.trailing is None:
+        return None
+    if spec.header_path is not None and not spec.header_at_front:
+        return None
+    return trailing_bytes(spec.trailing, encoding)
 
 
 _FIELDS = {
@@ -401,8 +418,8 @@ def _agrees(
     msgtype: str,
     spec: RoleSpec,
 ) -> bool:
-    """Check the vectorised decode against the generic decoder on the first and last message."""
-    for i in {0, len(payloads) - 1}:
+    """Check the vectorised decode against the generic decoder on the first, middle and last message."""
+    for i in sorted({0, len(payloads) // 2, len(payloads) - 1}):
         msg = decoder.decode(payloads[i], msgtype)
         expected = np.array(_values(get_path(msg, spec.path), spec.kind))
         stamp = header_stamp_ns(msg, spec.header_path)

@@ -35,7 +35,7 @@ The chosen path, and each candidate passed over with the rule that passed it ove
 from __future__ import annotations
 
 import re
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Any
 
 from .session import Role
@@ -93,8 +93,11 @@ class Candidate:
     `node` is the path to the found message (`""` = the message itself), `path` the path to the values
     (Pose, Transform, Wrench or the image), `header_path` the path to the header whose stamp times the
     values (None without one). `header_at_front`: the header is reached through first fields only, so its
-    stamp sits at bytes 4–12 of every payload (CDR and ROS 1). `tail_doubles`: the values are the last
-    `tail_doubles` float64 of every payload (None when they are not), which the batch decoder uses.
+    stamp sits at bytes 4–12 of every payload (CDR and ROS 1). `value_doubles`: how many float64 the values
+    are when they are nothing else (Pose 7, Wrench 6). `trailing`: (size, alignment) in bytes of every
+    primitive serialised after the values, when all of them have a fixed size (None when a string or
+    sequence follows): the values then end at a fixed distance from the end of every payload, which the
+    batch decoder uses.
     """
 
     role: Role
@@ -104,7 +107,8 @@ class Candidate:
     path: str
     header_path: str | None
     header_at_front: bool
-    tail_doubles: int | None
+    value_doubles: int | None
+    trailing: tuple[tuple[int, int], ...] | None
     hint: int
     depth: int
     order: int
@@ -162,15 +166,56 @@ def _double_count(fielddefs: dict[str, Any], msgtype: str, depth: int = 0) -> in
     return total or None
 
 
+PRIMITIVE_BYTES = {
+    "bool": 1, "byte": 1, "char": 1, "int8": 1, "uint8": 1, "int16": 2, "uint16": 2,
+    "int32": 4, "uint32": 4, "float32": 4, "int64": 8, "uint64": 8, "float64": 8,
+}  # fmt: skip
+
+
+def _fixed(
+    fielddefs: dict[str, Any], nodetype: int, detail: Any, depth: int = 0
+) -> list[tuple[int, int]] | None:
+    """(size, alignment) of each primitive a field serialises to, when its size is fixed; else None."""
+    if nodetype == 1:  # base type: ('float64', 0); strings have no fixed size
+        size = PRIMITIVE_BYTES.get(detail[0])
+        return None if size is None else [(size, size)]
+    if nodetype == 2:
+        if detail not in fielddefs or depth > MAX_DEPTH:
+            return None
+        out: list[tuple[int, int]] = []
+        for _name, inner_type, inner in _fields(fielddefs, detail):
+            part = _fixed(fielddefs, inner_type, inner, depth + 1)
+            if part is None:
+                return None
+            out += part
+        return out
+    if nodetype == 3:  # fixed-size array: ((nodetype, detail), count), no length prefix
+        (inner_type, inner), count = detail
+        part = _fixed(fielddefs, int(inner_type), inner, depth + 1)
+        return None if part is None else part * int(count)
+    return None  # sequences
+
+
+def trailing_bytes(trailing: tuple[tuple[int, int], ...], encoding: str) -> int | None:
+    """Bytes after the values in a payload: ROS 1 packs; CDR aligns each primitive to its size counted from
+    the values' end (8-aligned, as they are float64). None when a CDR payload could end in padding."""
+    if encoding == "ros1":
+        return sum(size for size, _ in trailing)
+    pos = 0
+    for size, align in trailing:
+        pos = -(-pos // align) * align + size
+    return pos if pos % 4 == 0 else None
+
+
 @dataclass(frozen=True)
 class _Level:
-    """A message on the path from the top to a candidate: its path, type, and whether it is reached
-    through first fields only (`front`) or last fields only (`tail`)."""
+    """A message on the path from the top to a candidate: its path, type, whether it is reached through
+    first fields only (`front`), and the index of the field the path follows into (`child`)."""
 
     path: str
     msgtype: str
     front: bool
-    tail: bool
+    child: int = -1
 
 
 def _header_field(fielddefs: dict[str, Any], msgtype: str) -> tuple[str, bool] | None:
@@ -193,16 +238,24 @@ def find_candidates(msgtype: str, fielddefs: dict[str, Any]) -> list[Candidate]:
             return
         if name not in fielddefs or len(stack) >= MAX_DEPTH or name == HEADER:
             return
-        fields = _fields(fielddefs, name)
-        for i, (fname, nodetype, detail) in enumerate(fields):
+        for i, (fname, nodetype, detail) in enumerate(_fields(fielddefs, name)):
             if nodetype != 2:
                 continue
-            child = _Level(
-                _join(level.path, fname), detail, level.front and i == 0, level.tail and i == len(fields) - 1
-            )
-            visit(child, [*stack, level])
+            child = _Level(_join(level.path, fname), detail, level.front and i == 0)
+            visit(child, [*stack, replace(level, child=i)])
 
-    visit(_Level("", msgtype, True, True), [])
+    visit(_Level("", msgtype, True), [])
+    return out
+
+
+def _after(fielddefs: dict[str, Any], msgtype: str, index: int) -> list[tuple[int, int]] | None:
+    """The fixed-size primitives of the fields of `msgtype` after field `index`; None if one is not."""
+    out: list[tuple[int, int]] = []
+    for _name, nodetype, detail in _fields(fielddefs, msgtype)[index + 1 :]:
+        part = _fixed(fielddefs, nodetype, detail)
+        if part is None:
+            return None
+        out += part
     return out
 
 
@@ -220,16 +273,19 @@ def _candidate(
                 header_path = _join(ancestor.path, found[0])
                 at_front = ancestor.front and found[1]
                 break
-    tail: int | None = None
-    if target.role != "frames":
-        value_type = level.msgtype
-        value_is_last = level.tail
+    doubles: int | None = None
+    trailing: list[tuple[int, int]] | None = None
+    if target.role != "frames" and level.msgtype in fielddefs:
+        value_type, trailing = level.msgtype, []
         if target.value:
-            fields = _fields(fielddefs, level.msgtype) if level.msgtype in fielddefs else []
-            names = [f[0] for f in fields]
-            value_is_last = value_is_last and bool(names) and names[-1] == target.value
-            value_type = next((d for n, t, d in fields if n == target.value and t == 2), "")
-        tail = _double_count(fielddefs, value_type) if value_is_last else None
+            names = [f[0] for f in _fields(fielddefs, level.msgtype)]
+            index = names.index(target.value)
+            value_type = _fields(fielddefs, level.msgtype)[index][2]
+            trailing = _after(fielddefs, level.msgtype, index)
+        for ancestor in reversed(stack):
+            after = _after(fielddefs, ancestor.msgtype, ancestor.child) if trailing is not None else None
+            trailing = None if after is None or trailing is None else trailing + after
+        doubles = _double_count(fielddefs, value_type)
     return Candidate(
         role=target.role,
         kind=target.kind,
@@ -238,7 +294,8 @@ def _candidate(
         path=_join(level.path, target.value),
         header_path=header_path,
         header_at_front=at_front,
-        tail_doubles=tail,
+        value_doubles=doubles,
+        trailing=None if trailing is None else tuple(trailing),
         hint=name_hint(level.path),
         depth=len([p for p in level.path.split(".") if p]),
         order=order,

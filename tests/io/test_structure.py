@@ -18,7 +18,7 @@ import pytest
 from rosbags.typesys import Stores, get_types_from_msg, get_typestore
 
 from spinefuse.io import OpenOptions, open_session
-from spinefuse.io.ros import MessageDecoder, RawTopic, decode_vectors, role_specs
+from spinefuse.io.ros import MessageDecoder, RawTopic, batch_offset, decode_vectors, role_specs
 from spinefuse.io.structure import find_candidates, name_hint, words
 
 REDUNDANCY = """
@@ -275,14 +275,19 @@ def test_the_2019_iiwa_wrench_takes_the_message_header_and_skips_inaccuracy() ->
     store = _store(False, dict([IIWA["wrench_2019"]]))
     spec = role_specs("iiwa_msgs/msg/CartesianWrench", store)["wrench"]
     assert (spec.path, spec.header_path, spec.header_at_front) == ("wrench", "header", True)
-    assert spec.tail_doubles is None  # `inaccuracy` follows the wrench: no batch decode
+    # `inaccuracy` (six float64) follows the wrench: the values end 48 bytes before the payload's end
+    assert spec.value_doubles == 6 and spec.trailing == ((8, 8),) * 6
+    assert batch_offset(spec, "cdr", 6) == 48 and batch_offset(spec, "ros1", 6) == 48
     early = role_specs("iiwa_msgs/msg/CartesianWrench", _store(False, dict([IIWA["wrench_2015"]])))["wrench"]
-    assert (early.path, early.header_path, early.header_at_front, early.tail_doubles) == (
+    assert (early.path, early.header_path, early.header_at_front, early.trailing) == (
         "wrench.wrench",
         "wrench.header",
         True,
-        6,
+        (),
     )
+    pose = role_specs("iiwa_msgs/msg/CartesianPose", _store(False, dict([IIWA["pose_2019"]])))["pose"]
+    assert pose.trailing == ((8, 8), (4, 4), (4, 4))  # RedundancyInformation: e1, status, turn
+    assert batch_offset(pose, "cdr", 7) == 16
 
 
 class _Counting(MessageDecoder):
@@ -295,46 +300,114 @@ class _Counting(MessageDecoder):
         return super().decode(payload, msgtype)
 
 
-@pytest.mark.parametrize("ros1", [False, True])
-@pytest.mark.parametrize("layout", ["wrench_2015", "wrench_2019"])
-def test_batch_decode_for_tail_layouts_and_one_deserialise_per_message_otherwise(
-    ros1: bool, layout: str
-) -> None:
-    store = _store(ros1, dict([IIWA[layout], IIWA["pose_2019"]]))
-    messages = [m for m in _iiwa_messages(store, ros1, layout, "pose_2019") if "Wrench" in m[1]]
+BATCH_CALLS = 4
+"""Deserialisations of the batch decode: the first message (frame id), then the first, middle and last
+messages to check the batch against."""
+
+
+def _decode_counted(store: Any, ros1: bool, msgtype: str, msgs: list[Any], role: str) -> tuple[Any, int]:
     serialize = store.serialize_ros1 if ros1 else store.serialize_cdr
-    msgtype = "iiwa_msgs/msg/CartesianWrench"
-    raw = RawTopic("/w", msgtype, "ros1" if ros1 else "cdr", [m[2] for m in messages])
-    raw.payloads = [bytes(serialize(m[3], msgtype)) for m in messages]
+    raw = RawTopic("/t", msgtype, "ros1" if ros1 else "cdr", list(range(len(msgs))))
+    raw.payloads = [bytes(serialize(m, msgtype)) for m in msgs]
     decoder = _Counting(store, "ros1" if ros1 else "cdr")
-    samples = decode_vectors(raw, decoder, role_specs(msgtype, store)["wrench"])
+    samples = decode_vectors(raw, decoder, role_specs(msgtype, store)[role])  # type: ignore[index]
+    return samples, decoder.calls
+
+
+@pytest.mark.parametrize("ros1", [False, True])
+@pytest.mark.parametrize("layout", ["wrench_2015", "wrench_2019", "pose_2018", "pose_2019"])
+def test_every_iiwa_layout_is_batch_decoded(ros1: bool, layout: str) -> None:
+    wrench_layout = layout if layout.startswith("wrench") else "wrench_2019"
+    pose_layout = layout if layout.startswith("pose") else "pose_2019"
+    store = _store(ros1, dict([IIWA[wrench_layout], IIWA[pose_layout]]))
+    kind = "Wrench" if layout.startswith("wrench") else "Pose"
+    msgs = [m[3] for m in _iiwa_messages(store, ros1, wrench_layout, pose_layout) if kind in m[1]]
+    samples, calls = _decode_counted(store, ros1, f"iiwa_msgs/msg/Cartesian{kind}", msgs, kind.lower())
     truth = _truth()
+    expected = (
+        np.c_[truth.force_n, truth.torque_nm]
+        if kind == "Wrench"
+        else np.c_[truth.position_m, truth.quat_xyzw]
+    )
+    np.testing.assert_array_equal(samples.values, expected)
+    np.testing.assert_array_equal(samples.stamp_ns, truth.t_ns)
+    assert calls == BATCH_CALLS
+
+
+@pytest.mark.parametrize("ros1", [False, True])
+def test_fixed_fields_after_the_values_are_skipped_with_cdr_alignment(ros1: bool) -> None:
+    text = """std_msgs/Header header
+geometry_msgs/Wrench wrench
+float32[3] gains
+Tail tail
+================================================================================
+MSG: lab_msgs/Tail
+int16 code
+float64 scale
+"""
+    store = _store(ros1, {"lab_msgs/msg/Gains": text})
+    spec = role_specs("lab_msgs/msg/Gains", store)["wrench"]
+    # CDR from the wrench's end: 3 × float32 → 12, int16 → 14, float64 aligned to 8 → 16 + 8 = 24
+    assert batch_offset(spec, "cdr", 6) == 24 and batch_offset(spec, "ros1", 6) == 12 + 2 + 8
+    build, truth, types = _Build(store, ros1), _truth(), store.types
+    msgs = [
+        types["lab_msgs/msg/Gains"](
+            header=build.header(int(truth.t_ns[k]), "ft"),
+            wrench=build.wrench(truth.force_n[k], truth.torque_nm[k]),
+            gains=np.array([1.0, 2.0, 3.0], dtype=np.float32),
+            tail=types["lab_msgs/msg/Tail"](code=-3, scale=1e6 + k),
+        )
+        for k in range(N)
+    ]
+    samples, calls = _decode_counted(store, ros1, "lab_msgs/msg/Gains", msgs, "wrench")
     np.testing.assert_array_equal(samples.values, np.c_[truth.force_n, truth.torque_nm])
     np.testing.assert_array_equal(samples.stamp_ns, truth.t_ns)
-    # batch: the first message for the frame id, then the first and last to check the batch against
-    assert decoder.calls == (3 if layout == "wrench_2015" else N + 1)
+    assert calls == BATCH_CALLS
+
+
+@pytest.mark.parametrize("ros1", [False, True])
+def test_a_tail_that_may_end_in_padding_or_varies_is_decoded_message_by_message(ros1: bool) -> None:
+    text = "std_msgs/Header header\ngeometry_msgs/Wrench wrench\nuint8 flag\n"
+    store = _store(ros1, {"lab_msgs/msg/Flagged": text, "lab_msgs/msg/ProbeState": PROBE_STATE})
+    build, truth, types = _Build(store, ros1), _truth(), store.types
+    msgs = [
+        types["lab_msgs/msg/Flagged"](
+            header=build.header(int(truth.t_ns[k]), "ft"),
+            wrench=build.wrench(truth.force_n[k], truth.torque_nm[k]),
+            flag=k % 2,
+        )
+        for k in range(N)
+    ]
+    samples, calls = _decode_counted(store, ros1, "lab_msgs/msg/Flagged", msgs, "wrench")
+    np.testing.assert_array_equal(samples.values, np.c_[truth.force_n, truth.torque_nm])
+    # one trailing byte: a CDR payload may be padded after it, so CDR goes message by message; ROS 1 packs
+    assert calls == (BATCH_CALLS if ros1 else N + 1)
+    # a string after the wrench (ProbeState's `mode`): message by message, one deserialise each
+    probe = [m[3] for m in _probe_messages(store, ros1)]
+    samples, calls = _decode_counted(store, ros1, "lab_msgs/msg/ProbeState", probe, "wrench")
+    np.testing.assert_array_equal(samples.values, np.c_[truth.force_n, truth.torque_nm])
+    np.testing.assert_array_equal(samples.stamp_ns, truth.t_ns + 2_000_000)
+    assert calls == N + 1
 
 
 def test_batch_decode_copes_with_variable_length_fields_between_header_and_values() -> None:
     text = "std_msgs/Header header\nstring note\nuint8[] blob\ngeometry_msgs/Wrench wrench\n"
     store = _store(False, {"lab_msgs/msg/Noted": text})
     build, truth = _Build(store, False), _truth()
-    payloads = []
-    for k in range(N):
-        msg = store.types["lab_msgs/msg/Noted"](
+    msgs = [
+        store.types["lab_msgs/msg/Noted"](
             header=build.header(int(truth.t_ns[k]), "ft" * (k % 3 + 1)),
             note="x" * (k % 7),
             blob=np.arange(k % 5, dtype=np.uint8),
             wrench=build.wrench(truth.force_n[k], truth.torque_nm[k]),
         )
-        payloads.append(bytes(store.serialize_cdr(msg, "lab_msgs/msg/Noted")))
-    assert len({len(p) for p in payloads}) > 1
-    raw = RawTopic("/w", "lab_msgs/msg/Noted", "cdr", list(range(N)), payloads=payloads)
-    decoder = _Counting(store, "cdr")
-    samples = decode_vectors(raw, decoder, role_specs("lab_msgs/msg/Noted", store)["wrench"])
+        for k in range(N)
+    ]
+    assert len({len(bytes(store.serialize_cdr(m, "lab_msgs/msg/Noted"))) for m in msgs}) > 1
+    samples, calls = _decode_counted(store, False, "lab_msgs/msg/Noted", msgs, "wrench")
     np.testing.assert_array_equal(samples.values, np.c_[truth.force_n, truth.torque_nm])
     np.testing.assert_array_equal(samples.stamp_ns, truth.t_ns)
-    assert decoder.calls == 3 and samples.frame_id == "ft"
+    assert calls == BATCH_CALLS and samples.frame_id == "ft"
 
 
 def _probe_messages(store: Any, ros1: bool) -> list[tuple[str, str, int, Any]]:
