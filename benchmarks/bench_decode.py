@@ -3,14 +3,14 @@
 For each layout, `N` payloads are serialised in memory (CDR) and decoded three ways, alternating, best of
 `--repeat` rounds:
 
-* `decode_vectors` (what the readers use: the batch numpy view when the values end the payload and the
-  header leads it, else one deserialise per message and the values read along the paths found by structure);
+* `decode_vectors` (what the readers use: a batch numpy view when the layout allows it, found from the type,
+  else one deserialise per message and the values read along the paths found by structure);
 * bare `rosbags` `deserialize_cdr` of every payload, nothing else (the baseline: one deserialise per message);
 * a hand-written loop that deserialises and copies the values by their known field names (what a decoder
   written for that one type would do).
 
-Targets (ratios against the baseline in the same run): the structural path is at most 1.25× one bare
-deserialise per message; the batch path is at least 5× faster than it.
+Targets (ratios against the baseline in the same run): the message-by-message path is at most 1.25× one bare
+deserialise per message; the batch paths are at least 5× faster than it.
 
 Usage: python benchmarks/bench_decode.py [--messages 20000] [--repeat 5] [--out results.json]
 It is a measurement, not a test: it exits 0 whether or not the targets are met.
@@ -56,6 +56,11 @@ LAYOUTS: dict[str, tuple[str, str, str]] = {
         "geometry_msgs/PoseStamped pose\ngeometry_msgs/WrenchStamped contact\n",
         "wrench",
     ),
+    "lab WithPath (Point[] after)": (
+        "lab_msgs/msg/WithPath",
+        "std_msgs/Header header\ngeometry_msgs/Wrench wrench\ngeometry_msgs/Point[] path\n",
+        "wrench",
+    ),
 }
 STRUCTURAL_TARGET = 1.25
 BATCH_TARGET = 5.0
@@ -77,8 +82,11 @@ def _default(store: Any, msgtype: str, i: int) -> Any:
                 "frame" if kind == "string" else float(i % 97) / 7.0 if kind.startswith("float") else i % 100
             )
         else:
-            _inner, count = detail
-            values[name] = np.full(count or 3, float(i % 5))
+            (inner_type, inner), count = detail
+            if inner_type == Nodetype.NAME:
+                values[name] = [_default(store, inner, i) for _ in range(count or 2)]
+            else:
+                values[name] = np.full(count or 3, float(i % 5))
     if msgtype == "builtin_interfaces/msg/Time":
         values = {"sec": 1_700_000_000 + i // 100, "nanosec": (i % 100) * 10_000_000}
     return store.types[msgtype](**values)
@@ -120,14 +128,16 @@ def _best_interleaved(cases: dict[str, Callable[[], Any]], repeat: int) -> dict[
 def bench_layout(name: str, n: int, repeat: int) -> dict[str, Any]:
     from rosbags.typesys import get_types_from_msg
 
-    from spinefuse.io.ros import (
-        MessageDecoder,
-        RawTopic,
-        batch_offset,
-        decode_vectors,
-        new_typestore,
-        role_specs,
-    )
+    from spinefuse.io.ros import MessageDecoder, RawTopic, decode_vectors, new_typestore, role_specs
+
+    class _Counting(MessageDecoder):
+        """Counts deserialisations: the batch paths make four, the other one per message."""
+
+        calls = 0
+
+        def decode(self, payload: bytes | memoryview, msgtype: str) -> Any:
+            self.calls += 1
+            return super().decode(payload, msgtype)
 
     msgtype, text, role = LAYOUTS[name]
     store = new_typestore("cdr")
@@ -153,15 +163,16 @@ def bench_layout(name: str, n: int, repeat: int) -> dict[str, Any]:
             out[i] = values(store.deserialize_cdr(p, msgtype))
         return out
 
-    agree = bool(np.array_equal(structural(), by_name()))
+    counting = _Counting(store, "cdr")
+    agree = bool(np.array_equal(decode_vectors(raw, counting, spec).values, by_name()))
+    batch = counting.calls < n  # the batch paths deserialise four messages, the other one each
     t = _best_interleaved({"decode_vectors": structural, "bare": bare, "by_name": by_name}, repeat)
-    batch = batch_offset(spec, "cdr", width) is not None
     ratio = t["decode_vectors"] / t["bare"]
     return {
         "layout": name,
         "msgtype": msgtype,
         "field": spec.describe(),
-        "path": "batch" if batch else "structural",
+        "path": "batch" if batch else "per message",
         "messages": n,
         "values_agree": agree,
         "decode_vectors_us_per_msg": t["decode_vectors"] / n * 1e6,
@@ -181,10 +192,10 @@ def main() -> None:
     args = parser.parse_args()
     rows = [bench_layout(name, args.messages, args.repeat) for name in LAYOUTS]
     print(f"{args.messages} messages per layout, best of {args.repeat}; µs per message")
-    print(f"  {'layout':<27} {'path':<10} {'decode':>7} {'bare':>7} {'by name':>8} {'ratio':>6}  target")
+    print(f"  {'layout':<29} {'path':<11} {'decode':>7} {'bare':>7} {'by name':>8} {'ratio':>6}  target")
     for r in rows:
         print(
-            f"  {r['layout']:<27} {r['path']:<10} {r['decode_vectors_us_per_msg']:7.2f} "
+            f"  {r['layout']:<29} {r['path']:<11} {r['decode_vectors_us_per_msg']:7.2f} "
             f"{r['bare_deserialize_us_per_msg']:7.2f} {r['by_name_us_per_msg']:8.2f} "
             f"{r['ratio_to_bare']:6.2f}  "
             f"{r['target']} {'ok' if r['met'] else 'MISSED'}"

@@ -7,12 +7,13 @@ the fields are named; several candidates of one role are ranked by name hint, de
 `data_schema/topics.json` adds the priority of known types and the types read by a fixed path (tf2_msgs
 TFMessage, std_msgs Float32/Float64).
 
-Decoding: when the values are float64 followed only by fixed-size fields and the header leads the message
-(PoseStamped, WrenchStamped, both iiwa_msgs layouts of CartesianPose and CartesianWrench, any custom type
-laid out like them), the values sit at a fixed distance from the end of every payload and the stamp at bytes
-4–12, so batches of equal-length payloads are decoded with one `numpy` view (checked against the generic
-decoder on the first, middle and last message). Otherwise each payload is deserialised once and the values
-and stamp read with one getter along the paths found for its type.
+Decoding, fastest first, each batch checked against the generic decoder on the first, middle and last
+message: (1) when the header leads the message and the values are float64 followed only by fixed-size fields
+(PoseStamped, WrenchStamped, both iiwa_msgs layouts of CartesianPose and CartesianWrench), the values sit
+at a fixed distance from the end of every payload and the stamp at bytes 4–12: one `numpy` view per payload
+length; (2) otherwise, when the layout has no sequence of messages or strings, `layout.py` walks every
+payload at once, one `numpy` step per field; (3) else each payload is deserialised once and the values and
+stamp read with one getter along the paths found for its type.
 """
 
 from __future__ import annotations
@@ -31,6 +32,7 @@ import numpy as np
 import numpy.typing as npt
 
 from ..schema import topic_roles
+from .layout import batch_values, compile_layout
 from .session import ROLES, Role
 from .structure import Candidate, choose, find_candidates, trailing_bytes
 
@@ -342,6 +344,10 @@ def decode_vectors(
         result = _trailing_doubles(payloads, decoder.encoding, n_out, stamped, after)
         if result is not None and _agrees(result, payloads, decoder, raw.msgtype, spec):
             return PoseSamples(result[0], result[1], frame_id, child)
+    elif decoder.encoding != "json" and spec.value_doubles == n_out:
+        result = _walked(payloads, decoder, raw.msgtype, spec, n_out)
+        if result is not None and _agrees(result, payloads, decoder, raw.msgtype, spec):
+            return PoseSamples(result[0], result[1], frame_id, child)
     get, with_stamp = _row_getter(spec, first)
     decode, msgtype = decoder.decode, raw.msgtype
     try:
@@ -354,6 +360,18 @@ def decode_vectors(
         stamps = table[:, n_out].astype(np.int64) * 1_000_000_000 + table[:, n_out + 1].astype(np.int64)
         stamps[stamps == 0] = -1
     return PoseSamples(stamps, np.ascontiguousarray(table[:, :n_out]), frame_id, child)
+
+
+def _walked(
+    payloads: Sequence[bytes], decoder: MessageDecoder, msgtype: str, spec: RoleSpec, n_out: int
+) -> tuple[npt.NDArray[np.int64], npt.NDArray[np.float64]] | None:
+    """The batch decode of layouts with variable-size fields after the values (see layout.py)."""
+    stamp = None if spec.header_path is None else f"{spec.header_path}.stamp"
+    marks = {spec.path: 8} | ({} if stamp is None else {stamp: 4})
+    ops = compile_layout(msgtype, decoder.typestore.fielddefs, marks)
+    if ops is None:
+        return None
+    return batch_values(ops, payloads, decoder.encoding, spec.path, n_out, stamp)
 
 
 def batch_offset(spec: RoleSpec, encoding: Encoding, n_out: int) -> int | None:

@@ -366,10 +366,18 @@ float64 scale
 
 
 @pytest.mark.parametrize("ros1", [False, True])
-def test_a_tail_that_may_end_in_padding_or_varies_is_decoded_message_by_message(ros1: bool) -> None:
-    text = "std_msgs/Header header\ngeometry_msgs/Wrench wrench\nuint8 flag\n"
-    store = _store(ros1, {"lab_msgs/msg/Flagged": text, "lab_msgs/msg/ProbeState": PROBE_STATE})
+def test_odd_and_variable_tails_and_a_late_header_are_walked_in_batch(ros1: bool) -> None:
+    flagged = "std_msgs/Header header\ngeometry_msgs/Wrench wrench\nuint8 flag\n"
+    late = (
+        "string name\nint8[] codes\nfloat64[] weights\nstd_msgs/Header header\ngeometry_msgs/Wrench wrench\n"
+        "string note\nbool ok\n"
+    )
+    store = _store(
+        ros1,
+        {"lab_msgs/msg/Flagged": flagged, "lab_msgs/msg/Late": late, "lab_msgs/msg/ProbeState": PROBE_STATE},
+    )
     build, truth, types = _Build(store, ros1), _truth(), store.types
+    expected = np.c_[truth.force_n, truth.torque_nm]
     msgs = [
         types["lab_msgs/msg/Flagged"](
             header=build.header(int(truth.t_ns[k]), "ft"),
@@ -378,15 +386,53 @@ def test_a_tail_that_may_end_in_padding_or_varies_is_decoded_message_by_message(
         )
         for k in range(N)
     ]
+    # one trailing byte: CDR may pad after it, so the fixed tail is not used; the walk is
     samples, calls = _decode_counted(store, ros1, "lab_msgs/msg/Flagged", msgs, "wrench")
-    np.testing.assert_array_equal(samples.values, np.c_[truth.force_n, truth.torque_nm])
-    # one trailing byte: a CDR payload may be padded after it, so CDR goes message by message; ROS 1 packs
-    assert calls == (BATCH_CALLS if ros1 else N + 1)
-    # a string after the wrench (ProbeState's `mode`): message by message, one deserialise each
+    np.testing.assert_array_equal(samples.values, expected)
+    np.testing.assert_array_equal(samples.stamp_ns, truth.t_ns)
+    assert calls == BATCH_CALLS
+    # a string after the wrench (ProbeState's `mode`) and nested headers
     probe = [m[3] for m in _probe_messages(store, ros1)]
     samples, calls = _decode_counted(store, ros1, "lab_msgs/msg/ProbeState", probe, "wrench")
-    np.testing.assert_array_equal(samples.values, np.c_[truth.force_n, truth.torque_nm])
+    np.testing.assert_array_equal(samples.values, expected)
     np.testing.assert_array_equal(samples.stamp_ns, truth.t_ns + 2_000_000)
+    assert calls == BATCH_CALLS
+    # the header after a string and sequences of varying lengths
+    msgs = [
+        types["lab_msgs/msg/Late"](
+            name="probe" * (k % 4),
+            codes=np.arange(k % 5, dtype=np.int8),
+            weights=np.linspace(0.0, 1.0, k % 2),  # none in every other: CDR aligns only present elements
+            header=build.header(int(truth.t_ns[k]), "ft"),
+            wrench=build.wrench(truth.force_n[k], truth.torque_nm[k]),
+            note="n" * (k % 5),
+            ok=bool(k % 2),
+        )
+        for k in range(N)
+    ]
+    samples, calls = _decode_counted(store, ros1, "lab_msgs/msg/Late", msgs, "wrench")
+    np.testing.assert_array_equal(samples.values, expected)
+    np.testing.assert_array_equal(samples.stamp_ns, truth.t_ns)
+    assert calls == BATCH_CALLS
+
+
+@pytest.mark.parametrize("ros1", [False, True])
+def test_a_sequence_of_messages_after_the_values_is_decoded_message_by_message(ros1: bool) -> None:
+    text = "std_msgs/Header header\ngeometry_msgs/Wrench wrench\ngeometry_msgs/Point[] path\n"
+    store = _store(ros1, {"lab_msgs/msg/WithPath": text})
+    build, truth, types = _Build(store, ros1), _truth(), store.types
+    point = types["geometry_msgs/msg/Point"]
+    msgs = [
+        types["lab_msgs/msg/WithPath"](
+            header=build.header(int(truth.t_ns[k]), "ft"),
+            wrench=build.wrench(truth.force_n[k], truth.torque_nm[k]),
+            path=[point(x=1.0, y=2.0, z=float(j)) for j in range(k % 3)],
+        )
+        for k in range(N)
+    ]
+    samples, calls = _decode_counted(store, ros1, "lab_msgs/msg/WithPath", msgs, "wrench")
+    np.testing.assert_array_equal(samples.values, np.c_[truth.force_n, truth.torque_nm])
+    np.testing.assert_array_equal(samples.stamp_ns, truth.t_ns)
     assert calls == N + 1
 
 
