@@ -24,12 +24,14 @@ log time.
 1. the name hint of the fields on the path: a path with a word such as *measured*, *actual*, *current*,
    *state*, *feedback* or *estimated* before a neutral one, and a neutral one before a path with a word
    such as *command*, *cmd*, *target*, *desired*, *goal*, *setpoint*, *reference*, *inaccuracy*, *error*,
-   *offset* or *limit* (words are the parts of a field name split at `_` and at lower-to-upper case changes);
+   *offset* or *limit* (the full lists: `MEASURED_WORDS`, `NOT_MEASURED_WORDS`; words are the parts of a
+   field name split at `_` and at lower-to-upper case changes);
 2. the shallowest path (fewest fields from the top);
 3. the first in definition order.
 
 The chosen path, and each candidate passed over with the rule that passed it over, are reported by
-`spinefuse inspect`. A message that carries an image is read as a frames stream only.
+`spinefuse inspect`; a mapping file's `fields` names another (`RoleSpec.with_field`). A message that
+carries an image is read as a frames stream only. The rule is also in data_schema/README.md.
 """
 
 from __future__ import annotations
