@@ -141,7 +141,9 @@ def assemble_session(
                 f", field {wanted!r} as requested" if wanted else ""
             )
             spec = raw.specs[role]
-            choice = RoleChoice(role, raw.topic, others, why, spec.describe(), spec.passed_over)
+            choice = RoleChoice(
+                role, raw.topic, others, why, spec.describe(), spec.passed_over, spec.decided_by
+            )
             break
         if choice is None:
             roles[role] = RoleChoice(

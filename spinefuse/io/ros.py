@@ -34,7 +34,7 @@ import numpy.typing as npt
 from ..schema import topic_roles
 from .layout import batch_values, compile_layout
 from .session import ROLES, Role
-from .structure import Candidate, choose, find_candidates, trailing_bytes
+from .structure import Candidate, choose, deciding_rule, find_candidates, trailing_bytes
 
 Encoding = Literal["cdr", "ros1", "json"]
 
@@ -71,6 +71,9 @@ class RoleSpec:
     node: str = ""
     found_type: str = ""
     passed_over: tuple[str, ...] = ()
+    decided_by: str | None = None
+    """The rule that put this candidate before the runner-up ('name hint', 'depth', 'definition order',
+    'requested'), None when it was the only one."""
     alternatives: tuple[RoleSpec, ...] = ()
     """The candidates passed over, as specs of their own (for a requested field)."""
 
@@ -96,7 +99,7 @@ class RoleSpec:
         for spec in every:
             if wanted in (spec.node, spec.path):
                 others = tuple(f"{s.label()}: not the requested field" for s in every if s is not spec)
-                return replace(spec, passed_over=others, alternatives=())
+                return replace(spec, passed_over=others, decided_by="requested", alternatives=())
         return None
 
 
@@ -222,6 +225,7 @@ def role_specs(msgtype: str, typestore: Any) -> dict[Role, RoleSpec]:
             out[role] = replace(
                 _spec_of(best, priority),
                 passed_over=tuple(f"{c.describe()}: {why}" for c, why in others),
+                decided_by=deciding_rule(best, others[0][0]) if others else None,
                 alternatives=tuple(_spec_of(c, priority) for c, _ in others),
             )
     return {r: out[r] for r in ROLES if r in out}

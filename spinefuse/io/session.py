@@ -240,6 +240,9 @@ class RoleChoice:
     """The field of the chosen topic's messages that is read, with the type found there."""
     passed_over: tuple[str, ...] = ()
     """Other fields of the same messages that could fill the role, each with the rule that passed it over."""
+    field_rule: str | None = None
+    """The rule that chose `field` over the runner-up: 'name hint', 'depth', 'definition order' (weak: the
+    message gave no other clue) or 'requested'; None when the messages have only one candidate."""
 
 
 @dataclass(frozen=True)

@@ -38,7 +38,7 @@ from __future__ import annotations
 
 import re
 from dataclasses import dataclass, replace
-from typing import Any
+from typing import Any, Literal
 
 from .session import Role
 
@@ -305,6 +305,16 @@ def _candidate(
 
 
 HINT_LABELS = {0: "named like a measurement", 1: "neutral name", 2: "named like a command, target or error"}
+
+
+Rule = Literal["name hint", "depth", "definition order"]
+
+
+def deciding_rule(chosen: Candidate, other: Candidate) -> Rule:
+    """The first rule that separates two candidates of one role."""
+    if other.hint != chosen.hint:
+        return "name hint"
+    return "depth" if other.depth != chosen.depth else "definition order"
 
 
 def passed_over_because(chosen: Candidate, other: Candidate) -> str:

@@ -109,6 +109,14 @@ def _check_streams(session: Session, report: ValidationReport) -> None:
     for choice in session.roles:
         if choice.topic is None and choice.role in ("pose", "wrench"):
             report.add("error", choice.role, f"no {choice.role} stream: {choice.reason}")
+        if choice.field_rule in ("depth", "definition order"):
+            report.add(
+                "warning",
+                choice.role,
+                f"{choice.topic} holds {len(choice.passed_over) + 1} {choice.role} fields and their names "
+                f"do not say which is measured: read {choice.field} by {choice.field_rule}, passed over "
+                f"{'; '.join(choice.passed_over)}; name the right one with `fields` in a mapping file",
+            )
     if session.frames is None and session.probability is None:
         frames = next(r for r in session.roles if r.role == "frames")
         report.add("error", "frames", f"neither ultrasound frames nor a probability stream: {frames.reason}")

@@ -258,6 +258,8 @@ def test_iiwa_layouts_read_without_a_mapping(
         assert session.pose.frame_id == "iiwa_link_0"
         assert session.wrench.frame_id == "iiwa_link_ee"
         assert not [w for w in session.warnings if "header" in w]
+    assert roles["wrench"].field_rule == ("name hint" if wrench_layout == "wrench_2019" else None)
+    assert roles["pose"].field_rule is None
     pose_field = "pose.pose" if pose_layout == "pose_2018" else "poseStamped.pose"
     assert roles["pose"].field is not None and roles["pose"].field.startswith(pose_field + " ")
     if wrench_layout == "wrench_2015":
@@ -689,6 +691,7 @@ def test_a_requested_field_replaces_the_rule(tmp_path: Path) -> None:
     assert choice.field == "reading.commanded_pose.pose (geometry_msgs/PoseStamped reading.commanded_pose)"
     assert choice.passed_over == ("reading.pose (geometry_msgs/PoseStamped): not the requested field",)
     assert choice.reason.endswith("field 'reading.commanded_pose' as requested")
+    assert choice.field_rule == "requested"
 
 
 def test_a_requested_field_that_no_candidate_has_lists_the_fields(tmp_path: Path) -> None:
@@ -702,3 +705,37 @@ def test_a_requested_field_that_no_candidate_has_lists_the_fields(tmp_path: Path
     assert str(path) in message
     assert "no pose candidate has a field 'reading.target'" in message
     assert "/lab/probe_state: reading.pose, reading.commanded_pose" in message
+
+
+def test_validate_warns_when_only_depth_or_order_chose_the_field(tmp_path: Path) -> None:
+    from spinefuse.io.validate import validate_recording
+
+    two = "std_msgs/Header header\ngeometry_msgs/Wrench left\ngeometry_msgs/Wrench right\n"
+    store = _store(False, {"lab_msgs/msg/TwoSensors": two, "lab_msgs/msg/ProbeState": PROBE_STATE})
+    build, truth, types = _Build(store, False), _truth(), store.types
+    messages = [
+        (
+            "/lab/ft",
+            "lab_msgs/msg/TwoSensors",
+            int(truth.t_ns[k]),
+            types["lab_msgs/msg/TwoSensors"](
+                header=build.header(int(truth.t_ns[k]), "ft"),
+                left=build.wrench(truth.force_n[k], truth.torque_nm[k]),
+                right=build.wrench([0.0, 0.0, 1.0], [0.0, 0.0, 0.0]),
+            ),
+        )
+        for k in range(N)
+    ]
+    messages += _probe_messages(store, False)
+    path = _write("mcap_cdr", tmp_path / "two.mcap", store, messages)
+    report = validate_recording(path, OpenOptions(wrench_topic="/lab/ft"))
+    assert report.session is not None and report.session.wrench is not None
+    np.testing.assert_array_equal(report.session.wrench.force_n, truth.force_n)  # `left`: first defined
+    warnings = [p.message for p in report.problems if p.where == "wrench" and p.severity == "warning"]
+    assert warnings == [
+        "/lab/ft holds 2 wrench fields and their names do not say which is measured: read left "
+        "(geometry_msgs/Wrench left) by definition order, passed over right (geometry_msgs/Wrench): later "
+        "in the definition; name the right one with `fields` in a mapping file"
+    ]
+    # the pose of the same recording was chosen by name (commanded_pose passed over): no warning
+    assert not [p for p in report.problems if p.where == "pose"]
