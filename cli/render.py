@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from rich.markup import escape
 from rich.table import Table
 
 from spinefuse.io import Session
@@ -42,7 +43,7 @@ def session_tables(session: Session) -> list[Table | str]:
             s.msgtype,
             str(s.count),
             _rate(s.rate_hz),
-            s.role or "",
+            ", ".join(s.roles) or s.role or "",
             str(len(s.gaps)),
             "; ".join(notes),
         )
@@ -53,6 +54,10 @@ def session_tables(session: Session) -> list[Table | str]:
     for r in session.roles:
         roles.add_row(r.role, r.topic or "[yellow]none[/yellow]", r.reason, ", ".join(r.candidates))
     lines.append(roles)
+    for r in session.roles:
+        if r.topic is not None and r.field:
+            passed = "".join(f"; passed over {other}" for other in r.passed_over)
+            lines.append(escape(f"{r.role}: field {r.field} of {r.topic}{passed}"))
     if session.metadata:
         subject = session.metadata.get("subject_id", "?")
         lines.append(f"metadata: subject {subject}, {len(session.metadata)} fields")

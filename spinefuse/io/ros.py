@@ -1,8 +1,19 @@
 """ROS messages, whatever the container: types from embedded definitions, role specs and decoding.
 
 Containers (MCAP, ROS 1 bags, ROS 2 bags) hand over raw payloads; this module turns them into arrays.
-Stamped pose and wrench messages have a fixed layout once their frame_id length is fixed, so batches of
-equal-length payloads are decoded with one `numpy` view instead of one Python call per message.
+What a message type carries is found by structure (`structure.py`: a PoseStamped, Pose, TransformStamped,
+Transform, WrenchStamped, Wrench, Image or CompressedImage at any depth, with its std_msgs/Header, whatever
+the fields are named; several candidates of one role are ranked by name hint, depth, definition order).
+`data_schema/topics.json` adds the priority of known types and the types read by a fixed path (tf2_msgs
+TFMessage, std_msgs Float32/Float64).
+
+Decoding, fastest first, each batch checked against the generic decoder on the first, middle and last
+message: (1) when the header leads the message and the values are float64 followed only by fixed-size fields
+(PoseStamped, WrenchStamped, both iiwa_msgs layouts of CartesianPose and CartesianWrench), the values sit
+at a fixed distance from the end of every payload and the stamp at bytes 4–12: one `numpy` view per payload
+length; (2) otherwise, when the layout has no sequence of messages or strings, `layout.py` walks every
+payload at once, one `numpy` step per field; (3) else each payload is deserialised once and the values and
+stamp read with one getter along the paths found for its type.
 """
 
 from __future__ import annotations
@@ -11,7 +22,9 @@ import base64
 import io
 import json
 from collections.abc import Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
+from functools import cache
+from operator import attrgetter
 from types import SimpleNamespace
 from typing import Any, Literal
 
@@ -19,7 +32,9 @@ import numpy as np
 import numpy.typing as npt
 
 from ..schema import topic_roles
-from .session import Role
+from .layout import batch_values, compile_layout
+from .session import ROLES, Role
+from .structure import Candidate, choose, deciding_rule, find_candidates, trailing_bytes
 
 Encoding = Literal["cdr", "ros1", "json"]
 
@@ -34,12 +49,58 @@ def normalize_msgtype(name: str) -> str:
 
 @dataclass(frozen=True)
 class RoleSpec:
-    """How a message type fills a role: where the value sits (`path`), what kind it is, its priority."""
+    """How a message type fills a role.
+
+    `path`: where the values sit (a Pose, Transform, Wrench, image, the TFMessage `transforms` or a scalar);
+    `kind`: what they are; `priority`: the type's rank among topics (topics.json; types found only by
+    structure rank 5). `header_path`: the header that stamps them (None without one); `header_at_front`:
+    its stamp is at bytes 4–12 of every payload; `value_doubles`: the values are that many float64 and
+    nothing else; `trailing`: (size, alignment) of the fixed-size primitives after them, None when something
+    of variable size follows (both enable the batch decode). `node`/`found_type`: the message matched by
+    structure, and `passed_over` the other candidates of the role in the type, each with why.
+    """
 
     role: Role
     kind: str
     path: str
     priority: int
+    header_path: str | None = None
+    header_at_front: bool = False
+    value_doubles: int | None = None
+    trailing: tuple[tuple[int, int], ...] | None = None
+    node: str = ""
+    found_type: str = ""
+    passed_over: tuple[str, ...] = ()
+    decided_by: str | None = None
+    """The rule that put this candidate before the runner-up ('name hint', 'depth', 'definition order',
+    'requested'), None when it was the only one."""
+    alternatives: tuple[RoleSpec, ...] = ()
+    """The candidates passed over, as specs of their own (for a requested field)."""
+
+    def describe(self) -> str:
+        """The chosen field, for reports: 'poseStamped.pose (geometry_msgs/PoseStamped poseStamped)'."""
+        if not self.found_type:
+            return self.path or "(the message)"
+        node = f" {self.node}" if self.node else ""
+        return f"{self.path or '(the message)'} ({self.found_type.replace('/msg/', '/')}{node})"
+
+    def label(self) -> str:
+        """The found field and its type: 'reading.pose (geometry_msgs/PoseStamped)'."""
+        return f"{self.node or '(the message)'} ({self.found_type.replace('/msg/', '/')})"
+
+    def fields(self) -> list[str]:
+        """The paths that can be requested for this role: the chosen field's, then the others'."""
+        return [s.node or s.path for s in (self, *self.alternatives) if s.node or s.path]
+
+    def with_field(self, wanted: str) -> RoleSpec | None:
+        """The candidate whose found field (or value path) is `wanted`, the others passed over as not
+        requested; None when the type has no such candidate."""
+        every = (self, *self.alternatives)
+        for spec in every:
+            if wanted in (spec.node, spec.path):
+                others = tuple(f"{s.label()}: not the requested field" for s in every if s is not spec)
+                return replace(spec, passed_over=others, decided_by="requested", alternatives=())
+        return None
 
 
 @dataclass
@@ -56,8 +117,17 @@ class RawTopic:
     payloads: list[bytes] | None = None
     heads: list[bytes] | None = None
     declared_count: int | None = None
-    spec: RoleSpec | None = None
+    specs: dict[Role, RoleSpec] = field(default_factory=dict)
     error: str | None = None
+    role_errors: dict[Role, str] = field(default_factory=dict)
+
+    def spec(self, role: Role) -> RoleSpec | None:
+        return self.specs.get(role)
+
+    @property
+    def wants_payloads(self) -> bool:
+        """Pose, wrench and probability candidates keep whole payloads (frames only their heads)."""
+        return bool(self.specs) and "frames" not in self.specs
 
 
 class MessageDecoder:
@@ -105,73 +175,96 @@ def add_definition(store: Any, msgtype: str, fmt: str, text: str) -> str | None:
     return None
 
 
-def _known_specs() -> dict[str, RoleSpec]:
-    specs: dict[str, RoleSpec] = {}
+GENERIC_PRIORITY = 5
+"""Rank of a type that topics.json does not list, found by structure alone: after every listed type."""
+
+
+@dataclass(frozen=True)
+class _TableEntry:
+    kind: str
+    path: str | None
+    priority: int
+
+
+@cache
+def _table() -> dict[str, dict[Role, _TableEntry]]:
+    """topics.json by message type: kind, fixed path (tf and scalars only) and priority per role."""
+    out: dict[str, dict[Role, _TableEntry]] = {}
     for role, table in topic_roles()["roles"].items():
         for entry in table["types"]:
-            specs[entry["msgtype"]] = RoleSpec(role, entry["kind"], entry.get("path", ""), entry["priority"])
-    return specs
+            out.setdefault(entry["msgtype"], {})[role] = _TableEntry(
+                entry["kind"], entry.get("path"), entry["priority"]
+            )
+    return out
 
 
-_GENERIC = {
-    "geometry_msgs/msg/Pose": ("pose", "pose"),
-    "geometry_msgs/msg/Transform": ("pose", "transform"),
-    "geometry_msgs/msg/Wrench": ("wrench", "wrench"),
-}
+@cache
+def _standard_fielddefs() -> dict[str, Any]:
+    """The standard ROS 2 types, for messages without embedded definitions (JSON encoding)."""
+    return dict(new_typestore("cdr").fielddefs)
 
 
-def role_spec(msgtype: str, typestore: Any) -> RoleSpec | None:
-    """The role a message type can fill: from data_schema/topics.json, else by finding a Pose, Transform or
-    Wrench field (not inside an array) up to three levels deep. Generic matches rank below known types."""
-    known = _known_specs().get(msgtype)
-    if known is not None:
-        return known
-    fielddefs = getattr(typestore, "fielddefs", {})
-
-    def search(name: str, prefix: str, depth: int) -> RoleSpec | None:
-        if depth > 3 or name not in fielddefs:
-            return None
-        for fname, (nodetype, detail) in fielddefs[name][1]:
-            if int(nodetype) != 2:  # rosbags Nodetype.NAME: a nested message, not an array or base type
+def role_specs(msgtype: str, typestore: Any) -> dict[Role, RoleSpec]:
+    """Every role a message type can fill, in role order (see the module docstring and structure.py)."""
+    fielddefs = getattr(typestore, "fielddefs", None) or _standard_fielddefs()
+    table = _table().get(msgtype, {})
+    out: dict[Role, RoleSpec] = {}
+    for role, entry in table.items():
+        if entry.path is not None:
+            header = "header" if entry.kind == "tf" else None
+            out[role] = RoleSpec(role, entry.kind, entry.path, entry.priority, header_path=header)
+    if msgtype in fielddefs:
+        chosen = choose(find_candidates(msgtype, fielddefs))
+        if "frames" in chosen:
+            chosen = {"frames": chosen["frames"]}
+        for role, (best, others) in chosen.items():
+            if role in out:
                 continue
-            path = f"{prefix}{fname}"
-            if detail in _GENERIC:
-                role, kind = _GENERIC[detail]
-                return RoleSpec(role, kind, path, 5)  # type: ignore[arg-type]
-            found = search(detail, path + ".", depth + 1)
-            if found:
-                return found
-        return None
-
-    return search(msgtype, "", 0)
-
-
-def get_path(msg: Any, path: str) -> Any:
-    for part in path.split(".") if path else []:
-        msg = getattr(msg, part)
-    return msg
+            known = table.get(role)
+            priority = known.priority if known else GENERIC_PRIORITY
+            out[role] = replace(
+                _spec_of(best, priority),
+                passed_over=tuple(f"{c.describe()}: {why}" for c, why in others),
+                decided_by=deciding_rule(best, others[0][0]) if others else None,
+                alternatives=tuple(_spec_of(c, priority) for c, _ in others),
+            )
+    return {r: out[r] for r in ROLES if r in out}
 
 
-def find_header(msg: Any, path: str = "") -> Any:
-    """The message's std_msgs/Header: on the message itself, else on the first sub-message along `path`
-    that has one (iiwa's CartesianPose keeps it in `poseStamped.header`). None without any."""
-    node = msg
-    for part in ["", *path.split(".")] if path else [""]:
-        if part:
-            node = getattr(node, part, None)
-        header = getattr(node, "header", None)
-        if header is not None:
-            return header
-    return None
+def _spec_of(c: Candidate, priority: int) -> RoleSpec:
+    return RoleSpec(
+        c.role,
+        c.kind,
+        c.path,
+        priority,
+        header_path=c.header_path,
+        header_at_front=c.header_at_front,
+        value_doubles=c.value_doubles,
+        trailing=c.trailing,
+        node=c.node,
+        found_type=c.found_type,
+    )
 
 
-def header_stamp_ns(msg: Any, path: str = "") -> int | None:
-    """header.stamp as int64 ns (ROS 2 sec/nanosec, ROS 1 sec/nsec, or JSON), None without a header."""
-    stamp = getattr(find_header(msg, path), "stamp", None)
+def get_path(msg: Any, path: str | None) -> Any:
+    """The sub-message at a dotted field path ('' or None: the message itself)."""
+    return attrgetter(path)(msg) if path else msg
+
+
+def stamp_ns(header: Any) -> int | None:
+    """A header's stamp as int64 ns (ROS 2 sec/nanosec, ROS 1 sec/nsec, or JSON), None without one."""
+    stamp = getattr(header, "stamp", None)
     if stamp is None:
         return None
     nsec = getattr(stamp, "nanosec", getattr(stamp, "nsec", 0))
     return int(stamp.sec) * 1_000_000_000 + int(nsec)
+
+
+def header_stamp_ns(msg: Any, header_path: str | None = "header") -> int | None:
+    """The stamp of the header at `header_path` in `msg` as int64 ns; None without one."""
+    if header_path is None:
+        return None
+    return stamp_ns(get_path(msg, header_path))
 
 
 class PoseSamples:
@@ -193,31 +286,37 @@ class PoseSamples:
 
 
 def _trailing_doubles(
-    payloads: Sequence[bytes], encoding: Encoding, n: int
+    payloads: Sequence[bytes], encoding: Encoding, n: int, stamped: bool, after: int = 0
 ) -> tuple[npt.NDArray[np.int64], npt.NDArray[np.float64]] | None:
-    """Header stamp and the trailing `n` float64 of Header-led messages, vectorised per payload length.
+    """Header stamp and the `n` float64 that end `after` bytes before the end of each payload, vectorised
+    per payload length.
 
-    Valid for messages laid out as Header then `n` doubles (PoseStamped, WrenchStamped): with the length
-    fixed, every offset is fixed. Returns None when a payload is too short or big-endian CDR shows up.
+    Valid for messages whose values are `n` doubles followed by `after` bytes of fixed-size fields and, when
+    `stamped`, whose header leads (PoseStamped, WrenchStamped, iiwa_msgs CartesianPose and CartesianWrench,
+    custom types laid out like them): the stamp sits at bytes 4–12 and the values at a fixed distance from
+    the end, whatever lies between. Without a header the stamps are -1. Returns None when a payload is too
+    short or big-endian CDR shows up.
     """
     count = len(payloads)
-    stamps = np.empty(count, dtype=np.int64)
+    stamps = np.full(count, -1, dtype=np.int64)
     values = np.empty((count, n), dtype=np.float64)
     lengths = np.fromiter((len(p) for p in payloads), dtype=np.int64, count=count)
     stamp_at = 4  # CDR: after the 4-byte encapsulation header; ROS 1: after the uint32 seq
+    shortest = after + (stamp_at + 12 + 8 * n if stamped else 8 * n + (4 if encoding == "cdr" else 0))
     for length in np.unique(lengths):
         idx = np.flatnonzero(lengths == length)
-        if length < stamp_at + 12 + 8 * n:
+        if length < shortest:
             return None
         block = np.frombuffer(b"".join(payloads[int(i)] for i in idx), dtype=np.uint8).reshape(
             len(idx), length
         )
         if encoding == "cdr" and np.any(block[:, 1] != 1):
             return None  # big-endian or XCDR2 encapsulation: leave it to the generic decoder
-        sec = block[:, stamp_at : stamp_at + 4].copy().view("<i4" if encoding == "cdr" else "<u4")[:, 0]
-        nsec = block[:, stamp_at + 4 : stamp_at + 8].copy().view("<u4")[:, 0]
-        stamps[idx] = sec.astype(np.int64) * 1_000_000_000 + nsec.astype(np.int64)
-        values[idx] = block[:, length - 8 * n :].copy().view("<f8")
+        if stamped:
+            sec = block[:, stamp_at : stamp_at + 4].copy().view("<i4" if encoding == "cdr" else "<u4")[:, 0]
+            nsec = block[:, stamp_at + 4 : stamp_at + 8].copy().view("<u4")[:, 0]
+            stamps[idx] = sec.astype(np.int64) * 1_000_000_000 + nsec.astype(np.int64)
+        values[idx] = block[:, length - after - 8 * n : length - after].copy().view("<f8")
     return stamps, values
 
 
@@ -229,9 +328,6 @@ def _quat(q: Any) -> list[float]:
     return [float(q.x), float(q.y), float(q.z), float(q.w)]
 
 
-_FAST = {"geometry_msgs/msg/PoseStamped": 7, "geometry_msgs/msg/WrenchStamped": 6}
-
-
 def decode_vectors(
     raw: RawTopic, decoder: MessageDecoder, spec: RoleSpec, tf_child: str | None = None
 ) -> PoseSamples:
@@ -240,22 +336,93 @@ def decode_vectors(
     n_out = 6 if spec.role == "wrench" else 7
     if not payloads:
         return PoseSamples(np.empty(0, np.int64), np.empty((0, n_out)), "")
-    first = decoder.decode(payloads[0], raw.msgtype)
-    frame_id = str(getattr(find_header(first, spec.path), "frame_id", ""))
-    fast = _FAST.get(raw.msgtype)
-    if fast and decoder.encoding != "json" and spec.kind in ("pose", "wrench"):
-        result = _trailing_doubles(payloads, decoder.encoding, fast)
-        if result is not None and _agrees(result, payloads, decoder, raw.msgtype, spec):
-            return PoseSamples(result[0], result[1], frame_id)
     if spec.kind == "tf":
         return _decode_tf(payloads, decoder, raw.msgtype, tf_child)
+    first = decoder.decode(payloads[0], raw.msgtype)
+    header = get_path(first, spec.header_path) if spec.header_path is not None else None
+    frame_id = str(getattr(header, "frame_id", ""))
+    child = str(getattr(get_path(first, spec.node), "child_frame_id", "")) if spec.kind == "transform" else ""
+    stamped = spec.header_path is not None
+    after = batch_offset(spec, decoder.encoding, n_out)
+    if after is not None:
+        result = _trailing_doubles(payloads, decoder.encoding, n_out, stamped, after)
+        if result is not None and _agrees(result, payloads, decoder, raw.msgtype, spec):
+            return PoseSamples(result[0], result[1], frame_id, child)
+    elif decoder.encoding != "json" and spec.value_doubles == n_out:
+        result = _walked(payloads, decoder, raw.msgtype, spec, n_out)
+        if result is not None and _agrees(result, payloads, decoder, raw.msgtype, spec):
+            return PoseSamples(result[0], result[1], frame_id, child)
+    get, with_stamp = _row_getter(spec, first)
+    decode, msgtype = decoder.decode, raw.msgtype
+    try:
+        rows = [get(decode(payload, msgtype)) for payload in payloads]
+    except (AttributeError, TypeError):  # a JSON message without some field: read it the slow way
+        return _decode_each(payloads, decoder, msgtype, spec, n_out, frame_id, child)
+    table = np.array(rows, dtype=np.float64).reshape(len(payloads), -1)
+    stamps = np.full(len(payloads), -1, dtype=np.int64)
+    if with_stamp:
+        stamps = table[:, n_out].astype(np.int64) * 1_000_000_000 + table[:, n_out + 1].astype(np.int64)
+        stamps[stamps == 0] = -1
+    return PoseSamples(stamps, np.ascontiguousarray(table[:, :n_out]), frame_id, child)
+
+
+def _walked(
+    payloads: Sequence[bytes], decoder: MessageDecoder, msgtype: str, spec: RoleSpec, n_out: int
+) -> tuple[npt.NDArray[np.int64], npt.NDArray[np.float64]] | None:
+    """The batch decode of layouts with variable-size fields after the values (see layout.py)."""
+    stamp = None if spec.header_path is None else f"{spec.header_path}.stamp"
+    marks = {spec.path: 8} | ({} if stamp is None else {stamp: 4})
+    ops = compile_layout(msgtype, decoder.typestore.fielddefs, marks)
+    if ops is None:
+        return None
+    return batch_values(ops, payloads, decoder.encoding, spec.path, n_out, stamp)
+
+
+def batch_offset(spec: RoleSpec, encoding: Encoding, n_out: int) -> int | None:
+    """Bytes between the values and the payload's end when the batch decode applies, else None."""
+    if encoding == "json" or spec.value_doubles != n_out or spec.trailing is None:
+        return None
+    if spec.header_path is not None and not spec.header_at_front:
+        return None
+    return trailing_bytes(spec.trailing, encoding)
+
+
+_FIELDS = {
+    "wrench": ("force.x", "force.y", "force.z", "torque.x", "torque.y", "torque.z"),
+    "transform": ("translation.x", "translation.y", "translation.z", *(f"rotation.{c}" for c in "xyzw")),
+    "pose": ("position.x", "position.y", "position.z", *(f"orientation.{c}" for c in "xyzw")),
+}
+
+
+def _row_getter(spec: RoleSpec, first: Any) -> tuple[Any, bool]:
+    """One C-level getter of a message's values (and header sec, nsec when it has a stamp): the decode loop
+    then costs one deserialise and one call per message."""
+    prefix = f"{spec.path}." if spec.path else ""
+    names = [prefix + name for name in _FIELDS[spec.kind]]
+    stamp = None if spec.header_path is None else getattr(get_path(first, spec.header_path), "stamp", None)
+    if stamp is not None:
+        nsec = "nanosec" if hasattr(stamp, "nanosec") else "nsec"
+        names += [f"{spec.header_path}.stamp.sec", f"{spec.header_path}.stamp.{nsec}"]
+    return attrgetter(*names), stamp is not None
+
+
+def _decode_each(
+    payloads: Sequence[bytes],
+    decoder: MessageDecoder,
+    msgtype: str,
+    spec: RoleSpec,
+    n_out: int,
+    frame_id: str,
+    child: str,
+) -> PoseSamples:
+    """Message by message, tolerating messages without a header or stamp."""
     stamps = np.full(len(payloads), -1, dtype=np.int64)
     values = np.empty((len(payloads), n_out), dtype=np.float64)
     for i, payload in enumerate(payloads):
-        msg = decoder.decode(payload, raw.msgtype)
-        stamps[i] = header_stamp_ns(msg, spec.path) or -1
+        msg = decoder.decode(payload, msgtype)
+        stamps[i] = header_stamp_ns(msg, spec.header_path) or -1
         values[i] = _values(get_path(msg, spec.path), spec.kind)
-    return PoseSamples(stamps, values, frame_id)
+    return PoseSamples(stamps, values, frame_id, child)
 
 
 def _values(part: Any, kind: str) -> list[float]:
@@ -273,11 +440,14 @@ def _agrees(
     msgtype: str,
     spec: RoleSpec,
 ) -> bool:
-    """Check the vectorised decode against the generic decoder on the first and last message."""
-    for i in {0, len(payloads) - 1}:
+    """Check the vectorised decode against the generic decoder on the first, middle and last message."""
+    for i in sorted({0, len(payloads) // 2, len(payloads) - 1}):
         msg = decoder.decode(payloads[i], msgtype)
         expected = np.array(_values(get_path(msg, spec.path), spec.kind))
-        if header_stamp_ns(msg) != result[0][i] or not np.array_equal(expected, result[1][i], equal_nan=True):
+        stamp = header_stamp_ns(msg, spec.header_path)
+        if (-1 if stamp is None else stamp) != result[0][i]:
+            return False
+        if not np.array_equal(expected, result[1][i], equal_nan=True):
             return False
     return True
 
@@ -317,9 +487,9 @@ def _decode_tf(
 
 def decode_scalar(raw: RawTopic, decoder: MessageDecoder, spec: RoleSpec) -> npt.NDArray[np.float64]:
     """Decode a scalar topic (std_msgs Float32/Float64 `data`)."""
+    value = attrgetter(spec.path)
     return np.array(
-        [float(get_path(decoder.decode(p, raw.msgtype), spec.path)) for p in raw.payloads or []],
-        dtype=np.float64,
+        [float(value(decoder.decode(p, raw.msgtype))) for p in raw.payloads or []], dtype=np.float64
     )
 
 
@@ -338,6 +508,11 @@ _RAW_LAYOUT = {
     "bgra8": (np.uint8, 4),
     "8uc3": (np.uint8, 3),
 }
+
+
+def frame_image(msg: Any, spec: RoleSpec) -> npt.NDArray[Any]:
+    """Pixels of the image a frames message carries at `spec.path` (see `image_from_message`)."""
+    return image_from_message(get_path(msg, spec.path), spec.found_type or "sensor_msgs/msg/Image")
 
 
 def image_from_message(msg: Any, msgtype: str) -> npt.NDArray[Any]:
