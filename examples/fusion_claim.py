@@ -9,7 +9,9 @@ US-only and fusion MS-TCNs are trained alike on the Dataset 2 training subjects 
 validation subjects) and tested on the held-out test subjects: at the paper's optimal parameters (10/15 N
 by BMI, 20 mm/s: the paper's Table IV) and at every set point and speed (harder: 2 N contact, 40 mm/s).
 Writes claim.md (verdict per seed and test set, correct levels by condition, the no-signal position prior,
-every missed level with its session's conditions) and the fusion study files under study/. The signals of
+every missed level with its session's conditions; levels decoded under the anatomical order beside the raw
+per-sample argmax; calibration before/after temperature scaling) and the fusion study files under study/
+(with the reliability diagram, study/reliability.png). The signals of
 the sessions are cached in sequences.npz (computing them is most of the time).
 Nothing here is tuned to make fusion win: the simulator, recipe and settings are the project's defaults.
 """
@@ -28,7 +30,7 @@ from spinefuse.protocol import is_optimal
 from spinefuse.signals.settings import SignalSettings
 from spinefuse.train.data import read_manifest
 from spinefuse.train.fusion import FusionTrainConfig, Sequence1D
-from spinefuse.train.fusion_study import StudyData, load_sequences, run_fusion_study
+from spinefuse.train.fusion_study import StudyData, calibration_markdown, load_sequences, run_fusion_study
 
 
 def save(data: StudyData, path: Path) -> None:
@@ -134,23 +136,30 @@ def main() -> None:
     ):
         lines.append(f"\n## Test sessions at {name}: {len(keep)} sessions\n")
         lines.append(
-            "| seed | force | US | fusion | position prior | fusion ≥ better single? |\n"
-            "|---|---|---|---|---|---|"
+            "| seed | force | US | fusion | force raw | US raw | fusion raw | position prior "
+            "| fusion ≥ better single? |\n|---|---|---|---|---|---|---|---|---|"
         )
         for seed in seeds:
             c = {v: counts(study.scores[v][seed], keep) for v in ("force", "us", "fusion")}
+            r = {v: counts(study.raw_scores[v][seed], keep) for v in ("force", "us", "fusion")}
             prior = counts(study.prior, keep)
             verdict = "yes" if c["fusion"][0] >= max(c["force"][0], c["us"][0]) else "NO"
             lines.append(
                 f"| {seed} | "
-                + " | ".join(f"{a}/{b}" for a, b in c.values())
+                + " | ".join(f"{a}/{b}" for a, b in [*c.values(), *r.values()])
                 + f" | {prior[0]}/{prior[1]} | {verdict} |"
             )
-        rows = {
-            METHOD_NAMES[v]: [s for s in study.scores[v][0] if s.session in keep]
-            for v in ("force", "us", "fusion")
-        }
-        lines.append("\nTable IV layout, seed 0:\n\n" + table_iv(rows).to_markdown())
+        rows, raw = (
+            {
+                METHOD_NAMES[v]: [s for s in source[v][0] if s.session in keep]
+                for v in ("force", "us", "fusion")
+            }
+            for source in (study.scores, study.raw_scores)
+        )
+        lines.append(
+            "\nTable IV layout, seed 0 (decoded under the anatomical order; raw argmax below each):\n\n"
+            + table_iv(rows, raw=raw).to_markdown()
+        )
     lines.append("\n## Correct levels by condition (seed 0; force / US / fusion / prior)\n")
     lines.append("| set point [N] | speed [mm/s] | force | US | fusion | prior |\n|---|---|---|---|---|---|")
     for f, v in conditions:
@@ -159,6 +168,10 @@ def main() -> None:
             counts(study.prior, keep)
         ]
         lines.append(f"| {f:g} | {v:g} | " + " | ".join(f"{a}/{b}" for a, b in cells) + " |")
+    lines.append(
+        "\n## Calibration (all test sessions; reliability diagram: study/reliability.png)\n\n"
+        + calibration_markdown(study)
+    )
     lines.append(
         f"\nEvery missed level, per method and seed, with the conditions: {args.out / 'study' / 'fusion.md'}."
     )

@@ -22,7 +22,7 @@ from . import __version__
 from .errors import SignalError
 from .evaluate.levels import METHOD_NAMES, SessionScores, score_session
 from .fusion.bundle import ModelBundle
-from .fusion.localiser import Localisation, localise
+from .fusion.localiser import Localisation, LocaliseConfig, localise
 from .fusion.sequence import CHANNELS, VARIANTS, Sequence1D, Variant, make_sequence
 from .io import Labels, OpenOptions, Session, open_session
 from .io.fingerprint import input_sha256
@@ -42,14 +42,18 @@ class AnalyzeOptions:
     scoring: ScoringConfig = field(default_factory=ScoringConfig)
     reliance: bool = True
     """Measure which input the fusion prediction relied on (two extra forward passes)."""
+    levels: LocaliseConfig = field(default_factory=LocaliseConfig)
+    """Decoding under the anatomical order, calibration and the abstention threshold."""
 
     def to_dict(self) -> dict[str, Any]:
-        return {"scoring": self.scoring.to_dict(), "reliance": self.reliance}
+        return {"scoring": self.scoring.to_dict(), "reliance": self.reliance, "levels": self.levels.to_dict()}
 
 
 class LevelResult(NamedTuple):
     """One predicted level of one method. Positions along the scan [mm]; `base_position_m` is where the
-    probe was (robot base frame [m]) when it passed the level's centre: the robot's target."""
+    probe was (robot base frame [m]) when it passed the level's centre: the robot's target. `abstained`:
+    its calibrated confidence is below the threshold (`LocaliseConfig.abstain_below`): reported with its
+    figures, not counted as found."""
 
     level: str
     start_mm: float
@@ -59,6 +63,7 @@ class LevelResult(NamedTuple):
     n_runs: int
     base_position_m: tuple[float, float, float] | None
     reliance: dict[str, float] | None
+    abstained: bool = False
 
     def to_dict(self) -> dict[str, Any]:
         out = self._asdict()
@@ -75,6 +80,13 @@ class MethodResult:
     localisation: Localisation | None = None
     levels: tuple[LevelResult, ...] = ()
     scores: SessionScores | None = None
+    raw_scores: SessionScores | None = None
+    """Scores of the raw per-sample argmax (before decoding), for comparison."""
+
+    @property
+    def found(self) -> tuple[LevelResult, ...]:
+        """The levels not abstained."""
+        return tuple(lv for lv in self.levels if not lv.abstained)
 
     @property
     def name(self) -> str:
@@ -188,6 +200,7 @@ def _level_results(loc: Localisation, where: tuple[FloatArray, FloatArray] | Non
                 est.n_runs,
                 base,
                 loc.level_reliance(name),
+                est.abstained,
             )
         )
     return tuple(out)
@@ -201,6 +214,7 @@ def locate_levels(
     *,
     reliance: bool = True,
     progress: Progress | None = None,
+    config: LocaliseConfig | None = None,
 ) -> dict[Variant, MethodResult]:
     """Run every localiser of `bundle` that the signals allow; score against the session's labels."""
     where = _base_positions(session, signals)
@@ -216,11 +230,15 @@ def locate_levels(
         if isinstance(seq, str):
             methods[variant] = MethodResult(variant, reason=seq)
             continue
-        loc = localise(localiser, seq, reliance=reliance)
-        scores = None
+        loc = localise(localiser, seq, reliance=reliance, config=config)
+        scores = raw_scores = None
         if session.labels is not None and session.labels.levels:
             scores = score_session(loc.classes, seq.positions_mm, session.labels, session=session_id)
-        methods[variant] = MethodResult(variant, None, loc, _level_results(loc, where), scores)
+            if loc.raw_classes is not None:
+                raw_scores = score_session(
+                    loc.raw_classes, seq.positions_mm, session.labels, session=session_id
+                )
+        methods[variant] = MethodResult(variant, None, loc, _level_results(loc, where), scores, raw_scores)
     return methods
 
 
@@ -259,7 +277,13 @@ def analyze_session(
     session_id = str(session.metadata.get("session_id") or path.stem)
     start = time.perf_counter()
     methods = locate_levels(
-        session, signals, bundle, session_id, reliance=options.reliance, progress=progress
+        session,
+        signals,
+        bundle,
+        session_id,
+        reliance=options.reliance,
+        progress=progress,
+        config=options.levels,
     )
     timings["localise"] = time.perf_counter() - start
     if not any(m.ran for m in methods.values()):

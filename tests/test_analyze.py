@@ -48,6 +48,39 @@ def test_three_methods_scored_against_the_labels(labelled_session: Path, tiny_bu
     assert analysis.software["spinefuse"]
 
 
+def test_levels_are_decoded_in_order_and_low_confidence_ones_abstained(
+    labelled_session: Path, tiny_bundle: Path
+) -> None:
+    from spinefuse.evaluate.levels import LEVELS
+    from spinefuse.fusion.localiser import LocaliseConfig
+    from spinefuse.report.document import report_dict
+    from spinefuse.report.markdown import report_markdown
+
+    bundle = load_bundle(tiny_bundle)
+    # a threshold no confidence reaches: every level is abstained, reported, and none is found
+    options = AnalyzeOptions(reliance=False, levels=LocaliseConfig(abstain_below=1.0))
+    analysis = analyze_session(labelled_session, bundle, options)
+    assert analysis.options["levels"]["abstain_below"] == 1.0
+    doc = report_dict(analysis)
+    for variant, method in analysis.methods.items():
+        loc = method.localisation
+        assert loc is not None and loc.constrained and loc.raw_classes is not None
+        assert loc.temperature == bundle.localisers[variant].temperature != 1.0  # fitted at training
+        names = [lv.level for lv in method.levels]
+        assert names == [lv for lv in LEVELS if lv in names]  # the anatomical order, each once
+        starts = [lv.start_mm for lv in method.levels]
+        assert starts == sorted(starts) and all(lv.n_runs == 1 for lv in method.levels)
+        assert method.levels and all(lv.abstained for lv in method.levels) and method.found == ()
+        assert method.raw_scores is not None and method.raw_scores.n_levels == 5
+        entry = doc["methods"][variant]
+        assert entry["raw_classes"] == loc.raw_classes.tolist() and entry["decoded"] is True
+        assert all(lv["abstained"] is True for lv in entry["levels"])
+        assert entry["raw_scores"]["n_correct"] == method.raw_scores.n_correct
+    md = report_markdown(analysis)
+    assert md.count("(abstained) |") == sum(len(m.levels) for m in analysis.methods.values())
+    assert "Abstained (low confidence): Fusion: " in md and "below 1.00 is abstained" in md
+
+
 def test_base_position_is_where_the_probe_passed_the_centre(
     labelled_session: Path, tiny_bundle: Path
 ) -> None:

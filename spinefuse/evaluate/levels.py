@@ -381,6 +381,10 @@ PAPER_TABLE_IV: dict[str, PaperRow] = {
 }
 """Tirindelli et al., Table IV: 5 unseen subjects, 20 levels."""
 METHOD_NAMES: dict[str, str] = {"force": "Force", "us": "US", "fusion": "Fusion"}
+DECODED = "decoded"
+"""Table IV rows of levels decoded under the anatomical order (`evaluate.decode`)."""
+RAW = "raw argmax"
+"""Table IV rows of the raw per-sample argmax."""
 
 
 class TableIVRow(NamedTuple):
@@ -393,10 +397,18 @@ class TableIVRow(NamedTuple):
     n_distances: int
     distance_mean_mm: float | None
     distance_std_mm: float | None
+    decoding: str = DECODED
+    """How the per-sample classes were turned into levels: `DECODED` (anatomical order) or `RAW`."""
 
     @property
     def paper(self) -> PaperRow | None:
         return PAPER_TABLE_IV.get(self.method.lower())
+
+    @property
+    def title(self) -> str:
+        """The method's name, marked when it is the raw argmax."""
+        name = METHOD_NAMES.get(self.method.lower(), self.method)
+        return name if self.decoding == DECODED else f"{name} ({self.decoding})"
 
 
 def _fmt_distance(mean: float | None, std: float | None) -> str:
@@ -426,7 +438,7 @@ class TableIV:
         for r in self.rows:
             p = r.paper
             lines.append(
-                f"| {METHOD_NAMES.get(r.method.lower(), r.method)} "
+                f"| {r.title} "
                 f"| {f'{p.n_correct}/{p.n_levels}' if p else '–'} | {r.n_correct}/{r.n_levels} "
                 f"| {_fmt_distance(p.distance_mean_mm, p.distance_std_mm) if p else '–'} "
                 f"| {_fmt_distance(r.distance_mean_mm, r.distance_std_mm)} |"
@@ -450,6 +462,7 @@ class TableIV:
                 "paper_n_levels",
                 "paper_distance_mean_mm",
                 "paper_distance_std_mm",
+                "decoding",
             ]
         )
         for r in self.rows:
@@ -464,6 +477,7 @@ class TableIV:
                     _opt(r.distance_mean_mm),
                     _opt(r.distance_std_mm),
                     *(("", "", "", "") if p is None else p),
+                    r.decoding,
                 ]
             )
         return buf.getvalue()
@@ -477,29 +491,45 @@ class TableIV:
         }
 
 
-def table_iv(rows: Mapping[str, Sequence[SessionScores]], *, ddof: int = 0) -> TableIV:
+def table_iv(
+    rows: Mapping[str, Sequence[SessionScores]],
+    *,
+    ddof: int = 0,
+    raw: Mapping[str, Sequence[SessionScores]] | None = None,
+) -> TableIV:
     """Table IV over a cohort: per method, correct/levels summed over sessions and the distance mean ± std
     [mm] over all predicted levels (`ddof` 0: numpy's population std; the paper does not say which).
 
-    Methods the paper reports (force, US, fusion; case-insensitive) come first in its order, others after.
+    `rows` are the decoded predictions; `raw` (optional) the same methods' raw per-sample argmax, each
+    listed after its decoded row and marked `RAW`. Methods the paper reports (force, US, fusion;
+    case-insensitive) come first in its order, others after.
     """
     order = list(PAPER_TABLE_IV)
-    methods = sorted(rows, key=lambda m: order.index(m.lower()) if m.lower() in order else len(order))
+    raw = raw or {}
+
+    def rank(m: str) -> int:
+        return order.index(m.lower()) if m.lower() in order else len(order)
+
+    methods = sorted([*rows, *(m for m in raw if m not in rows)], key=rank)
     out: list[TableIVRow] = []
     for method in methods:
-        sessions = rows[method]
-        d = [v for s in sessions for v in s.distances_mm]
-        mean = float(np.mean(d)) if d else None
-        std = float(np.std(d, ddof=ddof)) if len(d) > ddof else None
-        out.append(
-            TableIVRow(
-                method,
-                len(sessions),
-                sum(s.n_correct for s in sessions),
-                sum(s.n_levels for s in sessions),
-                len(d),
-                mean,
-                std,
-            )
-        )
+        for decoding, source in ((DECODED, rows), (RAW, raw)):
+            if method in source:
+                out.append(_table_iv_row(method, source[method], ddof, decoding))
     return TableIV(tuple(out), ddof)
+
+
+def _table_iv_row(method: str, sessions: Sequence[SessionScores], ddof: int, decoding: str) -> TableIVRow:
+    d = [v for s in sessions for v in s.distances_mm]
+    mean = float(np.mean(d)) if d else None
+    std = float(np.std(d, ddof=ddof)) if len(d) > ddof else None
+    return TableIVRow(
+        method,
+        len(sessions),
+        sum(s.n_correct for s in sessions),
+        sum(s.n_levels for s in sessions),
+        len(d),
+        mean,
+        std,
+        decoding,
+    )

@@ -6,7 +6,14 @@ confidence, which modality was relied on). `bundle`: a folder of models that `an
 
 from __future__ import annotations
 
-from .localiser import LevelEstimate, Localisation, Localiser, load_localiser, localise
+from .localiser import (
+    LevelEstimate,
+    Localisation,
+    LocaliseConfig,
+    Localiser,
+    load_localiser,
+    localise,
+)
 from .sequence import CHANNELS, VARIANTS, Sequence1D, Variant, make_sequence, predict
 
 __all__ = [
@@ -14,6 +21,7 @@ __all__ = [
     "VARIANTS",
     "LevelEstimate",
     "Localisation",
+    "LocaliseConfig",
     "Localiser",
     "Sequence1D",
     "Variant",

@@ -1,6 +1,12 @@
 """Running a trained level localiser (MS-TCN) on a sequence: classes, per-level confidence, reliance.
 
-Per-level confidence: the mean probability of the level's class over its predicted run (last stage).
+Classes: the network's per-sample probabilities decoded under the anatomical order (`evaluate.decode`:
+each level at most once, L5 → L1, with the level and gap durations learned from the training labels and
+stored in the sidecar); the raw per-sample argmax is kept beside them (`Localisation.raw_classes`).
+Per-level confidence: the mean calibrated probability of the level's class over its decoded run (last
+stage; calibrated: the logits divided by the temperature fitted on the validation sequences at training
+time, `evaluate.calibration`; T = 1 for a sidecar without one). A level whose confidence is below
+`LocaliseConfig.abstain_below` is abstained: kept with its extent and confidence, flagged, not found.
 Reliance (fusion only): each input channel is removed in turn (set to 0 and masked, exactly how a missing
 signal enters the network) and the drop in the probability of the predicted class is measured per sample;
 the channel whose removal costs more is the one the prediction relied on there. A drop below
@@ -9,21 +15,59 @@ the channel whose removal costs more is the one the prediction relied on there. 
 
 from __future__ import annotations
 
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, field, replace
 from pathlib import Path
-from typing import Any, NamedTuple
+from typing import Any, ClassVar, NamedTuple
 
 import numpy as np
 import numpy.typing as npt
 
 from ..errors import ConfigError
+from ..evaluate.calibration import softmax
+from ..evaluate.decode import DecodeConfig, Durations, decode_levels
 from ..evaluate.levels import LEVEL_CLASSES, N_CLASSES, PredictedLevel, predicted_levels
 from ..models.checkpoint import load_state
-from .sequence import CHANNEL_NAMES, CHANNELS, VARIANTS, Sequence1D, Variant, probabilities
+from .sequence import CHANNEL_NAMES, CHANNELS, VARIANTS, Sequence1D, Variant, logits, probabilities
 
 FloatArray = npt.NDArray[np.float64]
 RELIANCE_MIN_DROP = 0.05
 """Probability drop [0, 1] below which removing a channel is taken as changing nothing."""
+
+
+@dataclass(frozen=True)
+class LocaliseConfig:
+    """How a localiser's probabilities become levels."""
+
+    constrained: bool = True
+    """Decode under the anatomical order (`evaluate.decode`); False: the raw per-sample argmax."""
+    decode: DecodeConfig = field(default_factory=DecodeConfig)
+    calibrated: bool = True
+    """Apply the temperature stored in the sidecar (T = 1 when it has none)."""
+    abstain_below: float = 0.5
+    """A level whose (calibrated) confidence is below this [0, 1] is abstained: reported, not found."""
+
+    PRESETS: ClassVar[dict[str, dict[str, Any]]] = {
+        "default": {},
+        "raw": {"constrained": False, "calibrated": False, "abstain_below": 0.0},
+    }
+
+    def __post_init__(self) -> None:
+        if not 0.0 <= self.abstain_below <= 1.0:
+            raise ConfigError(f"abstain_below must lie in [0, 1], got {self.abstain_below}")
+
+    @classmethod
+    def preset(cls, name: str) -> LocaliseConfig:
+        if name not in cls.PRESETS:
+            raise ConfigError(f"unknown localisation preset {name!r}; choose from {', '.join(cls.PRESETS)}")
+        return cls(**cls.PRESETS[name])
+
+    def to_dict(self) -> dict[str, Any]:
+        return {
+            "constrained": self.constrained,
+            "decode": self.decode.to_dict(),
+            "calibrated": self.calibrated,
+            "abstain_below": self.abstain_below,
+        }
 
 
 @dataclass(frozen=True, eq=False)
@@ -48,7 +92,29 @@ class Localiser:
             "val_correct_levels": self.sidecar.get("metrics", {}).get("val_correct_levels"),
             "trained_on_simulated": training.get("simulated"),
             "signals": self.sidecar.get("signals"),
+            "temperature": self.temperature,
+            "durations": self.durations.to_dict(),
         }
+
+    @property
+    def temperature(self) -> float:
+        """Temperature fitted on the validation sequences (sidecar `calibration`), 1 when absent."""
+        value = (self.sidecar.get("calibration") or {}).get("temperature")
+        return float(value) if isinstance(value, int | float) and value > 0 else 1.0
+
+    @property
+    def durations(self) -> Durations:
+        """Level and gap lengths learned from the training labels (sidecar `durations`), else the
+        documented `evaluate.decode.DEFAULT_DURATIONS`."""
+        return Durations.from_dict(self.sidecar.get("durations"))
+
+    @property
+    def class_priors(self) -> FloatArray | None:
+        """Class frequencies of the training labels (sidecar `class_priors`), None when absent."""
+        value = self.sidecar.get("class_priors")
+        if not isinstance(value, list) or len(value) != N_CLASSES:
+            return None
+        return np.asarray(value, dtype=np.float64)
 
 
 def load_localiser(path: str | Path) -> Localiser:
@@ -81,7 +147,8 @@ def load_localiser(path: str | Path) -> Localiser:
 
 
 class LevelEstimate(NamedTuple):
-    """One predicted level: extent and centre along the scan [mm], confidence [0, 1], runs found."""
+    """One predicted level: extent and centre along the scan [mm], confidence [0, 1], runs found, and
+    whether it is abstained (confidence below the threshold: reported, not counted as found)."""
 
     level: str
     start_mm: float
@@ -89,6 +156,7 @@ class LevelEstimate(NamedTuple):
     centre_mm: float
     confidence: float
     n_runs: int
+    abstained: bool = False
 
 
 @dataclass(frozen=True, eq=False)
@@ -97,13 +165,27 @@ class Localisation:
 
     variant: Variant
     probabilities: FloatArray
-    """Class probabilities C×T (last stage)."""
+    """Class probabilities C×T (last stage, calibrated when `temperature` ≠ 1)."""
     classes: npt.NDArray[np.int64]
+    """Per-sample classes: decoded under the anatomical order (or the raw argmax when not constrained)."""
     levels: dict[str, LevelEstimate]
     runs: dict[str, PredictedLevel]
     reliance: dict[str, FloatArray] | None = None
     """Fusion only: per channel name, the per-sample drop in the predicted class's probability when that
     channel is removed."""
+    raw_classes: npt.NDArray[np.int64] | None = None
+    """Per-sample argmax of the probabilities (not decoded)."""
+    raw_runs: dict[str, PredictedLevel] = field(default_factory=dict)
+    """Each level's longest run in `raw_classes`."""
+    temperature: float = 1.0
+    """Temperature the logits were divided by."""
+    constrained: bool = False
+    """Whether `classes` were decoded under the anatomical order."""
+
+    @property
+    def found(self) -> dict[str, LevelEstimate]:
+        """The levels not abstained."""
+        return {k: v for k, v in self.levels.items() if not v.abstained}
 
     def trusted(self) -> list[str] | None:
         """Per sample: 'force', 'us' or 'either' (see the module docstring); None for single inputs."""
@@ -133,21 +215,40 @@ def _without_channel(seq: Sequence1D, channel: int) -> Sequence1D:
     return replace(seq, inputs=inputs)
 
 
-def localise(localiser: Localiser, seq: Sequence1D, *, reliance: bool = True) -> Localisation:
+def localise(
+    localiser: Localiser, seq: Sequence1D, *, reliance: bool = True, config: LocaliseConfig | None = None
+) -> Localisation:
     """Classes, level estimates and (for fusion, when `reliance`) per-sample channel reliance of `seq`."""
-    probs = probabilities(localiser.module, seq, localiser.variant)
-    classes = np.asarray(probs.argmax(axis=0), dtype=np.int64)
+    config = config or LocaliseConfig()
+    temperature = localiser.temperature if config.calibrated else 1.0
+    probs = softmax(logits(localiser.module, seq, localiser.variant), temperature)
+    raw = np.asarray(probs.argmax(axis=0), dtype=np.int64)
+    classes = raw
+    if config.constrained:
+        classes = decode_levels(
+            probs,
+            seq.positions_mm,
+            durations=localiser.durations,
+            priors=localiser.class_priors,
+            valid=seq.valid,
+            config=config.decode,
+        ).classes
     runs = predicted_levels(classes, seq.positions_mm)
-    levels = {
-        name: LevelEstimate(name, r.start_mm, r.end_mm, r.centre_mm, _confidence(probs, r), r.n_runs)
-        for name, r in runs.items()
-    }
+    levels = {}
+    for name, r in runs.items():
+        confidence = _confidence(probs, r)
+        levels[name] = LevelEstimate(
+            name, r.start_mm, r.end_mm, r.centre_mm, confidence, r.n_runs, confidence < config.abstain_below
+        )
     drops: dict[str, FloatArray] | None = None
     if reliance and localiser.variant == "fusion":
         idx = np.arange(probs.shape[1])
         chosen = probs[classes, idx]
         drops = {}
         for channel, name in enumerate(CHANNEL_NAMES):
-            ablated = probabilities(localiser.module, _without_channel(seq, channel), "fusion")
+            ablated = probabilities(localiser.module, _without_channel(seq, channel), "fusion", temperature)
             drops[name] = np.clip(chosen - ablated[classes, idx], 0.0, None)
-    return Localisation(localiser.variant, probs, classes, levels, runs, drops)
+    raw_runs = runs if not config.constrained else predicted_levels(raw, seq.positions_mm)
+    return Localisation(
+        localiser.variant, probs, classes, levels, runs, drops, raw, raw_runs, temperature, config.constrained
+    )

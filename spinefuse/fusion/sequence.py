@@ -65,16 +65,24 @@ def tensors(seq: Sequence1D, variant: Variant) -> tuple[Any, Any, Any]:
     return x, y, mask
 
 
-def probabilities(model: Any, seq: Sequence1D, variant: Variant) -> npt.NDArray[np.float64]:
-    """Class probabilities C×T of the last stage (softmax), in eval mode without gradients."""
+def logits(model: Any, seq: Sequence1D, variant: Variant) -> npt.NDArray[np.float64]:
+    """Class logits C×T of the last stage, in eval mode without gradients."""
     import torch
 
     model.eval()
     x, _, mask = tensors(seq, variant)
     with torch.inference_mode():
-        logits = model(x, mask)[-1, 0]
-        out = torch.softmax(logits, dim=0).numpy()
+        out = model(x, mask)[-1, 0].numpy()
     return np.asarray(out, dtype=np.float64)
+
+
+def probabilities(
+    model: Any, seq: Sequence1D, variant: Variant, temperature: float = 1.0
+) -> npt.NDArray[np.float64]:
+    """Class probabilities C×T of the last stage: softmax of the logits divided by `temperature`."""
+    from ..evaluate.calibration import softmax
+
+    return softmax(logits(model, seq, variant), temperature)
 
 
 def predict(model: Any, seq: Sequence1D, variant: Variant) -> npt.NDArray[np.int64]:

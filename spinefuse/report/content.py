@@ -150,7 +150,7 @@ def _level_table(method: MethodResult) -> Table:
             mm(lv.end_mm),
             mm(lv.centre_mm),
             *base_mm(lv),
-            f"{lv.confidence:.2f}",
+            f"{lv.confidence:.2f}" + (" (abstained)" if lv.abstained else ""),
         ]
         row.append(str(lv.n_runs))
         if with_reliance:
@@ -169,6 +169,7 @@ def _predictions(analysis: Analysis) -> list[Block]:
             "probability of the level over its predicted run. A level predicted in several runs is placed "
             "at its longest run."
         ),
+        *_decoding_note(analysis),
     ]
     for method in analysis.methods.values():
         out.append(Heading(3, method.name))
@@ -187,6 +188,32 @@ def _predictions(analysis: Analysis) -> list[Block]:
                     f"than {RELIANCE_MIN_DROP:.2f}."
                 )
             )
+    return out
+
+
+def _decoding_note(analysis: Analysis) -> list[Block]:
+    """How the levels were decoded and calibrated, and which were abstained (see `fusion.localiser`)."""
+    ran = [m for m in analysis.methods.values() if m.localisation is not None]
+    if not ran:
+        return []
+    levels = analysis.options.get("levels", {})
+    temps = ", ".join(f"{m.name} T = {m.localisation.temperature:.2f}" for m in ran if m.localisation)
+    decoded = any(m.localisation.constrained for m in ran if m.localisation)
+    text = (
+        (
+            "Levels decoded under the anatomical order (L5 → L1, each at most once, with the level and gap "
+            "lengths learned from the training labels); the raw per-sample argmax is in report.json. "
+            if decoded
+            else "Levels from the raw per-sample argmax (not decoded). "
+        )
+        + f"Probabilities calibrated by temperature scaling on the validation sessions ({temps}). "
+        + f"A level whose confidence is below {levels.get('abstain_below', 0.5):.2f} is abstained: listed "
+        "with its figures, not counted as found."
+    )
+    abstained = [f"{m.name}: {lv.level}" for m in ran for lv in m.levels if lv.abstained]
+    out: list[Block] = [Paragraph(text)]
+    if abstained:
+        out.append(Paragraph("Abstained (low confidence): " + ", ".join(abstained) + "."))
     return out
 
 
@@ -217,7 +244,12 @@ def _scores(analysis: Analysis) -> list[Block]:
             "beside this one session's. A level is correctly classified when the IoU of its predicted run "
             f"with its labelled extent exceeds {CORRECT_IOU}; distance: |predicted − labelled centre| [mm]."
         ),
-        parse_markdown_table(table_iv({m.name: [m.scores] for m in scored if m.scores}).to_markdown()),
+        parse_markdown_table(
+            table_iv(
+                {m.name: [m.scores] for m in scored if m.scores},
+                raw={m.name: [m.raw_scores] for m in scored if m.raw_scores},
+            ).to_markdown()
+        ),
         Heading(3, "Per level"),
     ]
     rows = []

@@ -31,6 +31,7 @@ LEVELS_COLUMNS: tuple[str, ...] = (
     "centre_mm",
     "confidence",
     "n_runs",
+    "abstained",
     "base_x_m",
     "base_y_m",
     "base_z_m",
@@ -46,7 +47,8 @@ LEVELS_COLUMNS: tuple[str, ...] = (
 )
 """Columns of levels.csv. Predicted columns are empty for a labelled level the method did not predict;
 label columns (`labelled` … `distance_mm`) are empty when the session has no labels, and all but
-`labelled` (false) for a predicted level that is not labelled. `relied_on_*`: share [0, 1] of the level's
+`labelled` (false) for a predicted level that is not labelled. `abstained`: the level's confidence is
+below the threshold (reported, not counted as found). `relied_on_*`: share [0, 1] of the level's
 predicted run where the fusion prediction relied on force / US / either (empty for single inputs)."""
 
 
@@ -125,6 +127,11 @@ def _method(method: MethodResult) -> dict[str, Any]:
         "reason": method.reason,
         "levels": [level.to_dict() for level in method.levels],
         "classes": None if loc is None else loc.classes,
+        "raw_classes": None if loc is None else loc.raw_classes,
+        "decoded": None if loc is None else loc.constrained,
+        "temperature": None if loc is None else loc.temperature,
+        "raw_runs": None if loc is None else {name: run.to_dict() for name, run in loc.raw_runs.items()},
+        "raw_scores": None if method.raw_scores is None else method.raw_scores.to_dict(),
         "probabilities": None if loc is None else loc.probabilities,
         "runs": None if loc is None else {name: run.to_dict() for name, run in loc.runs.items()},
         "relied_on": None if loc is None else loc.trusted(),
@@ -175,6 +182,7 @@ def _row(
         "centre_mm": pred.centre_mm if pred else None,
         "confidence": pred.confidence if pred else None,
         "n_runs": pred.n_runs if pred else None,
+        "abstained": pred.abstained if pred else None,
         "base_x_m": base[0] if base else None,
         "base_y_m": base[1] if base else None,
         "base_z_m": base[2] if base else None,

@@ -48,7 +48,8 @@ def capture_at_level(
     progress: Callable[[str, float, float], None] | None = None,
 ) -> TargetResult:
     """Scan, locate `level` (e.g. 'L3') with the bundle's models, sweep there. Raises `SignalError` when no
-    method found the level (the robot does not move to a guess); the scan file is kept in that case."""
+    method found the level (the robot does not move to a guess; an abstained level is not found); the scan
+    file is kept in that case."""
     from ..analyze import analyze_session, by_trust
     from ..fusion.bundle import load_bundle
 
@@ -67,7 +68,7 @@ def capture_at_level(
     chosen = None
     for method in by_trust(analysis.methods):
         found = {lv.level: lv for lv in method.levels}
-        if level in found and found[level].base_position_m is not None:
+        if level in found and found[level].base_position_m is not None and not found[level].abstained:
             chosen = (method.name, found[level])
             break
     if chosen is None:

@@ -17,15 +17,16 @@ from pathlib import Path
 from typing import Any
 
 from ..errors import ConfigError
-from ..evaluate.levels import METHOD_NAMES, score_session
+from ..evaluate.levels import METHOD_NAMES
 from ..fusion.bundle import write_bundle
 from ..fusion.localiser import load_localiser
-from ..fusion.sequence import VARIANTS, Variant, predict
+from ..fusion.sequence import VARIANTS, Variant
 from ..signals.settings import SignalSettings
 from .cnn import CNNTrainConfig, evaluate_checkpoint, train_model
 from .data import balanced, load_frames, read_manifest
 from .fusion import FusionTrainConfig, train_fusion
 from .fusion_study import load_sequences
+from .reliability import evaluate_localiser
 
 Progress = Callable[[str, int, int], None]
 """progress(stage, done, total)."""
@@ -159,15 +160,13 @@ def _build(work: Path, config: DefaultModelsConfig, report: Progress) -> Path:
         )
         assert run.checkpoint is not None
         localisers[variant] = run.checkpoint
-        model = load_localiser(run.checkpoint).module
-        scores = [
-            score_session(predict(model, s, variant), s.positions_mm, s.labels, session=s.session_id)  # type: ignore[arg-type]
-            for s in seqs["test"]
-        ]
+        result = evaluate_localiser(load_localiser(run.checkpoint), seqs["test"])
         held_out[variant] = {
-            "correct_levels": sum(s.n_correct for s in scores),
-            "levels": sum(s.n_levels for s in scores),
+            "correct_levels": sum(s.n_correct for s in result.scores),
+            "raw_correct_levels": sum(s.n_correct for s in result.raw_scores),
+            "levels": sum(s.n_levels for s in result.scores),
             "best_epoch": run.best_epoch,
+            "calibration": result.calibration.summary(),
         }
     return write_bundle(
         work,

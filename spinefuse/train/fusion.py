@@ -5,6 +5,11 @@ that order), the per-sample class from the labels (`evaluate.levels` scheme), an
 Variants use the same network and settings: 'fusion' (both channels), 'force' and 'us' (one channel each).
 Recipe (DESIGN.md §2): Adam lr 5e-4, batch 1, 110 epochs, the MS-TCN loss; the epoch is chosen on the
 validation sequences only (most correctly classified levels, then lowest loss).
+
+The sidecar also carries what decoding and calibration need at analysis time (`fusion.localiser`): the
+level and gap durations and the class frequencies of the training labels (`evaluate.decode`), and the
+temperature of the chosen epoch's logits fitted on the validation sequences (`evaluate.calibration`;
+the validation sequences are the held-out sessions of training; the test sessions stay untouched).
 """
 
 from __future__ import annotations
@@ -17,8 +22,19 @@ from typing import Any
 import numpy as np
 
 from ..errors import ConfigError
+from ..evaluate.calibration import fit_temperature
+from ..evaluate.decode import class_priors, learn_durations
 from ..evaluate.levels import N_CLASSES, score_levels
-from ..fusion.sequence import CHANNELS, VARIANTS, Sequence1D, Variant, make_sequence, predict, tensors
+from ..fusion.sequence import (
+    CHANNELS,
+    VARIANTS,
+    Sequence1D,
+    Variant,
+    logits,
+    make_sequence,
+    predict,
+    tensors,
+)
 from ..models.checkpoint import save_checkpoint
 from ..models.mstcn import MSTCN, MSTCNConfig, mstcn_loss
 from ..signals.settings import SignalSettings
@@ -56,6 +72,8 @@ class FusionRun:
     best_loss: float = float("inf")
     history: list[dict[str, float]] = field(default_factory=list)
     checkpoint: Path | None = None
+    temperature: float = 1.0
+    """Fitted on the validation sequences for the chosen epoch."""
 
 
 def train_fusion(
@@ -86,6 +104,25 @@ def train_fusion(
     model = MSTCN(network)
     optimiser = torch.optim.Adam(model.parameters(), lr=config.lr)
     run = FusionRun(config)
+    labels = [s.labels for s in train if s.labels is not None]
+    fixed = {
+        "kind": "level-localiser",
+        "architecture": "mstcn",
+        "network": network.to_dict(),
+        "variant": config.variant,
+        "inputs": ["force", "us"] if config.variant == "fusion" else [config.variant],
+        "class_scheme": "evaluate.levels (0 background, 1-5 L5..L1, 6 gap)",
+        "signals": signals.to_dict() if signals else None,
+        "durations": learn_durations(labels).to_dict(),
+        "class_priors": class_priors(s.classes for s in train).tolist(),
+        "training": {
+            "simulated": simulated,
+            "config": asdict(config),
+            "train": [s.session_id for s in train],
+            "val": [s.session_id for s in val],
+        },
+    }
+    best_state: dict[str, Any] = {}
     order_rng = np.random.default_rng(config.seed)
     for epoch in range(1, config.epochs + 1):
         model.train()
@@ -116,33 +153,46 @@ def train_fusion(
         )
         if (correct, -val_loss) > (run.best_correct, -run.best_loss):
             run.best_epoch, run.best_correct, run.best_loss = epoch, correct, val_loss
-            run.checkpoint = save_checkpoint(
-                out_path,
-                model,
-                {
-                    "kind": "level-localiser",
-                    "architecture": "mstcn",
-                    "network": network.to_dict(),
-                    "variant": config.variant,
-                    "inputs": ["force", "us"] if config.variant == "fusion" else [config.variant],
-                    "class_scheme": "evaluate.levels (0 background, 1-5 L5..L1, 6 gap)",
-                    "signals": signals.to_dict() if signals else None,
-                    "training": {
-                        "simulated": simulated,
-                        "config": asdict(config),
-                        "train": [s.session_id for s in train],
-                        "val": [s.session_id for s in val],
-                    },
-                    "metrics": {
-                        "val_correct_levels": correct,
-                        "val_loss": val_loss / len(val),
-                        "epoch": epoch,
-                    },
-                },
-            )
+            best_state = {k: v.detach().clone() for k, v in model.state_dict().items()}
+            metrics = {"val_correct_levels": correct, "val_loss": val_loss / len(val), "epoch": epoch}
+            run.checkpoint = save_checkpoint(out_path, model, fixed | {"metrics": metrics})
         if progress:
             progress(epoch, config.epochs)
+    model.load_state_dict(best_state)
+    calibration = calibrate(model, val, config.variant)
+    run.temperature = float(calibration["temperature"])
+    metrics = {
+        "val_correct_levels": run.best_correct,
+        "val_loss": run.best_loss / len(val),
+        "epoch": run.best_epoch,
+    }
+    run.checkpoint = save_checkpoint(
+        out_path, model, fixed | {"metrics": metrics, "calibration": calibration}
+    )
     return run
+
+
+def calibrate(model: Any, val: Sequence[Sequence1D], variant: Variant) -> dict[str, Any]:
+    """Temperature scaling of the last stage's logits on the labelled valid samples of `val`, with the mean
+    negative log-likelihood before (T = 1) and after."""
+    from ..evaluate.calibration import softmax
+
+    z = np.concatenate([logits(model, s, variant)[:, s.valid & (s.classes >= 0)] for s in val], axis=1)
+    y = np.concatenate([s.classes[s.valid & (s.classes >= 0)] for s in val])
+    temperature = fit_temperature(z, y)
+
+    def nll(t: float) -> float:
+        p = softmax(z, t)[y, np.arange(y.size)]
+        return float(-np.mean(np.log(np.clip(p, 1e-12, None)))) if y.size else float("nan")
+
+    return {
+        "method": "temperature scaling (Guo et al. 2017) of the last stage's logits",
+        "temperature": temperature,
+        "fitted_on": [s.session_id for s in val],
+        "n_samples": int(y.size),
+        "val_nll_before": nll(1.0),
+        "val_nll_after": nll(temperature),
+    }
 
 
 def session_sequence(

@@ -3,6 +3,11 @@ several seeds, epochs chosen on the validation subjects, Table IV on the held-ou
 
 Sequences come from each labelled session of one dataset of a manifest: the force signal and the ultrasound
 signal of the frames scored by a frame-CNN checkpoint (`train.fusion.session_sequence`).
+
+Levels are scored twice: decoded under the anatomical order (what `analyze` reports) and as the raw
+per-sample argmax. Calibration (`train.reliability`): expected calibration error per sample and per level
+before and after the temperature fitted on the validation subjects, a reliability diagram
+(reliability.png), and how many levels were abstained or confidently wrong.
 """
 
 from __future__ import annotations
@@ -19,14 +24,15 @@ import numpy.typing as npt
 
 from ..errors import ConfigError
 from ..evaluate.levels import BACKGROUND, METHOD_NAMES, N_CLASSES, SessionScores, score_session, table_iv
-from ..fusion.localiser import load_localiser
+from ..fusion.localiser import LocaliseConfig, load_localiser
 from ..io import open_session
 from ..models.scoring import load_frame_model
 from ..protocol import is_optimal
 from ..signals.settings import SignalSettings
 from .cnn_study import _split_names
 from .data import ManifestSession, read_manifest
-from .fusion import VARIANTS, FusionTrainConfig, Sequence1D, Variant, predict, session_sequence, train_fusion
+from .fusion import VARIANTS, FusionTrainConfig, Sequence1D, Variant, session_sequence, train_fusion
+from .reliability import CalibrationRecord, evaluate_localiser, reliability_figure
 
 Int64Array = npt.NDArray[np.int64]
 PRIOR = "position prior"
@@ -44,12 +50,21 @@ class FusionStudy:
     """Test scores of the no-signal `position_prior` baseline."""
     conditions: dict[str, str] = field(default_factory=dict)
     """Per test session: subject, protocol and the corruptions drawn (from its metadata)."""
+    raw_scores: dict[Variant, dict[int, list[SessionScores]]] = field(default_factory=dict)
+    """As `scores`, for the raw per-sample argmax (not decoded)."""
+    calibration: dict[Variant, dict[int, CalibrationRecord]] = field(default_factory=dict)
+    levels: LocaliseConfig = field(default_factory=LocaliseConfig)
+    """How the levels were decoded, calibrated and abstained."""
 
-    def correct_by_seed(self) -> dict[Variant, list[int]]:
+    def correct_by_seed(self, *, raw: bool = False) -> dict[Variant, list[int]]:
+        source = self.raw_scores if raw else self.scores
         return {
-            v: [sum(s.n_correct for s in per) for per in by_seed.values()]
-            for v, by_seed in self.scores.items()
+            v: [sum(s.n_correct for s in per) for per in by_seed.values()] for v, by_seed in source.items()
         }
+
+    def pooled_calibration(self) -> dict[str, CalibrationRecord]:
+        """Per method, the calibration records of all seeds pooled."""
+        return {METHOD_NAMES[v]: CalibrationRecord.concat(by.values()) for v, by in self.calibration.items()}
 
 
 TestSessions = Literal["all", "optimal"]
@@ -180,17 +195,19 @@ def run_fusion_study(
     settings: SignalSettings | None = None,
     conditions: dict[str, str] | None = None,
     progress: Callable[[str, int, int], None] | None = None,
+    levels: LocaliseConfig | None = None,
 ) -> FusionStudy:
     """Train every variant with every seed (same settings), score the test sequences, write the tables.
 
-    `settings` are the signal settings the sequences were made with (recorded in every checkpoint)."""
+    `settings` are the signal settings the sequences were made with (recorded in every checkpoint);
+    `levels` how the levels are decoded (`fusion.localiser.LocaliseConfig`)."""
     base = base or FusionTrainConfig()
     out = Path(out_dir)
     test = sequences["test"]
     unlabelled = [seq.session_id for seq in test if seq.labels is None]
     if unlabelled:
         raise ConfigError(f"test sequences without labels: {', '.join(unlabelled)}")
-    study = FusionStudy(simulated=simulated)
+    study = FusionStudy(simulated=simulated, levels=levels or LocaliseConfig())
     study.conditions = {seq.session_id: (conditions or {}).get(seq.session_id, "") for seq in test}
     prior = position_prior(sequences["train"])
     study.prior = [
@@ -216,27 +233,41 @@ def run_fusion_study(
                 simulated=simulated,
             )
             assert run.checkpoint is not None
-            model = load_localiser(run.checkpoint).module
-            scores = [
-                score_session(
-                    predict(model, seq, variant),
-                    seq.positions_mm,
-                    seq.labels,  # type: ignore[arg-type]
-                    session=seq.session_id,
-                )
-                for seq in test
-            ]
-            study.scores.setdefault(variant, {})[seed] = scores
+            result = evaluate_localiser(load_localiser(run.checkpoint), test, study.levels)
+            study.scores.setdefault(variant, {})[seed] = result.scores
+            study.raw_scores.setdefault(variant, {})[seed] = result.raw_scores
+            study.calibration.setdefault(variant, {})[seed] = result.calibration
             study.checkpoints.setdefault(variant, {})[seed] = str(run.checkpoint)
     write_fusion_study(study, out, base, seeds)
     return study
 
 
 def table_iv_markdown(study: FusionStudy, seed: int) -> str:
+    """Table IV of one seed: each method decoded and as the raw argmax, and the position prior."""
     rows = {METHOD_NAMES[v]: by_seed[seed] for v, by_seed in study.scores.items()}
+    raw = {METHOD_NAMES[v]: by_seed[seed] for v, by_seed in study.raw_scores.items() if seed in by_seed}
     if study.prior:
         rows[PRIOR] = study.prior
-    return table_iv(rows).to_markdown()
+    return table_iv(rows, raw=raw).to_markdown()
+
+
+def calibration_markdown(study: FusionStudy) -> str:
+    """Per method and seed: temperature, ECE per sample and per level before → after, abstentions."""
+    lines = [
+        "| method | seed | temperature | ECE per sample (T = 1 → T) | ECE per level (T = 1 → T) "
+        "| levels | abstained (of them correct) | confidently wrong |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
+    for variant, by_seed in study.calibration.items():
+        for seed, record in [*by_seed.items(), ("all", CalibrationRecord.concat(by_seed.values()))]:
+            c = record.summary()
+            lines.append(
+                f"| {METHOD_NAMES[variant]} | {seed} | {c['temperature']:.2f} | "
+                f"{c['ece_sample_before']:.3f} → {c['ece_sample_after']:.3f} | "
+                f"{c['ece_level_before']:.3f} → {c['ece_level_after']:.3f} | {c['n_levels']} | "
+                f"{c['abstained']} ({c['abstained_correct']}) | {c['confident_wrong']} |"
+            )
+    return "\n".join(lines) + "\n"
 
 
 def failures_markdown(study: FusionStudy) -> str:
@@ -282,24 +313,55 @@ def write_fusion_study(study: FusionStudy, out: Path, base: FusionTrainConfig, s
     )
     lines = [f"# Fusion study\n\nData: {data}. Settings: {asdict(base)}.\n"]
     correct = study.correct_by_seed()
+    raw_correct = study.correct_by_seed(raw=True)
+    lines.append(
+        "Levels are decoded under the anatomical order (L5 → L1, each once; `evaluate.decode`); "
+        "'raw argmax' rows score the network's per-sample argmax instead. "
+        f"Localisation settings: {study.levels.to_dict()}.\n"
+    )
     lines.append("| method | correctly classified levels per seed | mean ± std over seeds |\n|---|---|---|")
     for variant, counts in correct.items():
         total = sum(s.n_levels for s in next(iter(study.scores[variant].values())))
-        lines.append(
-            f"| {METHOD_NAMES[variant]} | {', '.join(f'{c}/{total}' for c in counts)} | "
-            f"{np.mean(counts):.1f} ± {np.std(counts):.1f} of {total} |"
-        )
+        for name, values in (
+            (METHOD_NAMES[variant], counts),
+            (f"{METHOD_NAMES[variant]} (raw argmax)", raw_correct.get(variant, [])),
+        ):
+            if values:
+                lines.append(
+                    f"| {name} | {', '.join(f'{c}/{total}' for c in values)} | "
+                    f"{np.mean(values):.1f} ± {np.std(values):.1f} of {total} |"
+                )
     if study.prior:
         total = sum(s.n_levels for s in study.prior)
         lines.append(f"| {PRIOR} (no signal) | {sum(s.n_correct for s in study.prior)}/{total} | — |")
     for seed in seeds:
         lines.append(f"\n## Table IV, seed {seed}\n\n{table_iv_markdown(study, seed)}")
+    if study.calibration:
+        lines.append(
+            "\n## Calibration\n\nExpected calibration error (15 equal-width bins; Guo et al. 2017) on the "
+            "test sessions, before (T = 1) and after the temperature fitted on the validation subjects. Per "
+            "sample: the largest class probability against whether that class is the labelled one. Per "
+            "level: the level's confidence against whether it is correct (IoU > 0.5). Abstained: confidence "
+            f"below {study.levels.abstain_below:.2f}; confidently wrong: not abstained and not correct. "
+            "Reliability diagrams: reliability.png (all seeds pooled).\n\n" + calibration_markdown(study)
+        )
     lines.append(f"\n## Levels not correctly classified\n\n{failures_markdown(study)}")
     lines.append("## Test sessions\n\n" + "\n".join(f"- {k}: {v}" for k, v in study.conditions.items()))
     doc = {
         "simulated": study.simulated,
         "settings": asdict(base),
         "correct_by_seed": correct,
+        "raw_correct_by_seed": raw_correct,
+        "levels": study.levels.to_dict(),
+        "calibration": {
+            v: {str(s): r.summary() for s, r in by_seed.items()}
+            | {"all": CalibrationRecord.concat(by_seed.values()).summary()}
+            for v, by_seed in study.calibration.items()
+        },
+        "reliability": {
+            m: {f"{k}_{w}": r.bins(k, w).to_dict() for k in ("sample", "level") for w in ("before", "after")}
+            for m, r in study.pooled_calibration().items()
+        },
         "position_prior": [x.to_dict() for x in study.prior],
         "conditions": study.conditions,
         "checkpoints": study.checkpoints,
@@ -307,7 +369,16 @@ def write_fusion_study(study: FusionStudy, out: Path, base: FusionTrainConfig, s
             v: {str(s): [x.to_dict() for x in per] for s, per in by_seed.items()}
             for v, by_seed in study.scores.items()
         },
+        "raw_sessions": {
+            v: {str(s): [x.to_dict() for x in per] for s, per in by_seed.items()}
+            for v, by_seed in study.raw_scores.items()
+        },
     }
+    if study.calibration:
+        fig = reliability_figure(study.pooled_calibration(), simulated=study.simulated)
+        tmp = out / ".reliability.png.partial"
+        fig.savefig(tmp, format="png", dpi=120)
+        os.replace(tmp, out / "reliability.png")
     for name, content in (
         ("fusion.md", "\n".join(lines) + "\n"),
         ("fusion.json", json.dumps(doc, indent=2, default=str)),

@@ -239,9 +239,26 @@ def test_table_iv() -> None:
 
     lines = table.to_csv().splitlines()
     assert lines[0].split(",")[:4] == ["method", "n_sessions", "n_correct", "n_levels"]
-    assert lines[1] == "force,2,2,4,3,3.0,1.632993161855452,18,20,5.97,5.91"
-    assert lines[4] == "cnn+state machine,1,0,2,0,,,,,,"
+    assert lines[1] == "force,2,2,4,3,3.0,1.632993161855452,18,20,5.97,5.91,decoded"
+    assert lines[4] == "cnn+state machine,1,0,2,0,,,,,,,decoded"
     json.dumps(table.to_dict())
+
+
+def test_table_iv_lists_the_raw_argmax_after_each_decoded_row() -> None:
+    decoded = {"fusion": [_session((True, 1.0), (True, 2.0))], "force": [_session((True, 1.0), (False, 3.0))]}
+    raw = {"fusion": [_session((True, 1.0), (False, 8.0))], "force": [_session((False, 9.0), (False, None))]}
+    table = table_iv(decoded, raw=raw)
+    assert [(r.method, r.decoding, r.n_correct) for r in table.rows] == [
+        ("force", "decoded", 1),
+        ("force", "raw argmax", 0),
+        ("fusion", "decoded", 2),
+        ("fusion", "raw argmax", 1),
+    ]
+    md = table.to_markdown().splitlines()
+    assert md[3] == "| Force (raw argmax) | 18/20 | 0/2 | 5.97 ± 5.91 | 9.00 ± 0.00 |"
+    assert md[5] == "| Fusion (raw argmax) | 20/20 | 1/2 | 3.47 ± 2.78 | 4.50 ± 3.50 |"
+    assert table.to_csv().splitlines()[2].endswith(",raw argmax")
+    assert table.to_dict()["rows"][1]["decoding"] == "raw argmax"
 
 
 def test_table_iv_from_scored_sessions() -> None:

@@ -10,7 +10,7 @@ import pytest
 import torch
 
 from spinefuse.errors import ConfigError
-from spinefuse.fusion.localiser import Localiser, load_localiser, localise
+from spinefuse.fusion.localiser import LocaliseConfig, Localiser, load_localiser, localise
 from spinefuse.fusion.sequence import make_sequence
 from spinefuse.models.checkpoint import save_checkpoint
 from spinefuse.models.mstcn import MSTCN, MSTCNConfig
@@ -36,7 +36,7 @@ def test_levels_confidence_and_reliance_follow_the_network() -> None:
     force[40:60] = 1.0
     seq = _sequence(force, np.full(100, 0.3))
     loc = localise(Localiser(ForceOnly(), "fusion", {}, "", Path("x")), seq)
-    assert list(loc.levels) == ["L5"]
+    assert list(loc.found) == ["L5"]
     level = loc.levels["L5"]
     assert (level.start_mm, level.end_mm, level.n_runs) == (39.5, 59.5, 1)
     p_l5 = np.exp(4.0) / (np.exp(4.0) + 6.0)  # softmax of logit 4 against six zeros
@@ -56,7 +56,62 @@ def test_levels_confidence_and_reliance_follow_the_network() -> None:
 def test_unchanged_samples_are_either() -> None:
     seq = _sequence(np.zeros(30), np.zeros(30))
     loc = localise(Localiser(ForceOnly(), "fusion", {}, "", Path("x")), seq)
-    assert loc.trusted() == ["either"] * 30 and loc.levels == {}
+    assert loc.trusted() == ["either"] * 30 and loc.found == {}
+
+
+class TwoLevels(torch.nn.Module):
+    """L5 (logit 4) where force is 1, a weak L4 (logit 1.2) where the US is 1, gap (logit 1) elsewhere."""
+
+    def forward(self, x: torch.Tensor, mask: Any = None) -> torch.Tensor:
+        logits = torch.zeros(x.shape[0], 7, x.shape[2])
+        logits[:, 1] = 8.0 * (x[:, 0] - 0.5)
+        logits[:, 2] = 1.2 * x[:, 1]
+        logits[:, 6] = (1.0 - x[:, 0]) * (1.0 - x[:, 1])
+        return logits[None]
+
+
+def _two_levels() -> Any:
+    force, us = np.zeros(120), np.zeros(120)
+    force[20:40] = 1.0
+    us[60:80] = 1.0
+    return _sequence(force, us)
+
+
+def test_a_low_confidence_level_is_abstained() -> None:
+    loc = localise(Localiser(TwoLevels(), "fusion", {}, "", Path("x")), _two_levels(), reliance=False)
+    assert list(loc.levels)[:2] == ["L5", "L4"]
+    l5, l4 = loc.levels["L5"], loc.levels["L4"]
+    assert (l5.start_mm, l5.end_mm) == (19.5, 39.5) and (l4.start_mm, l4.end_mm) == (59.5, 79.5)
+    assert l4.confidence == pytest.approx(np.exp(1.2) / (np.exp(1.2) + 5.0 + np.exp(-4.0)), rel=1e-6)  # 0.40
+    assert l4.abstained and not l5.abstained
+    assert "L4" not in loc.found and "L5" in loc.found
+    # a lower threshold finds it
+    lenient = localise(
+        Localiser(TwoLevels(), "fusion", {}, "", Path("x")),
+        _two_levels(),
+        reliance=False,
+        config=LocaliseConfig(abstain_below=0.3),
+    )
+    assert not lenient.levels["L4"].abstained
+
+
+def test_the_sidecar_temperature_calibrates_and_the_raw_argmax_is_kept() -> None:
+    side = {"calibration": {"temperature": 2.0}}
+    loc = localise(Localiser(TwoLevels(), "fusion", side, "", Path("x")), _two_levels(), reliance=False)
+    assert loc.temperature == 2.0
+    assert loc.levels["L5"].confidence == pytest.approx(np.exp(2.0) / (np.exp(2.0) + 6.0), rel=1e-6)
+    assert loc.raw_classes is not None and loc.raw_classes[30] == 1 and loc.raw_classes[70] == 2
+    # the raw argmax calls the sacrum a gap; decoded, a gap cannot come before L5
+    assert loc.raw_classes[10] == 6 and loc.classes[10] == 0 and loc.classes[50] == 6
+    raw = localise(
+        Localiser(TwoLevels(), "fusion", side, "", Path("x")),
+        _two_levels(),
+        reliance=False,
+        config=LocaliseConfig.preset("raw"),
+    )
+    assert raw.temperature == 1.0 and not raw.constrained
+    assert np.array_equal(raw.classes, raw.raw_classes)  # type: ignore[arg-type]
+    assert raw.levels["L5"].confidence == pytest.approx(np.exp(4.0) / (np.exp(4.0) + 6.0), rel=1e-6)
 
 
 def _save(tmp_path: Path, name: str, network: MSTCNConfig, sidecar: dict[str, Any]) -> Path:

@@ -136,7 +136,7 @@ def test_levels_rows_are_the_methods_levels_and_scores(analysis: Analysis) -> No
         for lv in method.levels:
             r = by_level[lv.level]
             assert (r["start_mm"], r["end_mm"], r["centre_mm"]) == (lv.start_mm, lv.end_mm, lv.centre_mm)
-            assert (r["confidence"], r["n_runs"]) == (lv.confidence, lv.n_runs)
+            assert (r["confidence"], r["n_runs"], r["abstained"]) == (lv.confidence, lv.n_runs, lv.abstained)
             assert (r["base_x_m"], r["base_y_m"], r["base_z_m"]) == lv.base_position_m
             if lv.reliance is None:
                 assert r["relied_on_force"] is None and variant != "fusion"

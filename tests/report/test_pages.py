@@ -44,7 +44,10 @@ def test_markdown_has_banner_levels_scores_and_provenance(analysis: Analysis) ->
     for lv in (lv for m in analysis.methods.values() for lv in m.levels):
         assert mm(lv.centre_mm) in md
     scores = {m.name: [m.scores] for m in analysis.methods.values() if m.scores is not None}
-    assert table_iv(scores).to_markdown() in md  # the Table IV layout, verbatim
+    raw = {m.name: [m.raw_scores] for m in analysis.methods.values() if m.raw_scores is not None}
+    assert len(raw) == len(scores) > 0
+    assert table_iv(scores, raw=raw).to_markdown() in md  # the Table IV layout, verbatim, decoded and raw
+    assert "| Fusion (raw argmax) | 20/20 | " in md
     for method in analysis.methods.values():
         assert method.scores is not None
         for s in method.scores.levels:
@@ -69,7 +72,8 @@ def test_markdown_and_html_show_why_a_method_did_not_run(no_frames: Analysis) ->
     assert "| ultrasound | missing |  | " + reason + " |" in md
     assert "](fig.png)" in md
     assert "Not scored (did not run): Fusion, US." in md
-    assert table_iv({"force": [no_frames.methods["force"].scores]}).to_markdown() in md  # type: ignore[list-item]
+    force = no_frames.methods["force"]
+    assert table_iv({"force": [force.scores]}, raw={"force": [force.raw_scores]}).to_markdown() in md  # type: ignore[list-item]
 
 
 def test_unlabelled_markdown_has_no_scores(unlabelled: Analysis) -> None:
@@ -125,7 +129,10 @@ def test_html_is_self_contained_with_the_markdowns_content(analysis: Analysis) -
             )
             assert tuple(cells[i + 4 : i + 7]) == base_mm(lv), variant
     for line in (
-        table_iv({m.name: [m.scores] for m in analysis.methods.values() if m.scores is not None})
+        table_iv(
+            {m.name: [m.scores] for m in analysis.methods.values() if m.scores is not None},
+            raw={m.name: [m.raw_scores] for m in analysis.methods.values() if m.raw_scores is not None},
+        )
         .to_markdown()
         .splitlines()[2:]
     ):

@@ -26,6 +26,8 @@ def test_bundle_records_what_it_was_trained_on(tiny_bundle: Path) -> None:
     for variant, held in trained["held_out"]["localisers"].items():
         assert held["levels"] == 5 * 2 * len(subjects["test"]), variant
         assert 0 <= held["correct_levels"] <= held["levels"]
+        assert 0 <= held["raw_correct_levels"] <= held["levels"]
+        assert held["calibration"]["temperature"] > 0 and held["calibration"]["n_samples"] > 0
     assert 0.0 <= trained["held_out"]["frame_cnn_accuracy"] <= 1.0
     assert set(doc["localisers"]) == {"fusion", "force", "us"}
     assert not (tiny_bundle / "cohort").exists() and not (tiny_bundle / "cnn").exists()
@@ -33,6 +35,7 @@ def test_bundle_records_what_it_was_trained_on(tiny_bundle: Path) -> None:
         side = read_sidecar(tiny_bundle / rel)
         assert SignalSettings.from_dict(side["signals"]) == SignalSettings()
         assert side["training"]["simulated"] is True
+        assert side["durations"]["level_mm"]["n"] > 0 and side["calibration"]["temperature"] > 0
     bundle = load_bundle(tiny_bundle)
     assert bundle.frame_model is not None and bundle.trained_on_simulated is True
     assert bundle.settings.force.name == "authors-code"

@@ -5,6 +5,7 @@ from __future__ import annotations
 from pathlib import Path
 
 import numpy as np
+import pytest
 
 from spinefuse.io import Labels, LevelSegment
 from spinefuse.models.checkpoint import load_state
@@ -60,6 +61,26 @@ def test_fusion_learns_levels_on_held_out_sequences(tmp_path: Path) -> None:
     )
     # chance is ~0 of 15: a level must be named right and overlap its extent by more than half
     assert correct >= 10, correct
+    # what decoding and calibration need travels in the sidecar: durations and priors of the training
+    # labels (levels 16-20 mm long, 36 mm apart: gaps of ~18 mm), the temperature fitted on validation
+    assert 16.0 <= sidecar["durations"]["level_mm"]["typical_mm"] <= 20.0
+    assert 14.0 <= sidecar["durations"]["gap_mm"]["typical_mm"] <= 22.0
+    assert sidecar["durations"]["level_mm"]["n"] == 30 and "training labels" in sidecar["durations"]["source"]
+    assert sum(sidecar["class_priors"]) == pytest.approx(1.0) and len(sidecar["class_priors"]) == 7
+    cal = sidecar["calibration"]
+    assert cal["temperature"] == run.temperature > 0 and cal["fitted_on"] == ["s10", "s11"]
+    assert cal["val_nll_after"] <= cal["val_nll_before"] + 1e-9
+    assert cal["n_samples"] == sum(int(np.sum(s.valid & (s.classes >= 0))) for s in val)
+    assert sidecar["metrics"]["epoch"] == run.best_epoch
+    # the decoded levels of a held-out sequence come once each, in order
+    from spinefuse.fusion.localiser import load_localiser, localise
+
+    loc = load_localiser(run.checkpoint)
+    assert loc.temperature == run.temperature
+    out = localise(loc, test[0], reliance=False)
+    starts = [out.levels[name].start_mm for name in out.levels]
+    assert starts == sorted(starts) and all(lv.n_runs == 1 for lv in out.levels.values())
+    assert out.raw_classes is not None and out.constrained
 
 
 def test_single_modality_variants_use_one_channel(tmp_path: Path) -> None:

@@ -52,7 +52,26 @@ def test_fusion_study_writes_table_iv_for_each_variant(tmp_path: Path) -> None:
     test_id = sequences["test"][0].session_id
     assert f"- {test_id}: BMI " in text
     assert len(study.prior) == 1 and study.prior[0].n_levels == 5
+    # decoded and raw argmax side by side; calibration before/after with the reliability diagram
+    assert "| Fusion (raw argmax) | " in text and "## Calibration" in text
+    assert "| Fusion | all | " in text and "ECE per level (T = 1 → T)" in text
+    assert (tmp_path / "fusion" / "reliability.png").read_bytes()[:4] == b"\x89PNG"
+    for variant, by_seed in study.raw_scores.items():
+        assert set(by_seed) == {0, 1} and all(per[0].n_levels == 5 for per in by_seed.values()), variant
+    for variant, by_seed in study.calibration.items():
+        for seed, record in by_seed.items():
+            assert record.temperature == pytest.approx(
+                json.loads(Path(study.checkpoints[variant][seed]).with_suffix(".json").read_text())[
+                    "calibration"
+                ]["temperature"]
+            )
+            assert record.sample_correct.size == int((sequences["test"][0].classes >= 0).sum())
     doc = json.loads((tmp_path / "fusion" / "fusion.json").read_text())
+    assert set(doc["raw_correct_by_seed"]) == {"fusion", "force", "us"}
+    cal = doc["calibration"]["fusion"]["all"]
+    assert 0.0 <= cal["ece_sample_before"] <= 1.0 and 0.0 <= cal["ece_level_after"] <= 1.0
+    assert cal["abstained"] + cal["confident_wrong"] <= cal["n_levels"]
+    assert len(doc["reliability"]["Fusion"]["sample_after"]["counts"]) == 15
     assert doc["conditions"] == {test_id: conditions[test_id]}
     assert set(doc["correct_by_seed"]) == {"fusion", "force", "us"}
     assert all(len(v) == 2 for v in doc["correct_by_seed"].values())
