@@ -37,6 +37,15 @@ def analyze(
     ] = None,
     stride: StrideOpt = 3,
     reliance: RelianceOpt = True,
+    abstain_below: Annotated[
+        float,
+        typer.Option(
+            "--abstain-below",
+            min=0.0,
+            max=1.0,
+            help="Report a level whose calibrated confidence is below this as abstained (not found).",
+        ),
+    ] = 0.5,
     json_out: Annotated[bool, typer.Option("--json", help="Print report.json instead of the table.")] = False,
     annotate: Annotated[
         Path | None,
@@ -56,6 +65,7 @@ def analyze(
     """Locate L5…L1 by force only, ultrasound only and fusion; score them when labelled; write reports."""
     from spinefuse.analyze import AnalyzeOptions, analyze_session
     from spinefuse.fusion.bundle import default_models_dir, load_bundle
+    from spinefuse.fusion.localiser import LocaliseConfig
     from spinefuse.models.scoring import ScoringConfig
     from spinefuse.report import report_dict, terminal_table, write_report
 
@@ -77,7 +87,11 @@ def analyze(
             analysis = analyze_session(
                 recording,
                 bundle,
-                AnalyzeOptions(scoring=ScoringConfig(stride=stride), reliance=reliance),
+                AnalyzeOptions(
+                    scoring=ScoringConfig(stride=stride),
+                    reliance=reliance,
+                    levels=LocaliseConfig(abstain_below=abstain_below),
+                ),
                 open_options=options,
                 progress=lambda stage, done, total: bar.update(
                     task, description=stage, completed=done, total=total

@@ -61,7 +61,8 @@ class TerminalTable(NamedTuple):
 
 def terminal_table(analysis: Analysis) -> TerminalTable:
     """Level × method: the predicted centre [mm]; with labels, '✓ IoU' / '✗ IoU' per labelled level (and a
-    last row of correct levels). Methods that did not run read 'not run'."""
+    last row of correct levels); '(abstained)' after a level below the confidence threshold. Methods that
+    did not run read 'not run'."""
     labelled = analysis.labels is not None
     methods = list(analysis.methods.values())
     rows: list[list[str]] = []
@@ -73,10 +74,11 @@ def terminal_table(analysis: Analysis) -> TerminalTable:
                 continue
             pred = next((lv for lv in m.levels if lv.level == level), None)
             score = next((s for s in m.scores.levels if s.level == level), None) if m.scores else None
+            flag = " (abstained)" if pred is not None and pred.abstained else ""
             if score is not None:
-                row.append(f"{'✓' if score.correct else '✗'} {score.iou:.2f}")
+                row.append(f"{'✓' if score.correct else '✗'} {score.iou:.2f}{flag}")
             elif pred is not None:
-                row.append(f"{mm(pred.centre_mm)} mm" + (" (not labelled)" if labelled else ""))
+                row.append(f"{mm(pred.centre_mm)} mm" + (" (not labelled)" if labelled else "") + flag)
             else:
                 row.append(NOT_PREDICTED)
         rows.append(row)

@@ -34,10 +34,15 @@ def test_analyze_json_and_default_out(
     copy = tmp_path / "s.mcap"
     copy.write_bytes(labelled_session.read_bytes())
     monkeypatch.setenv("SPINEFUSE_MODELS", str(tiny_bundle))
-    result = runner.invoke(app, ["analyze", str(copy), "--json", "--stride", "5", "--no-reliance"])
+    result = runner.invoke(
+        app, ["analyze", str(copy), "--json", "--stride", "5", "--no-reliance", "--abstain-below", "0.25"]
+    )
     assert result.exit_code == 0, result.output
     doc = json.loads(result.stdout)
     assert doc["options"]["scoring"]["stride"] == 5 and doc["options"]["reliance"] is False
+    assert doc["options"]["levels"]["abstain_below"] == 0.25
+    for method in doc["methods"].values():
+        assert all(lv["abstained"] == (lv["confidence"] < 0.25) for lv in method["levels"])
     assert (tmp_path / "s-report" / "report.html").is_file()
 
 

@@ -157,17 +157,22 @@ def test_terminal_table(analysis: Analysis, unlabelled: Analysis, no_frames: Ana
     assert [r[0] for r in rows] == ["L5", "L4", "L3", "L2", "L1", "correct"]
     for j, method in enumerate(analysis.methods.values(), start=1):
         assert method.scores is not None
+        abstained = {lv.level for lv in method.levels if lv.abstained}
         for i, s in enumerate(method.scores.levels):
-            assert rows[i][j] == f"{'✓' if s.correct else '✗'} {s.iou:.2f}"
+            flag = " (abstained)" if s.level in abstained else ""
+            assert rows[i][j] == f"{'✓' if s.correct else '✗'} {s.iou:.2f}{flag}"
         assert rows[-1][j] == f"{method.scores.n_correct}/5"
     assert any("✓" in c for r in rows for c in r)
 
     headers, rows = terminal_table(unlabelled)
     assert "correct" not in [r[0] for r in rows]
     for j, method in enumerate(unlabelled.methods.values(), start=1):
-        centres = {lv.level: f"{mm(lv.centre_mm)} mm" for lv in method.levels}
+        centres = {
+            lv.level: f"{mm(lv.centre_mm)} mm" + (" (abstained)" if lv.abstained else "")
+            for lv in method.levels
+        }
         assert {r[0]: r[j] for r in rows if r[j] != "–"} == centres
-    assert all(re.fullmatch(r"-?\d+\.\d mm|–", c) for r in rows for c in r[1:])
+    assert all(re.fullmatch(r"-?\d+\.\d mm( \(abstained\))?|–", c) for r in rows for c in r[1:])
 
     headers, rows = terminal_table(no_frames)
     assert all(r[1] == "not run" and r[3] == "not run" for r in rows)
