@@ -219,7 +219,8 @@ def _events(lookup: _Lookup) -> list[tuple[int, bytes]]:
             for t, what in ((t_ns[where[0]], "enters"), (t_ns[where[-1]], "leaves")):
                 text = (
                     f"{method.name}: probe {what} {level.level} ({level.start_mm:.1f}–{level.end_mm:.1f} mm "
-                    f"along the scan, confidence {level.confidence:.2f})"
+                    f"along the scan, confidence {level.confidence:.2f}"
+                    + (", abstained)" if level.abstained else ")")
                 )
                 log = Log(
                     timestamp=_timestamp(int(t)),

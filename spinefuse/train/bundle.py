@@ -30,16 +30,17 @@ from typing import Any
 import numpy as np
 
 from ..errors import ConfigError
-from ..evaluate.levels import METHOD_NAMES, score_session
+from ..evaluate.levels import METHOD_NAMES
 from ..fusion.bundle import write_bundle
 from ..fusion.localiser import load_localiser
-from ..fusion.sequence import VARIANTS, Sequence1D, Variant, predict
+from ..fusion.sequence import VARIANTS, Sequence1D, Variant
 from ..io import open_session
 from ..models.scoring import load_frame_model
 from ..signals.settings import SignalSettings
 from .cnn import CNNTrainConfig, evaluate_checkpoint, train_model
 from .data import Manifest, ManifestSession, balanced, load_frames, read_manifest, subject_folds
 from .fusion import FusionTrainConfig, session_sequence, train_fusion
+from .reliability import evaluate_localiser
 
 Progress = Callable[[str, int, int], None]
 """progress(stage, done, total)."""
@@ -278,20 +279,13 @@ def train_bundle(
                 simulated=simulated,
             )
             assert fusion_run.checkpoint is not None
-            net = load_localiser(fusion_run.checkpoint).module
-            scores = [
-                score_session(
-                    predict(net, s, variant),
-                    s.positions_mm,
-                    s.labels,  # type: ignore[arg-type]
-                    session=s.session_id,
-                )
-                for s in seqs["test"]
-            ]
+            evaluation = evaluate_localiser(load_localiser(fusion_run.checkpoint), seqs["test"])
             result = {
                 "best_epoch": fusion_run.best_epoch,
-                "correct_levels": sum(s.n_correct for s in scores),
-                "levels": sum(s.n_levels for s in scores),
+                "correct_levels": sum(s.n_correct for s in evaluation.scores),
+                "raw_correct_levels": sum(s.n_correct for s in evaluation.raw_scores),
+                "levels": sum(s.n_levels for s in evaluation.scores),
+                "calibration": evaluation.calibration.summary(),
             }
             stages.finish(variant, result)
         localisers[variant] = work / variant

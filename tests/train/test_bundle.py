@@ -119,6 +119,9 @@ def test_bundle_trains_analyses_and_resumes(cohort: Path, tmp_path: Path) -> Non
     held = trained["held_out"]["localisers"]
     n_test_levels = held["fusion"]["levels"]
     assert n_test_levels >= 4 and all(held[v]["levels"] == n_test_levels for v in ("force", "us"))
+    for v in ("fusion", "force", "us"):  # decoded and raw argmax, and calibration on the test subjects
+        assert 0 <= held[v]["raw_correct_levels"] <= n_test_levels
+        assert held[v]["calibration"]["temperature"] > 0 and held[v]["calibration"]["n_samples"] > 0
     assert trained["held_out"]["localisers"]["force"] == stages["force"]
 
     bundle = load_bundle(out)
