@@ -11,6 +11,7 @@ from rich.table import Table
 from spinefuse.errors import ConfigError
 
 from .common import (
+    ForceConventionOpt,
     FormatOpt,
     MappingOpt,
     ModelsOpt,
@@ -46,6 +47,7 @@ def analyze(
             help="Report a level whose calibrated confidence is below this as abstained (not found).",
         ),
     ] = 0.5,
+    force_convention: ForceConventionOpt = "auto",
     json_out: Annotated[bool, typer.Option("--json", help="Print report.json instead of the table.")] = False,
     annotate: Annotated[
         Path | None,
@@ -68,6 +70,7 @@ def analyze(
     from spinefuse.fusion.localiser import LocaliseConfig
     from spinefuse.models.scoring import ScoringConfig
     from spinefuse.report import report_dict, terminal_table, write_report
+    from spinefuse.signals.convention import check_choice
 
     with user_errors():
         options = open_options(
@@ -91,6 +94,7 @@ def analyze(
                     scoring=ScoringConfig(stride=stride),
                     reliance=reliance,
                     levels=LocaliseConfig(abstain_below=abstain_below),
+                    force_convention=check_choice(force_convention, "--force-convention"),
                 ),
                 open_options=options,
                 progress=lambda stage, done, total: bar.update(

@@ -13,6 +13,7 @@ from spinefuse.errors import ConfigError
 
 from .common import (
     EXIT_ERROR,
+    ForceConventionOpt,
     ModelsOpt,
     RelianceOpt,
     StrideOpt,
@@ -91,6 +92,7 @@ def run_cmd(
     ] = None,
     stride: StrideOpt = 3,
     reliance: RelianceOpt = True,
+    force_convention: ForceConventionOpt = "auto",
     threads: Annotated[
         int | None,
         typer.Option(help="Torch threads per session (default: cores / workers locally, 1 on Dask)."),
@@ -102,11 +104,16 @@ def run_cmd(
     from spinefuse.cohort import run_cohort, write_cohort_report
     from spinefuse.fusion.bundle import default_models_dir
     from spinefuse.models.scoring import ScoringConfig
+    from spinefuse.signals.convention import check_choice
 
     with user_errors():
         if stride < 1:
             raise ConfigError("--stride must be at least 1")
-        options = AnalyzeOptions(scoring=ScoringConfig(stride=stride), reliance=reliance)
+        options = AnalyzeOptions(
+            scoring=ScoringConfig(stride=stride),
+            reliance=reliance,
+            force_convention=check_choice(force_convention, "--force-convention"),
+        )
         try:
             with progress_bar() as bar:
                 task = bar.add_task("analysing sessions", total=None)

@@ -90,6 +90,15 @@ ModelsOpt = Annotated[
     ),
 ]
 StrideOpt = Annotated[int, typer.Option(help="Score every N-th frame; the rest are interpolated.")]
+ForceConventionOpt = Annotated[
+    str,
+    typer.Option(
+        "--force-convention",
+        help="Sign convention of the along-spine force: 'auto' (decided from the recording's physics, or "
+        "its metadata's sensor.force_convention), 'reaction' (the force of the tissue on the probe) or "
+        "'applied' (the force of the probe on the tissue).",
+    ),
+]
 RelianceOpt = Annotated[
     bool, typer.Option(help="Measure which modality the fusion relied on (two extra passes).")
 ]

@@ -10,12 +10,15 @@ import typer
 from spinefuse import __version__
 from spinefuse.io import open_session
 from spinefuse.io.validate import validate_recording
+from spinefuse.signals.convention import check_choice
+from spinefuse.signals.force import inspect_force_convention
 
 from .analyze import analyze
 from .capture import capture
 from .cohort import app as cohort_app
 from .common import (
     EXIT_INVALID,
+    ForceConventionOpt,
     FormatOpt,
     MappingOpt,
     RecordingArg,
@@ -30,7 +33,7 @@ from .common import (
 from .facet import facet
 from .figures import figures
 from .label import label
-from .render import session_tables, validation_table
+from .render import force_convention_line, session_tables, validation_table
 from .replay import replay
 from .reproduce import reproduce
 from .simulate import app as simulate_app
@@ -73,8 +76,10 @@ def inspect(
     tf_child_frame: TfOpt = None,
     mapping: MappingOpt = None,
     fmt: FormatOpt = None,
+    force_convention: ForceConventionOpt = "auto",
 ) -> None:
-    """Show topics, types, counts, rates, roles, time base and gaps of a recording."""
+    """Show topics, types, counts, rates, roles, time base and gaps of a recording, and the sign
+    convention of its force with the evidence."""
     with user_errors():
         options = open_options(
             time_base,
@@ -86,11 +91,15 @@ def inspect(
             tf_child_frame=tf_child_frame,
         )
         session = open_session(recording, options, fmt=fmt)
+        convention = inspect_force_convention(session, check_choice(force_convention, "--force-convention"))
     if json_out:
-        print_json(session.summary())
+        doc = session.summary()
+        doc["force_convention"] = convention if isinstance(convention, str) else convention.to_dict()
+        print_json(doc)
         return
     for item in session_tables(session):
         console.print(item)
+    console.print(force_convention_line(convention), markup=False, soft_wrap=True)
 
 
 @app.command()

@@ -7,6 +7,15 @@ from rich.table import Table
 
 from spinefuse.io import Session
 from spinefuse.io.validate import ValidationReport
+from spinefuse.signals.convention import ConventionDecision
+
+
+def force_convention_line(convention: ConventionDecision | str) -> str:
+    """The `inspect` line on the along-spine force's sign convention, with its evidence."""
+    if isinstance(convention, str):
+        return f"Force convention: not decided ({convention})"
+    line = f"Force convention: {convention.summary()}"
+    return line + "".join(f"\nWarning: {w}" for w in convention.warnings)
 
 
 def _rate(value: float | None) -> str:

@@ -7,7 +7,15 @@ from typing import Annotated
 
 import typer
 
-from .common import ModelsOpt, StrideOpt, console, print_json, progress_bar, user_errors
+from .common import (
+    ForceConventionOpt,
+    ModelsOpt,
+    StrideOpt,
+    console,
+    print_json,
+    progress_bar,
+    user_errors,
+)
 
 
 def replay(
@@ -17,18 +25,24 @@ def replay(
     update_every: Annotated[float, typer.Option(help="Online estimate every this many seconds [s].")] = 1.0,
     stride: StrideOpt = 3,
     json_out: Annotated[bool, typer.Option("--json", help="Print the result as JSON.")] = False,
+    force_convention: ForceConventionOpt = "auto",
 ) -> None:
     """Replay at acquisition rate with causal, incremental processing; latency, keeping up, vs offline."""
     from spinefuse.analyze import AnalyzeOptions
     from spinefuse.fusion.bundle import default_models_dir, load_bundle
     from spinefuse.models.scoring import ScoringConfig
     from spinefuse.replay import FINAL_TOLERANCE_MM, ReplayOptions, replay_session
+    from spinefuse.signals.convention import check_choice
 
     with user_errors():
         options = ReplayOptions(
             rate=rate,
             update_every_s=update_every,
-            analyze=AnalyzeOptions(scoring=ScoringConfig(stride=stride), reliance=False),
+            analyze=AnalyzeOptions(
+                scoring=ScoringConfig(stride=stride),
+                reliance=False,
+                force_convention=check_choice(force_convention, "--force-convention"),
+            ),
         )
         bundle = load_bundle(models if models is not None else default_models_dir())
         with progress_bar() as bar:

@@ -27,6 +27,7 @@ from .fusion.sequence import CHANNELS, VARIANTS, Sequence1D, Variant, make_seque
 from .io import Labels, OpenOptions, Session, open_session
 from .io.fingerprint import input_sha256
 from .models.scoring import ScoringConfig
+from .signals.convention import ConventionChoice, check_choice
 from .signals.grid import position_along_mm
 from .signals.session import SessionSignals, session_signals
 
@@ -44,9 +45,20 @@ class AnalyzeOptions:
     """Measure which input the fusion prediction relied on (two extra forward passes)."""
     levels: LocaliseConfig = field(default_factory=LocaliseConfig)
     """Decoding under the anatomical order, calibration and the abstention threshold."""
+    force_convention: ConventionChoice = "auto"
+    """Sign convention of the along-spine force: 'auto' (from the recording's physics, or its metadata's
+    `sensor.force_convention`), 'reaction' or 'applied' (declared; `signals.convention`)."""
+
+    def __post_init__(self) -> None:
+        check_choice(self.force_convention, "--force-convention")
 
     def to_dict(self) -> dict[str, Any]:
-        return {"scoring": self.scoring.to_dict(), "reliance": self.reliance, "levels": self.levels.to_dict()}
+        return {
+            "scoring": self.scoring.to_dict(),
+            "reliance": self.reliance,
+            "levels": self.levels.to_dict(),
+            "force_convention": self.force_convention,
+        }
 
 
 class LevelResult(NamedTuple):
@@ -270,7 +282,12 @@ def analyze_session(
 
     start = time.perf_counter()
     signals = session_signals(
-        session, bundle.frame_model, bundle.settings, scoring=options.scoring, progress=on_frames
+        session,
+        bundle.frame_model,
+        bundle.settings,
+        scoring=options.scoring,
+        progress=on_frames,
+        force_convention=options.force_convention,
     )
     timings["signals"] = time.perf_counter() - start
     timings.update({f"signals.{k}": v for k, v in signals.timings_s.items()})

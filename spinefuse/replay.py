@@ -182,7 +182,11 @@ def replay_session(
             assert seen.frames is not None
             try:
                 signals = session_signals(
-                    seen, bundle.frame_model, bundle.settings, scores=scorer.scores(seen.frames.t_ns)
+                    seen,
+                    bundle.frame_model,
+                    bundle.settings,
+                    scores=scorer.scores(seen.frames.t_ns),
+                    force_convention=options.analyze.force_convention,
                 )
                 methods = locate_levels(seen, signals, bundle, session_id, reliance=False)
                 best = next(iter(by_trust(methods)), None)
@@ -197,7 +201,13 @@ def replay_session(
             progress(index + 1, n)
     start = clock()
     final_scores = scorer.finish(frames)
-    signals = session_signals(session, bundle.frame_model, bundle.settings, scores=final_scores)
+    signals = session_signals(
+        session,
+        bundle.frame_model,
+        bundle.settings,
+        scores=final_scores,
+        force_convention=options.analyze.force_convention,
+    )
     final = locate_levels(session, signals, bundle, session_id, reliance=False)
     busy += clock() - start
     wall = clock() - wall_start

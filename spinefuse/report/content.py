@@ -127,6 +127,23 @@ def _signals(analysis: Analysis) -> list[Block]:
     return [Heading(2, "Signals"), Table(("Signal", "Status", "Filter preset", "Details"), tuple(rows))]
 
 
+def _force_convention(analysis: Analysis) -> list[Block]:
+    """Which body's force the along-spine force was taken to be, and on what evidence."""
+    force = analysis.signals.force
+    decision = force.convention if force is not None else None
+    if decision is None:
+        return []
+    rows = tuple(
+        (e.name, _num(e.figure, "+.3g"), e.implies or "undecided", e.strength, e.detail)
+        for e in decision.evidence
+    )
+    return [
+        Heading(2, "Force convention"),
+        Paragraph(f"Along-spine force: {decision.summary()}."),
+        Table(("Evidence", "Figure", "Implies", "Strength", "How it was measured"), rows),
+    ]
+
+
 def _level_table(method: MethodResult) -> Table:
     with_reliance = any(lv.reliance is not None for lv in method.levels)
     headers = [
@@ -376,6 +393,7 @@ def report_blocks(analysis: Analysis) -> list[Block]:
     if analysis.warnings:
         out += [Heading(2, "Warnings"), Bullets(tuple(analysis.warnings))]
     out += _signals(analysis)
+    out += _force_convention(analysis)
     out.append(
         Image(
             "Signals and predicted levels along the scan",

@@ -31,6 +31,17 @@ from scipy.spatial.transform import Rotation, Slerp
 
 from ..errors import ConfigError, SignalError
 from ..io.session import PoseTrack, Session, WrenchTrack
+from .contact import SteadyContact, SteadyContactConfig, steady_contact
+from .convention import (
+    ConventionChoice,
+    ConventionConfig,
+    ConventionDecision,
+    Evidence,
+    decide,
+    declared_in_metadata,
+    friction_evidence,
+    lag_evidence,
+)
 from .grid import SpatialGrid, SpineAxis, fit_spine_axis, make_grid, position_along_mm, resample
 
 FloatArray = npt.NDArray[np.float64]
@@ -86,7 +97,21 @@ class ForceFilterConfig:
     max_bridge_s: float = 0.5
     """Wrench holes up to this long [s] are bridged by interpolation; longer ones are masked."""
     selection_band_mm: tuple[float, float] = (15.0, 80.0)
-    """Spatial band [mm, wavelengths] in which force components are compared when the frame is in doubt."""
+    """Spatial band [mm, wavelengths] in which force components are compared when the frame is in doubt,
+    and in which the force convention's lag evidence is measured."""
+    robust: bool = True
+    """True: single spikes removed, the transients outside the steady-contact phase held at the phase's
+    end values before filtering, normalisation by the `percentiles` of the steady phase, clipped to [0, 1].
+    False: min-max normalisation over the whole grid, nothing removed (what the paper's text describes)."""
+    percentiles: tuple[float, float] = (1.0, 99.0)
+    """Robust normalisation: these percentiles [%] of the filtered force over the steady phase map to 0, 1."""
+    despike_sigma: float | None = 5.0
+    """Robust: a sample further than this many robust standard deviations (1.4826 × MAD) from the median of
+    its `despike_window_s` neighbourhood is a spike and replaced by that median; None: no despiking."""
+    despike_window_s: float = 0.1
+    """Window [s] of the spike detector (at least 5 samples)."""
+    steady: SteadyContactConfig = field(default_factory=SteadyContactConfig)
+    """How the steady-contact phase is found (`signals.contact`)."""
     note: str = ""
 
     PRESETS: ClassVar[tuple[str, ...]] = ("paper", "paper-causal", "authors-code", "spatial")
@@ -100,6 +125,13 @@ class ForceFilterConfig:
             drift_cutoff=self.drift_cutoff,
             lowpass_cutoff=self.lowpass_cutoff,
         )
+        lo, hi = self.percentiles
+        if not 0.0 <= lo < hi <= 100.0:
+            raise ConfigError(f"force percentiles must be 0 <= low < high <= 100, got {lo}, {hi}")
+        if self.despike_sigma is not None and not self.despike_sigma > 0:
+            raise ConfigError(f"force despike_sigma must be positive or None, got {self.despike_sigma!r}")
+        if not self.despike_window_s > 0:
+            raise ConfigError(f"force despike_window_s must be positive, got {self.despike_window_s!r}")
 
     @property
     def cutoff_unit(self) -> str:
@@ -150,6 +182,11 @@ class ForceFilterConfig:
     def to_dict(self) -> dict[str, Any]:
         out = asdict(self)
         out["selection_band_mm"] = list(self.selection_band_mm)
+        out["percentiles"] = list(self.percentiles)
+        out["steady"] = asdict(self.steady) | {
+            "speed_band": list(self.steady.speed_band),
+            "normal_band": list(self.steady.normal_band),
+        }
         out["cutoff_unit"] = self.cutoff_unit
         return out
 
@@ -172,6 +209,8 @@ class ForceSignal:
     description: str
     bridged_fraction: float
     axis: SpineAxis
+    convention: ConventionDecision | None = None
+    """How the sign of the along-travel force was decided (`signals.convention`)."""
     warnings: list[str] = field(default_factory=list)
 
 
@@ -445,6 +484,7 @@ def _effective_cutoffs(
 
 
 def _normalise(x: FloatArray, valid: BoolArray) -> tuple[FloatArray, str | None]:
+    """Min-max over the valid cells (the non-robust normalisation)."""
     out = np.full(len(x), np.nan)
     lo, hi = float(np.min(x[valid])), float(np.max(x[valid]))
     if hi - lo <= 1e-12 * max(1.0, abs(hi)):
@@ -454,6 +494,195 @@ def _normalise(x: FloatArray, valid: BoolArray) -> tuple[FloatArray, str | None]
     return out, None
 
 
+def robust_normalise(
+    x: FloatArray, valid: BoolArray, steady: BoolArray, percentiles: tuple[float, float]
+) -> tuple[FloatArray, dict[str, Any], str | None]:
+    """`x` scaled so that its `percentiles` [%] over the valid steady cells (all valid cells when none is
+    steady) map to 0 and 1, clipped to [0, 1]; with a record of the scale [N] and the clipped fraction."""
+    out = np.full(len(x), np.nan)
+    basis = valid & steady if np.any(valid & steady) else valid
+    lo, hi = (float(v) for v in np.percentile(x[basis], percentiles))
+    record: dict[str, Any] = {"low_n": lo, "high_n": hi, "cells": int(basis.sum())}
+    if hi - lo <= 1e-12 * max(1.0, abs(hi)):
+        out[valid] = 0.0
+        record["clipped_fraction"] = 0.0
+        return out, record, "the filtered force is constant over the steady phase; normalised to 0"
+    scaled = (x[valid] - lo) / (hi - lo)
+    record["clipped_fraction"] = float(np.mean((scaled < 0.0) | (scaled > 1.0)))
+    out[valid] = np.clip(scaled, 0.0, 1.0)
+    return out, record, None
+
+
+def despike(x: FloatArray, window: int, sigma: float) -> tuple[FloatArray, int]:
+    """Hampel filter: samples further than `sigma` robust standard deviations (1.4826 × the median
+    absolute deviation of the whole signal from its running median over `window` samples) from that
+    running median are replaced by it. Returns the cleaned signal and how many samples were replaced."""
+    from scipy.ndimage import median_filter
+
+    window = max(5, window | 1)
+    if len(x) < window:
+        return x.copy(), 0
+    med = np.asarray(median_filter(x, size=window, mode="nearest"), dtype=np.float64)
+    resid = x - med
+    scale = 1.4826 * float(np.median(np.abs(resid - np.median(resid))))
+    if scale <= 0:
+        return x.copy(), 0
+    spikes = np.abs(resid) > sigma * scale
+    return np.where(spikes, med, x), int(spikes.sum())
+
+
+def hold_transients(x: FloatArray, t_ns: Int64Array, steady: SteadyContact, settle_s: float) -> FloatArray:
+    """`x` with the samples before and after the steady phase replaced by the median of the first and
+    last `settle_s` (at least 0.25 s) of the phase, so start and stop transients reach no filter."""
+    if not steady.found or steady.start_ns is None or steady.stop_ns is None:
+        return x.copy()
+    out = x.copy()
+    span_ns = round(max(settle_s, 0.25) * 1e9)
+    head = steady.mask & (t_ns <= steady.start_ns + span_ns)
+    tail = steady.mask & (t_ns >= steady.stop_ns - span_ns)
+    out[t_ns < steady.start_ns] = float(np.median(x[head]))
+    out[t_ns > steady.stop_ns] = float(np.median(x[tail]))
+    return out
+
+
+def _on_grid(s_u: FloatArray, x_u: FloatArray, grid: SpatialGrid) -> FloatArray:
+    raw = resample(s_u, x_u, grid)
+    finite = np.isfinite(raw)
+    if int(finite.sum()) < 2:
+        return raw
+    return np.interp(grid.positions_mm, grid.positions_mm[finite], raw[finite])
+
+
+def force_convention(
+    t_u: Int64Array,
+    along_u: FloatArray,
+    normal_u: FloatArray,
+    s_u: FloatArray,
+    steady: SteadyContact,
+    grid: SpatialGrid,
+    band_mm: tuple[float, float],
+    *,
+    declared: ConventionChoice = "auto",
+    metadata: dict[str, Any] | None = None,
+    config: ConventionConfig | None = None,
+) -> ConventionDecision:
+    """The convention of the projected along-travel force `along_u` [N] (uniform time base `t_u`), from
+    the friction and lag evidence (`signals.convention`) over the steady phase, and what was declared
+    (`declared` other than 'auto' wins over the metadata's `sensor.force_convention`)."""
+    config = config or ConventionConfig()
+    friction = friction_evidence(along_u, normal_u, steady.mask, config)
+    steady_grid = resample(s_u, steady.mask.astype(np.float64), grid) >= 0.5
+    short, long = sorted(band_mm)
+    along_g, normal_g = _on_grid(s_u, along_u, grid), _on_grid(s_u, normal_u, grid)
+    lag: Evidence
+    if grid.n >= 10 and np.all(np.isfinite(along_g)) and np.all(np.isfinite(normal_g)):
+        rate = 1.0 / grid.step_mm
+        band = [band_filter(v - np.mean(v), 1.0 / long, 1.0 / short, rate) for v in (along_g, normal_g)]
+        lag = lag_evidence(band[0], band[1], steady_grid, config)
+    else:
+        lag = lag_evidence(np.zeros(0), np.zeros(0), np.zeros(0, dtype=bool), config)
+    if declared != "auto":
+        return decide((friction, lag), declared, "option")
+    from_metadata = declared_in_metadata(metadata or {})
+    return decide((friction, lag), from_metadata, "metadata" if from_metadata else None)
+
+
+def _metadata_yaw(metadata: dict[str, Any]) -> float | None:
+    sensor = metadata.get("sensor")
+    yaw = sensor.get("mounting_yaw_deg") if isinstance(sensor, dict) else None
+    if yaw is None:
+        return None
+    if isinstance(yaw, bool) or not isinstance(yaw, int | float) or not np.isfinite(yaw):
+        raise ConfigError(f"metadata sensor.mounting_yaw_deg must be a number [deg], got {yaw!r}")
+    return float(yaw)
+
+
+@dataclass(frozen=True, eq=False)
+class _AlongTravel:
+    """The projected along-travel force on a uniform time base, with what the signal needs besides."""
+
+    t_w: Int64Array
+    t_u: Int64Array
+    x_u: FloatArray
+    normal_u: FloatArray
+    s_u: FloatArray
+    bridged_u: BoolArray
+    masked_u: BoolArray
+    rate: float
+    steady: SteadyContact
+    description: str
+    sensor_yaw_deg: float | None
+
+
+def _along_travel(
+    session: Session,
+    pose: PoseTrack,
+    wrench: WrenchTrack,
+    axis: SpineAxis,
+    config: ForceFilterConfig,
+    sensor_yaw_deg: float | None,
+) -> _AlongTravel:
+    if sensor_yaw_deg is None:
+        sensor_yaw_deg = _metadata_yaw(session.metadata)
+    t_w, tangential, description = tangential_component(
+        session, axis, pose, sensor_yaw_deg=sensor_yaw_deg, band_mm=config.selection_band_mm
+    )
+    force = np.asarray(wrench.force_n, dtype=np.float64)
+    normal_w = np.sqrt(np.maximum(np.sum(force * force, axis=1) - tangential * tangential, 0.0))
+    t_u, x_u, bridged_u, masked_u, rate = _uniform(t_w, tangential, config.max_bridge_s)
+    _, normal_u, _, _, _ = _uniform(t_w, np.where(np.isfinite(tangential), normal_w, np.nan), np.inf)
+    s_u = position_along_mm(axis, pose, t_u)
+    steady = steady_contact(t_u, s_u, normal_u, config.steady)
+    return _AlongTravel(
+        t_w, t_u, x_u, normal_u, s_u, bridged_u, masked_u, rate, steady, description, sensor_yaw_deg
+    )
+
+
+def session_force_convention(
+    session: Session,
+    config: ForceFilterConfig | None = None,
+    *,
+    convention: ConventionChoice = "auto",
+    sensor_yaw_deg: float | None = None,
+    convention_config: ConventionConfig | None = None,
+) -> ConventionDecision:
+    """The force convention of `session` as `force_signal` decides it (on a 1 mm grid along the fitted
+    spine axis), without making the signal: what `spinefuse inspect` shows."""
+    config = config or ForceFilterConfig.preset("paper")
+    pose, wrench = session.pose, session.wrench
+    if pose is None or wrench is None:
+        missing = "probe pose" if pose is None else "wrench stream"
+        raise SignalError(f"{session.source}: no {missing}; the force convention needs pose and force")
+    axis = fit_spine_axis(pose)
+    grid = make_grid(position_along_mm(axis, pose, pose.t_ns))
+    along = _along_travel(session, pose, wrench, axis, config, sensor_yaw_deg)
+    return force_convention(
+        along.t_u,
+        along.x_u,
+        along.normal_u,
+        along.s_u,
+        along.steady,
+        grid,
+        config.selection_band_mm,
+        declared=convention,
+        metadata=session.metadata,
+        config=convention_config,
+    )
+
+
+def inspect_force_convention(
+    session: Session, convention: ConventionChoice = "auto"
+) -> ConventionDecision | str:
+    """`session_force_convention` with the default signal settings' force filter, or why it cannot be
+    decided (no pose or wrench, too little force) as a sentence."""
+    from .settings import SignalSettings
+
+    try:
+        return session_force_convention(session, SignalSettings().force, convention=convention)
+    except SignalError as exc:
+        return str(exc)
+
+
 def force_signal(
     session: Session,
     grid: SpatialGrid | None = None,
@@ -461,10 +690,18 @@ def force_signal(
     axis: SpineAxis | None = None,
     *,
     sensor_yaw_deg: float | None = None,
+    convention: ConventionChoice = "auto",
+    convention_config: ConventionConfig | None = None,
 ) -> ForceSignal:
     """The force signal of `session` on `grid` (default: 1 mm over the scanned range) with `config`
     (default: the `paper` preset). `axis` defaults to `fit_spine_axis(session.pose)`; `sensor_yaw_deg`
-    is passed to `tangential_component`. Normalisation to [0, 1] uses the valid grid cells.
+    (default: the metadata's `sensor.mounting_yaw_deg`, if any) is passed to `tangential_component`.
+
+    The projected along-travel force is brought to the reaction convention (`signals.convention`:
+    `convention` 'auto' decides from the recording, unless its metadata declares one; 'reaction' or
+    'applied' declares it) before filtering. With `config.robust`, spikes are removed, the transients
+    outside the steady-contact phase are held, and normalisation uses the steady phase's percentiles
+    (clipped to [0, 1]); otherwise min-max over the valid grid cells.
     """
     config = config or ForceFilterConfig.preset("paper")
     pose, wrench = session.pose, session.wrench
@@ -473,16 +710,43 @@ def force_signal(
     if wrench is None:
         raise SignalError(f"{session.source}: no wrench stream; the force signal needs forces")
     axis = axis or fit_spine_axis(pose)
-    t_w, tangential, description = tangential_component(
-        session, axis, pose, sensor_yaw_deg=sensor_yaw_deg, band_mm=config.selection_band_mm
-    )
-    t_u, x_u, bridged_u, masked_u, rate = _uniform(t_w, tangential, config.max_bridge_s)
-    s_u = position_along_mm(axis, pose, t_u)
     if grid is None:
         grid = make_grid(position_along_mm(axis, pose, pose.t_ns))
+    along = _along_travel(session, pose, wrench, axis, config, sensor_yaw_deg)
+    t_w, t_u, x_u, normal_u, s_u, steady = (
+        along.t_w,
+        along.t_u,
+        along.x_u,
+        along.normal_u,
+        along.s_u,
+        along.steady,
+    )
+    bridged_u, masked_u, rate, description = along.bridged_u, along.masked_u, along.rate, along.description
+    sensor_yaw_deg = along.sensor_yaw_deg
+    decision = force_convention(
+        t_u,
+        x_u,
+        normal_u,
+        s_u,
+        steady,
+        grid,
+        config.selection_band_mm,
+        declared=convention,
+        metadata=session.metadata,
+        config=convention_config,
+    )
+    x_u = decision.sign * x_u
     raw = resample(s_u, x_u, grid)
+    robust_record: dict[str, Any] = {"robust": config.robust, "steady": steady.to_dict()}
+    if config.robust:
+        spikes = 0
+        if config.despike_sigma is not None:
+            x_u, spikes = despike(x_u, round(config.despike_window_s * rate), config.despike_sigma)
+        x_u = hold_transients(x_u, t_u, steady, config.steady.settle_s)
+        robust_record["spikes_replaced"] = spikes
     valid = (resample(s_u, (~masked_u).astype(np.float64), grid) >= 0.5) & np.isfinite(raw)
     bridged = resample(s_u, bridged_u.astype(np.float64), grid) >= 0.5
+    steady_grid = (resample(s_u, steady.mask.astype(np.float64), grid) >= 0.5) & valid
     if not np.any(valid):
         raise SignalError(f"{session.source}: no grid cell has valid force samples")
     speed = _cruise_speed_mm_s(axis, pose)
@@ -492,21 +756,57 @@ def force_signal(
         filtered_u = band_filter(x_u, drift, low, rate, order=config.order, zero_phase=config.zero_phase)
         filtered = resample(s_u, filtered_u, grid)
     else:
-        finite = np.isfinite(raw)
-        x = np.interp(grid.positions_mm, grid.positions_mm[finite], raw[finite])
+        on_grid = resample(s_u, x_u, grid)
+        finite = np.isfinite(on_grid)
+        x = np.interp(grid.positions_mm, grid.positions_mm[finite], on_grid[finite])
         filtered = band_filter(
             x, drift, low, 1.0 / grid.step_mm, order=config.order, zero_phase=config.zero_phase
         )
     valid &= np.isfinite(filtered)
-    values, warning = _normalise(filtered, valid)
+    warnings = list(decision.warnings)
+    if config.robust:
+        values, scale, warning = robust_normalise(filtered, valid, steady_grid & valid, config.percentiles)
+        robust_record["normalisation"] = {"method": "percentiles", "percentiles": list(config.percentiles)}
+        robust_record["normalisation"] |= scale
+        robust_record["steady_grid_fraction"] = float(np.mean(steady_grid))
+        if not steady.found:
+            warnings.append(
+                "no steady-contact phase found (speed and normal force never steady long enough): the force "
+                "was normalised over the whole scan"
+            )
+    else:
+        values, warning = _normalise(filtered, valid)
+        robust_record["normalisation"] = {"method": "min-max"}
+    if warning:
+        warnings.append(warning)
     masked = ~valid
     raw = np.where(valid, raw, np.nan)
     filtered = np.where(valid, filtered, np.nan)
     bridged_fraction = float(np.mean(bridged & valid))
-    record = config.to_dict() | {"effective": effective, "grid": grid.to_dict(), "axis": axis.to_dict()}
+    record = config.to_dict() | {
+        "effective": effective,
+        "grid": grid.to_dict(),
+        "axis": axis.to_dict(),
+        "sensor_yaw_deg": sensor_yaw_deg,
+        "convention": decision.to_dict(),
+        "ran": robust_record,
+    }
+    if config.robust:
+        what = (
+            f"robust: {robust_record['spikes_replaced']} spike(s) replaced, "
+            + (
+                f"{1.0 - steady.fraction:.0%} of the recording outside steady contact held"
+                if steady.found
+                else "no steady phase found"
+            )
+            + f", scaled by the {config.percentiles[0]:g}-{config.percentiles[1]:g} percentiles "
+            f"and clipped ({robust_record['normalisation']['clipped_fraction']:.1%} of the grid)"
+        )
+    else:
+        what = "min-max normalised"
     summary = (
-        f"{description}; filter '{config.name}' ({config.domain} domain, "
-        f"{'zero-phase sosfiltfilt' if config.zero_phase else 'causal sosfilt'}); "
+        f"{description}; convention {decision.summary()}; filter '{config.name}' ({config.domain} domain, "
+        f"{'zero-phase sosfiltfilt' if config.zero_phase else 'causal sosfilt'}); {what}; "
         f"{bridged_fraction:.1%} of the grid bridged over short gaps, {float(np.mean(masked)):.1%} masked"
     )
     return ForceSignal(
@@ -519,5 +819,6 @@ def force_signal(
         description=summary,
         bridged_fraction=bridged_fraction,
         axis=axis,
-        warnings=[warning] if warning else [],
+        convention=decision,
+        warnings=warnings,
     )

@@ -13,6 +13,7 @@ from typing import TYPE_CHECKING
 
 from ..errors import SignalError
 from ..io.session import Session
+from .convention import ConventionChoice
 from .force import ForceSignal, force_signal
 from .grid import SpatialGrid, SpineAxis, fit_spine_axis, make_grid, position_along_mm
 from .settings import SignalSettings
@@ -43,10 +44,13 @@ def session_signals(
     scoring: ScoringConfig | None = None,
     scores: FrameScores | None = None,
     progress: Callable[[int, int], None] | None = None,
+    force_convention: ConventionChoice = "auto",
 ) -> SessionSignals:
     """Force and ultrasound signals of `session`. Frames are scored with `frame_model` when both exist
     (or `scores` of them are given, e.g. from an online scorer); otherwise a recorded probability stream is
-    used; otherwise the ultrasound signal is missing."""
+    used; otherwise the ultrasound signal is missing. `force_convention`: 'auto' decides the sign
+    convention of the along-spine force from the recording (or its metadata's declaration), 'reaction' or
+    'applied' declares it (`signals.convention`)."""
     import time
 
     from ..models.scoring import score_frames
@@ -64,7 +68,7 @@ def session_signals(
         missing["force"] = "the session has no wrench (force/torque) stream"
     else:
         try:
-            force = force_signal(session, grid, settings.force, axis)
+            force = force_signal(session, grid, settings.force, axis, convention=force_convention)
         except SignalError as exc:
             missing["force"] = str(exc)
     timings["force_signal"] = time.perf_counter() - start

@@ -10,6 +10,7 @@ from dataclasses import dataclass, field, fields
 from typing import Any
 
 from ..errors import ConfigError
+from .contact import SteadyContactConfig
 from .force import ForceFilterConfig
 from .ultrasound import UltrasoundFilterConfig
 
@@ -18,12 +19,22 @@ DEFAULT_PRESET = "authors-code"
 paper's text values (preset 'paper', 0.3 Hz on the time axis) erase the vertebral pattern above ~10 mm/s."""
 
 
+_STEADY_FIELDS = {f.name for f in fields(SteadyContactConfig)}
+
+
 def _from_dict(cls: type[Any], doc: dict[str, Any], what: str) -> Any:
     known = {f.name for f in fields(cls)}
     values = {k: v for k, v in doc.items() if k in known}
-    if "selection_band_mm" in values:
-        values["selection_band_mm"] = tuple(values["selection_band_mm"])
+    for name in ("selection_band_mm", "percentiles"):
+        if name in values:
+            values[name] = tuple(values[name])
     try:
+        if isinstance(values.get("steady"), dict):
+            steady = {k: v for k, v in values["steady"].items() if k in _STEADY_FIELDS}
+            for name in ("speed_band", "normal_band"):
+                if name in steady:
+                    steady[name] = tuple(steady[name])
+            values["steady"] = SteadyContactConfig(**steady)
         return cls(**values)
     except (TypeError, ConfigError) as exc:
         raise ConfigError(f"unusable {what} filter settings {doc!r}: {exc}") from exc
@@ -31,7 +42,11 @@ def _from_dict(cls: type[Any], doc: dict[str, Any], what: str) -> Any:
 
 @dataclass(frozen=True)
 class SignalSettings:
-    """Force filter, ultrasound filter and grid step [mm] of the signals along the spine."""
+    """Force filter, ultrasound filter and grid step [mm] of the signals along the spine.
+
+    Settings recorded before the robust force signal existed (no `robust` key) load with today's
+    defaults (robust on): the filters they name run as recorded, and the normalisation is the robust one.
+    """
 
     force: ForceFilterConfig = field(default_factory=lambda: ForceFilterConfig.preset(DEFAULT_PRESET))
     us: UltrasoundFilterConfig = field(default_factory=lambda: UltrasoundFilterConfig.preset(DEFAULT_PRESET))
