@@ -223,3 +223,19 @@ def test_inspect_says_which_field_was_read_and_which_was_passed_over(tmp_path: P
         "wrench: field wrench (geometry_msgs/Wrench wrench) of /iiwa/state/CartesianWrench; passed over "
         "inaccuracy (geometry_msgs/Wrench): named like a command" in " ".join(result.stdout.split())
     )
+
+
+def test_inspect_reports_the_force_convention(labelled_session: Path) -> None:
+    result = runner.invoke(app, ["inspect", str(labelled_session)])
+    assert result.exit_code == 0, result.output
+    line = next(x for x in result.stdout.splitlines() if x.startswith("Force convention:"))
+    assert line.startswith("Force convention: reaction, from the evidence") and "lag -0." in line
+    doc = json.loads(runner.invoke(app, ["inspect", str(labelled_session), "--json"]).stdout)
+    assert doc["force_convention"]["decision"] == "reaction"
+    assert {e["name"] for e in doc["force_convention"]["evidence"]} == {"friction", "lag"}
+    declared = runner.invoke(app, ["inspect", str(labelled_session), "--force-convention", "applied"])
+    assert declared.exit_code == 0
+    assert "Force convention: applied, declared (option)" in declared.stdout
+    assert "Warning: force convention: declared 'applied' (option)" in declared.stdout
+    bad = runner.invoke(app, ["inspect", str(labelled_session), "--force-convention", "sideways"])
+    assert bad.exit_code == 1 and bad.output.count("Error:") == 1 and "--force-convention" in bad.output

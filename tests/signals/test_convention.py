@@ -18,6 +18,8 @@ from spinefuse.errors import ConfigError
 from spinefuse.fusion.bundle import load_bundle
 from spinefuse.io import Session, open_session
 from spinefuse.io.writer import SessionWriter
+from spinefuse.report import report_dict
+from spinefuse.report.content import Heading, Table, report_blocks
 from spinefuse.signals.convention import (
     ConventionConfig,
     Evidence,
@@ -140,18 +142,38 @@ def test_every_convention_and_mounting_gives_the_same_force_signal(
 
 
 def test_every_variant_gives_the_same_levels(variants: dict[str, Path], tiny_bundle: Path) -> None:
+    """The force-only localiser of a small trained bundle sees the same signal, so it gives the same
+    per-sample classes and levels; fed the uncorrected sign, its output changes."""
     bundle = load_bundle(tiny_bundle)
 
-    def levels(path: Path) -> list[tuple[str, float, float]]:
-        analysis = analyze_session(path, bundle, AnalyzeOptions(reliance=False))
-        method = analysis.methods["force"]
-        assert method.ran
-        return [(lv.level, lv.start_mm, lv.end_mm) for lv in method.levels]
+    def localise(path: Path, convention: str = "auto") -> Any:
+        options = AnalyzeOptions(reliance=False, force_convention=convention)  # type: ignore[arg-type]
+        method = analyze_session(path, bundle, options).methods["force"]
+        assert method.ran and method.localisation is not None
+        return method
 
-    reference = levels(variants["as written"])
-    assert reference  # the force-only localiser found levels on the scan as written
+    reference = localise(variants["as written"])
+    exact_diff = 0.0
+    ref_levels = [(lv.level, lv.start_mm, lv.end_mm) for lv in reference.levels]
     for name, path in variants.items():
-        assert levels(path) == reference, name
+        other = localise(path)
+        p_diff = float(
+            np.max(np.abs(other.localisation.probabilities - reference.localisation.probabilities))
+        )
+        if name == "undeclared yaw 180":  # the signal agrees within 0.05 (see above)
+            assert p_diff < 0.1, name
+            assert np.mean(other.localisation.classes == reference.localisation.classes) > 0.95, name
+            assert {lv.level for lv in other.levels} == {lv[0] for lv in ref_levels}, name
+        else:
+            assert p_diff < 1e-4, name
+            exact_diff = max(exact_diff, p_diff)
+            np.testing.assert_array_equal(other.localisation.classes, reference.localisation.classes)
+            assert [(lv.level, lv.start_mm, lv.end_mm) for lv in other.levels] == ref_levels, name
+    uncorrected = localise(variants["applied"], "reaction")
+    wrong = np.max(np.abs(uncorrected.localisation.probabilities - reference.localisation.probabilities))
+    # the localiser does respond to the sign the correction fixes (a small bundle, a small response:
+    # 3.5e-4 measured, against 0 for the exact rewrites)
+    assert wrong > 1e-5 and wrong > 10.0 * exact_diff
 
 
 def test_a_declaration_wins_and_a_contradiction_warns(
@@ -198,6 +220,12 @@ def test_analysis_records_the_convention(variants: dict[str, Path], tiny_bundle:
     assert force is not None and force.config["convention"]["decision"] == "reaction"
     assert force.config["convention"]["contradicts_declared"] is True
     assert any("declared 'reaction' (option)" in w for w in analysis.warnings)
+    doc = report_dict(analysis)
+    assert doc["signals"]["force"]["config"]["convention"]["evidence_decision"] == "applied"
+    blocks = report_blocks(analysis)
+    at = next(i for i, b in enumerate(blocks) if isinstance(b, Heading) and b.text == "Force convention")
+    table = blocks[at + 2]
+    assert isinstance(table, Table) and [row[0] for row in table.rows] == ["friction", "lag"]
     with pytest.raises(ConfigError, match="--force-convention"):
         AnalyzeOptions(force_convention="sideways")  # type: ignore[arg-type]
 

@@ -305,3 +305,33 @@ def test_real_csv_scan() -> None:
         assert finite.mean() > 0.9
         assert np.all((signal.values[finite] >= 0.0) & (signal.values[finite] <= 1.0))
         assert "sensor" in signal.description
+
+
+def test_robust_signal_ignores_spikes_and_transients(sessions: dict[str, Session]) -> None:
+    """A 40 N single-sample spike mid-scan and a 15 N transient over the first second of travel: the
+    robust signal stays the clean one; min-max normalisation is squashed by them."""
+    session = sessions["default"]
+    assert session.wrench is not None
+    config = ForceFilterConfig.preset("authors-code")
+    clean = force_signal(session, config=config)
+    force = session.wrench.force_n.copy()
+    t_s = (session.wrench.t_ns - session.wrench.t_ns[0]) * 1e-9
+    force[len(force) // 2, 1] += 40.0
+    start = (t_s >= 1.0) & (t_s < 2.0)  # as the probe starts (after 1 s at rest): static shear letting go
+    force[start, 1] += 15.0 * (2.0 - t_s[start])
+    dirty = _with_force(session, force)
+    robust = force_signal(dirty, config=config)
+    legacy = force_signal(dirty, config=replace(config, robust=False))
+    assert robust.config["ran"]["spikes_replaced"] >= 1
+    steady = robust.config["ran"]["steady"]
+    assert steady["found"] and steady["start_ns"] > session.wrench.t_ns[0] + 1_000_000_000
+    r, rms = _agree(clean, robust)
+    assert r > 0.99 and rms < 0.03
+    middle = slice(clean.grid.n // 10, clean.grid.n * 9 // 10)
+
+    def spread(values: FloatArray) -> float:
+        return float(np.percentile(values[middle], 95) - np.percentile(values[middle], 5))
+
+    assert spread(robust.values) == pytest.approx(spread(clean.values), abs=0.05)
+    assert spread(legacy.values) < 0.5 * spread(robust.values)  # the spike and transient set the scale
+    assert legacy.config["ran"] == {"robust": False, "steady": steady, "normalisation": {"method": "min-max"}}
