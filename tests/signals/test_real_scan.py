@@ -67,8 +67,9 @@ def vertebral_band_figures(values: FloatArray, positions_mm: FloatArray) -> tupl
 def test_normalised_force_shows_the_vertebral_oscillation(scan: Session, preset: str) -> None:
     """The contact transient of the first ~5 mm (6.7 N at rest, decaying as the probe starts) set the
     min-max scale, leaving a flat ~0.25 over the scan. Robust: the steady-contact phase's 1st-99th
-    percentiles set the scale. Measured (authors-code): band power fraction 0.39 both ways; band RMS 0.04
-    -> 0.16; robust range 0.16 -> 0.65 ('paper': fraction 0.73, range 0.13 -> 0.60)."""
+    percentiles set the scale. Measured (authors-code): band power fraction 0.39 both ways; band RMS 0.031
+    -> 0.120; robust range 0.16 -> 0.65 ('paper': fraction 0.73, band RMS 0.034 -> 0.158, range 0.13 ->
+    0.60)."""
     robust = ForceFilterConfig.preset(preset)
     assert robust.robust
     new = force_signal(scan, config=robust)
