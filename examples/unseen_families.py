@@ -80,6 +80,7 @@ def main() -> int:
             config,
             work_dir=args.work,
             progress=lambda stage, done, total: log.info("%s %d/%d", stage, done, total),
+            on_family=lambda partial: write_study(partial, args.out, command),
         )
         md, js = write_study(study, args.out, command)
     except (SpinefuseError, ValueError) as exc:

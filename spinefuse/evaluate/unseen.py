@@ -446,6 +446,12 @@ class UnseenStudy:
     settings: dict[str, Any]
     descriptions: dict[str, str] = field(default_factory=dict)
     low_confidence: float = 0.5
+    planned: tuple[str, ...] = ()
+    """The families the run set out to evaluate (those missing from `families` are not done yet)."""
+
+    def pending(self) -> list[str]:
+        """Planned families not evaluated (yet)."""
+        return [f for f in self.planned if f not in self.families]
 
     def unseen(self) -> list[str]:
         """The evaluated families not in the bundle's training."""
@@ -458,6 +464,7 @@ class UnseenStudy:
             "bundle": self.bundle.to_dict(),
             "settings": self.settings,
             "low_confidence": self.low_confidence,
+            "pending_families": self.pending(),
             "families": {
                 name: {
                     "description": self.descriptions.get(name, ""),
@@ -682,6 +689,8 @@ def study_markdown(study: UnseenStudy, command: str = "") -> str:
     ]
     if command:
         lines.append(f"- Command: `{command}`")
+    if study.pending():
+        lines.append(f"- PARTIAL: not evaluated (yet): {', '.join(study.pending())}.")
     lines += [
         "\n## Table IV per family\n",
         summary_markdown(study),
@@ -768,10 +777,12 @@ def run_unseen_study(
     *,
     work_dir: str | Path | None = None,
     progress: Progress | None = None,
+    on_family: Callable[[UnseenStudy], object] | None = None,
 ) -> UnseenStudy:
     """Simulate each family's held-out cohort into `work_dir` (a temporary folder when None), analyse every
     session with the bundle in `bundle_dir` (no reliance passes) and collect the outcomes.
 
+    `on_family` is called with the study so far after each family (e.g. to write the report as it grows).
     Refuses a cohort seed equal to the bundle's training seed for a family the bundle was trained on (its
     subjects would be the training subjects)."""
     from ..analyze import AnalyzeOptions, analyze_session
@@ -798,13 +809,24 @@ def run_unseen_study(
     base = SimulationConfig(frame_size=config.frame_size, corruptions=CorruptionRates.preset("paper"))
     options = AnalyzeOptions(reliance=False)
     results: dict[str, list[SessionOutcome]] = {}
+
+    def study() -> UnseenStudy:
+        return UnseenStudy(
+            families=dict(results),
+            bundle=info,
+            settings=config.to_dict() | {"analyze": options.to_dict()},
+            descriptions={name: get_family(name).description for name in families},
+            low_confidence=config.low_confidence,
+            planned=tuple(families),
+        )
+
     with tempfile.TemporaryDirectory(prefix="spinefuse-unseen-") as tmp:
         root = Path(work_dir) if work_dir is not None else Path(tmp)
         for k, name in enumerate(families):
             fam = get_family(name)
             plans = optimal_plans(name, config.seed, config.subjects)
             out = root / name
-            results[name] = []
+            outcomes: list[SessionOutcome] = []
             for i, plan in enumerate(plans):
                 if progress:
                     progress(f"{name}: simulating and analysing", i, len(plans))
@@ -818,17 +840,14 @@ def run_unseen_study(
                 conditions = ", ".join(
                     c for c in (describe_conditions(metadata), describe_randomisation(metadata)) if c
                 )
-                results[name].append(session_outcome(analysis, name, conditions, round(elapsed, 2)))
+                outcomes.append(session_outcome(analysis, name, conditions, round(elapsed, 2)))
                 logger.info("%s %s analysed in %.1f s", name, plan.session_id, elapsed)
+            results[name] = outcomes
             if progress:
                 progress(f"{name}: done", k + 1, len(families))
-    return UnseenStudy(
-        families=results,
-        bundle=info,
-        settings=config.to_dict() | {"analyze": options.to_dict()},
-        descriptions={name: get_family(name).description for name in families},
-        low_confidence=config.low_confidence,
-    )
+            if on_family:
+                on_family(study())
+    return study()
 
 
 __all__ = [

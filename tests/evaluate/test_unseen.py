@@ -151,6 +151,10 @@ def test_fields_not_carried_are_na_not_zero() -> None:
     flagged = study_markdown(UnseenStudy({"invivo": _sessions(True)}, info, {"subjects": 2}))
     row = next(line for line in flagged.splitlines() if line.startswith("| invivo | Force | 6 |"))
     assert row.split(" | ")[6:8] == ["0/2", "1"]
+    partial = UnseenStudy({"invivo": sessions}, info, {}, planned=("invivo", "phantom"))
+    assert partial.pending() == ["phantom"]
+    assert "PARTIAL: not evaluated (yet): phantom." in study_markdown(partial)
+    assert "PARTIAL" not in md
 
 
 def test_findings_follow_the_numbers() -> None:
