@@ -51,6 +51,7 @@ def main() -> int:
     parser.add_argument("--seed", type=int, default=1000, help="cohort seed (not the bundle's training seed)")
     parser.add_argument("--frame-size", type=frame_size, default=(128, 96), help="WIDTHxHEIGHT [px]")
     parser.add_argument("--low-confidence", type=float, default=0.5, help="confidence below this is low")
+    parser.add_argument("--note", default="", help="a line for the report (e.g. which code ran)")
     parser.add_argument("--work", type=Path, help="keep the simulated sessions here (default: temporary)")
     parser.add_argument(
         "--out", type=Path, default=Path("examples/results/unseen_families_simulated.md"), help="report (.md)"
@@ -59,6 +60,7 @@ def main() -> int:
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(message)s")
     log = logging.getLogger("unseen_families")
     command = "python examples/unseen_families.py " + shlex.join(sys.argv[1:])
+
     try:
         models = args.models
         if models is None:
@@ -80,9 +82,9 @@ def main() -> int:
             config,
             work_dir=args.work,
             progress=lambda stage, done, total: log.info("%s %d/%d", stage, done, total),
-            on_family=lambda partial: write_study(partial, args.out, command),
+            on_family=lambda partial: write_study(partial, args.out, command, args.note),
         )
-        md, js = write_study(study, args.out, command)
+        md, js = write_study(study, args.out, command, args.note)
     except (SpinefuseError, ValueError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2

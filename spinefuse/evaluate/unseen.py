@@ -666,7 +666,7 @@ def findings(study: UnseenStudy) -> list[str]:
     return out
 
 
-def study_markdown(study: UnseenStudy, command: str = "") -> str:
+def study_markdown(study: UnseenStudy, command: str = "", note: str = "") -> str:
     """The whole report: notice, provenance, summary, abstention, signals, findings, per-family Table IV."""
     b = study.bundle
     s = study.settings
@@ -689,6 +689,8 @@ def study_markdown(study: UnseenStudy, command: str = "") -> str:
     ]
     if command:
         lines.append(f"- Command: `{command}`")
+    if note:
+        lines.append(f"- Note: {note}")
     if study.pending():
         lines.append(f"- PARTIAL: not evaluated (yet): {', '.join(study.pending())}.")
     lines += [
@@ -712,14 +714,16 @@ def study_markdown(study: UnseenStudy, command: str = "") -> str:
     return "\n".join(lines) + "\n"
 
 
-def write_study(study: UnseenStudy, md_path: str | Path, command: str = "") -> tuple[Path, Path]:
+def write_study(
+    study: UnseenStudy, md_path: str | Path, command: str = "", note: str = ""
+) -> tuple[Path, Path]:
     """Write the report (`md_path`) and its JSON (same name, .json), each whole; returns both paths."""
     md = Path(md_path)
     md.parent.mkdir(parents=True, exist_ok=True)
     js = md.with_suffix(".json")
-    doc = study.to_dict() | {"command": command}
+    doc = study.to_dict() | {"command": command, "note": note}
     for path, content in (
-        (md, study_markdown(study, command)),
+        (md, study_markdown(study, command, note)),
         (js, json.dumps(doc, indent=2, default=str) + "\n"),
     ):
         tmp = path.with_name(f".{path.name}.partial")
