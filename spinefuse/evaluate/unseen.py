@@ -261,8 +261,11 @@ def session_outcome(
     if labels is None:
         raise ConfigError(f"{analysis.source}: the session has no level labels to score against")
     session_id = str(analysis.session.get("metadata", {}).get("session_id") or Path(analysis.source).stem)
-    methods = {
-        m: method_outcome(analysis.methods[m], labels, session_id) for m in METHODS if m in analysis.methods
+    in_bundle = (analysis.models or {}).get("localisers") or {}
+    methods = {  # a method the bundle has no localiser for is left out, not counted as wrong
+        m: method_outcome(analysis.methods[m], labels, session_id)
+        for m in METHODS
+        if m in analysis.methods and m in in_bundle
     }
     metadata = analysis.session.get("metadata") or {}
     force = getattr(analysis.signals, "force", None)

@@ -231,3 +231,30 @@ def test_run_end_to_end(tiny_bundle: Path, tmp_path: Path) -> None:
         run_unseen_study(
             tiny_bundle, UnseenConfig(families=("paper",), subjects=1, seed=4), work_dir=tmp_path
         )
+
+
+def test_session_outcome_leaves_out_methods_the_bundle_lacks() -> None:
+    from spinefuse.evaluate.unseen import session_outcome
+
+    scores = SessionScores(levels=(_score("L5", (10, 20), (10, 20), 1.0),))
+    ran = SimpleNamespace(
+        variant="fusion",
+        ran=True,
+        scores=scores,
+        levels=[SimpleNamespace(level="L5", confidence=0.8)],
+        reason=None,
+    )
+    absent = SimpleNamespace(variant="force", ran=False, scores=None, levels=(), reason="no force localiser")
+    analysis = SimpleNamespace(
+        source="x.mcap",
+        labels=Labels(levels=(LevelSegment("L5", start_mm=10.0, end_mm=20.0),)),
+        session={"metadata": {"session_id": "x", "simulated": True}},
+        methods={"fusion": ran, "force": absent},
+        models={"localisers": {"fusion": {}}},
+        signals=SimpleNamespace(force=None),
+        warnings=("w",),
+    )
+    out = session_outcome(analysis, "paper")
+    assert list(out.methods) == ["fusion"] and out.methods["fusion"].scores.n_correct == 1
+    assert out.convention == ConventionOutcome("reaction", None, None, None)
+    assert out.informative is None and out.warnings == ("w",)
