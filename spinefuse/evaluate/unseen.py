@@ -233,9 +233,7 @@ def describe_randomisation(metadata: Mapping[str, Any]) -> str:
         parts.append("sensor reports force on tissue")
     if isinstance(contact.get("sensor_yaw_deg"), int | float):
         parts.append(f"sensor yaw {contact['sensor_yaw_deg']:.0f}°")
-    scan = _sub(record, "scan")
-    if isinstance(scan.get("speed_mm_s"), int | float):
-        parts.append(f"{scan['speed_mm_s']:g} mm/s")
+    scan = _sub(record, "scan")  # its speed is the session's own, given by describe_conditions
     parts.extend(str(p) for p in scan.get("partial") or ())
     if scan.get("pauses"):
         parts.append(f"{len(scan['pauses'])} pause(s)")
@@ -644,7 +642,7 @@ def findings(study: UnseenStudy) -> list[str]:
     for name, sessions in study.families.items():
         per = by_method(sessions)
         counts = {m: sum(o.scores.n_correct for o in v) for m, v in per.items()}
-        if not counts:
+        if len(counts) < 2:  # nothing to compare
             continue
         best = max(counts.values())
         winners = [METHOD_NAMES[m] for m, c in counts.items() if c == best]
