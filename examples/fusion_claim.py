@@ -1,4 +1,4 @@
-"""Is fusion at least as good as the better single modality? The paper's claim, checked on SIMULATED data.
+"""Is fusion at least as good as the better single modality? The paper's claim, tested on SIMULATED data.
 
     python examples/fusion_claim.py --manifest cohort/cohort.manifest.json --cnn cnn/final/best.safetensors \
         --out claim/ [--epochs 15] [--seeds 3] [--signals authors-code]
@@ -8,10 +8,14 @@ The cohort is simulated (`spinefuse simulate cohort --preset paper --datasets 1,
 US-only and fusion MS-TCNs are trained alike on the Dataset 2 training subjects (epoch chosen on the
 validation subjects) and tested on the held-out test subjects: at the paper's optimal parameters (10/15 N
 by BMI, 20 mm/s: the paper's Table IV) and at every set point and speed (harder: 2 N contact, 40 mm/s).
-Writes claim.md (verdict per seed and test set, correct levels by condition, the no-signal position prior,
-every missed level with its session's conditions; levels decoded under the anatomical order beside the raw
-per-sample argmax; calibration before/after temperature scaling) and the fusion study files under study/
-(with the reliability diagram, study/reliability.png). The signals of
+Fusion is compared with each single modality per test level (paired: exact sign test on the levels one
+method got and the other missed, and a bootstrap interval of the difference in levels correct, resampling
+subjects with a fixed seed; `spinefuse.evaluate.compare`); equal counts are reported as ties, and every
+conclusion is computed from those numbers. Writes claim.md (the comparisons per seed and test set, correct
+levels by condition, the no-signal position prior, every missed level with its session's conditions; levels
+decoded under the anatomical order beside the raw per-sample argmax; calibration before/after temperature
+scaling) and the fusion study files under study/ (with the reliability diagram, study/reliability.png). The
+signals of
 the sessions are cached in sequences.npz (computing them is most of the time).
 Nothing here is tuned to make fusion win: the simulator, recipe and settings are the project's defaults.
 """
@@ -24,13 +28,20 @@ from pathlib import Path
 
 import numpy as np
 
+from spinefuse.evaluate.compare import CompareConfig, fusion_claim
 from spinefuse.evaluate.levels import METHOD_NAMES, SessionScores, table_iv
 from spinefuse.io import Labels
 from spinefuse.protocol import is_optimal
 from spinefuse.signals.settings import SignalSettings
 from spinefuse.train.data import read_manifest
 from spinefuse.train.fusion import FusionTrainConfig, Sequence1D
-from spinefuse.train.fusion_study import StudyData, calibration_markdown, load_sequences, run_fusion_study
+from spinefuse.train.fusion_study import (
+    StudyData,
+    calibration_markdown,
+    comparison_caption,
+    load_sequences,
+    run_fusion_study,
+)
 
 
 def save(data: StudyData, path: Path) -> None:
@@ -112,6 +123,7 @@ def main() -> None:
         )
     }
     seeds = tuple(range(args.seeds))
+    compare = CompareConfig(unit="subject", seed=0)
     study = run_fusion_study(
         data.sequences,
         args.out / "study",
@@ -122,7 +134,7 @@ def main() -> None:
         conditions=data.conditions,
     )
     lines = [
-        "# Fusion vs the better single modality (SIMULATED data)\n",
+        "# Fusion against each single modality, paired per level (SIMULATED data)\n",
         f"Cohort: {args.manifest} (simulated, corruptions on); frame CNN {args.cnn}; "
         f"signals '{args.signals}'; "
         f"{args.epochs} epochs per run, seeds {list(seeds)}; train {len(data.sequences['train'])} / val "
@@ -137,18 +149,31 @@ def main() -> None:
         lines.append(f"\n## Test sessions at {name}: {len(keep)} sessions\n")
         lines.append(
             "| seed | force | US | fusion | force raw | US raw | fusion raw | position prior "
-            "| fusion ≥ better single? |\n|---|---|---|---|---|---|---|---|---|"
+            "| fusion vs force | fusion vs US | conclusion |\n|---|---|---|---|---|---|---|---|---|---|---|"
         )
+        sentences = []
         for seed in seeds:
             c = {v: counts(study.scores[v][seed], keep) for v in ("force", "us", "fusion")}
             r = {v: counts(study.raw_scores[v][seed], keep) for v in ("force", "us", "fusion")}
             prior = counts(study.prior, keep)
-            verdict = "yes" if c["fusion"][0] >= max(c["force"][0], c["us"][0]) else "NO"
+            by_method = {
+                METHOD_NAMES[v]: [s for s in study.scores[v][seed] if s.session in keep]
+                for v in ("fusion", "force", "us")
+            }
+            pairs, conclusion = fusion_claim(by_method, subjects=study.subjects, config=compare)
+            cells = [
+                f"{p.verdict} ({p.difference:+d}, p = {p.p_value:.2g}, [{p.ci_low:+.0f}, {p.ci_high:+.0f}])"
+                for p in pairs
+            ]
             lines.append(
                 f"| {seed} | "
                 + " | ".join(f"{a}/{b}" for a, b in [*c.values(), *r.values()])
-                + f" | {prior[0]}/{prior[1]} | {verdict} |"
+                + f" | {prior[0]}/{prior[1]} | "
+                + " | ".join(cells)
+                + f" | {conclusion} |"
             )
+            sentences += [f"- seed {seed}: {p.sentence()}" for p in pairs]
+        lines.append("\n" + comparison_caption(compare) + "\n\n" + "\n".join(sentences))
         rows, raw = (
             {
                 METHOD_NAMES[v]: [s for s in source[v][0] if s.session in keep]

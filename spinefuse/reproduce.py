@@ -316,11 +316,19 @@ def _copy_checkpoint(src: Path, dst: Path) -> Path:
 
 
 def _bundle(out: Path, config: ReproduceConfig) -> None:
-    """The CNN study's final model and, per variant, the seed that classified most test levels."""
+    """The CNN study's final model and, per variant, the seed chosen on the validation subjects
+    (`choose_seed`: most validation levels, then lowest validation loss); test scores play no part."""
     from .fusion.bundle import write_bundle
     from .signals.settings import SignalSettings
+    from .train.fusion_study import choose_seed
 
     fusion = json.loads((out / OUTPUTS["fusion"]).read_text())
+    validation = fusion.get("validation")
+    if not isinstance(validation, dict) or set(validation) != set(fusion["checkpoints"]):
+        raise ConfigError(
+            f"{out / OUTPUTS['fusion']}: no validation scores per seed (written by an older spinefuse); "
+            "delete the fusion folder and run again so that seeds are chosen on validation data"
+        )
     root = out / "bundle"
     shutil.rmtree(root, ignore_errors=True)
     root.mkdir(parents=True)
@@ -328,9 +336,7 @@ def _bundle(out: Path, config: ReproduceConfig) -> None:
     localisers: dict[Any, Path] = {}
     chosen: dict[str, str] = {}
     for variant, by_seed in fusion["checkpoints"].items():
-        counts = fusion["correct_by_seed"][variant]
-        seeds = list(by_seed)
-        best = seeds[max(range(len(seeds)), key=lambda i: counts[i])]
+        best = str(choose_seed({int(k): v for k, v in validation[variant].items()}))
         chosen[variant] = best
         localisers[variant] = _copy_checkpoint(Path(by_seed[best]), root / variant)
     write_bundle(
@@ -342,6 +348,7 @@ def _bundle(out: Path, config: ReproduceConfig) -> None:
             "simulated": True,
             "description": "SIMULATED sessions from spinefuse.sim (spinefuse reproduce); not people",
             "seeds": chosen,
+            "seed_choice": "most validation levels correct, then lowest validation loss (fusion.json)",
             "config": config.to_dict(),
         },
         created_by="spinefuse reproduce",

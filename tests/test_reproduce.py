@@ -18,7 +18,7 @@ def _tiny() -> ReproduceConfig:
     return ReproduceConfig.preset_config(
         "paper",
         quick=True,
-        subjects=((1, 3), (2, 3), (3, 3)),
+        subjects=((1, 5), (2, 3), (3, 3)),  # 5 in Dataset 1: each CV fold keeps 2 training subjects
         frame_size=(40, 30),
         folds=2,
         cnn=cnn,
@@ -64,3 +64,53 @@ def test_quick_preset_is_small_and_unknown_presets_are_refused() -> None:
     assert "96×72" in quick.describe()
     with pytest.raises(ConfigError, match="unknown preset"):
         ReproduceConfig.preset_config("mine")
+
+
+def _fake_results(out: Path, correct_by_seed: dict[str, list[int]]) -> None:
+    """A fusion.json and cnn/study.json naming small files (what `_bundle` copies), two seeds a variant."""
+    (out / "cnn").mkdir(parents=True)
+    (out / "fusion").mkdir()
+    cnn = out / "cnn" / "best.safetensors"
+    cnn.write_bytes(b"cnn")
+    cnn.with_suffix(".json").write_text("{}")
+    (out / OUTPUTS["cnn"]).write_text(json.dumps({"checkpoint": str(cnn)}))
+    checkpoints: dict[str, dict[str, str]] = {}
+    for variant in ("fusion", "force", "us"):
+        for seed in ("0", "1"):
+            path = out / "fusion" / variant / f"seed{seed}.safetensors"
+            path.parent.mkdir(exist_ok=True)
+            path.write_bytes(f"{variant}{seed}".encode())
+            path.with_suffix(".json").write_text("{}")
+            checkpoints.setdefault(variant, {})[seed] = str(path)
+    validation = {  # seed 1 is the better one on the validation subjects, for every variant
+        v: {"0": {"val_correct": 8.0, "val_loss": 0.2, "best_epoch": 3.0},
+            "1": {"val_correct": 10.0, "val_loss": 0.3, "best_epoch": 5.0}}
+        for v in checkpoints
+    }
+    doc = {"checkpoints": checkpoints, "validation": validation, "correct_by_seed": correct_by_seed}
+    (out / OUTPUTS["fusion"]).write_text(json.dumps(doc))
+
+
+def test_the_bundle_seed_is_chosen_on_validation_never_on_test(tmp_path: Path) -> None:
+    from spinefuse.reproduce import _bundle
+
+    chosen = []
+    for k, test_counts in enumerate(([20, 5], [5, 20], [0, 0])):  # test favours seed 0, seed 1, neither
+        out = tmp_path / f"run{k}"
+        _fake_results(out, {v: test_counts for v in ("fusion", "force", "us")})
+        _bundle(out, _tiny())
+        doc = json.loads((out / "bundle" / "bundle.json").read_text())
+        chosen.append(doc["trained_on"]["seeds"])
+        assert (out / "bundle" / "fusion.safetensors").read_bytes() == b"fusion1"
+    assert chosen[0] == chosen[1] == chosen[2] == {"fusion": "1", "force": "1", "us": "1"}
+
+
+def test_a_fusion_study_without_validation_scores_is_refused(tmp_path: Path) -> None:
+    from spinefuse.reproduce import _bundle
+
+    _fake_results(tmp_path, {v: [1, 2] for v in ("fusion", "force", "us")})
+    doc = json.loads((tmp_path / OUTPUTS["fusion"]).read_text())
+    del doc["validation"]
+    (tmp_path / OUTPUTS["fusion"]).write_text(json.dumps(doc))
+    with pytest.raises(ConfigError, match="no validation scores"):
+        _bundle(tmp_path, _tiny())

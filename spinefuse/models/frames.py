@@ -1,8 +1,10 @@
 """Per-frame CNNs that tell a vertebra frame from an intervertebral-gap frame.
 
-A registry of the paper's three torchvision architectures (ResNet18, DenseNet121, VGG11-bn) with a
-2-class head, and the preprocessing that travels with their weights: B-mode frames (H×W, grayscale) are
-resized to the input size, scaled to [0, 1], replicated to three channels and normalised with the ImageNet
+A registry of the paper's three torchvision architectures (ResNet18, DenseNet121, VGG11-bn), two compact
+ones small enough to ship inside the package (torchvision's MobileNetV3-Small, and `small_resnet`: a
+four-stage ResNet with one basic block per stage and 16/32/64/128 channels), each with a 2-class head,
+and the preprocessing that travels with their weights: B-mode frames (H×W, grayscale) are resized to the
+input size, scaled to [0, 1], replicated to three channels and normalised with the ImageNet
 statistics (what the ImageNet-initialised backbones expect).
 """
 
@@ -88,13 +90,18 @@ def to_gray(image: npt.NDArray[Any]) -> npt.NDArray[np.float32]:
 
 @dataclass(frozen=True)
 class Architecture:
-    """A registered backbone: its torchvision builder name and how to reach its classification layer."""
+    """A registered backbone: its torchvision builder name (or a builder of our own) and how to reach its
+    classification layer."""
 
     name: str
     builder: str
     head: Callable[[Any], Any]
     replace_head: Callable[[Any, int], None]
     aliases: tuple[str, ...] = field(default_factory=tuple)
+    build: Callable[[], Any] | None = None
+    """Builds the randomly initialised network when torchvision has no builder of this name."""
+    imagenet: bool = True
+    """Whether ImageNet weights exist for it (the 'finetune' and 'last-layer' modes need them)."""
 
 
 def _resnet_head(model: Any) -> Any:
@@ -127,12 +134,71 @@ def _vgg_replace(model: Any, n: int) -> None:
     model.classifier[-1] = nn.Linear(model.classifier[-1].in_features, n)
 
 
+SMALL_RESNET_WIDTHS = (16, 32, 64, 128)
+"""Channels of the four stages of `small_resnet` (ResNet18 has 64, 128, 256, 512 and two blocks a stage)."""
+
+
+def build_small_resnet(widths: tuple[int, ...] = SMALL_RESNET_WIDTHS) -> Any:
+    """A ResNet (He et al., CVPR 2016) cut down for 2-class grayscale frames of 48–128 px: a 3×3 stem,
+    one basic block per stage (stride 2 from the second stage on), global average pooling and a linear
+    head `fc`. About 0.31 M parameters with a 2-class head (1.2 MB in float32) against ResNet18's 11.2 M."""
+    import torch.nn as nn
+    from torchvision.models.resnet import BasicBlock
+
+    layers: list[Any] = [
+        nn.Conv2d(3, widths[0], 3, stride=2, padding=1, bias=False),
+        nn.BatchNorm2d(widths[0]),
+        nn.ReLU(inplace=True),
+    ]
+    channels = widths[0]
+    for k, width in enumerate(widths):
+        stride = 1 if k == 0 else 2
+        down = None
+        if stride != 1 or channels != width:
+            down = nn.Sequential(
+                nn.Conv2d(channels, width, 1, stride=stride, bias=False), nn.BatchNorm2d(width)
+            )
+        layers.append(BasicBlock(channels, width, stride=stride, downsample=down))
+        channels = width
+    model = nn.Sequential()
+    model.add_module("features", nn.Sequential(*layers))
+    model.add_module("pool", nn.AdaptiveAvgPool2d(1))
+    model.add_module("flatten", nn.Flatten())
+    model.add_module("fc", nn.Linear(channels, 1000))
+    for m in model.modules():
+        if isinstance(m, nn.Conv2d):
+            nn.init.kaiming_normal_(m.weight, mode="fan_out", nonlinearity="relu")
+    return model
+
+
+def _mobilenet_head(model: Any) -> Any:
+    return model.classifier[-1]
+
+
+def _mobilenet_replace(model: Any, n: int) -> None:
+    import torch.nn as nn
+
+    model.classifier[-1] = nn.Linear(model.classifier[-1].in_features, n)
+
+
 ARCHITECTURES: dict[str, Architecture] = {
     a.name: a
     for a in (
         Architecture("resnet18", "resnet18", _resnet_head, _resnet_replace),
         Architecture("densenet121", "densenet121", _densenet_head, _densenet_replace),
         Architecture("vgg11_bn", "vgg11_bn", _vgg_head, _vgg_replace, ("vgg11-bn",)),
+        Architecture(
+            "mobilenet_v3_small", "mobilenet_v3_small", _mobilenet_head, _mobilenet_replace, ("mobilenet",)
+        ),
+        Architecture(
+            "small_resnet",
+            "small_resnet",
+            _resnet_head,
+            _resnet_replace,
+            ("small-resnet",),
+            build=build_small_resnet,
+            imagenet=False,
+        ),
     )
 }
 
@@ -214,8 +280,13 @@ def build_frame_model(
     if mode not in TRAINING_MODES:
         raise ConfigError(f"unknown training mode {mode!r} (one of {', '.join(TRAINING_MODES)})")
     arch = architecture(name)
-    model = getattr(torchvision.models, arch.builder)(weights=None)
+    if arch.build is not None:
+        model = arch.build()
+    else:
+        model = getattr(torchvision.models, arch.builder)(weights=None)
     if mode != "random":
+        if not arch.imagenet:
+            raise ConfigError(f"{arch.name} has no ImageNet weights: train it with mode 'random'")
         if imagenet is None:
             raise ConfigError(
                 f"mode {mode!r} starts from ImageNet weights: give --imagenet-weights PATH (a local "

@@ -2,8 +2,10 @@
 held-out test subjects (Table III, a confusion matrix).
 
 Subjects: cross-validation runs over the manifest's train and val subjects of one dataset; the test
-subjects are never seen until the end. The final model trains on the train subjects, selects its epoch on
-the val subjects and is scored once on the test subjects.
+subjects are never seen until the end. In each fold the held-out subjects are only scored: the epoch is
+chosen on an inner validation split of the training folds' subjects (`inner_split`), so a fold's accuracy
+is not selected on the data that measures it. The final model trains on the train subjects, selects its
+epoch on the val subjects and is scored once on the test subjects.
 """
 
 from __future__ import annotations
@@ -33,11 +35,83 @@ PAPER_TABLE_II = {
 """The paper's Table II (5-fold CV accuracy, mean and std), for side-by-side reports."""
 
 
+INNER_VAL_FRACTION = 0.25
+"""Share of a fold's training subjects held back (at least one) to choose the epoch on."""
+
+
+def inner_split(
+    subjects: Sequence[str], seed: int, fraction: float = INNER_VAL_FRACTION
+) -> tuple[list[str], list[str]]:
+    """(inner training, inner validation) subjects of a fold's training subjects: a seeded subject-level
+    split with `fraction` of them (rounded, at least 1, leaving at least 1) for validation."""
+    if len(subjects) < 2:
+        raise ConfigError(
+            f"a fold needs at least 2 training subjects to hold one back for choosing the epoch, found "
+            f"{len(subjects)}; use fewer folds or more subjects"
+        )
+    n_val = min(len(subjects) - 1, max(1, round(fraction * len(subjects))))
+    order = [subjects[i] for i in np.random.default_rng(seed).permutation(len(subjects))]
+    return sorted(order[n_val:]), sorted(order[:n_val])
+
+
+@dataclass(frozen=True)
+class FoldResult:
+    """One cross-validation fold: the epoch chosen on the inner validation subjects, and the accuracy of
+    that epoch's model on the held-out fold."""
+
+    heldout_accuracy: float
+    best_epoch: int
+    inner_val_accuracy: float
+    inner_train: tuple[str, ...]
+    inner_val: tuple[str, ...]
+    heldout: tuple[str, ...]
+
+    def to_dict(self) -> dict[str, Any]:
+        return asdict(self)
+
+
+def cross_validate_fold(
+    train: FrameSet,
+    heldout: FrameSet,
+    config: CNNTrainConfig,
+    run_dir: Path,
+    *,
+    seed: int,
+    progress: Progress | None = None,
+    label: str = "",
+) -> FoldResult:
+    """Train on `train`'s inner-training subjects, choose the epoch on its inner-validation subjects, then
+    score the chosen model once on `heldout` (which plays no part in training or in the choice)."""
+    subjects = sorted(set(train.subjects.tolist()))
+    inner_train, inner_val = inner_split(subjects, seed)
+    run = train_model(
+        balanced(train.subset(np.isin(train.subjects, inner_train)), seed, config.max_frames_per_class),
+        balanced(train.subset(np.isin(train.subjects, inner_val)), seed, config.max_frames_per_class),
+        config,
+        run_dir,
+        progress=progress,
+        label=label,
+    )
+    assert run.checkpoint is not None
+    scored = evaluate_checkpoint(run.checkpoint, balanced(heldout, seed, config.max_frames_per_class))
+    return FoldResult(
+        float(scored["accuracy"]),
+        run.best_epoch,
+        run.val_accuracy,
+        tuple(inner_train),
+        tuple(inner_val),
+        tuple(sorted(set(heldout.subjects.tolist()))),
+    )
+
+
 @dataclass
 class StudyResult:
-    """Fold accuracies per architecture and mode, the chosen model and its test scores."""
+    """Fold accuracies per architecture and mode (on the held-out folds), the chosen model and its test
+    scores."""
 
     folds: dict[str, dict[str, list[float]]] = field(default_factory=dict)
+    fold_details: dict[str, dict[str, list[FoldResult]]] = field(default_factory=dict)
+    """Per architecture and mode, each fold's chosen epoch, inner split and held-out accuracy."""
     best: tuple[str, str] | None = None
     test: dict[str, Any] | None = None
     checkpoint: Path | None = None
@@ -109,10 +183,17 @@ def run_cnn_study(
     sessions = [
         s for s in manifest.sessions if s.subject_id in wanted and (dataset is None or s.dataset == dataset)
     ]
+    groups = subject_folds(cv_subjects, folds, base.seed)
+    fewest = min(len(cv_subjects) - len(g) for g in groups)
+    if fewest < 2:
+        raise ConfigError(
+            f"{folds}-fold cross-validation over {len(cv_subjects)} subjects leaves a fold {fewest} training "
+            "subject(s); each fold needs 2 (one held back to choose the epoch on): use fewer folds or more "
+            "subjects"
+        )
     frames = load_frames(sessions, base.input_size, progress=load_progress)
     out = Path(out_dir)
     result = StudyResult(out_dir=out, simulated=frames.simulated)
-    groups = subject_folds(cv_subjects, folds, base.seed)
 
     def pick(subjects: Sequence[str]) -> FrameSet:
         return frames.subset(np.isin(frames.subjects, list(subjects)))
@@ -120,21 +201,22 @@ def run_cnn_study(
     for arch in archs:
         for mode in modes:
             config = replace(base, architecture=arch, mode=mode)
-            accs = []
-            for k, val_group in enumerate(groups):
-                train_group = [s for s in cv_subjects if s not in val_group]
-                train_set = balanced(pick(train_group), config.seed + k, config.max_frames_per_class)
-                val_set = balanced(pick(val_group), config.seed + k, config.max_frames_per_class)
-                run = train_model(
-                    train_set,
-                    val_set,
-                    config,
-                    out / "cv" / f"{arch}-{mode}" / f"fold{k + 1}",
-                    progress=progress,
-                    label=f"{arch} {mode} fold {k + 1}/{folds}",
+            details = []
+            for k, heldout_group in enumerate(groups):
+                train_group = [s for s in cv_subjects if s not in heldout_group]
+                details.append(
+                    cross_validate_fold(
+                        pick(train_group),
+                        pick(heldout_group),
+                        config,
+                        out / "cv" / f"{arch}-{mode}" / f"fold{k + 1}",
+                        seed=config.seed + k,
+                        progress=progress,
+                        label=f"{arch} {mode} fold {k + 1}/{folds}",
+                    )
                 )
-                accs.append(run.val_accuracy)
-            result.folds.setdefault(arch, {})[mode] = accs
+            result.folds.setdefault(arch, {})[mode] = [d.heldout_accuracy for d in details]
+            result.fold_details.setdefault(arch, {})[mode] = details
     best_arch, best_mode = max(
         ((a, m) for a in archs for m in modes), key=lambda am: float(np.mean(result.folds[am[0]][am[1]]))
     )
@@ -170,7 +252,10 @@ def table_ii_markdown(result: StudyResult, folds: int) -> str:
             paper = PAPER_TABLE_II.get(arch, {}).get(m)
             cells += [ours, f"{paper[0]:.3f} ± {paper[1]:.3f}" if paper else "—"]
         lines.append(f"| {arch} | " + " | ".join(cells) + " |")
-    return f"{folds}-fold cross-validation accuracy over subjects\n\n" + "\n".join(lines) + "\n"
+    return (
+        f"{folds}-fold cross-validation accuracy over subjects, on each held-out fold; each fold's epoch "
+        "was chosen on an inner validation split of its training subjects\n\n" + "\n".join(lines) + "\n"
+    )
 
 
 def table_iii_markdown(test: dict[str, Any], best: tuple[str, str]) -> str:
@@ -219,6 +304,12 @@ def write_study(result: StudyResult, out: Path, base: CNNTrainConfig, folds: int
         "config": asdict(base),
         "folds": folds,
         "table_ii": result.table_ii(),
+        "fold_details": {
+            arch: {mode: [d.to_dict() for d in ds] for mode, ds in by_mode.items()}
+            for arch, by_mode in result.fold_details.items()
+        },
+        "epoch_choice": "per fold, on an inner validation split of the training subjects "
+        f"({INNER_VAL_FRACTION:.0%}, at least one subject); the held-out fold is only scored",
         "best": list(result.best),
         "test": result.test,
         "checkpoint": str(result.checkpoint),

@@ -23,6 +23,7 @@ import numpy as np
 import numpy.typing as npt
 
 from ..errors import ConfigError
+from ..evaluate.compare import CompareConfig, PairedComparison, fusion_claim
 from ..evaluate.levels import BACKGROUND, METHOD_NAMES, N_CLASSES, SessionScores, score_session, table_iv
 from ..fusion.localiser import LocaliseConfig, load_localiser
 from ..io import open_session
@@ -55,6 +56,11 @@ class FusionStudy:
     calibration: dict[Variant, dict[int, CalibrationRecord]] = field(default_factory=dict)
     levels: LocaliseConfig = field(default_factory=LocaliseConfig)
     """How the levels were decoded, calibrated and abstained."""
+    subjects: dict[str, str] = field(default_factory=dict)
+    """Test session → subject (the bootstrap of the paired comparison resamples subjects)."""
+    validation: dict[Variant, dict[int, dict[str, float]]] = field(default_factory=dict)
+    """Per variant and seed, the chosen epoch's validation scores: `val_correct` (levels), `val_loss`,
+    `best_epoch`. Seeds and bundles are chosen on these, never on the test scores."""
 
     def correct_by_seed(self, *, raw: bool = False) -> dict[Variant, list[int]]:
         source = self.raw_scores if raw else self.scores
@@ -65,6 +71,28 @@ class FusionStudy:
     def pooled_calibration(self) -> dict[str, CalibrationRecord]:
         """Per method, the calibration records of all seeds pooled."""
         return {METHOD_NAMES[v]: CalibrationRecord.concat(by.values()) for v, by in self.calibration.items()}
+
+    def comparisons(
+        self, seed: int, config: CompareConfig | None = None
+    ) -> tuple[list[PairedComparison], str] | None:
+        """Fusion against each single modality on the test levels of one seed (paired, per level), and
+        the conclusion; None when a variant is missing."""
+        names: tuple[Variant, ...] = ("fusion", "force", "us")
+        if any(v not in self.scores or seed not in self.scores[v] for v in names):
+            return None
+        by_method = {METHOD_NAMES[v]: self.scores[v][seed] for v in names}
+        return fusion_claim(by_method, subjects=self.subjects, config=config)
+
+
+def choose_seed(validation: dict[int, dict[str, float]]) -> int:
+    """The seed whose chosen epoch classified most validation levels (then lowest validation loss, then
+    the smallest seed): chosen on validation data only."""
+    if not validation:
+        raise ConfigError("no validation scores to choose a seed from")
+    return min(
+        validation,
+        key=lambda seed: (-validation[seed]["val_correct"], validation[seed]["val_loss"], seed),
+    )
 
 
 TestSessions = Literal["all", "optimal"]
@@ -209,6 +237,7 @@ def run_fusion_study(
         raise ConfigError(f"test sequences without labels: {', '.join(unlabelled)}")
     study = FusionStudy(simulated=simulated, levels=levels or LocaliseConfig())
     study.conditions = {seq.session_id: (conditions or {}).get(seq.session_id, "") for seq in test}
+    study.subjects = {seq.session_id: seq.subject_id for seq in test}
     prior = position_prior(sequences["train"])
     study.prior = [
         score_session(prior(seq), seq.positions_mm, seq.labels, session=seq.session_id)  # type: ignore[arg-type]
@@ -238,6 +267,11 @@ def run_fusion_study(
             study.raw_scores.setdefault(variant, {})[seed] = result.raw_scores
             study.calibration.setdefault(variant, {})[seed] = result.calibration
             study.checkpoints.setdefault(variant, {})[seed] = str(run.checkpoint)
+            study.validation.setdefault(variant, {})[seed] = {
+                "val_correct": float(run.best_correct),
+                "val_loss": float(run.best_loss),
+                "best_epoch": float(run.best_epoch),
+            }
     write_fusion_study(study, out, base, seeds)
     return study
 
@@ -303,6 +337,18 @@ def failures_markdown(study: FusionStudy) -> str:
     return "\n".join(lines) + "\n"
 
 
+def comparison_caption(config: CompareConfig) -> str:
+    """How the paired comparison was made (the settings that ran)."""
+    return (
+        "Each labelled test level is a pair (fusion correct?, single modality correct?). Exact two-sided "
+        "sign test on the discordant pairs; "
+        f"{config.confidence:.0%} bootstrap percentile interval of the difference in levels correct "
+        f"({config.resamples} resamples of whole {config.unit}s, seed {config.seed}); a difference counts "
+        f"as significant when p < {config.alpha:g} and the interval excludes 0. Equal counts are reported "
+        "as ties."
+    )
+
+
 def write_fusion_study(study: FusionStudy, out: Path, base: FusionTrainConfig, seeds: Sequence[int]) -> None:
     """fusion.md (Table IV per seed; correct levels, mean ± std over seeds) and fusion.json, written whole."""
     out.mkdir(parents=True, exist_ok=True)
@@ -345,6 +391,21 @@ def write_fusion_study(study: FusionStudy, out: Path, base: FusionTrainConfig, s
             f"below {study.levels.abstain_below:.2f}; confidently wrong: not abstained and not correct. "
             "Reliability diagrams: reliability.png (all seeds pooled).\n\n" + calibration_markdown(study)
         )
+    comparisons: dict[str, Any] = {}
+    for seed in seeds:
+        found = study.comparisons(seed)
+        if found is None:
+            continue
+        pairs, conclusion = found
+        if not comparisons:
+            lines.append(
+                "\n## Fusion against each single modality (paired per test level)\n\n"
+                f"{comparison_caption(pairs[0].config)}\n"
+            )
+        lines.append(f"Seed {seed}: {conclusion}\n")
+        lines += [f"- {c.sentence()}" for c in pairs]
+        lines.append("")
+        comparisons[str(seed)] = {"conclusion": conclusion, "pairs": [c.to_dict() for c in pairs]}
     lines.append(f"\n## Levels not correctly classified\n\n{failures_markdown(study)}")
     lines.append("## Test sessions\n\n" + "\n".join(f"- {k}: {v}" for k, v in study.conditions.items()))
     doc = {
@@ -362,6 +423,9 @@ def write_fusion_study(study: FusionStudy, out: Path, base: FusionTrainConfig, s
             m: {f"{k}_{w}": r.bins(k, w).to_dict() for k in ("sample", "level") for w in ("before", "after")}
             for m, r in study.pooled_calibration().items()
         },
+        "validation": {v: {str(k): x for k, x in by.items()} for v, by in study.validation.items()},
+        "comparisons": comparisons,
+        "subjects": study.subjects,
         "position_prior": [x.to_dict() for x in study.prior],
         "conditions": study.conditions,
         "checkpoints": study.checkpoints,

@@ -15,10 +15,11 @@ from spinefuse.models.checkpoint import load_state, save_tensors
 from spinefuse.models.frames import build_frame_model
 from spinefuse.sim.cohort import CohortSpec, simulate_cohort
 from spinefuse.train.cnn import CNNTrainConfig, train_model
-from spinefuse.train.cnn_study import run_cnn_study
+from spinefuse.train.cnn_study import cross_validate_fold, inner_split, run_cnn_study
 from spinefuse.train.data import (
     GAP,
     VERTEBRA,
+    FrameSet,
     balanced,
     frame_classes,
     load_frames,
@@ -40,7 +41,9 @@ TINY = CNNTrainConfig(
 @pytest.fixture(scope="module")
 def cohort(tmp_path_factory: pytest.TempPathFactory) -> Path:
     out = tmp_path_factory.mktemp("cohort")
-    return simulate_cohort(out, spec=CohortSpec(datasets=(1,), subjects={1: 3}), seed=4, frame_size=(64, 48))
+    # 5 subjects: 3 train, 1 val, 1 test; 2-fold CV over 4 leaves each fold 2 training subjects (one
+    # of them held back to choose the epoch on)
+    return simulate_cohort(out, spec=CohortSpec(datasets=(1,), subjects={1: 5}), seed=4, frame_size=(64, 48))
 
 
 def test_frame_classes_follow_the_labels(cohort: Path) -> None:
@@ -92,6 +95,14 @@ def test_study_writes_tables_and_a_loadable_checkpoint(cohort: Path, tmp_path: P
     assert "| gap | " in tables and "| vertebra | " in tables
     doc = json.loads((tmp_path / "study" / "study.json").read_text())
     assert doc["simulated"] is True and doc["table_ii"][0]["random"]["folds"] == accs
+    details = doc["fold_details"]["resnet18"]["random"]
+    assert [d["heldout_accuracy"] for d in details] == accs
+    for d in details:  # the epoch is chosen on subjects of the training folds, never on the held-out one
+        assert set(d["inner_val"]) and not set(d["inner_val"]) & set(d["heldout"])
+        assert not set(d["inner_train"]) & (set(d["inner_val"]) | set(d["heldout"]))
+        assert 1 <= d["best_epoch"] <= TINY.epochs
+    heldout = [s for d in details for s in d["heldout"]]
+    assert sorted(heldout) == sorted(set(heldout)) and not set(heldout) & set(result.test["subjects"])
     assert result.checkpoint is not None
     state, sidecar = load_state(result.checkpoint)
     assert sidecar["architecture"] == "resnet18" and sidecar["classes"] == ["gap", "vertebra"]
@@ -99,6 +110,45 @@ def test_study_writes_tables_and_a_loadable_checkpoint(cohort: Path, tmp_path: P
     assert set(sidecar["training"]["train_subjects"]).isdisjoint(result.test["subjects"])
     model = build_frame_model("resnet18")
     model.load_state_dict(state)
+
+
+def _synthetic_frames(subjects: int, seed: int, per_class: int = 12, prefix: str = "P") -> FrameSet:
+    """Noise frames where vertebra frames carry a bright bar: learnable in a couple of epochs."""
+    rng = np.random.default_rng(seed)
+    images, classes, names = [], [], []
+    for k in range(subjects):
+        for cls in (GAP, VERTEBRA):
+            for _ in range(per_class):
+                img = rng.integers(0, 90, size=(32, 32))
+                if cls == VERTEBRA:
+                    img[10:14, 4:28] += 150
+                images.append(img.astype(np.uint8))
+                classes.append(cls)
+                names.append(f"{prefix}{k}")
+    return FrameSet(np.stack(images), np.array(classes, dtype=np.int64), np.array(names))
+
+
+def test_the_fold_epoch_is_chosen_without_the_heldout_fold(tmp_path: Path) -> None:
+    train = _synthetic_frames(4, seed=1)
+    heldout = _synthetic_frames(1, seed=2, prefix="H")
+    config = replace(TINY, epochs=3, architecture="small_resnet")
+    first = cross_validate_fold(train, heldout, config, tmp_path / "a", seed=3)
+    # the held-out frames turned upside down in brightness: its accuracy may change, the choice may not
+    flipped = FrameSet(255 - heldout.images, heldout.classes, heldout.subjects)
+    second = cross_validate_fold(train, flipped, config, tmp_path / "b", seed=3)
+    assert first.best_epoch == second.best_epoch and 1 <= first.best_epoch <= 3
+    assert first.inner_val_accuracy == second.inner_val_accuracy
+    assert (first.inner_train, first.inner_val) == (second.inner_train, second.inner_val)
+    assert len(first.inner_val) == 1 and len(first.inner_train) == 3 and first.heldout == ("H0",)
+    assert first.heldout_accuracy != second.heldout_accuracy
+
+
+def test_inner_split_holds_back_subjects_and_refuses_one() -> None:
+    train, val = inner_split(["a", "b", "c", "d", "e", "f", "g", "h"], seed=0)
+    assert len(val) == 2 and len(train) == 6 and not set(train) & set(val)
+    assert inner_split(["a", "b"], seed=5)[1] in (["a"], ["b"])
+    with pytest.raises(ConfigError, match="at least 2 training subjects"):
+        inner_split(["a"], seed=0)
 
 
 def test_an_interrupted_run_resumes(cohort: Path, tmp_path: Path) -> None:

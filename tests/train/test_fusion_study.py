@@ -75,6 +75,28 @@ def test_fusion_study_writes_table_iv_for_each_variant(tmp_path: Path) -> None:
     assert doc["conditions"] == {test_id: conditions[test_id]}
     assert set(doc["correct_by_seed"]) == {"fusion", "force", "us"}
     assert all(len(v) == 2 for v in doc["correct_by_seed"].values())
+    for variant, by_seed in doc["validation"].items():  # what seeds are chosen on
+        assert set(by_seed) == {"0", "1"}, variant
+        assert all(0 <= v["val_correct"] <= 5 and 1 <= v["best_epoch"] <= 2 for v in by_seed.values())
+    for seed, found in doc["comparisons"].items():
+        pairs = found["pairs"]
+        assert [(p["a"], p["b"]) for p in pairs] == [("Fusion", "Force"), ("Fusion", "US")], seed
+        for p in pairs:
+            fusion_correct = doc["sessions"]["fusion"][seed][0]["n_correct"]
+            assert p["a_correct"] == fusion_correct and p["n_pairs"] == 5
+            assert p["verdict"] in ("tie", "better", "worse", "no significant difference")
+            assert (p["verdict"] == "tie") == (p["a_correct"] == p["b_correct"])
+    assert "## Fusion against each single modality (paired per test level)" in text
+
+
+def test_the_seed_is_chosen_on_validation_levels_then_loss() -> None:
+    from spinefuse.train.fusion_study import choose_seed
+
+    assert choose_seed({0: {"val_correct": 4, "val_loss": 0.1}, 1: {"val_correct": 5, "val_loss": 0.9}}) == 1
+    assert choose_seed({0: {"val_correct": 5, "val_loss": 0.3}, 2: {"val_correct": 5, "val_loss": 0.2}}) == 2
+    assert choose_seed({3: {"val_correct": 5, "val_loss": 0.2}, 1: {"val_correct": 5, "val_loss": 0.2}}) == 1
+    with pytest.raises(ConfigError, match="no validation scores"):
+        choose_seed({})
 
 
 def test_optimal_test_sessions_need_the_papers_parameters(tmp_path: Path) -> None:
