@@ -9,17 +9,20 @@ $(BIN)/.installed: pyproject.toml
 	$(BIN)/pip install --quiet -e ".[test]"
 	touch $@
 
-MODELS ?= examples/out/models
+# Empty: analyze uses the first bundle of $SPINEFUSE_MODELS, ~/.cache/spinefuse/models and the bundle shipped
+# inside the package (spinefuse/models/default_bundle). `make example MODELS=DIR` uses DIR instead.
+MODELS ?=
 
-.PHONY: example test lint
-# The main job: simulate a session, train the default models once (cached in $(MODELS)), analyse the session.
-example: $(MODELS)/bundle.json
+.PHONY: example models test lint
+# The main job: simulate a session and analyse it with the shipped models (no training).
+example: $(BIN)/.installed
 	$(BIN)/spinefuse simulate session --out examples/out/example.mcap --bmi 24 --frame-size 256x192 --seed 1
 	$(BIN)/spinefuse validate examples/out/example.mcap
-	$(BIN)/spinefuse analyze examples/out/example.mcap --models $(MODELS) --out examples/out/example-report
+	$(BIN)/spinefuse analyze examples/out/example.mcap $(if $(MODELS),--models $(MODELS)) --out examples/out/example-report
 
-$(MODELS)/bundle.json: $(BIN)/.installed
-	$(BIN)/spinefuse train default --out $(MODELS)
+# Retrain the default bundle with the project's recipe (minutes on a CPU) into examples/out/models.
+models: $(BIN)/.installed
+	$(BIN)/spinefuse train default --out examples/out/models
 
 lint: $(BIN)/.installed
 	$(BIN)/ruff check .

@@ -66,7 +66,7 @@ def analyze(
 ) -> None:
     """Locate L5…L1 by force only, ultrasound only and fusion; score them when labelled; write reports."""
     from spinefuse.analyze import AnalyzeOptions, analyze_session
-    from spinefuse.fusion.bundle import default_models_dir, load_bundle
+    from spinefuse.fusion.bundle import load_default_bundle
     from spinefuse.fusion.localiser import LocaliseConfig
     from spinefuse.models.scoring import ScoringConfig
     from spinefuse.report import report_dict, terminal_table, write_report
@@ -83,7 +83,7 @@ def analyze(
         )
         if stride < 1:
             raise ConfigError("--stride must be at least 1")
-        bundle = load_bundle(models if models is not None else default_models_dir())
+        bundle = load_default_bundle(models)
         target = out if out is not None else recording.with_name(f"{recording.name.rsplit('.', 1)[0]}-report")
         with progress_bar() as bar:
             task = bar.add_task("analysing", total=None)
@@ -113,6 +113,7 @@ def analyze(
     if json_out:
         print_json(report_dict(analysis))
         return
+    console.print(f"models: {bundle.root} ({bundle.source})", markup=False, soft_wrap=True)
     if analysis.simulated:
         console.print("Data: SIMULATED session (spinefuse.sim), not a recording of a person.")
     for warning in analysis.warnings:

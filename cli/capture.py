@@ -12,7 +12,7 @@ import typer
 
 from spinefuse.errors import ConfigError
 from spinefuse.evaluate.levels import LEVELS
-from spinefuse.fusion.bundle import default_models_dir
+from spinefuse.fusion.bundle import find_bundle
 from spinefuse.io import open_session
 from spinefuse.robot import CaptureProtocol, SafetyLimits, run_capture
 from spinefuse.robot.backend import RobotBackend
@@ -189,7 +189,7 @@ def capture(
                         limits,
                         out,
                         sweep_out or out.with_name(f"{out.stem}-sweep-{target}.mcap"),
-                        models if models is not None else default_models_dir(),
+                        find_bundle(models).path,
                         target,
                         report_dir=out.with_name(f"{out.stem}-report"),
                         subject_id=subject_id,

@@ -102,7 +102,7 @@ def run_cmd(
     """Analyse every session (cached results are reused); list broken sessions; exit 1 when none succeeded."""
     from spinefuse.analyze import AnalyzeOptions
     from spinefuse.cohort import run_cohort, write_cohort_report
-    from spinefuse.fusion.bundle import default_models_dir
+    from spinefuse.fusion.bundle import find_bundle
     from spinefuse.models.scoring import ScoringConfig
     from spinefuse.signals.convention import check_choice
 
@@ -123,7 +123,7 @@ def run_cmd(
 
                 result = run_cohort(
                     manifest,
-                    models if models is not None else default_models_dir(),
+                    find_bundle(models).path,
                     out,
                     options=options,
                     workers=workers,

@@ -85,8 +85,8 @@ ModelsOpt = Annotated[
     Path | None,
     typer.Option(
         "--models",
-        help="Model bundle folder (bundle.json). Default: $SPINEFUSE_MODELS or ~/.cache/spinefuse/models, "
-        "made by `spinefuse train default`.",
+        help="Model bundle folder (bundle.json). Default: the first bundle at $SPINEFUSE_MODELS, "
+        "~/.cache/spinefuse/models (made by `spinefuse train default`), else the one shipped with spinefuse.",
     ),
 ]
 StrideOpt = Annotated[int, typer.Option(help="Score every N-th frame; the rest are interpolated.")]

@@ -29,7 +29,7 @@ def replay(
 ) -> None:
     """Replay at acquisition rate with causal, incremental processing; latency, keeping up, vs offline."""
     from spinefuse.analyze import AnalyzeOptions
-    from spinefuse.fusion.bundle import default_models_dir, load_bundle
+    from spinefuse.fusion.bundle import load_default_bundle
     from spinefuse.models.scoring import ScoringConfig
     from spinefuse.replay import FINAL_TOLERANCE_MM, ReplayOptions, replay_session
     from spinefuse.signals.convention import check_choice
@@ -44,7 +44,7 @@ def replay(
                 force_convention=check_choice(force_convention, "--force-convention"),
             ),
         )
-        bundle = load_bundle(models if models is not None else default_models_dir())
+        bundle = load_default_bundle(models)
         with progress_bar() as bar:
             task = bar.add_task("replaying frames", total=None)
             result = replay_session(

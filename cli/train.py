@@ -167,11 +167,14 @@ def default_cmd(
             "--out", help="Bundle folder (default: $SPINEFUSE_MODELS or ~/.cache/spinefuse/models)."
         ),
     ] = None,
-    subjects: Annotated[int, typer.Option(help="Simulated subjects (train/val/test split by subject).")] = 8,
+    subjects: Annotated[
+        int, typer.Option(help="Simulated subjects per training family (train/val/test split by subject).")
+    ] = 3,
     epochs: Annotated[int, typer.Option(help="Epochs of each level localiser.")] = 40,
     seed: Annotated[int, typer.Option(help="Random seed: the same seed gives the same cohort.")] = 0,
 ) -> None:
-    """Train the default model bundle on a small SIMULATED cohort (a few minutes on a CPU)."""
+    """Train the default model bundle on small SIMULATED cohorts of several randomisation families (the
+    recipe of the bundle shipped with spinefuse; minutes on a CPU). Refuses an --out that is not a bundle."""
     import json
     from dataclasses import replace
 
@@ -192,11 +195,19 @@ def default_cmd(
                     task, description=stage, completed=done, total=total
                 ),
             )
-    held_out = json.loads(path.read_text())["trained_on"]["held_out"]
+    trained_on = json.loads(path.read_text())["trained_on"]
+    held_out = trained_on["held_out"]
     console.print("Trained on SIMULATED sessions (spinefuse.sim), not recordings of people.")
+    console.print(f"families trained on: {', '.join(trained_on['families'])}")
     console.print(f"held-out frame CNN accuracy: {held_out['frame_cnn_accuracy']:.3f}")
     for variant, r in held_out["localisers"].items():
         console.print(f"held-out {variant}: {r['correct_levels']}/{r['levels']} levels correctly classified")
+    for family, doc in trained_on["held_out_by_family"].items():
+        if "test" in doc:
+            counts = ", ".join(
+                f"{v} {r['correct_levels']}/{r['levels']}" for v, r in doc["test"]["localisers"].items()
+            )
+            console.print(f"family {family} (never trained on): {counts}", markup=False)
     console.print(f"bundle: {path}", markup=False)
 
 

@@ -19,17 +19,21 @@ def external() -> Path:
 
 @pytest.fixture(scope="session")
 def tiny_bundle(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    """A model bundle from the default recipe, shrunk to seconds (3 simulated subjects, 1 CNN epoch at
-    32 px, 3 localiser epochs): real models, not good ones."""
+    """A model bundle from the default recipe, shrunk to seconds (one family, 3 simulated subjects, 1 CNN
+    epoch at 32 px, 3 localiser epochs, no held-out family): real models, not good ones."""
     from spinefuse.train.cnn import CNNTrainConfig
     from spinefuse.train.default import DefaultModelsConfig, train_default_models
 
     config = DefaultModelsConfig(
         subjects=3,
         frame_size=(48, 36),
-        cnn=CNNTrainConfig.quick(mode="random", epochs=1, input_size=(32, 32), max_frames_per_class=60),
+        cnn=CNNTrainConfig.quick(
+            architecture="small_resnet", mode="random", epochs=1, input_size=(32, 32), max_frames_per_class=60
+        ),
         fusion_epochs=3,
         seed=4,
+        families=("paper",),
+        held_out_families=(),
     )
     return train_default_models(tmp_path_factory.mktemp("models") / "bundle", config).parent
 

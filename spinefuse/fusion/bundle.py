@@ -8,6 +8,18 @@ settings every localiser was trained with, and what the models were trained on:
     fusion.safetensors, force.safetensors, us.safetensors (+ sidecars)
 
 Any subset of the three localisers is allowed. `spinefuse train default` writes one.
+
+Which bundle runs when a command is given no `--models` (`find_bundle`), first match wins:
+
+1. `--models DIR`, when given (an error when DIR holds no bundle; nothing else is tried);
+2. `$SPINEFUSE_MODELS`, when set and it holds a bundle.json;
+3. `$XDG_CACHE_HOME/spinefuse/models` (`~/.cache/spinefuse/models`), where `spinefuse train default`
+   writes by default, when it holds a bundle.json;
+4. the default bundle shipped inside the package (`spinefuse/models/default_bundle/`, trained by
+   `spinefuse train default` on SIMULATED sessions), so that `spinefuse analyze FILE` runs right after
+   installation.
+
+Every report records the bundle's folder and which of these it was (`ModelBundle.source`).
 """
 
 from __future__ import annotations
@@ -16,9 +28,10 @@ import json
 import os
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, NamedTuple
 
 from ..errors import ConfigError
+from ..log import logger
 from ..signals.settings import SignalSettings
 from .localiser import Localiser, load_localiser
 from .sequence import VARIANTS, Variant
@@ -30,14 +43,58 @@ BUNDLE_FILE = "bundle.json"
 BUNDLE_KIND = "spinefuse-model-bundle"
 MODELS_ENV = "SPINEFUSE_MODELS"
 """Environment variable naming the bundle `analyze` uses when none is given."""
+SHIPPED_BUNDLE = Path(__file__).resolve().parents[1] / "models" / "default_bundle"
+"""The default bundle installed with the package (package data)."""
 
 
 def default_models_dir() -> Path:
-    """`$SPINEFUSE_MODELS`, else `$XDG_CACHE_HOME/spinefuse/models` (`~/.cache/spinefuse/models`)."""
+    """`$SPINEFUSE_MODELS`, else `$XDG_CACHE_HOME/spinefuse/models` (`~/.cache/spinefuse/models`): where
+    `spinefuse train default` writes when given no `--out`."""
     if os.environ.get(MODELS_ENV):
         return Path(os.environ[MODELS_ENV])
+    return _cache_dir()
+
+
+def _cache_dir() -> Path:
     cache = Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache")
     return cache / "spinefuse" / "models"
+
+
+class BundleChoice(NamedTuple):
+    """The bundle folder a command will use and why (`find_bundle`)."""
+
+    path: Path
+    source: str
+    """'--models', '$SPINEFUSE_MODELS', 'user cache' or 'shipped with spinefuse'."""
+
+
+def find_bundle(models: str | Path | None = None) -> BundleChoice:
+    """The bundle to use: `models` when given, else the first of $SPINEFUSE_MODELS, the user cache and the
+    shipped bundle that holds a bundle.json (the module docstring gives the order)."""
+    if models is not None:
+        return BundleChoice(Path(models), "--models")
+    env = os.environ.get(MODELS_ENV)
+    if env:
+        if (Path(env) / BUNDLE_FILE).is_file():
+            return BundleChoice(Path(env), f"${MODELS_ENV}")
+        logger.warning("$%s is %s, but no %s is there; looking further", MODELS_ENV, env, BUNDLE_FILE)
+    cache = _cache_dir()
+    if (cache / BUNDLE_FILE).is_file():
+        return BundleChoice(cache, "user cache")
+    if (SHIPPED_BUNDLE / BUNDLE_FILE).is_file():
+        return BundleChoice(SHIPPED_BUNDLE, "shipped with spinefuse")
+    raise ConfigError(
+        f"no model bundle found (--models not given; none at ${MODELS_ENV}, {cache} or the shipped "
+        f"{SHIPPED_BUNDLE}); train one with `spinefuse train default` or pass --models DIR"
+    )
+
+
+def load_default_bundle(models: str | Path | None = None) -> ModelBundle:
+    """`load_bundle` of `find_bundle(models)`, recording which bundle it was."""
+    choice = find_bundle(models)
+    bundle = load_bundle(choice.path, source=choice.source)
+    logger.info("models: %s (%s)", bundle.root, choice.source)
+    return bundle
 
 
 @dataclass(frozen=True, eq=False)
@@ -49,6 +106,8 @@ class ModelBundle:
     localisers: dict[Variant, Localiser]
     settings: SignalSettings
     info: dict[str, Any] = field(default_factory=dict)
+    source: str = "given"
+    """How the bundle was found (`BundleChoice.source`); 'given' when loaded from a path directly."""
 
     @property
     def trained_on_simulated(self) -> bool | None:
@@ -59,6 +118,7 @@ class ModelBundle:
         """JSON-ready provenance (paths and hashes, no weights)."""
         return {
             "root": str(self.root),
+            "source": self.source,
             "frame_cnn": self.frame_model.describe() if self.frame_model else None,
             "localisers": {v: loc.describe() for v, loc in self.localisers.items()},
             "signals": self.settings.to_dict(),
@@ -105,7 +165,29 @@ def write_bundle(
     return out
 
 
-def load_bundle(root: str | Path) -> ModelBundle:
+def bundle_files(root: Path) -> set[str] | None:
+    """Names of the entries of folder `root` that belong to the bundle there (bundle.json, the checkpoints
+    it names and their sidecars, the folders holding them); None when `root` holds no readable bundle."""
+    doc_path = root / BUNDLE_FILE
+    try:
+        doc = json.loads(doc_path.read_text())
+    except (OSError, ValueError):
+        return None
+    if not isinstance(doc, dict) or doc.get("kind") != BUNDLE_KIND:
+        return None
+    names = {BUNDLE_FILE}
+    named = [doc.get("frame_cnn"), *(doc.get("localisers") or {}).values()]
+    for rel in named:
+        if isinstance(rel, str) and rel:
+            first = Path(rel).parts[0]
+            if len(Path(rel).parts) > 1:
+                names.add(first)
+            else:
+                names |= {Path(rel).with_suffix(".safetensors").name, Path(rel).with_suffix(".json").name}
+    return names
+
+
+def load_bundle(root: str | Path, *, source: str = "given") -> ModelBundle:
     """Load every model of the bundle in `root`; each localiser must have been trained with the bundle's
     signal settings."""
     from ..models.scoring import load_frame_model
@@ -142,4 +224,4 @@ def load_bundle(root: str | Path) -> ModelBundle:
     if not localisers:
         raise ConfigError(f"{doc_path}: the bundle names no level localiser")
     frame_model = load_frame_model(root / doc["frame_cnn"]) if doc.get("frame_cnn") else None
-    return ModelBundle(root, frame_model, localisers, settings, doc)
+    return ModelBundle(root, frame_model, localisers, settings, doc, source)

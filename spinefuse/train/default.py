@@ -1,32 +1,42 @@
-"""The default model bundle, trained on the spot from a small simulated cohort.
+"""The default model bundle: the recipe that trained the bundle shipped in the package.
 
 No labelled public data exists, so the models `spinefuse analyze` uses out of the box are trained by the
-project's own commands on SIMULATED sessions (Dataset-2-like: each subject scanned at 10 and 15 N,
-20 mm/s, corruptions at the 'paper' rates) — minutes on a 2-core CPU, then cached. They are a working
-default, not a clinical model: the bundle and every report made with it say what they were trained on,
-including the held-out simulated subjects' scores. Train your own with `spinefuse train cnn` and
-`spinefuse train fusion`, or this recipe with other settings, and pass `--models`.
+project's own recipe on SIMULATED sessions: one Dataset-2-like cohort (each subject scanned at 10 and
+15 N, 20 mm/s, corruptions at the 'paper' rates) per domain-randomisation family of `spinefuse.sim`
+(`DefaultModelsConfig.families`), pooled by their subject-level splits; epochs are chosen on the
+validation subjects. Held-out scores: the test subjects of the training families, and every session of
+families the training never saw (`held_out_families`). With the same settings and seed a rerun simulates
+the same sessions and trains the same way (CPU training; thread scheduling may change the last bits).
+They are a working default, not a clinical model: the bundle and every report made with it say what they
+were trained on. Train your own with `spinefuse train cnn` and `spinefuse train fusion`, or this recipe with
+other settings, and pass `--models`.
 """
 
 from __future__ import annotations
 
+import os
 import shutil
-from collections.abc import Callable
-from dataclasses import asdict, dataclass, field
+import tempfile
+from collections.abc import Callable, Sequence
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
-from typing import Any
+from typing import Any, NamedTuple
 
+import numpy as np
+
+from .. import __version__
 from ..errors import ConfigError
-from ..evaluate.levels import METHOD_NAMES
-from ..fusion.bundle import write_bundle
+from ..evaluate.levels import METHOD_NAMES, SessionScores
+from ..fusion.bundle import BUNDLE_FILE, bundle_files, write_bundle
 from ..fusion.localiser import load_localiser
-from ..fusion.sequence import VARIANTS, Variant
+from ..fusion.sequence import VARIANTS, Sequence1D, Variant
+from ..io import open_session
+from ..models.scoring import load_frame_model
 from ..signals.settings import SignalSettings
 from .cnn import CNNTrainConfig, evaluate_checkpoint, train_model
-from .data import balanced, load_frames, read_manifest
-from .fusion import FusionTrainConfig, train_fusion
-from .fusion_study import load_sequences
-from .reliability import evaluate_localiser
+from .data import ManifestSession, balanced, load_frames, read_manifest
+from .fusion import FusionTrainConfig, session_sequence, train_fusion
+from .reliability import LocaliserEvaluation, evaluate_localiser
 
 Progress = Callable[[str, int, int], None]
 """progress(stage, done, total)."""
@@ -36,14 +46,24 @@ Progress = Callable[[str, int, int], None]
 class DefaultModelsConfig:
     """The recipe of the default bundle (every field is recorded in bundle.json)."""
 
-    subjects: int = 8
+    subjects: int = 3
+    """Subjects per training family (subject-level split: 3 gives 1 train, 1 val, 1 test)."""
+    families: tuple[str, ...] = ("paper", "invivo", "phantom", "lowcontrast")
+    """Randomisation families trained on (`spinefuse.sim.list_families()`)."""
+    held_out_families: tuple[str, ...] = ("grabber",)
+    """Families never trained on: every session of theirs is a held-out test."""
+    held_out_subjects: int = 2
+    """Subjects per held-out family."""
     setpoints_n: tuple[float, ...] = (10.0, 15.0)
     speeds_mm_s: tuple[float, ...] = (20.0,)
     frame_size: tuple[int, int] = (128, 96)
     seed: int = 0
     cnn: CNNTrainConfig = field(
-        default_factory=lambda: CNNTrainConfig.quick(mode="random", epochs=4, max_frames_per_class=300)
+        default_factory=lambda: CNNTrainConfig.quick(
+            architecture="small_resnet", mode="random", epochs=4, max_frames_per_class=300
+        )
     )
+    """The compact `small_resnet` at 64×64 px (1.2 MB): see examples/results/compact_cnn_simulated.md."""
     fusion_epochs: int = 40
     signals: SignalSettings = field(default_factory=SignalSettings)
 
@@ -65,10 +85,21 @@ def train_default_models(
         raise ConfigError(
             f"the default recipe needs at least 3 subjects (train, val, test), not {config.subjects}"
         )
+    if not config.families:
+        raise ConfigError("the default recipe needs at least one randomisation family to train on")
+    from ..sim import list_families
+
+    unknown = [f for f in (*config.families, *config.held_out_families) if f not in list_families()]
+    if unknown:
+        raise ConfigError(f"unknown randomisation families {unknown} (known: {', '.join(list_families())})")
+    if set(config.families) & set(config.held_out_families):
+        raise ConfigError("a held-out family cannot also be trained on")
     out = Path(out_dir)
-    work = out.with_name(f".{out.name}.building")
-    shutil.rmtree(work, ignore_errors=True)
-    work.mkdir(parents=True)  # built beside the target, then renamed: a bundle is whole or absent
+    check_bundle_target(out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    # built beside the target under a fresh name, then renamed: a bundle is whole or absent, and no
+    # other folder is touched
+    work = Path(tempfile.mkdtemp(prefix=f".{out.name}.building-", dir=out.parent))
 
     def report(stage: str, done: int, total: int) -> None:
         if progress:
@@ -82,50 +113,208 @@ def train_default_models(
         shutil.rmtree(work, ignore_errors=True)
         raise
     if out.exists():
-        old = out.with_name(f".{out.name}.old")
-        shutil.rmtree(old, ignore_errors=True)
-        out.rename(old)
-        work.rename(out)
+        check_bundle_target(out)  # still only a bundle (nothing else was put there meanwhile)
+        old = Path(tempfile.mkdtemp(prefix=f".{out.name}.old-", dir=out.parent))
+        os.replace(out, old / out.name)
+        os.replace(work, out)
         shutil.rmtree(old, ignore_errors=True)
     else:
-        out.parent.mkdir(parents=True, exist_ok=True)
-        work.rename(out)
+        os.replace(work, out)
     return out / bundle.name
+
+
+def check_bundle_target(out: Path) -> None:
+    """Refuse to write a bundle over anything but nothing, an empty folder, or a bundle made only of its
+    own files (bundle.json, the checkpoints it names and their sidecars): nothing else is ever replaced."""
+    if not out.exists() and not out.is_symlink():
+        return
+    if not out.is_dir():
+        raise ConfigError(f"{out} exists and is not a folder; choose another --out")
+    entries = sorted(p.name for p in out.iterdir())
+    if not entries:
+        return
+    own = bundle_files(out)
+    if own is None:
+        raise ConfigError(
+            f"{out} exists and is not a spinefuse model bundle (no {BUNDLE_FILE} of a bundle; it holds "
+            f"{', '.join(entries[:5])}{', ...' if len(entries) > 5 else ''}); nothing was changed: choose "
+            "another --out, or empty the folder"
+        )
+    foreign = [name for name in entries if name not in own]
+    if foreign:
+        raise ConfigError(
+            f"{out} is a model bundle but also holds {', '.join(foreign[:5])}"
+            f"{', ...' if len(foreign) > 5 else ''}, which replacing it would delete; nothing was changed: "
+            "move them or choose another --out"
+        )
 
 
 def _build(work: Path, config: DefaultModelsConfig, report: Progress) -> Path:
     """Everything of the bundle inside `work`; returns bundle.json's path."""
     from ..sim.cohort import CohortSpec, simulate_cohort
 
-    spec = CohortSpec(
-        datasets=(2,),
-        subjects={2: config.subjects},
-        setpoints_n=config.setpoints_n,
-        speeds_mm_s=config.speeds_mm_s,
-    )
-    manifest_path = simulate_cohort(
-        work / "cohort",
-        spec=spec,
-        seed=config.seed,
-        frame_size=config.frame_size,
-        progress=lambda d, t: report("simulating sessions", d, t),
-    )
-    manifest = read_manifest(manifest_path)
-    split = {part: manifest.subjects(f"d2-{part}") for part in ("train", "val", "test")}
-    entries = {part: [s for s in manifest.sessions if s.subject_id in ids] for part, ids in split.items()}
+    def cohort(family: str, subjects: int) -> Path:
+        spec = CohortSpec(
+            datasets=(2,),
+            subjects={2: subjects},
+            setpoints_n=config.setpoints_n,
+            speeds_mm_s=config.speeds_mm_s,
+        )
+        return simulate_cohort(
+            work / "cohort" / family,
+            spec=spec,
+            seed=config.seed,
+            frame_size=config.frame_size,
+            progress=lambda d, t: report(f"simulating sessions ({family})", d, t),
+            family=family,
+        )
 
+    manifests = [cohort(f, config.subjects) for f in config.families]
+    trained = train_models(manifests, work, config, report)
+    families: dict[str, Any] = {
+        f: {"role": "trained on", "in_family_test": _per_family(trained, f)} for f in config.families
+    }
+    for family in config.held_out_families:
+        scored = score_models(trained, [cohort(family, config.held_out_subjects)], config, report)
+        families[family] = {"role": "held out (never trained on)", "test": scored.held_out}
+    return write_bundle(
+        work,
+        localisers=trained.localisers,
+        settings=config.signals,
+        frame_cnn=trained.frame_cnn,
+        trained_on={
+            "simulated": True,
+            "description": "SIMULATED sessions from spinefuse.sim (Dataset-2-like cohorts of the "
+            f"randomisation families {', '.join(config.families)}); not recordings of people",
+            "recipe": config.to_dict(),
+            "families": list(config.families),
+            "subjects": trained.subjects,
+            "sessions": trained.sessions,
+            "held_out": trained.held_out,
+            "held_out_by_family": families,
+            "software": {"spinefuse": __version__, "torch": _torch_version()},
+        },
+        created_by="spinefuse train default",
+    )
+
+
+def _per_family(trained: TrainedModels, family: str) -> dict[str, Any]:
+    """Held-out scores of the test sessions of one training family (ids carry the family's folder)."""
+    out: dict[str, Any] = {}
+    for variant, scores in trained.test_scores.items():
+        mine = [s for s in scores if s.session.startswith(f"{family}/")]
+        out[variant] = {
+            "correct_levels": sum(s.n_correct for s in mine),
+            "levels": sum(s.n_levels for s in mine),
+        }
+    return out
+
+
+@dataclass
+class TrainedModels:
+    """What `train_models` made: checkpoints inside its folder, the subjects and sessions of each part,
+    and the held-out scores (`held_out['localisers'][variant]`, per test session in `test_scores`)."""
+
+    frame_cnn: Path
+    localisers: dict[Variant, Path]
+    subjects: dict[str, list[str]]
+    sessions: dict[str, list[str]]
+    held_out: dict[str, Any]
+    test_scores: dict[Variant, list[SessionScores]]
+    test_subjects: dict[str, str]
+    """Test session → subject."""
+
+
+def _entries(
+    manifests: Sequence[Path], parts: Sequence[str]
+) -> tuple[dict[str, list[ManifestSession]], dict[str, list[str]]]:
+    """Dataset-2 sessions and subjects of each part ('train', 'val', 'test' splits, or 'all') of every
+    manifest. Ids are prefixed with the cohort's folder name (the family's), since cohorts number their
+    subjects alike."""
+    sessions: dict[str, list[ManifestSession]] = {p: [] for p in parts}
+    subjects: dict[str, list[str]] = {p: [] for p in parts}
+    for path in manifests:
+        manifest = read_manifest(path)
+        prefix = f"{path.parent.name}/"
+        for part in parts:
+            ids = manifest.subjects(None if part == "all" else f"d2-{part}", 2)
+            subjects[part] += [prefix + i for i in ids]
+            sessions[part] += [
+                replace(s, session_id=prefix + s.session_id, subject_id=prefix + s.subject_id)
+                for s in manifest.sessions
+                if s.subject_id in ids and s.dataset == 2
+            ]
+    return sessions, subjects
+
+
+def _sequences(
+    entries: Sequence[ManifestSession], frame_model: Any, config: DefaultModelsConfig, say: Progress
+) -> list[Sequence1D]:
+    out = []
+    for done, entry in enumerate(entries, start=1):
+        out.append(
+            session_sequence(
+                open_session(entry.path),
+                frame_model,
+                session_id=entry.session_id,
+                subject_id=entry.subject_id,
+                settings=config.signals,
+            )
+        )
+        say("signals of the sessions", done, len(entries))
+    return out
+
+
+def _evaluate(path: Path, seqs: Sequence[Sequence1D]) -> LocaliserEvaluation:
+    """Levels decoded under the anatomical order (and the raw argmax) with calibration, as analyze runs."""
+    return evaluate_localiser(load_localiser(path), seqs)
+
+
+def _summary(result: LocaliserEvaluation) -> dict[str, Any]:
+    distances = [d for s in result.scores for d in s.distances_mm]
+    return {
+        "correct_levels": sum(s.n_correct for s in result.scores),
+        "raw_correct_levels": sum(s.n_correct for s in result.raw_scores),
+        "levels": sum(s.n_levels for s in result.scores),
+        "distance_mean_mm": float(np.mean(distances)) if distances else None,
+        "distance_std_mm": float(np.std(distances)) if distances else None,
+        "calibration": result.calibration.summary(),
+    }
+
+
+def train_models(
+    manifests: Sequence[Path],
+    work: Path,
+    config: DefaultModelsConfig,
+    report: Progress | None = None,
+    *,
+    test_manifests: Sequence[Path] | None = None,
+) -> TrainedModels:
+    """The recipe's frame CNN and three localisers, trained on the 'd2-train' subjects of `manifests`,
+    epochs chosen on their 'd2-val' subjects, and scored on their 'd2-test' subjects — or, when
+    `test_manifests` are given, on every session of those (e.g. a randomisation family held out)."""
+
+    def say(stage: str, done: int, total: int) -> None:
+        if report:
+            report(stage, done, total)
+
+    own = ("train", "val") if test_manifests is not None else ("train", "val", "test")
+    parts, subjects = _entries(manifests, own)
+    if test_manifests is not None:
+        extra, extra_subjects = _entries(test_manifests, ("all",))
+        parts["test"], subjects["test"] = extra["all"], extra_subjects["all"]
     frames = {
         part: balanced(
-            load_frames(entries[part], config.cnn.input_size), config.seed, config.cnn.max_frames_per_class
+            load_frames(parts[part], config.cnn.input_size), config.seed, config.cnn.max_frames_per_class
         )
-        for part in ("train", "val", "test")
+        for part in ("train", "val")
     }
     cnn_run = train_model(
         frames["train"],
         frames["val"],
         config.cnn,
         work / "cnn",
-        progress=lambda _label, d, t: report("training the frame CNN", d, t),
+        progress=lambda _label, d, t: say("training the frame CNN", d, t),
         label="default frame CNN",
     )
     assert cnn_run.checkpoint is not None
@@ -133,21 +322,15 @@ def _build(work: Path, config: DefaultModelsConfig, report: Progress) -> Path:
     shutil.copy(cnn_run.checkpoint, cnn_path)
     shutil.copy(cnn_run.checkpoint.with_suffix(".json"), cnn_path.with_suffix(".json"))
     shutil.rmtree(work / "cnn")  # per-epoch states (with the optimiser) are not part of the bundle
-    cnn_test = evaluate_checkpoint(cnn_path, frames["test"])
 
-    seqs = load_sequences(
-        manifest_path,
-        cnn_path,
-        2,
-        lambda d, t: report("signals of the sessions", d, t),
-        settings=config.signals,
-    ).sequences
+    frame_model = load_frame_model(cnn_path)
+    seqs = {part: _sequences(parts[part], frame_model, config, say) for part in ("train", "val")}
     localisers: dict[Variant, Path] = {}
-    held_out: dict[str, Any] = {}
+    runs: dict[str, Any] = {}
     for variant in VARIANTS:
 
         def on_epoch(d: int, t: int, v: Variant = variant) -> None:
-            report(f"training the {METHOD_NAMES[v]} localiser", d, t)
+            say(f"training the {METHOD_NAMES[v]} localiser", d, t)
 
         run = train_fusion(
             seqs["train"],
@@ -160,27 +343,61 @@ def _build(work: Path, config: DefaultModelsConfig, report: Progress) -> Path:
         )
         assert run.checkpoint is not None
         localisers[variant] = run.checkpoint
-        result = evaluate_localiser(load_localiser(run.checkpoint), seqs["test"])
-        held_out[variant] = {
-            "correct_levels": sum(s.n_correct for s in result.scores),
-            "raw_correct_levels": sum(s.n_correct for s in result.raw_scores),
-            "levels": sum(s.n_levels for s in result.scores),
-            "best_epoch": run.best_epoch,
-            "calibration": result.calibration.summary(),
-        }
-    return write_bundle(
-        work,
-        localisers=localisers,
-        settings=config.signals,
-        frame_cnn=cnn_path,
-        trained_on={
-            "simulated": True,
-            "description": "SIMULATED sessions from spinefuse.sim (Dataset-2-like cohort); not recordings "
-            "of people",
-            "recipe": config.to_dict(),
-            "subjects": split,
-            "sessions": {part: [s.session_id for s in v] for part, v in entries.items()},
-            "held_out": {"frame_cnn_accuracy": cnn_test["accuracy"], "localisers": held_out},
-        },
-        created_by="spinefuse train default",
+        runs[variant] = {"best_epoch": run.best_epoch, "val_correct_levels": run.best_correct}
+    trained = TrainedModels(
+        cnn_path,
+        localisers,
+        subjects,
+        {part: [e.session_id for e in v] for part, v in parts.items()},
+        {"frame_cnn_best_epoch": cnn_run.best_epoch, "frame_cnn_val_accuracy": cnn_run.val_accuracy},
+        {},
+        {},
     )
+    scored = score_models(trained, [], config, say, entries=parts["test"])
+    trained.held_out |= scored.held_out
+    for name, run_doc in runs.items():
+        trained.held_out["localisers"][name] |= run_doc
+    trained.test_scores, trained.test_subjects = scored.test_scores, scored.test_subjects
+    return trained
+
+
+class ScoredModels(NamedTuple):
+    """Held-out scores of a trained bundle's models on some sessions."""
+
+    held_out: dict[str, Any]
+    test_scores: dict[Variant, list[SessionScores]]
+    test_subjects: dict[str, str]
+
+
+def score_models(
+    trained: TrainedModels,
+    manifests: Sequence[Path],
+    config: DefaultModelsConfig,
+    report: Progress | None = None,
+    *,
+    entries: Sequence[ManifestSession] | None = None,
+) -> ScoredModels:
+    """Frame accuracy and level scores of `trained` on every session of `manifests` (or on `entries`)."""
+    say = report or (lambda _s, _d, _t: None)
+    chosen = list(entries) if entries is not None else _entries(manifests, ("all",))[0]["all"]
+    frames = balanced(
+        load_frames(chosen, config.cnn.input_size), config.seed, config.cnn.max_frames_per_class
+    )
+    cnn_test = evaluate_checkpoint(trained.frame_cnn, frames)
+    seqs = _sequences(chosen, load_frame_model(trained.frame_cnn), config, say)
+    results = {v: _evaluate(path, seqs) for v, path in trained.localisers.items()}
+    scores = {v: r.scores for v, r in results.items()}
+    held_out = {
+        "note": "SIMULATED test subjects, never seen in training or in any choice (epochs are chosen on "
+        "the validation subjects)",
+        "frame_cnn_accuracy": cnn_test["accuracy"],
+        "frame_cnn_frames": cnn_test["n"],
+        "localisers": {v: _summary(r) for v, r in results.items()},
+    }
+    return ScoredModels(held_out, scores, {s.session_id: s.subject_id for s in seqs})
+
+
+def _torch_version() -> str:
+    import torch
+
+    return str(torch.__version__)

@@ -22,6 +22,9 @@ def test_bundle_records_what_it_was_trained_on(tiny_bundle: Path) -> None:
     subjects = trained["subjects"]
     assert sum(len(v) for v in subjects.values()) == 3
     assert not set(subjects["train"]) & set(subjects["test"])
+    assert trained["families"] == ["paper"] and all(s.startswith("paper/") for s in subjects["train"])
+    by_family = trained["held_out_by_family"]["paper"]["in_family_test"]
+    assert by_family["fusion"]["levels"] == trained["held_out"]["localisers"]["fusion"]["levels"]
     # each subject is scanned at 10 and 15 N: 2 sessions a subject, 5 levels each
     for variant, held in trained["held_out"]["localisers"].items():
         assert held["levels"] == 5 * 2 * len(subjects["test"]), variant
@@ -44,7 +47,8 @@ def test_bundle_records_what_it_was_trained_on(tiny_bundle: Path) -> None:
 def test_a_failed_build_keeps_the_old_bundle(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
     target = tmp_path / "models"
     target.mkdir()
-    (target / "bundle.json").write_text("{}")
+    old_doc = json.dumps({"kind": "spinefuse-model-bundle", "localisers": {}})
+    (target / "bundle.json").write_text(old_doc)
 
     def broken(*_args: object, **_kwargs: object) -> None:
         raise RuntimeError("training interrupted")
@@ -52,18 +56,89 @@ def test_a_failed_build_keeps_the_old_bundle(tmp_path: Path, monkeypatch: pytest
     monkeypatch.setattr(default_module, "train_fusion", broken)
     config = DefaultModelsConfig(
         subjects=3,
+        families=("paper",),
+        held_out_families=(),
         frame_size=(40, 30),
         cnn=CNNTrainConfig.quick(mode="random", epochs=1, input_size=(32, 32), max_frames_per_class=20),
         fusion_epochs=1,
     )
     with pytest.raises(RuntimeError, match="interrupted"):
         train_default_models(target, config)
-    assert (target / "bundle.json").read_text() == "{}"
+    assert (target / "bundle.json").read_text() == old_doc
     assert sorted(p.name for p in tmp_path.iterdir()) == ["models"]
 
 
-def test_too_few_subjects_is_refused(tmp_path: Path) -> None:
+def test_too_few_subjects_and_unknown_families_are_refused(tmp_path: Path) -> None:
     from spinefuse.errors import ConfigError
 
     with pytest.raises(ConfigError, match="at least 3 subjects"):
         train_default_models(tmp_path / "m", DefaultModelsConfig(subjects=2))
+    with pytest.raises(ConfigError, match=r"unknown randomisation families \['nowhere'\]"):
+        train_default_models(tmp_path / "m", DefaultModelsConfig(held_out_families=("nowhere",)))
+    with pytest.raises(ConfigError, match="cannot also be trained on"):
+        train_default_models(tmp_path / "m", DefaultModelsConfig(held_out_families=("paper",)))
+    assert not (tmp_path / "m").exists()
+
+
+def _tree(root: Path) -> dict[str, bytes]:
+    return {str(p.relative_to(root)): p.read_bytes() for p in sorted(root.rglob("*")) if p.is_file()}
+
+
+def test_a_folder_that_is_not_a_bundle_is_refused_and_kept(tmp_path: Path) -> None:
+    from spinefuse.errors import ConfigError
+
+    target = tmp_path / "thesis"
+    (target / "chapter").mkdir(parents=True)
+    (target / "notes.txt").write_text("three years of work")
+    (target / "chapter" / "1.tex").write_text("\\section{Intro}")
+    before = _tree(tmp_path)
+    with pytest.raises(ConfigError, match=r"is not a spinefuse model bundle.*nothing was changed"):
+        train_default_models(target, DefaultModelsConfig(subjects=3))
+    assert _tree(tmp_path) == before and sorted(p.name for p in tmp_path.iterdir()) == ["thesis"]
+    a_file = tmp_path / "file"
+    a_file.write_text("x")
+    with pytest.raises(ConfigError, match="not a folder"):
+        train_default_models(a_file, DefaultModelsConfig(subjects=3))
+    assert a_file.read_text() == "x"
+
+
+def test_a_bundle_with_foreign_files_is_refused_and_kept(tiny_bundle: Path, tmp_path: Path) -> None:
+    import shutil
+
+    from spinefuse.errors import ConfigError
+
+    target = tmp_path / "models"
+    shutil.copytree(tiny_bundle, target)
+    (target / "my-results.csv").write_text("1,2,3")
+    before = _tree(tmp_path)
+    with pytest.raises(ConfigError, match=r"also holds my-results\.csv"):
+        train_default_models(target, DefaultModelsConfig(subjects=3))
+    assert _tree(tmp_path) == before
+    (target / "my-results.csv").unlink()
+    default_module.check_bundle_target(target)  # a bundle of only its own files may be replaced
+    default_module.check_bundle_target(tmp_path / "absent")
+    (tmp_path / "empty").mkdir()
+    default_module.check_bundle_target(tmp_path / "empty")
+
+
+def test_the_same_seed_trains_the_same_bundle(tiny_bundle: Path, tmp_path: Path) -> None:
+    config = DefaultModelsConfig(  # the tiny_bundle fixture's recipe
+        subjects=3,
+        frame_size=(48, 36),
+        cnn=CNNTrainConfig.quick(
+            architecture="small_resnet", mode="random", epochs=1, input_size=(32, 32), max_frames_per_class=60
+        ),
+        fusion_epochs=3,
+        seed=4,
+        families=("paper",),
+        held_out_families=(),
+    )
+    first = json.loads((tiny_bundle / "bundle.json").read_text())["trained_on"]
+    assert first["recipe"] == json.loads(json.dumps(config.to_dict(), default=str))
+    again = json.loads(train_default_models(tmp_path / "again", config).read_text())["trained_on"]
+    assert again["sessions"] == first["sessions"]
+    for variant, held in first["held_out"]["localisers"].items():
+        other = again["held_out"]["localisers"][variant]
+        assert other["correct_levels"] == held["correct_levels"], variant
+        assert other["distance_mean_mm"] == pytest.approx(held["distance_mean_mm"], abs=1e-6), variant
+    assert again["held_out"]["frame_cnn_accuracy"] == pytest.approx(first["held_out"]["frame_cnn_accuracy"])
