@@ -5,8 +5,9 @@ project's own recipe on SIMULATED sessions: one Dataset-2-like cohort (each subj
 15 N, 20 mm/s, corruptions at the 'paper' rates) per domain-randomisation family of `spinefuse.sim`
 (`DefaultModelsConfig.families`), pooled by their subject-level splits; epochs are chosen on the
 validation subjects. Held-out scores: the test subjects of the training families, and every session of
-families the training never saw (`held_out_families`). With the same settings and seed a rerun simulates
-the same sessions and trains the same way (CPU training; thread scheduling may change the last bits).
+families the training never saw (`held_out_families`). A rerun with the same settings and seed simulates
+the same sessions and draws the same initialisations and shuffles (`tests/train/test_default.py` retrains
+a shrunk recipe and checks that its held-out scores come out the same).
 They are a working default, not a clinical model: the bundle and every report made with it say what they
 were trained on. Train your own with `spinefuse train cnn` and `spinefuse train fusion`, or this recipe with
 other settings, and pass `--models`.
@@ -63,7 +64,8 @@ class DefaultModelsConfig:
             architecture="small_resnet", mode="random", epochs=4, max_frames_per_class=300
         )
     )
-    """The compact `small_resnet` at 64×64 px (1.2 MB): see examples/results/compact_cnn_simulated.md."""
+    """The compact `small_resnet` at 64×64 px (1.2 MB; the previous recipe's input size).
+    `examples/compact_cnn_study.py` compares it with other sizes and MobileNetV3-Small."""
     fusion_epochs: int = 40
     signals: SignalSettings = field(default_factory=SignalSettings)
 

@@ -50,6 +50,8 @@ def test_analyze_errors_are_one_line(
     tmp_path: Path, tiny_bundle: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
     monkeypatch.setenv("SPINEFUSE_MODELS", str(tmp_path / "no-models"))
+    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path / "cache"))
+    monkeypatch.setattr("spinefuse.fusion.bundle.SHIPPED_BUNDLE", tmp_path / "not-shipped")
     missing_models = runner.invoke(app, ["analyze", str(tmp_path / "x.mcap")])
     assert missing_models.exit_code == 1
     assert missing_models.output.count("Error:") == 1 and "spinefuse train default" in missing_models.output
@@ -64,3 +66,35 @@ def test_analyze_errors_are_one_line(
         runner.invoke(app, ["train", "default", "--subjects", "2", "--out", str(tmp_path / "m")]).exit_code
         == 1
     )
+
+
+def test_analyze_runs_with_the_shipped_bundle_and_says_so(
+    labelled_session: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    from spinefuse.fusion.bundle import SHIPPED_BUNDLE
+
+    if not (SHIPPED_BUNDLE / "bundle.json").is_file():
+        pytest.fail(f"the shipped bundle {SHIPPED_BUNDLE} is missing")
+    monkeypatch.delenv("SPINEFUSE_MODELS", raising=False)
+    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path / "empty-cache"))
+    out = tmp_path / "report"
+    result = runner.invoke(app, ["analyze", str(labelled_session), "--out", str(out)])
+    assert result.exit_code == 0, result.output
+    assert "(shipped with spinefuse)" in result.output
+    doc = json.loads((out / "report.json").read_text())
+    assert doc["models"]["source"] == "shipped with spinefuse"
+    assert doc["models"]["trained_on"]["simulated"] is True
+    shipped = {
+        v for v, rel in json.loads((SHIPPED_BUNDLE / "bundle.json").read_text())["localisers"].items() if rel
+    }
+    assert shipped and all(doc["methods"][v]["ran"] for v in shipped)
+
+
+def test_train_default_refuses_a_folder_that_is_not_a_bundle(tmp_path: Path) -> None:
+    target = tmp_path / "data"
+    target.mkdir()
+    (target / "scan.mcap").write_bytes(b"precious")
+    result = runner.invoke(app, ["train", "default", "--out", str(target)])
+    assert result.exit_code == 1 and result.output.count("Error:") == 1
+    assert "not a spinefuse model bundle" in result.output
+    assert (target / "scan.mcap").read_bytes() == b"precious" and len(list(tmp_path.iterdir())) == 1

@@ -9,7 +9,15 @@ from pathlib import Path
 import pytest
 
 from spinefuse.errors import ConfigError
-from spinefuse.fusion.bundle import default_models_dir, load_bundle, write_bundle
+from spinefuse.fusion import bundle as bundle_module
+from spinefuse.fusion.bundle import (
+    SHIPPED_BUNDLE,
+    bundle_files,
+    default_models_dir,
+    find_bundle,
+    load_bundle,
+    write_bundle,
+)
 from spinefuse.models.checkpoint import save_checkpoint
 from spinefuse.models.mstcn import MSTCN, MSTCNConfig
 from spinefuse.signals.settings import SignalSettings
@@ -69,3 +77,57 @@ def test_default_folder_follows_the_environment(monkeypatch: pytest.MonkeyPatch,
     monkeypatch.delenv("SPINEFUSE_MODELS")
     monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path / "cache"))
     assert default_models_dir() == tmp_path / "cache" / "spinefuse" / "models"
+
+
+def _bundle_at(root: Path) -> Path:
+    settings = SignalSettings()
+    write_bundle(root, localisers={"force": _localiser(root / "force", settings)}, settings=settings)
+    return root
+
+
+def test_the_search_order_for_a_bundle(monkeypatch: pytest.MonkeyPatch, tmp_path: Path) -> None:
+    shipped = _bundle_at(tmp_path / "shipped")
+    monkeypatch.setattr(bundle_module, "SHIPPED_BUNDLE", shipped)
+    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path / "cache"))
+    monkeypatch.setenv("SPINEFUSE_MODELS", str(tmp_path / "env"))
+    # nothing at $SPINEFUSE_MODELS nor in the cache: the shipped bundle
+    assert find_bundle() == (shipped, "shipped with spinefuse")
+    cache = _bundle_at(tmp_path / "cache" / "spinefuse" / "models")
+    assert find_bundle() == (cache, "user cache")
+    env = _bundle_at(tmp_path / "env")
+    assert find_bundle() == (env, "$SPINEFUSE_MODELS")
+    assert find_bundle(tmp_path / "given") == (tmp_path / "given", "--models")  # given: nothing else tried
+    loaded = bundle_module.load_default_bundle()
+    assert loaded.root == env and loaded.source == "$SPINEFUSE_MODELS"
+    assert loaded.describe()["source"] == "$SPINEFUSE_MODELS"
+    monkeypatch.delenv("SPINEFUSE_MODELS")
+    monkeypatch.setattr(bundle_module, "SHIPPED_BUNDLE", tmp_path / "none")
+    shutil.rmtree(cache)
+    with pytest.raises(ConfigError, match="no model bundle found"):
+        find_bundle()
+
+
+def test_bundle_files_names_only_what_the_bundle_holds(tmp_path: Path) -> None:
+    root = _bundle_at(tmp_path / "b")
+    assert bundle_files(root) == {"bundle.json", "force.safetensors", "force.json"}
+    (root / "bundle.json").write_text("{}")
+    assert bundle_files(root) is None
+    assert bundle_files(tmp_path / "absent") is None
+
+
+def test_the_shipped_bundle_is_small_complete_and_simulated() -> None:
+    doc = json.loads((SHIPPED_BUNDLE / "bundle.json").read_text())
+    files = [p for p in SHIPPED_BUNDLE.iterdir() if p.is_file()]
+    assert {p.name for p in files} == bundle_files(SHIPPED_BUNDLE)  # nothing stray is shipped
+    assert sum(p.stat().st_size for p in files) <= 10 * 1024 * 1024
+    bundle = load_bundle(SHIPPED_BUNDLE)
+    named = {v for v, rel in doc["localisers"].items() if rel}
+    assert bundle.frame_model is not None and "fusion" in named and set(bundle.localisers) == named
+    assert bundle.trained_on_simulated is True and doc["created_by"].startswith("spinefuse train default")
+    held = doc["trained_on"]["held_out"]
+    assert 0.5 < held["frame_cnn_accuracy"] <= 1.0
+    assert set(held["localisers"]) == named
+    for variant, scores in held["localisers"].items():
+        assert 0 <= scores["correct_levels"] <= scores["levels"] and scores["levels"] > 0, variant
+    grabber = doc["trained_on"]["held_out_by_family"]["grabber"]["test"]["localisers"]
+    assert set(grabber) == named and all(s["levels"] > 0 for s in grabber.values())
