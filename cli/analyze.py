@@ -56,6 +56,13 @@ def analyze(
             help="Also write an MCAP with the recording's channels and the levels as Foxglove messages.",
         ),
     ] = None,
+    signal_check: Annotated[
+        bool,
+        typer.Option(
+            "--signal-check/--no-signal-check",
+            help="Check each signal for a vertebral pattern first; a method whose signals fail abstains.",
+        ),
+    ] = True,
     time_base: TimeBaseOpt = None,
     pose_topic: TopicOpt = None,
     wrench_topic: TopicOpt = None,
@@ -71,6 +78,7 @@ def analyze(
     from spinefuse.models.scoring import ScoringConfig
     from spinefuse.report import report_dict, terminal_table, write_report
     from spinefuse.signals.convention import check_choice
+    from spinefuse.signals.quality import SignalCheckConfig
 
     with user_errors():
         options = open_options(
@@ -95,6 +103,7 @@ def analyze(
                     reliance=reliance,
                     levels=LocaliseConfig(abstain_below=abstain_below),
                     force_convention=check_choice(force_convention, "--force-convention"),
+                    signal_check=SignalCheckConfig.preset("default" if signal_check else "off"),
                 ),
                 open_options=options,
                 progress=lambda stage, done, total: bar.update(
@@ -124,7 +133,8 @@ def analyze(
     console.print(table)
     for method in analysis.methods.values():
         if not method.ran:
-            console.print(f"{method.name}: not run ({method.reason})", markup=False)
+            verdict = "abstained" if method.abstained else "not run"
+            console.print(f"{method.name}: {verdict} ({method.reason})", markup=False)
     console.print(f"report: {files.html} (also report.md, report.json, levels.csv, levels.png)", markup=False)
     if annotated is not None:
         copied = (

@@ -3,6 +3,12 @@
 The road of DESIGN.md §3 for one session, with what each stage took. Nothing here writes files
 (`spinefuse.report` does). A method that cannot run on the session (a missing stream, a missing model)
 is kept with the reason, and the others still run.
+
+Before a modality is used its signal is checked for a vertebral pattern (`signals.quality`): a method
+reading only a signal that fails abstains (no levels, the reason with the measured figures), and fusion
+runs with that input removed, as a missing input enters the network (zeros, not masked), or abstains when
+both fail. The recording's vertebral period, scan speed, frame size and scan length are compared with the
+ranges the bundle was trained on (`fusion.ranges`); each figure outside gets a warning.
 """
 
 from __future__ import annotations
@@ -23,12 +29,14 @@ from .errors import SignalError
 from .evaluate.levels import METHOD_NAMES, SessionScores, score_session
 from .fusion.bundle import ModelBundle
 from .fusion.localiser import Localisation, LocaliseConfig, localise
-from .fusion.sequence import CHANNELS, VARIANTS, Sequence1D, Variant, make_sequence
+from .fusion.ranges import RangeCheckConfig, ScanFigures, TrainedRanges, range_warnings, scan_figures
+from .fusion.sequence import CHANNEL_NAMES, CHANNELS, VARIANTS, Sequence1D, Variant, make_sequence
 from .io import Labels, OpenOptions, Session, open_session
 from .io.fingerprint import input_sha256
 from .models.scoring import ScoringConfig
 from .signals.convention import ConventionChoice, check_choice
 from .signals.grid import position_along_mm
+from .signals.quality import MODALITY_NAMES, SignalCheckConfig, SignalQuality, check_signals, dominant_period
 from .signals.session import SessionSignals, session_signals
 
 FloatArray = npt.NDArray[np.float64]
@@ -48,6 +56,10 @@ class AnalyzeOptions:
     force_convention: ConventionChoice = "auto"
     """Sign convention of the along-spine force: 'auto' (from the recording's physics, or its metadata's
     `sensor.force_convention`), 'reaction' or 'applied' (declared; `signals.convention`)."""
+    signal_check: SignalCheckConfig = field(default_factory=SignalCheckConfig)
+    """Thresholds of the vertebral-pattern check; `enabled=False` measures without abstaining."""
+    ranges: RangeCheckConfig = field(default_factory=RangeCheckConfig)
+    """Tolerance of the trained-range warnings."""
 
     def __post_init__(self) -> None:
         check_choice(self.force_convention, "--force-convention")
@@ -58,6 +70,8 @@ class AnalyzeOptions:
             "reliance": self.reliance,
             "levels": self.levels.to_dict(),
             "force_convention": self.force_convention,
+            "signal_check": self.signal_check.to_dict(),
+            "ranges": self.ranges.to_dict(),
         }
 
 
@@ -85,7 +99,10 @@ class LevelResult(NamedTuple):
 
 @dataclass(frozen=True, eq=False)
 class MethodResult:
-    """One method on the session: its prediction and, with labels, its scores; or why it did not run."""
+    """One method on the session: its prediction and, with labels, its scores; or why it did not run.
+
+    `abstained`: it did not run because its input signals carry no vertebral pattern (`reason` gives the
+    figures); `inputs_removed`: inputs that fusion ran without for that reason ('force', 'us')."""
 
     variant: Variant
     reason: str | None = None
@@ -94,6 +111,8 @@ class MethodResult:
     scores: SessionScores | None = None
     raw_scores: SessionScores | None = None
     """Scores of the raw per-sample argmax (before decoding), for comparison."""
+    abstained: bool = False
+    inputs_removed: tuple[str, ...] = ()
 
     @property
     def found(self) -> tuple[LevelResult, ...]:
@@ -135,6 +154,11 @@ class Analysis:
     software: dict[str, str]
     created: str
     warnings: tuple[str, ...] = ()
+    signal_quality: dict[str, SignalQuality] = field(default_factory=dict)
+    """The vertebral-pattern check of each signal the session has ('force', 'us')."""
+    scan: ScanFigures | None = None
+    """The recording's period, speed, frame size and length, as compared with `trained_ranges`."""
+    trained_ranges: TrainedRanges | None = None
 
     @property
     def positions_mm(self) -> FloatArray:
@@ -170,9 +194,14 @@ def _base_positions(session: Session, signals: SessionSignals) -> tuple[FloatArr
 
 
 def _variant_sequence(
-    signals: SessionSignals, variant: Variant, session_id: str, labels: Labels | None
+    signals: SessionSignals,
+    variant: Variant,
+    session_id: str,
+    labels: Labels | None,
+    removed: frozenset[str] = frozenset(),
 ) -> Sequence1D | str:
-    """The input sequence of `variant`, or the reason it cannot be made."""
+    """The input sequence of `variant`, or the reason it cannot be made. Channels named in `removed`
+    enter as a missing signal does: zeros, their validity ignored."""
     needs = [("force", signals.force), ("us", signals.us)]
     missing = [
         signals.missing.get(name, f"no {name} signal")
@@ -182,16 +211,32 @@ def _variant_sequence(
     if missing:
         return "; ".join(missing)
     n = signals.grid.n
-    force = signals.force.values if signals.force is not None else np.zeros(n)
-    us = signals.us.values if signals.us is not None else np.zeros(n)
+    force = signals.force if "force" not in removed else None
+    us = signals.us if "us" not in removed else None
     valid = np.ones(n, dtype=bool)
-    if 0 in CHANNELS[variant] and signals.force is not None:
-        valid &= signals.force.valid
-    if 1 in CHANNELS[variant] and signals.us is not None:
-        valid &= signals.us.valid
+    if 0 in CHANNELS[variant] and force is not None:
+        valid &= force.valid
+    if 1 in CHANNELS[variant] and us is not None:
+        valid &= us.valid
     if not np.any(valid):
         return "no grid sample has valid inputs"
-    return make_sequence(session_id, "", signals.grid.positions_mm, force, us, valid, labels)
+    return make_sequence(
+        session_id,
+        "",
+        signals.grid.positions_mm,
+        force.values if force is not None else np.zeros(n),
+        us.values if us is not None else np.zeros(n),
+        valid,
+        labels,
+    )
+
+
+def _abstention(weak: list[SignalQuality]) -> str:
+    """Why a method whose inputs all failed the signal check abstains."""
+    if len(weak) == 1:
+        return str(weak[0].reason)
+    detail = "; ".join(str(q.reason) for q in weak)
+    return f"neither input carries a vertebral pattern, so fusion cannot run: {detail}"
 
 
 def _level_results(loc: Localisation, where: tuple[FloatArray, FloatArray] | None) -> tuple[LevelResult, ...]:
@@ -227,9 +272,14 @@ def locate_levels(
     reliance: bool = True,
     progress: Progress | None = None,
     config: LocaliseConfig | None = None,
+    quality: dict[str, SignalQuality] | None = None,
 ) -> dict[Variant, MethodResult]:
-    """Run every localiser of `bundle` that the signals allow; score against the session's labels."""
+    """Run every localiser of `bundle` that the signals allow; score against the session's labels.
+
+    `quality`: the signal check of each modality; a method whose every input failed it abstains, fusion
+    with one failed input runs without it."""
     where = _base_positions(session, signals)
+    failed = {m: q for m, q in (quality or {}).items() if not q.informative}
     methods: dict[Variant, MethodResult] = {}
     for k, variant in enumerate(VARIANTS, start=1):
         if progress:
@@ -238,7 +288,14 @@ def locate_levels(
         if localiser is None:
             methods[variant] = MethodResult(variant, reason=f"the model bundle has no {variant} localiser")
             continue
-        seq = _variant_sequence(signals, variant, session_id, session.labels)
+        inputs = [CHANNEL_NAMES[k] for k in CHANNELS[variant]]
+        weak = [failed[m] for m in inputs if m in failed]
+        present = all(getattr(signals, m) is not None for m in inputs)
+        if present and weak and len(weak) == len(inputs):
+            methods[variant] = MethodResult(variant, reason=_abstention(weak), abstained=True)
+            continue
+        removed = frozenset(q.modality for q in weak)
+        seq = _variant_sequence(signals, variant, session_id, session.labels, removed)
         if isinstance(seq, str):
             methods[variant] = MethodResult(variant, reason=seq)
             continue
@@ -250,8 +307,34 @@ def locate_levels(
                 raw_scores = score_session(
                     loc.raw_classes, seq.positions_mm, session.labels, session=session_id
                 )
-        methods[variant] = MethodResult(variant, None, loc, _level_results(loc, where), scores, raw_scores)
+        methods[variant] = MethodResult(
+            variant,
+            None,
+            loc,
+            _level_results(loc, where),
+            scores,
+            raw_scores,
+            inputs_removed=tuple(sorted(removed)),
+        )
     return methods
+
+
+def _check_warnings(quality: dict[str, SignalQuality], enabled: bool) -> list[str]:
+    out = []
+    for modality, q in quality.items():
+        if q.informative:
+            continue
+        other = "us" if modality == "force" else "force"
+        if not enabled:
+            consequence = "the signal check is off, so it is used anyway"
+        elif other in quality and quality[other].informative:
+            consequence = (
+                f"{MODALITY_NAMES[modality]}-only abstains; fusion uses {MODALITY_NAMES[other]} only"
+            )
+        else:
+            consequence = f"{MODALITY_NAMES[modality]}-only abstains"
+        out.append(f"not informative here: {q.reason}; {consequence}")
+    return out
 
 
 def analyze_session(
@@ -293,6 +376,7 @@ def analyze_session(
     timings.update({f"signals.{k}": v for k, v in signals.timings_s.items()})
     session_id = str(session.metadata.get("session_id") or path.stem)
     start = time.perf_counter()
+    quality = check_signals(signals, options.signal_check)
     methods = locate_levels(
         session,
         signals,
@@ -301,15 +385,20 @@ def analyze_session(
         reliance=options.reliance,
         progress=progress,
         config=options.levels,
+        quality=quality if options.signal_check.enabled else None,
     )
     timings["localise"] = time.perf_counter() - start
-    if not any(m.ran for m in methods.values()):
+    if not any(m.ran or m.abstained for m in methods.values()):
         reasons = "; ".join(f"{m.name}: {m.reason}" for m in methods.values())
         raise SignalError(f"{path}: no method could run ({reasons})")
     warnings = [
         *(signals.force.warnings if signals.force else []),
         *(signals.us.warnings if signals.us else []),
+        *_check_warnings(quality, options.signal_check.enabled),
     ]
+    period = dominant_period(quality)
+    scan = scan_figures(session, *(period if period else (None, "")))
+    warnings += range_warnings(scan, bundle.trained_ranges, options.ranges)
     simulated = bool(session.metadata.get("simulated", False))
     if bundle.trained_on_simulated and not simulated:
         warnings.append("the models were trained on SIMULATED sessions only; this recording is not simulated")
@@ -327,4 +416,7 @@ def analyze_session(
         software=software_versions(),
         created=datetime.now(UTC).isoformat(timespec="seconds"),
         warnings=tuple(warnings),
+        signal_quality=quality,
+        scan=scan,
+        trained_ranges=bundle.trained_ranges,
     )

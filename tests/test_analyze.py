@@ -9,12 +9,18 @@ import numpy as np
 import pytest
 
 from spinefuse import analyze as analyze_module
-from spinefuse.analyze import AnalyzeOptions, analyze_session
+from spinefuse.analyze import AnalyzeOptions, analyze_session, locate_levels
 from spinefuse.errors import RecordingError, SignalError
 from spinefuse.fusion.bundle import load_bundle
-from spinefuse.io import open_session
+from spinefuse.io import Session, open_session
 from spinefuse.io.fingerprint import input_sha256
+from spinefuse.io.session import ScalarTrack
 from spinefuse.models.scoring import ScoringConfig
+from spinefuse.report import report_dict, report_markdown
+from spinefuse.signals.quality import SignalCheckConfig, check_signal
+from spinefuse.signals.session import session_signals
+from spinefuse.sim.anatomy import sample_subject
+from spinefuse.sim.session import SimulationConfig, simulate_session
 
 
 def test_three_methods_scored_against_the_labels(labelled_session: Path, tiny_bundle: Path) -> None:
@@ -122,10 +128,140 @@ def test_nothing_to_do_is_an_error(
         analyze_session(labelled_session.with_name("absent.mcap"), load_bundle(tiny_bundle))
 
 
+def _range_text(span: tuple[float, float] | None, unit: str) -> str:
+    assert span is not None
+    lo, hi = span
+    return f"{lo:.1f} {unit}" if lo == hi else f"{lo:.1f}–{hi:.1f} {unit}"
+
+
 @pytest.mark.external
 def test_real_scan_with_a_recorded_probability_stream(external: Path, tiny_bundle: Path) -> None:
-    analysis = analyze_session(external / "spine-us" / "Move_thread_output0.csv", load_bundle(tiny_bundle))
+    bundle = load_bundle(tiny_bundle)
+    analysis = analyze_session(external / "spine-us" / "Move_thread_output0.csv", bundle)
     assert not analysis.simulated and analysis.labels is None
     assert analysis.signals.us is not None and analysis.signals.us.source == "precomputed"
-    assert all(m.ran and m.scores is None for m in analysis.methods.values())
+    assert all((m.ran or m.abstained) and m.scores is None for m in analysis.methods.values())
+    assert analysis.methods["fusion"].ran
     assert any("trained on SIMULATED" in w for w in analysis.warnings)
+    # the authors' CNN probability oscillates with the scan's ~18 mm period: far below the trained spacing
+    us = analysis.signal_quality["us"]
+    assert us.informative and us.dominant_period_mm is not None and 15.0 < us.dominant_period_mm < 21.0
+    assert analysis.scan is not None and analysis.scan.vertebral_period_mm is not None
+    period, ranges = analysis.scan.vertebral_period_mm, bundle.trained_ranges
+    assert 15.0 < period < 21.0 and ranges is not None
+    expected = (
+        f"vertebral period {period:.1f} mm ({analysis.scan.period_source}) is outside the trained range "
+        f"{_range_text(ranges.vertebral_period_mm, 'mm')}"
+    )
+    assert any(w.startswith(expected) for w in analysis.warnings), analysis.warnings
+    assert any(w.startswith("scan speed 5.0 mm/s is outside the trained range") for w in analysis.warnings)
+    markdown = report_markdown(analysis)
+    assert "## Signal check" in markdown and "| vertebral period [mm] |" in markdown
+
+
+def _flat_probability(session: Session, value: float = 0.98) -> Session:
+    """`session` with its frames replaced by a recorded probability stream of `value` on every frame (what
+    a frame CNN saturated on another appearance gives)."""
+    assert session.frames is not None
+    t = session.frames.t_ns
+    stream = ScalarTrack(t, np.full(len(t), value), "probability", "/us/probability")
+    return replace(session, frames=None, probability=stream)
+
+
+def test_a_saturated_probability_makes_us_only_abstain_and_fusion_use_force(
+    labelled_session: Path, tiny_bundle: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    flat = _flat_probability(open_session(labelled_session))
+    monkeypatch.setattr(analyze_module, "open_session", lambda *a, **k: flat)
+    bundle = load_bundle(tiny_bundle)
+    analysis = analyze_session(labelled_session, bundle)
+    us_check, force_check = analysis.signal_quality["us"], analysis.signal_quality["force"]
+    assert not us_check.informative and us_check.contrast == pytest.approx(0.0, abs=1e-9)
+    assert force_check.informative and force_check.dominant_period_mm is not None
+    us = analysis.methods["us"]
+    assert us.abstained and not us.ran and us.levels == () and us.scores is None
+    assert us.reason is not None and "contrast 0.000 < 0.05" in us.reason
+    assert analysis.methods["force"].ran and analysis.methods["force"].inputs_removed == ()
+    fusion = analysis.methods["fusion"]
+    assert fusion.ran and fusion.inputs_removed == ("us",) and fusion.localisation is not None
+    assert fusion.localisation.reliance is not None
+    assert np.all(fusion.localisation.reliance["us"] == 0.0)  # the US channel entered as zeros
+    assert any(
+        w.startswith("not informative here: the ultrasound signal") and w.endswith("fusion uses force only")
+        for w in analysis.warnings
+    )
+    markdown = report_markdown(analysis)
+    assert "| ultrasound | not informative here | " in markdown
+    assert "Abstained (no levels reported): the ultrasound signal shows no vertebral pattern" in markdown
+    assert "Ran without the ultrasound input" in markdown
+    doc = report_dict(analysis)
+    assert doc["methods"]["us"]["abstained"] is True and doc["methods"]["us"]["levels"] == []
+    assert doc["methods"]["fusion"]["inputs_removed"] == ["us"]
+    assert doc["signal_check"]["signals"]["us"]["informative"] is False
+    assert doc["signal_check"]["signals"]["force"]["informative"] is True
+    assert doc["scan_ranges"]["trained"] == bundle.info["trained_ranges"]
+    # with the check off the flat signal is used as before, and the report says so
+    off = analyze_session(
+        labelled_session, bundle, AnalyzeOptions(signal_check=SignalCheckConfig.preset("off"))
+    )
+    assert all(m.ran and not m.inputs_removed for m in off.methods.values())
+    assert not off.signal_quality["us"].informative
+    assert any("the signal check is off, so it is used anyway" in w for w in off.warnings)
+
+
+def test_fusion_abstains_when_neither_signal_is_informative(
+    labelled_session: Path, tiny_bundle: Path
+) -> None:
+    session = _flat_probability(open_session(labelled_session))
+    bundle = load_bundle(tiny_bundle)
+    signals = session_signals(session, bundle.frame_model, bundle.settings)
+    quality = {
+        "force": check_signal(np.full(signals.grid.n, 0.3), 1.0, "force"),
+        "us": check_signal(signals.us.values if signals.us else [], 1.0, "us"),
+    }
+    methods = locate_levels(session, signals, bundle, "scan", quality=quality)
+    assert all(m.abstained and not m.ran for m in methods.values())
+    reason = methods["fusion"].reason or ""
+    assert reason.startswith("neither input carries a vertebral pattern, so fusion cannot run")
+    assert "force signal" in reason and "ultrasound signal" in reason
+
+
+def test_an_18_mm_vertebral_period_is_warned_about(tiny_bundle: Path, tmp_path: Path) -> None:
+    """A simulated scan of a subject whose spinous processes lie 18 mm apart (a phantom's spacing)."""
+    subject = sample_subject(np.random.default_rng(7), "S-18mm")
+    first = subject.vertebrae[0].centre_mm
+    subject = replace(
+        subject,
+        vertebrae=tuple(
+            replace(v, centre_mm=first + 18.0 * i, extent_mm=9.0) for i, v in enumerate(subject.vertebrae)
+        ),
+    )
+    path = tmp_path / "s18.mcap"
+    simulate_session(subject, path, config=SimulationConfig(frame_size=(48, 36)), seed=7, session_id="s18")
+    bundle = load_bundle(tiny_bundle)
+    analysis = analyze_session(path, bundle)
+    assert analysis.scan is not None and analysis.scan.vertebral_period_mm is not None
+    assert analysis.scan.vertebral_period_mm == pytest.approx(18.0, abs=1.5)
+    ranges = bundle.trained_ranges
+    assert ranges is not None and ranges.vertebral_period_mm is not None
+    trained = _range_text(ranges.vertebral_period_mm, "mm")
+    period = analysis.scan.vertebral_period_mm
+    warning = next(w for w in analysis.warnings if w.startswith("vertebral period"))
+    assert (
+        f"vertebral period {period:.1f} mm" in warning and f"outside the trained range {trained}" in warning
+    )
+    assert not any(w.startswith(("scan speed", "frame width")) for w in analysis.warnings)  # as trained
+    markdown = report_markdown(analysis)
+    assert "| vertebral period [mm] |" in markdown and "no: outside" in markdown
+
+
+def test_an_old_bundle_says_its_ranges_are_unknown(labelled_session: Path, tiny_bundle: Path) -> None:
+    bundle = load_bundle(tiny_bundle)
+    info = {k: v for k, v in bundle.info.items() if k != "trained_ranges"}
+    old = replace(bundle, info=info)
+    analysis = analyze_session(labelled_session, old)
+    assert analysis.trained_ranges is None
+    assert "trained ranges unknown: the model bundle does not record the conditions it was trained on" in (
+        analysis.warnings
+    )
+    assert "Trained ranges unknown" in report_markdown(analysis)

@@ -7,7 +7,9 @@ settings every localiser was trained with, and what the models were trained on:
     frame_cnn.safetensors (+ .json sidecar)      optional: without it, frames are not scored
     fusion.safetensors, force.safetensors, us.safetensors (+ sidecars)
 
-Any subset of the three localisers is allowed. `spinefuse train default` writes one.
+`trained_ranges` in bundle.json (optional; `fusion.ranges.TrainedRanges`) records the vertebral period,
+scan speed, frame size and scan length its training sessions covered; bundles written before it load
+with the ranges unknown. Any subset of the three localisers is allowed. `spinefuse train default` writes one.
 """
 
 from __future__ import annotations
@@ -21,6 +23,7 @@ from typing import TYPE_CHECKING, Any
 from ..errors import ConfigError
 from ..signals.settings import SignalSettings
 from .localiser import Localiser, load_localiser
+from .ranges import TrainedRanges
 from .sequence import VARIANTS, Variant
 
 if TYPE_CHECKING:
@@ -55,6 +58,12 @@ class ModelBundle:
         value = self.info.get("trained_on", {}).get("simulated")
         return bool(value) if value is not None else None
 
+    @property
+    def trained_ranges(self) -> TrainedRanges | None:
+        """The conditions the training sessions covered; None for a bundle that does not record them."""
+        doc = self.info.get("trained_ranges")
+        return TrainedRanges.from_dict(doc) if isinstance(doc, dict) else None
+
     def describe(self) -> dict[str, Any]:
         """JSON-ready provenance (paths and hashes, no weights)."""
         return {
@@ -63,6 +72,7 @@ class ModelBundle:
             "localisers": {v: loc.describe() for v, loc in self.localisers.items()},
             "signals": self.settings.to_dict(),
             "trained_on": self.info.get("trained_on"),
+            "trained_ranges": self.info.get("trained_ranges"),
             "created_by": self.info.get("created_by"),
         }
 
@@ -75,8 +85,10 @@ def write_bundle(
     frame_cnn: Path | None = None,
     trained_on: dict[str, Any] | None = None,
     created_by: str = "",
+    ranges: TrainedRanges | None = None,
 ) -> Path:
-    """Write `bundle.json` in `root` naming checkpoints inside it; returns its path."""
+    """Write `bundle.json` in `root` naming checkpoints inside it; returns its path. `ranges`: what the
+    training sessions covered (omitted: `analyze` says the trained ranges are unknown)."""
     root = Path(root)
     paths: dict[str, Path | None] = {"frame_cnn": frame_cnn}
     paths.update({str(v): p for v, p in localisers.items()})
@@ -98,6 +110,8 @@ def write_bundle(
         "trained_on": trained_on or {},
         "created_by": created_by,
     }
+    if ranges is not None:
+        doc["trained_ranges"] = ranges.to_dict()
     out = root / BUNDLE_FILE
     tmp = root / f".{BUNDLE_FILE}.partial"
     tmp.write_text(json.dumps(doc, indent=2, default=str) + "\n")

@@ -144,6 +144,83 @@ def _force_convention(analysis: Analysis) -> list[Block]:
     ]
 
 
+def _signal_check(analysis: Analysis) -> list[Block]:
+    """Whether each signal carries a vertebral pattern, and the recording against the trained ranges."""
+    from ..fusion.ranges import FIGURES
+
+    out: list[Block] = []
+    config = analysis.options.get("signal_check") or {}
+    if analysis.signal_quality:
+        band = config.get("band_mm") or ["?", "?"]
+        rows = []
+        for q in analysis.signal_quality.values():
+            t = q.thresholds
+            period = mm(q.dominant_period_mm)
+            contrast = NOT_PREDICTED if q.contrast is None else f"{q.contrast:.3f} (≥ {t['contrast']:g})"
+            rows.append(
+                (
+                    q.name,
+                    "yes" if q.informative else "not informative here",
+                    f"{q.band_fraction:.2f} (≥ {t['band_fraction']:g})",
+                    f"{q.autocorrelation:.2f} (≥ {t['autocorrelation']:g})",
+                    period,
+                    contrast,
+                )
+            )
+        enabled = config.get("enabled", True)
+        out += [
+            Heading(2, "Signal check"),
+            Paragraph(
+                "Each signal is checked for a vertebral pattern before it is used: the share of its power "
+                f"at wavelengths of {band[0]:g}–{band[1]:g} mm along the spine (band fraction), the "
+                "autocorrelation at its highest peak with a lag in that band (the dominant period), and for "
+                "the ultrasound probability its robust range (5th–95th percentile, contrast). "
+                + (
+                    "A method reading only a signal that fails abstains; fusion runs without it."
+                    if enabled
+                    else "The check is off: the figures are shown, no method abstained on them."
+                )
+            ),
+            Table(
+                (
+                    "Signal",
+                    "Vertebral pattern",
+                    "Band fraction",
+                    "Autocorrelation peak",
+                    "Dominant period [mm]",
+                    "Contrast",
+                ),
+                tuple(rows),
+            ),
+        ]
+    scan, trained = analysis.scan, analysis.trained_ranges
+    if scan is None:
+        return out
+    out.append(Heading(3, "Trained ranges"))
+    if trained is None:
+        out.append(Paragraph("Trained ranges unknown: the model bundle does not record them."))
+        return out
+    tolerance = (analysis.options.get("ranges") or {}).get("tolerance", 0.0)
+    figure_rows: list[tuple[str, str, str, str]] = []
+    for name, (label, unit) in FIGURES.items():
+        value, span = getattr(scan, name), getattr(trained, name)
+        inside = "–"
+        if value is not None and span is not None:
+            ok = span[0] * (1 - tolerance) <= value <= span[1] * (1 + tolerance)
+            inside = "yes" if ok else "no: outside"
+        where = f" ({scan.period_source})" if name == "vertebral_period_mm" and scan.period_source else ""
+        shown = NOT_PREDICTED if value is None else f"{value:.1f}{where}"
+        figure_rows.append((f"{label} [{unit}]", shown, _span(span), inside))
+    out += [
+        Paragraph(
+            f"The recording's figures beside the ranges of the {trained.n_sessions} training sessions; a "
+            f"figure more than {100 * tolerance:.0f} % outside its range is warned about."
+        ),
+        Table(("Figure", "This recording", "Trained range", "Inside"), tuple(figure_rows)),
+    ]
+    return out
+
+
 def _level_table(method: MethodResult) -> Table:
     with_reliance = any(lv.reliance is not None for lv in method.levels)
     headers = [
@@ -191,8 +268,12 @@ def _predictions(analysis: Analysis) -> list[Block]:
     for method in analysis.methods.values():
         out.append(Heading(3, method.name))
         if not method.ran:
-            out.append(Paragraph(f"Not run: {method.reason}"))
+            verdict = "Abstained (no levels reported)" if method.abstained else "Not run"
+            out.append(Paragraph(f"{verdict}: {method.reason}"))
             continue
+        if method.inputs_removed:
+            removed = " and ".join("ultrasound" if m == "us" else m for m in method.inputs_removed)
+            out.append(Paragraph(f"Ran without the {removed} input: not informative here (Signal check)."))
         if not method.levels:
             out.append(Paragraph("Ran, but predicted no lumbar level."))
             continue
@@ -394,6 +475,7 @@ def report_blocks(analysis: Analysis) -> list[Block]:
         out += [Heading(2, "Warnings"), Bullets(tuple(analysis.warnings))]
     out += _signals(analysis)
     out += _force_convention(analysis)
+    out += _signal_check(analysis)
     out.append(
         Image(
             "Signals and predicted levels along the scan",

@@ -125,6 +125,8 @@ def _method(method: MethodResult) -> dict[str, Any]:
         "inputs": [CHANNEL_NAMES[c] for c in CHANNELS[method.variant]],
         "ran": method.ran,
         "reason": method.reason,
+        "abstained": method.abstained,
+        "inputs_removed": list(method.inputs_removed),
         "levels": [level.to_dict() for level in method.levels],
         "classes": None if loc is None else loc.classes,
         "raw_classes": None if loc is None else loc.raw_classes,
@@ -137,6 +139,22 @@ def _method(method: MethodResult) -> dict[str, Any]:
         "relied_on": None if loc is None else loc.trusted(),
         "reliance_drop": None if loc is None else loc.reliance,
         "scores": None if method.scores is None else method.scores.to_dict(),
+    }
+
+
+def _signal_check(analysis: Analysis) -> dict[str, Any]:
+    """The vertebral-pattern check of each signal and the recording's figures against the trained ranges."""
+    ranges = analysis.trained_ranges
+    return {
+        "signal_check": {
+            "config": analysis.options.get("signal_check"),
+            "signals": {m: q.to_dict() for m, q in analysis.signal_quality.items()},
+        },
+        "scan_ranges": {
+            "measured": None if analysis.scan is None else analysis.scan.to_dict(),
+            "trained": None if ranges is None else ranges.to_dict(),
+            "tolerance": (analysis.options.get("ranges") or {}).get("tolerance"),
+        },
     }
 
 
@@ -157,6 +175,7 @@ def report_dict(analysis: Analysis) -> dict[str, Any]:
         "timings_s": analysis.timings_s,
         "class_names": list(CLASS_NAMES),
         "signals": _signals(analysis),
+        **_signal_check(analysis),
         "methods": {variant: _method(m) for variant, m in analysis.methods.items()},
         "labels": None if analysis.labels is None else analysis.labels.to_dict(),
     }

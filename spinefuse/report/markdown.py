@@ -62,7 +62,7 @@ class TerminalTable(NamedTuple):
 def terminal_table(analysis: Analysis) -> TerminalTable:
     """Level × method: the predicted centre [mm]; with labels, '✓ IoU' / '✗ IoU' per labelled level (and a
     last row of correct levels); '(abstained)' after a level below the confidence threshold. Methods that
-    did not run read 'not run'."""
+    did not run read 'not run' ('abstained' when their signals carry no vertebral pattern)."""
     labelled = analysis.labels is not None
     methods = list(analysis.methods.values())
     rows: list[list[str]] = []
@@ -70,7 +70,7 @@ def terminal_table(analysis: Analysis) -> TerminalTable:
         row = [level]
         for m in methods:
             if not m.ran:
-                row.append("not run")
+                row.append("abstained" if m.abstained else "not run")
                 continue
             pred = next((lv for lv in m.levels if lv.level == level), None)
             score = next((s for s in m.scores.levels if s.level == level), None) if m.scores else None

@@ -193,7 +193,7 @@ def _uniform(t_ns: Int64Array, dt_ns: int, max_bridge_s: float) -> tuple[Int64Ar
     return t_u, in_hole & ~long_hole, in_hole & long_hole
 
 
-def _speed_mm_s(t_ns: Int64Array, s_mm: FloatArray) -> float:
+def cruise_speed_mm_s(t_ns: Int64Array, s_mm: FloatArray) -> float:
     """Mean speed [mm/s] over the middle 90 % of the scanned range (to quote cut-offs in both units)."""
     lo, hi = float(np.min(s_mm)), float(np.max(s_mm))
     a = int(np.argmax(s_mm > lo + 0.05 * (hi - lo)))
@@ -234,7 +234,7 @@ def ultrasound_signal(
     bridged = resample(s_u, bridged_u.astype(np.float64), grid) >= 0.5
     if not np.any(valid):
         raise SignalError("no grid cell has valid ultrasound samples")
-    speed = _speed_mm_s(t, s)
+    speed = cruise_speed_mm_s(t, s)
     if config.domain == "time":
         cut_hz = config.lowpass_cutoff * rate_hz / 2 if config.normalised else config.lowpass_cutoff
         cut_mm = cut_hz / speed

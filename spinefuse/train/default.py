@@ -20,6 +20,7 @@ from ..errors import ConfigError
 from ..evaluate.levels import METHOD_NAMES
 from ..fusion.bundle import write_bundle
 from ..fusion.localiser import load_localiser
+from ..fusion.ranges import ranges_of_sessions
 from ..fusion.sequence import VARIANTS, Variant
 from ..signals.settings import SignalSettings
 from .cnn import CNNTrainConfig, evaluate_checkpoint, train_model
@@ -113,6 +114,7 @@ def _build(work: Path, config: DefaultModelsConfig, report: Progress) -> Path:
     manifest = read_manifest(manifest_path)
     split = {part: manifest.subjects(f"d2-{part}") for part in ("train", "val", "test")}
     entries = {part: [s for s in manifest.sessions if s.subject_id in ids] for part, ids in split.items()}
+    ranges = ranges_of_sessions(s.path for s in entries["train"])  # what the localisers learn from
 
     frames = {
         part: balanced(
@@ -183,4 +185,5 @@ def _build(work: Path, config: DefaultModelsConfig, report: Progress) -> Path:
             "held_out": {"frame_cnn_accuracy": cnn_test["accuracy"], "localisers": held_out},
         },
         created_by="spinefuse train default",
+        ranges=ranges,
     )

@@ -10,6 +10,7 @@ import pytest
 
 from spinefuse.errors import ConfigError
 from spinefuse.fusion.bundle import default_models_dir, load_bundle, write_bundle
+from spinefuse.fusion.ranges import TrainedRanges
 from spinefuse.models.checkpoint import save_checkpoint
 from spinefuse.models.mstcn import MSTCN, MSTCNConfig
 from spinefuse.signals.settings import SignalSettings
@@ -46,6 +47,22 @@ def test_round_trip_and_moving_the_folder(tmp_path: Path) -> None:
     assert bundle.settings == settings and bundle.frame_model is None
     assert set(bundle.localisers) == {"force"} and bundle.trained_on_simulated is False
     assert bundle.describe()["signals"]["step_mm"] == 0.5
+    assert bundle.trained_ranges is None and "trained_ranges" not in doc  # written without: unknown
+
+
+def test_trained_ranges_travel_in_bundle_json(tmp_path: Path) -> None:
+    settings = SignalSettings()
+    root = tmp_path / "b"
+    ranges = TrainedRanges(vertebral_period_mm=(32.5, 41.0), speed_mm_s=(12.0, 20.0), n_sessions=6)
+    write_bundle(
+        root, localisers={"force": _localiser(root / "force", settings)}, settings=settings, ranges=ranges
+    )
+    doc = json.loads((root / "bundle.json").read_text())
+    assert doc["trained_ranges"]["vertebral_period_mm"] == [32.5, 41.0]
+    assert doc["trained_ranges"]["frame_width_px"] is None
+    bundle = load_bundle(root)
+    assert bundle.trained_ranges == ranges
+    assert bundle.describe()["trained_ranges"]["speed_mm_s"] == [12.0, 20.0]
 
 
 def test_inconsistent_bundles_are_refused(tmp_path: Path) -> None:

@@ -39,6 +39,12 @@ def test_bundle_records_what_it_was_trained_on(tiny_bundle: Path) -> None:
     bundle = load_bundle(tiny_bundle)
     assert bundle.frame_model is not None and bundle.trained_on_simulated is True
     assert bundle.settings.force.name == "authors-code"
+    ranges = bundle.trained_ranges  # measured on the training split's sessions
+    assert ranges is not None and ranges.n_sessions == 2 * len(subjects["train"])
+    assert ranges.speed_mm_s is not None and ranges.speed_mm_s[0] == pytest.approx(20.0, rel=0.03)
+    assert ranges.frame_width_px == (48.0, 48.0) and ranges.frame_height_px == (36.0, 36.0)
+    assert ranges.vertebral_period_mm is not None
+    assert 30.0 <= ranges.vertebral_period_mm[0] <= ranges.vertebral_period_mm[1] <= 45.0
 
 
 def test_a_failed_build_keeps_the_old_bundle(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:

@@ -1,0 +1,275 @@
+"""Does a signal carry a vertebral pattern? The check each modality passes before a localiser uses it.
+
+A level localiser can only find levels in a signal that oscillates with the spacing of the vertebrae. A
+frame CNN that saturates on images of another appearance (≈ 0.98 on every frame) or a force channel that
+only shows a contact transient gives a signal without that pattern, and a network still turns it into
+confident levels. `check_signal` measures, on the signal as the localiser reads it (the filtered values on
+the grid, linear trend removed):
+
+* **band fraction**: the share of the signal's spectral power (Hann-windowed periodogram, mean and linear
+  trend removed) at wavelengths inside the vertebral band, 15–60 mm along the spine by default;
+* **autocorrelation peak**: the normalised autocorrelation at its highest local maximum with a lag inside
+  the band; that lag is the **dominant period** [mm];
+* **contrast** (ultrasound only): the robust range (5th to 95th percentile) of the probability.
+
+The band: adult lumbar spinous processes lie ~30–45 mm apart centre to centre (vertebral body ~25–30 mm
+plus disc ~10 mm; the range `spinefuse.sim.anatomy` draws from, 32–40 mm × 1.05 for men), thoracic ones
+~20–25 mm, and spine phantoms and the real robotic scan in `external/spine-us/` show ~18 mm; 15 mm leaves
+room below those, 60 mm above the largest adult lumbar spacing for a scan path that crosses the spine at
+an angle.
+
+Thresholds (defaults): band fraction ≥ 0.6, autocorrelation peak ≥ 0.35, ultrasound contrast ≥ 0.05. They
+were set against a null, not against the simulator: white noise low-passed at 1/27, 1/15 and 1/7 cycles/mm
+(the range of cut-offs the filter presets run at 5–20 mm/s) over 150–300 mm passes both periodicity tests
+in 0–10 % of draws (fewer for longer scans), unfiltered white noise in none, while a sinusoid with a period
+of 18 or 36 mm under noise of equal power passes in all. A contrast below 0.05 means the probability moves
+by less than 5 % of its scale between vertebrae and gaps: the CNN does not tell them apart.
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass
+from typing import TYPE_CHECKING, Any, ClassVar, Literal
+
+import numpy as np
+import numpy.typing as npt
+
+from ..errors import ConfigError
+
+if TYPE_CHECKING:
+    from .session import SessionSignals
+
+FloatArray = npt.NDArray[np.float64]
+Modality = Literal["force", "us"]
+MODALITY_NAMES: dict[str, str] = {"force": "force", "us": "ultrasound"}
+
+
+@dataclass(frozen=True)
+class SignalCheckConfig:
+    """Thresholds of the signal check (see the module docstring). Presets: `default`, `off`.
+
+    `enabled=False` still measures every figure (for the report) but no method abstains on them.
+    """
+
+    name: str = "default"
+    enabled: bool = True
+    band_mm: tuple[float, float] = (15.0, 60.0)
+    """Wavelengths [mm] of the vertebral band along the spine (shortest, longest)."""
+    min_band_fraction: float = 0.6
+    """Least share [0, 1] of the signal's power inside the band."""
+    min_autocorrelation: float = 0.35
+    """Least normalised autocorrelation [-1, 1] at the dominant period."""
+    min_contrast: float = 0.05
+    """Least robust range (5th–95th percentile) of the ultrasound probability [0, 1]."""
+    contrast_percentiles: tuple[float, float] = (5.0, 95.0)
+
+    PRESETS: ClassVar[tuple[str, ...]] = ("default", "off")
+
+    def __post_init__(self) -> None:
+        lo, hi = self.band_mm
+        if not 0 < lo < hi:
+            raise ConfigError(f"the vertebral band must be 0 < shortest < longest mm, got {self.band_mm!r}")
+        if not 0.0 <= self.min_band_fraction <= 1.0 or not 0.0 <= self.min_contrast <= 1.0:
+            raise ConfigError("min_band_fraction and min_contrast must lie in [0, 1]")
+        if not -1.0 <= self.min_autocorrelation <= 1.0:
+            raise ConfigError(f"min_autocorrelation must lie in [-1, 1], got {self.min_autocorrelation!r}")
+        p_lo, p_hi = self.contrast_percentiles
+        if not 0.0 <= p_lo < p_hi <= 100.0:
+            raise ConfigError(f"contrast percentiles must be 0 ≤ low < high ≤ 100, got {p_lo!r}, {p_hi!r}")
+
+    @classmethod
+    def preset(cls, name: str) -> SignalCheckConfig:
+        """`default`: the thresholds above; `off`: the same figures measured, none acted on."""
+        if name == "default":
+            return cls()
+        if name == "off":
+            return cls(name="off", enabled=False)
+        raise ConfigError(f"unknown signal check preset {name!r} (known: {', '.join(cls.PRESETS)})")
+
+    def to_dict(self) -> dict[str, Any]:
+        out = asdict(self)
+        out["band_mm"] = list(self.band_mm)
+        out["contrast_percentiles"] = list(self.contrast_percentiles)
+        return out
+
+
+@dataclass(frozen=True)
+class SignalQuality:
+    """The check of one modality's signal: the figures measured, the thresholds, the verdict.
+
+    `dominant_period_mm` is None when the autocorrelation has no peak inside the band; `contrast` is None
+    for the force (normalised to [0, 1] by construction, its range says nothing). `reason` says, when
+    `informative` is False, which figure fell short.
+    """
+
+    modality: Modality
+    informative: bool
+    band_fraction: float
+    autocorrelation: float
+    dominant_period_mm: float | None
+    contrast: float | None
+    n_samples: int
+    length_mm: float
+    thresholds: dict[str, float]
+    reason: str | None = None
+
+    @property
+    def name(self) -> str:
+        return MODALITY_NAMES[self.modality]
+
+    def figures(self) -> str:
+        """The measured figures in one line, e.g. for a report."""
+        period = "none" if self.dominant_period_mm is None else f"{self.dominant_period_mm:.1f} mm"
+        text = (
+            f"band fraction {self.band_fraction:.2f}, autocorrelation peak {self.autocorrelation:.2f}, "
+            f"dominant period {period}"
+        )
+        if self.contrast is not None:
+            text += f", contrast {self.contrast:.3f}"
+        return text
+
+    def to_dict(self) -> dict[str, Any]:
+        return asdict(self)
+
+
+def _contiguous(values: FloatArray, valid: npt.NDArray[np.bool_]) -> FloatArray:
+    """The valid samples from the first to the last, inner gaps filled linearly."""
+    ok = valid & np.isfinite(values)
+    idx = np.flatnonzero(ok)
+    if idx.size == 0:
+        return np.empty(0)
+    span = np.arange(idx[0], idx[-1] + 1)
+    return np.asarray(np.interp(span, idx, values[idx]), dtype=np.float64)
+
+
+def _detrended(x: FloatArray) -> FloatArray:
+    s = np.arange(len(x), dtype=np.float64)
+    coef = np.polyfit(s, x, 1)
+    return np.asarray(x - np.polyval(coef, s), dtype=np.float64)
+
+
+def band_fraction(x: FloatArray, step_mm: float, band_mm: tuple[float, float]) -> float:
+    """Share of the power of `x` (equally spaced by `step_mm` [mm], mean and trend already removed) at
+    wavelengths inside `band_mm` [mm]: Hann-windowed periodogram, zero-padded to 8× its length."""
+    n = len(x)
+    m = 1 << int(np.ceil(np.log2(8 * n)))
+    power = np.abs(np.fft.rfft(x * np.hanning(n), m)) ** 2
+    freq = np.fft.rfftfreq(m, step_mm)
+    total = float(power[1:].sum())
+    if total <= 0.0:
+        return 0.0
+    lo, hi = band_mm
+    inside = (freq >= 1.0 / hi) & (freq <= 1.0 / lo)
+    return float(power[inside].sum()) / total
+
+
+def autocorrelation_peak(
+    x: FloatArray, step_mm: float, band_mm: tuple[float, float]
+) -> tuple[float, float | None]:
+    """(value, lag [mm]) of the highest local maximum of the normalised autocorrelation of `x` with a
+    lag inside `band_mm` and at most half the record; (0, None) without one. The lag is refined by a
+    parabola through the peak and its neighbours."""
+    n = len(x)
+    energy = float(x @ x)
+    if energy <= 0.0:
+        return 0.0, None
+    spectrum = np.fft.rfft(x, 2 * n)
+    acf = np.fft.irfft(np.abs(spectrum) ** 2)[:n] / energy
+    lo = max(1, int(np.ceil(band_mm[0] / step_mm)))
+    hi = min(int(np.floor(band_mm[1] / step_mm)), n // 2, n - 2)
+    best: tuple[float, float | None] = (0.0, None)
+    for k in range(lo, hi + 1):
+        a, b, c = acf[k - 1], acf[k], acf[k + 1]
+        if b >= a and b >= c and b > best[0]:
+            curve = a - 2.0 * b + c
+            shift = 0.5 * (a - c) / curve if curve < 0 else 0.0
+            best = (float(b), float((k + shift) * step_mm))
+    return best
+
+
+def check_signal(
+    values: npt.ArrayLike,
+    step_mm: float,
+    modality: Modality,
+    config: SignalCheckConfig | None = None,
+    valid: npt.ArrayLike | None = None,
+) -> SignalQuality:
+    """Check one signal sampled every `step_mm` [mm] along the spine (NaN or `valid` False: not sampled)."""
+    config = config or SignalCheckConfig()
+    v = np.asarray(values, dtype=np.float64).ravel()
+    ok = np.ones(v.shape, dtype=bool) if valid is None else np.asarray(valid, dtype=bool).ravel()
+    x = _contiguous(v, ok)
+    thresholds = {
+        "band_fraction": config.min_band_fraction,
+        "autocorrelation": config.min_autocorrelation,
+        "band_shortest_mm": config.band_mm[0],
+        "band_longest_mm": config.band_mm[1],
+    }
+    contrast: float | None = None
+    if modality == "us":
+        thresholds["contrast"] = config.min_contrast
+        p_lo, p_hi = config.contrast_percentiles
+        contrast = float(np.percentile(x, p_hi) - np.percentile(x, p_lo)) if x.size else 0.0
+    length_mm = max(len(x) - 1, 0) * step_mm
+    name = MODALITY_NAMES[modality]
+    needed_mm = 2.0 * config.band_mm[0]
+    if length_mm < needed_mm or len(x) < 4:
+        return SignalQuality(
+            modality, False, 0.0, 0.0, None, contrast, len(x), length_mm, thresholds,
+            f"the {name} signal spans {length_mm:.0f} mm; two periods of the shortest vertebral wavelength "
+            f"({needed_mm:g} mm) are needed to see a pattern",
+        )  # fmt: skip
+    d = _detrended(x)
+    flat = float(np.std(d)) <= 1e-9 * max(1.0, float(np.max(np.abs(x))))
+    fraction = 0.0 if flat else band_fraction(d, step_mm, config.band_mm)
+    peak, period = (0.0, None) if flat else autocorrelation_peak(d, step_mm, config.band_mm)
+    short: list[str] = []
+    if flat:
+        short.append("it is flat (no variation along the scan)")
+    else:
+        if fraction < config.min_band_fraction:
+            short.append(
+                f"band fraction {fraction:.2f} < {config.min_band_fraction:g} "
+                f"(power at {config.band_mm[0]:g}–{config.band_mm[1]:g} mm wavelengths)"
+            )
+        if period is None:
+            short.append(f"no autocorrelation peak at lags {config.band_mm[0]:g}–{config.band_mm[1]:g} mm")
+        elif peak < config.min_autocorrelation:
+            short.append(
+                f"autocorrelation peak {peak:.2f} < {config.min_autocorrelation:g} "
+                f"(at the dominant period {period:.1f} mm)"
+            )
+    if contrast is not None and contrast < config.min_contrast:
+        short.append(
+            f"contrast {contrast:.3f} < {config.min_contrast:g} (p{config.contrast_percentiles[0]:g}–"
+            f"p{config.contrast_percentiles[1]:g} range of the probability)"
+        )
+    reason = f"the {name} signal shows no vertebral pattern: " + "; ".join(short) if short else None
+    return SignalQuality(
+        modality, not short, fraction, peak, period, contrast, len(x), length_mm, thresholds, reason
+    )
+
+
+def check_signals(
+    signals: SessionSignals, config: SignalCheckConfig | None = None
+) -> dict[str, SignalQuality]:
+    """The check of every signal the session has ('force', 'us'); a missing signal has no entry."""
+    config = config or SignalCheckConfig()
+    step = signals.grid.step_mm
+    out: dict[str, SignalQuality] = {}
+    if signals.force is not None:
+        out["force"] = check_signal(signals.force.values, step, "force", config, signals.force.valid)
+    if signals.us is not None:
+        out["us"] = check_signal(signals.us.values, step, "us", config, signals.us.valid)
+    return out
+
+
+def dominant_period(quality: dict[str, SignalQuality]) -> tuple[float, str] | None:
+    """(period [mm], modality name) of the informative signal with the strongest autocorrelation peak;
+    None when no signal is informative."""
+    usable = [q for q in quality.values() if q.informative and q.dominant_period_mm is not None]
+    if not usable:
+        return None
+    best = max(usable, key=lambda q: q.autocorrelation)
+    assert best.dominant_period_mm is not None
+    return best.dominant_period_mm, best.name
