@@ -288,7 +288,7 @@ def locate_levels(
         if localiser is None:
             methods[variant] = MethodResult(variant, reason=f"the model bundle has no {variant} localiser")
             continue
-        inputs = [CHANNEL_NAMES[k] for k in CHANNELS[variant]]
+        inputs = [CHANNEL_NAMES[c] for c in CHANNELS[variant]]
         weak = [failed[m] for m in inputs if m in failed]
         present = all(getattr(signals, m) is not None for m in inputs)
         if present and weak and len(weak) == len(inputs):

@@ -28,6 +28,7 @@ from .fusion.bundle import ModelBundle
 from .fusion.sequence import Variant
 from .io import OpenOptions, open_session
 from .models.scoring import IncrementalScorer
+from .signals.quality import check_signals
 from .signals.session import session_signals
 
 FloatArray = npt.NDArray[np.float64]
@@ -208,7 +209,9 @@ def replay_session(
         scores=final_scores,
         force_convention=options.analyze.force_convention,
     )
-    final = locate_levels(session, signals, bundle, session_id, reliance=False)
+    check = options.analyze.signal_check  # the whole stream is checked as `analyze` checks it
+    quality = check_signals(signals, check) if check.enabled else None
+    final = locate_levels(session, signals, bundle, session_id, reliance=False, quality=quality)
     busy += clock() - start
     wall = clock() - wall_start
     offline = analyze_session(path, bundle, options.analyze, open_options=open_options).methods

@@ -260,6 +260,7 @@ def result_document(analysis: Analysis, task: CohortTask) -> dict[str, Any]:
                 "name": m.name,
                 "ran": m.ran,
                 "reason": m.reason,
+                "abstained": m.abstained,
                 "levels": [level.to_dict() for level in m.levels],
                 "scores": None if m.scores is None else m.scores.to_dict(),
             }

@@ -9,7 +9,8 @@ tolerance (`range_warnings`).
 The figures of one scan:
 * vertebral period [mm]: training sessions: the median centre-to-centre distance of neighbouring labelled
   lumbar levels; a recording: the dominant period of its informative signals (`signals.quality`), the
-  quantity a localiser responds to, since a recording usually has no labels;
+  quantity a localiser responds to, since a recording usually has no labels (with no informative signal,
+  its labels where it has them);
 * scan speed [mm/s]: the mean speed along the spine over the middle 90 % of the scanned range (the pose);
 * frame size [px]: width and height of the ultrasound frames (none for a recorded probability stream);
 * scan length [mm]: the extent of the probe positions along the spine axis.

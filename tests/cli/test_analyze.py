@@ -26,6 +26,8 @@ def test_analyze_writes_every_report_file(labelled_session: Path, tiny_bundle: P
     doc = json.loads((out / "report.json").read_text())
     hashes = json.loads((tiny_bundle / "bundle.json").read_text())
     assert set(doc["methods"]) == set(hashes["localisers"])
+    assert doc["options"]["signal_check"]["enabled"] is True
+    assert set(doc["signal_check"]["signals"]) == {"force", "us"}
 
 
 def test_analyze_json_and_default_out(
@@ -35,7 +37,18 @@ def test_analyze_json_and_default_out(
     copy.write_bytes(labelled_session.read_bytes())
     monkeypatch.setenv("SPINEFUSE_MODELS", str(tiny_bundle))
     result = runner.invoke(
-        app, ["analyze", str(copy), "--json", "--stride", "5", "--no-reliance", "--abstain-below", "0.25"]
+        app,
+        [
+            "analyze",
+            str(copy),
+            "--json",
+            "--stride",
+            "5",
+            "--no-reliance",
+            "--abstain-below",
+            "0.25",
+            "--no-signal-check",
+        ],
     )
     assert result.exit_code == 0, result.output
     doc = json.loads(result.stdout)
@@ -43,6 +56,8 @@ def test_analyze_json_and_default_out(
     assert doc["options"]["levels"]["abstain_below"] == 0.25
     for method in doc["methods"].values():
         assert all(lv["abstained"] == (lv["confidence"] < 0.25) for lv in method["levels"])
+    assert doc["options"]["signal_check"]["enabled"] is False
+    assert not any(m["abstained"] for m in doc["methods"].values())
     assert (tmp_path / "s-report" / "report.html").is_file()
 
 
@@ -64,3 +79,27 @@ def test_analyze_errors_are_one_line(
         runner.invoke(app, ["train", "default", "--subjects", "2", "--out", str(tmp_path / "m")]).exit_code
         == 1
     )
+
+
+@pytest.mark.external
+def test_a_saturated_probability_column_abstains(external: Path, tiny_bundle: Path, tmp_path: Path) -> None:
+    """The real scan, its CNN column replaced by 0.98 on every frame: US-only abstains, naming the figure."""
+    import csv
+
+    rows = list(csv.DictReader((external / "spine-us" / "Move_thread_output0.csv").open()))
+    path = tmp_path / "saturated.csv"
+    with path.open("w", newline="") as f:
+        writer = csv.DictWriter(f, fieldnames=list(rows[0]))
+        writer.writeheader()
+        writer.writerows([r | {"Frame_Probability": "0.98"} for r in rows])
+    result = runner.invoke(
+        app, ["analyze", str(path), "--models", str(tiny_bundle), "--out", str(tmp_path / "r")]
+    )
+    assert result.exit_code == 0, result.output
+    assert "US: abstained (the ultrasound signal shows no vertebral pattern" in result.output
+    doc = json.loads((tmp_path / "r" / "report.json").read_text())
+    assert (
+        doc["methods"]["us"]["abstained"] is True
+        and "contrast 0.000 < 0.05" in doc["methods"]["us"]["reason"]
+    )
+    assert doc["signal_check"]["signals"]["us"]["contrast"] == 0.0

@@ -20,6 +20,7 @@ from spinefuse.models.checkpoint import save_checkpoint
 from spinefuse.models.frames import Preprocessing, build_frame_model
 from spinefuse.models.mstcn import MSTCNConfig
 from spinefuse.models.scoring import ScoringConfig, load_frame_model
+from spinefuse.signals.quality import SignalCheckConfig
 from spinefuse.signals.settings import SignalSettings
 from spinefuse.sim.anatomy import sample_subject
 from spinefuse.sim.dynamics import ScanProtocol
@@ -30,7 +31,9 @@ PROTOCOL = ScanProtocol(speed_mm_s=40.0)
 """Twice the default speed: ~8 s and ~250 frames for the whole lumbar spine."""
 NETWORK = MSTCNConfig(n_stages=1, n_layers=4, n_maps=8)
 """A tiny localiser: 40 epochs take ~1 s and predict some levels, right and wrong."""
-OPTIONS = AnalyzeOptions(scoring=ScoringConfig(threads=1))
+OPTIONS = AnalyzeOptions(scoring=ScoringConfig(threads=1), signal_check=SignalCheckConfig.preset("off"))
+"""The frame CNN is untrained, so its probability carries no vertebral pattern and US-only would abstain;
+the check is off here so that every method runs and renders (`checked` has it on)."""
 
 
 @contextmanager
@@ -114,3 +117,10 @@ def unlabelled(analysis: Analysis) -> Analysis:
     """`analysis` as if the session had no labels."""
     methods = {v: replace(m, scores=None) for v, m in analysis.methods.items()}
     return replace(analysis, labels=None, methods=methods)
+
+
+@pytest.fixture(scope="session")
+def checked(built: Built) -> Analysis:
+    """The labelled session with the signal check on: the untrained CNN's probability fails it."""
+    with one_thread():
+        return analyze_session(built.path, built.bundle, replace(OPTIONS, signal_check=SignalCheckConfig()))

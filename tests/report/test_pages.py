@@ -12,6 +12,7 @@ from spinefuse.evaluate.levels import table_iv
 from spinefuse.report import report_html, report_markdown, terminal_table
 from spinefuse.report.colours import LEVEL_COLOURS
 from spinefuse.report.content import SIMULATED_BANNER, base_mm, mm
+from spinefuse.report.markdown import md_escape
 
 PNG = b"\x89PNG\r\n\x1a\nnot really a png"
 
@@ -74,6 +75,25 @@ def test_markdown_and_html_show_why_a_method_did_not_run(no_frames: Analysis) ->
     assert "Not scored (did not run): Fusion, US." in md
     force = no_frames.methods["force"]
     assert table_iv({"force": [force.scores]}, raw={"force": [force.raw_scores]}).to_markdown() in md  # type: ignore[list-item]
+
+
+def test_markdown_and_html_show_the_signal_check(checked: Analysis, analysis: Analysis) -> None:
+    us = checked.signal_quality["us"]
+    assert not us.informative and checked.methods["us"].abstained  # an untrained CNN: no vertebral pattern
+    md = report_markdown(checked, figure_name="fig.png")
+    html = report_html(checked, PNG)
+    row = (
+        f"| ultrasound | not informative here | {us.band_fraction:.2f} (≥ 0.6) | "
+        f"{us.autocorrelation:.2f} (≥ 0.35) | "
+    )
+    assert "## Signal check" in md and row in md
+    assert md_escape(f"Abstained (no levels reported): {checked.methods['us'].reason}") in md
+    assert "not informative here" in html and "Abstained (no levels reported)" in html
+    assert "Trained ranges unknown: the model bundle does not record them." in md  # written without ranges
+    assert "| ultrasound | yes |" not in md
+    assert "The check is off: the figures are shown, no method abstained on them." in report_markdown(
+        analysis
+    )
 
 
 def test_unlabelled_markdown_has_no_scores(unlabelled: Analysis) -> None:
