@@ -33,6 +33,7 @@ from ..errors import ConfigError
 from ..evaluate.levels import METHOD_NAMES
 from ..fusion.bundle import write_bundle
 from ..fusion.localiser import load_localiser
+from ..fusion.ranges import ranges_of_sessions
 from ..fusion.sequence import VARIANTS, Sequence1D, Variant
 from ..io import open_session
 from ..models.scoring import load_frame_model
@@ -309,6 +310,7 @@ def train_bundle(
             "held_out": {"frame_cnn_accuracy": frame_cnn["test_accuracy"], "localisers": held_out},
         },
         created_by="spinefuse train bundle",
+        ranges=ranges_of_sessions(s.path for s in entries["train"]),
     )
     (work / "stages.json").unlink(missing_ok=True)
     _check_out(out)

@@ -125,7 +125,15 @@ def test_bundle_trains_analyses_and_resumes(cohort: Path, tmp_path: Path) -> Non
     assert trained["held_out"]["localisers"]["force"] == stages["force"]
 
     bundle = load_bundle(out)
+    ranges = bundle.trained_ranges  # measured on the training subjects' recordings
+    train_sessions = [s for s in read_manifest(cohort).sessions if s.subject_id in split["train"]]
+    assert ranges is not None and ranges.n_sessions == len(train_sessions)
+    assert ranges.vertebral_period_mm is not None and ranges.speed_mm_s is not None
     test_session = read_manifest(cohort).sessions
     entry = next(s for s in test_session if s.subject_id in split["test"])
     analysis = analyze_session(entry.path, bundle)
-    assert {v for v, m in analysis.methods.items() if m.ran} == {"fusion", "force", "us"}
+    # every method runs, or abstains because the signal it reads failed the vertebral-pattern check
+    assert all(m.ran or m.abstained for m in analysis.methods.values())
+    for variant in ("force", "us"):
+        assert analysis.methods[variant].ran == analysis.signal_quality[variant].informative, variant
+    assert analysis.methods["fusion"].ran == any(q.informative for q in analysis.signal_quality.values())
