@@ -30,6 +30,7 @@ from ..errors import ConfigError
 from ..evaluate.levels import METHOD_NAMES, SessionScores
 from ..fusion.bundle import BUNDLE_FILE, bundle_files, write_bundle
 from ..fusion.localiser import load_localiser
+from ..fusion.ranges import ranges_of_sessions
 from ..fusion.sequence import VARIANTS, Sequence1D, Variant
 from ..io import open_session
 from ..models.scoring import load_frame_model
@@ -173,6 +174,8 @@ def _build(work: Path, config: DefaultModelsConfig, report: Progress) -> Path:
 
     manifests = [cohort(f, config.subjects) for f in config.families]
     trained = train_models(manifests, work, config, report)
+    train_entries, _ = _entries(manifests, ("train",))
+    ranges = ranges_of_sessions(e.path for e in train_entries["train"])  # what the localisers learnt from
     families: dict[str, Any] = {
         f: {"role": "trained on", "in_family_test": _per_family(trained, f)} for f in config.families
     }
@@ -197,6 +200,7 @@ def _build(work: Path, config: DefaultModelsConfig, report: Progress) -> Path:
             "software": {"spinefuse": __version__, "torch": _torch_version()},
         },
         created_by="spinefuse train default",
+        ranges=ranges,
     )
 
 
