@@ -9,6 +9,16 @@ import pytest
 EXTERNAL = Path(__file__).resolve().parents[1].parent / "shared" / "external"
 
 
+@pytest.fixture(scope="session", autouse=True)
+def export_cache(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """Frame-CNN exports (models.backends) go to a temporary folder, not the user's cache."""
+    import os
+
+    path = tmp_path_factory.mktemp("export-cache")
+    os.environ["SPINEFUSE_EXPORT_CACHE"] = str(path)
+    return path
+
+
 @pytest.fixture(scope="session")
 def external() -> Path:
     """The folder of real recordings nobody on this team wrote; skips the test when it is missing."""

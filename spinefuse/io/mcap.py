@@ -15,7 +15,7 @@ from __future__ import annotations
 import json
 import os
 import struct
-from collections.abc import Iterator
+from collections.abc import Iterator, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, BinaryIO
@@ -436,6 +436,16 @@ class _McapFrames(FrameSource):
         fd = os.open(self._path, os.O_RDONLY)
         try:
             for i in range(start, stop):
+                yield self._image(fd, i)
+        finally:
+            os.close(fd)
+            self._cached = None
+
+    def iter_indices(self, indices: Sequence[int]) -> Iterator[npt.NDArray[Any]]:
+        """Only the frames at `indices` are read and decoded (by offset)."""
+        fd = os.open(self._path, os.O_RDONLY)
+        try:
+            for i in indices:
                 yield self._image(fd, i)
         finally:
             os.close(fd)

@@ -109,6 +109,20 @@ class FrameSource:
         for i in range(start, stop):
             yield self.read(i)
 
+    def iter_indices(self, indices: Sequence[int]) -> Iterator[npt.NDArray[Any]]:
+        """The frames at increasing `indices`, each decoded once. This default makes one pass over their
+        span with `iter_range` (skipped frames are fetched too); random-access sources fetch only these."""
+        if len(indices) == 0:
+            return
+        wanted = iter(indices)
+        target: int | None = next(wanted)
+        for i, image in enumerate(self.iter_range(indices[0], indices[-1] + 1), start=indices[0]):
+            if i == target:
+                yield image
+                target = next(wanted, None)
+                if target is None:
+                    return
+
 
 class CallableFrameSource(FrameSource):
     """A frame source over a function `index -> image`, for readers whose files allow random access."""
@@ -119,6 +133,10 @@ class CallableFrameSource(FrameSource):
 
     def read(self, index: int) -> npt.NDArray[Any]:
         return self._fetch(index)
+
+    def iter_indices(self, indices: Sequence[int]) -> Iterator[npt.NDArray[Any]]:
+        for i in indices:
+            yield self._fetch(i)
 
 
 class FrameStream(Sequence[Frame]):
@@ -181,6 +199,17 @@ class FrameStream(Sequence[Frame]):
     def __iter__(self) -> Iterator[Frame]:
         times = self._source.t_ns
         for j, image in enumerate(self._source.iter_range(self._start, self._stop), start=self._start):
+            yield Frame(int(times[j]), image)
+
+    def iter_indices(self, indices: Sequence[int]) -> Iterator[Frame]:
+        """The frames at increasing `indices` of this stream (e.g. every k-th), streaming, each decoded once
+        and none of the others decoded where the source allows random access (MCAP, callables)."""
+        n = len(self)
+        if len(indices) and not (indices[0] >= 0 and indices[-1] < n):
+            raise IndexError(f"frame indices {indices[0]}..{indices[-1]} out of range for {n} frames")
+        times = self._source.t_ns
+        absolute = [self._start + int(i) for i in indices]
+        for j, image in zip(absolute, self._source.iter_indices(absolute), strict=False):
             yield Frame(int(times[j]), image)
 
     def iter_batches(self, batch_size: int) -> Iterator[list[Frame]]:

@@ -53,30 +53,61 @@ class Preprocessing:
         )
 
     def batch(self, images: list[npt.NDArray[Any]]) -> Any:
-        """A float32 tensor N×C×H×W from frames (H×W grayscale uint8/uint16, or H×W×3 RGB)."""
+        """A float32 tensor N×C×H×W from frames (H×W grayscale uint8/uint16, or H×W×3 RGB), on the CPU."""
         import torch
-        import torch.nn.functional as F  # noqa: N812
 
         gray = [to_gray(img) for img in images]
         tensors = []
         for shape in {g.shape for g in gray}:  # frames of a stream share a shape; handle mixed ones too
             idx = [i for i, g in enumerate(gray) if g.shape == shape]
             stacked = torch.from_numpy(np.stack([gray[i] for i in idx]))[:, None]
-            resized = F.interpolate(
-                stacked,
-                size=self.input_size,
-                mode="bilinear",
-                align_corners=False,
-                antialias=stacked.shape[-2] > self.input_size[0],
-            )
-            tensors.append((idx, resized))
+            tensors.append((idx, self._resize(stacked)))
         out = torch.empty((len(images), 1, *self.input_size), dtype=torch.float32)
         for idx, t in tensors:
             out[idx] = t
-        out = out.expand(-1, self.channels, -1, -1)
-        mean = torch.tensor(self.mean[: self.channels], dtype=torch.float32).view(1, -1, 1, 1)
-        std = torch.tensor(self.std[: self.channels], dtype=torch.float32).view(1, -1, 1, 1)
-        return (out - mean) / std
+        return self._normalise(out)
+
+    def stack_raw(self, images: list[npt.NDArray[Any]]) -> tuple[Any, float] | None:
+        """The frames as one N×1×H×W integer tensor (not yet float) and the scale of their dtype, for
+        preprocessing on a GPU with `from_raw`; None unless all are grayscale uint8/uint16 of one shape."""
+        import torch
+
+        arrays = [np.asarray(img) for img in images]
+        first = arrays[0]
+        if first.dtype not in (np.uint8, np.uint16) or first.ndim != 2:
+            return None
+        if any(a.shape != first.shape or a.dtype != first.dtype for a in arrays):
+            return None
+        stacked = np.stack(arrays)
+        scale = 65535.0 if stacked.dtype == np.uint16 else 255.0
+        if stacked.dtype == np.uint16:  # torch has no uint16 arithmetic on every device
+            stacked = stacked.astype(np.int32)
+        return torch.from_numpy(stacked)[:, None], scale
+
+    def from_raw(self, raw: Any, scale: float) -> Any:
+        """`batch`'s output from `stack_raw`'s tensor (on any device): scaled by 1/`scale`, resized,
+        normalised; equal to `batch` to float32 rounding."""
+        return self._normalise(self._resize(raw.float() / scale))
+
+    def _resize(self, stacked: Any) -> Any:
+        import torch.nn.functional as F  # noqa: N812
+
+        return F.interpolate(
+            stacked,
+            size=self.input_size,
+            mode="bilinear",
+            align_corners=False,
+            antialias=stacked.shape[-2] > self.input_size[0],
+        )
+
+    def _normalise(self, x: Any) -> Any:
+        import torch
+
+        x = x.expand(-1, self.channels, -1, -1)
+        k = self.channels
+        mean = torch.tensor(self.mean[:k], dtype=torch.float32, device=x.device).view(1, -1, 1, 1)
+        std = torch.tensor(self.std[:k], dtype=torch.float32, device=x.device).view(1, -1, 1, 1)
+        return (x - mean) / std
 
 
 def to_gray(image: npt.NDArray[Any]) -> npt.NDArray[np.float32]:

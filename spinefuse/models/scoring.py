@@ -15,8 +15,10 @@ Measurements: benchmarks/README.md, "Frame scoring".
 from __future__ import annotations
 
 import os
+import queue
+import threading
 from collections.abc import Callable, Iterator
-from contextlib import contextmanager
+from contextlib import contextmanager, suppress
 from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -27,11 +29,22 @@ import numpy.typing as npt
 from ..errors import ConfigError
 from ..io.session import Frame, FrameStream, ScalarTrack
 from ..log import logger
+from .backends import (
+    BACKENDS,
+    OnnxRuntimeRunner,
+    OpenVinoRunner,
+    Precision,
+    Runner,
+    TorchRunner,
+    export_onnx,
+    int8_path,
+    select_backend,
+)
 from .checkpoint import file_sha256, load_state
 from .frames import CLASSES, Preprocessing, architecture, build_frame_model
 
 if TYPE_CHECKING:
-    import torch
+    pass
 
 Int64Array = npt.NDArray[np.int64]
 FloatArray = npt.NDArray[np.float64]
@@ -62,11 +75,29 @@ class ScoringConfig:
     device: str = "auto"
     """'auto' (CUDA when available, else CPU), 'cpu', 'cuda' or 'cuda:N'."""
     optimize: bool = True
-    """Fold batch norms into the convolutions before them, run channels-last (outputs equal to ~1e-6)."""
+    """Torch: fold batch norms into the convolutions before them, run channels-last (outputs equal ~1e-6)."""
+    backend: str = "auto"
+    """'auto', 'torch', 'openvino' or 'onnxruntime' (`models.backends`: order and fallbacks)."""
+    precision: Precision = "fp32"
+    """'int8' runs the model's int8 export (`backends.quantize_frame_model`) where there is one."""
+    gpu_batch_size: int = 128
+    """Frames per forward pass on a CUDA device (`batch_size` is the CPU's)."""
+    prefetch: int = 2
+    """Batches decoded and preprocessed ahead by a background thread while the network runs; 0: none."""
+    export_root: str | None = None
+    """Folder of the cached ONNX exports; None: `backends.export_root()`."""
 
     def __post_init__(self) -> None:
         if self.batch_size < 1:
             raise ConfigError(f"batch_size must be at least 1, got {self.batch_size}")
+        if self.gpu_batch_size < 1:
+            raise ConfigError(f"gpu_batch_size must be at least 1, got {self.gpu_batch_size}")
+        if self.backend not in BACKENDS:
+            raise ConfigError(f"unknown backend {self.backend!r} (one of {', '.join(BACKENDS)})")
+        if self.precision not in ("fp32", "int8"):
+            raise ConfigError(f"precision must be 'fp32' or 'int8', got {self.precision!r}")
+        if self.prefetch < 0:
+            raise ConfigError(f"prefetch must be 0 or more batches, got {self.prefetch}")
         if self.stride < 1:
             raise ConfigError(f"stride must be at least 1, got {self.stride}")
         if self.threads < 1:
@@ -260,12 +291,56 @@ def _copy(module: Any) -> Any:
     return copy.deepcopy(module)
 
 
-def _strided(frames: FrameStream, stride: int) -> Iterator[tuple[int, Frame]]:
-    """(index, frame) of every `stride`-th frame and of the last one, streaming."""
-    n = len(frames)
-    for i, frame in enumerate(frames):
-        if i % stride == 0 or i == n - 1:
-            yield i, frame
+def _strided_indices(n: int, stride: int) -> list[int]:
+    """Every `stride`-th index of `n` frames and the last one."""
+    indices = list(range(0, n, stride))
+    if n and indices[-1] != n - 1:
+        indices.append(n - 1)
+    return indices
+
+
+_DONE = object()
+
+
+def _prefetched(items: Iterator[Any], depth: int) -> Iterator[Any]:
+    """`items`, produced by a background thread up to `depth` ahead (bounded queue); `depth` 0: inline.
+    An exception of the producer is raised here; stopping early stops the producer."""
+    if depth == 0:
+        yield from items
+        return
+    slots: queue.Queue[Any] = queue.Queue(maxsize=depth)
+    stop = threading.Event()
+
+    def produce() -> None:
+        try:
+            for item in items:
+                while not stop.is_set():
+                    try:
+                        slots.put((item, None), timeout=0.1)
+                        break
+                    except queue.Full:
+                        continue
+                if stop.is_set():
+                    return
+            slots.put((_DONE, None))
+        except BaseException as exc:  # handed to the consumer, which raises it
+            slots.put((_DONE, exc))
+
+    worker = threading.Thread(target=produce, name="spinefuse-frame-prefetch", daemon=True)
+    worker.start()
+    try:
+        while True:
+            item, error = slots.get()
+            if item is _DONE:
+                if error is not None:
+                    raise error
+                return
+            yield item
+    finally:
+        stop.set()
+        while worker.is_alive():  # unblock a producer waiting on a full queue
+            with suppress(queue.Empty):
+                slots.get(timeout=0.1)
 
 
 def score_frames(
@@ -278,21 +353,30 @@ def score_frames(
     """Probability (softmax) of the model's `positive_class` ('vertebra' unless the model was loaded for
     another class) of every `config.stride`-th frame of `frames`, in batches.
 
+    Only the scored frames are decoded (by index where the reader allows it), each once; decoding and
+    preprocessing run `config.prefetch` batches ahead in a background thread while the network runs.
     `progress(done, total)` is called after each batch with the number of stream frames passed so far.
     """
     scorer = IncrementalScorer(model, config)
     n = len(frames)
+    indices = _strided_indices(n, scorer.config.stride)
+    size = scorer.batch_size
+
+    def batches() -> Iterator[tuple[int, list[int], Any]]:
+        times: list[int] = []
+        images: list[Any] = []
+        for k, frame in enumerate(frames.iter_indices(indices)):
+            times.append(frame.t_ns)
+            images.append(frame.image)
+            if len(images) == size or k == len(indices) - 1:
+                yield indices[k], times, scorer.runner.prepare(images)
+                times, images = [], []
+
     with _torch_threads(scorer.config.threads):
-        batch: list[Frame] = []
-        for index, frame in _strided(frames, scorer.config.stride):
-            batch.append(frame)
-            if len(batch) == scorer.config.batch_size:
-                scorer.score_batch(batch)
-                batch = []
-                if progress:
-                    progress(index + 1, n)
-        if batch:
-            scorer.score_batch(batch)
+        for last, times, prepared in _prefetched(batches(), scorer.config.prefetch):
+            scorer.score_prepared(times, prepared)
+            if progress and last != n - 1:
+                progress(last + 1, n)
         if progress:
             progress(n, n)
     return scorer.scores(frames.t_ns)
@@ -311,19 +395,47 @@ def _torch_threads(threads: int) -> Iterator[None]:
         torch.set_num_threads(previous)
 
 
-def _run(
-    net: Any, preprocessing: Preprocessing, batch: list[Frame], column: int, device: str, channels_last: bool
-) -> FloatArray:
-    import torch
+def _softmax_column(logits: npt.NDArray[np.float32], column: int) -> FloatArray:
+    z = logits.astype(np.float64)
+    z -= z.max(axis=1, keepdims=True)
+    e = np.exp(z)
+    return np.asarray(e[:, column] / e.sum(axis=1), dtype=np.float64)
 
-    x: torch.Tensor = preprocessing.batch([f.image for f in batch])
-    if channels_last:
-        x = x.contiguous(memory_format=torch.channels_last)
-    if device != "cpu":
-        x = x.to(device, non_blocking=True)
-    logits = net(x)
-    p = torch.softmax(logits.float(), dim=1)[:, column]
-    return np.asarray(p.cpu().numpy(), dtype=np.float64)
+
+def make_runner(
+    model: FrameModel, config: ScoringConfig, preprocessing: Preprocessing
+) -> tuple[Runner, str]:
+    """The runner `config` asks for on this machine, and why it differs from the request ('' if not)."""
+    device = resolve_device(config.device)
+    choice = select_backend(config.backend, device, model.architecture)
+    reasons = [choice.reason] if choice.reason else []
+    if choice.backend in ("openvino", "onnxruntime"):
+        root = Path(config.export_root) if config.export_root else None
+        try:
+            path, precision = export_onnx(model, preprocessing.input_size, root), "fp32"
+            if config.precision == "int8":
+                quantised = int8_path(model, preprocessing.input_size, root)
+                if quantised.is_file():
+                    path, precision = quantised, "int8"
+                else:
+                    reasons.append(
+                        f"no int8 export of these weights at {quantised} (make one with "
+                        "models.backends.quantize_frame_model); running fp32"
+                    )
+            runner: Runner
+            if choice.backend == "openvino":
+                runner = OpenVinoRunner(path, preprocessing, config.threads, precision)  # type: ignore[arg-type]
+            else:
+                runner = OnnxRuntimeRunner(path, preprocessing, config.threads, precision)  # type: ignore[arg-type]
+            return runner, "; ".join(reasons)
+        except Exception as exc:  # export or compilation failed: torch runs the module itself
+            reasons.append(
+                f"backend {choice.backend!r} could not run {model.architecture} ({exc}); using torch"
+            )
+    elif config.precision == "int8":
+        reasons.append("int8 runs with openvino or onnxruntime only; running torch fp32")
+    module = _prepared_module(model, device, config.optimize)
+    return TorchRunner(module, device, preprocessing, config.optimize), "; ".join(reasons)
 
 
 class IncrementalScorer:
@@ -332,36 +444,40 @@ class IncrementalScorer:
     `offer(frame, index)` scores the frame when `index` is a multiple of the stride; `finish(frames)` scores
     the stream's last frame if it was skipped and returns the `FrameScores` of the whole stream, the same
     frames as `score_frames` with the same stride (probabilities equal to ~1e-6: batches differ).
+    The network runs on the backend `make_runner` picks (logged when it is not the one asked for).
     """
 
     def __init__(self, model: FrameModel, config: ScoringConfig | None = None) -> None:
         self.model = model
         self.config = config or ScoringConfig()
-        self.device = resolve_device(self.config.device)
-        self._net = _prepared_module(model, self.device, self.config.optimize)
-        self._preprocessing = model.preprocessing
+        preprocessing = model.preprocessing
         if self.config.input_size is not None:
             size = (int(self.config.input_size[0]), int(self.config.input_size[1]))
-            self._preprocessing = replace(self._preprocessing, input_size=size)
+            preprocessing = replace(preprocessing, input_size=size)
+        self._preprocessing = preprocessing
+        self.runner, self.backend_note = make_runner(model, self.config, preprocessing)
+        if self.backend_note:
+            log = logger.info if self.config.backend == "auto" else logger.warning
+            log("frame scoring: %s", self.backend_note)
+        self.device = self.runner.device
         self._times: list[int] = []
         self._probs: list[FloatArray] = []
 
-    def score_batch(self, batch: list[Frame]) -> FloatArray:
-        """Probabilities of `batch` (one forward pass), kept with their times. Torch threads as they are."""
-        import torch
+    @property
+    def batch_size(self) -> int:
+        """Frames per forward pass on this scorer's device."""
+        return self.config.batch_size if self.device == "cpu" else self.config.gpu_batch_size
 
-        with torch.inference_mode():
-            p = _run(
-                self._net,
-                self._preprocessing,
-                batch,
-                self.model.positive_index,
-                self.device,
-                self.config.optimize,
-            )
-        self._times.extend(f.t_ns for f in batch)
+    def score_prepared(self, times: list[int], prepared: Any) -> FloatArray:
+        """Probabilities of a batch `runner.prepare` made from the frames at `times`, kept with them."""
+        p = _softmax_column(self.runner.run(prepared), self.model.positive_index)
+        self._times.extend(times)
         self._probs.append(p)
         return p
+
+    def score_batch(self, batch: list[Frame]) -> FloatArray:
+        """Probabilities of `batch` (one forward pass), kept with their times. Torch threads as they are."""
+        return self.score_prepared([f.t_ns for f in batch], self.runner.prepare([f.image for f in batch]))
 
     def offer(self, frame: Frame, index: int) -> float | None:
         """Score frame `index` of the stream if the stride asks for it; its probability, or None."""
@@ -378,7 +494,9 @@ class IncrementalScorer:
             frame_t_ns=np.asarray(frame_t_ns, dtype=np.int64).copy(),
             stride=self.config.stride,
             config=self.config.to_dict()
-            | {"device": self.device, "input_size": list(self._preprocessing.input_size)},
+            | {"input_size": list(self._preprocessing.input_size)}
+            | self.runner.describe()
+            | {"backend_requested": self.config.backend, "backend_note": self.backend_note},
             model=self.model.describe(),
         )
 
