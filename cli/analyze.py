@@ -11,6 +11,7 @@ from rich.table import Table
 from spinefuse.errors import ConfigError
 
 from .common import (
+    BackendOpt,
     ForceConventionOpt,
     FormatOpt,
     MappingOpt,
@@ -37,6 +38,7 @@ def analyze(
         typer.Option("--out", help="Report folder (default: <recording>-report beside the recording)."),
     ] = None,
     stride: StrideOpt = 3,
+    backend: BackendOpt = "auto",
     reliance: RelianceOpt = True,
     abstain_below: Annotated[
         float,
@@ -83,6 +85,7 @@ def analyze(
         )
         if stride < 1:
             raise ConfigError("--stride must be at least 1")
+        scoring = ScoringConfig(stride=stride, backend=backend)
         bundle = load_default_bundle(models)
         target = out if out is not None else recording.with_name(f"{recording.name.rsplit('.', 1)[0]}-report")
         with progress_bar() as bar:
@@ -91,7 +94,7 @@ def analyze(
                 recording,
                 bundle,
                 AnalyzeOptions(
-                    scoring=ScoringConfig(stride=stride),
+                    scoring=scoring,
                     reliance=reliance,
                     levels=LocaliseConfig(abstain_below=abstain_below),
                     force_convention=check_choice(force_convention, "--force-convention"),

@@ -13,6 +13,7 @@ from spinefuse.errors import ConfigError
 
 from .common import (
     EXIT_ERROR,
+    BackendOpt,
     ForceConventionOpt,
     ModelsOpt,
     RelianceOpt,
@@ -91,6 +92,7 @@ def run_cmd(
         str | None, typer.Option(help="Only the sessions of the subjects in this manifest split.")
     ] = None,
     stride: StrideOpt = 3,
+    backend: BackendOpt = "auto",
     reliance: RelianceOpt = True,
     force_convention: ForceConventionOpt = "auto",
     threads: Annotated[
@@ -110,7 +112,7 @@ def run_cmd(
         if stride < 1:
             raise ConfigError("--stride must be at least 1")
         options = AnalyzeOptions(
-            scoring=ScoringConfig(stride=stride),
+            scoring=ScoringConfig(stride=stride, backend=backend),
             reliance=reliance,
             force_convention=check_choice(force_convention, "--force-convention"),
         )

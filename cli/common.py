@@ -99,6 +99,14 @@ ForceConventionOpt = Annotated[
         "'applied' (the force of the probe on the tissue).",
     ),
 ]
+BackendOpt = Annotated[
+    str,
+    typer.Option(
+        "--backend",
+        help="Frame CNN backend: auto (torch on a CUDA GPU; on the CPU the first installed of openvino, "
+        "onnxruntime, torch), torch, openvino or onnxruntime. A missing package falls back to the next.",
+    ),
+]
 RelianceOpt = Annotated[
     bool, typer.Option(help="Measure which modality the fusion relied on (two extra passes).")
 ]

@@ -8,6 +8,7 @@ from typing import Annotated
 import typer
 
 from .common import (
+    BackendOpt,
     ForceConventionOpt,
     ModelsOpt,
     StrideOpt,
@@ -24,6 +25,7 @@ def replay(
     models: ModelsOpt = None,
     update_every: Annotated[float, typer.Option(help="Online estimate every this many seconds [s].")] = 1.0,
     stride: StrideOpt = 3,
+    backend: BackendOpt = "auto",
     json_out: Annotated[bool, typer.Option("--json", help="Print the result as JSON.")] = False,
     force_convention: ForceConventionOpt = "auto",
 ) -> None:
@@ -39,7 +41,7 @@ def replay(
             rate=rate,
             update_every_s=update_every,
             analyze=AnalyzeOptions(
-                scoring=ScoringConfig(stride=stride),
+                scoring=ScoringConfig(stride=stride, backend=backend),
                 reliance=False,
                 force_convention=check_choice(force_convention, "--force-convention"),
             ),
