@@ -210,8 +210,9 @@ def quantize_frame_model(
     from onnxruntime.quantization.shape_inference import quant_pre_process
 
     size = input_size or model.preprocessing.input_size
-    preprocessing = Preprocessing(size, model.preprocessing.mean, model.preprocessing.std,
-                                  model.preprocessing.channels)
+    preprocessing = Preprocessing(
+        size, model.preprocessing.mean, model.preprocessing.std, model.preprocessing.channels
+    )
     images = [np.asarray(img) for img in calibration]
     if not images:
         raise ConfigError("int8 calibration needs at least one frame")
