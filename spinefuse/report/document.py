@@ -11,6 +11,8 @@ import csv
 import io
 import json
 import math
+from collections.abc import Iterator
+from functools import partial
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -66,6 +68,15 @@ def json_ready(value: Any) -> Any:
     if isinstance(value, list | tuple | set | frozenset):
         return [json_ready(v) for v in value]
     if isinstance(value, np.ndarray):
+        if value.dtype.kind == "f":  # vectorised: the signals hold thousands of values
+            finite = np.isfinite(value)
+            if finite.all():
+                return value.tolist()
+            cells = value.astype(object)
+            cells[~finite] = None
+            return cells.tolist()
+        if value.dtype.kind in "biu":
+            return value.tolist()
         return json_ready(value.tolist())
     if isinstance(value, np.generic):
         return json_ready(value.item())
@@ -165,8 +176,33 @@ def report_dict(analysis: Analysis) -> dict[str, Any]:
 
 
 def report_json(analysis: Analysis) -> str:
-    """`report_dict` as strict JSON text (no NaN), indented."""
-    return json.dumps(report_dict(analysis), indent=2, allow_nan=False, ensure_ascii=False) + "\n"
+    """`report_dict` as strict JSON text (no NaN), indented; lists of numbers on one line each."""
+    return "".join(_json_lines(report_dict(analysis), "")) + "\n"
+
+
+def _scalar(value: Any) -> bool:
+    return value is None or isinstance(value, bool | int | float | str)
+
+
+def _json_lines(value: Any, pad: str) -> Iterator[str]:
+    """`value` as indented JSON (2 spaces). A list of scalars (a signal, a grid) is written on one line by
+    the C encoder; the indenting pure-Python encoder took ~1 s for a 60-s session's document."""
+    dump = partial(json.dumps, allow_nan=False, ensure_ascii=False)
+    inner = pad + "  "
+    if isinstance(value, dict) and value:
+        yield "{"
+        for k, (key, item) in enumerate(value.items()):
+            yield f"{',' if k else ''}\n{inner}{dump(str(key))}: "
+            yield from _json_lines(item, inner)
+        yield f"\n{pad}}}"
+    elif isinstance(value, list) and value and not all(_scalar(v) for v in value):
+        yield "["
+        for k, item in enumerate(value):
+            yield f"{',' if k else ''}\n{inner}"
+            yield from _json_lines(item, inner)
+        yield f"\n{pad}]"
+    else:
+        yield dump(value, separators=(", ", ": "))
 
 
 def _row(

@@ -122,14 +122,29 @@ def result_figure(analysis: Analysis) -> Figure:
 
     data = figure_data(analysis)
     methods = data["methods"]
-    fig = Figure(figsize=(10.0, 3.2 + 0.85 * len(methods)), layout="constrained")
+    missing = [
+        f"{_SIGNAL_NAMES.get(k, k)} signal missing: {why}" for k, why in data["signal_missing"].items()
+    ]
+    width_in, height_in = 10.0, 3.2 + 0.85 * len(methods)
+    fig = Figure(figsize=(width_in, height_in))
     FigureCanvasAgg(fig)
+    # A fixed layout (margins in inches) instead of matplotlib's constrained layout, which took about half
+    # of the figure's time; the margins hold the method names, the title lines and the level legend.
+    title_in = 0.12 + 0.17 * (1 + len(missing))
+    left_in = 1.45 if any(m["truth"] for m in methods) else 0.85  # 'predicted' / 'labelled' ticks too
     axes = fig.subplots(
         1 + len(methods),
         1,
         sharex=True,
         squeeze=False,
-        gridspec_kw={"height_ratios": [3.0] + [1.0] * len(methods)},
+        gridspec_kw={
+            "height_ratios": [3.0] + [1.0] * len(methods),
+            "left": left_in / width_in,
+            "right": 1.0 - 0.15 / width_in,
+            "top": 1.0 - title_in / height_in,
+            "bottom": 0.8 / height_in,
+            "hspace": 0.12,
+        },
     )[:, 0]
     top = axes[0]
     for seg in data["labelled"]:
@@ -145,9 +160,6 @@ def result_figure(analysis: Analysis) -> Figure:
     top.set_ylim(-0.05, 1.35)
     top.set_yticks([0.0, 0.25, 0.5, 0.75, 1.0])
     top.set_ylabel("signal [0, 1]")
-    missing = [
-        f"{_SIGNAL_NAMES.get(k, k)} signal missing: {why}" for k, why in data["signal_missing"].items()
-    ]
     top.set_title("\n".join([data["title"], *missing]), fontsize=9)
     for ax, m in zip(axes[1:], methods, strict=True):
         ax.set_ylim(0.0, 1.0)
@@ -180,7 +192,14 @@ def result_figure(analysis: Analysis) -> Figure:
     axes[-1].set_xlabel("position along the scan [mm]")
     axes[0].set_xlim(*data["x_range_mm"])
     handles = [Patch(color=colour, label=level) for level, colour in LEVEL_COLOURS.items()]
-    fig.legend(handles=handles, loc="outside lower center", ncols=len(handles), fontsize=8, frameon=False)
+    fig.legend(
+        handles=handles,
+        loc="lower center",
+        bbox_to_anchor=(0.5, 0.02 / height_in),
+        ncols=len(handles),
+        fontsize=8,
+        frameon=False,
+    )
     return fig
 
 

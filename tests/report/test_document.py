@@ -50,6 +50,23 @@ def test_json_ready_turns_nan_into_null_and_numpy_into_lists() -> None:
     json.dumps(doc, allow_nan=False)
 
 
+def test_report_json_puts_number_lists_on_one_line_and_indents_the_rest(analysis: Analysis) -> None:
+    text = report_json(analysis)
+    lines = text.splitlines()
+    values = report_dict(analysis)["signals"]["force"]["values"]
+    line = next(ln for ln in lines if ln.lstrip().startswith('"values": ['))
+    assert json.loads(line.split(": ", 1)[1].rstrip(",")) == values  # one line, null for NaN
+    assert len(values) > 100 and len(lines) < 2000  # not one number per line
+    assert lines[0] == "{" and lines[1].startswith('  "') and text.endswith("}\n")
+    nested = json_ready({"a": {"b": [np.array([1.0, np.nan]), {"c": []}]}, "d": "é"})
+    from spinefuse.report.document import _json_lines
+
+    assert "".join(_json_lines(nested, "")) == (
+        '{\n  "a": {\n    "b": [\n      [1.0, null],\n      {\n        "c": []\n      }\n    ]\n  },'
+        '\n  "d": "é"\n}'
+    )
+
+
 def test_report_json_is_strict_and_holds_provenance_signals_and_methods(analysis: Analysis) -> None:
     doc = _strict(report_json(analysis))
     assert doc == report_dict(analysis)
