@@ -1,14 +1,27 @@
-"""`spinefuse analyze` on a 10-s session: wall time by stage, real-time factor, peak memory.
+"""The whole `spinefuse analyze` process on a SIMULATED session, per frame-CNN backend, against torch eager.
 
-    python benchmarks/bench_analyze.py [--seconds 10] [--frame-size 800x600] [--repeat 2] [--out r.json]
+    python benchmarks/bench_analyze.py [--seconds 60] [--short-seconds 10] [--frame-size 800x600]
+        [--repeat 1] [--backends auto,onnxruntime,torch] [--int8] [--workdir DIR] [--out r.json]
 
 A SIMULATED session of about `--seconds` (20 mm/s, 30 fps frames of the paper's 800×600 grabber, F/T at
-500 Hz, pose at 100 Hz) is analysed end to end (open, hash, force signal, frame scoring, ultrasound
-signal, the three localisers with the fusion reliance passes, the report files) in a fresh process per
-run, with two bundles of the same architectures as trained ones (the weights do not change the cost):
-the paper's ResNet18 input (224 px) and the default bundle's (64 px). Baselines in the same run:
-real time (the session's duration: real-time factor = wall / duration, < 1 keeps up) and a bare read of
-every frame from the file (`mcap` iteration, the least any analysis must do).
+500 Hz, pose at 100 Hz) is analysed by the command line (`spinefuse analyze S --models B --out R`) in a
+fresh process per run: start-up, loading the models, opening, hashing, both signals with frame scoring
+(default stride 3), the three localisers with the fusion reliance passes and the five report files. Bundles
+with untrained weights of the real architectures (the weights do not change the cost): ResNet18 at the
+paper's 224 px and at the default bundle's 64 px, the paper's MS-TCNs.
+
+Targets (ratios measured in the same run, printed as `TARGET MISSED: ...` when missed):
+
+* the whole process with the automatic backend, 224 px, at most 0.2× the session's duration;
+* frame scoring (the `signals.frame_scoring` stage) at least 2× faster than with `--backend torch` (torch
+  eager, batch norms folded, channels-last: the path before this benchmark's backends) in the same run;
+* peak memory (VmHWM of the process) of the `--seconds` session within 1.3× that of the `--short-seconds`
+  one (same bundle and backend).
+
+Sessions are cached in `--workdir` (default `$TMPDIR/spinefuse-bench-analyze`), as are the ONNX exports
+(made once per weights before the timed runs, their time reported). `--int8` adds the int8 section: frame
+scoring speed of the int8 export at 224 px, and the frame accuracy of a ResNet18 trained briefly on
+SIMULATED frames, fp32 vs int8, on held-out frames of another simulated subject.
 """
 
 from __future__ import annotations
@@ -26,104 +39,300 @@ from typing import Any
 
 from common import make_bundle
 
-CHILD = r"""
-import json, resource, sys, time
-from pathlib import Path
-from spinefuse.analyze import analyze_session
-from spinefuse.fusion.bundle import load_bundle
-from spinefuse.report import write_report
-t0 = time.perf_counter()
-bundle = load_bundle(sys.argv[2])
-load_s = time.perf_counter() - t0
-t0 = time.perf_counter()
-analysis = analyze_session(sys.argv[1], bundle)
-analyze_s = time.perf_counter() - t0
-t0 = time.perf_counter()
-write_report(analysis, Path(sys.argv[3]))
-report_s = time.perf_counter() - t0
-print(json.dumps({"load_models_s": load_s, "analyze_s": analyze_s, "report_s": report_s,
-                  "stages_s": analysis.timings_s, "duration_s": analysis.duration_s,
-                  "peak_rss_mib": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024}))
+GENERATOR_VERSION = 1
+CLI = r"""
+import time
+T0 = time.perf_counter()
+import atexit, json, os, sys
+marks = {}
+def _done():
+    hwm = next(l.split()[1] for l in open("/proc/self/status") if l.startswith("VmHWM"))
+    marks.update(in_process_s=time.perf_counter() - T0, vmhwm_mib=int(hwm) / 1024)
+    with open(os.environ["BENCH_MARKS"], "w") as f:
+        json.dump(marks, f)
+atexit.register(_done)
+import spinefuse.fusion.bundle as bundle_module
+import spinefuse.report as report_module
+def _timed(name, fn):
+    def wrapper(*a, **k):
+        t = time.perf_counter()
+        try:
+            return fn(*a, **k)
+        finally:
+            marks[name] = time.perf_counter() - t
+    return wrapper
+bundle_module.load_bundle = _timed("load_models_s", bundle_module.load_bundle)
+report_module.write_report = _timed("report_s", report_module.write_report)
+marks["imports_s"] = time.perf_counter() - T0
+sys.argv = ["spinefuse", *sys.argv[1:]]
+from spinefuse_cli.main import run
+run()
 """
 
-BARE = r"""
-import sys, time, resource
-from mcap.reader import make_reader
-t0 = time.perf_counter()
-n = 0
-with open(sys.argv[1], "rb") as f:
-    for _schema, _channel, message in make_reader(f).iter_messages():
-        n += len(message.data)
-print(time.perf_counter() - t0, resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024)
-"""
 
-
-def main() -> None:
-    parser = argparse.ArgumentParser(
-        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
-    )
-    parser.add_argument("--seconds", type=float, default=10.0)
-    parser.add_argument("--frame-size", default="800x600")
-    parser.add_argument("--repeat", type=int, default=2)
-    parser.add_argument("--out", type=Path)
-    args = parser.parse_args()
-
+def simulate(path: Path, seconds: float, frame_size: tuple[int, int]) -> float:
+    """Write the session of `seconds` to `path` unless cached; its generation time [s] (0 if cached)."""
+    if path.is_file():
+        return 0.0
     import numpy as np
 
     from spinefuse.sim.anatomy import sample_subject
     from spinefuse.sim.dynamics import ScanProtocol
     from spinefuse.sim.session import SimulationConfig, simulate_session
 
-    width, height = (int(v) for v in args.frame_size.lower().split("x"))
     speed = 20.0
-    protocol = ScanProtocol(speed_mm_s=speed, length_mm=speed * (args.seconds - 1.5 - speed / 80.0))
-    results: dict[str, Any] = {"machine": platform.platform(), "cpus": os.cpu_count(), "runs": {}}
-    with tempfile.TemporaryDirectory() as tmp:
-        root = Path(tmp)
-        session = root / "session.mcap"
-        subject = sample_subject(np.random.default_rng(3), "bench")
-        simulate_session(
-            subject, session, config=SimulationConfig(protocol=protocol, frame_size=(width, height)), seed=3
-        )
-        results["session_mib"] = session.stat().st_size / 2**20
-        bundles = {f"resnet18 {px} px": make_bundle(root / f"b{px}", px) for px in (224, 64)}
-        bare = []
-        for _ in range(args.repeat):
-            out = subprocess.run(
-                [sys.executable, "-c", BARE, str(session)], capture_output=True, text=True, check=True
-            )
-            bare.append(float(out.stdout.split()[0]))
-        results["bare_read_s"] = min(bare)
-        for name, bundle in bundles.items():
-            runs = []
-            for k in range(args.repeat):
-                t0 = time.perf_counter()
-                out = subprocess.run(
-                    [sys.executable, "-c", CHILD, str(session), str(bundle), str(root / f"report-{k}")],
-                    capture_output=True,
-                    text=True,
-                    check=True,
-                )
-                doc = json.loads(out.stdout.strip().splitlines()[-1])
-                doc["process_wall_s"] = time.perf_counter() - t0
-                runs.append(doc)
-            best = min(runs, key=lambda r: r["analyze_s"] + r["report_s"])
-            total = best["analyze_s"] + best["report_s"]
-            best["total_s"] = total
-            best["real_time_factor"] = total / best["duration_s"]
-            best["vs_bare_read"] = total / results["bare_read_s"]
-            results["runs"][name] = best
-    print(
-        f"session {results['session_mib']:.0f} MiB; bare read of every message {results['bare_read_s']:.3f} s"
+    protocol = ScanProtocol(speed_mm_s=speed, length_mm=speed * (seconds - 1.5 - speed / 80.0))
+    start = time.perf_counter()
+    tmp = path.with_name(f".{path.name}.partial")
+    subject = sample_subject(np.random.default_rng(3), "bench")
+    simulate_session(subject, tmp, config=SimulationConfig(protocol=protocol, frame_size=frame_size), seed=3)
+    os.replace(tmp, path)
+    return time.perf_counter() - start
+
+
+def analyze_run(session: Path, bundle: Path, backend: str, out: Path, env: dict[str, str]) -> dict[str, Any]:
+    """One `spinefuse analyze` process; its marks, stage times and the backend that ran."""
+    marks = out.with_suffix(".marks.json")
+    cmd = [sys.executable, "-c", CLI, "analyze", str(session), "--models", str(bundle), "--out", str(out)]
+    cmd += ["--backend", backend]
+    start = time.perf_counter()
+    subprocess.run(cmd, env=env | {"BENCH_MARKS": str(marks)}, capture_output=True, text=True, check=True)
+    wall = time.perf_counter() - start
+    doc = json.loads((out / "report.json").read_text())
+    scoring = doc["signals"]["us"]["config"]["scoring"]
+    run = json.loads(marks.read_text())
+    run.update(
+        process_wall_s=wall,
+        duration_s=doc["session"]["duration_s"],
+        stages_s=doc["timings_s"],
+        frame_scoring_s=doc["timings_s"]["signals.frame_scoring"],
+        backend=scoring["backend"],
+        precision=scoring["precision"],
+        backend_note=scoring["backend_note"],
     )
-    for name, r in results["runs"].items():
-        stages = ", ".join(f"{k} {v:.2f}" for k, v in r["stages_s"].items() if k not in ("signals",))
+    run["real_time_factor"] = wall / run["duration_s"]
+    return run
+
+
+def prepare_exports(bundle: Path) -> dict[str, float]:
+    """Export the bundle's frame CNN once (and compile it with OpenVINO once, filling its cache)."""
+    from spinefuse.models.backends import OpenVinoRunner, available, export_onnx
+    from spinefuse.models.scoring import load_frame_model
+
+    model = load_frame_model(bundle / "frame_cnn")
+    size = model.preprocessing.input_size
+    start = time.perf_counter()
+    path = export_onnx(model, size)
+    out = {"export_s": time.perf_counter() - start}
+    if available("openvino"):
+        start = time.perf_counter()
+        OpenVinoRunner(path, model.preprocessing, os.cpu_count() or 1, "fp32")
+        out["openvino_first_compile_s"] = time.perf_counter() - start
+    return out
+
+
+def int8_section(workdir: Path, session: Path, steps: int, px: int) -> dict[str, Any]:
+    """int8 vs fp32: scoring speed at 224 px (untrained weights) and frame accuracy of a trained model."""
+    import numpy as np
+    import torch
+    from bench_score import _frames_of
+    from torch import nn
+
+    from spinefuse.io import open_session
+    from spinefuse.models.backends import CPU_ORDER, available, quantize_frame_model
+    from spinefuse.models.checkpoint import save_checkpoint
+    from spinefuse.models.frames import CLASSES, Preprocessing, build_frame_model
+    from spinefuse.models.scoring import ScoringConfig, load_frame_model, score_frames
+    from spinefuse.sim.anatomy import sample_subject
+    from spinefuse.sim.corruptions import CorruptionRates
+    from spinefuse.sim.dynamics import ScanProtocol
+    from spinefuse.sim.session import SimulationConfig, simulate_session
+
+    backends = [b for b in CPU_ORDER if b != "torch" and available(b)]
+    out: dict[str, Any] = {"speed": {}, "accuracy": {}}
+    # 1. speed at 224 px on the benchmark session's frames (calibrated on 64 of them)
+    frames = open_session(session).frames
+    assert frames is not None
+    cnn = load_frame_model(make_bundle(workdir / "int8-224", 224) / "frame_cnn")
+    start = time.perf_counter()
+    quantize_frame_model(cnn, [frames[i].image for i in range(0, 64 * 5, 5)])
+    out["speed"]["quantise_s"] = time.perf_counter() - start
+    part = frames[: min(len(frames), 600)]
+    for backend in ["torch", *backends]:
+        for precision in ("fp32", "int8") if backend != "torch" else ("fp32",):
+            config = ScoringConfig(backend=backend, precision=precision)  # type: ignore[arg-type]
+            score_frames(cnn, part[:12], config)  # warm-up: compile, first batch
+            start = time.perf_counter()
+            scores = score_frames(cnn, part, config)
+            wall = time.perf_counter() - start
+            key = f"{backend} {precision}"
+            out["speed"][key] = {"scored_frames": len(scores), "scored_f_per_s": len(scores) / wall}
+            print(f"int8 speed, 224 px: {key}: {len(scores) / wall:.1f} scored frames/s", flush=True)
+    # 2. accuracy: ResNet18 trained `steps` Adam steps at `px` on 3 simulated subjects, tested on a 4th
+    rng = np.random.default_rng(0)
+    paths = []
+    for seed in range(4):
+        path = workdir / f"int8-train{seed}.mcap"
+        if not path.is_file():
+            config = SimulationConfig(
+                frame_size=(400, 300),
+                corruptions=CorruptionRates.preset("paper"),
+                protocol=ScanProtocol(force_setpoint_n=15.0),
+            )
+            simulate_session(
+                sample_subject(np.random.default_rng(100 + seed), f"T{seed}"),
+                path,
+                config=config,
+                seed=100 + seed,
+            )
+        paths.append(path)
+    train_images: list[Any] = []
+    train_classes = []
+    for path in paths[:3]:
+        images, classes = _frames_of(path, 70, rng)
+        train_images += images
+        train_classes.append(classes)
+    y_train = torch.from_numpy(np.concatenate(train_classes))
+    test_images, test_classes = _frames_of(paths[3], 100, rng)
+    prep = Preprocessing(input_size=(px, px))
+    x_train = prep.batch(train_images)
+    torch.manual_seed(0)
+    model = build_frame_model("resnet18")
+    optimiser = torch.optim.Adam(model.parameters(), lr=5e-4)
+    order = torch.Generator().manual_seed(0)
+    start = time.perf_counter()
+    model.train()
+    for _ in range(steps):
+        idx = torch.randint(0, len(y_train), (16,), generator=order)
+        optimiser.zero_grad()
+        nn.functional.cross_entropy(model(x_train[idx]), y_train[idx]).backward()
+        optimiser.step()
+    out["accuracy"].update(
+        train_frames=len(y_train),
+        test_frames=len(test_classes),
+        steps=steps,
+        input_px=px,
+        train_s=time.perf_counter() - start,
+        data="SIMULATED",
+    )
+    side = {"architecture": "resnet18", "classes": list(CLASSES), "preprocessing": prep.to_dict()}
+    trained = load_frame_model(save_checkpoint(workdir / f"int8-trained-{px}" / "cnn", model.eval(), side))
+    calibration = train_images[::4]  # 105 training frames; the test subject is never seen
+    quantize_frame_model(trained, calibration)
+    out["accuracy"]["calibration_frames"] = len(calibration)
+    from spinefuse.io.session import CallableFrameSource, FrameStream
+
+    t = np.arange(len(test_images), dtype=np.int64) * 33_333_333
+    stream = FrameStream(CallableFrameSource(t, lambda i: test_images[i]))
+    probs = {}
+    for backend in ["torch", *backends]:
+        for precision in ("fp32", "int8") if backend != "torch" else ("fp32",):
+            config = ScoringConfig(stride=1, backend=backend, precision=precision)  # type: ignore[arg-type]
+            p = score_frames(trained, stream, config).probability
+            key = f"{backend} {precision}"
+            probs[key] = p
+            acc = float(np.mean((p > 0.5) == (test_classes == 1)))
+            out["accuracy"][key] = {
+                "test_accuracy": acc,
+                "max_abs_dp_vs_torch": float(np.max(np.abs(p - probs["torch fp32"]))),
+            }
+            print(f"int8 accuracy ({px} px, SIMULATED held-out subject): {key}: {acc:.3f}", flush=True)
+    return out
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
+    parser.add_argument("--seconds", type=float, default=60.0)
+    parser.add_argument("--short-seconds", type=float, default=10.0)
+    parser.add_argument("--frame-size", default="800x600")
+    parser.add_argument("--repeat", type=int, default=1)
+    parser.add_argument("--backends", default="auto,onnxruntime,torch")
+    parser.add_argument("--int8", action="store_true")
+    parser.add_argument("--int8-steps", type=int, default=60)
+    parser.add_argument("--int8-px", type=int, default=128)
+    parser.add_argument(
+        "--workdir", type=Path, default=Path(tempfile.gettempdir()) / "spinefuse-bench-analyze"
+    )
+    parser.add_argument("--out", type=Path)
+    args = parser.parse_args()
+    width, height = (int(v) for v in args.frame_size.lower().split("x"))
+    root = args.workdir
+    root.mkdir(parents=True, exist_ok=True)
+    env = dict(os.environ) | {"SPINEFUSE_EXPORT_CACHE": str(root / "export")}
+    os.environ["SPINEFUSE_EXPORT_CACHE"] = env["SPINEFUSE_EXPORT_CACHE"]
+    results: dict[str, Any] = {
+        "date": time.strftime("%Y-%m-%d %H:%M:%S"),
+        "machine": {"platform": platform.platform(), "cpus": os.cpu_count(), "load_before": os.getloadavg()},
+        "sessions": {},
+        "runs": {},
+        "missed": [],
+    }
+    lengths = sorted(
+        {args.seconds, args.short_seconds} if args.short_seconds < args.seconds else {args.seconds}
+    )
+    sessions = {}
+    for seconds in lengths:
+        path = root / f"session-{seconds:g}s-{width}x{height}-v{GENERATOR_VERSION}.mcap"
+        gen = simulate(path, seconds, (width, height))
+        sessions[seconds] = path
+        results["sessions"][f"{seconds:g}"] = {"mib": path.stat().st_size / 2**20, "generated_s": gen}
         print(
-            f"{name}: {r['duration_s']:.1f} s session analysed in {r['total_s']:.2f} s "
-            f"(real-time factor {r['real_time_factor']:.2f}, {r['vs_bare_read']:.1f}x the bare read; "
-            f"report files {r['report_s']:.2f} s; models loaded in {r['load_models_s']:.2f} s, not counted); "
-            f"peak RSS {r['peak_rss_mib']:.0f} MiB; stages [s]: {stages}"
+            f"session {seconds:g} s: {path.stat().st_size / 2**20:.0f} MiB (generated in {gen:.1f} s)",
+            flush=True,
         )
+    bundles = {px: root / f"bundle-{px}" for px in (224, 64)}
+    for px, bundle in bundles.items():
+        if not (bundle / "bundle.json").is_file():
+            make_bundle(bundle, px)
+        results[f"exports_{px}"] = prepare_exports(bundle)
+    backends = args.backends.split(",")
+    plan = [(224, b, args.seconds) for b in backends] + [(64, b, args.seconds) for b in ("auto", "torch")]
+    if args.short_seconds < args.seconds:
+        plan.append((224, "auto", args.short_seconds))
+    for px, backend, seconds in plan:
+        runs = [
+            analyze_run(sessions[seconds], bundles[px], backend, root / f"report-{px}-{backend}-{k}", env)
+            for k in range(args.repeat)
+        ]
+        best = min(runs, key=lambda r: r["process_wall_s"])
+        name = f"{px} px {backend} {seconds:g} s"
+        results["runs"][name] = best
+        print(
+            f"{name}: process {best['process_wall_s']:.2f} s (RTF {best['real_time_factor']:.3f}; "
+            f"imports "
+            f"{best['imports_s']:.2f}, models {best['load_models_s']:.2f}, frame scoring "
+            f"{best['frame_scoring_s']:.2f}, report files {best['report_s']:.2f}); "
+            f"backend {best['backend']}; "
+            f"peak {best['vmhwm_mib']:.0f} MiB",
+            flush=True,
+        )
+    long = f"{args.seconds:g} s"
+    auto = results["runs"][f"224 px auto {long}"]
+    targets: dict[str, Any] = {"process_rtf": auto["real_time_factor"]}
+    if auto["real_time_factor"] > 0.2:
+        results["missed"].append(f"whole process at 224 px: {auto['real_time_factor']:.3f}x duration > 0.2")
+    if f"224 px torch {long}" in results["runs"]:
+        torch_run = results["runs"][f"224 px torch {long}"]
+        speedup = torch_run["frame_scoring_s"] / auto["frame_scoring_s"]
+        targets["scoring_speedup_vs_torch"] = speedup
+        targets["process_speedup_vs_torch"] = torch_run["process_wall_s"] / auto["process_wall_s"]
+        if speedup < 2.0:
+            results["missed"].append(f"frame scoring {speedup:.2f}x faster than torch eager < 2")
+    if args.short_seconds < args.seconds:
+        short = results["runs"][f"224 px auto {args.short_seconds:g} s"]
+        ratio = auto["vmhwm_mib"] / short["vmhwm_mib"]
+        targets["memory_ratio"] = ratio
+        if ratio > 1.3:
+            results["missed"].append(f"peak memory {long} / {args.short_seconds:g} s = {ratio:.3f} > 1.3")
+    results["targets"] = targets
+    print("ratios:", ", ".join(f"{k} {v:.3f}" for k, v in targets.items()))
+    if args.int8:
+        results["int8"] = int8_section(root, sessions[args.seconds], args.int8_steps, args.int8_px)
+    results["machine"]["load_after"] = os.getloadavg()
+    for line in results["missed"]:
+        print(f"TARGET MISSED: {line}")
     if args.out:
         args.out.write_text(json.dumps(results, indent=2) + "\n")
 

@@ -115,8 +115,9 @@ def _weights_key(model: FrameModel) -> str:
     if model.path is not None and model.weights_sha256:
         digest.update(model.weights_sha256.encode())
     else:
-        digest.update(f"{type(model.module).__module__}.{type(model.module).__qualname__}".encode())
-        for name, tensor in model.module.state_dict().items():
+        module = model.network()
+        digest.update(f"{type(module).__module__}.{type(module).__qualname__}".encode())
+        for name, tensor in module.state_dict().items():
             digest.update(name.encode())
             digest.update(tensor.detach().cpu().contiguous().numpy().tobytes())
     digest.update(f"{model.architecture}|{len(model.classes)}|v{EXPORT_VERSION}|opset{OPSET}".encode())
@@ -157,7 +158,7 @@ def export_onnx(model: FrameModel, input_size: tuple[int, int], root: Path | Non
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")  # the TorchScript exporter's deprecation notice
             torch.onnx.export(
-                model.module.eval(),
+                model.network().eval(),
                 (example,),
                 str(tmp),
                 input_names=[INPUT_NAME],

@@ -36,6 +36,7 @@ from .backends import (
     Precision,
     Runner,
     TorchRunner,
+    export_dir,
     export_onnx,
     int8_path,
     select_backend,
@@ -119,7 +120,8 @@ class FrameModel:
     """
 
     module: Any
-    """The `torch.nn.Module`, in eval mode, on the CPU."""
+    """The `torch.nn.Module`, in eval mode, on the CPU; None when `load_frame_model` deferred building it
+    (an ONNX export of these weights is cached): `network()` builds it on first use."""
     preprocessing: Preprocessing
     architecture: str
     classes: tuple[str, ...]
@@ -129,6 +131,19 @@ class FrameModel:
     positive_class: str = VERTEBRA
     """The class whose probability `score_frames` returns ('vertebra'; 'facet' for the facet classifier)."""
     _prepared: dict[tuple[str, bool], Any] = field(default_factory=dict, repr=False, compare=False)
+    loader: Callable[[], Any] | None = field(default=None, repr=False, compare=False)
+    """Builds the module when `module` is None (set by `load_frame_model`)."""
+
+    def network(self) -> Any:
+        """The torch module: `module`, or built by `loader` on first use (then kept)."""
+        if self.module is not None:
+            return self.module
+        key = ("module", False)
+        if key not in self._prepared:
+            if self.loader is None:
+                raise ConfigError(f"frame model {self.architecture}: no module and nothing to build it from")
+            self._prepared[key] = self.loader()
+        return self._prepared[key]
 
     @property
     def vertebra_index(self) -> int:
@@ -236,17 +251,26 @@ def load_frame_model(path: str | Path, *, positive_class: str = VERTEBRA) -> Fra
     except (KeyError, TypeError, ValueError, IndexError) as exc:
         raise ConfigError(f"{weights}: unreadable 'preprocessing' in the sidecar ({exc})") from exc
     arch = architecture(name)
-    module = build_frame_model(arch.name, mode="random", num_classes=len(classes))
-    try:
-        module.load_state_dict(state, strict=True)
-    except RuntimeError as exc:
-        first = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
-        raise ConfigError(
-            f"{weights}: the weights do not fit a {arch.name} with {len(classes)} classes ({first})"
-        ) from exc
-    module.eval()
+
+    def build() -> Any:
+        module = build_frame_model(arch.name, mode="random", num_classes=len(classes))
+        try:
+            module.load_state_dict(state, strict=True)
+        except RuntimeError as exc:
+            first = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
+            raise ConfigError(
+                f"{weights}: the weights do not fit a {arch.name} with {len(classes)} classes ({first})"
+            ) from exc
+        return module.eval()
+
     sha = str(doc.get("weights_sha256") or file_sha256(weights))
-    return FrameModel(module, preprocessing, arch.name, classes, doc, sha, weights, positive_class)
+    model = FrameModel(
+        None, preprocessing, arch.name, classes, doc, sha, weights, positive_class, loader=build
+    )
+    if not (export_dir(model, preprocessing.input_size) / "model.onnx").is_file():
+        # no export of these weights yet: build now, so that weights that do not fit fail at loading
+        model = replace(model, module=build(), loader=None)
+    return model
 
 
 def resolve_device(device: str) -> str:
@@ -269,7 +293,7 @@ def _prepared_module(model: FrameModel, device: str, optimize: bool) -> Any:
         return model._prepared[key]
     import torch
 
-    module = model.module
+    module = original = model.network()
     if optimize:
         try:
             from torch.fx.experimental.optimization import fuse
@@ -277,9 +301,9 @@ def _prepared_module(model: FrameModel, device: str, optimize: bool) -> Any:
             module = fuse(module)  # a copy with conv → batch-norm pairs folded (eval semantics)
         except Exception as exc:  # untraceable modules score unfused
             logger.debug("batch-norm folding skipped for %s: %s", model.architecture, exc)
-        module = module.to(memory_format=torch.channels_last) if module is not model.module else module
+        module = module.to(memory_format=torch.channels_last) if module is not original else module
     if device != "cpu":
-        module = (module if module is not model.module else _copy(module)).to(device)
+        module = (module if module is not original else _copy(module)).to(device)
     module.eval()
     model._prepared[key] = module
     return module

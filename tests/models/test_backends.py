@@ -216,3 +216,20 @@ def test_unknown_backend_on_the_command_line_is_one_clean_error(labelled_session
     assert result.output.count("Error:") == 1
     assert "unknown backend 'tensorrt'" in result.output and "openvino" in result.output
     assert "Traceback" not in result.output
+
+
+def test_a_cached_export_defers_building_the_torch_module(checkpoint: Path) -> None:
+    """With an export of the weights in the cache, loading needs no torchvision model; torch still can run."""
+    eager = load_frame_model(checkpoint)
+    export_onnx(eager, (48, 48))  # the default cache (tests: a temporary folder)
+    lazy = load_frame_model(checkpoint)
+    assert lazy.module is None and lazy.loader is not None
+    if CPU_BACKENDS:
+        scorer = IncrementalScorer(lazy, ScoringConfig(backend=CPU_BACKENDS[0]))
+        assert scorer.runner.backend == CPU_BACKENDS[0]
+        assert not lazy._prepared  # scoring with the export built no module
+    frames = _stream(_images(5))
+    a = score_frames(lazy, frames, ScoringConfig(stride=1, backend="torch"))
+    b = score_frames(eager, frames, ScoringConfig(stride=1, backend="torch"))
+    np.testing.assert_allclose(a.probability, b.probability, rtol=0, atol=1e-6)
+    assert lazy.network() is lazy.network()  # built once

@@ -80,10 +80,10 @@ def test_train_save_load_gives_identical_predictions(checkpoint: tuple[Path, nn.
     assert loaded.vertebra_index == 1
     assert loaded.preprocessing.input_size == (64, 64)
     assert loaded.weights_sha256 == loaded.sidecar["weights_sha256"]
-    assert not loaded.module.training
+    assert not loaded.network().training
     x = torch.randn(5, 3, 64, 64)
     with torch.inference_mode():
-        assert torch.equal(model(x), loaded.module(x))
+        assert torch.equal(model(x), loaded.network()(x))
     # the sidecar and the stem name the same checkpoint
     assert load_frame_model(path.with_suffix(".json")).weights_sha256 == loaded.weights_sha256
     # scoring through the loaded model equals scoring the model that was saved
@@ -103,7 +103,7 @@ def test_batched_scoring_equals_per_frame(checkpoint: tuple[Path, nn.Module]) ->
     # the per-frame reference without any scoring machinery: eager, one frame at a time
     with torch.no_grad():
         ref = [
-            torch.softmax(model.module(model.preprocessing.batch([f.image])), dim=1)[0, 1].item()
+            torch.softmax(model.network()(model.preprocessing.batch([f.image])), dim=1)[0, 1].item()
             for f in frames
         ]
     np.testing.assert_allclose(batched.probability, ref, rtol=0, atol=1e-5)
