@@ -459,6 +459,10 @@ def make_runner(
     elif config.precision == "int8":
         reasons.append("int8 runs with openvino or onnxruntime only; running torch fp32")
     module = _prepared_module(model, device, config.optimize)
+    if device != "cpu":
+        import torch
+
+        torch.backends.cudnn.benchmark = True  # fixed input size: let cuDNN pick its fastest kernels
     return TorchRunner(module, device, preprocessing, config.optimize), "; ".join(reasons)
 
 

@@ -233,3 +233,18 @@ def test_a_cached_export_defers_building_the_torch_module(checkpoint: Path) -> N
     b = score_frames(eager, frames, ScoringConfig(stride=1, backend="torch"))
     np.testing.assert_allclose(a.probability, b.probability, rtol=0, atol=1e-6)
     assert lazy.network() is lazy.network()  # built once
+
+
+def test_the_gpu_preprocessing_equals_the_cpu_one() -> None:
+    """The CUDA path stacks raw frames and resizes them on the device; run here on the CPU tensors."""
+    prep = Preprocessing(input_size=(40, 56))
+    for dtype, scale in ((np.uint8, 255.0), (np.uint16, 65535.0)):
+        images = [img.astype(dtype) * (257 if dtype == np.uint16 else 1) for img in _images(3)]
+        raw = prep.stack_raw(images)
+        assert raw is not None and raw[1] == scale and raw[0].shape == (3, 1, 90, 120)
+        np.testing.assert_allclose(
+            prep.from_raw(raw[0], raw[1]).numpy(), prep.batch(images).numpy(), rtol=0, atol=1e-6
+        )
+    rgb = np.zeros((90, 120, 3), dtype=np.uint8)
+    assert prep.stack_raw([rgb]) is None  # colour frames take the CPU path
+    assert prep.stack_raw([np.zeros((90, 120), np.uint8), np.zeros((80, 120), np.uint8)]) is None
