@@ -157,7 +157,7 @@ def int8_section(workdir: Path, session: Path, steps: int, px: int) -> dict[str,
     start = time.perf_counter()
     quantize_frame_model(cnn, [frames[i].image for i in range(0, 64 * 5, 5)])
     out["speed"]["quantise_s"] = time.perf_counter() - start
-    part = frames[: min(len(frames), 600)]
+    part = frames[: min(len(frames), 360)]  # 120 scored frames at stride 3
     for backend in ["torch", *backends]:
         for precision in ("fp32", "int8") if backend != "torch" else ("fp32",):
             config = ScoringConfig(backend=backend, precision=precision)  # type: ignore[arg-type]

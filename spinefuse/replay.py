@@ -171,7 +171,7 @@ def replay_session(
         else:
             arrival = clock()
         start = clock()
-        if scorer.offer(frame, index) is not None:
+        if scorer.offer(frame, index, last=index == n - 1) is not None:
             done = clock()
             latencies.append((done - arrival) * 1e3)
             busy += done - start

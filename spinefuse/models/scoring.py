@@ -1,9 +1,11 @@
 """Scoring ultrasound frames with a trained frame CNN: per-frame vertebra probabilities, streamed in batches.
 
 `load_frame_model` rebuilds the architecture named in a checkpoint's sidecar and loads its safetensors
-weights (nothing is ever unpickled). `score_frames` streams a `FrameStream` through the network in batches
-under `torch.inference_mode()`, optionally scoring only every `stride`-th frame and interpolating the others
-in time; memory stays at one batch whatever the recording's length.
+weights (nothing is ever unpickled). `score_frames` streams a `FrameStream` through the network in batches,
+optionally scoring only every `stride`-th frame and interpolating the others in time; only the scored frames
+are decoded, a background thread decodes and preprocesses the next batches while the network runs, and
+memory stays at a few batches whatever the recording's length. The network runs on the backend
+`models.backends` picks (torch on a CUDA GPU; OpenVINO, else ONNX Runtime, else torch on the CPU).
 
 Default `ScoringConfig`: batch 32, stride 3, the checkpoint's input size. On a 2-core CPU this keeps a
 ResNet18 at 224 px at ~2x the 30 fps acquisition rate (DenseNet121 ~1x; VGG11-bn needs a 128 px checkpoint);
@@ -507,9 +509,10 @@ class IncrementalScorer:
         """Probabilities of `batch` (one forward pass), kept with their times. Torch threads as they are."""
         return self.score_prepared([f.t_ns for f in batch], self.runner.prepare([f.image for f in batch]))
 
-    def offer(self, frame: Frame, index: int) -> float | None:
-        """Score frame `index` of the stream if the stride asks for it; its probability, or None."""
-        if index % self.config.stride:
+    def offer(self, frame: Frame, index: int, *, last: bool = False) -> float | None:
+        """Score frame `index` of the stream if the stride asks for it, or if it is the `last` (then
+        `finish` need not read it again); its probability, or None."""
+        if index % self.config.stride and not last:
             return None
         with _torch_threads(self.config.threads):
             return float(self.score_batch([frame])[0])

@@ -248,3 +248,17 @@ def test_the_gpu_preprocessing_equals_the_cpu_one() -> None:
     rgb = np.zeros((90, 120, 3), dtype=np.uint8)
     assert prep.stack_raw([rgb]) is None  # colour frames take the CPU path
     assert prep.stack_raw([np.zeros((90, 120), np.uint8), np.zeros((80, 120), np.uint8)]) is None
+
+
+def test_online_scoring_reads_the_last_frame_once(checkpoint: Path) -> None:
+    model = load_frame_model(checkpoint)
+    calls: list[int] = []
+    frames = _stream(_images(8), calls)
+    scorer = IncrementalScorer(model, ScoringConfig(stride=3, backend="torch"))
+    scored = [i for i, f in enumerate(frames) if scorer.offer(f, i, last=i == 7) is not None]
+    assert scored == [0, 3, 6, 7]
+    online = scorer.finish(frames)
+    assert calls == list(range(8))  # every frame fetched once: finish did not read frame 7 again
+    offline = score_frames(model, _stream(_images(8)), ScoringConfig(stride=3, backend="torch"))
+    np.testing.assert_array_equal(online.t_ns, offline.t_ns)
+    np.testing.assert_allclose(online.probability, offline.probability, rtol=0, atol=1e-5)
