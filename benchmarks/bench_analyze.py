@@ -47,7 +47,9 @@ import atexit, json, os, sys
 marks = {}
 def _done():
     hwm = next(l.split()[1] for l in open("/proc/self/status") if l.startswith("VmHWM"))
-    marks.update(in_process_s=time.perf_counter() - T0, vmhwm_mib=int(hwm) / 1024)
+    cpu = os.times()
+    marks.update(in_process_s=time.perf_counter() - T0, vmhwm_mib=int(hwm) / 1024,
+                 process_cpu_s=cpu.user + cpu.system)
     with open(os.environ["BENCH_MARKS"], "w") as f:
         json.dump(marks, f)
 atexit.register(_done)
@@ -55,12 +57,15 @@ import spinefuse.fusion.bundle as bundle_module
 import spinefuse.report as report_module
 def _timed(name, fn):
     def wrapper(*a, **k):
-        t = time.perf_counter()
+        t, c = time.perf_counter(), time.process_time()
         try:
             return fn(*a, **k)
         finally:
             marks[name] = time.perf_counter() - t
+            marks[name.replace("_s", "_cpu_s")] = time.process_time() - c
     return wrapper
+import spinefuse.models.scoring as scoring_module
+scoring_module.score_frames = _timed("scoring_s", scoring_module.score_frames)
 bundle_module.load_bundle = _timed("load_models_s", bundle_module.load_bundle)
 report_module.write_report = _timed("report_s", report_module.write_report)
 marks["imports_s"] = time.perf_counter() - T0
@@ -248,6 +253,7 @@ def main() -> None:
     parser.add_argument("--short-seconds", type=float, default=10.0)
     parser.add_argument("--frame-size", default="800x600")
     parser.add_argument("--repeat", type=int, default=1)
+    parser.add_argument("--skip-64", action="store_true", help="only the 224-px bundle")
     parser.add_argument("--backends", default="auto,onnxruntime,torch")
     parser.add_argument("--int8", action="store_true")
     parser.add_argument("--int8-steps", type=int, default=60)
@@ -288,7 +294,9 @@ def main() -> None:
             make_bundle(bundle, px)
         results[f"exports_{px}"] = prepare_exports(bundle)
     backends = args.backends.split(",")
-    plan = [(224, b, args.seconds) for b in backends] + [(64, b, args.seconds) for b in ("auto", "torch")]
+    plan = [(224, b, args.seconds) for b in backends]
+    if not args.skip_64:
+        plan += [(64, b, args.seconds) for b in ("auto", "torch")]
     if args.short_seconds < args.seconds:
         plan.append((224, "auto", args.short_seconds))
     for px, backend, seconds in plan:
@@ -304,7 +312,8 @@ def main() -> None:
             f"imports "
             f"{best['imports_s']:.2f}, models {best['load_models_s']:.2f}, frame scoring "
             f"{best['frame_scoring_s']:.2f}, report files {best['report_s']:.2f}); "
-            f"backend {best['backend']}; "
+            f"backend {best['backend']}; CPU time [s]: process {best['process_cpu_s']:.1f}, frame scoring "
+            f"{best['scoring_cpu_s']:.1f}; "
             f"peak {best['vmhwm_mib']:.0f} MiB",
             flush=True,
         )
@@ -318,6 +327,8 @@ def main() -> None:
         speedup = torch_run["frame_scoring_s"] / auto["frame_scoring_s"]
         targets["scoring_speedup_vs_torch"] = speedup
         targets["process_speedup_vs_torch"] = torch_run["process_wall_s"] / auto["process_wall_s"]
+        targets["scoring_cpu_ratio_torch_over_auto"] = torch_run["scoring_cpu_s"] / auto["scoring_cpu_s"]
+        targets["process_cpu_s_over_duration"] = auto["process_cpu_s"] / auto["duration_s"]
         if speedup < 2.0:
             results["missed"].append(f"frame scoring {speedup:.2f}x faster than torch eager < 2")
     if args.short_seconds < args.seconds:
