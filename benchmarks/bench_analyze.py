@@ -160,7 +160,8 @@ def int8_section(workdir: Path, session: Path, steps: int, px: int) -> dict[str,
     assert frames is not None
     cnn = load_frame_model(make_bundle(workdir / "int8-224", 224) / "frame_cnn")
     start = time.perf_counter()
-    quantize_frame_model(cnn, [frames[i].image for i in range(0, 64 * 5, 5)])
+    step = max(1, len(frames) // 64)
+    quantize_frame_model(cnn, [frames[i].image for i in range(0, len(frames), step)][:64])
     out["speed"]["quantise_s"] = time.perf_counter() - start
     part = frames[: min(len(frames), 360)]  # 120 scored frames at stride 3
     for backend in ["torch", *backends]:
@@ -256,6 +257,7 @@ def main() -> None:
     parser.add_argument("--skip-64", action="store_true", help="only the 224-px bundle")
     parser.add_argument("--backends", default="auto,onnxruntime,torch")
     parser.add_argument("--int8", action="store_true")
+    parser.add_argument("--int8-only", action="store_true", help="only the int8 section")
     parser.add_argument("--int8-steps", type=int, default=60)
     parser.add_argument("--int8-px", type=int, default=128)
     parser.add_argument(
@@ -293,6 +295,11 @@ def main() -> None:
         if not (bundle / "bundle.json").is_file():
             make_bundle(bundle, px)
         results[f"exports_{px}"] = prepare_exports(bundle)
+    if args.int8_only:
+        results["int8"] = int8_section(root, sessions[args.seconds], args.int8_steps, args.int8_px)
+        if args.out:
+            args.out.write_text(json.dumps(results, indent=2) + "\n")
+        return
     backends = args.backends.split(",")
     plan = [(224, b, args.seconds) for b in backends]
     if not args.skip_64:
