@@ -9,6 +9,7 @@ import numpy as np
 import typer
 
 from spinefuse.errors import ConfigError
+from spinefuse.protocol import optimal_setpoint_n
 from spinefuse.sim.anatomy import sample_subject
 from spinefuse.sim.cohort import CohortSpec, simulate_cohort
 from spinefuse.sim.corruptions import CorruptionRates
@@ -76,7 +77,7 @@ def session_cmd(
     setpoint: Annotated[
         float | None,
         typer.Option(
-            "--setpoint", help="Force set point [N] (default: 10 below BMI 23, 15 above, the paper's rule)."
+            "--setpoint", help="Force set point [N] (default: 10 below BMI 23, 15 from 23, the paper's rule)."
         ),
     ] = None,
     speed: Annotated[float, typer.Option("--speed", help="Scan speed [mm/s].")] = 20.0,
@@ -105,7 +106,7 @@ def session_cmd(
             muscularity=muscularity,
             ranges=fam.anatomy,
         )
-        force = setpoint if setpoint is not None else (15.0 if subject.bmi > 23 else 10.0)
+        force = setpoint if setpoint is not None else optimal_setpoint_n(subject.bmi)
         config = SimulationConfig(
             protocol=ScanProtocol(force_setpoint_n=force, speed_mm_s=speed),
             corruptions=_rates(corruptions),

@@ -5,9 +5,11 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
+import pytest
 from typer.testing import CliRunner
 
 from spinefuse.io import open_session
+from spinefuse.protocol import optimal_setpoint_n
 from spinefuse_cli.main import app
 
 runner = CliRunner()
@@ -26,6 +28,17 @@ def test_simulate_session_writes_a_valid_labelled_recording(tmp_path: Path) -> N
     assert session.frames is not None and session.frames.shape == (30, 40)
     assert session.labels is not None and len(session.labels.levels) == 5
     assert runner.invoke(app, ["validate", str(out)]).exit_code == 0
+
+
+@pytest.mark.parametrize("bmi", [22.9, 23.0, 23.1])
+def test_simulate_session_default_setpoint_follows_the_library_rule(tmp_path: Path, bmi: float) -> None:
+    out = tmp_path / "s.mcap"
+    args = ["simulate", "session", "--out", str(out), "--bmi", str(bmi), "--frame-size", "40x30"]
+    result = runner.invoke(app, args)
+    assert result.exit_code == 0, result.output
+    session = open_session(out)
+    assert session.metadata["force_setpoint_n"] == optimal_setpoint_n(session.metadata["bmi"])
+    assert session.metadata["force_setpoint_n"] == (10.0 if bmi < 23.0 else 15.0)
 
 
 def test_simulate_cohort_writes_a_manifest(tmp_path: Path) -> None:
