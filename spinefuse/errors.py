@@ -41,6 +41,18 @@ class SchemaError(SpinefuseError):
         super().__init__(f"{source}: " + "; ".join(problems))
 
 
+class DocumentError(SpinefuseError):
+    """A JSON document spinefuse reads back (a stage log, a results file, a sidecar) is missing or corrupt.
+
+    `reason` is 'missing' or 'corrupt'; `detail` says what is wrong."""
+
+    def __init__(self, path: str | Path, reason: str, message: str) -> None:
+        self.path = Path(path)
+        self.reason = reason
+        self.detail = message
+        super().__init__(f"{self.path}: {message}")
+
+
 class ConfigError(SpinefuseError):
     """An option or configuration value is invalid."""
 

@@ -29,8 +29,9 @@ from typing import Any, NamedTuple
 
 from ..errors import ConfigError
 from ..evaluate.levels import METHOD_NAMES, PAPER_TABLE_IV, LevelScore, SessionScores, table_iv
+from ..fsutil import write_folder
 from ..protocol import BMI_THRESHOLD, is_optimal
-from .cache import RESULT_FILE, write_files_atomically
+from .cache import RESULT_FILE
 from .run import RUN_KIND, SUMMARY_FILE
 
 REPORT_DIR = "report"
@@ -577,7 +578,7 @@ def write_cohort_report(out_dir: str | Path) -> CohortReport:
         report_markdown(results, rows),
         report_html(results, rows),
     )
-    written = write_files_atomically(
+    written = write_folder(
         results.out_dir / REPORT_DIR,
         {name: text.encode() for name, text in zip(REPORT_FILES, contents, strict=True)},
     )

@@ -22,9 +22,7 @@ from __future__ import annotations
 
 import hashlib
 import json
-import os
 import re
-import secrets
 import shutil
 from dataclasses import dataclass
 from datetime import UTC, datetime
@@ -32,6 +30,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from .. import __version__
+from ..fsutil import json_text, swap_folder, write_new_file
 
 if TYPE_CHECKING:
     from ..analyze import AnalyzeOptions
@@ -156,27 +155,6 @@ def is_complete(result_dir: Path, key: CacheKey) -> bool:
     return True
 
 
-def _fsync_dir(path: Path) -> None:
-    try:
-        fd = os.open(path, os.O_RDONLY)
-    except OSError:
-        return
-    try:
-        os.fsync(fd)
-    except OSError:
-        pass
-    finally:
-        os.close(fd)
-
-
-def write_file(path: Path, data: bytes) -> None:
-    """Write `data` to `path` and flush it to disk (the folder is a temporary one: no rename needed)."""
-    with path.open("wb") as f:
-        f.write(data)
-        f.flush()
-        os.fsync(f.fileno())
-
-
 def write_key(result_dir: Path, key: CacheKey, **extra: Any) -> Path:
     """Write `key.json` last into a result folder: the key, its parts, the size of every other file."""
     files = {
@@ -189,7 +167,7 @@ def write_key(result_dir: Path, key: CacheKey, **extra: Any) -> Path:
     }
     doc.update(extra)
     path = result_dir / KEY_FILE
-    write_file(path, (json.dumps(doc, indent=2, default=str) + "\n").encode())
+    write_new_file(path, json_text(doc, default=str).encode())
     return path
 
 
@@ -203,38 +181,10 @@ def fresh_partial(out_dir: Path, session_id: str) -> Path:
 
 
 def commit(partial: Path, final: Path) -> None:
-    """Move a complete result folder into place, replacing an older result of the session.
-
-    A folder cannot be replaced in one rename, so the old one is first renamed aside (hidden) and removed
-    after; a crash between the two renames leaves no result (the next run recomputes), never a mix."""
-    old: Path | None = None
-    if final.exists():
-        old = final.with_name(f".{final.name}.old-{secrets.token_hex(4)}")
-        os.replace(final, old)
-    os.replace(partial, final)
-    _fsync_dir(final.parent)
-    if old is not None:
-        shutil.rmtree(old, ignore_errors=True)
+    """Move a complete result folder into place, replacing an older result of the session
+    (`fsutil.swap_folder`: the old result or the new one, never a mix)."""
+    swap_folder(partial, final)
 
 
 def discard(partial: Path) -> None:
     shutil.rmtree(partial, ignore_errors=True)
-
-
-def write_files_atomically(out_dir: Path, files: dict[str, bytes]) -> dict[str, Path]:
-    """Write several files into `out_dir` (created if missing), all or none: each goes to a temporary
-    name first, and only when all are written are they renamed into place."""
-    out_dir.mkdir(parents=True, exist_ok=True)
-    token = f"{os.getpid()}.{secrets.token_hex(4)}"
-    temps: list[tuple[Path, Path]] = []
-    try:
-        for name, data in files.items():
-            tmp = out_dir / f".{name}.{token}{PARTIAL_SUFFIX}"
-            temps.append((tmp, out_dir / name))
-            write_file(tmp, data)
-        for tmp, path in temps:
-            os.replace(tmp, path)
-    finally:
-        for tmp, _ in temps:
-            tmp.unlink(missing_ok=True)
-    return {name: out_dir / name for name in files}

@@ -38,6 +38,7 @@ from typing import TYPE_CHECKING, Any, Literal
 
 from ..analyze import Analysis, AnalyzeOptions, analyze_session, software_versions
 from ..errors import ConfigError, SpinefuseError
+from ..fsutil import json_text, write_json, write_new_file
 from ..fusion.bundle import ModelBundle, load_bundle
 from ..io.fingerprint import input_sha256
 from ..report import json_ready, write_report
@@ -55,8 +56,6 @@ from .cache import (
     models_sha256,
     session_dir,
     session_dirname,
-    write_file,
-    write_files_atomically,
     write_key,
 )
 
@@ -298,7 +297,7 @@ def process_session(task: CohortTask, job: CohortJob) -> SessionOutcome:
         key = replace(key, input_sha256=analysis.input_sha256)  # what was analysed, should the file change
         write_report(analysis, partial)
         doc = json_ready(result_document(analysis, task))
-        write_file(partial / RESULT_FILE, (json.dumps(doc, indent=2, allow_nan=False) + "\n").encode())
+        write_new_file(partial / RESULT_FILE, json_text(doc, allow_nan=False).encode())
         write_key(partial, key, session_id=task.session_id, source=str(task.path))
         commit(partial, final)
         partial = None
@@ -615,5 +614,4 @@ def _write_summary(
         "counts": counts,
         "sessions": [o.to_dict() for o in outcomes],
     }
-    text = json.dumps(json_ready(doc), indent=2, allow_nan=False) + "\n"
-    return write_files_atomically(out, {SUMMARY_FILE: text.encode()})[SUMMARY_FILE]
+    return write_json(out / SUMMARY_FILE, json_ready(doc), allow_nan=False)

@@ -10,7 +10,7 @@ from typing import Any
 
 import pytest
 
-import spinefuse.cohort.cache as cache_module
+import spinefuse.fsutil as fsutil
 from spinefuse.cohort import group_rows, load_results, write_cohort_report
 from spinefuse.cohort.aggregate import REPORT_FILES, bmi_group
 from spinefuse.cohort.run import RUN_KIND
@@ -202,7 +202,7 @@ def test_tables_add_up_by_hand(tmp_path: Path) -> None:
 
 def test_the_report_is_written_whole_or_not_at_all(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
     _write_run(tmp_path)
-    real = cache_module.write_file
+    real = fsutil.write_new_file
     calls = []
 
     def fail_on_the_fourth(path: Path, data: bytes) -> None:
@@ -211,11 +211,12 @@ def test_the_report_is_written_whole_or_not_at_all(tmp_path: Path, monkeypatch: 
             raise OSError("disk full")
         real(path, data)
 
-    monkeypatch.setattr(cache_module, "write_file", fail_on_the_fourth)
+    monkeypatch.setattr(fsutil, "write_new_file", fail_on_the_fourth)
     with pytest.raises(OSError, match="disk full"):
         write_cohort_report(tmp_path)
-    assert list((tmp_path / "report").iterdir()) == []
-    monkeypatch.setattr(cache_module, "write_file", real)
+    assert not (tmp_path / "report").exists()
+    assert not [p for p in tmp_path.iterdir() if p.name.endswith(".partial")]
+    monkeypatch.setattr(fsutil, "write_new_file", real)
     files = write_cohort_report(tmp_path).files
     assert sorted(p.name for p in (tmp_path / "report").iterdir()) == sorted(REPORT_FILES)
     assert all(p.stat().st_size > 0 for p in files)

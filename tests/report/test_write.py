@@ -4,12 +4,15 @@ from __future__ import annotations
 
 import base64
 import json
+import os
 from pathlib import Path
 
 import pytest
 
+import spinefuse.fsutil as fsutil
 import spinefuse.report.write as write_module
 from spinefuse.analyze import Analysis
+from spinefuse.errors import ConfigError
 from spinefuse.report import (
     FILE_NAMES,
     ReportFiles,
@@ -65,7 +68,7 @@ def test_a_failing_renderer_writes_nothing(
 def test_a_failing_write_leaves_no_file_and_no_temporary(
     analysis: Analysis, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
-    real = write_module._write_temp
+    real = fsutil.write_new_file
     written: list[Path] = []
 
     def fails_on_the_fourth(path: Path, data: bytes) -> None:
@@ -75,11 +78,79 @@ def test_a_failing_write_leaves_no_file_and_no_temporary(
         real(path, data)
         written.append(path)
 
-    monkeypatch.setattr(write_module, "_write_temp", fails_on_the_fourth)
+    monkeypatch.setattr(fsutil, "write_new_file", fails_on_the_fourth)
     out = tmp_path / "out"
     out.mkdir()
     (out / "levels.csv").write_text("old")
     with pytest.raises(OSError, match="No space left"):
         write_report(analysis, out)
-    assert len(written) == 3 and all(p.parent == out and p.name.endswith(".partial") for p in written)
+    assert len(written) == 3 and all(
+        p.parent.parent == out.parent and p.parent.name.endswith(".partial") for p in written
+    )
     assert [p.name for p in out.iterdir()] == ["levels.csv"] and (out / "levels.csv").read_text() == "old"
+    assert [p.name for p in tmp_path.iterdir()] == ["out"]
+
+
+def _state(out: Path) -> dict[str, bytes] | None:
+    return {p.name: p.read_bytes() for p in out.iterdir()} if out.exists() else None
+
+
+@pytest.mark.parametrize("exchange", [True, False], ids=["exchange", "two-renames"])
+def test_an_interrupted_write_leaves_the_old_report_or_the_new_one(
+    analysis: Analysis, tmp_path: Path, monkeypatch: pytest.MonkeyPatch, exchange: bool
+) -> None:
+    out = tmp_path / "out"
+    write_report(analysis, out)
+    new = _state(out)
+    old = {name: f"old {name}".encode() for name in NAMES}
+    real_replace, real_exchange = os.replace, fsutil._exchange
+    outcomes = set()
+    for k in range(1, 7):  # stop at each rename in turn (a kill at that point)
+        for name, data in old.items():
+            (out / name).write_bytes(data)
+        calls = 0
+
+        def step(k: int = k) -> None:
+            nonlocal calls
+            calls += 1
+            if calls == k:
+                raise KeyboardInterrupt
+
+        def replace(src: object, dst: object) -> None:
+            step()
+            real_replace(src, dst)  # type: ignore[arg-type]
+
+        def exchanged(a: Path, b: Path) -> bool:
+            step()
+            return exchange and real_exchange(a, b)
+
+        with monkeypatch.context() as m:
+            m.setattr(os, "replace", replace)
+            m.setattr(fsutil, "_exchange", exchanged)
+            try:
+                write_report(analysis, out)
+                outcomes.add("new")
+            except KeyboardInterrupt:
+                outcomes.add("interrupted")
+        state = _state(out)
+        if exchange:  # one step: the old report or the new one, always there
+            assert state in (old, new), k
+        else:  # the old one renamed aside first: old, new, or (between the renames) none; never a mix
+            assert state in (old, new, None), k
+            if state is None:
+                (aside,) = (p for p in tmp_path.iterdir() if p.name.startswith(".out.old-"))
+                assert _state(aside) == old
+                real_replace(aside, out)
+        assert not [p for p in tmp_path.iterdir() if p.name.endswith(".partial")]
+    assert outcomes == {"new", "interrupted"}
+
+
+def test_a_folder_holding_other_files_is_refused(analysis: Analysis, tmp_path: Path) -> None:
+    out = tmp_path / "out"
+    out.mkdir()
+    (out / "notes.txt").write_text("mine")
+    (out / "report.json").write_text("old")
+    with pytest.raises(ConfigError, match=r"out: holds files that are not part of this output \(notes.txt\)"):
+        write_report(analysis, out)
+    assert sorted(p.name for p in out.iterdir()) == ["notes.txt", "report.json"]
+    assert (out / "notes.txt").read_text() == "mine" and (out / "report.json").read_text() == "old"

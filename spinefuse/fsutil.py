@@ -1,0 +1,211 @@
+"""Files written whole, folders swapped whole, JSON documents read with errors that name the file.
+
+- `write_atomic(path, data)`: one file; the data goes to a hidden temporary beside `path`, is flushed to
+  disk and renamed over `path` (`os.replace`), so a reader sees the old file or the new one, never a part.
+- `write_json(path, doc)`: the same for a JSON document.
+- `write_folder(out_dir, files)`: a set of files that belong together (a report): they are written into a
+  hidden sibling folder, and that folder is swapped with `out_dir` in one step, so an interruption leaves
+  the old set or the new one, never a mix (see `swap_folder`).
+- `read_json(path)`: a JSON document, or `DocumentError` saying whether the file is missing or corrupt.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import errno
+import json
+import os
+import secrets
+import shutil
+from collections.abc import Callable, Collection, Mapping
+from pathlib import Path
+from typing import Any
+
+from .errors import ConfigError, DocumentError
+
+TEMP_SUFFIX = ".partial"
+"""Every temporary file or folder this module makes is hidden (a leading dot) and ends with this."""
+
+_AT_FDCWD = -100
+_RENAME_EXCHANGE = 2
+
+
+def temp_sibling(path: Path) -> Path:
+    """A fresh hidden name beside `path` (``.NAME.PID.RANDOM.partial``)."""
+    return path.with_name(f".{path.name}.{os.getpid()}.{secrets.token_hex(4)}{TEMP_SUFFIX}")
+
+
+def _is_temp(name: str) -> bool:
+    return name.startswith(".") and name.endswith(TEMP_SUFFIX)
+
+
+def write_new_file(path: Path, data: bytes) -> None:
+    """Create the new file `path` (it must not exist; mode 0666 less the umask), write `data` and flush it
+    to disk."""
+    fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o666)
+    with os.fdopen(fd, "wb") as f:
+        f.write(data)
+        f.flush()
+        os.fsync(f.fileno())
+
+
+def fsync_dir(path: Path) -> None:
+    """Flush a folder's entries to disk (best effort: not every platform or file system allows it)."""
+    try:
+        fd = os.open(path, os.O_RDONLY)
+    except OSError:
+        return
+    try:
+        os.fsync(fd)
+    except OSError:
+        pass
+    finally:
+        os.close(fd)
+
+
+def write_atomic(path: str | Path, data: bytes | str) -> Path:
+    """Write `data` (text as UTF-8) to `path` whole: temporary beside it, flushed, renamed over it. The
+    parent folder is created if missing; on failure `path` is as it was and no temporary is left."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = temp_sibling(path)
+    try:
+        write_new_file(tmp, data.encode() if isinstance(data, str) else data)
+        os.replace(tmp, path)
+    finally:
+        tmp.unlink(missing_ok=True)
+    return path
+
+
+def json_text(
+    doc: Any,
+    *,
+    indent: int | None = 2,
+    sort_keys: bool = False,
+    allow_nan: bool = True,
+    default: Callable[[Any], Any] | None = None,
+) -> str:
+    """`doc` as JSON text with a final newline (the form every JSON file of spinefuse has)."""
+    return json.dumps(doc, indent=indent, sort_keys=sort_keys, allow_nan=allow_nan, default=default) + "\n"
+
+
+def write_json(
+    path: str | Path,
+    doc: Any,
+    *,
+    indent: int | None = 2,
+    sort_keys: bool = False,
+    allow_nan: bool = True,
+    default: Callable[[Any], Any] | None = None,
+) -> Path:
+    """Write `doc` as JSON to `path` whole (`write_atomic`)."""
+    text = json_text(doc, indent=indent, sort_keys=sort_keys, allow_nan=allow_nan, default=default)
+    return write_atomic(path, text)
+
+
+def read_json(path: str | Path, *, what: str = "JSON document", expect: type | None = dict) -> Any:
+    """The JSON document in `path`, of type `expect` (None: any). Raises `DocumentError` with
+    ``reason`` 'missing' when there is no such file and 'corrupt' when it cannot be read or parsed, or
+    holds another type; the message names the file and what it should have held (`what`)."""
+    path = Path(path)
+    try:
+        text = path.read_bytes().decode("utf-8")
+    except FileNotFoundError:
+        raise DocumentError(path, "missing", f"no {what} here") from None
+    except IsADirectoryError:
+        raise DocumentError(path, "corrupt", f"is a folder, not a {what}") from None
+    except UnicodeDecodeError as exc:
+        raise DocumentError(path, "corrupt", f"not a {what} (not UTF-8 text: {exc.reason})") from None
+    except OSError as exc:
+        raise DocumentError(path, "corrupt", f"cannot read the {what}: {exc.strerror or exc}") from None
+    try:
+        doc = json.loads(text)
+    except (ValueError, RecursionError) as exc:
+        raise DocumentError(path, "corrupt", f"not a valid {what} ({exc})") from None
+    if expect is not None and not isinstance(doc, expect):
+        raise DocumentError(
+            path, "corrupt", f"a {what} must hold a JSON {_json_type(expect)}, not {_json_type(type(doc))}"
+        )
+    return doc
+
+
+def _json_type(t: type) -> str:
+    names = {dict: "object", list: "array", str: "string", int: "number", float: "number", bool: "boolean"}
+    return names.get(t, "null" if t is type(None) else t.__name__)
+
+
+def _exchange(a: Path, b: Path) -> bool:
+    """Swap two paths in one step (Linux `renameat2(RENAME_EXCHANGE)`); False where that is unavailable."""
+    try:
+        renameat2 = ctypes.CDLL(None, use_errno=True).renameat2
+    except (OSError, AttributeError):
+        return False
+    rc = renameat2(_AT_FDCWD, os.fsencode(a), _AT_FDCWD, os.fsencode(b), _RENAME_EXCHANGE)
+    if rc == 0:
+        return True
+    err = ctypes.get_errno()
+    if err in (errno.EINVAL, errno.ENOSYS, errno.ENOTSUP, errno.EOPNOTSUPP):
+        return False  # the file system cannot exchange: fall back to two renames
+    raise OSError(err, os.strerror(err), str(b))
+
+
+def swap_folder(staged: Path, final: Path) -> None:
+    """Put the complete folder `staged` in place of `final` (replaced if it exists; `staged` is gone after).
+
+    Where the platform can exchange two paths in one step (Linux), readers see the old folder or the new
+    one, never neither; elsewhere the old one is first renamed aside (hidden) and removed after, so an
+    interruption between the two renames leaves no folder at `final` (the old one lies beside it, hidden),
+    never a mix of old and new files."""
+    if final.exists() and _exchange(staged, final):
+        shutil.rmtree(staged, ignore_errors=True)  # the old folder, now at the staged name
+        fsync_dir(final.parent)
+        return
+    old: Path | None = None
+    if final.exists():
+        old = final.with_name(f".{final.name}.old-{secrets.token_hex(4)}")
+        os.replace(final, old)
+    os.replace(staged, final)
+    fsync_dir(final.parent)
+    if old is not None:
+        shutil.rmtree(old, ignore_errors=True)
+
+
+def write_folder(
+    out_dir: str | Path,
+    files: Mapping[str, bytes],
+    *,
+    owned: Collection[str] = (),
+    writer: Callable[[Path, bytes], None] | None = None,
+) -> dict[str, Path]:
+    """Make `out_dir` hold exactly `files` (name → content), whole or not at all.
+
+    The files are written into a hidden sibling folder, flushed, and that folder is swapped in
+    (`swap_folder`). `out_dir` must be missing, empty, or hold only names of `files` or `owned` (older
+    outputs of the same writer); a folder with anything else is refused with `ConfigError` before anything
+    is written, since swapping it would remove what the writer does not own. On failure `out_dir` is as it
+    was and no temporary is left. `writer` writes one new file (default `write_new_file`)."""
+    out_dir = Path(out_dir)
+    allowed = set(files) | set(owned)
+    if out_dir.is_dir():
+        foreign = sorted(p.name for p in out_dir.iterdir() if p.name not in allowed and not _is_temp(p.name))
+        if foreign:
+            shown = ", ".join(foreign[:5]) + (f" and {len(foreign) - 5} more" if len(foreign) > 5 else "")
+            raise ConfigError(
+                f"{out_dir}: holds files that are not part of this output ({shown}); writing it there "
+                "would replace them: choose an empty folder (or a new one)"
+            )
+    elif out_dir.exists():
+        raise ConfigError(f"{out_dir}: is a file, not a folder")
+    out_dir.parent.mkdir(parents=True, exist_ok=True)
+    staged = temp_sibling(out_dir)
+    write = writer or write_new_file
+    try:
+        staged.mkdir()
+        for name, data in files.items():
+            write(staged / name, data)
+        fsync_dir(staged)
+        swap_folder(staged, out_dir)
+    finally:
+        if staged.exists():
+            shutil.rmtree(staged, ignore_errors=True)
+    return {name: out_dir / name for name in files}
