@@ -10,7 +10,8 @@
     summary.md   our numbers beside the paper's, marked SIMULATED
 
 `stages.json` logs each completed stage; a second call with the same configuration skips every stage whose
-outputs are complete (a different configuration in the same folder is refused).
+outputs are complete and runs again a stage that failed (a different configuration in the same folder is
+refused, and so is a stages.json that cannot be read: `DocumentError`).
 """
 
 from __future__ import annotations
@@ -26,7 +27,8 @@ from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any
 
-from .errors import ConfigError, SpinefuseError
+from .errors import ConfigError, DocumentError, SpinefuseError
+from .fsutil import read_json
 from .log import logger
 from .train.cnn import CNNTrainConfig
 from .train.fusion import FusionTrainConfig
@@ -140,11 +142,12 @@ class _Log:
         self.path = out / STAGE_LOG
         self.key = config.key()
         doc: dict[str, Any] = {}
-        if self.path.is_file():
-            try:
-                doc = json.loads(self.path.read_text())
-            except ValueError:
-                doc = {}
+        if self.path.exists():
+            doc = read_json(self.path, what="stage log of spinefuse reproduce")
+            if not isinstance(doc.get("stages", {}), dict) or not isinstance(doc.get("runs", []), list):
+                raise DocumentError(
+                    self.path, "corrupt", "not a stage log of reproduce ('stages' or 'runs' malformed)"
+                )
             if doc.get("config_key") not in (None, self.key):
                 raise ConfigError(
                     f"{out}: made with other settings (config key {doc.get('config_key')}, now {self.key}); "
@@ -156,12 +159,9 @@ class _Log:
         self.doc.setdefault("runs", doc.get("runs", []))
 
     def done(self, stage: str, out: Path) -> bool:
+        """Whether `stage` completed (status 'ok' and its output there); a failed stage is run again."""
         entry = self.doc["stages"].get(stage)
-        return (
-            bool(entry)
-            and entry.get("status") in ("ok", "failed")
-            and (entry.get("status") == "failed" or (out / OUTPUTS[stage]).is_file())
-        )
+        return isinstance(entry, dict) and entry.get("status") == "ok" and (out / OUTPUTS[stage]).is_file()
 
     def record(self, stage: str, seconds: float, status: str, error: str | None = None) -> None:
         self.doc["stages"][stage] = {

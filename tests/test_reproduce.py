@@ -7,7 +7,8 @@ from pathlib import Path
 
 import pytest
 
-from spinefuse.errors import ConfigError
+import spinefuse.reproduce as reproduce_module
+from spinefuse.errors import ConfigError, DocumentError, SpinefuseError
 from spinefuse.reproduce import OUTPUTS, STAGE_LOG, ReproduceConfig, reproduce
 from spinefuse.train.cnn import CNNTrainConfig
 from spinefuse.train.fusion import FusionTrainConfig
@@ -114,3 +115,55 @@ def test_a_fusion_study_without_validation_scores_is_refused(tmp_path: Path) -> 
     (tmp_path / OUTPUTS["fusion"]).write_text(json.dumps(doc))
     with pytest.raises(ConfigError, match="no validation scores"):
         _bundle(tmp_path, _tiny())
+
+
+def _fake_stages(monkeypatch: pytest.MonkeyPatch, calls: list[str], fail: set[str]) -> None:
+    """Replace every stage but the summary by one that writes its output (or fails, for those in `fail`)."""
+    for stage in ("simulate", "cnn", "fusion", "bundle", "cohort", "facet", "figures"):
+
+        def run(out: Path, *args: object, stage: str = stage) -> None:
+            calls.append(stage)
+            if stage in fail:
+                raise SpinefuseError(f"{stage} broke")
+            (out / OUTPUTS[stage]).parent.mkdir(parents=True, exist_ok=True)
+            (out / OUTPUTS[stage]).write_text("{}")
+
+        monkeypatch.setattr(reproduce_module, f"_{stage}", run)
+
+
+def test_a_failed_stage_is_run_again(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    calls: list[str] = []
+    _fake_stages(monkeypatch, calls, fail={"facet"})
+    config = ReproduceConfig(facet=True)
+    first = reproduce(tmp_path, config)
+    assert first.failed == {"facet": "facet broke"} and "facet" not in first.ran
+    assert json.loads((tmp_path / STAGE_LOG).read_text())["stages"]["facet"]["status"] == "failed"
+    assert "the facet stage failed (facet broke)" in (tmp_path / "summary.md").read_text()
+
+    calls.clear()
+    _fake_stages(monkeypatch, calls, fail=set())
+    second = reproduce(tmp_path, config)
+    assert calls == ["facet"]  # the failed stage again, nothing else
+    assert second.ran == ["facet", "summary"] and second.failed == {}
+    assert json.loads((tmp_path / STAGE_LOG).read_text())["stages"]["facet"]["status"] == "ok"
+
+
+@pytest.mark.parametrize(
+    ("text", "problem"),
+    [
+        ('{"config_key": "abc", "stages": {', "not a valid stage log"),
+        ("[1, 2]", "must hold a JSON object, not array"),
+        ('{"stages": [1]}', "'stages' or 'runs' malformed"),
+        ("", "not a valid stage log"),
+    ],
+)
+def test_a_corrupt_stage_log_is_refused_naming_the_file(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch, text: str, problem: str
+) -> None:
+    calls: list[str] = []
+    _fake_stages(monkeypatch, calls, fail=set())
+    (tmp_path / STAGE_LOG).write_text(text)
+    with pytest.raises(DocumentError, match=problem) as err:
+        reproduce(tmp_path, ReproduceConfig())
+    assert str(err.value).startswith(f"{tmp_path / STAGE_LOG}: ") and err.value.reason == "corrupt"
+    assert calls == [] and (tmp_path / STAGE_LOG).read_text() == text  # nothing ran, the log kept
