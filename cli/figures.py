@@ -35,7 +35,7 @@ def figures(
             index, results = make_figures(results_dir, out, force_figures=force_figures)
     for r in results:
         if r.skipped:
-            console.print(f"skipped {r.name}: missing {r.missing}", markup=False)
+            console.print(f"skipped {r.name}: {r.reason}", markup=False)
         else:
             console.print(f"wrote {r.name}", markup=False)
     console.print(f"index: {index}", markup=False)

@@ -14,7 +14,8 @@ class FigureResult:
     """A figure (`figure` set) or a table (`tables`: file suffix → content, e.g. {'md': ..., 'csv': ...}).
 
     `data` holds the plotted arrays / tabulated values (what tests check). A result with `missing` set was
-    skipped: its inputs were not there, and `missing` says which."""
+    skipped: `missing` names the input it lacked and `why` says what was wrong with it when it was there
+    but unusable (corrupt, or without the section needed); `reason` is the sentence to show."""
 
     name: str
     caption: str
@@ -23,15 +24,22 @@ class FigureResult:
     tables: dict[str, str] = field(default_factory=dict)
     simulated: bool = False
     missing: str | None = None
+    why: str | None = None
 
     @property
     def skipped(self) -> bool:
         return self.missing is not None
 
+    @property
+    def reason(self) -> str:
+        """Why the result was skipped: 'missing PATH', or what was wrong with the input that was there."""
+        return self.why or f"missing {self.missing}"
 
-def skipped(name: str, caption: str, missing: str) -> FigureResult:
-    """The placeholder of a figure whose inputs are missing."""
-    return FigureResult(name, caption, missing=missing)
+
+def skipped(name: str, caption: str, missing: str, why: str | None = None) -> FigureResult:
+    """The placeholder of a figure whose input `missing` is absent (`why` None) or unusable (`why` says
+    how)."""
+    return FigureResult(name, caption, missing=missing, why=why)
 
 
 def sim_prefix(simulated: bool) -> str:

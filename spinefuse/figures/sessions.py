@@ -9,12 +9,14 @@ why (`train.fusion_study.describe_conditions`)."""
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from ..errors import DocumentError
+from ..fsutil import read_json
+from ..log import logger
 from ..train.fusion_study import describe_conditions
 from .result import FigureResult, sim_prefix
 from .style import LEVEL_COLOURS, METHOD_COLOURS, SIGNAL_COLOURS, mark_simulated, new_figure
@@ -23,17 +25,18 @@ CASES = ("good", "noisy US", "noisy force")
 METHOD_ORDER = ("force", "us", "fusion")
 
 
-def load_reports(cohort_dir: str | Path) -> list[dict[str, Any]]:
-    """Every session's report.json under ``cohort_dir/sessions`` (sorted by session id)."""
+def load_reports(cohort_dir: str | Path, unreadable: list[str] | None = None) -> list[dict[str, Any]]:
+    """Every session's report.json under ``cohort_dir/sessions`` (sorted by session id). One that cannot
+    be read is skipped with a warning in the log, and what was wrong with it is appended to `unreadable`."""
     root = Path(cohort_dir) / "sessions"
     out = []
     for path in sorted(root.glob("*/report.json")) if root.is_dir() else []:
         try:
-            doc = json.loads(path.read_text())
-        except (OSError, ValueError):
-            continue
-        if isinstance(doc, dict):
-            out.append(doc)
+            out.append(read_json(path, what="session report"))
+        except DocumentError as exc:
+            logger.warning("figures: skipped %s", exc)
+            if unreadable is not None:
+                unreadable.append(str(exc))
     return out
 
 

@@ -74,8 +74,8 @@ def write_figures(results: Sequence[FigureResult], out_dir: str | Path, *, title
         md.append("## Skipped\n")
         page.append("<h2>Skipped</h2><ul>")
         for r in skipped:
-            md.append(f"- {r.name}: skipped, missing {r.missing}")
-            page.append(f"<li>{html.escape(r.name)}: skipped, missing {html.escape(str(r.missing))}</li>")
+            md.append(f"- {r.name}: skipped, {r.reason}")
+            page.append(f"<li>{html.escape(r.name)}: skipped, {html.escape(r.reason)}</li>")
         md.append("")
         page.append("</ul>")
     doc = (

@@ -259,3 +259,50 @@ def test_figures_command_skips_missing_inputs(tmp_path: Path) -> None:
     assert (out / "table_ii.md").is_file() and "table_iv: skipped" in (out / "index.md").read_text()
     missing = CliRunner().invoke(app, ["figures", str(tmp_path / "nope"), "--out", str(out)])
     assert missing.exit_code == 1 and "no such folder" in missing.stderr
+
+
+def test_corrupt_inputs_are_reported_as_corrupt_not_missing(
+    tmp_path: Path, caplog: pytest.LogCaptureFixture
+) -> None:
+    results = tmp_path / "results"
+    (results / "cnn").mkdir(parents=True)
+    (results / "cnn" / "study.json").write_text(json.dumps({"simulated": True}))  # no table_ii
+    (results / "fusion").mkdir()
+    (results / "fusion" / "fusion.json").write_text('{"sessions": ')  # cut short
+    (results / "cohort" / "sessions" / "s1").mkdir(parents=True)
+    (results / "cohort" / "sessions" / "s1" / "report.json").write_bytes(b"\xff\xfe not text")
+    with caplog.at_level("WARNING", logger="spinefuse"):
+        index, made = make_figures(results, tmp_path / "out", force_figures=False)
+    by_name = {r.name: r for r in made}
+    fusion = results / "fusion" / "fusion.json"
+    assert by_name["table_iv"].reason.startswith(f"{fusion}: not a valid fusion study (fusion.json)")
+    assert by_name["table_iv"].reason.endswith("(corrupt, not missing)")
+    assert by_name["table_ii"].reason == f"{results / 'cnn' / 'study.json'} holds no 'table_ii' section"
+    report = results / "cohort" / "sessions" / "s1" / "report.json"
+    assert by_name["signals_cases"].reason.startswith("no readable ") and "1 corrupt" in by_name[
+        "signals_cases"
+    ].reason
+    assert f"{report}: not a session report (not UTF-8 text" in by_name["signals_cases"].reason
+    assert by_name["facet_errors"].reason == f"missing {results / 'facet' / 'facets.json'}"
+    text = index.read_text()
+    assert f"table_iv: skipped, {fusion}: not a valid fusion study" in text
+    assert f"table_iv: skipped, missing {fusion}" not in text
+    assert any(str(report) in r.getMessage() and r.levelname == "WARNING" for r in caplog.records)
+    assert any(str(fusion) in r.getMessage() and r.levelname == "WARNING" for r in caplog.records)
+
+
+def test_one_corrupt_session_report_is_skipped_with_a_warning(
+    tmp_path: Path, caplog: pytest.LogCaptureFixture
+) -> None:
+    from spinefuse.figures import load_reports
+
+    reports = _cohort(tmp_path)
+    bad = tmp_path / "sessions" / "zz-broken" / "report.json"
+    bad.parent.mkdir()
+    bad.write_text("[]")
+    unreadable: list[str] = []
+    with caplog.at_level("WARNING", logger="spinefuse"):
+        loaded = load_reports(tmp_path, unreadable)
+    assert [r["session_id"] for r in loaded] == sorted(r["session_id"] for r in reports)
+    assert unreadable == [f"{bad}: a session report must hold a JSON object, not array"]
+    assert [r.getMessage() for r in caplog.records] == [f"figures: skipped {unreadable[0]}"]
