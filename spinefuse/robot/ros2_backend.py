@@ -26,6 +26,7 @@ raises a ConfigError that says so.
 from __future__ import annotations
 
 import importlib
+import logging
 import time
 from collections.abc import Sequence
 from dataclasses import dataclass, field
@@ -36,6 +37,7 @@ import numpy.typing as npt
 from scipy.spatial.transform import Rotation
 
 from ..errors import ConfigError
+from ..log import logger
 from .backend import BackendInfo, CapturedFrame, PoseSample, RobotState, Samples, WrenchSample
 from .grabber import FrameGrabber
 
@@ -105,6 +107,8 @@ class Ros2Backend:
         self._prev_pose: PoseSample | None = None
         self._last_wrench: WrenchSample | None = None
         self._tf_buffer: Any = None
+        self._tf_misses = 0
+        self._tf_miss_reason: str | None = None
         if cfg.pose_topic is not None:
             self._node.create_subscription(geometry.PoseStamped, cfg.pose_topic, self._on_pose, cfg.qos_depth)
         else:
@@ -167,12 +171,30 @@ class Ros2Backend:
     def _poll_tf(self) -> None:
         if self._tf_buffer is None:
             return
+        cfg = self.config
         try:
-            tf = self._tf_buffer.lookup_transform(
-                self.config.base_frame, self.config.tip_frame, self._rclpy_time.Time()
-            )
-        except Exception:  # not yet available; tf2 raises several lookup exception types
+            tf = self._tf_buffer.lookup_transform(cfg.base_frame, cfg.tip_frame, self._rclpy_time.Time())
+        except Exception as exc:  # tf2 raises several lookup exception types (not yet available, no path)
+            self._tf_misses += 1
+            why = f"{type(exc).__name__}: {exc}"
+            if why != self._tf_miss_reason:  # each new reason once, not at every poll
+                self._tf_miss_reason = why
+                logger.log(
+                    logging.INFO if self._last_pose is None else logging.WARNING,  # startup vs lost mid-scan
+                    "ros2 backend: no pose from tf %s -> %s (%s); poll skipped, the lookup retried",
+                    cfg.base_frame,
+                    cfg.tip_frame,
+                    why,
+                )
             return
+        if self._tf_misses:
+            logger.info(
+                "ros2 backend: tf %s -> %s available after %d skipped poll(s)",
+                cfg.base_frame,
+                cfg.tip_frame,
+                self._tf_misses,
+            )
+            self._tf_misses, self._tf_miss_reason = 0, None
         t_ns = _stamp_ns(tf.header.stamp)
         if self._last_pose is None or t_ns > self._last_pose.t_ns:
             self._add_pose(t_ns, tf.transform.translation, tf.transform.rotation)
