@@ -13,7 +13,7 @@ import zlib
 from collections import OrderedDict
 from collections.abc import Iterator
 from dataclasses import dataclass
-from pathlib import Path
+from pathlib import Path, PurePosixPath, PureWindowsPath
 from typing import Any
 
 import numpy as np
@@ -113,12 +113,25 @@ def _header_lines(path: Path) -> tuple[dict[str, str], dict[int, dict[str, str]]
     raise AssertionError("unreachable")
 
 
+def _data_path(path: Path, data_file: str) -> Path:
+    """The detached data file named by ElementDataFile, inside the header's folder (or a folder under it);
+    an absolute path, a drive, or a '..' step out of it is refused."""
+    posix = PurePosixPath(data_file.replace("\\", "/"))
+    if posix.is_absolute() or PureWindowsPath(data_file).drive or ".." in posix.parts:
+        raise RecordingError(
+            path,
+            f"ElementDataFile = {data_file!r}: the data file must lie in the header's folder "
+            f"({path.parent}); absolute paths and '..' are refused",
+        )
+    return path.parent.joinpath(*posix.parts)
+
+
 def read_header(path: Path) -> PlusHeader:
     """Parse the header and check the declared volume against the data size before anything is read."""
     fields, frames, data_file, offset = _header_lines(path)
     if data_file.upper() == "LIST" or "%" in data_file or not data_file:
         raise RecordingError(path, f"ElementDataFile = {data_file!r}: expected LOCAL or one file name")
-    data_path = path if data_file.upper() == "LOCAL" else path.parent / data_file
+    data_path = path if data_file.upper() == "LOCAL" else _data_path(path, data_file)
     if data_path != path:
         if not data_path.is_file():
             raise RecordingError(path, f"data file {data_file!r} (ElementDataFile) not found at {data_path}")

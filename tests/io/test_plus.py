@@ -505,3 +505,33 @@ def test_phantom_random_access_matches_stream(phantom: Path) -> None:
     streamed = {i: f.image for i, f in enumerate(frames) if i in (0, 7, 20)}
     for i in (20, 0, 7):
         np.testing.assert_array_equal(frames[i].image, streamed[i])
+
+
+@pytest.mark.parametrize(
+    "name", ["{abs}", "../outside.raw", "sub/../../outside.raw", "..\\outside.raw", "C:\\data\\outside.raw"]
+)
+def test_element_data_file_outside_the_header_folder_is_refused(tmp_path: Path, name: str) -> None:
+    outside = tmp_path / "outside.raw"
+    folder = tmp_path / "rec"
+    folder.mkdir()
+    write_sequence(folder / "donor.mhd", raw_file="donor.raw")  # a valid detached pair to borrow from
+    (folder / "donor.raw").replace(outside)
+    header = (folder / "donor.mhd").read_text().replace(
+        "ElementDataFile = donor.raw", f"ElementDataFile = {name.format(abs=outside)}"
+    )
+    path = folder / "m.mhd"
+    path.write_text(header)
+    _bad(path, "the data file must lie in the header's folder .*absolute paths and '..' are refused")
+
+
+def test_element_data_file_in_a_subfolder_is_read(tmp_path: Path) -> None:
+    path = write_sequence(tmp_path / "m.mhd", raw_file="m.raw")
+    before = open_plus(path, OpenOptions())
+    assert before.frames is not None
+    n, last = len(before.frames), before.frames[-1].image.copy()
+    (tmp_path / "data").mkdir()
+    (tmp_path / "m.raw").replace(tmp_path / "data" / "m.raw")
+    path.write_text(path.read_text().replace("ElementDataFile = m.raw", "ElementDataFile = data/m.raw"))
+    moved = open_plus(path, OpenOptions())
+    assert moved.frames is not None and len(moved.frames) == n > 1
+    np.testing.assert_array_equal(moved.frames[-1].image, last)
