@@ -7,10 +7,11 @@ from typing import Annotated
 
 import typer
 
+from spinefuse.checks import check_options
 from spinefuse.errors import ConfigError
-from spinefuse.models.frames import TRAINING_MODES, TrainingMode
+from spinefuse.models.frames import TRAINING_MODES
 from spinefuse.train.cnn import CNNTrainConfig
-from spinefuse.train.cnn_study import run_cnn_study, table_ii_markdown, table_iii_markdown
+from spinefuse.train.cnn_study import run_cnn_study, study_folds, table_ii_markdown, table_iii_markdown
 
 from .common import console, progress_bar, user_errors
 
@@ -31,7 +32,10 @@ def cnn_cmd(
         list[str] | None,
         typer.Option("--mode", help="Training mode(s): finetune, last-layer, random (default: all three)."),
     ] = None,
-    folds: Annotated[int, typer.Option(help="Cross-validation folds over the train+val subjects.")] = 5,
+    folds: Annotated[
+        int | None,
+        typer.Option(help="Cross-validation folds over the train+val subjects (default: 5; 2 with --quick)."),
+    ] = None,
     epochs: Annotated[int | None, typer.Option(help="Epochs per run (paper: 30).")] = None,
     input_size: Annotated[int | None, typer.Option(help="Square input size [px] (paper: 224).")] = None,
     dataset: Annotated[str, typer.Option(help="Manifest dataset to train on (paper: 1).")] = "1",
@@ -52,11 +56,7 @@ def cnn_cmd(
 ) -> None:
     """Cross-validate the frame CNNs (Table II) and test the best on held-out subjects (Table III)."""
     with user_errors():
-        modes: list[TrainingMode] = []
-        for m in mode or list(TRAINING_MODES):
-            if m not in TRAINING_MODES:
-                raise ConfigError(f"unknown training mode {m!r} (one of {', '.join(TRAINING_MODES)})")
-            modes.append(m)
+        modes = check_options("training mode", mode or TRAINING_MODES, TRAINING_MODES)
         base = CNNTrainConfig.quick() if quick else CNNTrainConfig()
         overrides: dict[str, object] = {"seed": seed, "threads": threads, "imagenet": imagenet_weights}
         if epochs is not None:
@@ -66,7 +66,7 @@ def cnn_cmd(
         from dataclasses import replace
 
         base = replace(base, **overrides)  # type: ignore[arg-type]
-        folds_used = 2 if quick and folds == 5 else folds
+        folds_used = study_folds(folds, quick=quick)
         with progress_bar() as bar:
             loading = bar.add_task("reading labelled frames", total=None)
             training = bar.add_task("training", total=None, visible=False)

@@ -21,6 +21,7 @@ from typing import Any
 
 import numpy as np
 
+from ..checks import check_options
 from ..errors import ConfigError
 from ..models.frames import TRAINING_MODES, TrainingMode, architecture
 from .cnn import CNNTrainConfig, Progress, evaluate_checkpoint, train_model
@@ -33,6 +34,19 @@ PAPER_TABLE_II = {
     "vgg11_bn": {"random": (0.635, 0.15), "finetune": (0.878, 0.055), "last-layer": (0.63, 0.03)},
 }
 """The paper's Table II (5-fold CV accuracy, mean and std), for side-by-side reports."""
+PAPER_FOLDS = 5
+"""The paper's cross-validation: 5 folds over the train+val subjects."""
+QUICK_FOLDS = 2
+"""Folds of a quick study (`CNNTrainConfig.quick`) unless folds are given."""
+
+
+def study_folds(folds: int | None, *, quick: bool = False) -> int:
+    """The folds a study runs: `folds` when given, else 2 for a quick study and the paper's 5 otherwise."""
+    if folds is None:
+        return QUICK_FOLDS if quick else PAPER_FOLDS
+    if isinstance(folds, bool) or not isinstance(folds, int) or folds < 2:
+        raise ConfigError(f"cross-validation needs at least 2 folds, not {folds!r}")
+    return folds
 
 
 INNER_VAL_FRACTION = 0.25
@@ -155,6 +169,8 @@ def run_cnn_study(
     """Cross-validate every architecture × mode, then train and test the best; write tables to `out_dir`."""
     base = base or CNNTrainConfig()
     archs = [architecture(a).name for a in architectures]
+    modes = check_options("training mode", modes, TRAINING_MODES)
+    folds = study_folds(folds)
     for mode in modes:
         if mode != "random" and base.imagenet is None:
             raise ConfigError(

@@ -15,7 +15,7 @@ from spinefuse.models.checkpoint import load_state, save_tensors
 from spinefuse.models.frames import build_frame_model
 from spinefuse.sim.cohort import CohortSpec, simulate_cohort
 from spinefuse.train.cnn import CNNTrainConfig, train_model
-from spinefuse.train.cnn_study import cross_validate_fold, inner_split, run_cnn_study
+from spinefuse.train.cnn_study import cross_validate_fold, inner_split, run_cnn_study, study_folds
 from spinefuse.train.data import (
     GAP,
     VERTEBRA,
@@ -249,3 +249,10 @@ def test_training_refuses_an_empty_validation_set(cohort: Path, tmp_path: Path) 
         train_model(frames, empty, TINY, tmp_path / "run")
     with pytest.raises(ConfigError, match="at least 1 epoch"):
         train_model(frames, frames, replace(TINY, epochs=0), tmp_path / "run")
+
+
+def test_study_folds_quick_means_two_unless_given() -> None:
+    assert study_folds(None) == 5 and study_folds(None, quick=True) == 2
+    assert study_folds(5, quick=True) == 5 and study_folds(3) == 3
+    with pytest.raises(ConfigError, match="at least 2 folds, not 1"):
+        study_folds(1, quick=True)

@@ -1,0 +1,42 @@
+"""Checks of option values, one message style: ``unknown <what> 'value' (one of a, b, c)``.
+
+Library functions check what they are given with these, so a bad value reaches the user as a
+`ConfigError` with the same wording whichever command or function it went through."""
+
+from __future__ import annotations
+
+from collections.abc import Iterable, Sequence
+from typing import TypeVar
+
+from .errors import ConfigError
+
+T = TypeVar("T")
+
+
+def check_option(what: str, value: object, allowed: Iterable[T]) -> T:
+    """`value` when it is one of `allowed`; else `ConfigError`: "unknown WHAT 'value' (one of ...)"."""
+    choices = list(allowed)
+    for choice in choices:
+        if value == choice:
+            return choice
+    raise ConfigError(f"unknown {what} {value!r} (one of {', '.join(str(c) for c in choices)})")
+
+
+def check_options(what: str, values: Iterable[object], allowed: Sequence[T]) -> list[T]:
+    """Every one of `values` checked by `check_option` (in their order)."""
+    return [check_option(what, v, allowed) for v in values]
+
+
+def check_range(
+    what: str, value: float, low: float, high: float, *, unit: str = "", integer: bool = False
+) -> float:
+    """`value` when `low <= value <= high` (and finite); else `ConfigError`:
+    "WHAT 80 is outside LOW-HIGH UNIT"."""
+    ok = isinstance(value, int | float) and low <= value <= high
+    if ok and integer and not float(value).is_integer():
+        ok = False
+    if not ok:
+        suffix = f" {unit}" if unit else ""
+        shown = f"{value:g}" if isinstance(value, int | float) else repr(value)
+        raise ConfigError(f"{what} {shown} is outside {low:g}-{high:g}{suffix}")
+    return value

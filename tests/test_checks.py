@@ -1,0 +1,28 @@
+"""`spinefuse.checks`: one message style for bad option values."""
+
+from __future__ import annotations
+
+import pytest
+
+from spinefuse.checks import check_option, check_options, check_range
+from spinefuse.errors import ConfigError
+
+
+def test_check_option_returns_the_allowed_value_or_names_the_choices() -> None:
+    assert check_option("mode", "b", ("a", "b")) == "b"
+    assert check_options("mode", ["b", "a", "b"], ("a", "b")) == ["b", "a", "b"]
+    with pytest.raises(ConfigError, match=r"^unknown mode 'c' \(one of a, b\)$"):
+        check_options("mode", ["a", "c"], ("a", "b"))
+    with pytest.raises(ConfigError, match=r"^unknown level 0 \(one of 1, 2\)$"):
+        check_option("level", 0, (1, 2))
+
+
+def test_check_range_bounds_are_inclusive() -> None:
+    assert check_range("--bmi", 15.0, 15.0, 45.0) == 15.0 and check_range("--bmi", 45, 15.0, 45.0) == 45
+    with pytest.raises(ConfigError, match=r"^--bmi 80 is outside 15-45 kg/m²$"):
+        check_range("--bmi", 80.0, 15.0, 45.0, unit="kg/m²")
+    with pytest.raises(ConfigError, match="nan is outside"):
+        check_range("--bmi", float("nan"), 15.0, 45.0)
+    with pytest.raises(ConfigError, match=r"2\.5 is outside"):
+        check_range("n", 2.5, 1, 5, integer=True)
+
