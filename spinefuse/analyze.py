@@ -1,6 +1,6 @@
 """`analyze`: one recording → signals → force-only, US-only and fusion level localisation → scores.
 
-The road of DESIGN.md §3 for one session, with what each stage took. Nothing here writes files
+The pipeline of README.md ("Layout") for one session, with what each stage took. Nothing here writes files
 (`spinefuse.report` does). A method that cannot run on the session (a missing stream, a missing model)
 is kept with the reason, and the others still run.
 

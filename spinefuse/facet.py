@@ -1,6 +1,6 @@
 """`detect_facets`: one paramedian-sagittal sweep → facet probability per frame → left and right facet planes.
 
-The facet application of DESIGN.md §2: a facet classifier (`spinefuse train facet`, sidecar kind
+The facet application of the paper: a facet classifier (`spinefuse train facet`, sidecar kind
 'facet-classifier', classes ['non-facet', 'facet']) scores every frame; the two most probable frames at least
 `min_separation_mm` apart are the facet planes (`spinefuse.evaluate.facets`, which also states the side
 convention). Each plane is given as a position along the sweep [mm from the first pose sample, the label

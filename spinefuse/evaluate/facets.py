@@ -1,6 +1,6 @@
 """Facet-joint planes from a paramedian-sagittal sweep, and the paper's facet scoring.
 
-The facet application (DESIGN.md §2): at the chosen level the probe turns 90° and sweeps laterally across
+The paper's facet application: at the chosen level the probe turns 90° and sweeps laterally across
 the back; a frame classifier gives each frame a facet probability, and the two most probable frames are
 the left and right facet planes.
 

@@ -1,1 +1,1 @@
-"""Models: the per-frame vertebra/gap CNNs (and, later, the fusion network) with their checkpoints."""
+"""Models: the per-frame CNNs, the MS-TCN level localiser, frame scoring, and their checkpoints."""

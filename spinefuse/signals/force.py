@@ -1,6 +1,6 @@
 """The force signal: the tangential (along-spine) contact force, filtered, normalised, on the spatial grid.
 
-Pipeline (DESIGN.md §2): take the force component along the scan direction; remove the drift (start/stop
+Pipeline (the paper's): take the force component along the scan direction; remove the drift (start/stop
 friction build-up, thermal drift) by subtracting a 2nd-order Butterworth low-pass; low-pass the result;
 resample on the grid; normalise to [0, 1]. Filter semantics, in one place:
 

@@ -1,6 +1,6 @@
 """The ultrasound signal: per-frame vertebra probabilities → low-pass → a 1D signal on the spatial grid.
 
-Pipeline (DESIGN.md §2): the probability of each frame, low-passed with a 2nd-order Butterworth at 0.3 Hz,
+Pipeline (the paper's): the probability of each frame, low-passed with a 2nd-order Butterworth at 0.3 Hz,
 resampled on the grid along the spine. Filter semantics are those of `signals.force` (one place): the
 cut-off is where one pass has gain 1/√2; zero-phase (`sosfiltfilt`, offline) the gain there is 0.5,
 causal (`sosfilt`, online) 1/√2 with a lag.

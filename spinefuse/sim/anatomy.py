@@ -4,7 +4,7 @@ Coordinates: `s` [mm] runs along the spine from the start of the scan (over the 
 `d` [mm] runs from the skin into the body. Values and their sources (approximate population ranges):
 
 * Level spacing (centre to centre of neighbouring lumbar spinous processes) 30–45 mm, with small
-  level-to-level variation — lumbar vertebral body height ~25–30 mm plus disc ~10 mm (DESIGN.md §2 and
+  level-to-level variation — lumbar vertebral body height ~25–30 mm plus disc ~10 mm (the paper and
   standard anatomy texts).
 * Spinous-process extent along the spine (its cranio-caudal height at the tip) 15–22 mm; the rest of each
   spacing is the interspinous gap.

@@ -1,1 +1,1 @@
-"""Training recipes (kept outside the model code): the frame CNN, and later the fusion network."""
+"""Training recipes (outside the model code): the frame CNN, the fusion localisers, the facet classifier."""

@@ -1,6 +1,6 @@
 """Training the vertebra/gap frame CNN the paper's way, with subject-level cross-validation.
 
-Recipe (DESIGN.md §2): Adam, cross-entropy, lr 5e-4 decayed ×0.1 every 5 epochs, 30 epochs, class-balanced
+Recipe (the paper's): Adam, cross-entropy, lr 5e-4 decayed ×0.1 every 5 epochs, 30 epochs, class-balanced
 frames; ResNet18, DenseNet121 and VGG11-bn, each trained in three modes (ImageNet init + fine-tune all;
 ImageNet init + last layer only; random init). Epochs are selected on the validation subjects only.
 Every run saves a checkpoint (safetensors + JSON sidecar) after each epoch and resumes from it.

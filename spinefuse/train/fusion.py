@@ -3,7 +3,7 @@
 One sequence per session: the force signal and the ultrasound signal on a common 1 mm grid (channels in
 that order), the per-sample class from the labels (`evaluate.levels` scheme), and a mask of valid samples.
 Variants use the same network and settings: 'fusion' (both channels), 'force' and 'us' (one channel each).
-Recipe (DESIGN.md §2): Adam lr 5e-4, batch 1, 110 epochs, the MS-TCN loss; the epoch is chosen on the
+Recipe (the paper's): Adam lr 5e-4, batch 1, 110 epochs, the MS-TCN loss; the epoch is chosen on the
 validation sequences only (most correctly classified levels, then lowest loss).
 
 The sidecar also carries what decoding and calibration need at analysis time (`fusion.localiser`): the
