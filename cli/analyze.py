@@ -19,6 +19,7 @@ from .common import (
     RecordingArg,
     RelianceOpt,
     StrideOpt,
+    TfOpt,
     TimeBaseOpt,
     TopicOpt,
     console,
@@ -70,6 +71,7 @@ def analyze(
     wrench_topic: TopicOpt = None,
     frames_topic: TopicOpt = None,
     probability_topic: TopicOpt = None,
+    tf_child_frame: TfOpt = None,
     mapping: MappingOpt = None,
     fmt: FormatOpt = None,
 ) -> None:
@@ -90,6 +92,7 @@ def analyze(
             wrench_topic=wrench_topic,
             frames_topic=frames_topic,
             probability_topic=probability_topic,
+            tf_child_frame=tf_child_frame,
         )
         if stride < 1:
             raise ConfigError("--stride must be at least 1")

@@ -56,6 +56,9 @@ TimeBaseOpt = Annotated[
     ),
 ]
 TopicOpt = Annotated[str | None, typer.Option(help="Topic to use for this role (overrides detection).")]
+TfOpt = Annotated[str | None, typer.Option(help="Child frame of the probe in /tf.")]
+"""The recording options every command that opens a recording takes: --time-base, --pose-topic,
+--wrench-topic, --frames-topic, --probability-topic, --tf-child-frame, --mapping (`open_options`)."""
 MappingOpt = Annotated[
     Path | None,
     typer.Option(

@@ -22,6 +22,7 @@ from .common import (
     FormatOpt,
     MappingOpt,
     RecordingArg,
+    TfOpt,
     TimeBaseOpt,
     TopicOpt,
     console,
@@ -61,7 +62,6 @@ train_app.command("bundle")(train_bundle_cmd)
 app.add_typer(train_app, name="train")
 
 JsonOpt = Annotated[bool, typer.Option("--json", help="Print JSON instead of tables.")]
-TfOpt = Annotated[str | None, typer.Option(help="Child frame of the probe in /tf.")]
 
 
 @app.command()

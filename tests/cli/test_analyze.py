@@ -137,3 +137,23 @@ def test_a_saturated_probability_column_abstains(external: Path, tiny_bundle: Pa
         and "contrast 0.000 < 0.05" in doc["methods"]["us"]["reason"]
     )
     assert doc["signal_check"]["signals"]["us"]["contrast"] == 0.0
+
+
+def test_analyze_takes_every_recording_option(
+    labelled_session: Path, tiny_bundle: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    import spinefuse.analyze as analyze_module
+    from spinefuse.errors import ConfigError
+
+    seen = {}
+
+    def analyse(recording: Path, bundle: object, options: object, **kwargs: object) -> None:
+        seen.update(kwargs)
+        raise ConfigError("stopped before the analysis")
+
+    monkeypatch.setattr(analyze_module, "analyze_session", analyse)
+    args = ["--tf-child-frame", "probe_tip", "--time-base", "header", "--pose-topic", "/p"]
+    result = runner.invoke(app, ["analyze", str(labelled_session), "--models", str(tiny_bundle), *args])
+    assert result.exit_code == 1 and "stopped before the analysis" in result.output
+    options = seen["open_options"]
+    assert (options.tf_child_frame, options.time_base, options.pose_topic) == ("probe_tip", "header", "/p")
