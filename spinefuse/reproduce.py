@@ -18,7 +18,6 @@ from __future__ import annotations
 
 import hashlib
 import json
-import os
 import shutil
 import time
 from collections.abc import Callable
@@ -28,7 +27,7 @@ from pathlib import Path
 from typing import Any
 
 from .errors import ConfigError, DocumentError, SpinefuseError
-from .fsutil import read_json
+from .fsutil import read_json, write_atomic
 from .log import logger
 from .train.cnn import CNNTrainConfig
 from .train.fusion import FusionTrainConfig
@@ -129,10 +128,7 @@ class ReproduceResult:
 
 
 def _write_text(path: Path, text: str) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.partial")
-    tmp.write_text(text)
-    os.replace(tmp, path)
+    write_atomic(path, text)
 
 
 class _Log:
@@ -279,7 +275,7 @@ def _cnn(out: Path, config: ReproduceConfig, report: Progress) -> None:
 
 
 def _study_checkpoint(out: Path) -> Path:
-    doc = json.loads((out / OUTPUTS["cnn"]).read_text())
+    doc = read_json(out / OUTPUTS["cnn"], what="CNN study")
     return Path(doc["checkpoint"])
 
 
@@ -322,7 +318,7 @@ def _bundle(out: Path, config: ReproduceConfig) -> None:
     from .signals.settings import SignalSettings
     from .train.fusion_study import choose_seed
 
-    fusion = json.loads((out / OUTPUTS["fusion"]).read_text())
+    fusion = read_json(out / OUTPUTS["fusion"], what="fusion study")
     validation = fusion.get("validation")
     if not isinstance(validation, dict) or set(validation) != set(fusion["checkpoints"]):
         raise ConfigError(
@@ -383,11 +379,14 @@ def _figures(out: Path, config: ReproduceConfig) -> None:
 
 
 def _read(path: Path) -> dict[str, Any] | None:
+    """A stage's output for the summary, or None (logged when the file is there but unreadable)."""
     try:
-        doc = json.loads(path.read_text())
-    except (OSError, ValueError):
+        doc: dict[str, Any] = read_json(path)
+    except DocumentError as exc:
+        if exc.reason != "missing":
+            logger.warning("reproduce: summary leaves out %s", exc)
         return None
-    return doc if isinstance(doc, dict) else None
+    return doc
 
 
 def _summary(out: Path, config: ReproduceConfig, log: _Log) -> None:

@@ -30,7 +30,8 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from .. import __version__
-from ..fsutil import json_text, swap_folder, write_new_file
+from ..errors import DocumentError
+from ..fsutil import json_text, read_json, swap_folder, write_new_file
 
 if TYPE_CHECKING:
     from ..analyze import AnalyzeOptions
@@ -133,10 +134,10 @@ def partial_dir(out_dir: Path, session_id: str) -> Path:
 def read_key(result_dir: Path) -> dict[str, Any] | None:
     """The `key.json` of a result folder, or None when it is missing or unreadable."""
     try:
-        doc = json.loads((result_dir / KEY_FILE).read_text())
-    except (OSError, ValueError):
+        doc: dict[str, Any] = read_json(result_dir / KEY_FILE, what="result key")
+    except DocumentError:
         return None
-    return doc if isinstance(doc, dict) else None
+    return doc
 
 
 def is_complete(result_dir: Path, key: CacheKey) -> bool:

@@ -21,7 +21,6 @@ its split, the configuration and model hashes; `spinefuse.cohort.aggregate` tabu
 from __future__ import annotations
 
 import importlib
-import json
 import os
 import secrets
 import threading
@@ -37,8 +36,8 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any, Literal
 
 from ..analyze import Analysis, AnalyzeOptions, analyze_session, software_versions
-from ..errors import ConfigError, SpinefuseError
-from ..fsutil import json_text, write_json, write_new_file
+from ..errors import ConfigError, DocumentError, SpinefuseError
+from ..fsutil import json_text, read_json, write_json, write_new_file
 from ..fusion.bundle import ModelBundle, load_bundle
 from ..io.fingerprint import input_sha256
 from ..report import json_ready, write_report
@@ -271,8 +270,8 @@ def result_document(analysis: Analysis, task: CohortTask) -> dict[str, Any]:
 
 def _read_simulated(result_dir: Path) -> bool | None:
     try:
-        value = json.loads((result_dir / RESULT_FILE).read_text()).get("simulated")
-    except (OSError, ValueError, AttributeError):
+        value = read_json(result_dir / RESULT_FILE, what="session result").get("simulated")
+    except DocumentError:
         return None
     return bool(value) if value is not None else None
 

@@ -6,10 +6,10 @@ from __future__ import annotations
 
 import html
 import io
-import os
 from collections.abc import Sequence
 from pathlib import Path
 
+from ..fsutil import write_atomic
 from .result import FigureResult
 from .style import RC, SIMULATED
 
@@ -20,9 +20,7 @@ PNG_DPI = 150
 
 
 def _write(path: Path, content: bytes) -> None:
-    tmp = path.with_name(f".{path.name}.partial")
-    tmp.write_bytes(content)
-    os.replace(tmp, path)
+    write_atomic(path, content)
 
 
 def _render(result: FigureResult, fmt: str) -> bytes:

@@ -35,6 +35,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any, NamedTuple
 
 from ..errors import ConfigError
+from ..fsutil import write_json
 from ..log import logger
 from ..signals.settings import SignalSettings
 from .localiser import Localiser, load_localiser
@@ -174,11 +175,7 @@ def write_bundle(
     }
     if ranges is not None:
         doc["trained_ranges"] = ranges.to_dict()
-    out = root / BUNDLE_FILE
-    tmp = root / f".{BUNDLE_FILE}.partial"
-    tmp.write_text(json.dumps(doc, indent=2, default=str) + "\n")
-    os.replace(tmp, out)
-    return out
+    return write_json(root / BUNDLE_FILE, doc, default=str)
 
 
 def bundle_files(root: Path) -> set[str] | None:

@@ -14,6 +14,7 @@ from typing import Any
 
 from .. import __version__
 from ..errors import ConfigError
+from ..fsutil import temp_sibling, write_json
 
 SIDECAR_SUFFIX = ".json"
 
@@ -43,13 +44,14 @@ def save_tensors(path: str | Path, tensors: dict[str, Any], sidecar: dict[str, A
     weights = Path(path).with_suffix(".safetensors")
     weights.parent.mkdir(parents=True, exist_ok=True)
     state = {k: v.detach().cpu().contiguous() for k, v in tensors.items()}
-    tmp = weights.with_name(f".{weights.name}.partial")
-    save_file(state, str(tmp), metadata={"format": "pt", "spinefuse": __version__})
-    doc = dict(sidecar) | {"software": {"spinefuse": __version__}, "weights_sha256": file_sha256(tmp)}
-    side_tmp = sidecar_of(weights).with_name(f".{sidecar_of(weights).name}.partial")
-    side_tmp.write_text(json.dumps(doc, indent=2, sort_keys=True, default=str) + "\n")
-    os.replace(tmp, weights)
-    os.replace(side_tmp, sidecar_of(weights))
+    tmp = temp_sibling(weights)
+    try:
+        save_file(state, str(tmp), metadata={"format": "pt", "spinefuse": __version__})
+        doc = dict(sidecar) | {"software": {"spinefuse": __version__}, "weights_sha256": file_sha256(tmp)}
+        os.replace(tmp, weights)
+    finally:
+        tmp.unlink(missing_ok=True)
+    write_json(sidecar_of(weights), doc, sort_keys=True, default=str)  # names the weights by their hash
     return weights
 
 

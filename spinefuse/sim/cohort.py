@@ -17,8 +17,6 @@ seed and the session's index, so a cohort is the same whatever the number of wor
 
 from __future__ import annotations
 
-import json
-import os
 from collections.abc import Callable, Sequence
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass, replace
@@ -28,6 +26,7 @@ from typing import Any
 import numpy as np
 
 from ..errors import ConfigError
+from ..fsutil import write_json
 from .anatomy import LEVELS, AnatomyRanges, Subject, sample_subject
 from .corruptions import CorruptionRates
 from .dynamics import ScanProtocol
@@ -224,13 +223,8 @@ def simulate_cohort(
     if fam is not None:
         manifest["name"] = f"spinefuse simulated cohort, family {fam.name} (seed {seed})"
         manifest["description"] += f" Randomisation family {fam.name!r}: {fam.description}."
-        family_doc = out / FAMILY_FILE
-        family_doc.write_text(json.dumps({"seed": seed, **fam.describe()}, indent=2) + "\n")
-    path = out / "cohort.manifest.json"
-    tmp = path.with_name(f".{path.name}.partial")
-    tmp.write_text(json.dumps(manifest, indent=2) + "\n")
-    os.replace(tmp, path)
-    return path
+        write_json(out / FAMILY_FILE, {"seed": seed, **fam.describe()})
+    return write_json(out / "cohort.manifest.json", manifest)
 
 
 def _manifest(

@@ -13,7 +13,6 @@ from __future__ import annotations
 import csv
 import io
 import json
-import os
 from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
@@ -23,6 +22,7 @@ import numpy as np
 
 from ..checks import check_options
 from ..errors import ConfigError
+from ..fsutil import write_atomic
 from ..models.frames import TRAINING_MODES, TrainingMode, architecture
 from .cnn import CNNTrainConfig, Progress, evaluate_checkpoint, train_model
 from .data import FrameSet, balanced, load_frames, read_manifest, subject_folds
@@ -336,6 +336,4 @@ def write_study(result: StudyResult, out: Path, base: CNNTrainConfig, folds: int
         ("table_ii.csv", rows.getvalue()),
         ("study.json", json.dumps(doc, indent=2, default=str) + "\n"),
     ):
-        tmp = out / f".{name}.partial"
-        tmp.write_text(content)
-        os.replace(tmp, out / name)
+        write_atomic(out / name, content)

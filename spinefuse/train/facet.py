@@ -20,7 +20,6 @@ detector (uniform random frame probabilities, same plane picking) computed on th
 from __future__ import annotations
 
 import json
-import os
 from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
@@ -38,6 +37,7 @@ from ..evaluate.facets import (
     chance_errors,
     facet_table,
 )
+from ..fsutil import write_atomic
 from ..io import Labels, Session, open_session
 from ..models.checkpoint import load_state, save_tensors
 from ..models.frames import Preprocessing
@@ -426,6 +426,4 @@ def write_facet_report(result: FacetTrainResult, manifest: Path | str | None = N
         ("facets.md", facets_markdown(result, manifest)),
         ("facets.json", json.dumps(doc, indent=2, default=str) + "\n"),
     ):
-        tmp = out / f".{name}.partial"
-        tmp.write_text(content)
-        os.replace(tmp, out / name)
+        write_atomic(out / name, content)

@@ -12,8 +12,8 @@ before and after the temperature fitted on the validation subjects, a reliabilit
 
 from __future__ import annotations
 
+import io
 import json
-import os
 from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
@@ -25,6 +25,7 @@ import numpy.typing as npt
 from ..errors import ConfigError
 from ..evaluate.compare import CompareConfig, PairedComparison, fusion_claim
 from ..evaluate.levels import BACKGROUND, METHOD_NAMES, N_CLASSES, SessionScores, score_session, table_iv
+from ..fsutil import write_atomic
 from ..fusion.localiser import LocaliseConfig, load_localiser
 from ..io import open_session
 from ..models.scoring import load_frame_model
@@ -440,13 +441,11 @@ def write_fusion_study(study: FusionStudy, out: Path, base: FusionTrainConfig, s
     }
     if study.calibration:
         fig = reliability_figure(study.pooled_calibration(), simulated=study.simulated)
-        tmp = out / ".reliability.png.partial"
-        fig.savefig(tmp, format="png", dpi=120)
-        os.replace(tmp, out / "reliability.png")
+        png = io.BytesIO()
+        fig.savefig(png, format="png", dpi=120)
+        write_atomic(out / "reliability.png", png.getvalue())
     for name, content in (
         ("fusion.md", "\n".join(lines) + "\n"),
         ("fusion.json", json.dumps(doc, indent=2, default=str)),
     ):
-        tmp = out / f".{name}.partial"
-        tmp.write_text(content)
-        os.replace(tmp, out / name)
+        write_atomic(out / name, content)
