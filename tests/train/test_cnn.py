@@ -91,8 +91,11 @@ def test_study_writes_tables_and_a_loadable_checkpoint(cohort: Path, tmp_path: P
     assert gg + gv == vg + vv == result.test["n"] // 2  # the test frames are class-balanced
     assert result.test["accuracy"] == pytest.approx((gg + vv) / result.test["n"])
     tables = (tmp_path / "study" / "tables.md").read_text()
-    assert "SIMULATED" in tables and "| resnet18 | " in tables and "0.817 ± 0.118" in tables
-    assert "| gap | " in tables and "| vertebra | " in tables
+    ours = f"{np.mean(accs):.3f} ± {np.std(accs):.3f}"  # our folds' accuracy, beside the paper's
+    assert "SIMULATED" in tables and f"| resnet18 | {ours} | 0.817 ± 0.118 |" in tables
+    (gg, gv), (vg, vv) = result.test["confusion"]
+    assert f"| gap | {gg} | {gv} |" in tables and f"| vertebra | {vg} | {vv} |" in tables
+    assert f"accuracy {result.test['accuracy']:.3f} (paper: 0.938" in tables
     doc = json.loads((tmp_path / "study" / "study.json").read_text())
     assert doc["simulated"] is True and doc["table_ii"][0]["random"]["folds"] == accs
     details = doc["fold_details"]["resnet18"]["random"]

@@ -89,8 +89,13 @@ def test_training_beats_chance_and_writes_a_consistent_table(cohort: Path, tmp_p
     assert doc["table"] == facet_table(errors).to_dict()
     assert doc["table"]["within"] == sum(e < 5.0 for e in errors)
     text = (out / "facets.md").read_text()
-    assert "SIMULATED" in text and "| 37/40 | 2.08 ± 2.63 |" in text and "| 3/40 | 8.43 ± 8.98 |" in text
-    assert f"| within 5 mm | {result.table.within}/10 |" in text
+    assert "SIMULATED" in text
+    for name, group, paper in (
+        ("within", [e for e in errors if e < 5.0], "37/40 | 2.08 ± 2.63"),
+        ("beyond", [e for e in errors if e >= 5.0], "3/40 | 8.43 ± 8.98"),
+    ):  # our planes and errors, recomputed from the detections, beside the paper's
+        ours = f"{np.mean(group):.2f} ± {np.std(group):.2f}" if group else "–"
+        assert f"| {name} 5 mm | {len(group)}/10 | {ours} | {paper} |" in text, name
     assert not list(out.glob(".*.partial"))
     # learned something: better than the chance detector (random frame probabilities, same plane picking)
     # on the same sweeps: ~21 % of planes within 5 mm, mean error ~12 mm. Training seeds 0–4 gave 6–9 of

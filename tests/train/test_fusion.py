@@ -5,8 +5,10 @@ from __future__ import annotations
 from pathlib import Path
 
 import numpy as np
+import numpy.typing as npt
 import pytest
 
+from spinefuse.fusion.sequence import Sequence1D
 from spinefuse.io import Labels, LevelSegment
 from spinefuse.models.checkpoint import load_state
 from spinefuse.models.mstcn import MSTCN, MSTCNConfig
@@ -14,9 +16,11 @@ from spinefuse.train.fusion import FusionTrainConfig, make_sequence, predict, tr
 
 
 def _sequence(k: int, rng: np.random.Generator, force_noise: float, us_noise: float):  # type: ignore[no-untyped-def]
-    """Signals of a simulated scan: levels ~36 mm apart; force bumps and US plateaus over each level."""
-    x = np.arange(0.0, 230.0, 1.0)
-    centres = 45.0 + 36.0 * np.arange(5) + rng.normal(0, 2, 5)
+    """Signals of a simulated scan: force bumps and US plateaus over each level. The first level starts
+    anywhere in 15-75 mm and the levels lie 28-40 mm apart, so where a level is can only be told from the
+    signals, not from the position along the scan."""
+    x = np.arange(0.0, 280.0, 1.0)
+    centres = rng.uniform(15.0, 75.0) + np.concatenate([[0.0], np.cumsum(rng.uniform(28.0, 40.0, 4))])
     half = rng.uniform(8, 10, 5)
     levels = tuple(
         LevelSegment(name, float(c - h), float(c + h))
@@ -31,10 +35,16 @@ def _sequence(k: int, rng: np.random.Generator, force_noise: float, us_noise: fl
     return make_sequence(f"s{k}", f"S{k}", x, force, us, valid, Labels(levels=levels))
 
 
+def _position_prior(train: list[Sequence1D]) -> npt.NDArray[np.int64]:
+    """What a model that ignores both signals can do best: the commonest class at each grid position."""
+    classes = np.stack([seq.classes for seq in train])
+    return np.array([np.bincount(c[c >= 0], minlength=7).argmax() for c in classes.T], dtype=np.int64)
+
+
 def test_sequence_classes_follow_the_labels() -> None:
     seq = _sequence(0, np.random.default_rng(0), 0.0, 0.0)
     first = seq.labels.levels[0]
-    assert seq.inputs.shape == (2, 230) and seq.inputs.dtype == np.float32
+    assert seq.inputs.shape == (2, 280) and seq.inputs.dtype == np.float32
     assert seq.classes[int(first.start_mm) + 2] == 1  # L5
     assert seq.classes[0] == 0 and seq.classes[-1] == 0  # background before L5 and after L1
     gap_at = int((seq.labels.levels[0].end_mm + seq.labels.levels[1].start_mm) / 2)
@@ -61,8 +71,11 @@ def test_fusion_learns_levels_on_held_out_sequences(tmp_path: Path) -> None:
     )
     # chance is ~0 of 15: a level must be named right and overlap its extent by more than half
     assert correct >= 10, correct
+    prior = _position_prior(train)
+    blind = sum(s.correct for seq in test for s in score_levels(prior, seq.positions_mm, seq.labels))
+    assert blind <= 5, blind  # the levels move from session to session: position alone does not find them
     # what decoding and calibration need travels in the sidecar: durations and priors of the training
-    # labels (levels 16-20 mm long, 36 mm apart: gaps of ~18 mm), the temperature fitted on validation
+    # labels (levels 16-20 mm long, 28-40 mm apart: gaps of ~16 mm), the temperature fitted on validation
     assert 16.0 <= sidecar["durations"]["level_mm"]["typical_mm"] <= 20.0
     assert 14.0 <= sidecar["durations"]["gap_mm"]["typical_mm"] <= 22.0
     assert sidecar["durations"]["level_mm"]["n"] == 30 and "training labels" in sidecar["durations"]["source"]

@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from spinefuse.errors import ConfigError
@@ -45,9 +46,15 @@ def test_fusion_study_writes_table_iv_for_each_variant(tmp_path: Path) -> None:
         assert set(by_seed) == {0, 1}
         assert all(len(per) == 1 and per[0].n_levels == 5 for per in by_seed.values()), variant
     text = (tmp_path / "fusion" / "fusion.md").read_text()
-    assert (
-        "SIMULATED" in text and "| Fusion | " in text and "18/20" in text
-    )  # the paper's numbers beside ours
+    assert "SIMULATED" in text
+    paper = {"force": "| Force | 18/20 |", "us": "| US | 16/20 |", "fusion": "| Fusion | 20/20 |"}
+    for variant, by_seed in study.scores.items():  # per seed, our count beside the paper's
+        for seed, per in by_seed.items():
+            ours = f"{sum(s.n_correct for s in per)}/{sum(s.n_levels for s in per)}"
+            table = text.split(f"## Table IV, seed {seed}\n", 1)[1].split("\n## ", 1)[0]
+            assert f"{paper[variant]} {ours} |" in table, (variant, seed)
+    for variant, counts in study.correct_by_seed().items():
+        assert f"| {', '.join(f'{c}/5' for c in counts)} | {np.mean(counts):.1f} ± " in text, variant
     assert "| position prior | " in text and "## Levels not correctly classified" in text
     test_id = sequences["test"][0].session_id
     assert f"- {test_id}: BMI " in text
