@@ -14,23 +14,21 @@ from .common import (
     BackendOpt,
     ForceConventionOpt,
     FormatOpt,
-    MappingOpt,
     ModelsOpt,
     RecordingArg,
+    RecordingOptions,
     RelianceOpt,
     StrideOpt,
-    TfOpt,
-    TimeBaseOpt,
-    TopicOpt,
     console,
     err_console,
-    open_options,
     print_json,
     progress_bar,
+    recording_options,
     user_errors,
 )
 
 
+@recording_options
 def analyze(
     recording: RecordingArg,
     models: ModelsOpt = None,
@@ -66,14 +64,9 @@ def analyze(
             help="Check each signal for a vertebral pattern first; a method whose signals fail abstains.",
         ),
     ] = True,
-    time_base: TimeBaseOpt = None,
-    pose_topic: TopicOpt = None,
-    wrench_topic: TopicOpt = None,
-    frames_topic: TopicOpt = None,
-    probability_topic: TopicOpt = None,
-    tf_child_frame: TfOpt = None,
-    mapping: MappingOpt = None,
     fmt: FormatOpt = None,
+    *,
+    reading: RecordingOptions,
 ) -> None:
     """Locate L5…L1 by force only, ultrasound only and fusion; score them when labelled; write reports."""
     from spinefuse.analyze import AnalyzeOptions, analyze_session
@@ -85,15 +78,7 @@ def analyze(
     from spinefuse.signals.quality import SignalCheckConfig
 
     with user_errors():
-        options = open_options(
-            time_base,
-            mapping,
-            pose_topic=pose_topic,
-            wrench_topic=wrench_topic,
-            frames_topic=frames_topic,
-            probability_topic=probability_topic,
-            tf_child_frame=tf_child_frame,
-        )
+        options = reading.open_options()
         if stride < 1:
             raise ConfigError("--stride must be at least 1")
         scoring = ScoringConfig(stride=stride, backend=backend)

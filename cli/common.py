@@ -2,12 +2,15 @@
 
 from __future__ import annotations
 
+import functools
+import inspect
 import json
 import sys
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from contextlib import contextmanager
+from dataclasses import asdict, dataclass
 from pathlib import Path
-from typing import Annotated, Any
+from typing import Annotated, Any, TypeVar
 
 import typer
 from rich.console import Console
@@ -57,8 +60,6 @@ TimeBaseOpt = Annotated[
 ]
 TopicOpt = Annotated[str | None, typer.Option(help="Topic to use for this role (overrides detection).")]
 TfOpt = Annotated[str | None, typer.Option(help="Child frame of the probe in /tf.")]
-"""The recording options every command that opens a recording takes: --time-base, --pose-topic,
---wrench-topic, --frames-topic, --probability-topic, --tf-child-frame, --mapping (`open_options`)."""
 MappingOpt = Annotated[
     Path | None,
     typer.Option(
@@ -78,6 +79,59 @@ def open_options(time_base: str | None, mapping: Path | None, **overrides: Any) 
         )
     base = load_mapping(mapping) if mapping is not None else OpenOptions()
     return base.merged(time_base=time_base.lower() if time_base else None, **overrides)
+
+
+RECORDING_OPTIONS: dict[str, Any] = {
+    "time_base": TimeBaseOpt,
+    "pose_topic": TopicOpt,
+    "wrench_topic": TopicOpt,
+    "frames_topic": TopicOpt,
+    "probability_topic": TopicOpt,
+    "tf_child_frame": TfOpt,
+    "mapping": MappingOpt,
+}
+"""The options of every command that opens a recording (`recording_options` adds them)."""
+
+
+@dataclass(frozen=True)
+class RecordingOptions:
+    """What the user gave of `RECORDING_OPTIONS`; `open_options()` turns it into `OpenOptions`."""
+
+    time_base: str | None = None
+    pose_topic: str | None = None
+    wrench_topic: str | None = None
+    frames_topic: str | None = None
+    probability_topic: str | None = None
+    tf_child_frame: str | None = None
+    mapping: Path | None = None
+
+    def open_options(self) -> OpenOptions:
+        """The mapping file's options (if any) with the command-line ones on top."""
+        roles = {k: v for k, v in asdict(self).items() if k not in ("time_base", "mapping")}
+        return open_options(self.time_base, self.mapping, **roles)
+
+
+Command = TypeVar("Command", bound=Callable[..., None])
+
+
+def recording_options(command: Command) -> Command:
+    """Give a command the shared recording options (`RECORDING_OPTIONS`, after its own); it receives
+    them as one keyword argument, ``reading: RecordingOptions``."""
+    signature = inspect.signature(command, eval_str=True)
+    own = [p for p in signature.parameters.values() if p.name != "reading"]
+    added = [
+        inspect.Parameter(name, inspect.Parameter.KEYWORD_ONLY, default=None, annotation=annotation)
+        for name, annotation in RECORDING_OPTIONS.items()
+    ]
+
+    @functools.wraps(command)
+    def wrapper(*args: Any, **kwargs: Any) -> None:
+        given = {name: kwargs.pop(name, None) for name in RECORDING_OPTIONS}
+        command(*args, reading=RecordingOptions(**given), **kwargs)
+
+    wrapper.__signature__ = signature.replace(parameters=own + added)  # type: ignore[attr-defined]
+    wrapper.__annotations__ = {p.name: p.annotation for p in own + added} | {"return": None}
+    return wrapper  # type: ignore[return-value]
 
 
 RecordingArg = Annotated[

@@ -20,15 +20,12 @@ from .common import (
     EXIT_INVALID,
     ForceConventionOpt,
     FormatOpt,
-    MappingOpt,
     RecordingArg,
-    TfOpt,
-    TimeBaseOpt,
-    TopicOpt,
+    RecordingOptions,
     console,
     err_console,
-    open_options,
     print_json,
+    recording_options,
     user_errors,
 )
 from .facet import facet
@@ -65,32 +62,19 @@ JsonOpt = Annotated[bool, typer.Option("--json", help="Print JSON instead of tab
 
 
 @app.command()
+@recording_options
 def inspect(
     recording: RecordingArg,
     json_out: JsonOpt = False,
-    time_base: TimeBaseOpt = None,
-    pose_topic: TopicOpt = None,
-    wrench_topic: TopicOpt = None,
-    frames_topic: TopicOpt = None,
-    probability_topic: TopicOpt = None,
-    tf_child_frame: TfOpt = None,
-    mapping: MappingOpt = None,
     fmt: FormatOpt = None,
     force_convention: ForceConventionOpt = "auto",
+    *,
+    reading: RecordingOptions,
 ) -> None:
     """Show topics, types, counts, rates, roles, time base and gaps of a recording, and the sign
     convention of its force with the evidence."""
     with user_errors():
-        options = open_options(
-            time_base,
-            mapping,
-            pose_topic=pose_topic,
-            wrench_topic=wrench_topic,
-            frames_topic=frames_topic,
-            probability_topic=probability_topic,
-            tf_child_frame=tf_child_frame,
-        )
-        session = open_session(recording, options, fmt=fmt)
+        session = open_session(recording, reading.open_options(), fmt=fmt)
         convention = inspect_force_convention(session, check_choice(force_convention, "--force-convention"))
     if json_out:
         doc = session.summary()
@@ -103,29 +87,16 @@ def inspect(
 
 
 @app.command()
+@recording_options
 def validate(
     recording: RecordingArg,
     json_out: JsonOpt = False,
-    time_base: TimeBaseOpt = None,
-    pose_topic: TopicOpt = None,
-    wrench_topic: TopicOpt = None,
-    frames_topic: TopicOpt = None,
-    probability_topic: TopicOpt = None,
-    tf_child_frame: TfOpt = None,
-    mapping: MappingOpt = None,
+    *,
+    reading: RecordingOptions,
 ) -> None:
     """Check a recording against data_schema; list every problem; exit 2 when there are errors."""
     with user_errors():
-        options = open_options(
-            time_base,
-            mapping,
-            pose_topic=pose_topic,
-            wrench_topic=wrench_topic,
-            frames_topic=frames_topic,
-            probability_topic=probability_topic,
-            tf_child_frame=tf_child_frame,
-        )
-        report = validate_recording(recording, options)
+        report = validate_recording(recording, reading.open_options())
     if json_out:
         print_json(report.to_dict())
     else:
