@@ -59,13 +59,6 @@ def parse_frame_size(text: str) -> tuple[int, int]:
     return width, height
 
 
-def _rates(name: str) -> CorruptionRates:
-    try:
-        return CorruptionRates.preset(name)
-    except ValueError as exc:
-        raise ConfigError(str(exc)) from None
-
-
 @app.command("session")
 def session_cmd(
     out: Annotated[Path, typer.Option("--out", help="Output MCAP file.")],
@@ -109,7 +102,7 @@ def session_cmd(
         force = setpoint if setpoint is not None else optimal_setpoint_n(subject.bmi)
         config = SimulationConfig(
             protocol=ScanProtocol(force_setpoint_n=force, speed_mm_s=speed),
-            corruptions=_rates(corruptions),
+            corruptions=CorruptionRates.preset(corruptions),
             frame_size=parse_frame_size(frame_size),
         )
         config = draw_session_config(fam, subject, config, session_rng(seed))
@@ -165,7 +158,7 @@ def cohort_cmd(
                 spec=spec,
                 seed=seed,
                 frame_size=parse_frame_size(frame_size),
-                corruptions=_rates(corruptions),
+                corruptions=CorruptionRates.preset(corruptions),
                 workers=workers,
                 progress=lambda done, total: bar.update(task, completed=done, total=total),
                 family=None if family is None else _family(family),

@@ -37,6 +37,7 @@ from dataclasses import asdict, dataclass, field
 
 import numpy as np
 
+from ..errors import ConfigError
 from .dynamics import Motion
 
 
@@ -64,7 +65,7 @@ class CorruptionRates:
             return cls(
                 poor_visibility=0.25, subject_motion=0.2, muscular=0.15, frame_drops=0.005, clock_skew=0.2
             )
-        raise ValueError(f"unknown corruption preset {name!r} (none, paper)")
+        raise ConfigError(f"unknown corruption preset {name!r} (none, paper)")
 
 
 @dataclass(frozen=True)

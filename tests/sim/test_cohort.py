@@ -77,3 +77,12 @@ def test_sweep_labels_the_facets_of_its_level(tmp_path: Path) -> None:
     assert at_left == pytest.approx(facets["left"].position_mm, abs=1.0)
     assert session.metadata["probe"]["orientation"] == "paramedian-sagittal"
     assert travel.max() == pytest.approx(70.0, abs=1.0)
+
+
+def test_an_unknown_corruption_preset_is_a_config_error() -> None:
+    from spinefuse.errors import ConfigError
+    from spinefuse.sim.corruptions import CorruptionRates
+
+    assert CorruptionRates.preset("none") == CorruptionRates()
+    with pytest.raises(ConfigError, match=r"^unknown corruption preset 'lots' \(none, paper\)$"):
+        CorruptionRates.preset("lots")
