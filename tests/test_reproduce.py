@@ -38,7 +38,13 @@ def test_reproduce_runs_end_to_end_then_resumes(tmp_path: Path) -> None:
     assert {"simulate", "cnn", "fusion", "bundle", "cohort", "figures", "summary"} <= set(first.ran)
     summary = (out / "summary.md").read_text()
     assert "SIMULATED" in summary and "Table IV" in summary and "Quick settings" in summary
-    assert "| Fusion | 20/20 |" in summary  # the paper's numbers beside ours
+    fusion = json.loads((out / OUTPUTS["fusion"]).read_text())
+    paper = {"force": ("Force", "18/20"), "us": ("US", "16/20"), "fusion": ("Fusion", "20/20")}
+    for variant, (name, theirs) in paper.items():
+        levels = [lv for session in fusion["sessions"][variant]["0"] for lv in session["levels"]]
+        correct = sum(bool(lv["correct"]) for lv in levels)
+        assert correct == fusion["correct_by_seed"][variant][0]
+        assert f"| {name} | {theirs} | {correct}/{len(levels)} |" in summary, variant  # ours beside theirs
     index = (out / "figures" / "index.md").read_text()
     assert "SIMULATED" in index and "table_iv" in index
     assert (out / "figures" / "signals_cases.png").is_file()
