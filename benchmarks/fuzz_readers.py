@@ -325,6 +325,35 @@ def fuzz(n: int, seed: int, workdir: Path, crashes: Path, limit_s: float) -> dic
     }
     found: list[dict[str, Any]] = []
     start = time.perf_counter()
+    done = 0
+    try:
+        done = _loop(n, rng, seeds, stats, found, workdir, crashes, limit_s, start)
+    except KeyboardInterrupt:  # Ctrl-C (SIGINT): stop and report what ran
+        done = sum(st["inputs"] for st in stats.values())
+        print(f"interrupted after {done} inputs", flush=True)
+    wall = time.perf_counter() - start
+    return {
+        "inputs": done,
+        "asked": n,
+        "seed": seed,
+        "time_limit_s": limit_s,
+        "wall_s": round(wall, 1),
+        "readers": stats,
+        "found": found,
+    }
+
+
+def _loop(
+    n: int,
+    rng: random.Random,
+    seeds: dict[str, list[Seed]],
+    stats: dict[str, dict[str, Any]],
+    found: list[dict[str, Any]],
+    workdir: Path,
+    crashes: Path,
+    limit_s: float,
+    start: float,
+) -> int:
     for i in range(n):
         reader = READERS[i % len(READERS)]
         s = rng.choice(seeds[reader])
@@ -361,20 +390,13 @@ def fuzz(n: int, seed: int, workdir: Path, crashes: Path, limit_s: float) -> dic
                 f"{outcome.upper()} {reader} ({s.name}, {target}): {error}; ops {ops}; saved {keep}",
                 flush=True,
             )
-        if (i + 1) % 5000 == 0:
+        if (i + 1) % 1000 == 0:
+            counts = ", ".join(f"{r} {st['inputs']}" for r, st in stats.items())
             print(
-                f"{i + 1} inputs, {time.perf_counter() - start:.0f} s, {len(found)} crash(es)/hang(s)",
+                f"{i + 1} inputs ({counts}), {time.perf_counter() - start:.0f} s, {len(found)} found",
                 flush=True,
             )
-    wall = time.perf_counter() - start
-    return {
-        "inputs": n,
-        "seed": seed,
-        "time_limit_s": limit_s,
-        "wall_s": round(wall, 1),
-        "readers": stats,
-        "found": found,
-    }
+    return n
 
 
 def main(argv: Sequence[str] | None = None) -> int:
