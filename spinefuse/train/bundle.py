@@ -31,6 +31,7 @@ import numpy as np
 
 from ..errors import ConfigError
 from ..evaluate.levels import METHOD_NAMES
+from ..fsutil import swap_folder
 from ..fusion.bundle import write_bundle
 from ..fusion.localiser import load_localiser
 from ..fusion.ranges import ranges_of_sessions
@@ -314,13 +315,5 @@ def train_bundle(
     )
     (work / "stages.json").unlink(missing_ok=True)
     _check_out(out)
-    if out.exists():
-        old = out.with_name(f".{out.name}.old")
-        shutil.rmtree(old, ignore_errors=True)
-        out.rename(old)
-        work.rename(out)
-        shutil.rmtree(old, ignore_errors=True)
-    else:
-        out.parent.mkdir(parents=True, exist_ok=True)
-        work.rename(out)
+    swap_folder(work, out)
     return out / bundle_json.name
