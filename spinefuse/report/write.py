@@ -49,7 +49,8 @@ def render_report(analysis: Analysis) -> tuple[bytes, bytes, bytes, bytes, bytes
 
 
 def write_report(analysis: Analysis, out_dir: str | Path) -> ReportFiles:
-    """Write the report of `analysis` into `out_dir` (created if missing); returns the files' paths."""
+    """Write the report of `analysis` into `out_dir` (created if missing), whole or not at all; returns the
+    files' paths. A folder holding anything but a report's files is refused (`ConfigError`)."""
     contents = render_report(analysis)
     out_dir = Path(out_dir)
     write_folder(out_dir, dict(zip((p.name for p in FILE_NAMES), contents, strict=True)))
