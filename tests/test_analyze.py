@@ -25,7 +25,10 @@ from spinefuse.sim.session import SimulationConfig, simulate_session
 
 def test_three_methods_scored_against_the_labels(labelled_session: Path, tiny_bundle: Path) -> None:
     bundle = load_bundle(tiny_bundle)
-    analysis = analyze_session(labelled_session, bundle, AnalyzeOptions(ScoringConfig(stride=2)))
+    off = SignalCheckConfig.preset("off")  # the tiny bundle's weak CNN may fail the check (tested below)
+    analysis = analyze_session(
+        labelled_session, bundle, AnalyzeOptions(ScoringConfig(stride=2), signal_check=off)
+    )
     assert analysis.simulated and analysis.labels is not None
     assert analysis.input_sha256 == input_sha256(labelled_session)
     assert analysis.options["scoring"]["stride"] == 2
@@ -64,7 +67,9 @@ def test_levels_are_decoded_in_order_and_low_confidence_ones_abstained(
 
     bundle = load_bundle(tiny_bundle)
     # a threshold no confidence reaches: every level is abstained, reported, and none is found
-    options = AnalyzeOptions(reliance=False, levels=LocaliseConfig(abstain_below=1.0))
+    options = AnalyzeOptions(
+        reliance=False, levels=LocaliseConfig(abstain_below=1.0), signal_check=SignalCheckConfig.preset("off")
+    )
     analysis = analyze_session(labelled_session, bundle, options)
     assert analysis.options["levels"]["abstain_below"] == 1.0
     doc = report_dict(analysis)

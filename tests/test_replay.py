@@ -8,11 +8,15 @@ import numpy as np
 import pytest
 from typer.testing import CliRunner
 
+from spinefuse.analyze import AnalyzeOptions
 from spinefuse.errors import ConfigError
 from spinefuse.fusion.bundle import load_bundle
 from spinefuse.io import open_session
 from spinefuse.replay import FINAL_TOLERANCE_MM, ReplayOptions, replay_session
+from spinefuse.signals.quality import SignalCheckConfig
 from spinefuse_cli.main import app
+
+OFF = SignalCheckConfig.preset("off")
 
 
 class FakeClock:
@@ -37,7 +41,12 @@ def test_online_updates_see_only_the_past_and_end_as_offline(
     bundle = load_bundle(tiny_bundle)
     clock = FakeClock()
     result = replay_session(
-        labelled_session, bundle, ReplayOptions(rate=1.0, update_every_s=2.0), clock=clock, sleep=clock.sleep
+        labelled_session,
+        bundle,
+        # the tiny bundle's weak CNN may fail the signal check, which this test is not about
+        ReplayOptions(rate=1.0, update_every_s=2.0, analyze=AnalyzeOptions(reliance=False, signal_check=OFF)),
+        clock=clock,
+        sleep=clock.sleep,
     )
     # paced at acquisition rate: the replay waited for the frames (nearly the whole stream's duration)
     assert clock.slept > 0.8 * result.duration_s and result.wall_s >= result.duration_s

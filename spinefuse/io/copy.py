@@ -9,7 +9,9 @@ message bytes. Other inputs (CSV, PLUS) have no channels: nothing is copied. Fai
 
 from __future__ import annotations
 
-from collections.abc import Collection
+import os
+from collections.abc import Collection, Iterator
+from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
 
@@ -124,3 +126,25 @@ def copy_records(source: Path, writer: Any, *, skip_attachments: Collection[str]
     except Exception as exc:
         raise RecordingError(source, f"its channels cannot be copied: {exc}") from exc
     return "none", 0
+
+
+@contextmanager
+def copy_writer(source: Path, out: Path) -> Iterator[Any]:
+    """An MCAP writer (uncompressed chunks) under `source`'s profile, on a temporary file beside `out`
+    that becomes `out` when the block ends without error; on an error nothing is left at `out`."""
+    from mcap.writer import CompressionType, Writer
+
+    from .. import __version__
+
+    tmp = out.with_name(f".{out.name}.partial")
+    try:
+        with tmp.open("wb") as f:
+            writer = Writer(f, compression=CompressionType.NONE)
+            writer.start(profile=recording_profile(source), library=f"spinefuse {__version__}")
+            yield writer
+            writer.finish()  # type: ignore[no-untyped-call]
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, out)
+    finally:
+        tmp.unlink(missing_ok=True)

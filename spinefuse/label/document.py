@@ -249,11 +249,8 @@ def frame_csv(
 def write_labelled_copy(recording: Path, doc: dict[str, Any], out: Path) -> Path:
     """A copy of the MCAP `recording` at `out` with `doc` as its labels attachment (any old one replaced);
     every other record is copied unchanged. Written to a temporary name and renamed when complete."""
-    from mcap.writer import CompressionType, Writer
-
-    from .. import __version__
     from ..errors import ConfigError
-    from ..io.copy import copy_records, input_kind, recording_profile
+    from ..io.copy import copy_records, copy_writer, input_kind
     from ..io.mcap import LABELS_ATTACHMENT
 
     if input_kind(recording) != "mcap":
@@ -265,17 +262,7 @@ def write_labelled_copy(recording: Path, doc: dict[str, Any], out: Path) -> Path
     problems = validate_document(doc, "labels")
     if problems:
         raise SchemaError(out, problems)
-    tmp = out.with_name(f".{out.name}.partial")
-    try:
-        with tmp.open("wb") as f:
-            writer = Writer(f, compression=CompressionType.NONE)
-            writer.start(profile=recording_profile(recording), library=f"spinefuse {__version__}")
-            copy_records(recording, writer, skip_attachments={LABELS_ATTACHMENT})
-            writer.add_attachment(0, 0, LABELS_ATTACHMENT, "application/json", json.dumps(doc).encode())
-            writer.finish()  # type: ignore[no-untyped-call]
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, out)
-    finally:
-        tmp.unlink(missing_ok=True)
+    with copy_writer(recording, out) as writer:
+        copy_records(recording, writer, skip_attachments={LABELS_ATTACHMENT})
+        writer.add_attachment(0, 0, LABELS_ATTACHMENT, "application/json", json.dumps(doc).encode())
     return out

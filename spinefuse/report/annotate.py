@@ -23,7 +23,6 @@ when complete: an interruption leaves no partial file.
 from __future__ import annotations
 
 import json
-import os
 from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
@@ -35,7 +34,7 @@ import numpy.typing as npt
 from .. import __version__
 from ..errors import ConfigError
 from ..evaluate.levels import CLASS_NAMES
-from ..io.copy import copy_records, recording_profile
+from ..io.copy import copy_records, copy_writer
 from ..signals.grid import position_along_mm
 
 if TYPE_CHECKING:
@@ -245,59 +244,47 @@ def write_annotated_mcap(analysis: Analysis, session: Session, out: str | Path) 
         raise ConfigError(
             "--annotate needs the Foxglove SDK: pip install 'spinefuse[foxglove]' (package foxglove-sdk)"
         ) from exc
-    from mcap.writer import CompressionType, Writer
 
     out = Path(out)
     source = Path(analysis.source)
     if out.resolve() == source.resolve():
         raise ConfigError(f"{out}: the annotated MCAP must not overwrite the recording it annotates")
     lookup = _Lookup(analysis, session)
-    tmp = out.with_name(f".{out.name}.partial")
     counts = {"copied": 0, "annotations": 0, "scan": 0, "events": 0}
-    copied = "none"
-    try:
-        with tmp.open("wb") as f:
-            writer = Writer(f, compression=CompressionType.NONE)
-            writer.start(profile=recording_profile(source), library=f"spinefuse {__version__}")
-            copied, counts["copied"] = copy_records(source, writer)
-            channels = {}
-            for topic, encoding, schema_name, schema_encoding, schema_data in (
-                (ANNOTATIONS_TOPIC, "protobuf", *_foxglove_schema(ImageAnnotations)),
-                (EVENTS_TOPIC, "protobuf", *_foxglove_schema(Log)),
-                (
-                    SCAN_TOPIC,
-                    "json",
-                    SCAN_SCHEMA_NAME,
-                    "jsonschema",
-                    json.dumps(scan_state_schema([m.variant for m in lookup.ran])).encode(),
-                ),
-            ):
-                schema_id = writer.register_schema(schema_name, schema_encoding, schema_data)
-                channels[topic] = writer.register_channel(topic, encoding, schema_id)
-            for key, topic, stream in (
-                ("annotations", ANNOTATIONS_TOPIC, _annotations(lookup)),
-                ("scan", SCAN_TOPIC, _scan_states(lookup)),
-                ("events", EVENTS_TOPIC, iter(_events(lookup))),
-            ):
-                for seq, (t, data) in enumerate(stream):
-                    writer.add_message(channels[topic], log_time=t, data=data, publish_time=t, sequence=seq)
-                    counts[key] += 1
-            writer.add_metadata(
-                METADATA_RECORD,
-                {
-                    "spinefuse": __version__,
-                    "input_sha256": analysis.input_sha256,
-                    "time_base": str(session.time_base),
-                    "methods": ",".join(m.variant for m in lookup.ran),
-                    "simulated": str(analysis.simulated).lower(),
-                },
-            )
-            writer.finish()  # type: ignore[no-untyped-call]
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, out)
-    finally:
-        tmp.unlink(missing_ok=True)
+    with copy_writer(source, out) as writer:
+        copied, counts["copied"] = copy_records(source, writer)
+        channels = {}
+        for topic, encoding, schema_name, schema_encoding, schema_data in (
+            (ANNOTATIONS_TOPIC, "protobuf", *_foxglove_schema(ImageAnnotations)),
+            (EVENTS_TOPIC, "protobuf", *_foxglove_schema(Log)),
+            (
+                SCAN_TOPIC,
+                "json",
+                SCAN_SCHEMA_NAME,
+                "jsonschema",
+                json.dumps(scan_state_schema([m.variant for m in lookup.ran])).encode(),
+            ),
+        ):
+            schema_id = writer.register_schema(schema_name, schema_encoding, schema_data)
+            channels[topic] = writer.register_channel(topic, encoding, schema_id)
+        for key, topic, stream in (
+            ("annotations", ANNOTATIONS_TOPIC, _annotations(lookup)),
+            ("scan", SCAN_TOPIC, _scan_states(lookup)),
+            ("events", EVENTS_TOPIC, iter(_events(lookup))),
+        ):
+            for seq, (t, data) in enumerate(stream):
+                writer.add_message(channels[topic], log_time=t, data=data, publish_time=t, sequence=seq)
+                counts[key] += 1
+        writer.add_metadata(
+            METADATA_RECORD,
+            {
+                "spinefuse": __version__,
+                "input_sha256": analysis.input_sha256,
+                "time_base": str(session.time_base),
+                "methods": ",".join(m.variant for m in lookup.ran),
+                "simulated": str(analysis.simulated).lower(),
+            },
+        )
     return AnnotatedMcap(
         out, copied, counts["copied"], counts["annotations"], counts["scan"], counts["events"]
     )

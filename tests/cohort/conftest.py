@@ -12,12 +12,17 @@ import pytest
 from spinefuse.analyze import AnalyzeOptions
 from spinefuse.cohort import CohortRun, run_cohort
 from spinefuse.models.scoring import ScoringConfig
+from spinefuse.signals.quality import SignalCheckConfig
 from spinefuse.sim.cohort import CohortSpec, simulate_cohort
 
 SPEC = CohortSpec(datasets=(2,), subjects={2: 3}, setpoints_n=(10.0,), speeds_mm_s=(20.0,))
 """Seed 0 draws BMIs 29.4, 22.1 and 29.1: both BMI groups."""
-OPTIONS = AnalyzeOptions(scoring=ScoringConfig(threads=1), reliance=False)
-"""One torch thread and no reliance passes: on a loaded 2-core machine that is several times faster."""
+OPTIONS = AnalyzeOptions(
+    scoring=ScoringConfig(threads=1), reliance=False, signal_check=SignalCheckConfig.preset("off")
+)
+"""One torch thread and no reliance passes: on a loaded 2-core machine that is several times faster. The
+signal check measures but does not act: the tiny bundle's weak frame CNN can fail it, and these tests are
+about cohorts, not the check (tests/signals/test_quality.py and tests/test_analyze.py test it)."""
 
 
 class Cohort(NamedTuple):
