@@ -102,7 +102,12 @@ def test_analyze_runs_with_the_shipped_bundle_and_says_so(
     shipped = {
         v for v, rel in json.loads((SHIPPED_BUNDLE / "bundle.json").read_text())["localisers"].items() if rel
     }
-    assert shipped and all(doc["methods"][v]["ran"] for v in shipped)
+    assert shipped == {"fusion", "force", "us"}
+    # every shipped method ran, or abstained because its signal failed the check (these frames are tiny)
+    for v in shipped:
+        m = doc["methods"][v]
+        assert m["ran"] or (m["abstained"] and "vertebral pattern" in m["reason"]), (v, m["reason"])
+    assert doc["methods"]["force"]["ran"]
 
 
 def test_train_default_refuses_a_folder_that_is_not_a_bundle(tmp_path: Path) -> None:

@@ -107,6 +107,7 @@ import os, signal, sys
 import spinefuse.cohort.run as run_module
 from spinefuse.analyze import AnalyzeOptions
 from spinefuse.models.scoring import ScoringConfig
+from spinefuse.signals.quality import SignalCheckConfig
 
 real = run_module.write_report
 
@@ -116,8 +117,9 @@ def write_then_die(analysis, out_dir):
 
 run_module.write_report = write_then_die
 run_module.run_cohort(sys.argv[1], sys.argv[2], sys.argv[3], threads=1,
-                      options=AnalyzeOptions(scoring=ScoringConfig(threads=1), reliance=False))
-"""
+                      options=AnalyzeOptions(scoring=ScoringConfig(threads=1), reliance=False,
+                                             signal_check=SignalCheckConfig.preset("off")))
+"""  # the same options as the reference run (conftest.OPTIONS), so its finished sessions are cached
 
 
 def test_a_killed_process_leaves_only_a_hidden_partial_that_the_next_run_replaces(

@@ -139,8 +139,8 @@ def test_the_shipped_bundle_is_small_complete_and_simulated() -> None:
     assert sum(p.stat().st_size for p in files) <= 10 * 1024 * 1024
     bundle = load_bundle(SHIPPED_BUNDLE)
     named = {v for v, rel in doc["localisers"].items() if rel}
-    assert bundle.frame_model is not None and "fusion" in named and set(bundle.localisers) == named
-    assert bundle.trained_on_simulated is True and doc["created_by"].startswith("spinefuse train default")
+    assert bundle.frame_model is not None and named == {"fusion", "force", "us"} == set(bundle.localisers)
+    assert bundle.trained_on_simulated is True and doc["created_by"] == "spinefuse train default"
     held = doc["trained_on"]["held_out"]
     assert 0.5 < held["frame_cnn_accuracy"] <= 1.0
     assert set(held["localisers"]) == named
