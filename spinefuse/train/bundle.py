@@ -41,6 +41,7 @@ from ..models.scoring import load_frame_model
 from ..signals.settings import SignalSettings
 from .cnn import CNNTrainConfig, evaluate_checkpoint, train_model
 from .data import Manifest, ManifestSession, balanced, load_frames, read_manifest, subject_folds
+from .default import check_bundle_target
 from .fusion import FusionTrainConfig, session_sequence, train_fusion
 from .reliability import evaluate_localiser
 
@@ -154,11 +155,6 @@ def _stage(report: Progress, stage: str) -> Callable[..., None]:
     return callback
 
 
-def _check_out(out: Path) -> None:
-    if out.exists() and not (out / "bundle.json").is_file():
-        raise ConfigError(f"{out} exists and is not a model bundle (no bundle.json); choose another --out")
-
-
 def train_bundle(
     manifest_path: str | Path,
     out_dir: str | Path,
@@ -173,7 +169,7 @@ def train_bundle(
     config = config or BundleTrainConfig()
     manifest_path = Path(manifest_path)
     out = Path(out_dir)
-    _check_out(out)
+    check_bundle_target(out)
     manifest = read_manifest(manifest_path)
     sessions, skipped = _labelled(manifest, config.dataset)
     subjects = sorted({s.subject_id for s in sessions})
@@ -314,6 +310,6 @@ def train_bundle(
         ranges=ranges_of_sessions(s.path for s in entries["train"]),
     )
     (work / "stages.json").unlink(missing_ok=True)
-    _check_out(out)
+    check_bundle_target(out)
     swap_folder(work, out)
     return out / bundle_json.name

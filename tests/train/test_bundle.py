@@ -78,7 +78,7 @@ def test_refuses_an_out_folder_that_is_not_a_bundle(cohort: Path, tmp_path: Path
     out.mkdir()
     (out / "notes.txt").write_text("keep me")
     result = CliRunner().invoke(app, ["train", "bundle", str(cohort), "--out", str(out)])
-    assert result.exit_code == 1 and "not a model bundle" in result.output
+    assert result.exit_code == 1 and "not a spinefuse model bundle" in result.output
     assert (out / "notes.txt").read_text() == "keep me" and len(list(out.iterdir())) == 1
 
 
