@@ -56,12 +56,14 @@ def _cohort(out: Path, family: str, config: DefaultModelsConfig, subjects: int) 
     )
 
 
-def _section(title: str, trained: TrainedModels, compare: CompareConfig) -> list[str]:
+def _section(
+    title: str, trained: TrainedModels, compare: CompareConfig, frames_of: str = "held-out family's"
+) -> list[str]:
     rows = {METHOD_NAMES[v]: trained.test_scores[v] for v in ("force", "us", "fusion")}
     pairs, conclusion = fusion_claim(rows, subjects=trained.test_subjects, config=compare)
     return [
         f"### {title}\n",
-        f"Frame CNN accuracy on the test frames: {trained.held_out['frame_cnn_accuracy']:.3f} "
+        f"Frame CNN accuracy on the {frames_of} test frames: {trained.held_out['frame_cnn_accuracy']:.3f} "
         f"(n = {trained.held_out['frame_cnn_frames']}).\n",
         table_iv(rows).to_markdown(),
         f"\n{conclusion}\n",
@@ -76,8 +78,11 @@ def main() -> None:
     )
     parser.add_argument("--out", type=Path, required=True)
     parser.add_argument("--families", default=None, help="comma-separated (default: every family)")
-    parser.add_argument("--subjects", type=int, default=5, help="subjects per family")
+    parser.add_argument("--subjects", type=int, default=3, help="subjects per family (the recipe's 3)")
     parser.add_argument("--fusion-epochs", type=int, default=None)
+    parser.add_argument(
+        "--no-in-family", action="store_true", help="skip the run on all families (the in-family comparison)"
+    )
     parser.add_argument(
         "--results", type=Path, default=Path("examples/results/leave_one_family_out_simulated.md")
     )
@@ -101,32 +106,47 @@ def main() -> None:
         comparison_caption(compare) + "\n",
     ]
     doc: dict[str, Any] = {"families": families, "config": config.to_dict(), "held_out": {}}
-    all_trained = train_models(list(manifests.values()), args.out / "runs" / "all", config)
+    held_out: dict[str, list[str]] = {}
+
+    def write(extra: dict[str, list[str]] | None = None) -> None:
+        body = list(lines)
+        for family, section in held_out.items():
+            body += [f"## Held out: {family}\n", *section, *(extra or {}).get(family, [])]
+        args.results.parent.mkdir(parents=True, exist_ok=True)
+        args.results.write_text("\n".join(body) + "\n")
+        (args.out / "lofo.json").write_text(json.dumps(doc, indent=2, default=str) + "\n")
+        print("\n".join(body), flush=True)
+
+    # the held-out runs first: a study stopped early still reports every family it finished
     for held in families:
         others = [manifests[f] for f in families if f != held]
         trained = train_models(
             others, args.out / "runs" / f"without-{held}", config, test_manifests=[manifests[held]]
         )
+        held_out[held] = _section(f"Trained without {held}, tested on all of {held}", trained, compare)
+        doc["held_out"][held] = trained.held_out
+        write()
+    if args.no_in_family:
+        return
+    all_trained = train_models(list(manifests.values()), args.out / "runs" / "all", config)
+    in_family_sections: dict[str, list[str]] = {}
+    for held in families:
         # session ids carry their cohort's folder name, which is the family's
         in_family = {s for s in all_trained.test_subjects if s.startswith(f"{held}/")}
-        lines.append(f"## Held out: {held}\n")
-        lines += _section(f"Trained without {held}, tested on all of {held}", trained, compare)
-        if in_family:
-            subset = TrainedModels(
-                all_trained.frame_cnn,
-                all_trained.localisers,
-                all_trained.subjects,
-                all_trained.sessions,
-                all_trained.held_out,
-                {v: [s for s in per if s.session in in_family] for v, per in all_trained.test_scores.items()},
-                {k: v for k, v in all_trained.test_subjects.items() if k in in_family},
-            )
-            lines += _section(f"In family: trained on all families, {held}'s test subjects", subset, compare)
-        doc["held_out"][held] = trained.held_out
-        args.results.parent.mkdir(parents=True, exist_ok=True)
-        args.results.write_text("\n".join(lines) + "\n")
-        (args.out / "lofo.json").write_text(json.dumps(doc, indent=2, default=str) + "\n")
-    print("\n".join(lines))
+        if not in_family:
+            continue
+        subset = replace(
+            all_trained,
+            test_scores={
+                v: [s for s in per if s.session in in_family] for v, per in all_trained.test_scores.items()
+            },
+            test_subjects={k: v for k, v in all_trained.test_subjects.items() if k in in_family},
+        )
+        in_family_sections[held] = _section(
+            f"In family: trained on all families, {held}'s test subjects", subset, compare, "all families'"
+        )
+    doc["in_family"] = all_trained.held_out
+    write(in_family_sections)
 
 
 if __name__ == "__main__":
