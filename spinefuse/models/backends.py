@@ -355,7 +355,11 @@ class OnnxRuntimeRunner(Runner):
 
 
 class OpenVinoRunner(Runner):
-    """OpenVINO on the CPU with `threads` inference threads; compiled models are cached beside the export."""
+    """OpenVINO on the CPU with `threads` inference threads; compiled models are cached beside the export.
+
+    The throughput hint gives each stream a share of the threads, and one request runs on one stream: a
+    batch is therefore split over the compiled model's optimal number of requests, run at once (on two
+    cores one synchronous request used about one core)."""
 
     backend = "openvino"
 
@@ -370,10 +374,21 @@ class OpenVinoRunner(Runner):
             "CACHE_DIR": str(path.parent / "openvino-cache"),
         }
         self._compiled = core.compile_model(str(path), "CPU", config)
-        self._request = self._compiled.create_infer_request()
+        self.requests = max(1, int(self._compiled.get_property("OPTIMAL_NUMBER_OF_INFER_REQUESTS")))
+        self._queue = ov.AsyncInferQueue(self._compiled, self.requests)
+        self._outputs: dict[int, Float32Array] = {}
+        self._queue.set_callback(self._collect)
         self.precision = precision
         self.path = path
 
+    def _collect(self, request: Any, chunk: int) -> None:
+        self._outputs[chunk] = np.array(request.get_output_tensor(0).data, dtype=np.float32)
+
     def run(self, prepared: Any) -> Float32Array:
-        result = self._request.infer({0: np.ascontiguousarray(prepared, dtype=np.float32)})
-        return np.asarray(result[self._compiled.output(0)], dtype=np.float32)
+        batch = np.ascontiguousarray(prepared, dtype=np.float32)
+        chunks = np.array_split(batch, min(self.requests, len(batch)))
+        self._outputs.clear()
+        for i, chunk in enumerate(chunks):
+            self._queue.start_async({0: chunk}, i)
+        self._queue.wait_all()
+        return np.concatenate([self._outputs[i] for i in range(len(chunks))])
