@@ -114,6 +114,8 @@ def analyze(
         print_json(report_dict(analysis))
         return
     console.print(f"models: {bundle.root} ({bundle.source})", markup=False, soft_wrap=True)
+    if analysis.frame_scoring:
+        console.print(f"frame CNN: {analysis.frame_scoring}", markup=False, soft_wrap=True)
     if analysis.simulated:
         console.print("Data: SIMULATED session (spinefuse.sim), not a recording of a person.")
     for warning in analysis.warnings:

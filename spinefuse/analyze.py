@@ -168,6 +168,18 @@ class Analysis:
     def duration_s(self) -> float:
         return float(self.session.get("duration_s") or 0.0)
 
+    @property
+    def frame_scoring(self) -> str | None:
+        """Where the frame CNN ran ('openvino fp32 on cpu'), and why it is not what was asked for if it is
+        not; None when no frames were scored."""
+        us = self.signals.us
+        scoring = us.config.get("scoring") if us is not None else None
+        if not scoring or "backend" not in scoring:
+            return None
+        ran = f"{scoring['backend']} {scoring.get('precision') or 'fp32'} on {scoring.get('device') or 'cpu'}"
+        note = scoring.get("backend_note")
+        return f"{ran} ({note})" if note else ran
+
 
 def software_versions() -> dict[str, str]:
     import numpy

@@ -203,11 +203,23 @@ def test_every_backend_gives_the_same_levels(labelled_session: Path, tiny_bundle
         got = run(backend)
         assert got.signals.us is not None
         assert got.signals.us.config["scoring"]["backend"] == backend
+        assert got.frame_scoring == f"{backend} fp32 on cpu"
         np.testing.assert_allclose(got.signals.us.raw, ref.signals.us.raw, rtol=0, atol=1e-4, equal_nan=True)
         for variant, method in ref.methods.items():
             assert [lv.level for lv in got.methods[variant].levels] == [lv.level for lv in method.levels]
             for a, b in zip(got.methods[variant].levels, method.levels, strict=True):
                 assert (a.start_mm, a.end_mm) == (b.start_mm, b.end_mm)
+
+
+def test_the_command_line_says_where_the_frame_cnn_ran_and_why(
+    labelled_session: Path, tiny_bundle: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    monkeypatch.setattr(backends, "available", lambda name: name == "torch")
+    args = ["analyze", str(labelled_session), "--models", str(tiny_bundle), "--out", str(tmp_path / "r")]
+    result = CliRunner().invoke(app, [*args, "--backend", "onnxruntime", "--no-signal-check"])
+    assert result.exit_code == 0, result.output
+    line = next(x for x in result.output.splitlines() if x.startswith("frame CNN:"))
+    assert line.startswith("frame CNN: torch fp32 on cpu (") and "pip install onnxruntime" in line
 
 
 def test_unknown_backend_on_the_command_line_is_one_clean_error(labelled_session: Path) -> None:
