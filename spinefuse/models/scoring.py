@@ -428,9 +428,7 @@ def _softmax_column(logits: npt.NDArray[np.float32], column: int) -> FloatArray:
     return np.asarray(e[:, column] / e.sum(axis=1), dtype=np.float64)
 
 
-def make_runner(
-    model: FrameModel, config: ScoringConfig, preprocessing: Preprocessing
-) -> tuple[Runner, str]:
+def make_runner(model: FrameModel, config: ScoringConfig, preprocessing: Preprocessing) -> tuple[Runner, str]:
     """The runner `config` asks for on this machine, and why it differs from the request ('' if not)."""
     device = resolve_device(config.device)
     choice = select_backend(config.backend, device, model.architecture)
