@@ -10,7 +10,7 @@ from rich.markup import escape
 from rich.table import Table
 
 from spinefuse.errors import ConfigError
-from spinefuse.evaluate.facets import CLINICAL_THRESHOLD_MM, DEFAULT_MIN_SEPARATION_MM, SIDES
+from spinefuse.facet.evaluate import CLINICAL_THRESHOLD_MM, DEFAULT_MIN_SEPARATION_MM, SIDES
 
 from .common import console, print_json, progress_bar, user_errors
 

@@ -234,7 +234,7 @@ def facet_cmd(
     threads: Annotated[int | None, typer.Option(help="Torch CPU threads.")] = None,
 ) -> None:
     """Train the facet / non-facet ResNet18; score facet planes on the test subjects (paper: 37/40 < 5 mm)."""
-    from spinefuse.train.facet import facet_train_config, train_facet
+    from spinefuse.facet.train import facet_train_config, train_facet
 
     with user_errors():
         if epochs is not None and epochs < 1:

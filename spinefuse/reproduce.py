@@ -367,7 +367,7 @@ def _cohort(out: Path, config: ReproduceConfig, report: Progress) -> None:
 
 
 def _facet(out: Path, config: ReproduceConfig, report: Progress) -> None:
-    from .train.facet import train_facet
+    from .facet.train import train_facet
 
     train_facet(_manifest(out), out / "facet", replace(config.facet_cnn, seed=config.seed), 3, report)
 

@@ -10,8 +10,8 @@ from typing import Any
 
 import numpy as np
 
-from ..evaluate.facets import PAPER_FACETS, FacetTable
 from ..evaluate.levels import METHOD_NAMES, LevelScore, SessionScores, table_iv
+from ..facet.evaluate import PAPER_FACETS, FacetTable
 from ..train.cnn_study import MODE_TITLES, PAPER_TABLE_II
 from .result import FigureResult, sim_prefix
 

@@ -1,1 +1,2 @@
-"""Training recipes (outside the model code): the frame CNN, the fusion localisers, the facet classifier."""
+"""Training recipes (outside the model code): the frame CNN and the fusion localisers (the facet classifier
+is trained in `spinefuse.facet.train`)."""

@@ -2,7 +2,7 @@
 
 The facet application of the paper: a facet classifier (`spinefuse train facet`, sidecar kind
 'facet-classifier', classes ['non-facet', 'facet']) scores every frame; the two most probable frames at least
-`min_separation_mm` apart are the facet planes (`spinefuse.evaluate.facets`, which also states the side
+`min_separation_mm` apart are the facet planes (`spinefuse.facet.evaluate`, which also states the side
 convention). Each plane is given as a position along the sweep [mm from the first pose sample, the label
 coordinate] and as the probe position in the robot base frame [m] at that frame: the robot's target.
 With facet labels, each side's error [mm] is given too. Nothing here writes files.
@@ -18,8 +18,11 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
-from .errors import ConfigError, SignalError
-from .evaluate.facets import (
+from ..errors import ConfigError, SignalError
+from ..io import Labels, OpenOptions, Session, open_session
+from ..models.scoring import FrameModel, ScoringConfig, load_frame_model, score_frames
+from ..signals.grid import fit_spine_axis, position_along_mm
+from .evaluate import (
     CLINICAL_THRESHOLD_MM,
     DEFAULT_MIN_SEPARATION_MM,
     SIDES,
@@ -28,9 +31,6 @@ from .evaluate.facets import (
     facet_errors,
     first_side_of,
 )
-from .io import Labels, OpenOptions, Session, open_session
-from .models.scoring import FrameModel, ScoringConfig, load_frame_model, score_frames
-from .signals.grid import fit_spine_axis, position_along_mm
 
 FloatArray = npt.NDArray[np.float64]
 Int64Array = npt.NDArray[np.int64]
@@ -178,7 +178,7 @@ def detect_facets(
     `model_path`: a facet-classifier checkpoint (.safetensors or its sidecar) or a loaded `FrameModel`
     (scored for its 'facet' class). `scoring` defaults to every frame (stride 1: a sweep is ~15 s).
     `first_side`: the side crossed first; default from the metadata's `scan_direction` (see
-    `spinefuse.evaluate.facets`). Raises `SpinefuseError` subclasses: unreadable recording or checkpoint,
+    `spinefuse.facet.evaluate`). Raises `SpinefuseError` subclasses: unreadable recording or checkpoint,
     a model without a 'facet' class, a sweep without frames or pose.
     """
     session = sweep_path if isinstance(sweep_path, Session) else open_session(sweep_path, open_options)

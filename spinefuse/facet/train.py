@@ -12,9 +12,9 @@ Recipe: ResNet18 (random init by default; ImageNet init only when the config nam
 the paper's step decay (`spinefuse.train.cnn.train_model`), class-balanced frames, trained on the
 manifest's `d3-train` subjects with the epoch chosen on `d3-val`. The checkpoint (`facet.safetensors` +
 `facet.json`, kind 'facet-classifier', classes ['non-facet', 'facet']) is then scored on every sweep of
-the `d3-test` subjects: facet-frame accuracy (balanced) and the facet planes (`spinefuse.facet`), against
-the paper's 37/40 within 5 mm at 2.08 ± 2.63 mm (the other 3 at 8.43 ± 8.98 mm), and against a chance
-detector (uniform random frame probabilities, same plane picking) computed on the same sweeps.
+the `d3-test` subjects: facet-frame accuracy (balanced) and the facet planes (`spinefuse.facet.detect`),
+against the paper's 37/40 within 5 mm at 2.08 ± 2.63 mm (the other 3 at 8.43 ± 8.98 mm), and against a
+chance detector (uniform random frame probabilities, same plane picking) computed on the same sweeps.
 """
 
 from __future__ import annotations
@@ -29,7 +29,15 @@ import numpy as np
 import numpy.typing as npt
 
 from ..errors import ConfigError
-from ..evaluate.facets import (
+from ..fsutil import write_atomic
+from ..io import Labels, Session, open_session
+from ..models.checkpoint import load_state, save_tensors
+from ..models.frames import Preprocessing
+from ..models.scoring import ScoringConfig, load_frame_model
+from ..train.cnn import CNNTrainConfig, Progress, RunResult, evaluate_checkpoint, train_model
+from ..train.cnn_study import MODE_TITLES, _split_names
+from ..train.data import FrameSet, ManifestSession, balanced, read_manifest, resize_frames
+from .evaluate import (
     CLINICAL_THRESHOLD_MM,
     DEFAULT_MIN_SEPARATION_MM,
     PAPER_FACETS,
@@ -37,14 +45,6 @@ from ..evaluate.facets import (
     chance_errors,
     facet_table,
 )
-from ..fsutil import write_atomic
-from ..io import Labels, Session, open_session
-from ..models.checkpoint import load_state, save_tensors
-from ..models.frames import Preprocessing
-from ..models.scoring import ScoringConfig, load_frame_model
-from .cnn import CNNTrainConfig, Progress, RunResult, evaluate_checkpoint, train_model
-from .cnn_study import MODE_TITLES, _split_names
-from .data import FrameSet, ManifestSession, balanced, read_manifest, resize_frames
 
 NON_FACET, FACET = 0, 1
 FACET_CLASSES: tuple[str, str] = ("non-facet", "facet")
@@ -289,7 +289,7 @@ def _save_facet_checkpoint(
         "detection": {
             "min_separation_mm": settings["min_separation_mm"],
             "rule": "the two most probable frames at least min_separation_mm apart "
-            "(spinefuse.evaluate.facets)",
+            "(spinefuse.facet.evaluate)",
         },
     }
     return save_tensors(stem, state, doc)
@@ -303,7 +303,7 @@ def _detect_on(
     progress: Progress | None,
 ) -> tuple[list[dict[str, Any]], list[float], list[float]]:
     """Facet planes on every test sweep: one record per labelled plane, our errors, the chance errors."""
-    from ..facet import detect_facets, labelled_facets
+    from .detect import detect_facets, labelled_facets
 
     model = load_frame_model(checkpoint, positive_class="facet")
     scoring = ScoringConfig(stride=1, threads=config.threads) if config.threads else ScoringConfig(stride=1)

@@ -10,19 +10,19 @@ import numpy as np
 import pytest
 
 from spinefuse.errors import ConfigError
-from spinefuse.evaluate.facets import facet_table
-from spinefuse.io import FacetPlane, Labels, open_session
-from spinefuse.models.checkpoint import load_state
-from spinefuse.models.scoring import load_frame_model
-from spinefuse.sim.cohort import CohortSpec, simulate_cohort
-from spinefuse.train.data import read_manifest
-from spinefuse.train.facet import (
+from spinefuse.facet.evaluate import facet_table
+from spinefuse.facet.train import (
     FACET,
     NON_FACET,
     facet_frame_classes,
     facet_train_config,
     train_facet,
 )
+from spinefuse.io import FacetPlane, Labels, open_session
+from spinefuse.models.checkpoint import load_state
+from spinefuse.models.scoring import load_frame_model
+from spinefuse.sim.cohort import CohortSpec, simulate_cohort
+from spinefuse.train.data import read_manifest
 
 QUICK = facet_train_config(
     quick=True, input_size=(32, 32), max_frames_per_class=100, batch_size=16, threads=1

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from spinefuse.errors import ConfigError, SignalError
-from spinefuse.evaluate.facets import (
+from spinefuse.facet.evaluate import (
     PAPER_FACETS,
     DetectedPlane,
     chance_errors,
