@@ -14,6 +14,7 @@ from spinefuse.errors import ConfigError
 from spinefuse.evaluate.levels import LEVELS
 from spinefuse.fusion.bundle import find_bundle
 from spinefuse.io import open_session
+from spinefuse.protocol import OPTIMAL_SPEED_MM_S
 from spinefuse.robot import CaptureProtocol, SafetyLimits, run_capture
 from spinefuse.robot.backend import RobotBackend
 from spinefuse.robot.protocol import Vec3
@@ -85,7 +86,7 @@ def capture(
     setpoint: Annotated[
         float | None, typer.Option("--setpoint", help="Force set point [N] (default: from --bmi).")
     ] = None,
-    speed: Annotated[float, typer.Option("--speed", help="Scan speed [mm/s].")] = 20.0,
+    speed: Annotated[float, typer.Option("--speed", help="Scan speed [mm/s].")] = OPTIMAL_SPEED_MM_S,
     length: Annotated[
         float | None, typer.Option("--length", help="Scan length [mm] (sim default: sacrum to past L1).")
     ] = None,

@@ -9,7 +9,7 @@ import numpy as np
 import typer
 
 from spinefuse.errors import ConfigError
-from spinefuse.protocol import optimal_setpoint_n
+from spinefuse.protocol import OPTIMAL_SPEED_MM_S, optimal_setpoint_n
 from spinefuse.sim.anatomy import sample_subject
 from spinefuse.sim.cohort import CohortSpec, simulate_cohort
 from spinefuse.sim.corruptions import CorruptionRates
@@ -73,7 +73,7 @@ def session_cmd(
             "--setpoint", help="Force set point [N] (default: 10 below BMI 23, 15 from 23, the paper's rule)."
         ),
     ] = None,
-    speed: Annotated[float, typer.Option("--speed", help="Scan speed [mm/s].")] = 20.0,
+    speed: Annotated[float, typer.Option("--speed", help="Scan speed [mm/s].")] = OPTIMAL_SPEED_MM_S,
     frame_size: FrameSizeOpt = "800x600",
     corruptions: CorruptOpt = "none",
     seed: SeedOpt = 0,

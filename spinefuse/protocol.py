@@ -1,4 +1,11 @@
-"""The paper's acquisition protocol, in one place: the set point chosen from BMI and the scan speed."""
+"""The paper's acquisition protocol, in one place: the scan and sweep parameters that the simulator
+(`spinefuse.sim`) and the capture driver (`spinefuse.robot`) share, and the set point chosen from BMI.
+
+Transverse scan along the spine: 20 mm/s (the paper's optimal speed), set point by the BMI rule (10 N below
+BMI 23, 15 N from 23), accelerating at 80 mm/s², settling 1 s in contact before moving and holding 0.5 s at
+the end. Paramedian-sagittal facet sweep (Dataset 3): the probe turned 90° about its axis, 5 mm/s under a
+light 2 N, accelerating at 20 mm/s², ±35 mm across the back.
+"""
 
 from __future__ import annotations
 
@@ -8,6 +15,24 @@ LOW_SETPOINT_N = 10.0
 HIGH_SETPOINT_N = 15.0
 OPTIMAL_SPEED_MM_S = 20.0
 """The paper's optimal scan speed [mm/s] (its test sessions)."""
+
+SCAN_ACCEL_MM_S2 = 80.0
+"""Acceleration and deceleration of the transverse scan [mm/s²]."""
+SCAN_SETTLE_S = 1.0
+"""Time in contact at the set point before the scan moves [s]."""
+SCAN_HOLD_END_S = 0.5
+"""Time in contact after the scan stops [s]."""
+
+SWEEP_SPEED_MM_S = 5.0
+"""Speed of the paramedian-sagittal facet sweep [mm/s]."""
+SWEEP_SETPOINT_N = 2.0
+"""Contact-force set point of the facet sweep [N]."""
+SWEEP_ACCEL_MM_S2 = 20.0
+"""Acceleration and deceleration of the facet sweep [mm/s²]."""
+SWEEP_HALF_WIDTH_MM = 35.0
+"""The facet sweep runs this far either side of the midline [mm]."""
+PARAMEDIAN_ROTATION_DEG = 90.0
+"""How far the probe turns about its own axis between the transverse scan and the facet sweep [deg]."""
 
 
 def optimal_setpoint_n(bmi: float) -> float:

@@ -2,9 +2,9 @@
 
 Frames: positions in metres in the robot base frame; the probe points down (its z axis along base −z, into
 the patient) and the contact force is controlled along that axis, so the scan direction must be (nearly)
-horizontal. Defaults follow the paper and `spinefuse.sim`: 20 mm/s, the BMI set-point rule (10 N below
-BMI 23, 15 N from 23), the simulator's acceleration, settle and hold times, and its paramedian sweep
-(90° about the probe axis, 5 mm/s, 2 N, ±35 mm across the back).
+horizontal. Defaults are the protocol the simulator uses too (`spinefuse.protocol`): 20 mm/s, the BMI
+set-point rule (10 N below BMI 23, 15 N from 23), the acceleration, settle and hold times, and the
+paramedian sweep (90° about the probe axis, 5 mm/s, 2 N, ±35 mm across the back).
 """
 
 from __future__ import annotations
@@ -17,14 +17,23 @@ import numpy as np
 import numpy.typing as npt
 
 from ..errors import ConfigError
-from ..protocol import LOW_SETPOINT_N, OPTIMAL_SPEED_MM_S, optimal_setpoint_n
-from ..sim.dynamics import ScanProtocol
-from ..sim.sweep import SWEEP_PROTOCOL
+from ..protocol import (
+    LOW_SETPOINT_N,
+    OPTIMAL_SPEED_MM_S,
+    PARAMEDIAN_ROTATION_DEG,
+    SCAN_ACCEL_MM_S2,
+    SCAN_HOLD_END_S,
+    SCAN_SETTLE_S,
+    SWEEP_ACCEL_MM_S2,
+    SWEEP_HALF_WIDTH_MM,
+    SWEEP_SETPOINT_N,
+    SWEEP_SPEED_MM_S,
+    optimal_setpoint_n,
+)
 
 Vec3 = tuple[float, float, float]
 FloatArray = npt.NDArray[np.float64]
 
-_SIM_SCAN = ScanProtocol()
 UP = np.array([0.0, 0.0, 1.0])
 """Base +z: the probe axis points the other way, into the patient."""
 
@@ -51,12 +60,12 @@ class CaptureProtocol:
     speed_mm_s: float = OPTIMAL_SPEED_MM_S
     force_setpoint_n: float = LOW_SETPOINT_N
     """Contact force along the probe axis [N]; `for_bmi` picks it by the paper's rule."""
-    paramedian_rotation_deg: float = 90.0
+    paramedian_rotation_deg: float = PARAMEDIAN_ROTATION_DEG
     """Rotation about the probe z axis (right-handed, z into the patient) before the facet sweep [deg]."""
-    accel_mm_s2: float = _SIM_SCAN.accel_mm_s2
-    settle_s: float = _SIM_SCAN.settle_s
+    accel_mm_s2: float = SCAN_ACCEL_MM_S2
+    settle_s: float = SCAN_SETTLE_S
     """Time in contact at the set point before moving (recorded, as in the simulator)."""
-    hold_end_s: float = _SIM_SCAN.hold_end_s
+    hold_end_s: float = SCAN_HOLD_END_S
     approach_speed_mm_s: float = 10.0
     """Speed of moves in the air and of the descent to the skin [mm/s]."""
     contact_threshold_n: float = 1.0
@@ -70,10 +79,10 @@ class CaptureProtocol:
     force_gain_mm_s_n: float = 6.0
     """Admittance gain of the z force loop [mm/s per N]: about 2π × 2.5 Hz / 2.5 N/mm of tissue."""
     control_rate_hz: float = 100.0
-    sweep_half_width_mm: float = 35.0
-    sweep_speed_mm_s: float = SWEEP_PROTOCOL.speed_mm_s
-    sweep_setpoint_n: float = SWEEP_PROTOCOL.force_setpoint_n
-    sweep_accel_mm_s2: float = SWEEP_PROTOCOL.accel_mm_s2
+    sweep_half_width_mm: float = SWEEP_HALF_WIDTH_MM
+    sweep_speed_mm_s: float = SWEEP_SPEED_MM_S
+    sweep_setpoint_n: float = SWEEP_SETPOINT_N
+    sweep_accel_mm_s2: float = SWEEP_ACCEL_MM_S2
     bmi: float | None = None
     """The subject's BMI [kg/m²] when known (recorded in the metadata)."""
     name: str = "custom"

@@ -33,8 +33,15 @@ import numpy.typing as npt
 from .. import __version__
 from ..sim.anatomy import Subject, cross_section, sample_subject
 from ..sim.dynamics import ContactModel, surface_height
-from ..sim.session import EPOCH_NS, SensorConfig, SimulationConfig
-from ..sim.sweep import lateral_surface
+from ..sim.session import (
+    EPOCH_NS,
+    SIM_ROBOT_MODEL,
+    SIM_SENSOR_MODEL,
+    SensorConfig,
+    SimulationConfig,
+    transverse_probe,
+)
+from ..sim.sweep import lateral_surface, sweep_probe
 from .backend import BackendInfo, CapturedFrame, PoseSample, RobotState, Samples, WrenchSample
 from .protocol import UP, Vec3
 
@@ -223,23 +230,13 @@ class SimBackend:
         s = self.subject
         return BackendInfo(
             name="sim",
-            robot_model="simulated (KUKA LBR iiwa 7 R800 protocol)",
+            robot_model=SIM_ROBOT_MODEL,
             controller="spinefuse.robot driver: Cartesian twist, z admittance force control (closed loop)",
-            sensor_model="simulated 6-axis F/T",
+            sensor_model=SIM_SENSOR_MODEL,
             base_frame_id="base",
             sensor_frame_id="ft_sensor",
-            probe={
-                "model": "simulated linear array",
-                "type": "linear",
-                "orientation": "transverse",
-                "depth_mm": 40.0,
-            },
-            sweep_probe={
-                "model": "simulated convex array",
-                "type": "convex",
-                "orientation": "paramedian-sagittal",
-                "depth_mm": 70.0,
-            },
+            probe=transverse_probe(),
+            sweep_probe=sweep_probe(),
             simulated=True,
             simulator={"name": "spinefuse.sim", "version": __version__, "seed": self.seed},
             subject={

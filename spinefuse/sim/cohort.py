@@ -27,6 +27,7 @@ import numpy as np
 
 from ..errors import ConfigError
 from ..fsutil import write_json
+from ..protocol import SWEEP_SETPOINT_N, SWEEP_SPEED_MM_S
 from .anatomy import LEVELS, AnatomyRanges, Subject, sample_subject
 from .corruptions import CorruptionRates
 from .dynamics import ScanProtocol
@@ -111,7 +112,9 @@ def _protocols(
             for f in spec.setpoints_n
             for v in spec.speeds_mm_s
         ]
-    return [(ScanProtocol(force_setpoint_n=2.0, speed_mm_s=5.0), f"sweep-{level}", level) for level in LEVELS]
+    # the cohort's sweeps keep the scan's acceleration (ScanProtocol's default), as they always have
+    sweep = ScanProtocol(force_setpoint_n=SWEEP_SETPOINT_N, speed_mm_s=SWEEP_SPEED_MM_S)
+    return [(sweep, f"sweep-{level}", level) for level in LEVELS]
 
 
 def subject_splits(subject_ids: Sequence[str], rng: np.random.Generator, prefix: str) -> dict[str, list[str]]:

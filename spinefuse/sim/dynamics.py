@@ -31,6 +31,7 @@ from dataclasses import dataclass
 import numpy as np
 import numpy.typing as npt
 
+from ..protocol import LOW_SETPOINT_N, OPTIMAL_SPEED_MM_S, SCAN_ACCEL_MM_S2, SCAN_HOLD_END_S, SCAN_SETTLE_S
 from .anatomy import Subject
 
 FloatArray = npt.NDArray[np.float64]
@@ -40,13 +41,14 @@ SurfaceFunction = Callable[[FloatArray, float], FloatArray]
 
 @dataclass(frozen=True)
 class ScanProtocol:
-    """The scan the robot performs (paper's Table I values: 2, 10 or 15 N; 12, 20 or 40 mm/s)."""
+    """The scan the robot performs (paper's Table I values: 2, 10 or 15 N; 12, 20 or 40 mm/s); defaults
+    from `spinefuse.protocol`, shared with the capture driver."""
 
-    force_setpoint_n: float = 10.0
-    speed_mm_s: float = 20.0
-    accel_mm_s2: float = 80.0
-    settle_s: float = 1.0
-    hold_end_s: float = 0.5
+    force_setpoint_n: float = LOW_SETPOINT_N
+    speed_mm_s: float = OPTIMAL_SPEED_MM_S
+    accel_mm_s2: float = SCAN_ACCEL_MM_S2
+    settle_s: float = SCAN_SETTLE_S
+    hold_end_s: float = SCAN_HOLD_END_S
     length_mm: float | None = None
     """Distance travelled; default: from the start to just past L1 for the subject."""
     start_mm: float = 0.0

@@ -26,6 +26,20 @@ from .dynamics import ContactModel, ScanProtocol, ScanState, simulate_scan
 
 FloatArray = npt.NDArray[np.float64]
 EPOCH_NS = 1_767_225_600_000_000_000  # 2026-01-01T00:00:00Z, the start of simulated time
+SIM_ROBOT_MODEL = "simulated (KUKA LBR iiwa 7 R800 protocol)"
+"""The robot model the simulator (and the simulated capture backend) records."""
+SIM_SENSOR_MODEL = "simulated 6-axis F/T"
+"""The force/torque sensor model the simulator (and the simulated capture backend) records."""
+
+
+def transverse_probe(bmode: BModeConfig | None = None) -> dict[str, Any]:
+    """Metadata of the simulated transverse probe (imaging depth [mm] from `bmode`, default the paper's)."""
+    return {
+        "model": "simulated linear array",
+        "type": "linear",
+        "orientation": "transverse",
+        "depth_mm": (bmode or BModeConfig()).depth_mm,
+    }
 
 
 @dataclass(frozen=True)
@@ -370,17 +384,9 @@ def _metadata(
         "force_setpoint_n": protocol.force_setpoint_n,
         "speed_mm_s": protocol.speed_mm_s,
         "scan_direction": "cranial",
-        "probe": {
-            "model": "simulated linear array",
-            "type": "linear",
-            "orientation": "transverse",
-            "depth_mm": (config.bmode or BModeConfig()).depth_mm,
-        },
-        "robot": {
-            "model": "simulated (KUKA LBR iiwa 7 R800 protocol)",
-            "controller": "z admittance force control",
-        },
-        "sensor": {"model": "simulated 6-axis F/T", "frame_id": "ft_sensor"},
+        "probe": transverse_probe(config.bmode),
+        "robot": {"model": SIM_ROBOT_MODEL, "controller": "z admittance force control"},
+        "sensor": {"model": SIM_SENSOR_MODEL, "frame_id": "ft_sensor"},
         "simulated": True,
         "simulator": {"name": "spinefuse.sim", "version": __version__, "seed": int(seed)},
         "operator_notes": "Simulated session: every value comes from spinefuse's simulator, not a person.",

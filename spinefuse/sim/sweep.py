@@ -20,6 +20,7 @@ import numpy as np
 import numpy.typing as npt
 
 from ..io.writer import SessionWriter
+from ..protocol import SWEEP_ACCEL_MM_S2, SWEEP_HALF_WIDTH_MM, SWEEP_SETPOINT_N, SWEEP_SPEED_MM_S
 from .anatomy import Subject
 from .corruptions import draw_corruptions
 from .dynamics import ScanProtocol, ScanState, simulate_scan
@@ -34,7 +35,19 @@ from .session import (
     write_robot_streams,
 )
 
-SWEEP_PROTOCOL = ScanProtocol(force_setpoint_n=2.0, speed_mm_s=5.0, accel_mm_s2=20.0)
+SWEEP_PROTOCOL = ScanProtocol(
+    force_setpoint_n=SWEEP_SETPOINT_N, speed_mm_s=SWEEP_SPEED_MM_S, accel_mm_s2=SWEEP_ACCEL_MM_S2
+)
+
+
+def sweep_probe() -> dict[str, Any]:
+    """Metadata of the simulated sweep probe (convex, imaging depth 70 mm)."""
+    return {
+        "model": "simulated convex array",
+        "type": "convex",
+        "orientation": "paramedian-sagittal",
+        "depth_mm": 70.0,
+    }
 
 
 def lateral_surface(subject: Subject, half_width_mm: float) -> Any:
@@ -88,7 +101,7 @@ def simulate_sweep(
     seed: int = 0,
     session_id: str | None = None,
     dataset: int | str | None = 3,
-    half_width_mm: float = 35.0,
+    half_width_mm: float = SWEEP_HALF_WIDTH_MM,
 ) -> SimulatedSession:
     """Simulate a lateral paramedian-sagittal sweep over `level` and write it as MCAP (atomically)."""
     from .sagittal import SagittalRenderer, sagittal_config, sagittal_section
@@ -128,12 +141,7 @@ def simulate_sweep(
     metadata = _metadata(subject, sweep_config, seed, session_id, dataset, corruptions, float(state.t_s[-1]))
     metadata["sweep_id"] = level
     metadata["scan_direction"] = "right to left (lateral)"
-    metadata["probe"] = {
-        "model": "simulated convex array",
-        "type": "convex",
-        "orientation": "paramedian-sagittal",
-        "depth_mm": 70.0,
-    }
+    metadata["probe"] = sweep_probe()
     spine_dir = _rotation(config.heading_deg)[:, 1]
     left = np.array([-spine_dir[1], spine_dir[0], 0.0])  # the prone subject's left, seen from above
     origin = (
