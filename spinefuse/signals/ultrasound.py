@@ -1,7 +1,7 @@
 """The ultrasound signal: per-frame vertebra probabilities → low-pass → a 1D signal on the spatial grid.
 
 Pipeline (the paper's): the probability of each frame, low-passed with a 2nd-order Butterworth at 0.3 Hz,
-resampled on the grid along the spine. Filter semantics are those of `signals.force` (one place): the
+resampled on the grid along the spine. Filter semantics are those of `signals.filters` (one place): the
 cut-off is where one pass has gain 1/√2; zero-phase (`sosfiltfilt`, offline) the gain there is 0.5,
 causal (`sosfilt`, online) 1/√2 with a lag.
 
@@ -27,7 +27,7 @@ import numpy.typing as npt
 
 from ..errors import ConfigError, SignalError
 from ..io.session import ScalarTrack, Session
-from .force import check_filter_settings, cutoff_unit, lowpass
+from .filters import FilterDomain, check_filter_settings, cutoff_unit, lowpass
 from .grid import SpatialGrid, SpineAxis, fit_spine_axis, make_grid, position_along_mm, resample
 
 if TYPE_CHECKING:
@@ -36,7 +36,6 @@ if TYPE_CHECKING:
 Int64Array = npt.NDArray[np.int64]
 FloatArray = npt.NDArray[np.float64]
 BoolArray = npt.NDArray[np.bool_]
-FilterDomain = Literal["time", "space"]
 Source = Literal["frames", "precomputed"]
 
 

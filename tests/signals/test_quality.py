@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from spinefuse.errors import ConfigError
-from spinefuse.signals.force import lowpass
+from spinefuse.signals.filters import lowpass
 from spinefuse.signals.quality import (
     SignalCheckConfig,
     SignalQuality,
