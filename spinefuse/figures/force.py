@@ -1,5 +1,9 @@
 """The paper's force figures on SIMULATED scans: the tangential force Fy along the spine at set points 2, 10
-and 15 N for a subject with BMI < 23 and one with BMI > 23, and the force trace over a single vertebra."""
+and 15 N for a subject with BMI < 23 and one with BMI > 23, and the force trace over a single vertebra.
+
+Positions and the tangential force are the force signal's own (`signals.grid.fit_spine_axis`,
+`signals.force.tangential_component`): the principal axis of the probe positions, the label coordinate,
+and the force projected on it through the probe's orientation and the sensor's declared mounting yaw."""
 
 from __future__ import annotations
 
@@ -11,7 +15,10 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
+from ..errors import SignalError
 from ..io import Session, open_session
+from ..signals.force import metadata_sensor_yaw_deg, tangential_component
+from ..signals.grid import fit_spine_axis, position_along_mm
 from ..sim.anatomy import Subject, sample_subject
 from ..sim.dynamics import ScanProtocol
 from ..sim.session import SimulationConfig, simulate_session
@@ -55,17 +62,24 @@ def _scan(subject: Subject, setpoint: float, speed: float, folder: Path, seed: i
 
 
 def along_spine(session: Session) -> tuple[FloatArray, FloatArray, FloatArray]:
-    """Position along the scan [mm] at each wrench sample, and Fy, Fz [N]."""
-    if session.pose is None or session.wrench is None:
-        raise ValueError("the session needs pose and wrench")
-    p = session.pose.position_m
-    axis = (p[-1] - p[0]) / np.linalg.norm(p[-1] - p[0])
-    s = np.interp(session.wrench.t_ns, session.pose.t_ns, (p - p[0]) @ axis * 1e3)
-    force = session.wrench.force_n
+    """At each wrench sample with a finite force and position: the position along the spine [mm] (on the
+    fitted spine axis, from the first pose sample), the tangential force Fy along that axis [N] (as the
+    force signal takes it, `tangential_component`) and the sensor's normal force Fz [N]. Raises
+    `SignalError` without pose or wrench, or when the probe does not move."""
+    pose, wrench = session.pose, session.wrench
+    if pose is None or wrench is None:
+        raise SignalError(f"{session.source}: the force figures need pose and wrench")
+    axis = fit_spine_axis(pose)
+    t_ns, fy, _ = tangential_component(
+        session, axis, pose, sensor_yaw_deg=metadata_sensor_yaw_deg(session.metadata)
+    )
+    s = position_along_mm(axis, pose, t_ns)
+    fz = np.asarray(wrench.force_n[:, 2], dtype=np.float64)
+    ok = np.isfinite(s) & np.isfinite(fy) & np.isfinite(fz)
     return (
-        np.asarray(s, dtype=np.float64),
-        np.asarray(force[:, 1], dtype=np.float64),
-        np.asarray(force[:, 2], dtype=np.float64),
+        np.asarray(s[ok], dtype=np.float64),
+        np.asarray(fy[ok], dtype=np.float64),
+        fz[ok],
     )
 
 

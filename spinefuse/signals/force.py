@@ -496,7 +496,9 @@ def force_convention(
     return decide((friction, lag), from_metadata, "metadata" if from_metadata else None)
 
 
-def _metadata_yaw(metadata: dict[str, Any]) -> float | None:
+def metadata_sensor_yaw_deg(metadata: dict[str, Any]) -> float | None:
+    """The sensor's mounting yaw about the probe axis [deg] that the metadata declares
+    (`sensor.mounting_yaw_deg`), or None."""
     sensor = metadata.get("sensor")
     yaw = sensor.get("mounting_yaw_deg") if isinstance(sensor, dict) else None
     if yaw is None:
@@ -532,7 +534,7 @@ def _along_travel(
     sensor_yaw_deg: float | None,
 ) -> _AlongTravel:
     if sensor_yaw_deg is None:
-        sensor_yaw_deg = _metadata_yaw(session.metadata)
+        sensor_yaw_deg = metadata_sensor_yaw_deg(session.metadata)
     t_w, tangential, description = tangential_component(
         session, axis, pose, sensor_yaw_deg=sensor_yaw_deg, band_mm=config.selection_band_mm
     )
