@@ -26,8 +26,9 @@ from typing import Any
 
 from spinefuse.evaluate.compare import CompareConfig, fusion_claim
 from spinefuse.evaluate.levels import METHOD_NAMES, table_iv
+from spinefuse.fusion.sequence import VARIANTS
 from spinefuse.sim.cohort import CohortSpec, simulate_cohort
-from spinefuse.train.default import DefaultModelsConfig, TrainedModels, train_models
+from spinefuse.train.default import DefaultModelsConfig, TrainedModels, score_models, train_models
 from spinefuse.train.fusion_study import comparison_caption
 
 
@@ -56,6 +57,20 @@ def _cohort(out: Path, family: str, config: DefaultModelsConfig, subjects: int) 
     )
 
 
+def _finished(work: Path, test: Path, config: DefaultModelsConfig) -> TrainedModels | None:
+    """The models of a run that finished before (the recipe is deterministic for its seed), scored again on
+    the held-out family; None when the run did not finish."""
+    cnn = work / "frame_cnn.safetensors"
+    localisers = {v: work / f"{v}.safetensors" for v in VARIANTS}
+    if not cnn.is_file() or not all(p.is_file() for p in localisers.values()):
+        return None
+    trained = TrainedModels(cnn, localisers, {}, {}, {}, {}, {})
+    scored = score_models(trained, [test], config)
+    return replace(
+        trained, held_out=scored.held_out, test_scores=scored.test_scores, test_subjects=scored.test_subjects
+    )
+
+
 def _section(
     title: str, trained: TrainedModels, compare: CompareConfig, frames_of: str = "held-out family's"
 ) -> list[str]:
@@ -81,6 +96,9 @@ def main() -> None:
     parser.add_argument("--subjects", type=int, default=3, help="subjects per family (the recipe's 3)")
     parser.add_argument("--fusion-epochs", type=int, default=None)
     parser.add_argument(
+        "--hold-out", default=None, help="comma-separated families to hold out in turn (default: each family)"
+    )
+    parser.add_argument(
         "--no-in-family", action="store_true", help="skip the run on all families (the in-family comparison)"
     )
     parser.add_argument(
@@ -102,7 +120,10 @@ def main() -> None:
         f"Families: {', '.join(families)}; {args.subjects} subjects each (10 and 15 N, 20 mm/s); recipe "
         f"{config.cnn.architecture} at {config.cnn.input_size[0]}×{config.cnn.input_size[1]} px, "
         f"{config.cnn.epochs} CNN epochs, {config.fusion_epochs} localiser epochs, seed {config.seed}. "
-        f"Command: `python examples/leave_one_family_out.py --out <folder> --subjects {args.subjects}`.\n",
+        f"Command: `python examples/leave_one_family_out.py --out <folder> --subjects {args.subjects}"
+        + (f" --hold-out {args.hold_out}" if args.hold_out else "")
+        + (f" --fusion-epochs {args.fusion_epochs}" if args.fusion_epochs else "")
+        + "`.\n",
         comparison_caption(compare) + "\n",
     ]
     doc: dict[str, Any] = {"families": families, "config": config.to_dict(), "held_out": {}}
@@ -118,10 +139,11 @@ def main() -> None:
         print("\n".join(body), flush=True)
 
     # the held-out runs first: a study stopped early still reports every family it finished
-    for held in families:
+    for held in _families(args.hold_out) if args.hold_out else families:
         others = [manifests[f] for f in families if f != held]
-        trained = train_models(
-            others, args.out / "runs" / f"without-{held}", config, test_manifests=[manifests[held]]
+        work = args.out / "runs" / f"without-{held}"
+        trained = _finished(work, manifests[held], config) or train_models(
+            others, work, config, test_manifests=[manifests[held]]
         )
         held_out[held] = _section(f"Trained without {held}, tested on all of {held}", trained, compare)
         doc["held_out"][held] = trained.held_out
