@@ -105,7 +105,7 @@ def _write(
         f"≤ {cnn.max_frames_per_class} frames per class, seed {recipe.seed}; the epoch with the best "
         "validation accuracy is kept.\n",
         f"Command: `python examples/compact_cnn_study.py --out <work folder> --epochs {cnn.epochs} --frames "
-        f"{cnn.max_frames_per_class}`. ResNet18, the previous "
+        f"{cnn.max_frames_per_class} --subjects {args.subjects}`. ResNet18, the previous "
         "default (11.2 M parameters, 22 MB even in float16), is over the budget and not a candidate.\n",
         "| architecture | input [px] | parameters | float16 size [MB] | val accuracy | test accuracy | "
         "training [s] |",

@@ -72,13 +72,13 @@ def _finished(work: Path, test: Path, config: DefaultModelsConfig) -> TrainedMod
 
 
 def _section(
-    title: str, trained: TrainedModels, compare: CompareConfig, frames_of: str = "held-out family's"
+    title: str, trained: TrainedModels, compare: CompareConfig, frames_of: str = "the held-out family's"
 ) -> list[str]:
     rows = {METHOD_NAMES[v]: trained.test_scores[v] for v in ("force", "us", "fusion")}
     pairs, conclusion = fusion_claim(rows, subjects=trained.test_subjects, config=compare)
     return [
         f"### {title}\n",
-        f"Frame CNN accuracy on the {frames_of} test frames: {trained.held_out['frame_cnn_accuracy']:.3f} "
+        f"Frame CNN accuracy on {frames_of} test frames: {trained.held_out['frame_cnn_accuracy']:.3f} "
         f"(n = {trained.held_out['frame_cnn_frames']}).\n",
         table_iv(rows).to_markdown(),
         f"\n{conclusion}\n",
@@ -165,7 +165,7 @@ def main() -> None:
             test_subjects={k: v for k, v in all_trained.test_subjects.items() if k in in_family},
         )
         in_family_sections[held] = _section(
-            f"In family: trained on all families, {held}'s test subjects", subset, compare, "all families'"
+            f"In family: trained on all families, {held}'s test subjects", subset, compare, "every family's"
         )
     doc["in_family"] = all_trained.held_out
     write(in_family_sections)

@@ -62,11 +62,11 @@ class DefaultModelsConfig:
     seed: int = 0
     cnn: CNNTrainConfig = field(
         default_factory=lambda: CNNTrainConfig.quick(
-            architecture="small_resnet", mode="random", epochs=4, max_frames_per_class=300
+            architecture="small_resnet", mode="random", epochs=4, max_frames_per_class=300, input_size=(48, 48)
         )
     )
-    """The compact `small_resnet` at 64×64 px (1.2 MB; the previous recipe's input size).
-    `examples/compact_cnn_study.py` compares it with other sizes and MobileNetV3-Small."""
+    """The compact `small_resnet` at 48×48 px (1.2 MB in float32), the candidate with the best validation
+    accuracy in `examples/compact_cnn_study.py --subjects 12` (examples/results/compact_cnn_simulated.md)."""
     fusion_epochs: int = 40
     signals: SignalSettings = field(default_factory=SignalSettings)
 
