@@ -62,7 +62,11 @@ class DefaultModelsConfig:
     seed: int = 0
     cnn: CNNTrainConfig = field(
         default_factory=lambda: CNNTrainConfig.quick(
-            architecture="small_resnet", mode="random", epochs=4, max_frames_per_class=300, input_size=(48, 48)
+            architecture="small_resnet",
+            mode="random",
+            epochs=4,
+            max_frames_per_class=300,
+            input_size=(48, 48),
         )
     )
     """The compact `small_resnet` at 48×48 px (1.2 MB in float32), the candidate with the best validation
