@@ -29,7 +29,10 @@ def facet(
     ] = DEFAULT_MIN_SEPARATION_MM,
     first_side: Annotated[
         str | None,
-        typer.Option(help="Side crossed first: right or left (default: from the metadata's scan_direction)."),
+        typer.Option(
+            help="Side crossed first: right or left (default: the metadata's sweep_first_side, else its "
+            "scan_direction)."
+        ),
     ] = None,
     stride: Annotated[int, typer.Option(help="Score every N-th frame (1: every frame).")] = 1,
 ) -> None:

@@ -4,10 +4,13 @@
 Transverse scan along the spine: 20 mm/s (the paper's optimal speed), set point by the BMI rule (10 N below
 BMI 23, 15 N from 23), accelerating at 80 mm/s², settling 1 s in contact before moving and holding 0.5 s at
 the end. Paramedian-sagittal facet sweep (Dataset 3): the probe turned 90° about its axis, 5 mm/s under a
-light 2 N, accelerating at 20 mm/s², ±35 mm across the back.
+light 2 N, accelerating at 20 mm/s², ±35 mm across the back, from the subject's right to the left (both
+record it as `sweep_first_side` in the session metadata; `spinefuse.facet` names the planes by it).
 """
 
 from __future__ import annotations
+
+from .errors import ConfigError
 
 BMI_THRESHOLD = 23.0
 """BMI [kg/m²] from which the higher set point is used."""
@@ -31,8 +34,19 @@ SWEEP_ACCEL_MM_S2 = 20.0
 """Acceleration and deceleration of the facet sweep [mm/s²]."""
 SWEEP_HALF_WIDTH_MM = 35.0
 """The facet sweep runs this far either side of the midline [mm]."""
+SIDES: tuple[str, str] = ("right", "left")
+"""The subject's sides (data_schema: a facet plane's `side`), in the order the facet sweep crosses them."""
+SWEEP_FIRST_SIDE = SIDES[0]
+"""The side of the subject the facet sweep starts on and crosses first: 'right' (it ends on the left)."""
 PARAMEDIAN_ROTATION_DEG = 90.0
 """How far the probe turns about its own axis between the transverse scan and the facet sweep [deg]."""
+
+
+def other_side(side: str) -> str:
+    """The subject's other side: 'left' for 'right' and back; anything else raises `ConfigError`."""
+    if side not in SIDES:
+        raise ConfigError(f"side must be 'right' or 'left', not {side!r}")
+    return SIDES[1 - SIDES.index(side)]
 
 
 def optimal_setpoint_n(bmi: float) -> float:

@@ -3,7 +3,7 @@
 `evaluate`: picking the two planes from per-frame facet probabilities along the sweep, the side
 convention, each plane's error [mm] against the labels and the paper's facet table.
 `detect`: `detect_facets`, one sweep → facet probability per frame (a facet classifier) → the two planes
-with where the probe was in the robot base frame [m].
+with where the probe was in the robot base frame [m]; `locate_facets`, the planes from scores already made.
 `train`: the facet / non-facet frame classifier (`spinefuse train facet`) and its scores on held-out
 subjects; imported on its own (`spinefuse.facet.train`), it loads the training code.
 """
@@ -17,6 +17,7 @@ from .detect import (
     detect_facets,
     frame_positions,
     labelled_facets,
+    locate_facets,
 )
 from .evaluate import (
     CLINICAL_THRESHOLD_MM,
@@ -52,4 +53,5 @@ __all__ = [
     "frame_positions",
     "labelled_facets",
     "labelled_positions",
+    "locate_facets",
 ]

@@ -20,7 +20,7 @@ import numpy.typing as npt
 
 from ..errors import ConfigError, SignalError
 from ..io import Labels, OpenOptions, Session, open_session
-from ..models.scoring import FrameModel, ScoringConfig, load_frame_model, score_frames
+from ..models.scoring import FrameModel, FrameScores, ScoringConfig, load_frame_model, score_frames
 from ..signals.grid import fit_spine_axis, position_along_mm
 from .evaluate import (
     CLINICAL_THRESHOLD_MM,
@@ -177,9 +177,9 @@ def detect_facets(
 
     `model_path`: a facet-classifier checkpoint (.safetensors or its sidecar) or a loaded `FrameModel`
     (scored for its 'facet' class). `scoring` defaults to every frame (stride 1: a sweep is ~15 s).
-    `first_side`: the side crossed first; default from the metadata's `scan_direction` (see
-    `spinefuse.facet.evaluate`). Raises `SpinefuseError` subclasses: unreadable recording or checkpoint,
-    a model without a 'facet' class, a sweep without frames or pose.
+    `first_side`: the side crossed first; default from the metadata's `sweep_first_side`, else its
+    `scan_direction` (`spinefuse.facet.evaluate.first_side_of`). Raises `SpinefuseError` subclasses:
+    unreadable recording or checkpoint, a model without a 'facet' class, a sweep without frames or pose.
     """
     session = sweep_path if isinstance(sweep_path, Session) else open_session(sweep_path, open_options)
     if isinstance(model_path, FrameModel):
@@ -196,8 +196,27 @@ def detect_facets(
         raise SignalError(f"{session.source}: no ultrasound frames to score")
     config = scoring or ScoringConfig(stride=1)
     scores = score_frames(model, session.frames, config, progress=progress)
+    return locate_facets(session, scores, min_separation_mm=min_separation_mm, first_side=first_side)
+
+
+def locate_facets(
+    session: Session,
+    scores: FrameScores,
+    *,
+    min_separation_mm: float = DEFAULT_MIN_SEPARATION_MM,
+    first_side: str | None = None,
+) -> FacetResult:
+    """The left and right facet planes of `session` from facet probabilities already scored on its frames
+    (`scores`, e.g. from `score_frames` or an `IncrementalScorer`): the second half of `detect_facets`.
+
+    `first_side`: the side crossed first; default from the metadata (`evaluate.first_side_of`).
+    Raises `SignalError` without a pose or when no two scored frames lie `min_separation_mm` apart.
+    """
     positions, base = frame_positions(session, scores.t_ns)
-    side = first_side or first_side_of(session.metadata.get("scan_direction"))
+    try:
+        side = first_side or first_side_of(session.metadata)
+    except ConfigError as exc:
+        raise ConfigError(f"{session.source}: {exc}") from None
     planes = detect_facet_planes(positions, scores.probability, min_separation_mm, first_side=side)
     level = _level(session)
     truth = labelled_facets(session, session.labels, level)

@@ -11,11 +11,12 @@ it: the two facet joints of one vertebra lie on either side of the midline (simu
 plane.
 
 Side convention: positions are along the sweep, from the first pose sample, increasing in the direction of
-travel (`spinefuse.signals.grid`). The plane crossed first (smaller position) is `first_side`. The
-simulator (`spinefuse.sim.sweep`, metadata `scan_direction: "right to left (lateral)"`) sweeps from the
-subject's right to the subject's left (data_schema: `side` is the subject's side), so the default first
-side is 'right'; `first_side_of` reads a recording's `scan_direction` ('left to right …' makes 'left' the
-first side).
+travel (`spinefuse.signals.grid`). The plane crossed first (smaller position) is `first_side` (data_schema:
+`side` is the subject's side). `first_side_of` reads it from a recording's metadata: its
+`sweep_first_side` ('right' or 'left'), written by the simulator (`spinefuse.sim.sweep`) and the capture
+driver (`spinefuse.robot.capture`), both of which sweep from the subject's right to the left by default
+(`spinefuse.protocol.SWEEP_FIRST_SIDE`); for a recording without it, its `scan_direction` text ('left to
+right …' makes 'left' the first side, anything else 'right', as the simulator's "right to left (lateral)").
 
 Scoring (the paper): the error of a plane is the absolute distance [mm] along the sweep between the
 detected and the labelled plane of the same side; a plane within 5 mm is clinically effective. The paper,
@@ -35,11 +36,12 @@ import numpy.typing as npt
 
 from ..errors import ConfigError, SignalError
 from ..io.session import FacetPlane
+from ..log import logger
+from ..protocol import SIDES as SIDES
+from ..protocol import other_side
 
 FloatArray = npt.NDArray[np.float64]
 
-SIDES: tuple[str, str] = ("right", "left")
-"""The subject's sides, in the simulator's sweep order (right to left)."""
 DEFAULT_MIN_SEPARATION_MM = 15.0
 """Default minimum distance [mm] between the two planes: about half the smallest expected distance
 between a vertebra's left and right facet joints (simulated 28–40 mm)."""
@@ -66,17 +68,32 @@ class DetectedPlane:
         }
 
 
-def first_side_of(scan_direction: str | None) -> str:
-    """The side crossed first by a lateral sweep whose metadata `scan_direction` is given: 'left' for
-    'left to right …', otherwise 'right' (the simulator's 'right to left (lateral)', and the default)."""
-    text = (scan_direction or "").strip().lower()
-    return "left" if text.startswith("left") else "right"
+def first_side_of(metadata: Mapping[str, Any] | str | None) -> str:
+    """The side crossed first by a lateral sweep, from its session metadata (or its `scan_direction` alone).
 
-
-def _other(side: str) -> str:
-    if side not in SIDES:
-        raise ConfigError(f"side must be 'left' or 'right', not {side!r}")
-    return SIDES[1 - SIDES.index(side)]
+    The rule: the metadata's `sweep_first_side` when present ('right' or 'left'; anything else raises
+    `ConfigError`); otherwise the `scan_direction` text: 'left' when it starts with 'left' ('left to right
+    …'), else 'right' (the simulator's 'right to left (lateral)', and the default when nothing is said). When
+    both are given and `scan_direction` names the other side first, `sweep_first_side` wins, with a warning.
+    """
+    if isinstance(metadata, Mapping):
+        direction = metadata.get("scan_direction")
+        explicit = metadata.get("sweep_first_side")
+    else:
+        direction, explicit = metadata, None
+    text = str(direction or "").strip().lower()
+    from_text = "left" if text.startswith("left") else "right"
+    if explicit is None:
+        return from_text
+    if explicit not in SIDES:
+        raise ConfigError(f"sweep_first_side must be 'right' or 'left', not {explicit!r}")
+    if text.startswith(("left", "right")) and from_text != explicit:
+        logger.warning(
+            "the metadata says sweep_first_side %r but scan_direction %r; the sweep_first_side is used",
+            explicit,
+            direction,
+        )
+    return str(explicit)
 
 
 def detect_facet_planes(
@@ -103,7 +120,7 @@ def detect_facet_planes(
         raise ConfigError(
             f"the minimum separation must be a positive number of mm, not {min_separation_mm!r}"
         )
-    other = _other(first_side)
+    other = other_side(first_side)
     ok = np.flatnonzero(np.isfinite(s) & np.isfinite(p))
     if len(ok) < 2:
         raise SignalError(f"{len(ok)} frame(s) with a finite position and probability; two planes need 2")

@@ -30,6 +30,7 @@ from scipy.spatial.transform import Rotation
 
 from .. import __version__
 from ..errors import ConfigError, SafetyStop
+from ..protocol import other_side
 from .backend import BackendInfo, RobotBackend, TruthSource
 from .driver import RobotDriver
 from .protocol import UP, CaptureProtocol
@@ -327,7 +328,8 @@ def capture_metadata(
     else:
         setpoint, speed = protocol.sweep_setpoint_n, protocol.sweep_speed_mm_s
         probe = dict(info.sweep_probe or {**info.probe, "orientation": "paramedian-sagittal"})
-        direction = "lateral (paramedian-sagittal sweep)"
+        first = protocol.sweep_first_side
+        direction = f"{first} to {other_side(first)} (lateral, paramedian-sagittal sweep)"
     speed = min(speed, limits.max_speed_mm_s)  # what the driver lets through
     doc: dict[str, Any] = {
         "schema_version": 1,
@@ -336,6 +338,7 @@ def capture_metadata(
         "force_setpoint_n": setpoint,
         "speed_mm_s": speed,
         "scan_direction": direction,
+        **({"sweep_first_side": protocol.sweep_first_side} if kind == "sweep" else {}),
         "robot": {"model": info.robot_model, "controller": info.controller},
         "sensor": {"model": info.sensor_model, "frame_id": info.sensor_frame_id},
         "simulated": info.simulated,
@@ -486,12 +489,10 @@ def _finish_labels(recorder: Recorder, truth: TruthSource | None, line: LineResu
 
 
 def sweep_direction(protocol: CaptureProtocol) -> FloatArray:
-    """The direction of the paramedian sweep: the probe's y axis after turning the transverse pose by
-    `paramedian_rotation_deg` about the probe axis (90°: across the back)."""
-    turned = turned_about_probe_z(
-        transverse_orientation(protocol.direction), protocol.paramedian_rotation_deg
-    )
-    return np.asarray(turned[:, 1])
+    """The direction of travel of the paramedian sweep [unit vector, base frame]: across the back, from the
+    subject's `sweep_first_side` to the other side (`CaptureProtocol.sweep_direction`). The probe's turn
+    (`paramedian_rotation_deg`) sets the imaging plane only, not which way the sweep goes."""
+    return protocol.sweep_direction
 
 
 def sweep_at(
@@ -504,8 +505,9 @@ def sweep_at(
     progress: Progress | None = None,
 ) -> LineResult:
     """The facet phase: at `position_base_m` (a point along the scan, on or above the skin), lift, turn the
-    probe by `paramedian_rotation_deg` about its axis, sweep `±sweep_half_width_mm` across the back at
-    `sweep_speed_mm_s` under `sweep_setpoint_n` (the simulator's Dataset 3 protocol), lift off.
+    probe by `paramedian_rotation_deg` about its axis, sweep `±sweep_half_width_mm` across the back from the
+    subject's `sweep_first_side` to the other side (`sweep_direction`) at `sweep_speed_mm_s` under
+    `sweep_setpoint_n` (the simulator's Dataset 3 protocol), lift off.
 
     Records into `recorder` (settle, sweep, hold) and gives it the truth labels when the backend has them;
     the caller closes the recorder (`capture_metadata(kind="sweep")` builds its metadata).

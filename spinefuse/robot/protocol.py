@@ -4,7 +4,11 @@ Frames: positions in metres in the robot base frame; the probe points down (its 
 the patient) and the contact force is controlled along that axis, so the scan direction must be (nearly)
 horizontal. Defaults are the protocol the simulator uses too (`spinefuse.protocol`): 20 mm/s, the BMI
 set-point rule (10 N below BMI 23, 15 N from 23), the acceleration, settle and hold times, and the
-paramedian sweep (90° about the probe axis, 5 mm/s, 2 N, ±35 mm across the back).
+paramedian sweep (90° about the probe axis, 5 mm/s, 2 N, ±35 mm across the back, from the subject's right
+to the left).
+
+The subject lies prone (back up, base +z) and `scan_direction` points cranially along the spine, so the
+subject's left is up × cranial (`CaptureProtocol.left_direction`); the facet sweep's sides are taken from it.
 """
 
 from __future__ import annotations
@@ -24,7 +28,9 @@ from ..protocol import (
     SCAN_ACCEL_MM_S2,
     SCAN_HOLD_END_S,
     SCAN_SETTLE_S,
+    SIDES,
     SWEEP_ACCEL_MM_S2,
+    SWEEP_FIRST_SIDE,
     SWEEP_HALF_WIDTH_MM,
     SWEEP_SETPOINT_N,
     SWEEP_SPEED_MM_S,
@@ -83,6 +89,9 @@ class CaptureProtocol:
     sweep_speed_mm_s: float = SWEEP_SPEED_MM_S
     sweep_setpoint_n: float = SWEEP_SETPOINT_N
     sweep_accel_mm_s2: float = SWEEP_ACCEL_MM_S2
+    sweep_first_side: str = SWEEP_FIRST_SIDE
+    """The subject's side ('right' or 'left') the facet sweep starts on and crosses first (recorded in the
+    sweep's metadata as `sweep_first_side`)."""
     bmi: float | None = None
     """The subject's BMI [kg/m²] when known (recorded in the metadata)."""
     name: str = "custom"
@@ -132,6 +141,8 @@ class CaptureProtocol:
             raise ConfigError(
                 f"paramedian_rotation_deg must lie in [-180, 180], not {self.paramedian_rotation_deg:g}"
             )
+        if self.sweep_first_side not in SIDES:
+            raise ConfigError(f"sweep_first_side must be 'right' or 'left', not {self.sweep_first_side!r}")
         if not 10.0 <= self.control_rate_hz <= 1000.0:
             raise ConfigError(f"control_rate_hz must lie in 10..1000 Hz, not {self.control_rate_hz:g}")
         if self.bmi is not None and not 10.0 <= self.bmi <= 60.0:
@@ -173,6 +184,19 @@ class CaptureProtocol:
         """The scan direction, normalised."""
         d = np.asarray(self.scan_direction, dtype=np.float64)
         return np.asarray(d / np.linalg.norm(d))
+
+    @property
+    def left_direction(self) -> FloatArray:
+        """The prone subject's left in the base frame: up × the (cranial) scan direction, horizontal, unit."""
+        left = np.cross(UP, self.direction)
+        return np.asarray(left / np.linalg.norm(left))
+
+    @property
+    def sweep_direction(self) -> FloatArray:
+        """The facet sweep's direction of travel in the base frame: across the back from `sweep_first_side`
+        towards the other side (towards the left when the sweep starts on the right)."""
+        toward_left = self.sweep_first_side == SIDES[0]
+        return np.asarray(self.left_direction if toward_left else -self.left_direction)
 
     @property
     def end_position_m(self) -> FloatArray:

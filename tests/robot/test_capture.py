@@ -12,8 +12,10 @@ import pytest
 from scipy.spatial.transform import Rotation
 
 from spinefuse.errors import SchemaError
+from spinefuse.facet import frame_positions, locate_facets
 from spinefuse.io import Session, open_session
 from spinefuse.io.validate import validate_recording
+from spinefuse.models.scoring import FrameScores
 from spinefuse.robot import (
     CaptureProtocol,
     Recorder,
@@ -147,11 +149,17 @@ def test_the_paramedian_sweep_at_a_level(tmp_path: Path, make_sim: Callable[...,
     assert session.metadata["probe"]["orientation"] == "paramedian-sagittal"
     assert session.metadata["force_setpoint_n"] == 2.0
     assert line.travelled_mm == pytest.approx(50.0, abs=0.5)
-    # the probe turned 90° about its axis: its y axis now runs across the back, the sweep along it
+    # the probe turned 90° about its axis: its y axis now runs across the back, the sweep along that line,
+    # from the subject's right to the left (as recorded)
     assert session.pose is not None
     y_axis = Rotation.from_quat(session.pose.orientation_xyzw[len(session.pose) // 2]).as_matrix()[:, 1]
     assert abs(float(y_axis @ sim.spine_direction)) < np.radians(0.11)  # turned to within 0.1°
-    np.testing.assert_allclose(line.direction, y_axis, atol=2e-3)
+    assert abs(float(line.direction @ y_axis)) == pytest.approx(1.0, abs=2e-6)
+    np.testing.assert_allclose(line.direction, sim.left_direction, atol=1e-9)
+    travel = session.pose.position_m[-1] - session.pose.position_m[0]
+    assert float(travel @ sim.left_direction) * 1e3 == pytest.approx(50.0, abs=1.0)
+    assert session.metadata["sweep_first_side"] == "right"
+    assert session.metadata["scan_direction"].startswith("right to left")
     centre = session.pose.position_m[len(session.pose) // 2]
     assert (centre - over_level)[:2] @ sim.spine_direction[:2] == pytest.approx(0.0, abs=1e-3)
     # contact force at the sweep's light set point
@@ -165,3 +173,58 @@ def test_the_paramedian_sweep_at_a_level(tmp_path: Path, make_sim: Callable[...,
     assert positions[1] - positions[0] == pytest.approx(2 * level.facet_offset_mm, abs=0.1)
     assert session.frames is not None
     assert float(np.mean(session.frames[len(session.frames) // 2].image)) > 5.0  # in contact: an image
+
+
+def _oracle_facet_scores(session: Session, sim: SimBackend, level_index: int) -> FrameScores:
+    """Facet probability of each frame from the simulated anatomy, blind to the sides: a bump of 2 mm
+    around either facet joint of the level, by where the probe was across the back."""
+    assert session.frames is not None
+    vertebra = sim.subject.vertebrae[level_index]
+    t = session.frames.t_ns
+    _, base = frame_positions(session, t)
+    lateral_mm = (base - sim.position_over(vertebra.centre_mm, clearance_mm=0.0)) @ sim.left_direction * 1e3
+    offset = vertebra.facet_offset_mm
+    p = np.maximum(
+        np.exp(-0.5 * ((lateral_mm - offset) / 2.0) ** 2), np.exp(-0.5 * ((lateral_mm + offset) / 2.0) ** 2)
+    )
+    p = np.where(np.isfinite(p), p, 0.0)
+    return FrameScores(t, p, t, 1, {}, {})
+
+
+@pytest.mark.parametrize("first_side", ["right", "left"])
+def test_a_captured_sweep_gives_each_facet_on_its_side(
+    tmp_path: Path, make_sim: Callable[..., Any], first_side: str
+) -> None:
+    """The capture records which side its sweep crosses first, and the facet detection names the planes by
+    it: the left plane lies on the subject's left (simulated truth) and matches the left label."""
+    sim: SimBackend = make_sim()
+    level = sim.subject.vertebrae[2]  # L3
+    start = sim.position_over(0.0, clearance_mm=10.0)
+    protocol = CaptureProtocol.for_bmi(
+        sim.subject.bmi,
+        (float(start[0]), float(start[1]), float(start[2])),
+        length_mm=200.0,
+        approach_speed_mm_s=40.0,
+        turn_rate_deg_s=30.0,
+        settle_s=0.5,
+        sweep_speed_mm_s=20.0,
+        sweep_first_side=first_side,
+    )
+    limits = SafetyLimits()
+    metadata = capture_metadata(sim.info, protocol, limits, kind="sweep", recorded_ns=sim.now_ns())
+    recorder = Recorder(tmp_path / "sweep.mcap", metadata, expect_labels=True)
+    line = sweep_at(sim, sim.position_over(level.centre_mm, clearance_mm=10.0), protocol, limits, recorder)
+    session = open_session(recorder.close())
+    assert session.metadata["sweep_first_side"] == first_side
+    toward_left = float(line.direction @ sim.left_direction)
+    assert toward_left == pytest.approx(1.0 if first_side == "right" else -1.0, abs=1e-9)
+
+    found = locate_facets(session, _oracle_facet_scores(session, sim, 2))
+    assert found.first_side == first_side
+    centre = sim.position_over(level.centre_mm, clearance_mm=0.0)
+    for side, sign in (("left", 1.0), ("right", -1.0)):
+        where = found.planes[side].base_position_m
+        assert where is not None
+        lateral_mm = float((np.asarray(where) - centre) @ sim.left_direction) * 1e3
+        assert lateral_mm == pytest.approx(sign * level.facet_offset_mm, abs=2.0), side
+        assert found.planes[side].error_mm is not None and found.planes[side].error_mm < 3.0, side
