@@ -45,7 +45,7 @@ PARAMEDIAN_ROTATION_DEG = 90.0
 def other_side(side: str) -> str:
     """The subject's other side: 'left' for 'right' and back; anything else raises `ConfigError`."""
     if side not in SIDES:
-        raise ConfigError(f"side must be 'right' or 'left', not {side!r}")
+        raise ConfigError(f"side must be 'left' or 'right', not {side!r}")
     return SIDES[1 - SIDES.index(side)]
 
 

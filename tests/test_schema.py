@@ -116,6 +116,11 @@ def test_metadata_unknown_key_rejected() -> None:
     assert_rejected(problems_of("metadata", lambda d: d.update(bmii=24.1)), "bmii")
 
 
+def test_metadata_sweep_first_side_is_valid() -> None:
+    for side in ("right", "left"):
+        assert problems_of("metadata", lambda d, side=side: d.update(sweep_first_side=side)) == []
+
+
 def test_metadata_extra_object_is_free_form() -> None:
     assert problems_of("metadata", lambda d: d.update(extra={"anything": [1, {"x": None}]})) == []
 
@@ -133,6 +138,7 @@ def test_metadata_extra_object_is_free_form() -> None:
         (lambda d: d.update(simulated="yes"), "simulated"),
         (lambda d: d.update(simulator={"name": "sim", "seed": -3}), "simulator/seed"),
         (lambda d: d.update(dataset=0), "dataset"),
+        (lambda d: d.update(sweep_first_side="middle"), "sweep_first_side"),
     ],
 )
 def test_metadata_bad_field_is_named(edit: Any, word: str) -> None:
