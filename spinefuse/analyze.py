@@ -15,7 +15,6 @@ from __future__ import annotations
 
 import platform
 import time
-from collections.abc import Callable
 from dataclasses import dataclass, field
 from datetime import UTC, datetime
 from pathlib import Path
@@ -34,14 +33,13 @@ from .fusion.sequence import CHANNEL_NAMES, CHANNELS, VARIANTS, Sequence1D, Vari
 from .io import Labels, OpenOptions, Session, open_session
 from .io.fingerprint import input_sha256
 from .models.scoring import ScoringConfig
+from .progress import StageProgress
 from .signals.convention import ConventionChoice, check_choice
 from .signals.grid import position_along_mm
 from .signals.quality import MODALITY_NAMES, SignalCheckConfig, SignalQuality, check_signals, dominant_period
 from .signals.session import SessionSignals, session_signals
 
 FloatArray = npt.NDArray[np.float64]
-Progress = Callable[[str, int, int], None]
-"""progress(stage, done, total)."""
 
 
 @dataclass(frozen=True)
@@ -282,7 +280,7 @@ def locate_levels(
     session_id: str,
     *,
     reliance: bool = True,
-    progress: Progress | None = None,
+    progress: StageProgress | None = None,
     config: LocaliseConfig | None = None,
     quality: dict[str, SignalQuality] | None = None,
 ) -> dict[Variant, MethodResult]:
@@ -356,7 +354,7 @@ def analyze_session(
     *,
     open_options: OpenOptions | None = None,
     fmt: str | None = None,
-    progress: Progress | None = None,
+    progress: StageProgress | None = None,
 ) -> Analysis:
     """Analyse one recording with the models of `bundle`. Raises `SpinefuseError` (e.g. `RecordingError`)
     when the recording cannot be read or has no probe pose; a missing force or ultrasound stream only

@@ -28,6 +28,7 @@ from .fusion.bundle import ModelBundle
 from .fusion.sequence import Variant
 from .io import OpenOptions, open_session
 from .models.scoring import IncrementalScorer
+from .progress import CountProgress
 from .signals.quality import check_signals
 from .signals.session import session_signals
 
@@ -143,7 +144,7 @@ def replay_session(
     open_options: OpenOptions | None = None,
     clock: Callable[[], float] = time.perf_counter,
     sleep: Callable[[float], None] = time.sleep,
-    progress: Callable[[int, int], None] | None = None,
+    progress: CountProgress | None = None,
 ) -> ReplayResult:
     """Stream `path` through the online pipeline (see the module docstring); compare with offline."""
     options = options or ReplayOptions()

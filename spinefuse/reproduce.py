@@ -29,6 +29,7 @@ from typing import Any
 from .errors import ConfigError, DocumentError, SpinefuseError
 from .fsutil import read_json, write_atomic
 from .log import logger
+from .progress import StageProgress
 from .train.cnn import CNNTrainConfig
 from .train.fusion import FusionTrainConfig
 
@@ -44,8 +45,6 @@ OUTPUTS = {
     "figures": "figures/index.md",
     "summary": "summary.md",
 }
-Progress = Callable[[str, int, int], None]
-"""progress(what, done, total)."""
 
 
 @dataclass(frozen=True)
@@ -173,7 +172,7 @@ class _Log:
 
 
 def reproduce(
-    out_dir: str | Path, config: ReproduceConfig | None = None, *, progress: Progress | None = None
+    out_dir: str | Path, config: ReproduceConfig | None = None, *, progress: StageProgress | None = None
 ) -> ReproduceResult:
     """Run (or resume) every stage into `out_dir`; returns what ran, what was skipped and what failed.
 
@@ -238,7 +237,7 @@ def _manifest(out: Path) -> Path:
     return out / OUTPUTS["simulate"]
 
 
-def _simulate(out: Path, config: ReproduceConfig, report: Progress) -> None:
+def _simulate(out: Path, config: ReproduceConfig, report: StageProgress) -> None:
     from .sim.cohort import CohortSpec, simulate_cohort
 
     subjects = dict(config.subjects)
@@ -258,7 +257,7 @@ def _simulate(out: Path, config: ReproduceConfig, report: Progress) -> None:
     )
 
 
-def _cnn(out: Path, config: ReproduceConfig, report: Progress) -> None:
+def _cnn(out: Path, config: ReproduceConfig, report: StageProgress) -> None:
     from .train.cnn_study import run_cnn_study
 
     run_cnn_study(
@@ -279,7 +278,7 @@ def _study_checkpoint(out: Path) -> Path:
     return Path(doc["checkpoint"])
 
 
-def _fusion(out: Path, config: ReproduceConfig, report: Progress) -> None:
+def _fusion(out: Path, config: ReproduceConfig, report: StageProgress) -> None:
     from .signals.settings import SignalSettings
     from .train.fusion_study import load_sequences, run_fusion_study
 
@@ -351,7 +350,7 @@ def _bundle(out: Path, config: ReproduceConfig) -> None:
     )
 
 
-def _cohort(out: Path, config: ReproduceConfig, report: Progress) -> None:
+def _cohort(out: Path, config: ReproduceConfig, report: StageProgress) -> None:
     from .cohort import run_cohort
 
     run = run_cohort(
@@ -366,7 +365,7 @@ def _cohort(out: Path, config: ReproduceConfig, report: Progress) -> None:
         logger.warning("reproduce: %d session(s) failed in the cohort run", len(run.failed))
 
 
-def _facet(out: Path, config: ReproduceConfig, report: Progress) -> None:
+def _facet(out: Path, config: ReproduceConfig, report: StageProgress) -> None:
     from .facet.train import train_facet
 
     train_facet(_manifest(out), out / "facet", replace(config.facet_cnn, seed=config.seed), 3, report)

@@ -40,6 +40,7 @@ from ..errors import ConfigError, DocumentError, SpinefuseError
 from ..fsutil import json_text, read_json, write_json, write_new_file
 from ..fusion.bundle import ModelBundle, load_bundle
 from ..io.fingerprint import input_sha256
+from ..progress import SessionProgress
 from ..report import json_ready, write_report
 from ..train.data import Manifest, read_manifest
 from .cache import (
@@ -186,10 +187,6 @@ class CohortRun:
     def ok(self) -> bool:
         """Whether at least one session has a result."""
         return any(o.ok for o in self.outcomes)
-
-
-Progress = Callable[[SessionOutcome, int, int], None]
-"""progress(outcome, done, total), called as each session finishes."""
 
 
 # --- one session (runs on any executor) -------------------------------------------------------------
@@ -499,7 +496,7 @@ def run_cohort(
     options: AnalyzeOptions | None = None,
     workers: int = 1,
     scheduler: str | Client | None = None,
-    progress: Progress | None = None,
+    progress: SessionProgress | None = None,
     dataset: int | str | None = None,
     split: str | None = None,
     threads: int | None = None,

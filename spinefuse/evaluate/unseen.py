@@ -39,6 +39,7 @@ from typing import Any, NamedTuple
 from ..errors import ConfigError
 from ..io.session import Labels
 from ..log import logger
+from ..progress import StageProgress
 from .levels import (
     METHOD_NAMES,
     LevelScore,
@@ -58,8 +59,6 @@ SIMULATED_NOTICE = (
     "contain, on simulated data; they are not clinical accuracy."
 )
 APPLIED, REACTION = "applied", "reaction"
-Progress = Callable[[str, int, int], None]
-"""progress(stage, done, total)."""
 
 
 # ------------------------------------------------------------------------------------------------ records
@@ -781,7 +780,7 @@ def run_unseen_study(
     config: UnseenConfig | None = None,
     *,
     work_dir: str | Path | None = None,
-    progress: Progress | None = None,
+    progress: StageProgress | None = None,
     on_family: Callable[[UnseenStudy], object] | None = None,
 ) -> UnseenStudy:
     """Simulate each family's held-out cohort into `work_dir` (a temporary folder when None), analyse every

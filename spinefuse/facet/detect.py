@@ -10,7 +10,6 @@ With facet labels, each side's error [mm] is given too. Nothing here writes file
 
 from __future__ import annotations
 
-from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -21,6 +20,7 @@ import numpy.typing as npt
 from ..errors import ConfigError, SignalError
 from ..io import Labels, OpenOptions, Session, open_session
 from ..models.scoring import FrameModel, ScoringConfig, load_frame_model, score_frames
+from ..progress import CountProgress
 from ..signals.grid import fit_spine_axis, position_along_mm
 from .evaluate import (
     CLINICAL_THRESHOLD_MM,
@@ -171,7 +171,7 @@ def detect_facets(
     scoring: ScoringConfig | None = None,
     first_side: str | None = None,
     open_options: OpenOptions | None = None,
-    progress: Callable[[int, int], None] | None = None,
+    progress: CountProgress | None = None,
 ) -> FacetResult:
     """The left and right facet planes of one paramedian-sagittal sweep.
 

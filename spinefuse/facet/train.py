@@ -20,7 +20,7 @@ chance detector (uniform random frame probabilities, same plane picking) compute
 from __future__ import annotations
 
 import json
-from collections.abc import Callable, Sequence
+from collections.abc import Sequence
 from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import Any
@@ -34,7 +34,8 @@ from ..io import Labels, Session, open_session
 from ..models.checkpoint import load_state, save_tensors
 from ..models.frames import Preprocessing
 from ..models.scoring import ScoringConfig, load_frame_model
-from ..train.cnn import CNNTrainConfig, Progress, RunResult, evaluate_checkpoint, train_model
+from ..progress import CountProgress, StageProgress
+from ..train.cnn import CNNTrainConfig, RunResult, evaluate_checkpoint, train_model
 from ..train.cnn_study import MODE_TITLES, _split_names
 from ..train.data import FrameSet, ManifestSession, balanced, read_manifest, resize_frames
 from .evaluate import (
@@ -113,7 +114,7 @@ def load_facet_frames(
     *,
     facet_margin_mm: float = FACET_MARGIN_MM,
     non_facet_margin_mm: float = NON_FACET_MARGIN_MM,
-    progress: Callable[[int, int], None] | None = None,
+    progress: CountProgress | None = None,
 ) -> FrameSet:
     """Every facet and non-facet frame of `sessions` (classes NON_FACET / FACET), resized to `input_size`."""
     images: list[npt.NDArray[np.uint8]] = []
@@ -175,7 +176,7 @@ def train_facet(
     out_dir: str | Path,
     config: CNNTrainConfig,
     dataset: int | str | None = 3,
-    progress: Progress | None = None,
+    progress: StageProgress | None = None,
     *,
     min_separation_mm: float = DEFAULT_MIN_SEPARATION_MM,
     facet_margin_mm: float = FACET_MARGIN_MM,
@@ -205,7 +206,7 @@ def train_facet(
         ids = set(subjects[split])
         return [s for s in doc.sessions if s.subject_id in ids and (dataset is None or s.dataset == dataset)]
 
-    def on_load(what: str) -> Callable[[int, int], None] | None:
+    def on_load(what: str) -> CountProgress | None:
         return (lambda done, total: progress(what, done, total)) if progress else None
 
     margins = {"facet_margin_mm": facet_margin_mm, "non_facet_margin_mm": non_facet_margin_mm}
@@ -300,7 +301,7 @@ def _detect_on(
     checkpoint: Path,
     config: CNNTrainConfig,
     min_separation_mm: float,
-    progress: Progress | None,
+    progress: StageProgress | None,
 ) -> tuple[list[dict[str, Any]], list[float], list[float]]:
     """Facet planes on every test sweep: one record per labelled plane, our errors, the chance errors."""
     from .detect import detect_facets, labelled_facets

@@ -31,6 +31,7 @@ import numpy.typing as npt
 from ..errors import ConfigError
 from ..io.session import Frame, FrameStream, ScalarTrack
 from ..log import logger
+from ..progress import CountProgress
 from .backends import (
     BACKENDS,
     OnnxRuntimeRunner,
@@ -51,7 +52,6 @@ if TYPE_CHECKING:
 
 Int64Array = npt.NDArray[np.int64]
 FloatArray = npt.NDArray[np.float64]
-Progress = Callable[[int, int], None]
 
 DEFAULT_STRIDE = 3
 """Score every 3rd frame by default (see the module docstring for why)."""
@@ -374,7 +374,7 @@ def score_frames(
     frames: FrameStream,
     config: ScoringConfig | None = None,
     *,
-    progress: Progress | None = None,
+    progress: CountProgress | None = None,
 ) -> FrameScores:
     """Probability (softmax) of the model's `positive_class` ('vertebra' unless the model was loaded for
     another class) of every `config.stride`-th frame of `frames`, in batches.

@@ -19,7 +19,6 @@ robot and leaves no output file.
 from __future__ import annotations
 
 import math
-from collections.abc import Callable
 from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any, NamedTuple
@@ -30,6 +29,7 @@ from scipy.spatial.transform import Rotation
 
 from .. import __version__
 from ..errors import ConfigError, SafetyStop
+from ..progress import DistanceProgress
 from .backend import BackendInfo, RobotBackend, TruthSource
 from .driver import RobotDriver
 from .protocol import UP, CaptureProtocol
@@ -37,8 +37,6 @@ from .recorder import Recorder
 from .safety import SafetyLimits
 
 FloatArray = npt.NDArray[np.float64]
-Progress = Callable[[float, float], None]
-"""`progress(done_mm, total_mm)` along the recorded line."""
 
 POSITION_GAIN_1_S = 4.0
 """Proportional gain of moves through the air [1/s] (m/s per m of error)."""
@@ -227,7 +225,7 @@ def scan_line(
     protocol: CaptureProtocol,
     *,
     recorder: Recorder | None = None,
-    progress: Progress | None = None,
+    progress: DistanceProgress | None = None,
 ) -> LineResult:
     """The recorded part: settle at the set point, move `length_mm` along `direction` (horizontal) with a
     trapezoidal profile under force control, hold; the recorder writes from the settle to the hold's end."""
@@ -405,7 +403,7 @@ def run_capture(
     subject_id: str | None = None,
     session_id: str | None = None,
     extra_metadata: dict[str, Any] | None = None,
-    progress: Progress | None = None,
+    progress: DistanceProgress | None = None,
 ) -> Path:
     """Approach the start, scan at the set point and speed, stop, lift off, write `out_path` (MCAP).
 
@@ -501,7 +499,7 @@ def sweep_at(
     limits: SafetyLimits | None,
     recorder: Recorder,
     *,
-    progress: Progress | None = None,
+    progress: DistanceProgress | None = None,
 ) -> LineResult:
     """The facet phase: at `position_base_m` (a point along the scan, on or above the skin), lift, turn the
     probe by `paramedian_rotation_deg` about its axis, sweep `±sweep_half_width_mm` across the back at

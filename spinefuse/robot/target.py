@@ -8,11 +8,11 @@ by `paramedian_rotation_deg` and records the paramedian-sagittal sweep (`sweep_a
 
 from __future__ import annotations
 
-from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
 from ..errors import SignalError
+from ..progress import DistanceProgress, StageDistanceProgress
 from .backend import RobotBackend
 from .capture import as_driver, capture_metadata, open_recorder, run_capture, sweep_at
 from .driver import RobotDriver
@@ -45,7 +45,7 @@ def capture_at_level(
     *,
     report_dir: str | Path | None = None,
     subject_id: str | None = None,
-    progress: Callable[[str, float, float], None] | None = None,
+    progress: StageDistanceProgress | None = None,
 ) -> TargetResult:
     """Scan, locate `level` (e.g. 'L3') with the bundle's models, sweep there. Raises `SignalError` when no
     method found the level (the robot does not move to a guess; an abstained level is not found); the scan
@@ -56,7 +56,7 @@ def capture_at_level(
     bundle = load_bundle(bundle_dir)  # before the robot moves: a missing bundle stops nothing mid-way
     driver = as_driver(backend, limits)
 
-    def stage(name: str) -> Callable[[float, float], None]:
+    def stage(name: str) -> DistanceProgress:
         return lambda done, total: progress(name, done, total) if progress else None
 
     scan = run_capture(driver, protocol, limits, scan_path, subject_id=subject_id, progress=stage("scanning"))

@@ -7,12 +7,12 @@ compute (`SignalError`).
 
 from __future__ import annotations
 
-from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING
 
 from ..errors import SignalError
 from ..io.session import Session
+from ..progress import CountProgress
 from .convention import ConventionChoice
 from .force import ForceSignal, force_signal
 from .grid import SpatialGrid, SpineAxis, fit_spine_axis, make_grid, position_along_mm
@@ -43,7 +43,7 @@ def session_signals(
     *,
     scoring: ScoringConfig | None = None,
     scores: FrameScores | None = None,
-    progress: Callable[[int, int], None] | None = None,
+    progress: CountProgress | None = None,
     force_convention: ConventionChoice = "auto",
 ) -> SessionSignals:
     """Force and ultrasound signals of `session`. Frames are scored with `frame_model` when both exist

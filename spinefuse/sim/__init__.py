@@ -20,10 +20,10 @@ unrandomised simulator, byte for byte.
 
 from __future__ import annotations
 
-from collections.abc import Callable
 from pathlib import Path
 from typing import TYPE_CHECKING
 
+from ..progress import CountProgress
 from .families import FAMILIES, Family, get_family, list_families
 
 if TYPE_CHECKING:
@@ -42,7 +42,7 @@ def simulate_family_cohort(
     frame_size: tuple[int, int] = (256, 192),
     corruptions: CorruptionRates | None = None,
     workers: int = 1,
-    progress: Callable[[int, int], None] | None = None,
+    progress: CountProgress | None = None,
 ) -> Path:
     """Simulate a cohort of `family` into `out_dir` (see `cohort.simulate_cohort`); returns the manifest's
     path. `corruptions` defaults to the 'paper' rates."""

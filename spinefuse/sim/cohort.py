@@ -17,7 +17,7 @@ seed and the session's index, so a cohort is the same whatever the number of wor
 
 from __future__ import annotations
 
-from collections.abc import Callable, Sequence
+from collections.abc import Sequence
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass, replace
 from pathlib import Path
@@ -27,6 +27,7 @@ import numpy as np
 
 from ..errors import ConfigError
 from ..fsutil import write_json
+from ..progress import CountProgress
 from ..protocol import SWEEP_SETPOINT_N, SWEEP_SPEED_MM_S
 from .anatomy import LEVELS, AnatomyRanges, Subject, sample_subject
 from .corruptions import CorruptionRates
@@ -193,7 +194,7 @@ def simulate_cohort(
     frame_size: tuple[int, int] = (800, 600),
     corruptions: CorruptionRates | None = None,
     workers: int = 1,
-    progress: Callable[[int, int], None] | None = None,
+    progress: CountProgress | None = None,
     family: str | Family | None = None,
 ) -> Path:
     """Simulate a cohort into `out_dir` and write `cohort.manifest.json`; returns the manifest's path.

@@ -18,6 +18,7 @@ import numpy.typing as npt
 
 from .. import __version__
 from ..io.writer import SessionWriter
+from ..progress import CountProgress
 from .anatomy import Subject, cross_section
 from .bmode import BModeConfig
 from .corruptions import CorruptionRates, SessionCorruptions, draw_corruptions
@@ -239,7 +240,7 @@ def simulate_session(
     seed: int = 0,
     session_id: str | None = None,
     dataset: int | str | None = None,
-    progress: Callable[[int, int], None] | None = None,
+    progress: CountProgress | None = None,
 ) -> SimulatedSession:
     """Simulate one transverse scan of `subject` and write it to `out_path` (MCAP, atomically).
 
@@ -317,7 +318,7 @@ def write_frame_stream(
     rng: np.random.Generator,
     start_ns: int,
     render: FrameRenderer,
-    progress: Callable[[int, int], None] | None = None,
+    progress: CountProgress | None = None,
 ) -> int:
     """Frames at the frame rate on the frame grabber's clock, dropped frames left out; returns how many."""
     sensors = config.sensors

@@ -38,15 +38,13 @@ from ..fusion.ranges import ranges_of_sessions
 from ..fusion.sequence import VARIANTS, Sequence1D, Variant
 from ..io import open_session
 from ..models.scoring import load_frame_model
+from ..progress import StageProgress
 from ..signals.settings import SignalSettings
 from .cnn import CNNTrainConfig, evaluate_checkpoint, train_model
 from .data import Manifest, ManifestSession, balanced, load_frames, read_manifest, subject_folds
 from .default import check_bundle_target
 from .fusion import FusionTrainConfig, session_sequence, train_fusion
 from .reliability import evaluate_localiser
-
-Progress = Callable[[str, int, int], None]
-"""progress(stage, done, total)."""
 
 MIN_TRAIN_SUBJECTS = 1
 SPLITS = ("train", "val", "test")
@@ -146,7 +144,7 @@ def _recipe_key(config: BundleTrainConfig, manifest: Path, sessions: Sequence[Ma
     return hashlib.sha256(json.dumps(doc, sort_keys=True, default=str).encode()).hexdigest()[:16]
 
 
-def _stage(report: Progress, stage: str) -> Callable[..., None]:
+def _stage(report: StageProgress, stage: str) -> Callable[..., None]:
     """A progress callback (`(done, total)` or `(label, done, total)`) reporting under `stage`."""
 
     def callback(*args: Any) -> None:
@@ -160,7 +158,7 @@ def train_bundle(
     out_dir: str | Path,
     config: BundleTrainConfig | None = None,
     *,
-    progress: Progress | None = None,
+    progress: StageProgress | None = None,
 ) -> Path:
     """Train a bundle from the labelled sessions of a manifest into `out_dir`; returns bundle.json's path.
 

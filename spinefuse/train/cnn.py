@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import hashlib
 import json
-from collections.abc import Callable
 from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import Any
@@ -22,10 +21,8 @@ from ..errors import ConfigError
 from ..log import logger
 from ..models.checkpoint import file_sha256, load_state, read_sidecar, save_checkpoint, save_tensors
 from ..models.frames import CLASSES, Preprocessing, TrainingMode, architecture, build_frame_model
+from ..progress import StageProgress
 from .data import FrameSet
-
-Progress = Callable[[str, int, int], None]
-"""progress(what, done, total)."""
 
 
 @dataclass(frozen=True)
@@ -105,7 +102,7 @@ def train_model(
     config: CNNTrainConfig,
     run_dir: Path,
     *,
-    progress: Progress | None = None,
+    progress: StageProgress | None = None,
     label: str = "",
 ) -> RunResult:
     """Train one model, keep the epoch with the best validation accuracy, resume an interrupted run.

@@ -13,7 +13,7 @@ from __future__ import annotations
 import csv
 import io
 import json
-from collections.abc import Callable, Sequence
+from collections.abc import Sequence
 from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import Any
@@ -24,7 +24,8 @@ from ..checks import check_options
 from ..errors import ConfigError
 from ..fsutil import write_atomic
 from ..models.frames import TRAINING_MODES, TrainingMode, architecture
-from .cnn import CNNTrainConfig, Progress, evaluate_checkpoint, train_model
+from ..progress import CountProgress, StageProgress
+from .cnn import CNNTrainConfig, evaluate_checkpoint, train_model
 from .data import FrameSet, balanced, load_frames, read_manifest, subject_folds
 
 MODE_TITLES = {"random": "random init", "finetune": "fine-tune all", "last-layer": "last layer"}
@@ -91,7 +92,7 @@ def cross_validate_fold(
     run_dir: Path,
     *,
     seed: int,
-    progress: Progress | None = None,
+    progress: StageProgress | None = None,
     label: str = "",
 ) -> FoldResult:
     """Train on `train`'s inner-training subjects, choose the epoch on its inner-validation subjects, then
@@ -163,8 +164,8 @@ def run_cnn_study(
     folds: int = 5,
     base: CNNTrainConfig | None = None,
     dataset: int | str | None = 1,
-    progress: Progress | None = None,
-    load_progress: Callable[[int, int], None] | None = None,
+    progress: StageProgress | None = None,
+    load_progress: CountProgress | None = None,
 ) -> StudyResult:
     """Cross-validate every architecture × mode, then train and test the best; write tables to `out_dir`."""
     base = base or CNNTrainConfig()

@@ -12,7 +12,7 @@ Subjects, not frames, are split: a subject's frames are all in one fold.
 from __future__ import annotations
 
 import json
-from collections.abc import Callable, Sequence
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -23,6 +23,7 @@ import numpy.typing as npt
 from ..errors import ConfigError, SchemaError
 from ..io import Labels, Session, open_session
 from ..models.frames import to_gray
+from ..progress import CountProgress
 from ..schema import validate_document
 
 GAP, VERTEBRA = 0, 1
@@ -193,7 +194,7 @@ def load_frames(
     input_size: tuple[int, int],
     *,
     margin_mm: float = 1.0,
-    progress: Callable[[int, int], None] | None = None,
+    progress: CountProgress | None = None,
 ) -> FrameSet:
     """Every labelled frame of `sessions`, resized to `input_size` (height, width) and kept as uint8."""
     images: list[npt.NDArray[np.uint8]] = []

@@ -18,7 +18,7 @@ from __future__ import annotations
 import os
 import shutil
 import tempfile
-from collections.abc import Callable, Sequence
+from collections.abc import Sequence
 from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import Any, NamedTuple
@@ -34,14 +34,12 @@ from ..fusion.ranges import ranges_of_sessions
 from ..fusion.sequence import VARIANTS, Sequence1D, Variant
 from ..io import open_session
 from ..models.scoring import load_frame_model
+from ..progress import StageProgress
 from ..signals.settings import SignalSettings
 from .cnn import CNNTrainConfig, evaluate_checkpoint, train_model
 from .data import ManifestSession, balanced, load_frames, read_manifest
 from .fusion import FusionTrainConfig, session_sequence, train_fusion
 from .reliability import LocaliserEvaluation, evaluate_localiser
-
-Progress = Callable[[str, int, int], None]
-"""progress(stage, done, total)."""
 
 
 @dataclass(frozen=True)
@@ -78,7 +76,7 @@ def train_default_models(
     out_dir: str | Path,
     config: DefaultModelsConfig | None = None,
     *,
-    progress: Progress | None = None,
+    progress: StageProgress | None = None,
     keep_cohort: bool = False,
 ) -> Path:
     """Simulate the cohort, train the frame CNN and the three localisers, write the bundle into `out_dir`
@@ -152,7 +150,7 @@ def check_bundle_target(out: Path) -> None:
         )
 
 
-def _build(work: Path, config: DefaultModelsConfig, report: Progress) -> Path:
+def _build(work: Path, config: DefaultModelsConfig, report: StageProgress) -> Path:
     """Everything of the bundle inside `work`; returns bundle.json's path."""
     from ..sim.cohort import CohortSpec, simulate_cohort
 
@@ -254,7 +252,7 @@ def _entries(
 
 
 def _sequences(
-    entries: Sequence[ManifestSession], frame_model: Any, config: DefaultModelsConfig, say: Progress
+    entries: Sequence[ManifestSession], frame_model: Any, config: DefaultModelsConfig, say: StageProgress
 ) -> list[Sequence1D]:
     out = []
     for done, entry in enumerate(entries, start=1):
@@ -292,7 +290,7 @@ def train_models(
     manifests: Sequence[Path],
     work: Path,
     config: DefaultModelsConfig,
-    report: Progress | None = None,
+    report: StageProgress | None = None,
     *,
     test_manifests: Sequence[Path] | None = None,
 ) -> TrainedModels:
@@ -379,7 +377,7 @@ def score_models(
     trained: TrainedModels,
     manifests: Sequence[Path],
     config: DefaultModelsConfig,
-    report: Progress | None = None,
+    report: StageProgress | None = None,
     *,
     entries: Sequence[ManifestSession] | None = None,
 ) -> ScoredModels:

@@ -14,7 +14,7 @@ the validation sequences are the held-out sessions of training; the test session
 
 from __future__ import annotations
 
-from collections.abc import Callable, Sequence
+from collections.abc import Sequence
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
@@ -37,6 +37,7 @@ from ..fusion.sequence import (
 )
 from ..models.checkpoint import save_checkpoint
 from ..models.mstcn import MSTCN, MSTCNConfig, mstcn_loss
+from ..progress import CountProgress
 from ..signals.settings import SignalSettings
 
 __all__ = [
@@ -81,7 +82,7 @@ def train_fusion(
     val: Sequence[Sequence1D],
     config: FusionTrainConfig,
     out_path: Path,
-    progress: Callable[[int, int], None] | None = None,
+    progress: CountProgress | None = None,
     *,
     signals: SignalSettings | None = None,
     simulated: bool | None = None,

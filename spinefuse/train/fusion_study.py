@@ -29,6 +29,7 @@ from ..fsutil import write_atomic
 from ..fusion.localiser import LocaliseConfig, load_localiser
 from ..io import open_session
 from ..models.scoring import load_frame_model
+from ..progress import CountProgress, StageProgress
 from ..protocol import is_optimal
 from ..signals.settings import SignalSettings
 from .cnn_study import _split_names
@@ -111,7 +112,7 @@ def load_sequences(
     manifest_path: str | Path,
     cnn_checkpoint: str | Path,
     dataset: int | str | None,
-    progress: Callable[[int, int], None] | None = None,
+    progress: CountProgress | None = None,
     *,
     settings: SignalSettings | None = None,
     test_sessions: TestSessions = "all",
@@ -223,7 +224,7 @@ def run_fusion_study(
     simulated: bool = False,
     settings: SignalSettings | None = None,
     conditions: dict[str, str] | None = None,
-    progress: Callable[[str, int, int], None] | None = None,
+    progress: StageProgress | None = None,
     levels: LocaliseConfig | None = None,
 ) -> FusionStudy:
     """Train every variant with every seed (same settings), score the test sequences, write the tables.
