@@ -38,9 +38,7 @@ def reproduce(
     from spinefuse.reproduce import reproduce as run
 
     with user_errors():
-        config = ReproduceConfig.preset_config(
-            preset, quick=quick, workers=workers, seed=seed, facet=not no_facet
-        )
+        config = ReproduceConfig.preset(preset, quick=quick, workers=workers, seed=seed, facet=not no_facet)
         if imagenet_weights:
             config = replace(config, cnn=replace(config.cnn, imagenet=imagenet_weights))
         with progress_bar() as bar:

@@ -57,7 +57,7 @@ def cnn_cmd(
     """Cross-validate the frame CNNs (Table II) and test the best on held-out subjects (Table III)."""
     with user_errors():
         modes = check_options("training mode", mode or TRAINING_MODES, TRAINING_MODES)
-        base = CNNTrainConfig.quick() if quick else CNNTrainConfig()
+        base = CNNTrainConfig.preset("quick" if quick else "paper")
         overrides: dict[str, object] = {"seed": seed, "threads": threads, "imagenet": imagenet_weights}
         if epochs is not None:
             overrides["epochs"] = epochs

@@ -35,7 +35,8 @@ def train_bundle_cmd(
         base = BundleTrainConfig()
         config = replace(
             base,
-            cnn=CNNTrainConfig.quick(
+            cnn=CNNTrainConfig.preset(
+                "quick",
                 architecture=arch,
                 mode="random",
                 epochs=epochs,

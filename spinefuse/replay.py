@@ -23,6 +23,7 @@ import numpy as np
 import numpy.typing as npt
 
 from .analyze import AnalyzeOptions, MethodResult, analyze_session, by_trust, locate_levels
+from .config import Config
 from .errors import ConfigError, SignalError
 from .fusion.bundle import ModelBundle
 from .fusion.sequence import Variant
@@ -38,7 +39,7 @@ FINAL_TOLERANCE_MM = 1.0
 
 
 @dataclass(frozen=True)
-class ReplayOptions:
+class ReplayOptions(Config):
     """`rate`: playback speed (1 = acquisition rate, 0 = no waiting); updates every `update_every_s` of
     session time [s]."""
 

@@ -24,8 +24,9 @@ from collections.abc import Callable
 from dataclasses import asdict, dataclass, field, replace
 from datetime import UTC, datetime
 from pathlib import Path
-from typing import Any
+from typing import Any, ClassVar
 
+from .checks import check_option
 from .errors import ConfigError, DocumentError, SpinefuseError
 from .fsutil import read_json, write_atomic
 from .log import logger
@@ -49,10 +50,13 @@ OUTPUTS = {
 
 @dataclass(frozen=True)
 class ReproduceConfig:
-    """Every setting of the experiment (defaults: the paper's, preset 'paper'; `quick()`: ≤ 20 min on a
-    2-core CPU). Frozen; recorded in stages.json and summary.md."""
+    """Every setting of the experiment (defaults: the paper's, preset 'paper'; ``preset('paper',
+    quick=True)``: ≤ 20 min on a 2-core CPU). Frozen; recorded in stages.json and summary.md."""
 
-    preset: str = "paper"
+    PRESETS: ClassVar[tuple[str, ...]] = ("paper",)
+
+    preset_name: str = "paper"
+    """The preset these settings started from (recorded as ``preset``)."""
     quick: bool = False
     seed: int = 0
     subjects: tuple[tuple[int, int], ...] = ((1, 19), (2, 13), (3, 19))
@@ -72,9 +76,10 @@ class ReproduceConfig:
     force_figures: bool = True
 
     @classmethod
-    def preset_config(cls, name: str, *, quick: bool = False, **overrides: Any) -> ReproduceConfig:
-        if name != "paper":
-            raise ConfigError(f"unknown preset {name!r} (known: paper)")
+    def preset(cls, name: str, *, quick: bool = False, **overrides: Any) -> ReproduceConfig:
+        """The `paper` experiment (Table I's cohort), or with `quick` its ≤ 20 min version; `overrides`
+        replace fields on top."""
+        check_option("preset", name, cls.PRESETS)
         if not quick:
             return replace(cls(), **overrides)
         base = cls(
@@ -85,10 +90,10 @@ class ReproduceConfig:
             frame_size=(96, 72),
             architectures=("resnet18",),
             folds=2,
-            cnn=CNNTrainConfig.quick(mode="random"),
+            cnn=CNNTrainConfig.preset("quick", mode="random"),
             fusion=FusionTrainConfig(epochs=25),
             fusion_seeds=(0,),
-            facet_cnn=CNNTrainConfig.quick(mode="random"),
+            facet_cnn=CNNTrainConfig.preset("quick", mode="random"),
         )
         return replace(base, **overrides)
 
@@ -97,7 +102,9 @@ class ReproduceConfig:
         return ("random", "finetune", "last-layer") if self.cnn.imagenet else ("random",)
 
     def to_dict(self) -> dict[str, Any]:
-        return asdict(self)
+        """Every setting; the preset's name under ``preset`` (as stages.json has always recorded it)."""
+        doc = asdict(self)
+        return {"preset": doc.pop("preset_name"), **doc}
 
     def key(self) -> str:
         doc = self.to_dict() | {"workers": None}
@@ -396,7 +403,7 @@ def _summary(out: Path, config: ReproduceConfig, log: _Log) -> None:
         "**SIMULATED**: every number below comes from sessions simulated by spinefuse.sim, not from "
         "recordings of people; they check that the pipeline runs end to end and behaves like the paper's, "
         "they are not a replication of its clinical results.\n",
-        f"Preset: {config.preset}{' (quick)' if config.quick else ''}. Settings: {config.describe()}.\n",
+        f"Preset: {config.preset_name}{' (quick)' if config.quick else ''}. Settings: {config.describe()}.\n",
     ]
     if config.quick:
         lines.append(

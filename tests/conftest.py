@@ -37,8 +37,13 @@ def tiny_bundle(tmp_path_factory: pytest.TempPathFactory) -> Path:
     config = DefaultModelsConfig(
         subjects=3,
         frame_size=(48, 36),
-        cnn=CNNTrainConfig.quick(
-            architecture="small_resnet", mode="random", epochs=1, input_size=(32, 32), max_frames_per_class=60
+        cnn=CNNTrainConfig.preset(
+            "quick",
+            architecture="small_resnet",
+            mode="random",
+            epochs=1,
+            input_size=(32, 32),
+            max_frames_per_class=60,
         ),
         fusion_epochs=3,
         seed=4,

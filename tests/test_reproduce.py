@@ -15,8 +15,10 @@ from spinefuse.train.fusion import FusionTrainConfig
 
 
 def _tiny() -> ReproduceConfig:
-    cnn = CNNTrainConfig.quick(mode="random", epochs=1, input_size=(32, 32), max_frames_per_class=40)
-    return ReproduceConfig.preset_config(
+    cnn = CNNTrainConfig.preset(
+        "quick", mode="random", epochs=1, input_size=(32, 32), max_frames_per_class=40
+    )
+    return ReproduceConfig.preset(
         "paper",
         quick=True,
         subjects=((1, 5), (2, 3), (3, 3)),  # 5 in Dataset 1: each CV fold keeps 2 training subjects
@@ -61,16 +63,16 @@ def test_reproduce_runs_end_to_end_then_resumes(tmp_path: Path) -> None:
     assert len(json.loads((out / STAGE_LOG).read_text())["runs"]) == 2
 
     with pytest.raises(ConfigError, match="made with other settings"):
-        reproduce(out, ReproduceConfig.preset_config("paper", quick=True, seed=5))
+        reproduce(out, ReproduceConfig.preset("paper", quick=True, seed=5))
 
 
 def test_quick_preset_is_small_and_unknown_presets_are_refused() -> None:
-    quick = ReproduceConfig.preset_config("paper", quick=True)
+    quick = ReproduceConfig.preset("paper", quick=True)
     assert quick.frame_size == (96, 72) and quick.fusion_seeds == (0,) and quick.modes == ("random",)
     assert dict(quick.subjects) == {1: 6, 2: 4, 3: 4}
     assert "96×72" in quick.describe()
     with pytest.raises(ConfigError, match="unknown preset"):
-        ReproduceConfig.preset_config("mine")
+        ReproduceConfig.preset("mine")
 
 
 def _fake_results(out: Path, correct_by_seed: dict[str, list[int]]) -> None:
@@ -90,8 +92,10 @@ def _fake_results(out: Path, correct_by_seed: dict[str, list[int]]) -> None:
             path.with_suffix(".json").write_text("{}")
             checkpoints.setdefault(variant, {})[seed] = str(path)
     validation = {  # seed 1 is the better one on the validation subjects, for every variant
-        v: {"0": {"val_correct": 8.0, "val_loss": 0.2, "best_epoch": 3.0},
-            "1": {"val_correct": 10.0, "val_loss": 0.3, "best_epoch": 5.0}}
+        v: {
+            "0": {"val_correct": 8.0, "val_loss": 0.2, "best_epoch": 3.0},
+            "1": {"val_correct": 10.0, "val_loss": 0.3, "best_epoch": 5.0},
+        }
         for v in checkpoints
     }
     doc = {"checkpoints": checkpoints, "validation": validation, "correct_by_seed": correct_by_seed}

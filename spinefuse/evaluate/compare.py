@@ -23,6 +23,7 @@ from typing import Any, Literal
 
 import numpy as np
 
+from ..config import Config
 from .levels import SessionScores
 
 Unit = Literal["subject", "session", "level"]
@@ -30,7 +31,7 @@ Verdict = Literal["tie", "better", "worse", "no significant difference"]
 
 
 @dataclass(frozen=True)
-class CompareConfig:
+class CompareConfig(Config):
     """Settings of a paired comparison (recorded beside every result)."""
 
     unit: Unit = "subject"

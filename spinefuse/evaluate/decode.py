@@ -37,6 +37,7 @@ from typing import Any, ClassVar, NamedTuple
 import numpy as np
 import numpy.typing as npt
 
+from ..checks import check_option
 from ..errors import ConfigError
 from ..io.session import Labels
 from .levels import BACKGROUND, GAP, LEVEL_CLASSES, LEVELS, N_CLASSES, lumbar_extents
@@ -138,6 +139,13 @@ def class_priors(classes: Iterable[npt.ArrayLike]) -> FloatArray:
     return out
 
 
+_DECODE_PRESETS: dict[str, dict[str, Any]] = {
+    "default": {},
+    "strict": {"min_fraction": 1.0},
+    "posteriors": {"divide_by_priors": False},
+}
+
+
 @dataclass(frozen=True)
 class DecodeConfig:
     """Settings of the constrained decoding (see the module docstring)."""
@@ -152,11 +160,7 @@ class DecodeConfig:
     max_substates: int = 64
     """Upper bound on the sub-states of one chain position (caps the minimum run length in samples)."""
 
-    PRESETS: ClassVar[dict[str, dict[str, Any]]] = {
-        "default": {},
-        "strict": {"min_fraction": 1.0},
-        "posteriors": {"divide_by_priors": False},
-    }
+    PRESETS: ClassVar[tuple[str, ...]] = ("default", "strict", "posteriors")
 
     def __post_init__(self) -> None:
         if not 0.0 <= self.min_fraction <= 2.0:
@@ -166,9 +170,10 @@ class DecodeConfig:
 
     @classmethod
     def preset(cls, name: str) -> DecodeConfig:
-        if name not in cls.PRESETS:
-            raise ConfigError(f"unknown decoding preset {name!r}; choose from {', '.join(cls.PRESETS)}")
-        return cls(**cls.PRESETS[name])
+        """`default`; `strict`: runs at least the 5th percentile of the learned lengths; `posteriors`: the
+        network's probabilities as they are (no division by the class priors)."""
+        check_option("decoding preset", name, cls.PRESETS)
+        return cls(**_DECODE_PRESETS[name])
 
     def to_dict(self) -> dict[str, Any]:
         return {

@@ -21,7 +21,7 @@ from __future__ import annotations
 
 import json
 from collections.abc import Sequence
-from dataclasses import asdict, dataclass, field, replace
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -63,8 +63,8 @@ FloatArray = npt.NDArray[np.float64]
 
 def facet_train_config(quick: bool = False, **overrides: Any) -> CNNTrainConfig:
     """The facet classifier's training settings: ResNet18, random init, otherwise the paper's CNN recipe
-    (or `CNNTrainConfig.quick()`); `overrides` on top (e.g. mode='finetune', imagenet=PATH)."""
-    base = CNNTrainConfig.quick() if quick else CNNTrainConfig()
+    (or `CNNTrainConfig.preset("quick")`); `overrides` on top (e.g. mode='finetune', imagenet=PATH)."""
+    base = CNNTrainConfig.preset("quick") if quick else CNNTrainConfig()
     return replace(base, **({"architecture": "resnet18", "mode": "random"} | overrides))
 
 
@@ -407,7 +407,7 @@ def write_facet_report(result: FacetTrainResult, manifest: Path | str | None = N
         "simulated": result.simulated,
         "manifest": str(manifest) if manifest else None,
         "checkpoint": str(result.checkpoint),
-        "config": asdict(result.config),
+        "config": result.config.to_dict(),
         "settings": result.settings,
         "subjects": result.subjects,
         "training": {

@@ -15,6 +15,7 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
+from ..config import Config
 from ..errors import SignalError
 from ..io import Session, open_session
 from ..signals.force import metadata_sensor_yaw_deg, tangential_component
@@ -29,7 +30,7 @@ FloatArray = npt.NDArray[np.float64]
 
 
 @dataclass(frozen=True)
-class ForceFigureConfig:
+class ForceFigureConfig(Config):
     """Who is scanned and how (SIMULATED subjects; the paper's set points and 20 mm/s)."""
 
     bmis: tuple[float, float] = (21.5, 27.5)

@@ -22,6 +22,7 @@ from typing import Any, ClassVar, NamedTuple
 import numpy as np
 import numpy.typing as npt
 
+from ..checks import check_option
 from ..errors import ConfigError
 from ..evaluate.calibration import softmax
 from ..evaluate.decode import DecodeConfig, Durations, decode_levels
@@ -46,10 +47,7 @@ class LocaliseConfig:
     abstain_below: float = 0.5
     """A level whose (calibrated) confidence is below this [0, 1] is abstained: reported, not found."""
 
-    PRESETS: ClassVar[dict[str, dict[str, Any]]] = {
-        "default": {},
-        "raw": {"constrained": False, "calibrated": False, "abstain_below": 0.0},
-    }
+    PRESETS: ClassVar[tuple[str, ...]] = ("default", "raw")
 
     def __post_init__(self) -> None:
         if not 0.0 <= self.abstain_below <= 1.0:
@@ -57,9 +55,11 @@ class LocaliseConfig:
 
     @classmethod
     def preset(cls, name: str) -> LocaliseConfig:
-        if name not in cls.PRESETS:
-            raise ConfigError(f"unknown localisation preset {name!r}; choose from {', '.join(cls.PRESETS)}")
-        return cls(**cls.PRESETS[name])
+        """`default`; `raw`: the per-sample argmax, uncalibrated, never abstaining."""
+        check_option("localisation preset", name, cls.PRESETS)
+        if name == "raw":
+            return cls(constrained=False, calibrated=False, abstain_below=0.0)
+        return cls()
 
     def to_dict(self) -> dict[str, Any]:
         return {

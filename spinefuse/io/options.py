@@ -7,12 +7,13 @@ from dataclasses import dataclass, field, fields, replace
 from pathlib import Path
 from typing import Any
 
+from ..config import Config
 from ..errors import SchemaError
 from .session import TimeBase
 
 
 @dataclass(frozen=True)
-class OpenOptions:
+class OpenOptions(Config):
     """Options every reader understands; the ones that do not apply to a format are ignored.
 
     Topic overrides name the stream for a role; `fields` names, per role, the field read inside its

@@ -16,6 +16,7 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
+from ..config import Config
 from ..errors import ConfigError
 from ..protocol import (
     LOW_SETPOINT_N,
@@ -49,7 +50,7 @@ def _vec3(value: Any, name: str) -> Vec3:
 
 
 @dataclass(frozen=True)
-class CaptureProtocol:
+class CaptureProtocol(Config):
     """One transverse scan (and the paramedian sweep that may follow it), as the capture driver runs it."""
 
     start_position_m: Vec3

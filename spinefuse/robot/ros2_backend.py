@@ -36,6 +36,7 @@ import numpy as np
 import numpy.typing as npt
 from scipy.spatial.transform import Rotation
 
+from ..config import Config
 from ..errors import ConfigError
 from ..log import logger
 from .backend import BackendInfo, CapturedFrame, PoseSample, RobotState, Samples, WrenchSample
@@ -45,7 +46,7 @@ FloatArray = npt.NDArray[np.float64]
 
 
 @dataclass(frozen=True)
-class Ros2Config:
+class Ros2Config(Config):
     """Node, topics and frames of the ROS 2 backend (see the module docstring for the defaults)."""
 
     node_name: str = "spinefuse_capture"

@@ -22,6 +22,7 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
+from ..config import Config
 from ..errors import ConfigError, SafetyStop
 from ..log import logger
 from .protocol import Vec3
@@ -30,7 +31,7 @@ FloatArray = npt.NDArray[np.float64]
 
 
 @dataclass(frozen=True)
-class SafetyLimits:
+class SafetyLimits(Config):
     """What the driver lets the robot do. The workspace box is in the robot base frame [m]."""
 
     max_force_n: float = 25.0

@@ -31,6 +31,7 @@ import numpy as np
 import numpy.typing as npt
 
 from .. import __version__
+from ..config import Config
 from ..sim.anatomy import Subject, cross_section, sample_subject
 from ..sim.dynamics import ContactModel, surface_height
 from ..sim.session import (
@@ -50,7 +51,7 @@ _SIM = SimulationConfig()
 
 
 @dataclass(frozen=True)
-class ForceSpike:
+class ForceSpike(Config):
     """An extra normal force on the probe: a sin² pulse of peak `force_n` [N] lasting `duration_s` [s],
     starting `at_s` [s] after the backend was created."""
 
@@ -60,7 +61,7 @@ class ForceSpike:
 
 
 @dataclass(frozen=True)
-class SimBackendConfig:
+class SimBackendConfig(Config):
     """The simulated robot, subject placement and sensors (the simulator's defaults)."""
 
     contact: ContactModel = field(default_factory=ContactModel)

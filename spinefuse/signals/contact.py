@@ -20,6 +20,7 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
+from ..config import Config
 from ..errors import ConfigError
 
 FloatArray = npt.NDArray[np.float64]
@@ -28,7 +29,7 @@ BoolArray = npt.NDArray[np.bool_]
 
 
 @dataclass(frozen=True)
-class SteadyContactConfig:
+class SteadyContactConfig(Config):
     """How the steady-contact phase of a scan is found (see the module docstring)."""
 
     speed_window_s: float = 1.0

@@ -35,6 +35,7 @@ from typing import Any, Literal
 import numpy as np
 import numpy.typing as npt
 
+from ..config import Config
 from ..errors import ConfigError
 from ..log import logger
 
@@ -71,7 +72,7 @@ def declared_in_metadata(metadata: dict[str, Any]) -> ForceConvention | None:
 
 
 @dataclass(frozen=True)
-class ConventionConfig:
+class ConventionConfig(Config):
     """Thresholds of the evidence (unitless; see the module docstring)."""
 
     friction_weak: float = 0.005

@@ -21,6 +21,7 @@ import numpy as np
 import numpy.typing as npt
 from scipy.spatial.transform import Rotation, Slerp
 
+from ..checks import check_option
 from ..errors import ConfigError, SignalError
 from ..io.session import PoseTrack, Session, WrenchTrack
 from .contact import SteadyContact, SteadyContactConfig, steady_contact
@@ -113,6 +114,7 @@ class ForceFilterConfig:
     @classmethod
     def preset(cls, name: str) -> ForceFilterConfig:
         """A named preset (see the module docstring and each preset's `note`)."""
+        check_option("force filter preset", name, cls.PRESETS)
         if name == "paper":
             return cls(
                 name="paper",
@@ -139,24 +141,22 @@ class ForceFilterConfig:
                 "butter(2, Wn) + filtfilt with Wn = 0.01 (drift, subtracted) and 0.05 (smoothing) of that "
                 "grid's Nyquist.",
             )
-        if name == "spatial":
-            return cls(
-                name="spatial",
-                domain="space",
-                drift_cutoff=1.0 / 150.0,
-                lowpass_cutoff=1.0 / 15.0,
-                note="Cut-offs fixed along the spine, so speed does not move them: levels are 30-45 mm "
-                "apart (1/45-1/30 cycles/mm); the 1/150 cycles/mm drift high-pass keeps >= 0.99 of the "
-                "level fundamental, the 1/15 cycles/mm low-pass >= 0.94 of it and some of the "
-                "spinous-process flank shape (15-22 mm extents) while removing what is shorter.",
-            )
-        raise ConfigError(f"unknown force filter preset {name!r} (known: {', '.join(cls.PRESETS)})")
+        return cls(
+            name="spatial",
+            domain="space",
+            drift_cutoff=1.0 / 150.0,
+            lowpass_cutoff=1.0 / 15.0,
+            note="Cut-offs fixed along the spine, so speed does not move them: levels are 30-45 mm "
+            "apart (1/45-1/30 cycles/mm); the 1/150 cycles/mm drift high-pass keeps >= 0.99 of the "
+            "level fundamental, the 1/15 cycles/mm low-pass >= 0.94 of it and some of the "
+            "spinous-process flank shape (15-22 mm extents) while removing what is shorter.",
+        )
 
     def to_dict(self) -> dict[str, Any]:
         out = asdict(self)
         out["selection_band_mm"] = list(self.selection_band_mm)
         out["percentiles"] = list(self.percentiles)
-        out["steady"] = asdict(self.steady) | {
+        out["steady"] = self.steady.to_dict() | {
             "speed_band": list(self.steady.speed_band),
             "normal_band": list(self.steady.normal_band),
         }

@@ -34,6 +34,7 @@ from typing import TYPE_CHECKING, Any, ClassVar, Literal
 import numpy as np
 import numpy.typing as npt
 
+from ..checks import check_option
 from ..errors import ConfigError
 
 if TYPE_CHECKING:
@@ -80,11 +81,9 @@ class SignalCheckConfig:
     @classmethod
     def preset(cls, name: str) -> SignalCheckConfig:
         """`default`: the thresholds above; `off`: the same figures measured, none acted on."""
-        if name == "default":
-            return cls()
-        if name == "off":
+        if check_option("signal check preset", name, cls.PRESETS) == "off":
             return cls(name="off", enabled=False)
-        raise ConfigError(f"unknown signal check preset {name!r} (known: {', '.join(cls.PRESETS)})")
+        return cls()
 
     def to_dict(self) -> dict[str, Any]:
         out = asdict(self)

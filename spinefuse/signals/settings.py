@@ -7,8 +7,9 @@ ultrasound filters and grid step. `SignalSettings` travels in checkpoint sidecar
 from __future__ import annotations
 
 from dataclasses import dataclass, field, fields
-from typing import Any
+from typing import Any, ClassVar
 
+from ..checks import check_option
 from ..errors import ConfigError
 from .contact import SteadyContactConfig
 from .force import ForceFilterConfig
@@ -56,9 +57,13 @@ class SignalSettings:
         if not self.step_mm > 0:
             raise ConfigError(f"grid step must be positive, got {self.step_mm!r} mm")
 
+    PRESETS: ClassVar[tuple[str, ...]] = ForceFilterConfig.PRESETS
+    """The filter presets both signals have (`paper`, `paper-causal`, `authors-code`, `spatial`)."""
+
     @classmethod
     def preset(cls, name: str, step_mm: float = 1.0) -> SignalSettings:
-        """Both filters from the same named preset (`paper`, `paper-causal`, `authors-code`, `spatial`)."""
+        """Both filters from the same named preset (`PRESETS`), on a grid of `step_mm` [mm]."""
+        check_option("signal preset", name, cls.PRESETS)
         return cls(ForceFilterConfig.preset(name), UltrasoundFilterConfig.preset(name), step_mm)
 
     def to_dict(self) -> dict[str, Any]:

@@ -25,6 +25,7 @@ from typing import TYPE_CHECKING, Any, ClassVar, Literal
 import numpy as np
 import numpy.typing as npt
 
+from ..checks import check_option
 from ..errors import ConfigError, SignalError
 from ..io.session import ScalarTrack, Session
 from .filters import FilterDomain, check_filter_settings, cutoff_unit, lowpass
@@ -82,6 +83,7 @@ class UltrasoundFilterConfig:
     @classmethod
     def preset(cls, name: str) -> UltrasoundFilterConfig:
         """A named preset (see the module docstring and each preset's `note`)."""
+        check_option("ultrasound filter preset", name, cls.PRESETS)
         if name == "paper":
             return cls(
                 note="Paper: 2nd-order Butterworth low-pass 0.3 Hz on the frame clock, zero-phase offline."
@@ -101,15 +103,13 @@ class UltrasoundFilterConfig:
                 note="mariatirindelli/FacetJointNavigation: probabilities interpolated on an equally spaced "
                 "position grid with one point per frame, then butter(2, 0.05) + filtfilt.",
             )
-        if name == "spatial":
-            return cls(
-                name=name,
-                domain="space",
-                lowpass_cutoff=1.0 / 15.0,
-                note="Cut-off fixed along the spine (1/15 cycles/mm, as the force 'spatial' preset), so the "
-                "scan speed does not move it.",
-            )
-        raise ConfigError(f"unknown ultrasound filter preset {name!r} (known: {', '.join(cls.PRESETS)})")
+        return cls(
+            name=name,
+            domain="space",
+            lowpass_cutoff=1.0 / 15.0,
+            note="Cut-off fixed along the spine (1/15 cycles/mm, as the force 'spatial' preset), so the "
+            "scan speed does not move it.",
+        )
 
     def to_dict(self) -> dict[str, Any]:
         return asdict(self) | {"cutoff_unit": self.cutoff_unit}

@@ -22,6 +22,8 @@ from dataclasses import dataclass, field
 import numpy as np
 import numpy.typing as npt
 
+from spinefuse.config import Config
+
 LEVELS: tuple[str, ...] = ("L5", "L4", "L3", "L2", "L1")
 FloatArray = npt.NDArray[np.float64]
 
@@ -134,7 +136,7 @@ Range = tuple[float, float]
 
 
 @dataclass(frozen=True)
-class AnatomyRanges:
+class AnatomyRanges(Config):
     """Ranges the anatomy of a simulated subject is drawn from (uniform unless stated); the defaults are the
     simulator's original adult population, so `sample_subject` without ranges is unchanged.
 

@@ -46,11 +46,14 @@ from __future__ import annotations
 import math
 from collections.abc import Callable
 from dataclasses import dataclass, replace
+from typing import ClassVar
 
 import numpy as np
 import numpy.typing as npt
 import scipy.fft as sfft
 
+from spinefuse.checks import check_option
+from spinefuse.config import Config
 from spinefuse.sim.anatomy import CrossSection
 
 F32 = npt.NDArray[np.float32]
@@ -61,12 +64,14 @@ _N_SEGMENTS = 4096  # segments along the spine before the tissue-fixed layouts w
 
 
 @dataclass(frozen=True)
-class BModeConfig:
+class BModeConfig(Config):
     """Probe, scanner and tissue parameters of the transverse B-mode renderer (the paper's probe by default).
 
     Levels in dB are relative to paraspinal muscle just under the skin at 0 dB gain, which the display maps
     to `tissue_gray` (the gray level of the speckle median); `dynamic_range_db` spans 0–255.
     """
+
+    PRESETS: ClassVar[tuple[str, ...]] = ("paper", "fast")
 
     width_px: int = 800  # frame width [px] (paper's frame grabber: 800×600)
     height_px: int = 600  # frame height [px]
@@ -130,12 +135,12 @@ class BModeConfig:
         """The same probe rendered at another frame size [px]."""
         return replace(self, width_px=int(width_px), height_px=int(height_px))
 
-
-#: Named presets: the paper's 800×600 frame grabber, and a small frame for fast cohorts.
-PRESETS: dict[str, BModeConfig] = {
-    "paper": BModeConfig(),
-    "fast": BModeConfig(width_px=256, height_px=192),
-}
+    @classmethod
+    def preset(cls, name: str) -> BModeConfig:
+        """`paper`: the paper's 800×600 frame grabber; `fast`: a 256×192 frame for fast cohorts."""
+        if check_option("B-mode preset", name, cls.PRESETS) == "fast":
+            return cls(width_px=256, height_px=192)
+        return cls()
 
 
 @dataclass(frozen=True)

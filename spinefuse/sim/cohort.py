@@ -21,10 +21,12 @@ from collections.abc import Sequence
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass, replace
 from pathlib import Path
-from typing import Any
+from typing import Any, ClassVar
 
 import numpy as np
 
+from ..checks import check_option
+from ..config import Config
 from ..errors import ConfigError
 from ..fsutil import write_json
 from ..progress import CountProgress
@@ -57,13 +59,27 @@ class SessionPlan:
 
 
 @dataclass(frozen=True)
-class CohortSpec:
+class CohortSpec(Config):
     """How many subjects per dataset, and the protocols of each."""
 
     datasets: tuple[int, ...] = (1, 2, 3)
     subjects: dict[int, int] | None = None
     setpoints_n: tuple[float, ...] = (2.0, 10.0, 15.0)
     speeds_mm_s: tuple[float, ...] = (12.0, 20.0, 40.0)
+
+    PRESETS: ClassVar[tuple[str, ...]] = ("paper",)
+
+    @classmethod
+    def preset(
+        cls, name: str, *, datasets: tuple[int, ...] = (1, 2, 3), subjects_per_dataset: int | None = None
+    ) -> CohortSpec:
+        """`paper`: Table I of the paper (19/13/19 subjects, its set points and speeds), for `datasets` and
+        with `subjects_per_dataset` subjects in each when given."""
+        check_option("cohort preset", name, cls.PRESETS)
+        if subjects_per_dataset is not None and subjects_per_dataset < 1:
+            raise ConfigError("--subjects must be at least 1")
+        subjects = None if subjects_per_dataset is None else dict.fromkeys(datasets, subjects_per_dataset)
+        return cls(datasets=tuple(datasets), subjects=subjects)
 
     def n_subjects(self, dataset: int) -> int:
         default = {1: 19, 2: 13, 3: 19}[dataset]

@@ -34,15 +34,17 @@ as assumptions: they were not fitted to the paper's 18/20 (force) and 16/20 (US)
 from __future__ import annotations
 
 from dataclasses import asdict, dataclass, field
+from typing import ClassVar
 
 import numpy as np
 
-from ..errors import ConfigError
+from ..checks import check_option
+from ..config import Config
 from .dynamics import Motion
 
 
 @dataclass(frozen=True)
-class CorruptionRates:
+class CorruptionRates(Config):
     """Per-session probabilities (and the frame-drop fraction)."""
 
     poor_visibility: float = 0.0
@@ -56,16 +58,16 @@ class CorruptionRates:
     clock_skew: float = 0.0
     """Probability that the frame clock runs off the robot clock (offset and drift)."""
 
+    PRESETS: ClassVar[tuple[str, ...]] = ("none", "paper")
+
     @classmethod
     def preset(cls, name: str) -> CorruptionRates:
         """'none' (clean sessions) or 'paper' (the failure modes the paper shows, at plausible rates)."""
-        if name == "none":
-            return cls()
-        if name == "paper":
+        if check_option("corruption preset", name, cls.PRESETS) == "paper":
             return cls(
                 poor_visibility=0.25, subject_motion=0.2, muscular=0.15, frame_drops=0.005, clock_skew=0.2
             )
-        raise ConfigError(f"unknown corruption preset {name!r} (none, paper)")
+        return cls()
 
 
 @dataclass(frozen=True)

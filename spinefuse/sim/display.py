@@ -23,11 +23,13 @@ from dataclasses import dataclass
 import numpy as np
 import numpy.typing as npt
 
+from spinefuse.config import Config
+
 U8 = npt.NDArray[np.uint8]
 
 
 @dataclass(frozen=True)
-class DisplayConfig:
+class DisplayConfig(Config):
     """How the grabber frames the scanner image. Fractions are of the frame's width and height."""
 
     image_box: tuple[float, float, float, float] = (0.0, 0.0, 1.0, 1.0)

@@ -31,6 +31,7 @@ from dataclasses import dataclass
 import numpy as np
 import numpy.typing as npt
 
+from ..config import Config
 from ..protocol import LOW_SETPOINT_N, OPTIMAL_SPEED_MM_S, SCAN_ACCEL_MM_S2, SCAN_HOLD_END_S, SCAN_SETTLE_S
 from .anatomy import Subject
 
@@ -40,7 +41,7 @@ SurfaceFunction = Callable[[FloatArray, float], FloatArray]
 
 
 @dataclass(frozen=True)
-class ScanProtocol:
+class ScanProtocol(Config):
     """The scan the robot performs (paper's Table I values: 2, 10 or 15 N; 12, 20 or 40 mm/s); defaults
     from `spinefuse.protocol`, shared with the capture driver."""
 
@@ -61,7 +62,7 @@ class ScanProtocol:
 
 
 @dataclass(frozen=True)
-class ContactModel:
+class ContactModel(Config):
     """Probe-tissue contact and the robot's z force controller."""
 
     bandwidth_hz: float = 2.5

@@ -28,11 +28,12 @@ sessions are byte-identical to the unrandomised simulator's.
 from __future__ import annotations
 
 import zlib
-from dataclasses import asdict, dataclass, field, replace
+from dataclasses import dataclass, field, replace
 from typing import Any
 
 import numpy as np
 
+from ..config import Config
 from .anatomy import AnatomyRanges, Range, Subject
 from .bmode import BModeConfig
 from .display import DisplayConfig
@@ -46,7 +47,7 @@ _REF_MHZ = 7.5  # the default probe's centre frequency, at which BModeConfig's s
 
 
 @dataclass(frozen=True)
-class ImageRanges:
+class ImageRanges(Config):
     """Image formation. Degenerate ranges (low = high) fix a value; `None` keeps the renderer's default.
 
     Sources: display dynamic range 40–80 dB and gain ±10 dB are the controls of clinical scanners'
@@ -83,7 +84,7 @@ class ImageRanges:
 
 
 @dataclass(frozen=True)
-class ContactRanges:
+class ContactRanges(Config):
     """Contact and sensing.
 
     Sources: ATI/Schunk Gamma F/T sensors (SI-65-5) resolve 1/80 N (Fx, Fy) and 1/40 N (Fz) (ATI F/T
@@ -114,7 +115,7 @@ class ContactRanges:
 
 
 @dataclass(frozen=True)
-class ScanRanges:
+class ScanRanges(Config):
     """The scan. Sources: speeds 5–40 mm/s are the paper's (Table I: 5 mm/s sweeps, 12/20/40 mm/s scans);
     the operator places the probe anywhere over the caudal sacrum (a few mm either way); pauses and small
     reversals are the hesitations of a teleoperated or safety-limited robot (a stop when a force limit trips,
@@ -167,10 +168,10 @@ class Family:
         return {
             "name": self.name,
             "description": self.description,
-            "anatomy": asdict(self.anatomy),
-            "image": asdict(self.image),
-            "contact": asdict(self.contact),
-            "scan": asdict(self.scan),
+            "anatomy": self.anatomy.to_dict(),
+            "image": self.image.to_dict(),
+            "contact": self.contact.to_dict(),
+            "scan": self.scan.to_dict(),
         }
 
 

@@ -17,6 +17,7 @@ import numpy as np
 import numpy.typing as npt
 
 from .. import __version__
+from ..config import Config
 from ..io.writer import SessionWriter
 from ..progress import CountProgress
 from .anatomy import Subject, cross_section
@@ -44,7 +45,7 @@ def transverse_probe(bmode: BModeConfig | None = None) -> dict[str, Any]:
 
 
 @dataclass(frozen=True)
-class SensorConfig:
+class SensorConfig(Config):
     """Sampling, noise and clocks of the recorded streams."""
 
     ft_rate_hz: float = 500.0
@@ -67,7 +68,7 @@ class SensorConfig:
 
 
 @dataclass(frozen=True)
-class SimulationConfig:
+class SimulationConfig(Config):
     """Everything that shapes a simulated session besides the subject."""
 
     protocol: ScanProtocol = field(default_factory=ScanProtocol)

@@ -55,7 +55,9 @@ class BundleTrainConfig:
     """The recipe of `train_bundle` (recorded in bundle.json)."""
 
     cnn: CNNTrainConfig = field(
-        default_factory=lambda: CNNTrainConfig.quick(mode="random", epochs=6, max_frames_per_class=600)
+        default_factory=lambda: CNNTrainConfig.preset(
+            "quick", mode="random", epochs=6, max_frames_per_class=600
+        )
     )
     folds: int = 3
     """Subject-level folds of the frame CNN's cross-validation (0 or 1: none)."""

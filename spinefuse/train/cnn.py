@@ -10,13 +10,15 @@ from __future__ import annotations
 
 import hashlib
 import json
-from dataclasses import asdict, dataclass, field, replace
+from dataclasses import dataclass, field, replace
 from pathlib import Path
-from typing import Any
+from typing import Any, ClassVar
 
 import numpy as np
 import numpy.typing as npt
 
+from ..checks import check_option
+from ..config import Config
 from ..errors import ConfigError
 from ..log import logger
 from ..models.checkpoint import file_sha256, load_state, read_sidecar, save_checkpoint, save_tensors
@@ -26,7 +28,7 @@ from .data import FrameSet
 
 
 @dataclass(frozen=True)
-class CNNTrainConfig:
+class CNNTrainConfig(Config):
     """Every tunable of a frame-CNN training run; the defaults are the paper's."""
 
     architecture: str = "resnet18"
@@ -43,15 +45,23 @@ class CNNTrainConfig:
     imagenet: str | None = None
     """ImageNet weights: a local state-dict file, or 'download' (torchvision's download, needs a network)."""
 
+    PRESETS: ClassVar[tuple[str, ...]] = ("paper", "quick")
+
     @classmethod
-    def quick(cls, **overrides: Any) -> CNNTrainConfig:
-        """A profile that finishes in minutes on a 2-core CPU: 3 epochs, 64×64 input, ≤ 150 frames a class."""
-        base = cls(epochs=3, lr_step_epochs=2, input_size=(64, 64), max_frames_per_class=150, batch_size=32)
+    def preset(cls, name: str, **overrides: Any) -> CNNTrainConfig:
+        """`paper`: the defaults (the paper's recipe); `quick`: minutes on a 2-core CPU (3 epochs, 64×64
+        input, ≤ 150 frames a class). `overrides` replace fields on top."""
+        if check_option("CNN training preset", name, cls.PRESETS) == "quick":
+            base = cls(
+                epochs=3, lr_step_epochs=2, input_size=(64, 64), max_frames_per_class=150, batch_size=32
+            )
+        else:
+            base = cls()
         return replace(base, **overrides)
 
     def key(self) -> str:
         """A short hash of the settings that shape the weights (resuming requires the same key)."""
-        doc = asdict(self) | {"threads": None}
+        doc = self.to_dict() | {"threads": None}
         return hashlib.sha256(json.dumps(doc, sort_keys=True, default=str).encode()).hexdigest()[:12]
 
 
@@ -176,7 +186,7 @@ def _sidecar(
         "classes": list(CLASSES),
         "preprocessing": preprocessing.to_dict(),
         "training": {
-            "config": asdict(config),
+            "config": config.to_dict(),
             "train_subjects": sorted(set(train.subjects.tolist())),
             "val_subjects": sorted(set(val.subjects.tolist())),
             "train_frames": train.counts(),

@@ -318,7 +318,7 @@ def write_study(result: StudyResult, out: Path, base: CNNTrainConfig, folds: int
     doc = {
         "manifest": str(manifest),
         "simulated": result.simulated,
-        "config": asdict(base),
+        "config": base.to_dict(),
         "folds": folds,
         "table_ii": result.table_ii(),
         "fold_details": {

@@ -59,8 +59,8 @@ class DefaultModelsConfig:
     frame_size: tuple[int, int] = (128, 96)
     seed: int = 0
     cnn: CNNTrainConfig = field(
-        default_factory=lambda: CNNTrainConfig.quick(
-            architecture="small_resnet", mode="random", epochs=4, max_frames_per_class=300
+        default_factory=lambda: CNNTrainConfig.preset(
+            "quick", architecture="small_resnet", mode="random", epochs=4, max_frames_per_class=300
         )
     )
     """The compact `small_resnet` at 64×64 px (1.2 MB; the previous recipe's input size).

@@ -15,12 +15,13 @@ the validation sequences are the held-out sessions of training; the test session
 from __future__ import annotations
 
 from collections.abc import Sequence
-from dataclasses import asdict, dataclass, field
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from ..config import Config
 from ..errors import ConfigError
 from ..evaluate.calibration import fit_temperature
 from ..evaluate.decode import class_priors, learn_durations
@@ -55,7 +56,7 @@ __all__ = [
 
 
 @dataclass(frozen=True)
-class FusionTrainConfig:
+class FusionTrainConfig(Config):
     """Settings shared by the three variants (the paper's values by default)."""
 
     variant: Variant = "fusion"
@@ -100,7 +101,7 @@ def train_fusion(
         raise ConfigError(f"fusion training needs labelled sequences; unlabelled: {', '.join(unlabelled)}")
     torch.manual_seed(config.seed)
     network = MSTCNConfig(
-        **(asdict(config.network) | {"in_channels": len(CHANNELS[config.variant]), "n_classes": N_CLASSES})
+        **(config.network.to_dict() | {"in_channels": len(CHANNELS[config.variant]), "n_classes": N_CLASSES})
     )
     model = MSTCN(network)
     optimiser = torch.optim.Adam(model.parameters(), lr=config.lr)
@@ -118,7 +119,7 @@ def train_fusion(
         "class_priors": class_priors(s.classes for s in train).tolist(),
         "training": {
             "simulated": simulated,
-            "config": asdict(config),
+            "config": config.to_dict(),
             "train": [s.session_id for s in train],
             "val": [s.session_id for s in val],
         },

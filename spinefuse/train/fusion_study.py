@@ -15,7 +15,7 @@ from __future__ import annotations
 import io
 import json
 from collections.abc import Callable, Sequence
-from dataclasses import asdict, dataclass, field, replace
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any, Literal, NamedTuple
 
@@ -359,7 +359,7 @@ def write_fusion_study(study: FusionStudy, out: Path, base: FusionTrainConfig, s
         if study.simulated
         else "recorded sessions"
     )
-    lines = [f"# Fusion study\n\nData: {data}. Settings: {asdict(base)}.\n"]
+    lines = [f"# Fusion study\n\nData: {data}. Settings: {base.to_dict()}.\n"]
     correct = study.correct_by_seed()
     raw_correct = study.correct_by_seed(raw=True)
     lines.append(
@@ -412,7 +412,7 @@ def write_fusion_study(study: FusionStudy, out: Path, base: FusionTrainConfig, s
     lines.append("## Test sessions\n\n" + "\n".join(f"- {k}: {v}" for k, v in study.conditions.items()))
     doc = {
         "simulated": study.simulated,
-        "settings": asdict(base),
+        "settings": base.to_dict(),
         "correct_by_seed": correct,
         "raw_correct_by_seed": raw_correct,
         "levels": study.levels.to_dict(),

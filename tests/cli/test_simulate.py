@@ -84,7 +84,7 @@ def test_bad_options_are_one_line_errors(tmp_path: Path) -> None:
         ),
         (
             ["simulate", "session", "--out", str(tmp_path / "a.mcap"), "--corruptions", "lots"],
-            "Error: unknown corruption preset 'lots' (none, paper)",
+            "Error: unknown corruption preset 'lots' (one of none, paper)",
         ),
         (
             ["simulate", "cohort", "--out", str(tmp_path), "--preset", "mine"],

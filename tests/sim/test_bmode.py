@@ -6,10 +6,10 @@ import numpy as np
 import pytest
 
 from spinefuse.sim.anatomy import Subject, cross_section, sample_subject
-from spinefuse.sim.bmode import PRESETS, BModeConfig, BModeRenderer
+from spinefuse.sim.bmode import BModeConfig, BModeRenderer
 from spinefuse.sim.sagittal import SagittalRenderer, sagittal_config, sagittal_section
 
-FAST = PRESETS["fast"]  # 256×192: the physics is the same, the tests are quicker
+FAST = BModeConfig.preset("fast")  # 256×192: the physics is the same, the tests are quicker
 SUBJECTS = [(0, 20.0), (1, 23.0), (2, 26.0), (3, 28.0), (4, 30.0)]
 
 

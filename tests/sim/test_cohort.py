@@ -84,5 +84,5 @@ def test_an_unknown_corruption_preset_is_a_config_error() -> None:
     from spinefuse.sim.corruptions import CorruptionRates
 
     assert CorruptionRates.preset("none") == CorruptionRates()
-    with pytest.raises(ConfigError, match=r"^unknown corruption preset 'lots' \(none, paper\)$"):
+    with pytest.raises(ConfigError, match=r"^unknown corruption preset 'lots' \(one of none, paper\)$"):
         CorruptionRates.preset("lots")

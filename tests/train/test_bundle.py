@@ -18,7 +18,7 @@ from spinefuse.train.data import read_manifest
 from spinefuse_cli.main import app
 
 TINY = BundleTrainConfig(
-    cnn=CNNTrainConfig.quick(mode="random", epochs=1, input_size=(32, 32), max_frames_per_class=40),
+    cnn=CNNTrainConfig.preset("quick", mode="random", epochs=1, input_size=(32, 32), max_frames_per_class=40),
     folds=2,
     fusion_epochs=2,
     seed=1,

@@ -65,7 +65,9 @@ def test_a_failed_build_keeps_the_old_bundle(tmp_path: Path, monkeypatch: pytest
         families=("paper",),
         held_out_families=(),
         frame_size=(40, 30),
-        cnn=CNNTrainConfig.quick(mode="random", epochs=1, input_size=(32, 32), max_frames_per_class=20),
+        cnn=CNNTrainConfig.preset(
+            "quick", mode="random", epochs=1, input_size=(32, 32), max_frames_per_class=20
+        ),
         fusion_epochs=1,
     )
     with pytest.raises(RuntimeError, match="interrupted"):
@@ -131,8 +133,13 @@ def test_the_same_seed_trains_the_same_bundle(tiny_bundle: Path, tmp_path: Path)
     config = DefaultModelsConfig(  # the tiny_bundle fixture's recipe
         subjects=3,
         frame_size=(48, 36),
-        cnn=CNNTrainConfig.quick(
-            architecture="small_resnet", mode="random", epochs=1, input_size=(32, 32), max_frames_per_class=60
+        cnn=CNNTrainConfig.preset(
+            "quick",
+            architecture="small_resnet",
+            mode="random",
+            epochs=1,
+            input_size=(32, 32),
+            max_frames_per_class=60,
         ),
         fusion_epochs=3,
         seed=4,
