@@ -8,7 +8,7 @@ from typing import Annotated
 import typer
 from rich.table import Table
 
-from spinefuse.errors import ConfigError
+from spinefuse.checks import check_at_least
 
 from .common import (
     BackendOpt,
@@ -79,8 +79,7 @@ def analyze(
 
     with user_errors():
         options = reading.open_options()
-        if stride < 1:
-            raise ConfigError("--stride must be at least 1")
+        check_at_least("--stride", stride, 1)
         scoring = ScoringConfig(stride=stride, backend=backend)
         bundle = load_default_bundle(models)
         target = out if out is not None else recording.with_name(f"{recording.name.rsplit('.', 1)[0]}-report")

@@ -6,26 +6,19 @@ import math
 from pathlib import Path
 from typing import Annotated
 
-import numpy as np
-import numpy.typing as npt
 import typer
 
 from spinefuse.errors import ConfigError
-from spinefuse.evaluate.levels import LEVELS
 from spinefuse.fusion.bundle import find_bundle
 from spinefuse.io import open_session
 from spinefuse.protocol import OPTIMAL_SPEED_MM_S
-from spinefuse.robot import CaptureProtocol, SafetyLimits, run_capture
-from spinefuse.robot.backend import RobotBackend
+from spinefuse.robot import SafetyLimits, run_capture
 from spinefuse.robot.protocol import Vec3
-from spinefuse.robot.sim_backend import SimBackend, SimBackendConfig
+from spinefuse.robot.setup import CaptureSetup, open_capture_backend, setup_protocol
 from spinefuse.robot.target import TargetResult, capture_at_level
-from spinefuse.sim.anatomy import sample_subject
 
 from .common import console, progress_bar, user_errors
 from .simulate import FrameSizeOpt, SeedOpt, parse_frame_size
-
-BACKENDS = ("sim", "ros2")
 
 
 def _vector(text: str, option: str) -> Vec3:
@@ -36,37 +29,6 @@ def _vector(text: str, option: str) -> Vec3:
     if len(values) != 3 or not all(math.isfinite(v) for v in values):
         raise ConfigError(f"{option} must be three comma-separated numbers x,y,z, not {text!r}")
     return (values[0], values[1], values[2])
-
-
-def _vector_of(values: npt.ArrayLike) -> Vec3:
-    x, y, z = (float(v) for v in np.asarray(values, dtype=np.float64).reshape(3))
-    return (x, y, z)
-
-
-def _backend(
-    name: str, bmi: float | None, seed: int, frame_size: str, grabber: str
-) -> tuple[RobotBackend, SimBackend | None]:
-    if name not in BACKENDS:
-        raise ConfigError(f"unknown backend {name!r} (one of: {', '.join(BACKENDS)})")
-    if name == "sim":
-        if bmi is not None and not 15.0 <= bmi <= 45.0:
-            raise ConfigError(f"--bmi {bmi:g} is outside the simulator's range 15-45 kg/m²")
-        subject = sample_subject(np.random.default_rng(seed), "SIM-01", bmi=bmi)
-        sim = SimBackend(subject, SimBackendConfig(frame_size=parse_frame_size(frame_size)), seed=seed)
-        return sim, sim
-    from spinefuse.robot.grabber import VideoCaptureGrabber
-    from spinefuse.robot.ros2_backend import Ros2Backend, Ros2Config
-
-    width, height = parse_frame_size(frame_size)
-    source: int | str = int(grabber) if grabber.isdigit() else grabber
-    config = Ros2Config()
-    ros = Ros2Backend(config)  # fails with a ConfigError where ROS 2 is missing, before the grabber opens
-    try:
-        ros.attach_grabber(VideoCaptureGrabber(source, width=width, height=height, clock=ros.now_ns))
-    except Exception:
-        ros.close()
-        raise
-    return ros, None
 
 
 def capture(
@@ -125,47 +87,23 @@ def capture(
     """Capture one transverse scan from the sacrum (approach, scan at the set point and speed, write MCAP);
     with --target, then locate that level, turn 90° and record the paramedian-sagittal facet sweep."""
     with user_errors():
-        if backend not in BACKENDS:
-            raise ConfigError(f"unknown backend {backend!r} (one of: {', '.join(BACKENDS)})")
-        if target is not None and target.upper() not in LEVELS:
-            raise ConfigError(f"--target must be one of {', '.join(LEVELS)}, not {target!r}")
-        target = target.upper() if target is not None else None
-        if bmi is None and setpoint is None and backend != "sim":
-            raise ConfigError("give --bmi (the set point follows from it) or --setpoint")
-        robot, sim = _backend(backend, bmi, seed, frame_size, grabber)
+        setup = CaptureSetup(
+            backend=backend,
+            bmi=bmi,
+            setpoint_n=setpoint,
+            speed_mm_s=speed,
+            length_mm=length,
+            start_m=_vector(start, "--start") if start else None,
+            direction=_vector(direction, "--direction") if direction else None,
+            frame_size=parse_frame_size(frame_size),
+            seed=seed,
+            grabber=int(grabber) if grabber.isdigit() else grabber,
+            target=target,
+        )
+        target = setup.target
+        robot, sim = open_capture_backend(setup)
         try:
-            if sim is not None:
-                bmi = sim.subject.bmi if bmi is None else bmi
-                start_m = _vector(start, "--start") if start else _vector_of(sim.position_over(0.0))
-                direction_v = (
-                    _vector(direction, "--direction") if direction else _vector_of(sim.spine_direction)
-                )
-                length_mm = length if length is not None else float(round(sim.scan_length_mm))
-            else:
-                if start is None:
-                    raise ConfigError("--start x,y,z is needed with a real robot (a point over the sacrum)")
-                start_m = _vector(start, "--start")
-                direction_v = _vector(direction or "0,1,0", "--direction")
-                length_mm = length if length is not None else 200.0
-            if bmi is not None:
-                protocol = CaptureProtocol.for_bmi(
-                    bmi,
-                    start_m,
-                    force_setpoint_n=setpoint,
-                    scan_direction=direction_v,
-                    length_mm=length_mm,
-                    speed_mm_s=speed,
-                )
-            elif setpoint is not None:
-                protocol = CaptureProtocol(
-                    start_position_m=start_m,
-                    scan_direction=direction_v,
-                    length_mm=length_mm,
-                    speed_mm_s=speed,
-                    force_setpoint_n=setpoint,
-                )
-            else:
-                raise ConfigError("give --bmi (the set point follows from it) or --setpoint")
+            protocol = setup_protocol(setup, sim)
             limits = SafetyLimits(max_force_n=max_force, max_speed_mm_s=max_speed)
             with progress_bar() as bar:
                 task = bar.add_task("scanning (mm)", total=protocol.length_mm)

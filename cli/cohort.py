@@ -9,6 +9,7 @@ from typing import TYPE_CHECKING, Annotated
 import typer
 from rich.table import Table
 
+from spinefuse.checks import check_at_least
 from spinefuse.errors import ConfigError
 
 from .common import (
@@ -109,8 +110,7 @@ def run_cmd(
     from spinefuse.signals.convention import check_choice
 
     with user_errors():
-        if stride < 1:
-            raise ConfigError("--stride must be at least 1")
+        check_at_least("--stride", stride, 1)
         options = AnalyzeOptions(
             scoring=ScoringConfig(stride=stride, backend=backend),
             reliance=reliance,

@@ -5,17 +5,14 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Annotated
 
-import numpy as np
 import typer
 
 from spinefuse.errors import ConfigError
-from spinefuse.protocol import OPTIMAL_SPEED_MM_S, optimal_setpoint_n
-from spinefuse.sim.anatomy import sample_subject
+from spinefuse.protocol import OPTIMAL_SPEED_MM_S
 from spinefuse.sim.cohort import CohortSpec, simulate_cohort
 from spinefuse.sim.corruptions import CorruptionRates
-from spinefuse.sim.dynamics import ScanProtocol
-from spinefuse.sim.families import Family, draw_session_config, get_family, list_families, session_rng
-from spinefuse.sim.session import SimulationConfig, simulate_session
+from spinefuse.sim.families import get_family, list_families
+from spinefuse.sim.request import SessionRequest, simulate_requested_session
 
 from .common import console, progress_bar, user_errors
 
@@ -39,13 +36,6 @@ FamilyOpt = Annotated[
         help=f"Randomisation family: {', '.join(list_families())} (default: none, the paper's simulator).",
     ),
 ]
-
-
-def _family(name: str | None) -> Family:
-    try:
-        return get_family(name or "paper")
-    except ValueError as exc:
-        raise ConfigError(str(exc)) from None
 
 
 def parse_frame_size(text: str) -> tuple[int, int]:
@@ -82,39 +72,24 @@ def session_cmd(
 ) -> None:
     """Simulate one transverse scan from the sacrum to L1 and write it as MCAP."""
     with user_errors():
-        if sex not in (None, "female", "male"):
-            raise ConfigError(f"sex must be 'female' or 'male', not {sex!r}")
-        if not speed > 0 or (setpoint is not None and not setpoint > 0):
-            raise ConfigError("--speed and --setpoint must be positive (mm/s, N)")
-        if bmi is not None and not 15.0 <= bmi <= 45.0:
-            raise ConfigError(f"--bmi {bmi:g} is outside the simulator's range 15-45 kg/m²")
-        if muscularity is not None and not 0.0 <= muscularity <= 1.0:
-            raise ConfigError(f"--muscularity must lie in [0, 1], not {muscularity:g}")
-        fam = _family(family)
-        subject = sample_subject(
-            np.random.default_rng(seed),
-            subject_id,
+        request = SessionRequest(
             bmi=bmi,
             sex=sex,
             muscularity=muscularity,
-            ranges=fam.anatomy,
-        )
-        force = setpoint if setpoint is not None else optimal_setpoint_n(subject.bmi)
-        config = SimulationConfig(
-            protocol=ScanProtocol(force_setpoint_n=force, speed_mm_s=speed),
-            corruptions=CorruptionRates.preset(corruptions),
+            setpoint_n=setpoint,
+            speed_mm_s=speed,
             frame_size=parse_frame_size(frame_size),
+            corruptions=corruptions,
+            seed=seed,
+            subject_id=subject_id,
+            family=family,
         )
-        config = draw_session_config(fam, subject, config, session_rng(seed))
         with progress_bar() as bar:
             task = bar.add_task("simulating frames", total=None)
-            result = simulate_session(
-                subject,
-                out,
-                config=config,
-                seed=seed,
-                progress=lambda done, total: bar.update(task, completed=done, total=total),
+            result, fam, force = simulate_requested_session(
+                out, request, progress=lambda done, total: bar.update(task, completed=done, total=total)
             )
+    subject = result.subject
     console.print(
         f"wrote {result.path}: SIMULATED subject {subject.subject_id} (BMI {subject.bmi}, "
         f"{subject.sex}), {force:g} N, {result.metadata['speed_mm_s']:g} mm/s, {result.duration_s:.1f} s, "
@@ -138,19 +113,13 @@ def cohort_cmd(
 ) -> None:
     """Simulate a cohort mirroring the paper's Table I and write its manifest."""
     with user_errors():
-        if preset != "paper":
-            raise ConfigError(f"unknown cohort preset {preset!r} (available: paper)")
         try:
             chosen = tuple(int(d) for d in datasets.split(","))
         except ValueError:
             raise ConfigError(
                 f"datasets must be a comma-separated list of 1, 2, 3, not {datasets!r}"
             ) from None
-        if subjects is not None and subjects < 1:
-            raise ConfigError("--subjects must be at least 1")
-        spec = CohortSpec(
-            datasets=chosen, subjects=None if subjects is None else dict.fromkeys(chosen, subjects)
-        )
+        spec = CohortSpec.preset(preset, datasets=chosen, subjects_per_dataset=subjects)
         with progress_bar() as bar:
             task = bar.add_task("simulating sessions", total=None)
             manifest = simulate_cohort(
@@ -161,6 +130,6 @@ def cohort_cmd(
                 corruptions=CorruptionRates.preset(corruptions),
                 workers=workers,
                 progress=lambda done, total: bar.update(task, completed=done, total=total),
-                family=None if family is None else _family(family),
+                family=None if family is None else get_family(family),
             )
     console.print(f"wrote SIMULATED cohort {manifest} (family {family or 'none'})")

@@ -7,8 +7,7 @@ from typing import Annotated
 
 import typer
 
-from spinefuse.checks import check_options
-from spinefuse.errors import ConfigError
+from spinefuse.checks import check_at_least, check_option, check_options
 from spinefuse.models.frames import TRAINING_MODES
 from spinefuse.train.cnn import CNNTrainConfig
 from spinefuse.train.cnn_study import run_cnn_study, study_folds, table_ii_markdown, table_iii_markdown
@@ -115,19 +114,19 @@ def fusion_cmd(
 ) -> None:
     """Train force-only, US-only and fusion MS-TCNs alike and score held-out subjects (Table IV)."""
     from spinefuse.signals.settings import SignalSettings
-    from spinefuse.train.fusion import VARIANTS, FusionTrainConfig, Variant
-    from spinefuse.train.fusion_study import load_sequences, run_fusion_study, table_iv_markdown
+    from spinefuse.train.fusion import VARIANTS, FusionTrainConfig
+    from spinefuse.train.fusion_study import (
+        TEST_SESSIONS,
+        load_sequences,
+        run_fusion_study,
+        table_iv_markdown,
+    )
 
     with user_errors():
-        chosen: list[Variant] = []
-        for v in variant or list(VARIANTS):
-            if v not in VARIANTS:
-                raise ConfigError(f"unknown variant {v!r} (one of {', '.join(VARIANTS)})")
-            chosen.append(v)
-        if seeds < 1 or epochs < 1:
-            raise ConfigError("--seeds and --epochs must be at least 1")
-        if test_sessions not in ("optimal", "all"):
-            raise ConfigError(f"--test-sessions must be 'optimal' or 'all', not {test_sessions!r}")
+        chosen = check_options("variant", variant or VARIANTS, VARIANTS)
+        check_at_least("--seeds", seeds, 1)
+        check_at_least("--epochs", epochs, 1)
+        chosen_tests = check_option("test sessions", test_sessions, TEST_SESSIONS)
         settings = SignalSettings.preset(signals)
         with progress_bar() as bar:
             loading = bar.add_task("signals of the sessions", total=None)
@@ -137,7 +136,7 @@ def fusion_cmd(
                 int(dataset) if dataset.isdigit() else dataset,
                 progress=lambda done, total: bar.update(loading, completed=done, total=total),
                 settings=settings,
-                test_sessions="optimal" if test_sessions == "optimal" else "all",
+                test_sessions=chosen_tests,
             )
             training = bar.add_task("training", total=None)
             study = run_fusion_study(
@@ -175,15 +174,13 @@ def default_cmd(
 ) -> None:
     """Train the default model bundle on small SIMULATED cohorts of several randomisation families (the
     recipe of the bundle shipped with spinefuse; minutes on a CPU). Refuses an --out that is not a bundle."""
-    import json
     from dataclasses import replace
 
-    from spinefuse.fusion.bundle import default_models_dir
+    from spinefuse.fusion.bundle import default_models_dir, read_trained_on
     from spinefuse.train.default import DefaultModelsConfig, train_default_models
 
     with user_errors():
-        if epochs < 1:
-            raise ConfigError("--epochs must be at least 1")
+        check_at_least("--epochs", epochs, 1)
         config = replace(DefaultModelsConfig(), subjects=subjects, fusion_epochs=epochs, seed=seed)
         target = out if out is not None else default_models_dir()
         with progress_bar() as bar:
@@ -195,7 +192,7 @@ def default_cmd(
                     task, description=stage, completed=done, total=total
                 ),
             )
-    trained_on = json.loads(path.read_text())["trained_on"]
+        trained_on = read_trained_on(path)
     held_out = trained_on["held_out"]
     console.print("Trained on SIMULATED sessions (spinefuse.sim), not recordings of people.")
     console.print(f"families trained on: {', '.join(trained_on['families'])}")
@@ -237,8 +234,8 @@ def facet_cmd(
     from spinefuse.facet.train import facet_train_config, train_facet
 
     with user_errors():
-        if epochs is not None and epochs < 1:
-            raise ConfigError("--epochs must be at least 1")
+        if epochs is not None:
+            check_at_least("--epochs", epochs, 1)
         overrides: dict[str, object] = {"seed": seed, "threads": threads}
         if epochs is not None:
             overrides["epochs"] = epochs

@@ -28,6 +28,7 @@ def train_bundle_cmd(
     """Train the frame CNN (with subject-level CV) and the three localisers; resumable when interrupted."""
     from dataclasses import replace
 
+    from spinefuse.fusion.bundle import read_trained_on
     from spinefuse.train.bundle import BundleTrainConfig, train_bundle
     from spinefuse.train.cnn import CNNTrainConfig
 
@@ -59,9 +60,7 @@ def train_bundle_cmd(
                     task, description=stage, completed=done, total=total
                 ),
             )
-    import json
-
-    trained = json.loads(path.read_text())["trained_on"]
+        trained = read_trained_on(path)
     cv = trained["frame_cnn_cv"]
     if cv.get("folds"):
         k = len(cv["folds"])

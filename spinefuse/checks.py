@@ -19,7 +19,12 @@ def check_option(what: str, value: object, allowed: Iterable[T]) -> T:
     for choice in choices:
         if value == choice:
             return choice
-    raise ConfigError(f"unknown {what} {value!r} (one of {', '.join(str(c) for c in choices)})")
+    raise ConfigError(unknown_message(what, value, choices))
+
+
+def unknown_message(what: str, value: object, choices: Iterable[object]) -> str:
+    """The message of `check_option`: "unknown WHAT 'value' (one of a, b, c)"."""
+    return f"unknown {what} {value!r} (one of {', '.join(str(c) for c in choices)})"
 
 
 def check_options(what: str, values: Iterable[object], allowed: Sequence[T]) -> list[T]:
@@ -27,16 +32,32 @@ def check_options(what: str, values: Iterable[object], allowed: Sequence[T]) -> 
     return [check_option(what, v, allowed) for v in values]
 
 
+def check_at_least(what: str, value: int, low: int) -> int:
+    """`value` when it is at least `low`; else `ConfigError`: "WHAT must be at least LOW"."""
+    if not value >= low:
+        raise ConfigError(f"{what} must be at least {low}")
+    return value
+
+
 def check_range(
-    what: str, value: float, low: float, high: float, *, unit: str = "", integer: bool = False
+    what: str,
+    value: float,
+    low: float,
+    high: float,
+    *,
+    unit: str = "",
+    integer: bool = False,
+    range_name: str = "",
 ) -> float:
     """`value` when `low <= value <= high` (and finite); else `ConfigError`:
-    "WHAT 80 is outside LOW-HIGH UNIT"."""
+    "WHAT 80 is outside LOW-HIGH UNIT", or with a `range_name` "WHAT 80 is outside RANGE_NAME LOW-HIGH UNIT"
+    (e.g. "the simulator's range")."""
     ok = isinstance(value, int | float) and low <= value <= high
     if ok and integer and not float(value).is_integer():
         ok = False
     if not ok:
         suffix = f" {unit}" if unit else ""
+        named = f"{range_name} " if range_name else ""
         shown = f"{value:g}" if isinstance(value, int | float) else repr(value)
-        raise ConfigError(f"{what} {shown} is outside {low:g}-{high:g}{suffix}")
+        raise ConfigError(f"{what} {shown} is outside {named}{low:g}-{high:g}{suffix}")
     return value

@@ -57,6 +57,11 @@ class ConfigError(SpinefuseError):
     """An option or configuration value is invalid."""
 
 
+class InputError(SpinefuseError, ValueError):
+    """A library function was given values it cannot use: arrays of the wrong shape or length, an empty
+    sequence, a number out of its range, an unknown name. Also a `ValueError`, as Python has such errors."""
+
+
 class SignalError(SpinefuseError):
     """A 1D signal along the spine cannot be derived: missing or unusable pose or wrench, a probe that
     does not move, no finite samples to resample."""

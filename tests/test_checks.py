@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import pytest
 
-from spinefuse.checks import check_option, check_options, check_range
+from spinefuse.checks import check_at_least, check_option, check_options, check_range
 from spinefuse.errors import ConfigError
 
 
@@ -26,3 +26,15 @@ def test_check_range_bounds_are_inclusive() -> None:
     with pytest.raises(ConfigError, match=r"2\.5 is outside"):
         check_range("n", 2.5, 1, 5, integer=True)
 
+
+def test_check_range_can_name_the_range() -> None:
+    with pytest.raises(ConfigError, match=r"^--bmi 80 is outside the simulator's range 15-45 kg/m²$"):
+        check_range("--bmi", 80, 15.0, 45.0, unit="kg/m²", range_name="the simulator's range")
+
+
+def test_check_at_least_includes_the_bound() -> None:
+    assert check_at_least("--epochs", 1, 1) == 1 and check_at_least("--stride", 7, 1) == 7
+    with pytest.raises(ConfigError, match=r"^--epochs must be at least 1$"):
+        check_at_least("--epochs", 0, 1)
+    with pytest.raises(ConfigError, match=r"^--seeds must be at least 2$"):
+        check_at_least("--seeds", -3, 2)

@@ -238,3 +238,18 @@ def load_bundle(root: str | Path, *, source: str = "given") -> ModelBundle:
         raise ConfigError(f"{doc_path}: the bundle names no level localiser")
     frame_model = load_frame_model(root / doc["frame_cnn"]) if doc.get("frame_cnn") else None
     return ModelBundle(root, frame_model, localisers, settings, doc, source)
+
+
+def read_trained_on(bundle_json: str | Path) -> dict[str, Any]:
+    """The ``trained_on`` record of a bundle.json (what the models were trained and scored on): families,
+    frame-CNN cross-validation, held-out results. `DocumentError` when the file is missing, corrupt or has
+    no such record."""
+    from ..errors import DocumentError
+    from ..fsutil import read_json
+
+    path = Path(bundle_json)
+    doc = read_json(path, what="model bundle description (bundle.json)")
+    trained_on = doc.get("trained_on")
+    if not isinstance(trained_on, dict):
+        raise DocumentError(path, "corrupt", "a bundle.json must hold a 'trained_on' object")
+    return trained_on

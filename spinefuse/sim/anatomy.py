@@ -22,6 +22,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import numpy.typing as npt
 
+from spinefuse.checks import check_range
 from spinefuse.config import Config
 
 LEVELS: tuple[str, ...] = ("L5", "L4", "L3", "L2", "L1")
@@ -186,6 +187,17 @@ class AnatomyRanges(Config):
 
 def _u(rng: np.random.Generator, r: Range) -> float:
     return float(rng.uniform(r[0], r[1]))
+
+
+BMI_RANGE_KG_M2: tuple[float, float] = (15.0, 45.0)
+"""BMIs [kg/m²] a subject can be asked for (`sample_subject(bmi=...)` through the commands)."""
+
+
+def check_bmi(bmi: float, what: str = "BMI") -> float:
+    """`bmi` [kg/m²] when it lies in `BMI_RANGE_KG_M2`; else `ConfigError`
+    "WHAT 80 is outside the simulator's range 15-45 kg/m²"."""
+    low, high = BMI_RANGE_KG_M2
+    return check_range(what, bmi, low, high, unit="kg/m²", range_name="the simulator's range")
 
 
 def sample_subject(

@@ -33,7 +33,9 @@ from typing import Any
 
 import numpy as np
 
+from ..checks import unknown_message
 from ..config import Config
+from ..errors import InputError
 from .anatomy import AnatomyRanges, Range, Subject
 from .bmode import BModeConfig
 from .display import DisplayConfig
@@ -317,13 +319,13 @@ def list_families() -> tuple[str, ...]:
 
 
 def get_family(name: str | Family) -> Family:
-    """The family called `name` (a `Family` passes through); ValueError naming the known ones otherwise."""
+    """The family called `name` (a `Family` passes through); `InputError` (a `ValueError`) naming the known
+    ones otherwise."""
     if isinstance(name, Family):
         return name
-    try:
-        return FAMILIES[name]
-    except KeyError:
-        raise ValueError(f"unknown randomisation family {name!r} (known: {', '.join(FAMILIES)})") from None
+    if name not in FAMILIES:
+        raise InputError(unknown_message("randomisation family", name, FAMILIES))
+    return FAMILIES[name]
 
 
 # ---------------------------------------------------------------------------------------------- drawing

@@ -98,6 +98,8 @@ def choose_seed(validation: dict[int, dict[str, float]]) -> int:
 
 
 TestSessions = Literal["all", "optimal"]
+TEST_SESSIONS: tuple[TestSessions, ...] = ("all", "optimal")
+"""Which test sessions `load_sequences` keeps: every one, or those at the paper's optimal parameters."""
 
 
 class StudyData(NamedTuple):

@@ -88,7 +88,7 @@ def test_bad_options_are_one_line_errors(tmp_path: Path) -> None:
         ),
         (
             ["simulate", "cohort", "--out", str(tmp_path), "--preset", "mine"],
-            "Error: unknown cohort preset 'mine' (available: paper)",
+            "Error: unknown cohort preset 'mine' (one of paper)",
         ),
         (
             ["simulate", "cohort", "--out", str(tmp_path), "--datasets", "4", "--subjects", "1"],

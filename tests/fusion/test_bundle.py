@@ -8,7 +8,7 @@ from pathlib import Path
 
 import pytest
 
-from spinefuse.errors import ConfigError
+from spinefuse.errors import ConfigError, DocumentError
 from spinefuse.fusion import bundle as bundle_module
 from spinefuse.fusion.bundle import (
     SHIPPED_BUNDLE,
@@ -16,6 +16,7 @@ from spinefuse.fusion.bundle import (
     default_models_dir,
     find_bundle,
     load_bundle,
+    read_trained_on,
     write_bundle,
 )
 from spinefuse.fusion.ranges import TrainedRanges
@@ -148,3 +149,20 @@ def test_the_shipped_bundle_is_small_complete_and_simulated() -> None:
         assert 0 <= scores["correct_levels"] <= scores["levels"] and scores["levels"] > 0, variant
     grabber = doc["trained_on"]["held_out_by_family"]["grabber"]["test"]["localisers"]
     assert set(grabber) == named and all(s["levels"] > 0 for s in grabber.values())
+
+
+def test_read_trained_on_gives_the_record_or_says_what_is_wrong(tmp_path: Path) -> None:
+    shipped = read_trained_on(SHIPPED_BUNDLE / "bundle.json")
+    doc = json.loads((SHIPPED_BUNDLE / "bundle.json").read_text())
+    assert shipped == doc["trained_on"] and shipped["simulated"] is True
+    assert set(shipped["held_out"]["localisers"]) == {"fusion", "force", "us"}
+    with pytest.raises(DocumentError) as missing:
+        read_trained_on(tmp_path / "bundle.json")
+    assert missing.value.reason == "missing"
+    (tmp_path / "bundle.json").write_text(json.dumps({"localisers": {}}))
+    with pytest.raises(DocumentError, match="must hold a 'trained_on' object") as corrupt:
+        read_trained_on(tmp_path / "bundle.json")
+    assert corrupt.value.reason == "corrupt"
+    (tmp_path / "bundle.json").write_text("{not json")
+    with pytest.raises(DocumentError, match="not a valid model bundle description"):
+        read_trained_on(tmp_path / "bundle.json")
