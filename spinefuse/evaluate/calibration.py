@@ -17,6 +17,8 @@ from typing import NamedTuple
 import numpy as np
 import numpy.typing as npt
 
+from spinefuse.errors import InputError
+
 FloatArray = npt.NDArray[np.float64]
 Int64Array = npt.NDArray[np.int64]
 
@@ -51,7 +53,7 @@ def fit_temperature(logits: npt.ArrayLike, targets: npt.ArrayLike) -> float:
     z = np.asarray(logits, dtype=np.float64)
     y = np.asarray(targets, dtype=np.int64)
     if z.ndim != 2 or y.shape != (z.shape[1],):
-        raise ValueError(f"logits must be C×N with one target per column; got {z.shape} and {y.shape}")
+        raise InputError(f"logits must be C×N with one target per column; got {z.shape} and {y.shape}")
     keep = (y >= 0) & (y < z.shape[0]) & np.all(np.isfinite(z), axis=0)
     if not np.any(keep):
         return 1.0
@@ -101,11 +103,11 @@ def reliability_bins(
     c = np.asarray(confidence, dtype=np.float64).ravel()
     ok = np.asarray(correct, dtype=bool).ravel()
     if c.shape != ok.shape:
-        raise ValueError(f"{c.size} confidences for {ok.size} outcomes")
+        raise InputError(f"{c.size} confidences for {ok.size} outcomes")
     if n_bins < 1:
-        raise ValueError(f"n_bins must be at least 1, got {n_bins}")
+        raise InputError(f"n_bins must be at least 1, got {n_bins}")
     if np.any(~np.isfinite(c)) or np.any((c < 0) | (c > 1)):
-        raise ValueError("confidences must lie in [0, 1]")
+        raise InputError("confidences must lie in [0, 1]")
     idx = np.clip(np.ceil(c * n_bins).astype(np.int64) - 1, 0, n_bins - 1)
     count = np.bincount(idx, minlength=n_bins).astype(np.int64)
     sum_c = np.bincount(idx, weights=c, minlength=n_bins)

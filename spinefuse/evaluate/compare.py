@@ -24,6 +24,7 @@ from typing import Any, Literal
 import numpy as np
 
 from ..config import Config
+from ..errors import InputError
 from .levels import SessionScores
 
 Unit = Literal["subject", "session", "level"]
@@ -112,7 +113,7 @@ def level_outcomes(scores: Sequence[SessionScores]) -> dict[tuple[str, str], boo
         for level in per.levels:
             key = (per.session, level.level)
             if key in out:
-                raise ValueError(f"session {per.session!r} has level {level.level} twice")
+                raise InputError(f"session {per.session!r} has level {level.level} twice")
             out[key] = bool(level.correct)
     return out
 
@@ -131,11 +132,11 @@ def compare_methods(
     subject). Both methods must score exactly the same (session, level) pairs."""
     config = config or CompareConfig()
     if not 0.0 < config.confidence < 1.0 or config.resamples < 1:
-        raise ValueError(f"confidence must lie in (0, 1) and resamples be ≥ 1: {config}")
+        raise InputError(f"confidence must lie in (0, 1) and resamples be ≥ 1: {config}")
     out_a, out_b = level_outcomes(a), level_outcomes(b)
     if set(out_a) != set(out_b):
         only = sorted(set(out_a) ^ set(out_b))[:3]
-        raise ValueError(f"{names[0]} and {names[1]} were scored on different levels, e.g. {only}")
+        raise InputError(f"{names[0]} and {names[1]} were scored on different levels, e.g. {only}")
     keys = sorted(out_a)
     wins_a = np.array([out_a[k] for k in keys], dtype=bool)
     wins_b = np.array([out_b[k] for k in keys], dtype=bool)

@@ -38,7 +38,7 @@ import numpy as np
 import numpy.typing as npt
 
 from ..checks import check_option
-from ..errors import ConfigError
+from ..errors import ConfigError, InputError
 from ..io.session import Labels
 from .levels import BACKGROUND, GAP, LEVEL_CLASSES, LEVELS, N_CLASSES, lumbar_extents
 
@@ -229,10 +229,10 @@ def _expand(durations: Durations, step_mm: float, config: DecodeConfig) -> _Expa
 def _step_mm(positions_mm: npt.ArrayLike) -> float:
     x = np.asarray(positions_mm, dtype=np.float64)
     if x.ndim != 1 or x.size == 0:
-        raise ValueError(f"grid positions must be a non-empty 1D array [mm], got shape {x.shape}")
+        raise InputError(f"grid positions must be a non-empty 1D array [mm], got shape {x.shape}")
     d = np.diff(x)
     if d.size and (not np.all(np.isfinite(d)) or np.any(d <= 0)):
-        raise ValueError("grid positions [mm] must be finite and strictly increasing")
+        raise InputError("grid positions [mm] must be finite and strictly increasing")
     return float(np.median(d)) if d.size else 1.0
 
 
@@ -253,21 +253,21 @@ def decode_levels(
     config = config or DecodeConfig()
     p = np.asarray(probabilities, dtype=np.float64)
     if p.ndim != 2 or p.shape[0] != N_CLASSES or p.shape[1] == 0:
-        raise ValueError(f"probabilities must be {N_CLASSES}×T with T > 0, got shape {p.shape}")
+        raise InputError(f"probabilities must be {N_CLASSES}×T with T > 0, got shape {p.shape}")
     n = p.shape[1]
     step = _step_mm(positions_mm)
     if np.asarray(positions_mm).size != n:
-        raise ValueError(f"{n} samples of probabilities for {np.asarray(positions_mm).size} grid positions")
+        raise InputError(f"{n} samples of probabilities for {np.asarray(positions_mm).size} grid positions")
     log_p = np.log(np.clip(np.nan_to_num(p, nan=0.0), config.prob_floor, 1.0))
     if config.divide_by_priors and priors is not None:
         prior = np.asarray(priors, dtype=np.float64)
         if prior.shape != (N_CLASSES,) or np.any(prior <= 0):
-            raise ValueError(f"priors must be {N_CLASSES} positive class frequencies, got {prior!r}")
+            raise InputError(f"priors must be {N_CLASSES} positive class frequencies, got {prior!r}")
         log_p = log_p - np.log(prior / prior.sum())[:, None]
     if valid is not None:
         ok = np.asarray(valid, dtype=bool)
         if ok.shape != (n,):
-            raise ValueError(f"valid must have one flag per sample ({n}), got shape {ok.shape}")
+            raise InputError(f"valid must have one flag per sample ({n}), got shape {ok.shape}")
         log_p = np.where(ok[None, :], log_p, 0.0)
     ex = _expand(durations, step, config)
     chain_cls = np.asarray(CHAIN, dtype=np.int64)

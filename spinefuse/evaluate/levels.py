@@ -46,7 +46,7 @@ from typing import Any, NamedTuple
 import numpy as np
 import numpy.typing as npt
 
-from ..errors import SchemaError
+from ..errors import InputError, SchemaError
 from ..io.session import Labels, LevelSegment
 from .segments import (
     OVERLAPS,
@@ -83,9 +83,9 @@ CORRECT_IOU = 0.5
 def _grid(grid_positions_mm: npt.ArrayLike) -> FloatArray:
     x = np.asarray(grid_positions_mm, dtype=np.float64)
     if x.ndim != 1 or x.size == 0:
-        raise ValueError(f"grid positions must be a non-empty 1D array [mm], got shape {x.shape}")
+        raise InputError(f"grid positions must be a non-empty 1D array [mm], got shape {x.shape}")
     if not np.all(np.isfinite(x)) or np.any(np.diff(x) <= 0):
-        raise ValueError("grid positions [mm] must be finite and strictly increasing")
+        raise InputError("grid positions [mm] must be finite and strictly increasing")
     return x
 
 
@@ -173,7 +173,7 @@ def predicted_levels(
     classes = as_classes(pred_classes)
     edges = cell_edges_mm(grid_positions_mm)
     if edges.size != classes.size + 1:
-        raise ValueError(f"{classes.size} predicted classes for {edges.size - 1} grid positions")
+        raise InputError(f"{classes.size} predicted classes for {edges.size - 1} grid positions")
     runs: dict[int, list[Segment]] = {}
     for seg in segments_from_classes(classes, min_length):
         runs.setdefault(seg.label, []).append(seg)
@@ -227,7 +227,7 @@ class LevelScore(NamedTuple):
 
 def _check_lengths(classes: Int64Array, x: FloatArray) -> None:
     if classes.size != x.size:
-        raise ValueError(f"{classes.size} predicted classes for {x.size} grid positions")
+        raise InputError(f"{classes.size} predicted classes for {x.size} grid positions")
 
 
 def score_levels(

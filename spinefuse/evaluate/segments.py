@@ -31,6 +31,8 @@ from typing import NamedTuple
 import numpy as np
 import numpy.typing as npt
 
+from spinefuse.errors import InputError
+
 Int64Array = npt.NDArray[np.int64]
 
 OVERLAPS: tuple[float, ...] = (0.10, 0.25, 0.50)
@@ -76,7 +78,7 @@ def as_classes(classes: npt.ArrayLike) -> Int64Array:
     """A 1D int64 copy of `classes`; raises ValueError for other shapes or non-integer values."""
     arr = np.asarray(classes)
     if arr.ndim != 1:
-        raise ValueError(f"a class sequence must be 1D, got shape {arr.shape}")
+        raise InputError(f"a class sequence must be 1D, got shape {arr.shape}")
     if arr.size == 0 or np.issubdtype(arr.dtype, np.integer) or arr.dtype == np.bool_:
         return arr.astype(np.int64)
     if (
@@ -84,7 +86,7 @@ def as_classes(classes: npt.ArrayLike) -> Int64Array:
         or not np.all(np.isfinite(arr))
         or np.any(arr != np.round(arr))
     ):
-        raise ValueError("a class sequence must hold integer classes")
+        raise InputError("a class sequence must hold integer classes")
     return arr.astype(np.int64)
 
 
@@ -165,7 +167,7 @@ def segments_to_classes(segments: Iterable[Segment]) -> Int64Array:
     pos = 0
     for seg in segs:
         if seg.start != pos or seg.end < seg.start:
-            raise ValueError(f"segments must be contiguous from sample 0; {seg} follows sample {pos}")
+            raise InputError(f"segments must be contiguous from sample 0; {seg} follows sample {pos}")
         out[seg.start : seg.end] = seg.label
         pos = seg.end
     return out
@@ -182,7 +184,7 @@ def smooth_classes(classes: npt.ArrayLike, min_length: int) -> Int64Array:
 def _check_pair(pred: npt.ArrayLike, true: npt.ArrayLike) -> tuple[Int64Array, Int64Array]:
     p, t = as_classes(pred), as_classes(true)
     if p.shape != t.shape:
-        raise ValueError(f"prediction and truth differ in length: {p.size} vs {t.size} samples")
+        raise InputError(f"prediction and truth differ in length: {p.size} vs {t.size} samples")
     return p, t
 
 
@@ -195,7 +197,7 @@ def frame_accuracy(pred: npt.ArrayLike, true: npt.ArrayLike) -> float:
     """Percentage [%] of samples whose predicted class equals the true one."""
     p, t = _check_pair(pred, true)
     if p.size == 0:
-        raise ValueError("frame accuracy of an empty sequence is undefined")
+        raise InputError("frame accuracy of an empty sequence is undefined")
     return 100.0 * float(np.count_nonzero(p == t)) / p.size
 
 
@@ -231,7 +233,7 @@ def segment_counts(
 ) -> SegmentCounts:
     """TP/FP/FN of the non-background segments at IoU threshold `overlap` in (0, 1]; TP at IoU ≥ it."""
     if not 0.0 < overlap <= 1.0:
-        raise ValueError(f"overlap must lie in (0, 1], got {overlap!r}")
+        raise InputError(f"overlap must lie in (0, 1], got {overlap!r}")
     p, t = _check_pair(pred, true)
     p_segs, t_segs = _foreground(p, bg_classes), _foreground(t, bg_classes)
     hit = [False] * len(t_segs)

@@ -33,7 +33,7 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
-from ..errors import ConfigError, SignalError
+from ..errors import ConfigError, InputError, SignalError
 from ..io.session import FacetPlane
 
 FloatArray = npt.NDArray[np.float64]
@@ -98,7 +98,7 @@ def detect_facet_planes(
     s = np.asarray(positions_mm, dtype=np.float64)
     p = np.asarray(probability, dtype=np.float64)
     if s.shape != p.shape or s.ndim != 1:
-        raise ValueError(f"positions {s.shape} and probabilities {p.shape} must be 1-D of one length")
+        raise InputError(f"positions {s.shape} and probabilities {p.shape} must be 1-D of one length")
     if not np.isfinite(min_separation_mm) or min_separation_mm <= 0:
         raise ConfigError(
             f"the minimum separation must be a positive number of mm, not {min_separation_mm!r}"
@@ -243,7 +243,7 @@ def facet_table(
     mean ± std (numpy, `ddof`) of those within and of those beyond. Non-finite errors raise `ValueError`."""
     e = np.asarray(list(errors), dtype=np.float64)
     if not np.all(np.isfinite(e)):
-        raise ValueError("facet errors must be finite numbers of mm")
+        raise InputError("facet errors must be finite numbers of mm")
     inside, outside = e[e < threshold_mm], e[e >= threshold_mm]
 
     def stats(v: FloatArray) -> tuple[float | None, float | None]:

@@ -15,6 +15,8 @@ from typing import Any, Literal, NamedTuple, overload
 import numpy as np
 import numpy.typing as npt
 
+from spinefuse.errors import InputError
+
 TimeBase = Literal["log", "header"]
 Role = Literal["pose", "wrench", "frames", "probability"]
 ROLES: tuple[Role, ...] = ("pose", "wrench", "frames", "probability")
@@ -180,7 +182,7 @@ class FrameStream(Sequence[Frame]):
         if isinstance(index, slice):
             start, stop, step = index.indices(len(self))
             if step != 1:
-                raise ValueError("frame streams support contiguous slices only (step 1)")
+                raise InputError("frame streams support contiguous slices only (step 1)")
             return FrameStream(
                 self._source,
                 topic=self.topic,

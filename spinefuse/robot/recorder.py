@@ -21,7 +21,7 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
-from ..errors import SchemaError
+from ..errors import InputError, SchemaError
 from ..io.writer import SessionWriter
 from ..schema import validate_document
 from .backend import CapturedFrame, Samples
@@ -128,7 +128,7 @@ class Recorder:
     def set_labels(self, labels: dict[str, Any]) -> None:
         """The labels document (data_schema labels); only for a recorder created with `expect_labels`."""
         if self._labels is None:
-            raise ValueError("this recorder was created without expect_labels: labels cannot be added")
+            raise InputError("this recorder was created without expect_labels: labels cannot be added")
         self._labels.clear()
         self._labels.update(labels)
 

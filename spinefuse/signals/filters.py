@@ -20,7 +20,7 @@ import numpy as np
 import numpy.typing as npt
 from scipy.signal import butter, sosfilt, sosfilt_zi, sosfiltfilt
 
-from ..errors import ConfigError
+from ..errors import ConfigError, InputError
 
 FloatArray = npt.NDArray[np.float64]
 FilterDomain = Literal["time", "space"]
@@ -66,7 +66,7 @@ def lowpass(
     """
     data = np.asarray(x, dtype=np.float64)
     if data.ndim != 1:
-        raise ValueError("lowpass expects a 1D signal")
+        raise InputError("lowpass expects a 1D signal")
     if len(data) < 3:
         return data.copy()
     sos = _sos(cutoff, rate, order)

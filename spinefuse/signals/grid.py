@@ -20,7 +20,7 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
-from ..errors import ConfigError, SignalError
+from ..errors import ConfigError, InputError, SignalError
 from ..io.session import PoseTrack
 
 FloatArray = npt.NDArray[np.float64]
@@ -196,7 +196,7 @@ def resample(s_mm: npt.ArrayLike, values: npt.ArrayLike, grid: SpatialGrid) -> F
     s = np.asarray(s_mm, dtype=np.float64)
     v = np.asarray(values, dtype=np.float64)
     if s.shape != v.shape:
-        raise ValueError(f"positions {s.shape} and values {v.shape} differ in shape")
+        raise InputError(f"positions {s.shape} and values {v.shape} differ in shape")
     ok = np.isfinite(s) & np.isfinite(v)
     idx = cell_index(np.where(ok, s, np.nan), grid)
     use = idx >= 0

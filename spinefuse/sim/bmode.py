@@ -54,6 +54,7 @@ import scipy.fft as sfft
 
 from spinefuse.checks import check_option
 from spinefuse.config import Config
+from spinefuse.errors import InputError
 from spinefuse.sim.anatomy import CrossSection
 
 F32 = npt.NDArray[np.float32]
@@ -249,9 +250,9 @@ class BModeCore:
     def __init__(self, config: BModeConfig | None = None, seed: int = 0) -> None:
         cfg = config if config is not None else BModeConfig()
         if cfg.width_px < 8 or cfg.height_px < 8:
-            raise ValueError(f"frame size {cfg.frame_size} is too small (at least 8×8 px)")
+            raise InputError(f"frame size {cfg.frame_size} is too small (at least 8×8 px)")
         if cfg.depth_mm <= 0 or cfg.width_mm <= 0 or cfg.dynamic_range_db <= 0:
-            raise ValueError("depth_mm, width_mm and dynamic_range_db must be positive")
+            raise InputError("depth_mm, width_mm and dynamic_range_db must be positive")
         self.config = cfg
         self._rng = np.random.default_rng(seed)
         h, w = cfg.height_px, cfg.width_px
@@ -658,7 +659,7 @@ class BModeRenderer(BModeCore):
         that changes from frame to frame (1: at `noise_db` at the bottom of the frame).
         """
         if section.kind not in ("vertebra", "gap", "sacrum"):
-            raise ValueError(f"unknown cross-section kind {section.kind!r} (vertebra, gap or sacrum)")
+            raise InputError(f"unknown cross-section kind {section.kind!r} (vertebra, gap or sacrum)")
         vis = min(1.0, max(0.0, float(visibility)))
 
         def anatomy(img: F32, shade: F32, net: F32) -> None:

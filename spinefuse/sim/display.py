@@ -24,6 +24,7 @@ import numpy as np
 import numpy.typing as npt
 
 from spinefuse.config import Config
+from spinefuse.errors import InputError
 
 U8 = npt.NDArray[np.uint8]
 
@@ -48,13 +49,13 @@ class DisplayConfig(Config):
     def __post_init__(self) -> None:
         left, top, right, bottom = self.image_box
         if not (0.0 <= left < right <= 1.0 and 0.0 <= top < bottom <= 1.0):
-            raise ValueError(
+            raise InputError(
                 f"image_box {self.image_box} must satisfy 0 ≤ left < right ≤ 1, 0 ≤ top < bottom ≤ 1"
             )
         if not 0.05 <= self.resolution_scale <= 1.0:
-            raise ValueError(f"resolution_scale {self.resolution_scale} must lie in [0.05, 1]")
+            raise InputError(f"resolution_scale {self.resolution_scale} must lie in [0.05, 1]")
         if self.jpeg_quality is not None and not 1 <= self.jpeg_quality <= 95:
-            raise ValueError(f"jpeg_quality {self.jpeg_quality} must lie in 1..95")
+            raise InputError(f"jpeg_quality {self.jpeg_quality} must lie in 1..95")
 
     @property
     def is_identity(self) -> bool:

@@ -18,6 +18,7 @@ import numpy.typing as npt
 
 from .. import __version__
 from ..config import Config
+from ..errors import InputError
 from ..io.writer import SessionWriter
 from ..progress import CountProgress
 from .anatomy import Subject, cross_section
@@ -189,7 +190,7 @@ def write_robot_streams(
     if sensors.reports == "on_tissue":  # the probe's force on the tissue: the reaction, reversed
         force, torque = -force, -torque
     elif sensors.reports != "on_probe":
-        raise ValueError(f"unknown sensor convention {sensors.reports!r} (on_probe, on_tissue)")
+        raise InputError(f"unknown sensor convention {sensors.reports!r} (on_probe, on_tissue)")
     force = (force + drift) @ sensor_rot.T + rng.normal(0.0, sensors.force_noise_n, force.shape)
     torque = torque @ sensor_rot.T + rng.normal(0.0, sensors.torque_noise_nm, torque.shape)
     if any(sensors.force_offset_n) or any(sensors.torque_offset_nm):

@@ -19,6 +19,7 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
+from ..errors import InputError
 from ..io.writer import SessionWriter
 from ..protocol import SWEEP_ACCEL_MM_S2, SWEEP_HALF_WIDTH_MM, SWEEP_SETPOINT_N, SWEEP_SPEED_MM_S
 from .anatomy import Subject
@@ -108,7 +109,7 @@ def simulate_sweep(
 
     config = config or SimulationConfig(protocol=SWEEP_PROTOCOL)
     if level not in {v.level for v in subject.vertebrae}:
-        raise ValueError(f"level {level!r} is not one of {', '.join(v.level for v in subject.vertebrae)}")
+        raise InputError(f"level {level!r} is not one of {', '.join(v.level for v in subject.vertebrae)}")
     protocol = replace(config.protocol, length_mm=2 * half_width_mm)
     out_path = Path(out_path)
     rng = np.random.default_rng(seed)

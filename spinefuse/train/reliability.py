@@ -23,6 +23,7 @@ from typing import TYPE_CHECKING, Any, NamedTuple
 import numpy as np
 import numpy.typing as npt
 
+from ..errors import InputError
 from ..evaluate.calibration import ReliabilityBins, reliability_bins, softmax
 from ..evaluate.levels import LEVEL_CLASSES, SessionScores, score_session
 from ..fusion.localiser import LocaliseConfig, Localiser, localise
@@ -53,7 +54,7 @@ class CalibrationRecord:
         """All records pooled (the temperature: their mean)."""
         rs = list(records)
         if not rs:
-            raise ValueError("no calibration records to pool")
+            raise InputError("no calibration records to pool")
         return cls(
             float(np.mean([r.temperature for r in rs])),
             *(np.concatenate([getattr(r, f) for r in rs]) for f in _ARRAYS),
@@ -109,7 +110,7 @@ def evaluate_localiser(
     parts: dict[str, list[Any]] = {name: [] for name in _ARRAYS}
     for seq in test:
         if seq.labels is None:
-            raise ValueError(f"{seq.session_id}: test sequences need labels")
+            raise InputError(f"{seq.session_id}: test sequences need labels")
         loc = localise(localiser, seq, reliance=False, config=config)
         assert loc.raw_classes is not None
         decoded = score_session(loc.classes, seq.positions_mm, seq.labels, session=seq.session_id)
