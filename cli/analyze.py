@@ -69,7 +69,7 @@ def analyze(
     reading: RecordingOptions,
 ) -> None:
     """Locate L5…L1 by force only, ultrasound only and fusion; score them when labelled; write reports."""
-    from spinefuse.analyze import AnalyzeOptions, analyze_session
+    from spinefuse.analyze import AnalyzeOptions, analyze_session, default_report_dir
     from spinefuse.fusion.bundle import load_default_bundle
     from spinefuse.fusion.localiser import LocaliseConfig
     from spinefuse.models.scoring import ScoringConfig
@@ -82,7 +82,7 @@ def analyze(
         check_at_least("--stride", stride, 1)
         scoring = ScoringConfig(stride=stride, backend=backend)
         bundle = load_default_bundle(models)
-        target = out if out is not None else recording.with_name(f"{recording.name.rsplit('.', 1)[0]}-report")
+        target = out if out is not None else default_report_dir(recording)
         with progress_bar() as bar:
             task = bar.add_task("analysing", total=None)
             analysis = analyze_session(

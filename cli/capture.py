@@ -8,13 +8,14 @@ from typing import Annotated
 
 import typer
 
+from spinefuse.analyze import default_report_dir
 from spinefuse.errors import ConfigError
 from spinefuse.fusion.bundle import find_bundle
 from spinefuse.io import open_session
 from spinefuse.protocol import OPTIMAL_SPEED_MM_S
 from spinefuse.robot import SafetyLimits, run_capture
 from spinefuse.robot.protocol import Vec3
-from spinefuse.robot.setup import CaptureSetup, open_capture_backend, setup_protocol
+from spinefuse.robot.setup import CaptureSetup, default_sweep_path, open_capture_backend, setup_protocol
 from spinefuse.robot.target import TargetResult, capture_at_level
 
 from .common import console, progress_bar, user_errors
@@ -127,10 +128,10 @@ def capture(
                         protocol,
                         limits,
                         out,
-                        sweep_out or out.with_name(f"{out.stem}-sweep-{target}.mcap"),
+                        sweep_out or default_sweep_path(out, target),
                         find_bundle(models).path,
                         target,
-                        report_dir=out.with_name(f"{out.stem}-report"),
+                        report_dir=default_report_dir(out),
                         subject_id=subject_id,
                         progress=on_progress,
                     )

@@ -176,17 +176,16 @@ def default_cmd(
     recipe of the bundle shipped with spinefuse; minutes on a CPU). Refuses an --out that is not a bundle."""
     from dataclasses import replace
 
-    from spinefuse.fusion.bundle import default_models_dir, read_trained_on
+    from spinefuse.fusion.bundle import read_trained_on
     from spinefuse.train.default import DefaultModelsConfig, train_default_models
 
     with user_errors():
         check_at_least("--epochs", epochs, 1)
         config = replace(DefaultModelsConfig(), subjects=subjects, fusion_epochs=epochs, seed=seed)
-        target = out if out is not None else default_models_dir()
         with progress_bar() as bar:
             task = bar.add_task("simulating", total=None)
             path = train_default_models(
-                target,
+                out,
                 config,
                 progress=lambda stage, done, total: bar.update(
                     task, description=stage, completed=done, total=total

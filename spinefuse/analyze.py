@@ -347,6 +347,13 @@ def _check_warnings(quality: dict[str, SignalQuality], enabled: bool) -> list[st
     return out
 
 
+def default_report_dir(recording: str | Path) -> Path:
+    """Where the report of `recording` goes when no folder is given: ``<name>-report`` beside it, the name
+    without its last suffix (``scan.mcap`` → ``scan-report``)."""
+    path = Path(recording)
+    return path.with_name(f"{path.name.rsplit('.', 1)[0]}-report")
+
+
 def analyze_session(
     path: str | Path,
     bundle: ModelBundle,

@@ -13,6 +13,7 @@ subject, or ROS 2 with a frame grabber) and `setup_protocol` turns the choices i
 from __future__ import annotations
 
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 import numpy.typing as npt
@@ -129,3 +130,10 @@ def setup_protocol(setup: CaptureSetup, sim: SimBackend | None = None) -> Captur
         speed_mm_s=setup.speed_mm_s,
         force_setpoint_n=setup.setpoint_n,
     )
+
+
+def default_sweep_path(scan_path: str | Path, level: str) -> Path:
+    """Where the facet sweep at `level` goes when no file is given: ``<scan>-sweep-<level>.mcap`` beside
+    the scan."""
+    path = Path(scan_path)
+    return path.with_name(f"{path.stem}-sweep-{level}.mcap")

@@ -73,14 +73,19 @@ class DefaultModelsConfig:
 
 
 def train_default_models(
-    out_dir: str | Path,
+    out_dir: str | Path | None,
     config: DefaultModelsConfig | None = None,
     *,
     progress: StageProgress | None = None,
     keep_cohort: bool = False,
 ) -> Path:
     """Simulate the cohort, train the frame CNN and the three localisers, write the bundle into `out_dir`
-    (replacing one there only once the new one is complete); returns the bundle.json path."""
+    (None: `fusion.bundle.default_models_dir()`, replacing one there only once the new one is complete);
+    returns the bundle.json path."""
+    if out_dir is None:
+        from ..fusion.bundle import default_models_dir
+
+        out_dir = default_models_dir()
     config = config or DefaultModelsConfig()
     if config.subjects < 3:
         raise ConfigError(

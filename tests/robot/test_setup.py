@@ -3,6 +3,8 @@ used to decide itself)."""
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 
@@ -75,3 +77,14 @@ def test_real_robot_defaults_and_what_it_needs() -> None:
     assert given.force_setpoint_n == 7.5 and given.bmi is None and given.scan_direction == (1, 0, 0)
     with pytest.raises(ConfigError, match=r"^--start x,y,z is needed with a real robot"):
         setup_protocol(CaptureSetup(backend="ros2", bmi=24.0))
+
+
+def test_default_output_paths_sit_beside_the_scan(tmp_path: Path) -> None:
+    from spinefuse.analyze import default_report_dir
+    from spinefuse.robot.setup import default_sweep_path
+
+    scan = tmp_path / "day1" / "scan.mcap"
+    assert default_sweep_path(scan, "L3") == tmp_path / "day1" / "scan-sweep-L3.mcap"
+    assert default_report_dir(scan) == tmp_path / "day1" / "scan-report"
+    assert default_report_dir(tmp_path / "bag_folder") == tmp_path / "bag_folder-report"
+    assert default_report_dir(tmp_path / "sweep.v2.mha") == tmp_path / "sweep.v2-report"

@@ -155,3 +155,15 @@ def test_the_same_seed_trains_the_same_bundle(tiny_bundle: Path, tmp_path: Path)
         assert other["correct_levels"] == held["correct_levels"], variant
         assert other["distance_mean_mm"] == pytest.approx(held["distance_mean_mm"], abs=1e-6), variant
     assert again["held_out"]["frame_cnn_accuracy"] == pytest.approx(first["held_out"]["frame_cnn_accuracy"])
+
+
+def test_no_folder_means_the_default_models_folder(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    from spinefuse.errors import ConfigError
+
+    target = tmp_path / "models"
+    target.mkdir()
+    (target / "notes.txt").write_text("mine")
+    monkeypatch.setenv("SPINEFUSE_MODELS", str(target))
+    with pytest.raises(ConfigError, match=rf"{target.name}.*is not a spinefuse model bundle"):
+        train_default_models(None, DefaultModelsConfig(subjects=3))
+    assert [p.name for p in tmp_path.iterdir()] == ["models"] and (target / "notes.txt").read_text() == "mine"
