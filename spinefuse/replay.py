@@ -23,11 +23,13 @@ import numpy as np
 import numpy.typing as npt
 
 from .analyze import AnalyzeOptions, MethodResult, analyze_session, by_trust, locate_levels
+from .config import Config
 from .errors import ConfigError, SignalError
 from .fusion.bundle import ModelBundle
 from .fusion.sequence import Variant
 from .io import OpenOptions, open_session
 from .models.scoring import IncrementalScorer
+from .progress import CountProgress
 from .signals.quality import check_signals
 from .signals.session import session_signals
 
@@ -37,7 +39,7 @@ FINAL_TOLERANCE_MM = 1.0
 
 
 @dataclass(frozen=True)
-class ReplayOptions:
+class ReplayOptions(Config):
     """`rate`: playback speed (1 = acquisition rate, 0 = no waiting); updates every `update_every_s` of
     session time [s]."""
 
@@ -143,7 +145,7 @@ def replay_session(
     open_options: OpenOptions | None = None,
     clock: Callable[[], float] = time.perf_counter,
     sleep: Callable[[float], None] = time.sleep,
-    progress: Callable[[int, int], None] | None = None,
+    progress: CountProgress | None = None,
 ) -> ReplayResult:
     """Stream `path` through the online pipeline (see the module docstring); compare with offline."""
     options = options or ReplayOptions()

@@ -24,11 +24,13 @@ from collections.abc import Callable
 from dataclasses import asdict, dataclass, field, replace
 from datetime import UTC, datetime
 from pathlib import Path
-from typing import Any
+from typing import Any, ClassVar
 
+from .checks import check_option
 from .errors import ConfigError, DocumentError, SpinefuseError
 from .fsutil import read_json, write_atomic
 from .log import logger
+from .progress import StageProgress
 from .train.cnn import CNNTrainConfig
 from .train.fusion import FusionTrainConfig
 
@@ -44,16 +46,17 @@ OUTPUTS = {
     "figures": "figures/index.md",
     "summary": "summary.md",
 }
-Progress = Callable[[str, int, int], None]
-"""progress(what, done, total)."""
 
 
 @dataclass(frozen=True)
 class ReproduceConfig:
-    """Every setting of the experiment (defaults: the paper's, preset 'paper'; `quick()`: ≤ 20 min on a
-    2-core CPU). Frozen; recorded in stages.json and summary.md."""
+    """Every setting of the experiment (defaults: the paper's, preset 'paper'; ``preset('paper',
+    quick=True)``: ≤ 20 min on a 2-core CPU). Frozen; recorded in stages.json and summary.md."""
 
-    preset: str = "paper"
+    PRESETS: ClassVar[tuple[str, ...]] = ("paper",)
+
+    preset_name: str = "paper"
+    """The preset these settings started from (recorded as ``preset``)."""
     quick: bool = False
     seed: int = 0
     subjects: tuple[tuple[int, int], ...] = ((1, 19), (2, 13), (3, 19))
@@ -73,9 +76,10 @@ class ReproduceConfig:
     force_figures: bool = True
 
     @classmethod
-    def preset_config(cls, name: str, *, quick: bool = False, **overrides: Any) -> ReproduceConfig:
-        if name != "paper":
-            raise ConfigError(f"unknown preset {name!r} (known: paper)")
+    def preset(cls, name: str, *, quick: bool = False, **overrides: Any) -> ReproduceConfig:
+        """The `paper` experiment (Table I's cohort), or with `quick` its ≤ 20 min version; `overrides`
+        replace fields on top."""
+        check_option("preset", name, cls.PRESETS)
         if not quick:
             return replace(cls(), **overrides)
         base = cls(
@@ -86,10 +90,10 @@ class ReproduceConfig:
             frame_size=(96, 72),
             architectures=("resnet18",),
             folds=2,
-            cnn=CNNTrainConfig.quick(mode="random"),
+            cnn=CNNTrainConfig.preset("quick", mode="random"),
             fusion=FusionTrainConfig(epochs=25),
             fusion_seeds=(0,),
-            facet_cnn=CNNTrainConfig.quick(mode="random"),
+            facet_cnn=CNNTrainConfig.preset("quick", mode="random"),
         )
         return replace(base, **overrides)
 
@@ -98,7 +102,9 @@ class ReproduceConfig:
         return ("random", "finetune", "last-layer") if self.cnn.imagenet else ("random",)
 
     def to_dict(self) -> dict[str, Any]:
-        return asdict(self)
+        """Every setting; the preset's name under ``preset`` (as stages.json has always recorded it)."""
+        doc = asdict(self)
+        return {"preset": doc.pop("preset_name"), **doc}
 
     def key(self) -> str:
         doc = self.to_dict() | {"workers": None}
@@ -173,7 +179,7 @@ class _Log:
 
 
 def reproduce(
-    out_dir: str | Path, config: ReproduceConfig | None = None, *, progress: Progress | None = None
+    out_dir: str | Path, config: ReproduceConfig | None = None, *, progress: StageProgress | None = None
 ) -> ReproduceResult:
     """Run (or resume) every stage into `out_dir`; returns what ran, what was skipped and what failed.
 
@@ -238,7 +244,7 @@ def _manifest(out: Path) -> Path:
     return out / OUTPUTS["simulate"]
 
 
-def _simulate(out: Path, config: ReproduceConfig, report: Progress) -> None:
+def _simulate(out: Path, config: ReproduceConfig, report: StageProgress) -> None:
     from .sim.cohort import CohortSpec, simulate_cohort
 
     subjects = dict(config.subjects)
@@ -258,7 +264,7 @@ def _simulate(out: Path, config: ReproduceConfig, report: Progress) -> None:
     )
 
 
-def _cnn(out: Path, config: ReproduceConfig, report: Progress) -> None:
+def _cnn(out: Path, config: ReproduceConfig, report: StageProgress) -> None:
     from .train.cnn_study import run_cnn_study
 
     run_cnn_study(
@@ -279,7 +285,7 @@ def _study_checkpoint(out: Path) -> Path:
     return Path(doc["checkpoint"])
 
 
-def _fusion(out: Path, config: ReproduceConfig, report: Progress) -> None:
+def _fusion(out: Path, config: ReproduceConfig, report: StageProgress) -> None:
     from .signals.settings import SignalSettings
     from .train.fusion_study import load_sequences, run_fusion_study
 
@@ -351,7 +357,7 @@ def _bundle(out: Path, config: ReproduceConfig) -> None:
     )
 
 
-def _cohort(out: Path, config: ReproduceConfig, report: Progress) -> None:
+def _cohort(out: Path, config: ReproduceConfig, report: StageProgress) -> None:
     from .cohort import run_cohort
 
     run = run_cohort(
@@ -366,7 +372,7 @@ def _cohort(out: Path, config: ReproduceConfig, report: Progress) -> None:
         logger.warning("reproduce: %d session(s) failed in the cohort run", len(run.failed))
 
 
-def _facet(out: Path, config: ReproduceConfig, report: Progress) -> None:
+def _facet(out: Path, config: ReproduceConfig, report: StageProgress) -> None:
     from .facet.train import train_facet
 
     train_facet(_manifest(out), out / "facet", replace(config.facet_cnn, seed=config.seed), 3, report)
@@ -397,7 +403,7 @@ def _summary(out: Path, config: ReproduceConfig, log: _Log) -> None:
         "**SIMULATED**: every number below comes from sessions simulated by spinefuse.sim, not from "
         "recordings of people; they check that the pipeline runs end to end and behaves like the paper's, "
         "they are not a replication of its clinical results.\n",
-        f"Preset: {config.preset}{' (quick)' if config.quick else ''}. Settings: {config.describe()}.\n",
+        f"Preset: {config.preset_name}{' (quick)' if config.quick else ''}. Settings: {config.describe()}.\n",
     ]
     if config.quick:
         lines.append(

@@ -37,7 +37,8 @@ from typing import Any, ClassVar, NamedTuple
 import numpy as np
 import numpy.typing as npt
 
-from ..errors import ConfigError
+from ..checks import check_option
+from ..errors import ConfigError, InputError
 from ..io.session import Labels
 from .levels import BACKGROUND, GAP, LEVEL_CLASSES, LEVELS, N_CLASSES, lumbar_extents
 
@@ -138,6 +139,13 @@ def class_priors(classes: Iterable[npt.ArrayLike]) -> FloatArray:
     return out
 
 
+_DECODE_PRESETS: dict[str, dict[str, Any]] = {
+    "default": {},
+    "strict": {"min_fraction": 1.0},
+    "posteriors": {"divide_by_priors": False},
+}
+
+
 @dataclass(frozen=True)
 class DecodeConfig:
     """Settings of the constrained decoding (see the module docstring)."""
@@ -152,11 +160,7 @@ class DecodeConfig:
     max_substates: int = 64
     """Upper bound on the sub-states of one chain position (caps the minimum run length in samples)."""
 
-    PRESETS: ClassVar[dict[str, dict[str, Any]]] = {
-        "default": {},
-        "strict": {"min_fraction": 1.0},
-        "posteriors": {"divide_by_priors": False},
-    }
+    PRESETS: ClassVar[tuple[str, ...]] = ("default", "strict", "posteriors")
 
     def __post_init__(self) -> None:
         if not 0.0 <= self.min_fraction <= 2.0:
@@ -166,9 +170,10 @@ class DecodeConfig:
 
     @classmethod
     def preset(cls, name: str) -> DecodeConfig:
-        if name not in cls.PRESETS:
-            raise ConfigError(f"unknown decoding preset {name!r}; choose from {', '.join(cls.PRESETS)}")
-        return cls(**cls.PRESETS[name])
+        """`default`; `strict`: runs at least the 5th percentile of the learned lengths; `posteriors`: the
+        network's probabilities as they are (no division by the class priors)."""
+        check_option("decoding preset", name, cls.PRESETS)
+        return cls(**_DECODE_PRESETS[name])
 
     def to_dict(self) -> dict[str, Any]:
         return {
@@ -224,10 +229,10 @@ def _expand(durations: Durations, step_mm: float, config: DecodeConfig) -> _Expa
 def _step_mm(positions_mm: npt.ArrayLike) -> float:
     x = np.asarray(positions_mm, dtype=np.float64)
     if x.ndim != 1 or x.size == 0:
-        raise ValueError(f"grid positions must be a non-empty 1D array [mm], got shape {x.shape}")
+        raise InputError(f"grid positions must be a non-empty 1D array [mm], got shape {x.shape}")
     d = np.diff(x)
     if d.size and (not np.all(np.isfinite(d)) or np.any(d <= 0)):
-        raise ValueError("grid positions [mm] must be finite and strictly increasing")
+        raise InputError("grid positions [mm] must be finite and strictly increasing")
     return float(np.median(d)) if d.size else 1.0
 
 
@@ -248,21 +253,21 @@ def decode_levels(
     config = config or DecodeConfig()
     p = np.asarray(probabilities, dtype=np.float64)
     if p.ndim != 2 or p.shape[0] != N_CLASSES or p.shape[1] == 0:
-        raise ValueError(f"probabilities must be {N_CLASSES}×T with T > 0, got shape {p.shape}")
+        raise InputError(f"probabilities must be {N_CLASSES}×T with T > 0, got shape {p.shape}")
     n = p.shape[1]
     step = _step_mm(positions_mm)
     if np.asarray(positions_mm).size != n:
-        raise ValueError(f"{n} samples of probabilities for {np.asarray(positions_mm).size} grid positions")
+        raise InputError(f"{n} samples of probabilities for {np.asarray(positions_mm).size} grid positions")
     log_p = np.log(np.clip(np.nan_to_num(p, nan=0.0), config.prob_floor, 1.0))
     if config.divide_by_priors and priors is not None:
         prior = np.asarray(priors, dtype=np.float64)
         if prior.shape != (N_CLASSES,) or np.any(prior <= 0):
-            raise ValueError(f"priors must be {N_CLASSES} positive class frequencies, got {prior!r}")
+            raise InputError(f"priors must be {N_CLASSES} positive class frequencies, got {prior!r}")
         log_p = log_p - np.log(prior / prior.sum())[:, None]
     if valid is not None:
         ok = np.asarray(valid, dtype=bool)
         if ok.shape != (n,):
-            raise ValueError(f"valid must have one flag per sample ({n}), got shape {ok.shape}")
+            raise InputError(f"valid must have one flag per sample ({n}), got shape {ok.shape}")
         log_p = np.where(ok[None, :], log_p, 0.0)
     ex = _expand(durations, step, config)
     chain_cls = np.asarray(CHAIN, dtype=np.int64)

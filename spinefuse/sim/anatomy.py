@@ -22,6 +22,9 @@ from dataclasses import dataclass, field
 import numpy as np
 import numpy.typing as npt
 
+from spinefuse.checks import check_range
+from spinefuse.config import Config
+
 LEVELS: tuple[str, ...] = ("L5", "L4", "L3", "L2", "L1")
 FloatArray = npt.NDArray[np.float64]
 
@@ -134,7 +137,7 @@ Range = tuple[float, float]
 
 
 @dataclass(frozen=True)
-class AnatomyRanges:
+class AnatomyRanges(Config):
     """Ranges the anatomy of a simulated subject is drawn from (uniform unless stated); the defaults are the
     simulator's original adult population, so `sample_subject` without ranges is unchanged.
 
@@ -184,6 +187,17 @@ class AnatomyRanges:
 
 def _u(rng: np.random.Generator, r: Range) -> float:
     return float(rng.uniform(r[0], r[1]))
+
+
+BMI_RANGE_KG_M2: tuple[float, float] = (15.0, 45.0)
+"""BMIs [kg/m²] a subject can be asked for (`sample_subject(bmi=...)` through the commands)."""
+
+
+def check_bmi(bmi: float, what: str = "BMI") -> float:
+    """`bmi` [kg/m²] when it lies in `BMI_RANGE_KG_M2`; else `ConfigError`
+    "WHAT 80 is outside the simulator's range 15-45 kg/m²"."""
+    low, high = BMI_RANGE_KG_M2
+    return check_range(what, bmi, low, high, unit="kg/m²", range_name="the simulator's range")
 
 
 def sample_subject(

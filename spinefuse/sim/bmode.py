@@ -46,11 +46,15 @@ from __future__ import annotations
 import math
 from collections.abc import Callable
 from dataclasses import dataclass, replace
+from typing import ClassVar
 
 import numpy as np
 import numpy.typing as npt
 import scipy.fft as sfft
 
+from spinefuse.checks import check_option
+from spinefuse.config import Config
+from spinefuse.errors import InputError
 from spinefuse.sim.anatomy import CrossSection
 
 F32 = npt.NDArray[np.float32]
@@ -61,12 +65,14 @@ _N_SEGMENTS = 4096  # segments along the spine before the tissue-fixed layouts w
 
 
 @dataclass(frozen=True)
-class BModeConfig:
+class BModeConfig(Config):
     """Probe, scanner and tissue parameters of the transverse B-mode renderer (the paper's probe by default).
 
     Levels in dB are relative to paraspinal muscle just under the skin at 0 dB gain, which the display maps
     to `tissue_gray` (the gray level of the speckle median); `dynamic_range_db` spans 0–255.
     """
+
+    PRESETS: ClassVar[tuple[str, ...]] = ("paper", "fast")
 
     width_px: int = 800  # frame width [px] (paper's frame grabber: 800×600)
     height_px: int = 600  # frame height [px]
@@ -130,12 +136,12 @@ class BModeConfig:
         """The same probe rendered at another frame size [px]."""
         return replace(self, width_px=int(width_px), height_px=int(height_px))
 
-
-#: Named presets: the paper's 800×600 frame grabber, and a small frame for fast cohorts.
-PRESETS: dict[str, BModeConfig] = {
-    "paper": BModeConfig(),
-    "fast": BModeConfig(width_px=256, height_px=192),
-}
+    @classmethod
+    def preset(cls, name: str) -> BModeConfig:
+        """`paper`: the paper's 800×600 frame grabber; `fast`: a 256×192 frame for fast cohorts."""
+        if check_option("B-mode preset", name, cls.PRESETS) == "fast":
+            return cls(width_px=256, height_px=192)
+        return cls()
 
 
 @dataclass(frozen=True)
@@ -244,9 +250,9 @@ class BModeCore:
     def __init__(self, config: BModeConfig | None = None, seed: int = 0) -> None:
         cfg = config if config is not None else BModeConfig()
         if cfg.width_px < 8 or cfg.height_px < 8:
-            raise ValueError(f"frame size {cfg.frame_size} is too small (at least 8×8 px)")
+            raise InputError(f"frame size {cfg.frame_size} is too small (at least 8×8 px)")
         if cfg.depth_mm <= 0 or cfg.width_mm <= 0 or cfg.dynamic_range_db <= 0:
-            raise ValueError("depth_mm, width_mm and dynamic_range_db must be positive")
+            raise InputError("depth_mm, width_mm and dynamic_range_db must be positive")
         self.config = cfg
         self._rng = np.random.default_rng(seed)
         h, w = cfg.height_px, cfg.width_px
@@ -653,7 +659,7 @@ class BModeRenderer(BModeCore):
         that changes from frame to frame (1: at `noise_db` at the bottom of the frame).
         """
         if section.kind not in ("vertebra", "gap", "sacrum"):
-            raise ValueError(f"unknown cross-section kind {section.kind!r} (vertebra, gap or sacrum)")
+            raise InputError(f"unknown cross-section kind {section.kind!r} (vertebra, gap or sacrum)")
         vis = min(1.0, max(0.0, float(visibility)))
 
         def anatomy(img: F32, shade: F32, net: F32) -> None:

@@ -17,7 +17,10 @@ import numpy as np
 import numpy.typing as npt
 
 from .. import __version__
+from ..config import Config
+from ..errors import InputError
 from ..io.writer import SessionWriter
+from ..progress import CountProgress
 from .anatomy import Subject, cross_section
 from .bmode import BModeConfig
 from .corruptions import CorruptionRates, SessionCorruptions, draw_corruptions
@@ -43,7 +46,7 @@ def transverse_probe(bmode: BModeConfig | None = None) -> dict[str, Any]:
 
 
 @dataclass(frozen=True)
-class SensorConfig:
+class SensorConfig(Config):
     """Sampling, noise and clocks of the recorded streams."""
 
     ft_rate_hz: float = 500.0
@@ -66,7 +69,7 @@ class SensorConfig:
 
 
 @dataclass(frozen=True)
-class SimulationConfig:
+class SimulationConfig(Config):
     """Everything that shapes a simulated session besides the subject."""
 
     protocol: ScanProtocol = field(default_factory=ScanProtocol)
@@ -187,7 +190,7 @@ def write_robot_streams(
     if sensors.reports == "on_tissue":  # the probe's force on the tissue: the reaction, reversed
         force, torque = -force, -torque
     elif sensors.reports != "on_probe":
-        raise ValueError(f"unknown sensor convention {sensors.reports!r} (on_probe, on_tissue)")
+        raise InputError(f"unknown sensor convention {sensors.reports!r} (on_probe, on_tissue)")
     force = (force + drift) @ sensor_rot.T + rng.normal(0.0, sensors.force_noise_n, force.shape)
     torque = torque @ sensor_rot.T + rng.normal(0.0, sensors.torque_noise_nm, torque.shape)
     if any(sensors.force_offset_n) or any(sensors.torque_offset_nm):
@@ -239,7 +242,7 @@ def simulate_session(
     seed: int = 0,
     session_id: str | None = None,
     dataset: int | str | None = None,
-    progress: Callable[[int, int], None] | None = None,
+    progress: CountProgress | None = None,
 ) -> SimulatedSession:
     """Simulate one transverse scan of `subject` and write it to `out_path` (MCAP, atomically).
 
@@ -317,7 +320,7 @@ def write_frame_stream(
     rng: np.random.Generator,
     start_ns: int,
     render: FrameRenderer,
-    progress: Callable[[int, int], None] | None = None,
+    progress: CountProgress | None = None,
 ) -> int:
     """Frames at the frame rate on the frame grabber's clock, dropped frames left out; returns how many."""
     sensors = config.sensors

@@ -14,13 +14,14 @@ the validation sequences are the held-out sessions of training; the test session
 
 from __future__ import annotations
 
-from collections.abc import Callable, Sequence
-from dataclasses import asdict, dataclass, field
+from collections.abc import Sequence
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from ..config import Config
 from ..errors import ConfigError
 from ..evaluate.calibration import fit_temperature
 from ..evaluate.decode import class_priors, learn_durations
@@ -37,6 +38,7 @@ from ..fusion.sequence import (
 )
 from ..models.checkpoint import save_checkpoint
 from ..models.mstcn import MSTCN, MSTCNConfig, mstcn_loss
+from ..progress import CountProgress
 from ..signals.settings import SignalSettings
 
 __all__ = [
@@ -54,7 +56,7 @@ __all__ = [
 
 
 @dataclass(frozen=True)
-class FusionTrainConfig:
+class FusionTrainConfig(Config):
     """Settings shared by the three variants (the paper's values by default)."""
 
     variant: Variant = "fusion"
@@ -81,7 +83,7 @@ def train_fusion(
     val: Sequence[Sequence1D],
     config: FusionTrainConfig,
     out_path: Path,
-    progress: Callable[[int, int], None] | None = None,
+    progress: CountProgress | None = None,
     *,
     signals: SignalSettings | None = None,
     simulated: bool | None = None,
@@ -99,7 +101,7 @@ def train_fusion(
         raise ConfigError(f"fusion training needs labelled sequences; unlabelled: {', '.join(unlabelled)}")
     torch.manual_seed(config.seed)
     network = MSTCNConfig(
-        **(asdict(config.network) | {"in_channels": len(CHANNELS[config.variant]), "n_classes": N_CLASSES})
+        **(config.network.to_dict() | {"in_channels": len(CHANNELS[config.variant]), "n_classes": N_CLASSES})
     )
     model = MSTCN(network)
     optimiser = torch.optim.Adam(model.parameters(), lr=config.lr)
@@ -117,7 +119,7 @@ def train_fusion(
         "class_priors": class_priors(s.classes for s in train).tolist(),
         "training": {
             "simulated": simulated,
-            "config": asdict(config),
+            "config": config.to_dict(),
             "train": [s.session_id for s in train],
             "val": [s.session_id for s in val],
         },

@@ -15,7 +15,7 @@ from __future__ import annotations
 import io
 import json
 from collections.abc import Callable, Sequence
-from dataclasses import asdict, dataclass, field, replace
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any, Literal, NamedTuple
 
@@ -29,6 +29,7 @@ from ..fsutil import write_atomic
 from ..fusion.localiser import LocaliseConfig, load_localiser
 from ..io import open_session
 from ..models.scoring import load_frame_model
+from ..progress import CountProgress, StageProgress
 from ..protocol import is_optimal
 from ..signals.settings import SignalSettings
 from .cnn_study import _split_names
@@ -97,6 +98,8 @@ def choose_seed(validation: dict[int, dict[str, float]]) -> int:
 
 
 TestSessions = Literal["all", "optimal"]
+TEST_SESSIONS: tuple[TestSessions, ...] = ("all", "optimal")
+"""Which test sessions `load_sequences` keeps: every one, or those at the paper's optimal parameters."""
 
 
 class StudyData(NamedTuple):
@@ -111,7 +114,7 @@ def load_sequences(
     manifest_path: str | Path,
     cnn_checkpoint: str | Path,
     dataset: int | str | None,
-    progress: Callable[[int, int], None] | None = None,
+    progress: CountProgress | None = None,
     *,
     settings: SignalSettings | None = None,
     test_sessions: TestSessions = "all",
@@ -223,7 +226,7 @@ def run_fusion_study(
     simulated: bool = False,
     settings: SignalSettings | None = None,
     conditions: dict[str, str] | None = None,
-    progress: Callable[[str, int, int], None] | None = None,
+    progress: StageProgress | None = None,
     levels: LocaliseConfig | None = None,
 ) -> FusionStudy:
     """Train every variant with every seed (same settings), score the test sequences, write the tables.
@@ -358,7 +361,7 @@ def write_fusion_study(study: FusionStudy, out: Path, base: FusionTrainConfig, s
         if study.simulated
         else "recorded sessions"
     )
-    lines = [f"# Fusion study\n\nData: {data}. Settings: {asdict(base)}.\n"]
+    lines = [f"# Fusion study\n\nData: {data}. Settings: {base.to_dict()}.\n"]
     correct = study.correct_by_seed()
     raw_correct = study.correct_by_seed(raw=True)
     lines.append(
@@ -411,7 +414,7 @@ def write_fusion_study(study: FusionStudy, out: Path, base: FusionTrainConfig, s
     lines.append("## Test sessions\n\n" + "\n".join(f"- {k}: {v}" for k, v in study.conditions.items()))
     doc = {
         "simulated": study.simulated,
-        "settings": asdict(base),
+        "settings": base.to_dict(),
         "correct_by_seed": correct,
         "raw_correct_by_seed": raw_correct,
         "levels": study.levels.to_dict(),

@@ -65,7 +65,9 @@ def test_a_failed_build_keeps_the_old_bundle(tmp_path: Path, monkeypatch: pytest
         families=("paper",),
         held_out_families=(),
         frame_size=(40, 30),
-        cnn=CNNTrainConfig.quick(mode="random", epochs=1, input_size=(32, 32), max_frames_per_class=20),
+        cnn=CNNTrainConfig.preset(
+            "quick", mode="random", epochs=1, input_size=(32, 32), max_frames_per_class=20
+        ),
         fusion_epochs=1,
     )
     with pytest.raises(RuntimeError, match="interrupted"):
@@ -131,8 +133,13 @@ def test_the_same_seed_trains_the_same_bundle(tiny_bundle: Path, tmp_path: Path)
     config = DefaultModelsConfig(  # the tiny_bundle fixture's recipe
         subjects=3,
         frame_size=(48, 36),
-        cnn=CNNTrainConfig.quick(
-            architecture="small_resnet", mode="random", epochs=1, input_size=(32, 32), max_frames_per_class=60
+        cnn=CNNTrainConfig.preset(
+            "quick",
+            architecture="small_resnet",
+            mode="random",
+            epochs=1,
+            input_size=(32, 32),
+            max_frames_per_class=60,
         ),
         fusion_epochs=3,
         seed=4,
@@ -148,3 +155,15 @@ def test_the_same_seed_trains_the_same_bundle(tiny_bundle: Path, tmp_path: Path)
         assert other["correct_levels"] == held["correct_levels"], variant
         assert other["distance_mean_mm"] == pytest.approx(held["distance_mean_mm"], abs=1e-6), variant
     assert again["held_out"]["frame_cnn_accuracy"] == pytest.approx(first["held_out"]["frame_cnn_accuracy"])
+
+
+def test_no_folder_means_the_default_models_folder(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    from spinefuse.errors import ConfigError
+
+    target = tmp_path / "models"
+    target.mkdir()
+    (target / "notes.txt").write_text("mine")
+    monkeypatch.setenv("SPINEFUSE_MODELS", str(target))
+    with pytest.raises(ConfigError, match=rf"{target.name}.*is not a spinefuse model bundle"):
+        train_default_models(None, DefaultModelsConfig(subjects=3))
+    assert [p.name for p in tmp_path.iterdir()] == ["models"] and (target / "notes.txt").read_text() == "mine"
