@@ -19,12 +19,8 @@ import numpy.typing as npt
 
 from ..errors import ConfigError, SignalError
 from ..io import Labels, OpenOptions, Session, open_session
-<<<<<<< HEAD
 from ..models.scoring import FrameModel, FrameScores, ScoringConfig, load_frame_model, score_frames
-=======
-from ..models.scoring import FrameModel, ScoringConfig, load_frame_model, score_frames
 from ..progress import CountProgress
->>>>>>> i13-config
 from ..signals.grid import fit_spine_axis, position_along_mm
 from .evaluate import (
     CLINICAL_THRESHOLD_MM,

@@ -29,11 +29,8 @@ from scipy.spatial.transform import Rotation
 
 from .. import __version__
 from ..errors import ConfigError, SafetyStop
-<<<<<<< HEAD
-from ..protocol import other_side
-=======
 from ..progress import DistanceProgress
->>>>>>> i13-config
+from ..protocol import other_side
 from .backend import BackendInfo, RobotBackend, TruthSource
 from .driver import RobotDriver
 from .protocol import UP, CaptureProtocol

@@ -136,12 +136,8 @@ def simulate_sweep(
 
     config = config or SimulationConfig(protocol=SWEEP_PROTOCOL)
     if level not in {v.level for v in subject.vertebrae}:
-<<<<<<< HEAD
-        raise ValueError(f"level {level!r} is not one of {', '.join(v.level for v in subject.vertebrae)}")
-    last_side = other_side(first_side)
-=======
         raise InputError(f"level {level!r} is not one of {', '.join(v.level for v in subject.vertebrae)}")
->>>>>>> i13-config
+    last_side = other_side(first_side)
     protocol = replace(config.protocol, length_mm=2 * half_width_mm)
     out_path = Path(out_path)
     rng = np.random.default_rng(seed)

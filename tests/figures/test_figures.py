@@ -279,9 +279,10 @@ def test_corrupt_inputs_are_reported_as_corrupt_not_missing(
     assert by_name["table_iv"].reason.endswith("(corrupt, not missing)")
     assert by_name["table_ii"].reason == f"{results / 'cnn' / 'study.json'} holds no 'table_ii' section"
     report = results / "cohort" / "sessions" / "s1" / "report.json"
-    assert by_name["signals_cases"].reason.startswith("no readable ") and "1 corrupt" in by_name[
-        "signals_cases"
-    ].reason
+    assert (
+        by_name["signals_cases"].reason.startswith("no readable ")
+        and "1 corrupt" in by_name["signals_cases"].reason
+    )
     assert f"{report}: not a session report (not UTF-8 text" in by_name["signals_cases"].reason
     assert by_name["facet_errors"].reason == f"missing {results / 'facet' / 'facets.json'}"
     text = index.read_text()

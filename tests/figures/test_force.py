@@ -43,9 +43,7 @@ def _with_sideways_move(session: Session, lateral_mm: float = 40.0) -> Session:
     t = pose.t_ns[-1] + 10_000_000 * np.arange(1, n + 1, dtype=np.int64)
     side = pose.position_m[-1] + np.outer(np.linspace(0.0, lateral_mm * 1e-3, n), [1.0, 0.0, 0.0])
     turned = np.tile(pose.orientation_xyzw[-1], (n, 1))
-    moved = PoseTrack(
-        np.r_[pose.t_ns, t], np.r_[pose.position_m, side], np.r_[pose.orientation_xyzw, turned]
-    )
+    moved = PoseTrack(np.r_[pose.t_ns, t], np.r_[pose.position_m, side], np.r_[pose.orientation_xyzw, turned])
     return replace(session, pose=moved)
 
 

@@ -516,8 +516,10 @@ def test_element_data_file_outside_the_header_folder_is_refused(tmp_path: Path, 
     folder.mkdir()
     write_sequence(folder / "donor.mhd", raw_file="donor.raw")  # a valid detached pair to borrow from
     (folder / "donor.raw").replace(outside)
-    header = (folder / "donor.mhd").read_text().replace(
-        "ElementDataFile = donor.raw", f"ElementDataFile = {name.format(abs=outside)}"
+    header = (
+        (folder / "donor.mhd")
+        .read_text()
+        .replace("ElementDataFile = donor.raw", f"ElementDataFile = {name.format(abs=outside)}")
     )
     path = folder / "m.mhd"
     path.write_text(header)
