@@ -8,7 +8,7 @@ A SIMULATED session of about `--seconds` (20 mm/s, 30 fps frames of the paper's 
 fresh process per run: start-up, loading the models, opening, hashing, both signals with frame scoring
 (default stride 3), the three localisers with the fusion reliance passes and the five report files. Bundles
 with untrained weights of the real architectures (the weights do not change the cost): ResNet18 at the
-paper's 224 px and at the default bundle's 64 px, the paper's MS-TCNs.
+paper's 224 px with the paper's MS-TCNs; and the bundle shipped in the package (its 48-px compact CNN).
 
 Targets (ratios measured in the same run, printed as `TARGET MISSED: ...` when missed):
 
@@ -254,7 +254,7 @@ def main() -> None:
     parser.add_argument("--short-seconds", type=float, default=10.0)
     parser.add_argument("--frame-size", default="800x600")
     parser.add_argument("--repeat", type=int, default=1)
-    parser.add_argument("--skip-64", action="store_true", help="only the 224-px bundle")
+    parser.add_argument("--skip-shipped", action="store_true", help="only the 224-px bundle")
     parser.add_argument("--backends", default="auto,onnxruntime,torch")
     parser.add_argument("--int8", action="store_true")
     parser.add_argument("--int8-only", action="store_true", help="only the int8 section")
@@ -290,29 +290,34 @@ def main() -> None:
             f"session {seconds:g} s: {path.stat().st_size / 2**20:.0f} MiB (generated in {gen:.1f} s)",
             flush=True,
         )
-    bundles = {px: root / f"bundle-{px}" for px in (224, 64)}
-    for px, bundle in bundles.items():
-        if not (bundle / "bundle.json").is_file():
-            make_bundle(bundle, px)
-        results[f"exports_{px}"] = prepare_exports(bundle)
+    from spinefuse.fusion.bundle import SHIPPED_BUNDLE
+
+    bundles = {"224 px": root / "bundle-224", "shipped bundle": SHIPPED_BUNDLE}
+    if not (bundles["224 px"] / "bundle.json").is_file():
+        make_bundle(bundles["224 px"], 224)
+    for label, bundle in bundles.items():
+        results[f"exports_{label}"] = prepare_exports(bundle)
     if args.int8_only:
         results["int8"] = int8_section(root, sessions[args.seconds], args.int8_steps, args.int8_px)
         if args.out:
             args.out.write_text(json.dumps(results, indent=2) + "\n")
         return
     backends = args.backends.split(",")
-    plan = [(224, b, args.seconds) for b in backends]
-    if not args.skip_64:
-        plan += [(64, b, args.seconds) for b in ("auto", "torch")]
+    plan = [("224 px", b, args.seconds) for b in backends]
+    if not args.skip_shipped:
+        plan += [("shipped bundle", b, args.seconds) for b in ("auto", "torch")]
     if args.short_seconds < args.seconds:
-        plan.append((224, "auto", args.short_seconds))
-    for px, backend, seconds in plan:
+        plan.append(("224 px", "auto", args.short_seconds))
+    for label, backend, seconds in plan:
+        folder = label.replace(" ", "-")
         runs = [
-            analyze_run(sessions[seconds], bundles[px], backend, root / f"report-{px}-{backend}-{k}", env)
+            analyze_run(
+                sessions[seconds], bundles[label], backend, root / f"report-{folder}-{backend}-{k}", env
+            )
             for k in range(args.repeat)
         ]
         best = min(runs, key=lambda r: r["process_wall_s"])
-        name = f"{px} px {backend} {seconds:g} s"
+        name = f"{label} {backend} {seconds:g} s"
         results["runs"][name] = best
         print(
             f"{name}: process {best['process_wall_s']:.2f} s (RTF {best['real_time_factor']:.3f}; "
