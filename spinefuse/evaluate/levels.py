@@ -48,6 +48,7 @@ import numpy.typing as npt
 
 from ..errors import InputError, SchemaError
 from ..io.session import Labels, LevelSegment
+from ..table import Table, markdown_table
 from .segments import (
     OVERLAPS,
     Segment,
@@ -411,6 +412,16 @@ class TableIVRow(NamedTuple):
         return name if self.decoding == DECODED else f"{name} ({self.decoding})"
 
 
+TABLE_IV_HEADERS = (
+    "Method",
+    "Correctly classified (paper)",
+    "Correctly classified (ours)",
+    "Distance [mm] (paper)",
+    "Distance [mm] (ours)",
+)
+"""Columns of `TableIV.to_table`."""
+
+
 def _fmt_distance(mean: float | None, std: float | None) -> str:
     if mean is None:
         return "–"
@@ -428,22 +439,25 @@ class TableIV:
     rows: tuple[TableIVRow, ...]
     ddof: int = 0
 
-    def to_markdown(self) -> str:
-        """Paper's numbers beside ours, one row per method."""
-        lines = [
-            "| Method | Correctly classified (paper) | Correctly classified (ours) "
-            "| Distance [mm] (paper) | Distance [mm] (ours) |",
-            "|---|---|---|---|---|",
-        ]
+    def to_table(self) -> Table:
+        """Paper's numbers beside ours, one row per method ('–' where the paper has no such method)."""
+        rows = []
         for r in self.rows:
             p = r.paper
-            lines.append(
-                f"| {r.title} "
-                f"| {f'{p.n_correct}/{p.n_levels}' if p else '–'} | {r.n_correct}/{r.n_levels} "
-                f"| {_fmt_distance(p.distance_mean_mm, p.distance_std_mm) if p else '–'} "
-                f"| {_fmt_distance(r.distance_mean_mm, r.distance_std_mm)} |"
+            rows.append(
+                (
+                    r.title,
+                    f"{p.n_correct}/{p.n_levels}" if p else "–",
+                    f"{r.n_correct}/{r.n_levels}",
+                    _fmt_distance(p.distance_mean_mm, p.distance_std_mm) if p else "–",
+                    _fmt_distance(r.distance_mean_mm, r.distance_std_mm),
+                )
             )
-        return "\n".join(lines) + "\n"
+        return Table(TABLE_IV_HEADERS, tuple(rows))
+
+    def to_markdown(self) -> str:
+        """`to_table` as a Markdown pipe table, ending in a newline."""
+        return markdown_table(self.to_table()) + "\n"
 
     def to_csv(self) -> str:
         """One line per method: ours, then the paper's (empty where the paper has no such method)."""

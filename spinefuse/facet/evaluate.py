@@ -39,6 +39,7 @@ from ..io.session import FacetPlane
 from ..log import logger
 from ..protocol import SIDES as SIDES
 from ..protocol import other_side
+from ..table import Table, markdown_table
 
 FloatArray = npt.NDArray[np.float64]
 
@@ -211,23 +212,36 @@ class FacetTable:
             "ddof": self.ddof,
         }
 
-    def markdown(self, paper: FacetTable | None = None, title: str = "ours") -> str:
-        """Rows within / beyond the threshold: planes of n and error mean ± std [mm], ours and the paper's."""
+    def to_table(self, paper: FacetTable | None = None, title: str = "ours") -> Table:
+        """Rows within / beyond the threshold: planes of n and error mean ± std [mm], ours (columns named
+        `title`) and the paper's (`paper`, default `PAPER_FACETS`)."""
         paper = PAPER_FACETS if paper is None else paper
         t = f"{self.threshold_mm:g} mm"
-        lines = [
-            f"| facet planes | {title}: planes | {title}: error [mm] | paper: planes | paper: error [mm] |",
-            "|---|---|---|---|---|",
-        ]
-        for name, mine, theirs in (
-            (f"within {t}", self._group(True), paper._group(True)),
-            (f"beyond {t}", self._group(False), paper._group(False)),
-        ):
-            lines.append(
-                f"| {name} | {mine[0]}/{self.n} | {_fmt(mine[1], mine[2])} "
-                f"| {theirs[0]}/{paper.n} | {_fmt(theirs[1], theirs[2])} |"
+        rows = tuple(
+            (
+                name,
+                f"{mine[0]}/{self.n}",
+                _fmt(mine[1], mine[2]),
+                f"{theirs[0]}/{paper.n}",
+                _fmt(theirs[1], theirs[2]),
             )
-        return "\n".join(lines) + "\n"
+            for name, mine, theirs in (
+                (f"within {t}", self._group(True), paper._group(True)),
+                (f"beyond {t}", self._group(False), paper._group(False)),
+            )
+        )
+        headers = (
+            "facet planes",
+            f"{title}: planes",
+            f"{title}: error [mm]",
+            "paper: planes",
+            "paper: error [mm]",
+        )
+        return Table(headers, rows)
+
+    def markdown(self, paper: FacetTable | None = None, title: str = "ours") -> str:
+        """`to_table` as a Markdown pipe table, ending in a newline."""
+        return markdown_table(self.to_table(paper, title)) + "\n"
 
     def _group(self, within: bool) -> tuple[int, float | None, float | None]:
         if within:

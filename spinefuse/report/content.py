@@ -1,7 +1,8 @@
 """What report.md and report.html say, as renderer-neutral blocks (headings, paragraphs, tables …).
 
 `report_blocks` decides the content once; `markdown` and `html` only render it, so both pages say the same.
-Block text is plain (renderers escape it). Units are in the table headers.
+Block text is plain (renderers escape it). Units are in the table headers. `Table` is spinefuse's one table
+type (`spinefuse.table`), rendered by the same functions everywhere.
 """
 
 from __future__ import annotations
@@ -11,6 +12,7 @@ from typing import TYPE_CHECKING, Any
 
 from ..evaluate.levels import CORRECT_IOU, LEVELS, table_iv
 from ..fusion.localiser import RELIANCE_MIN_DROP
+from ..table import Table
 from .document import session_name
 
 if TYPE_CHECKING:
@@ -38,12 +40,6 @@ class Banner:
 @dataclass(frozen=True)
 class Bullets:
     items: tuple[str, ...]
-
-
-@dataclass(frozen=True)
-class Table:
-    headers: tuple[str, ...]
-    rows: tuple[tuple[str, ...], ...]
 
 
 @dataclass(frozen=True)
@@ -315,13 +311,6 @@ def _decoding_note(analysis: Analysis) -> list[Block]:
     return out
 
 
-def parse_markdown_table(text: str) -> Table:
-    """A `Table` from a pipe table (header, separator, rows), e.g. `TableIV.to_markdown()`."""
-    lines = [line.strip() for line in text.strip().splitlines() if line.strip()]
-    cells = [tuple(c.strip() for c in line.strip("|").split("|")) for line in lines]
-    return Table(cells[0], tuple(cells[2:]))
-
-
 def _span(bounds: tuple[float, float] | None) -> str:
     return NOT_PREDICTED if bounds is None else f"{mm(bounds[0])}–{mm(bounds[1])}"
 
@@ -342,12 +331,10 @@ def _scores(analysis: Analysis) -> list[Block]:
             "beside this one session's. A level is correctly classified when the IoU of its predicted run "
             f"with its labelled extent exceeds {CORRECT_IOU}; distance: |predicted − labelled centre| [mm]."
         ),
-        parse_markdown_table(
-            table_iv(
-                {m.name: [m.scores] for m in scored if m.scores},
-                raw={m.name: [m.raw_scores] for m in scored if m.raw_scores},
-            ).to_markdown()
-        ),
+        table_iv(
+            {m.name: [m.scores] for m in scored if m.scores},
+            raw={m.name: [m.raw_scores] for m in scored if m.raw_scores},
+        ).to_table(),
         Heading(3, "Per level"),
     ]
     rows = []

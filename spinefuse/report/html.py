@@ -7,8 +7,9 @@ import base64
 from html import escape
 from typing import TYPE_CHECKING
 
+from ..table import Table, html_table
 from .colours import LEVEL_COLOURS
-from .content import Banner, Block, Bullets, Heading, Image, Paragraph, Table, report_blocks
+from .content import Banner, Block, Bullets, Heading, Image, Paragraph, report_blocks
 from .document import session_name
 
 if TYPE_CHECKING:
@@ -30,18 +31,6 @@ figcaption { font-size: 0.9rem; color: #555; }
 """
 
 
-def _cell(text: str, tag: str) -> str:
-    colour = LEVEL_COLOURS.get(text) if tag == "td" else None
-    swatch = f'<span class="swatch" style="background:{colour}"></span>' if colour else ""
-    return f"<{tag}>{swatch}{escape(text)}</{tag}>"
-
-
-def _table(table: Table) -> str:
-    head = "<tr>" + "".join(_cell(h, "th") for h in table.headers) + "</tr>"
-    body = "\n".join("<tr>" + "".join(_cell(c, "td") for c in row) + "</tr>" for row in table.rows)
-    return f"<table>\n<thead>{head}</thead>\n<tbody>\n{body}\n</tbody>\n</table>"
-
-
 def render_html(blocks: list[Block], png_bytes: bytes, title: str) -> str:
     """A complete HTML page of `blocks`, embedding `png_bytes` as the figure."""
     parts: list[str] = []
@@ -57,7 +46,7 @@ def render_html(blocks: list[Block], png_bytes: bytes, title: str) -> str:
             case Bullets(items):
                 parts.append("<ul>\n" + "\n".join(f"<li>{escape(i)}</li>" for i in items) + "\n</ul>")
             case Table():
-                parts.append(_table(block))
+                parts.append(html_table(block, LEVEL_COLOURS))
             case Image(alt, caption):
                 data = base64.b64encode(png_bytes).decode("ascii")
                 parts.append(

@@ -4,7 +4,8 @@ from __future__ import annotations
 
 from typing import TYPE_CHECKING, NamedTuple
 
-from .content import NOT_PREDICTED, Banner, Block, Bullets, Heading, Image, Paragraph, Table, level_order, mm
+from ..table import Table, markdown_table
+from .content import NOT_PREDICTED, Banner, Block, Bullets, Heading, Image, Paragraph, level_order, mm
 from .content import report_blocks as report_blocks
 
 if TYPE_CHECKING:
@@ -14,17 +15,9 @@ _SPECIAL = str.maketrans({c: "\\" + c for c in "\\`*_<>|"})
 
 
 def md_escape(text: str) -> str:
-    """`text` with the characters markdown would read as markup escaped, on one line."""
+    """`text` of a heading, paragraph or bullet with the characters markdown would read as markup escaped,
+    on one line. Table cells are escaped by the table renderer (`spinefuse.table.md_cell`)."""
     return " ".join(text.split("\n")).translate(_SPECIAL)
-
-
-def _table(table: Table) -> str:
-    lines = [
-        "| " + " | ".join(md_escape(h) for h in table.headers) + " |",
-        "|" + "---|" * len(table.headers),
-    ]
-    lines += ["| " + " | ".join(md_escape(c) for c in row) + " |" for row in table.rows]
-    return "\n".join(lines)
 
 
 def render_markdown(blocks: list[Block], figure_name: str) -> str:
@@ -41,7 +34,7 @@ def render_markdown(blocks: list[Block], figure_name: str) -> str:
             case Bullets(items):
                 parts.append("\n".join(f"- {md_escape(item)}" for item in items))
             case Table():
-                parts.append(_table(block))
+                parts.append(markdown_table(block))
             case Image(alt, caption):
                 parts.append(f"![{md_escape(alt)}]({figure_name})\n\n*{md_escape(caption)}*")
     return "\n\n".join(parts) + "\n"

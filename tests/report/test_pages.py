@@ -196,3 +196,13 @@ def test_terminal_table(analysis: Analysis, unlabelled: Analysis, no_frames: Ana
 
     headers, rows = terminal_table(no_frames)
     assert all(r[1] == "not run" and r[3] == "not run" for r in rows)
+
+
+def test_report_table_cells_are_escaped_by_the_table_renderer(no_frames: Analysis) -> None:
+    reason = "no frames on /cam|era_0\nsee <notes>"
+    evil = replace(no_frames, signals=replace(no_frames.signals, missing={"us": reason}))
+    md = report_markdown(evil)
+    assert "\n| ultrasound | missing |  | no frames on /cam\\|era_0 see <notes> |\n" in md
+    html = report_html(evil, PNG)
+    row = "<tr><td>ultrasound</td><td>missing</td><td></td>"
+    assert row + "<td>no frames on /cam|era_0\nsee &lt;notes&gt;</td></tr>" in html
