@@ -31,6 +31,7 @@ from .errors import ConfigError, DocumentError, SpinefuseError
 from .fsutil import read_json, write_atomic
 from .log import logger
 from .progress import StageProgress
+from .table import Table, markdown_table
 from .train.cnn import CNNTrainConfig
 from .train.fusion import FusionTrainConfig
 
@@ -437,7 +438,12 @@ def _summary(out: Path, config: ReproduceConfig, log: _Log) -> None:
     elif not config.facet:
         lines.append("## Facet planes\n\nNot run (facet stage off).\n")
     lines.append("## Figures\n\nSee [figures/index.md](figures/index.md).\n")
-    lines.append("## Stages\n\n| stage | status | seconds | completed |\n|---|---|---|---|")
-    for stage, entry in log.doc["stages"].items():
-        lines.append(f"| {stage} | {entry['status']} | {entry['seconds']} | {entry['completed']} |")
+    stages = Table(
+        ("stage", "status", "seconds", "completed"),
+        tuple(
+            (stage, f"{entry['status']}", f"{entry['seconds']}", f"{entry['completed']}")
+            for stage, entry in log.doc["stages"].items()
+        ),
+    )
+    lines.append(f"## Stages\n\n{markdown_table(stages)}")
     _write_text(out / OUTPUTS["summary"], "\n".join(lines) + "\n")

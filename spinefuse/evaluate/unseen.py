@@ -40,6 +40,7 @@ from ..errors import ConfigError
 from ..io.session import Labels
 from ..log import logger
 from ..progress import StageProgress
+from ..table import Table, markdown_table
 from .levels import (
     METHOD_NAMES,
     LevelScore,
@@ -501,46 +502,72 @@ def _na(value: int | None, total: int | None = None) -> str:
 
 def summary_markdown(study: UnseenStudy) -> str:
     """One row per family: each method's correct/levels and distance [mm] (Table IV's columns)."""
-    head = "| Family | in training | sessions |" + "".join(
-        f" {METHOD_NAMES[m]} correct | {METHOD_NAMES[m]} distance [mm] |" for m in METHODS
-    )
-    lines = [head, "|---|---|---|" + "---|---|" * len(METHODS)]
+    headers = ["Family", "in training", "sessions"]
+    for m in METHODS:
+        headers += [f"{METHOD_NAMES[m]} correct", f"{METHOD_NAMES[m]} distance [mm]"]
+    table: list[list[str]] = []
     for name, sessions in study.families.items():
         rows = {r.method: r for r in family_table(sessions).rows}
-        cells: list[str] = []
+        seen = "yes (held-out subjects)" if name in study.bundle.families else "no"
+        cells = [name, seen, str(len(sessions))]
         for m in METHODS:
             cells.extend(_cell(rows.get(METHOD_NAMES[m])))
-        seen = "yes (held-out subjects)" if name in study.bundle.families else "no"
-        lines.append(f"| {name} | {seen} | {len(sessions)} | " + " | ".join(cells) + " |")
-    return "\n".join(lines) + "\n"
+        table.append(cells)
+    return markdown_table(Table.of(headers, table)) + "\n"
 
 
 def abstention_markdown(study: UnseenStudy) -> str:
     """Per family and method: correct / wrong / missed, abstentions, low confidence, confident wrong."""
-    lines = [
-        "| Family | Method | levels | correct | wrong | not predicted | method abstained (sessions) "
-        "| levels abstained | of them correct | low confidence | confidently wrong | raw argmax correct |",
-        "|---|---|---|---|---|---|---|---|---|---|---|---|",
-    ]
+    headers = (
+        "Family",
+        "Method",
+        "levels",
+        "correct",
+        "wrong",
+        "not predicted",
+        "method abstained (sessions)",
+        "levels abstained",
+        "of them correct",
+        "low confidence",
+        "confidently wrong",
+        "raw argmax correct",
+    )
+    rows: list[tuple[str | int, ...]] = []
     for name, sessions in study.families.items():
         for m, outs in by_method(sessions).items():
             c = abstention_counts(outs, study.low_confidence)
-            lines.append(
-                f"| {name} | {METHOD_NAMES[m]} | {c.levels} | {c.correct} | {c.wrong} | {c.missed} | "
-                f"{_na(c.method_abstained_sessions, c.sessions)} | {_na(c.abstained_levels)} | "
-                f"{_na(c.correct_abstained)} | {c.low_confidence} | {c.confident_wrong} | "
-                f"{_na(c.raw_correct, c.levels)} |"
+            rows.append(
+                (
+                    name,
+                    METHOD_NAMES[m],
+                    c.levels,
+                    c.correct,
+                    c.wrong,
+                    c.missed,
+                    _na(c.method_abstained_sessions, c.sessions),
+                    _na(c.abstained_levels),
+                    _na(c.correct_abstained),
+                    c.low_confidence,
+                    c.confident_wrong,
+                    _na(c.raw_correct, c.levels),
+                )
             )
-    return "\n".join(lines) + "\n"
+    return markdown_table(Table.of(headers, rows)) + "\n"
 
 
 def signals_markdown(study: UnseenStudy) -> str:
     """Per family: the force convention decided against the simulated sensor's, and the signal checks."""
-    lines = [
-        "| Family | sessions | sensor in the applied convention | decided applied | decided correctly "
-        "| decision strengths | force not informative | US not informative |",
-        "|---|---|---|---|---|---|---|---|",
-    ]
+    headers = (
+        "Family",
+        "sessions",
+        "sensor in the applied convention",
+        "decided applied",
+        "decided correctly",
+        "decision strengths",
+        "force not informative",
+        "US not informative",
+    )
+    rows: list[tuple[str | int, ...]] = []
     for name, sessions in study.families.items():
         conv = [s.convention for s in sessions if s.convention is not None]
         truth = sum(1 for c in conv if c.truth == APPLIED)
@@ -550,14 +577,19 @@ def signals_markdown(study: UnseenStudy) -> str:
         for c in decided:
             strengths[str(c.strength)] = strengths.get(str(c.strength), 0) + 1
         checks = [s.informative for s in sessions]
-        lines.append(
-            f"| {name} | {len(sessions)} | {truth} | "
-            f"{sum(1 for c in decided if c.decided == APPLIED) if carried else NA} | "
-            f"{_na(sum(1 for c in decided if c.correct), len(sessions)) if carried else NA} | "
-            f"{', '.join(f'{k} {v}' for k, v in sorted(strengths.items())) if carried else NA} | "
-            f"{_not_informative(checks, 'force')} | {_not_informative(checks, 'us')} |"
+        rows.append(
+            (
+                name,
+                len(sessions),
+                truth,
+                sum(1 for c in decided if c.decided == APPLIED) if carried else NA,
+                _na(sum(1 for c in decided if c.correct), len(sessions)) if carried else NA,
+                ", ".join(f"{k} {v}" for k, v in sorted(strengths.items())) if carried else NA,
+                _not_informative(checks, "force"),
+                _not_informative(checks, "us"),
+            )
         )
-    return "\n".join(lines) + "\n"
+    return markdown_table(Table.of(headers, rows)) + "\n"
 
 
 def _not_informative(checks: Sequence[dict[str, bool] | None], modality: str) -> str:
@@ -567,29 +599,23 @@ def _not_informative(checks: Sequence[dict[str, bool] | None], modality: str) ->
     return str(sum(1 for c in checks if c is not None and c.get(modality) is False))
 
 
-def _md(text: str) -> str:
-    return text.replace("|", "\\|").replace("\n", " ")
-
-
 def sessions_markdown(study: UnseenStudy) -> str:
     """Every session: its conditions and each method's correct levels (or why it did not run)."""
-    lines = ["| Family | session | conditions |" + "".join(f" {METHOD_NAMES[m]} |" for m in METHODS)]
-    lines.append("|---|---|---|" + "---|" * len(METHODS))
+    headers = ["Family", "session", "conditions", *(METHOD_NAMES[m] for m in METHODS)]
+    rows: list[list[str]] = []
     for name, sessions in study.families.items():
         for s in sessions:
-            cells = []
+            cells = [name, s.session_id, s.conditions]
             for m in METHODS:
                 o = s.methods.get(m)
                 if o is None:
                     cells.append("–")
                 elif not o.ran:
-                    cells.append(
-                        "abstained" if o.method_abstained else f"did not run ({_md(o.reason or '')})"
-                    )
+                    cells.append("abstained" if o.method_abstained else f"did not run ({o.reason or ''})")
                 else:
                     cells.append(f"{o.scores.n_correct}/{o.scores.n_levels}")
-            lines.append(f"| {name} | {s.session_id} | {_md(s.conditions)} | " + " | ".join(cells) + " |")
-    return "\n".join(lines) + "\n"
+            rows.append(cells)
+    return markdown_table(Table.of(headers, rows)) + "\n"
 
 
 def _pct(a: int, b: int) -> str:

@@ -35,8 +35,9 @@ from ..models.checkpoint import load_state, save_tensors
 from ..models.frames import Preprocessing
 from ..models.scoring import ScoringConfig, load_frame_model
 from ..progress import CountProgress, StageProgress
+from ..table import Table, markdown_table
 from ..train.cnn import CNNTrainConfig, RunResult, evaluate_checkpoint, train_model
-from ..train.cnn_study import MODE_TITLES, _split_names
+from ..train.cnn_study import MODE_TITLES, _split_names, confusion_table
 from ..train.data import FrameSet, ManifestSession, balanced, read_manifest, resize_frames
 from .evaluate import (
     CLINICAL_THRESHOLD_MM,
@@ -359,7 +360,6 @@ def facets_markdown(result: FacetTrainResult, manifest: Path | str | None = None
     test_subjects = next((v for k, v in result.subjects.items() if k.endswith("test")), [])
     n_sweeps = len({d["session_id"] for d in result.detections})
     acc = result.test_frames
-    (nn, nf), (fn, ff) = acc["confusion"]
     c = result.chance
     chance_share = c.within / c.n if c.n else float("nan")
     lines = [
@@ -383,19 +383,26 @@ def facets_markdown(result: FacetTrainResult, manifest: Path | str | None = None
         "",
         f"Test facet-frame accuracy (class-balanced, n = {acc['n']}): {acc['accuracy']:.3f} (chance 0.5)",
         "",
-        "| true \\ predicted | non-facet | facet |",
-        "|---|---|---|",
-        f"| non-facet | {nn} | {nf} |",
-        f"| facet | {fn} | {ff} |",
+        markdown_table(confusion_table(acc["confusion"], ("non-facet", "facet"))),
         "",
-        "| session | level | side | labelled [mm] | detected [mm] | error [mm] | probability |",
-        "|---|---|---|---|---|---|---|",
+        markdown_table(
+            Table.of(
+                ("session", "level", "side", "labelled [mm]", "detected [mm]", "error [mm]", "probability"),
+                (
+                    (
+                        d["session_id"],
+                        d["level"] or "–",
+                        d["side"],
+                        f"{d['labelled_mm']:.2f}",
+                        f"{d['detected_mm']:.2f}",
+                        f"{d['error_mm']:.2f}",
+                        f"{d['probability']:.3f}",
+                    )
+                    for d in result.detections
+                ),
+            )
+        ),
     ]
-    for d in result.detections:
-        lines.append(
-            f"| {d['session_id']} | {d['level'] or '–'} | {d['side']} | {d['labelled_mm']:.2f} | "
-            f"{d['detected_mm']:.2f} | {d['error_mm']:.2f} | {d['probability']:.3f} |"
-        )
     return "\n".join(lines) + "\n"
 
 

@@ -25,6 +25,7 @@ from ..errors import ConfigError
 from ..fsutil import write_atomic
 from ..models.frames import TRAINING_MODES, TrainingMode, architecture
 from ..progress import CountProgress, StageProgress
+from ..table import Table, markdown_table
 from .cnn import CNNTrainConfig, evaluate_checkpoint, train_model
 from .data import FrameSet, balanced, load_frames, read_manifest, subject_folds
 
@@ -257,32 +258,43 @@ def run_cnn_study(
 def table_ii_markdown(result: StudyResult, folds: int) -> str:
     """Table II layout: rows architectures, columns modes, mean ± std of k-fold accuracy (ours vs paper)."""
     modes = [m for m in ("random", "finetune", "last-layer") if any(m in v for v in result.folds.values())]
-    head = "| architecture | " + " | ".join(
-        f"{MODE_TITLES[m]} (ours) | {MODE_TITLES[m]} (paper)" for m in modes
-    )
-    lines = [head + " |", "|---" * (1 + 2 * len(modes)) + "|"]
+    headers = ["architecture"]
+    for m in modes:
+        headers += [f"{MODE_TITLES[m]} (ours)", f"{MODE_TITLES[m]} (paper)"]
+    rows: list[list[str]] = []
     for arch, by_mode in result.folds.items():
-        cells = []
+        cells = [arch]
         for m in modes:
             accs = by_mode.get(m)
             ours = f"{np.mean(accs):.3f} ± {np.std(accs):.3f}" if accs else "—"
             paper = PAPER_TABLE_II.get(arch, {}).get(m)
             cells += [ours, f"{paper[0]:.3f} ± {paper[1]:.3f}" if paper else "—"]
-        lines.append(f"| {arch} | " + " | ".join(cells) + " |")
+        rows.append(cells)
     return (
         f"{folds}-fold cross-validation accuracy over subjects, on each held-out fold; each fold's epoch "
-        "was chosen on an inner validation split of its training subjects\n\n" + "\n".join(lines) + "\n"
+        "was chosen on an inner validation split of its training subjects\n\n"
+        + markdown_table(Table.of(headers, rows))
+        + "\n"
+    )
+
+
+def confusion_table(
+    confusion: Sequence[Sequence[int]], classes: Sequence[str] = ("gap", "vertebra")
+) -> Table:
+    """A confusion matrix (rows: true class, columns: predicted class; frame counts) as a table, its rows
+    and columns named by `classes`."""
+    return Table.of(
+        ("true \\ predicted", *classes), ((name, *row) for name, row in zip(classes, confusion, strict=True))
     )
 
 
 def table_iii_markdown(test: dict[str, Any], best: tuple[str, str]) -> str:
     """Table III layout: the confusion matrix of the best model on the test subjects."""
-    (gg, gv), (vg, vv) = test["confusion"]
     return (
         f"Best model: {best[0]} ({MODE_TITLES[best[1]]}); test subjects {', '.join(test['subjects'])}; "
         f"n = {test['n']} frames; accuracy {test['accuracy']:.3f} (paper: 0.938, n = 1,392)\n\n"
-        "| true \\ predicted | gap | vertebra |\n|---|---|---|\n"
-        f"| gap | {gg} | {gv} |\n| vertebra | {vg} | {vv} |\n"
+        + markdown_table(confusion_table(test["confusion"]))
+        + "\n"
     )
 
 

@@ -32,6 +32,7 @@ from ..models.scoring import load_frame_model
 from ..progress import CountProgress, StageProgress
 from ..protocol import is_optimal
 from ..signals.settings import SignalSettings
+from ..table import Table, markdown_table
 from .cnn_study import _split_names
 from .data import ManifestSession, read_manifest
 from .fusion import VARIANTS, FusionTrainConfig, Sequence1D, Variant, session_sequence, train_fusion
@@ -291,30 +292,39 @@ def table_iv_markdown(study: FusionStudy, seed: int) -> str:
 
 def calibration_markdown(study: FusionStudy) -> str:
     """Per method and seed: temperature, ECE per sample and per level before → after, abstentions."""
-    lines = [
-        "| method | seed | temperature | ECE per sample (T = 1 → T) | ECE per level (T = 1 → T) "
-        "| levels | abstained (of them correct) | confidently wrong |",
-        "|---|---|---|---|---|---|---|---|",
-    ]
+    headers = (
+        "method",
+        "seed",
+        "temperature",
+        "ECE per sample (T = 1 → T)",
+        "ECE per level (T = 1 → T)",
+        "levels",
+        "abstained (of them correct)",
+        "confidently wrong",
+    )
+    rows: list[tuple[str, ...]] = []
     for variant, by_seed in study.calibration.items():
         for seed, record in [*by_seed.items(), ("all", CalibrationRecord.concat(by_seed.values()))]:
             c = record.summary()
-            lines.append(
-                f"| {METHOD_NAMES[variant]} | {seed} | {c['temperature']:.2f} | "
-                f"{c['ece_sample_before']:.3f} → {c['ece_sample_after']:.3f} | "
-                f"{c['ece_level_before']:.3f} → {c['ece_level_after']:.3f} | {c['n_levels']} | "
-                f"{c['abstained']} ({c['abstained_correct']}) | {c['confident_wrong']} |"
+            rows.append(
+                (
+                    METHOD_NAMES[variant],
+                    f"{seed}",
+                    f"{c['temperature']:.2f}",
+                    f"{c['ece_sample_before']:.3f} → {c['ece_sample_after']:.3f}",
+                    f"{c['ece_level_before']:.3f} → {c['ece_level_after']:.3f}",
+                    f"{c['n_levels']}",
+                    f"{c['abstained']} ({c['abstained_correct']})",
+                    f"{c['confident_wrong']}",
+                )
             )
-    return "\n".join(lines) + "\n"
+    return markdown_table(Table(headers, tuple(rows))) + "\n"
 
 
 def failures_markdown(study: FusionStudy) -> str:
     """Per method and seed, every test level not correctly classified: where, why, and the session's
     conditions."""
-    lines = [
-        "| method | seed | session | level | IoU | predicted [mm] | labelled [mm] | conditions |",
-        "|---|---|---|---|---|---|---|---|",
-    ]
+    table: list[tuple[str, ...]] = []
     rows: list[tuple[str, str, list[SessionScores]]] = [
         (METHOD_NAMES[v], str(seed), per)
         for v, by_seed in study.scores.items()
@@ -331,14 +341,22 @@ def failures_markdown(study: FusionStudy) -> str:
                     if level.predicted_mm is None
                     else "{:.0f}–{:.0f}".format(*level.predicted_mm)
                 )
-                lines.append(
-                    f"| {method} | {seed} | {scores.session} | {level.level} | {level.iou:.2f} | {pred} | "
-                    f"{level.labelled_mm[0]:.0f}–{level.labelled_mm[1]:.0f} | "
-                    f"{study.conditions.get(scores.session, '')} |"
+                table.append(
+                    (
+                        method,
+                        seed,
+                        scores.session,
+                        level.level,
+                        f"{level.iou:.2f}",
+                        pred,
+                        f"{level.labelled_mm[0]:.0f}–{level.labelled_mm[1]:.0f}",
+                        study.conditions.get(scores.session, ""),
+                    )
                 )
-    if len(lines) == 2:
+    if not table:
         return "No test level was missed.\n"
-    return "\n".join(lines) + "\n"
+    headers = ("method", "seed", "session", "level", "IoU", "predicted [mm]", "labelled [mm]", "conditions")
+    return markdown_table(Table(headers, tuple(table))) + "\n"
 
 
 def comparison_caption(config: CompareConfig) -> str:
@@ -369,7 +387,7 @@ def write_fusion_study(study: FusionStudy, out: Path, base: FusionTrainConfig, s
         "'raw argmax' rows score the network's per-sample argmax instead. "
         f"Localisation settings: {study.levels.to_dict()}.\n"
     )
-    lines.append("| method | correctly classified levels per seed | mean ± std over seeds |\n|---|---|---|")
+    per_seed: list[tuple[str, str, str]] = []
     for variant, counts in correct.items():
         total = sum(s.n_levels for s in next(iter(study.scores[variant].values())))
         for name, values in (
@@ -377,13 +395,18 @@ def write_fusion_study(study: FusionStudy, out: Path, base: FusionTrainConfig, s
             (f"{METHOD_NAMES[variant]} (raw argmax)", raw_correct.get(variant, [])),
         ):
             if values:
-                lines.append(
-                    f"| {name} | {', '.join(f'{c}/{total}' for c in values)} | "
-                    f"{np.mean(values):.1f} ± {np.std(values):.1f} of {total} |"
+                per_seed.append(
+                    (
+                        name,
+                        ", ".join(f"{c}/{total}" for c in values),
+                        f"{np.mean(values):.1f} ± {np.std(values):.1f} of {total}",
+                    )
                 )
     if study.prior:
         total = sum(s.n_levels for s in study.prior)
-        lines.append(f"| {PRIOR} (no signal) | {sum(s.n_correct for s in study.prior)}/{total} | — |")
+        per_seed.append((f"{PRIOR} (no signal)", f"{sum(s.n_correct for s in study.prior)}/{total}", "—"))
+    headers = ("method", "correctly classified levels per seed", "mean ± std over seeds")
+    lines.append(markdown_table(Table(headers, tuple(per_seed))))
     for seed in seeds:
         lines.append(f"\n## Table IV, seed {seed}\n\n{table_iv_markdown(study, seed)}")
     if study.calibration:
