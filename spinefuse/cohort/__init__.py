@@ -5,24 +5,15 @@
   ``OUT/sessions/<session>/`` keyed by input, configuration and model hashes (see `cache`), the run's
   summary in ``OUT/run.json``;
 - `write_cohort_report(out_dir)` → `CohortReport`: tables per subject, BMI group, set point, speed and
-  split, as CSV, Markdown and self-contained HTML under ``OUT/report/`` (see `aggregate`).
+  split, as CSV, Markdown and self-contained HTML under ``OUT/report/`` (numbers in `aggregate`, tables
+  and files in `render`).
 """
 
 from __future__ import annotations
 
-from .aggregate import (
-    GROUPINGS,
-    REPORT_DIR,
-    CohortReport,
-    CohortReportFiles,
-    CohortResults,
-    CohortSession,
-    GroupRow,
-    group_rows,
-    load_results,
-    write_cohort_report,
-)
+from .aggregate import GROUPINGS, CohortResults, CohortSession, GroupRow, group_rows, load_results
 from .cache import CacheKey, config_sha256, is_complete, models_sha256, session_dir
+from .render import REPORT_DIR, CohortReport, CohortReportFiles, write_cohort_report
 from .run import SUMMARY_FILE, CohortJob, CohortRun, CohortTask, SessionOutcome, process_session, run_cohort
 
 __all__ = [

@@ -337,6 +337,40 @@ class SessionScores:
         }
 
 
+def scores_from_dict(doc: dict[str, Any]) -> SessionScores:
+    """`SessionScores` back from its `to_dict()` (a cohort's result.json, a study's fusion.json): levels,
+    frame accuracy and edit; not the extra levels nor the F1 counts. A missing IoU reads 0, a missing run
+    count 0."""
+    levels = []
+    for d in doc.get("levels", []):
+        predicted = None
+        if d.get("predicted_start_mm") is not None and d.get("predicted_end_mm") is not None:
+            predicted = (float(d["predicted_start_mm"]), float(d["predicted_end_mm"]))
+        levels.append(
+            LevelScore(
+                str(d["level"]),
+                (float(d["labelled_start_mm"]), float(d["labelled_end_mm"])),
+                predicted,
+                float(d.get("iou") or 0.0),
+                bool(d.get("correct")),
+                None if d.get("distance_mm") is None else float(d["distance_mm"]),
+                int(d.get("n_runs") or 0),
+            )
+        )
+
+    def number(key: str) -> float:
+        v = doc.get(key)
+        return float("nan") if v is None else float(v)
+
+    return SessionScores(
+        levels=tuple(levels),
+        frame_accuracy=number("frame_accuracy_pct"),
+        edit=number("edit"),
+        session=str(doc.get("session", "")),
+        min_length=int(doc.get("min_length") or 1),
+    )
+
+
 def score_session(
     pred_classes: npt.ArrayLike,
     grid_positions_mm: npt.ArrayLike,

@@ -25,6 +25,9 @@ class FigureResult:
     simulated: bool = False
     missing: str | None = None
     why: str | None = None
+    body_md: str = ""
+    """A table's Markdown without its caption (what the index shows); `tables['md']` is the caption, a
+    blank line and this."""
 
     @property
     def skipped(self) -> bool:

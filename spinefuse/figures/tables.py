@@ -10,9 +10,10 @@ from typing import Any
 
 import numpy as np
 
-from ..evaluate.levels import METHOD_NAMES, LevelScore, SessionScores, table_iv
+from ..evaluate.levels import METHOD_NAMES, scores_from_dict, table_iv
 from ..facet.evaluate import PAPER_FACETS, FacetTable
-from ..train.cnn_study import MODE_TITLES, PAPER_TABLE_II
+from ..table import Table, markdown_table
+from ..train.cnn_study import MODE_TITLES, PAPER_TABLE_II, confusion_table
 from .result import FigureResult, sim_prefix
 
 
@@ -60,28 +61,31 @@ def table_ii(study: dict[str, Any]) -> FigureResult:
                     *(paper if paper else ("", "")),
                 ]
             )
-    lines = [
-        "| architecture | training mode | accuracy (ours) | accuracy (paper) |",
-        "|---|---|---|---|",
-    ]
-    for r in rows:
-        paper = r["paper"]
-        lines.append(
-            f"| {r['architecture']} | {MODE_TITLES.get(r['mode'], r['mode'])} | {_ms(r['mean'], r['std'])} "
-            f"| {_ms(*paper) if paper else '–'} |"
-        )
+    table = Table(
+        ("architecture", "training mode", "accuracy (ours)", "accuracy (paper)"),
+        tuple(
+            (
+                r["architecture"],
+                MODE_TITLES.get(r["mode"], r["mode"]),
+                _ms(r["mean"], r["std"]),
+                _ms(*r["paper"]) if r["paper"] else "–",
+            )
+            for r in rows
+        ),
+    )
     folds = study.get("folds", "k")
     caption = (
         f"{sim_prefix(simulated)}Table II: {folds}-fold cross-validation frame accuracy over subjects of the "
         "frame CNNs per architecture and training mode, ours beside the paper's."
     )
-    md = f"{caption}\n\n" + "\n".join(lines) + "\n"
+    body = f"{markdown_table(table)}\n"
     return FigureResult(
         "table_ii",
         caption,
         data={"rows": rows, "folds": folds},
-        tables={"md": md, "csv": _csv(csv_rows)},
+        tables={"md": f"{caption}\n\n{body}", "csv": _csv(csv_rows)},
         simulated=simulated,
+        body_md=body,
     )
 
 
@@ -95,12 +99,12 @@ def table_iii(study: dict[str, Any]) -> FigureResult:
         f"{MODE_TITLES.get(best[1], best[1])}) on the test subjects: accuracy {test['accuracy']:.3f} over "
         f"n = {test['n']} frames (paper: ResNet18 fine-tuned, 0.938 over n = 1,392)."
     )
-    md = (
-        f"{caption}\n\n| true \\ predicted | gap | vertebra |\n|---|---|---|\n"
-        f"| gap | {gg} | {gv} |\n| vertebra | {vg} | {vv} |\n\n"
-        f"| | ours | paper |\n|---|---|---|\n| accuracy | {test['accuracy']:.3f} | 0.938 |\n"
-        f"| frames | {test['n']} | 1392 |\n"
+    accuracy = Table.of(
+        ("", "ours", "paper"),
+        (("accuracy", f"{test['accuracy']:.3f}", "0.938"), ("frames", test["n"], "1392")),
     )
+    confusion = confusion_table(test["confusion"])
+    body = f"{markdown_table(confusion)}\n\n{markdown_table(accuracy)}\n"
     csv_text = _csv(
         [
             ["true", "predicted_gap", "predicted_vertebra"],
@@ -118,27 +122,13 @@ def table_iii(study: dict[str, Any]) -> FigureResult:
         "paper_accuracy": 0.938,
     }
     return FigureResult(
-        "table_iii", caption, data=data, tables={"md": md, "csv": csv_text}, simulated=simulated
+        "table_iii",
+        caption,
+        data=data,
+        tables={"md": f"{caption}\n\n{body}", "csv": csv_text},
+        simulated=simulated,
+        body_md=body,
     )
-
-
-def scores_from_dict(doc: dict[str, Any]) -> SessionScores:
-    """A `SessionScores` back from its `to_dict` (levels and session; enough for Table IV)."""
-    levels = tuple(
-        LevelScore(
-            lv["level"],
-            (float(lv["labelled_start_mm"]), float(lv["labelled_end_mm"])),
-            None
-            if lv.get("predicted_start_mm") is None
-            else (float(lv["predicted_start_mm"]), float(lv["predicted_end_mm"])),
-            float(lv["iou"]),
-            bool(lv["correct"]),
-            None if lv.get("distance_mm") is None else float(lv["distance_mm"]),
-            int(lv.get("n_runs", 0)),
-        )
-        for lv in doc.get("levels", [])
-    )
-    return SessionScores(levels=levels, session=str(doc.get("session", "")))
 
 
 def table_iv_result(fusion: dict[str, Any], seed: str | None = None) -> FigureResult:
@@ -164,8 +154,9 @@ def table_iv_result(fusion: dict[str, Any], seed: str | None = None) -> FigureRe
         f"- {METHOD_NAMES.get(v, v)}: " + ", ".join(f"{c}" for c in counts)
         for v, counts in (fusion.get("correct_by_seed") or {}).items()
     )
-    md = f"{caption}\n\n{table.to_markdown()}\nCorrectly classified levels per seed ({', '.join(seeds)}):\n\n"
-    md += per_seed + "\n"
+    body = (
+        f"{table.to_markdown()}\nCorrectly classified levels per seed ({', '.join(seeds)}):\n\n{per_seed}\n"
+    )
     data = {
         "seed": seed,
         "seeds": seeds,
@@ -173,7 +164,12 @@ def table_iv_result(fusion: dict[str, Any], seed: str | None = None) -> FigureRe
         "correct_by_seed": fusion.get("correct_by_seed"),
     }
     return FigureResult(
-        "table_iv", caption, data=data, tables={"md": md, "csv": table.to_csv()}, simulated=simulated
+        "table_iv",
+        caption,
+        data=data,
+        tables={"md": f"{caption}\n\n{body}", "csv": table.to_csv()},
+        simulated=simulated,
+        body_md=body,
     )
 
 
@@ -197,7 +193,7 @@ def table_facets(facets: dict[str, Any]) -> FigureResult:
         f"labelled plane on the test sweeps ({ours.n} planes), with the error mean ± std [mm], ours beside "
         f"the paper's ({PAPER_FACETS.n} planes: {PAPER_FACETS.within} within at 2.08 ± 2.63 mm)."
     )
-    md = f"{caption}\n\n{ours.markdown()}"
+    body = ours.markdown()
     csv_rows: list[list[Any]] = [
         [
             "group",
@@ -230,8 +226,9 @@ def table_facets(facets: dict[str, Any]) -> FigureResult:
         "table_facets",
         caption,
         data={"ours": ours.to_dict(), "paper": PAPER_FACETS.to_dict()},
-        tables={"md": md, "csv": _csv(csv_rows)},
+        tables={"md": f"{caption}\n\n{body}", "csv": _csv(csv_rows)},
         simulated=simulated,
+        body_md=body,
     )
 
 

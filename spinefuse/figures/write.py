@@ -60,8 +60,8 @@ def write_figures(results: Sequence[FigureResult], out_dir: str | Path, *, title
         md.append(f"## {r.name}\n")
         if r.figure is not None:
             md.append(f"![{r.name}]({r.name}.png)\n")
-        elif "md" in r.tables:
-            md.append(r.tables["md"].split("\n\n", 1)[-1])
+        elif r.body_md:
+            md.append(r.body_md)
         md.append(f"{r.caption}\n\nFiles: {links}\n")
         page.append(f"<h2>{html.escape(r.name)}</h2>")
         if r.figure is not None:

@@ -12,7 +12,8 @@ import pytest
 
 import spinefuse.fsutil as fsutil
 from spinefuse.cohort import group_rows, load_results, write_cohort_report
-from spinefuse.cohort.aggregate import REPORT_FILES, bmi_group
+from spinefuse.cohort.aggregate import bmi_group
+from spinefuse.cohort.render import REPORT_FILES
 from spinefuse.cohort.run import RUN_KIND
 from spinefuse.evaluate.levels import LEVELS, LevelScore, SessionScores
 
