@@ -2,8 +2,8 @@
 
 from __future__ import annotations
 
-from spinefuse.evaluate.facets import PAPER_FACETS
 from spinefuse.evaluate.levels import TableIV, TableIVRow
+from spinefuse.facet.evaluate import PAPER_FACETS
 from spinefuse.table import Table, html_table, markdown_table, md_cell
 
 
