@@ -9,6 +9,7 @@ import typer
 from rich.table import Table
 
 from spinefuse.checks import check_at_least
+from spinefuse.notice import simulated_notice
 
 from .common import (
     BackendOpt,
@@ -116,7 +117,7 @@ def analyze(
     if analysis.frame_scoring:
         console.print(f"frame CNN: {analysis.frame_scoring}", markup=False, soft_wrap=True)
     if analysis.simulated:
-        console.print("Data: SIMULATED session (spinefuse.sim), not a recording of a person.")
+        console.print(f"Data: {simulated_notice(1)}.")
     for warning in analysis.warnings:
         err_console.print(f"Warning: {warning}", markup=False)
     headers, rows = terminal_table(analysis)

@@ -12,6 +12,7 @@ from spinefuse.analyze import default_report_dir
 from spinefuse.errors import ConfigError
 from spinefuse.fusion.bundle import find_bundle
 from spinefuse.io import open_session
+from spinefuse.notice import SIMULATED
 from spinefuse.protocol import OPTIMAL_SPEED_MM_S
 from spinefuse.robot import SafetyLimits, run_capture
 from spinefuse.robot.protocol import Vec3
@@ -140,7 +141,7 @@ def capture(
             robot.close()
         session = open_session(path)
     meta = session.metadata
-    what = "SIMULATED capture" if meta.get("simulated") else "capture"
+    what = f"{SIMULATED} capture" if meta.get("simulated") else "capture"
     levels = len(session.labels.levels) if session.labels is not None else 0
     n_frames = len(session.frames) if session.frames is not None else 0
     console.print(

@@ -11,6 +11,7 @@ from rich.table import Table
 
 from spinefuse.checks import check_at_least
 from spinefuse.errors import ConfigError
+from spinefuse.notice import simulated_notice
 
 from .common import (
     EXIT_ERROR,
@@ -40,10 +41,10 @@ def _print_tables(report: CohortReport) -> None:
 
     results = report.results
     if results.simulated == "yes":
-        console.print("Data: SIMULATED sessions (spinefuse.sim), not recordings of people.")
+        console.print(f"Data: {simulated_notice()}.")
     elif results.simulated == "some":
         n = sum(1 for s in results.completed if s.simulated)
-        console.print(f"Data: {n} of {len(results.completed)} sessions are SIMULATED (spinefuse.sim).")
+        console.print(f"Data: {simulated_notice(n, len(results.completed))}.")
     table = Table("Group", "Method", "Sessions", "Correct", "Distance [mm]", title="Levels by BMI group")
     for row in report.rows:
         if row.grouping not in ("all", "bmi"):
@@ -150,7 +151,7 @@ def run_cmd(
         err_console.print("Error: no session could be analysed", markup=False)
         raise typer.Exit(EXIT_ERROR)
     if all(o.simulated for o in result.outcomes if o.ok):
-        console.print("Data: SIMULATED sessions (spinefuse.sim), not recordings of people.")
+        console.print(f"Data: {simulated_notice()}.")
     if report:
         with user_errors():
             written = write_cohort_report(result.out_dir)

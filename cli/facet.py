@@ -11,6 +11,7 @@ from rich.table import Table
 
 from spinefuse.errors import ConfigError
 from spinefuse.facet.evaluate import CLINICAL_THRESHOLD_MM, DEFAULT_MIN_SEPARATION_MM, SIDES
+from spinefuse.notice import simulated_notice
 
 from .common import console, print_json, progress_bar, user_errors
 
@@ -63,7 +64,7 @@ def facet(
         print_json(result.to_dict())
         return
     if result.simulated:
-        console.print("Data: SIMULATED session (spinefuse.sim), not a recording of a person.")
+        console.print(f"Data: {simulated_notice(1)}.")
     console.print(
         f"{result.source}: level {result.level or '?'}, {len(result.t_ns)} frames scored; "
         f"{result.first_side} side crossed first; planes ≥ {result.min_separation_mm:g} mm apart"

@@ -7,6 +7,8 @@ from typing import Annotated
 
 import typer
 
+from spinefuse.notice import SIMULATED
+
 from .common import console, progress_bar, user_errors
 
 
@@ -53,4 +55,4 @@ def reproduce(
     for stage, why in result.failed.items():
         console.print(f"{stage}: failed ({why})", markup=False)
     console.print(f"ran {', '.join(result.ran) or 'nothing'} in {result.wall_s:.0f} s", markup=False)
-    console.print(f"summary (SIMULATED): {result.summary}", markup=False)
+    console.print(f"summary ({SIMULATED}): {result.summary}", markup=False)

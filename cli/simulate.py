@@ -8,6 +8,7 @@ from typing import Annotated
 import typer
 
 from spinefuse.errors import ConfigError
+from spinefuse.notice import SIMULATED
 from spinefuse.protocol import OPTIMAL_SPEED_MM_S
 from spinefuse.sim.cohort import CohortSpec, simulate_cohort
 from spinefuse.sim.corruptions import CorruptionRates
@@ -91,7 +92,7 @@ def session_cmd(
             )
     subject = result.subject
     console.print(
-        f"wrote {result.path}: SIMULATED subject {subject.subject_id} (BMI {subject.bmi}, "
+        f"wrote {result.path}: {SIMULATED} subject {subject.subject_id} (BMI {subject.bmi}, "
         f"{subject.sex}), {force:g} N, {result.metadata['speed_mm_s']:g} mm/s, {result.duration_s:.1f} s, "
         f"{result.n_frames} frames, {len(result.labels['levels'])} labelled levels, family {fam.name}"
     )
@@ -132,4 +133,4 @@ def cohort_cmd(
                 progress=lambda done, total: bar.update(task, completed=done, total=total),
                 family=None if family is None else get_family(family),
             )
-    console.print(f"wrote SIMULATED cohort {manifest} (family {family or 'none'})")
+    console.print(f"wrote {SIMULATED} cohort {manifest} (family {family or 'none'})")

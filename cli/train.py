@@ -9,6 +9,7 @@ import typer
 
 from spinefuse.checks import check_at_least, check_option, check_options
 from spinefuse.models.frames import TRAINING_MODES
+from spinefuse.notice import simulated_notice
 from spinefuse.train.cnn import CNNTrainConfig
 from spinefuse.train.cnn_study import run_cnn_study, study_folds, table_ii_markdown, table_iii_markdown
 
@@ -86,7 +87,7 @@ def cnn_cmd(
             )
     assert result.best is not None and result.test is not None
     if result.simulated:
-        console.print("Data: SIMULATED sessions (spinefuse.sim), not recordings of people.")
+        console.print(f"Data: {simulated_notice()}.")
     console.print(table_ii_markdown(result, folds_used), markup=False)
     console.print(table_iii_markdown(result.test, result.best), markup=False)
     console.print(f"checkpoint: {result.checkpoint}; tables in {out / 'tables.md'}")
@@ -153,7 +154,7 @@ def fusion_cmd(
                 ),
             )
     if data.simulated:
-        console.print("Data: SIMULATED sessions (spinefuse.sim), not recordings of people.")
+        console.print(f"Data: {simulated_notice()}.")
     console.print(table_iv_markdown(study, 0), markup=False)
     console.print(f"all seeds: {out / 'fusion.md'}")
 
@@ -193,7 +194,7 @@ def default_cmd(
             )
         trained_on = read_trained_on(path)
     held_out = trained_on["held_out"]
-    console.print("Trained on SIMULATED sessions (spinefuse.sim), not recordings of people.")
+    console.print(f"Trained on {simulated_notice()}.")
     console.print(f"families trained on: {', '.join(trained_on['families'])}")
     console.print(f"held-out frame CNN accuracy: {held_out['frame_cnn_accuracy']:.3f}")
     for variant, r in held_out["localisers"].items():
@@ -253,7 +254,7 @@ def facet_cmd(
                 ),
             )
     if result.simulated:
-        console.print("Data: SIMULATED sessions (spinefuse.sim), not recordings of people.")
+        console.print(f"Data: {simulated_notice()}.")
     console.print(result.table.markdown(), markup=False, soft_wrap=True)
     console.print(
         f"test facet-frame accuracy {result.test_frames['accuracy']:.3f}; mean plane error "

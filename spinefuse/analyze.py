@@ -33,6 +33,7 @@ from .fusion.sequence import CHANNEL_NAMES, CHANNELS, VARIANTS, Sequence1D, Vari
 from .io import Labels, OpenOptions, Session, open_session
 from .io.fingerprint import input_sha256
 from .models.scoring import ScoringConfig
+from .notice import SIMULATED
 from .progress import StageProgress
 from .signals.convention import ConventionChoice, check_choice
 from .signals.grid import position_along_mm
@@ -418,7 +419,9 @@ def analyze_session(
     warnings += range_warnings(scan, bundle.trained_ranges, options.ranges)
     simulated = bool(session.metadata.get("simulated", False))
     if bundle.trained_on_simulated and not simulated:
-        warnings.append("the models were trained on SIMULATED sessions only; this recording is not simulated")
+        warnings.append(
+            f"the models were trained on {SIMULATED} sessions only; this recording is not simulated"
+        )
     return Analysis(
         source=path,
         input_sha256=digest,

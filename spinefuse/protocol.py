@@ -11,12 +11,13 @@ record it as `sweep_first_side` in the session metadata; `spinefuse.facet` names
 from __future__ import annotations
 
 from .errors import ConfigError
+from .paper import SETPOINT_RULE, table_i
 
-BMI_THRESHOLD = 23.0
-"""BMI [kg/m²] from which the higher set point is used."""
-LOW_SETPOINT_N = 10.0
-HIGH_SETPOINT_N = 15.0
-OPTIMAL_SPEED_MM_S = 20.0
+BMI_THRESHOLD = SETPOINT_RULE.bmi_threshold
+"""BMI [kg/m²] from which the higher set point is used (`paper.SETPOINT_RULE`)."""
+LOW_SETPOINT_N = SETPOINT_RULE.low_n
+HIGH_SETPOINT_N = SETPOINT_RULE.high_n
+OPTIMAL_SPEED_MM_S = SETPOINT_RULE.optimal_speed_mm_s
 """The paper's optimal scan speed [mm/s] (its test sessions)."""
 
 SCAN_ACCEL_MM_S2 = 80.0
@@ -26,10 +27,10 @@ SCAN_SETTLE_S = 1.0
 SCAN_HOLD_END_S = 0.5
 """Time in contact after the scan stops [s]."""
 
-SWEEP_SPEED_MM_S = 5.0
-"""Speed of the paramedian-sagittal facet sweep [mm/s]."""
-SWEEP_SETPOINT_N = 2.0
-"""Contact-force set point of the facet sweep [N]."""
+SWEEP_SPEED_MM_S = table_i(3).speeds_mm_s[0]
+"""Speed of the paramedian-sagittal facet sweep [mm/s] (Table I, Dataset 3)."""
+SWEEP_SETPOINT_N = table_i(3).setpoints_n[0]
+"""Contact-force set point of the facet sweep [N] (Table I, Dataset 3)."""
 SWEEP_ACCEL_MM_S2 = 20.0
 """Acceleration and deceleration of the facet sweep [mm/s²]."""
 SWEEP_HALF_WIDTH_MM = 35.0

@@ -30,6 +30,8 @@ from .checks import check_option
 from .errors import ConfigError, DocumentError, SpinefuseError
 from .fsutil import read_json, write_atomic
 from .log import logger
+from .notice import REPRODUCE_NOTICE, SIMULATED, SIMULATOR
+from .paper import CV_FOLDS, TABLE_I, TABLE_II, table_i
 from .progress import StageProgress
 from .table import Table, markdown_table
 from .train.cnn import CNNTrainConfig
@@ -60,14 +62,15 @@ class ReproduceConfig:
     """The preset these settings started from (recorded as ``preset``)."""
     quick: bool = False
     seed: int = 0
-    subjects: tuple[tuple[int, int], ...] = ((1, 19), (2, 13), (3, 19))
+    subjects: tuple[tuple[int, int], ...] = tuple((row.dataset, row.subjects) for row in TABLE_I)
     """(dataset, subjects) pairs: the paper's Table I."""
-    setpoints_n: tuple[float, ...] = (2.0, 10.0, 15.0)
-    speeds_mm_s: tuple[float, ...] = (12.0, 20.0, 40.0)
+    setpoints_n: tuple[float, ...] = table_i(2).setpoints_n
+    speeds_mm_s: tuple[float, ...] = table_i(2).speeds_mm_s
     frame_size: tuple[int, int] = (800, 600)
     workers: int = 1
-    architectures: tuple[str, ...] = ("resnet18", "densenet121", "vgg11_bn")
-    folds: int = 5
+    architectures: tuple[str, ...] = tuple(TABLE_II)
+    """The paper's Table II architectures."""
+    folds: int = CV_FOLDS
     cnn: CNNTrainConfig = field(default_factory=lambda: CNNTrainConfig(mode="random"))
     """Base CNN settings; without ImageNet weights (`cnn.imagenet`) only random init is trained."""
     fusion: FusionTrainConfig = field(default_factory=FusionTrainConfig)
@@ -349,7 +352,7 @@ def _bundle(out: Path, config: ReproduceConfig) -> None:
         frame_cnn=cnn,
         trained_on={
             "simulated": True,
-            "description": "SIMULATED sessions from spinefuse.sim (spinefuse reproduce); not people",
+            "description": f"{SIMULATED} sessions from {SIMULATOR} (spinefuse reproduce); not people",
             "seeds": chosen,
             "seed_choice": "most validation levels correct, then lowest validation loss (fusion.json)",
             "config": config.to_dict(),
@@ -400,10 +403,8 @@ def _summary(out: Path, config: ReproduceConfig, log: _Log) -> None:
     from .figures import table_facets, table_ii, table_iii, table_iv_result
 
     lines = [
-        "# spinefuse reproduce: SIMULATED results beside the paper's\n",
-        "**SIMULATED**: every number below comes from sessions simulated by spinefuse.sim, not from "
-        "recordings of people; they check that the pipeline runs end to end and behaves like the paper's, "
-        "they are not a replication of its clinical results.\n",
+        f"# spinefuse reproduce: {SIMULATED} results beside the paper's\n",
+        REPRODUCE_NOTICE + "\n",
         f"Preset: {config.preset_name}{' (quick)' if config.quick else ''}. Settings: {config.describe()}.\n",
     ]
     if config.quick:

@@ -23,13 +23,14 @@ from pathlib import Path
 from typing import Any, NamedTuple
 
 from ..errors import ConfigError
-from ..evaluate.levels import PAPER_TABLE_IV, SessionScores, scores_from_dict, table_iv
+from ..evaluate.levels import SessionScores, scores_from_dict, table_iv
+from ..paper import TABLE_IV
 from ..protocol import BMI_THRESHOLD, is_optimal
 from .cache import RESULT_FILE
 from .run import RUN_KIND, SUMMARY_FILE
 
-METHODS: tuple[str, ...] = tuple(PAPER_TABLE_IV)
-"""force, us, fusion: the paper's order."""
+METHODS: tuple[str, ...] = tuple(TABLE_IV)
+"""force, us, fusion: the paper's order (`paper.TABLE_IV`)."""
 GROUPINGS: tuple[str, ...] = ("all", "split", "subject", "bmi", "set point", "speed", "parameters")
 UNKNOWN = "unknown"
 

@@ -48,6 +48,7 @@ import numpy.typing as npt
 
 from ..errors import InputError, SchemaError
 from ..io.session import Labels, LevelSegment
+from ..paper import OVERLAP_THRESHOLD, TABLE_IV, LevelResult
 from ..table import Table, markdown_table
 from .segments import (
     OVERLAPS,
@@ -77,7 +78,7 @@ LEVEL_BG_CLASSES: tuple[int, ...] = (BACKGROUND, GAP)
 """Classes left out of the segment metrics (F1@k, edit) for level localisation."""
 NON_LUMBAR_LEVELS: frozenset[str] = frozenset({"S1", "T12"})
 """Level names data_schema allows that are not scored; their samples are background."""
-CORRECT_IOU = 0.5
+CORRECT_IOU = OVERLAP_THRESHOLD
 """A level is correct when its IoU is strictly greater than this."""
 
 
@@ -400,21 +401,10 @@ def score_session(
     )
 
 
-class PaperRow(NamedTuple):
-    """One method's row of the paper's Table IV: correct / levels and distance mean ± std [mm]."""
-
-    n_correct: int
-    n_levels: int
-    distance_mean_mm: float
-    distance_std_mm: float
-
-
-PAPER_TABLE_IV: dict[str, PaperRow] = {
-    "force": PaperRow(18, 20, 5.97, 5.91),
-    "us": PaperRow(16, 20, 3.22, 3.07),
-    "fusion": PaperRow(20, 20, 3.47, 2.78),
-}
-"""Tirindelli et al., Table IV: 5 unseen subjects, 20 levels."""
+PaperRow = LevelResult
+"""One method's row of the paper's Table IV (`spinefuse.paper.LevelResult`)."""
+PAPER_TABLE_IV: Mapping[str, PaperRow] = TABLE_IV
+"""Tirindelli et al., Table IV: 5 unseen subjects, 20 levels (`spinefuse.paper.TABLE_IV`)."""
 METHOD_NAMES: dict[str, str] = {"force": "Force", "us": "US", "fusion": "Fusion"}
 DECODED = "decoded"
 """Table IV rows of levels decoded under the anatomical order (`evaluate.decode`)."""

@@ -39,6 +39,7 @@ from typing import Any, NamedTuple
 from ..errors import ConfigError
 from ..io.session import Labels
 from ..log import logger
+from ..notice import UNSEEN_STUDY_NOTICE, simulated_title
 from ..progress import StageProgress
 from ..table import Table, markdown_table
 from .levels import (
@@ -54,11 +55,8 @@ from .levels import (
 METHODS: tuple[str, ...] = ("force", "us", "fusion")
 """The methods of Table IV, in its order."""
 NA = "n/a"
-SIMULATED_NOTICE = (
-    "**SIMULATED.** Every session below was written by spinefuse's simulator (`spinefuse.sim`); none is a "
-    "recording of a person. These figures say how the bundle copes with conditions its training did not "
-    "contain, on simulated data; they are not clinical accuracy."
-)
+SIMULATED_NOTICE = UNSEEN_STUDY_NOTICE
+"""The study's notice (`notice.UNSEEN_STUDY_NOTICE`)."""
 APPLIED, REACTION = "applied", "reaction"
 
 
@@ -699,7 +697,7 @@ def study_markdown(study: UnseenStudy, command: str = "", note: str = "") -> str
     recipe = ", ".join(f"{k} {v}" for k, v in b.recipe.items() if not isinstance(v, dict)) or "not recorded"
     made_by = f", created by `{b.created_by}`" if b.created_by else ""
     lines = [
-        "# Unseen randomisation families (SIMULATED)\n",
+        f"# {simulated_title('Unseen randomisation families', True)}\n",
         SIMULATED_NOTICE + "\n",
         "## What ran\n",
         f"- Bundle: `{b.root}`, models sha256 `{b.models_sha256}` (weights hashes, architectures and "

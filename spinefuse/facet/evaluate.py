@@ -21,8 +21,8 @@ right …' makes 'left' the first side, anything else 'right', as the simulator'
 Scoring (the paper): the error of a plane is the absolute distance [mm] along the sweep between the
 detected and the labelled plane of the same side; a plane within 5 mm is clinically effective. The paper,
 4 test subjects × 5 vertebrae × 2 facets = 40: 37/40 within 5 mm at 2.08 ± 2.63 mm, the other 3 at
-8.43 ± 8.98 mm. Standard deviations here are numpy's population std (`ddof=0`) unless told otherwise; the
-paper does not say which.
+8.43 ± 8.98 mm (`spinefuse.paper.FACETS`). Standard deviations here are numpy's population std (`ddof=0`)
+unless told otherwise; the paper does not say which.
 """
 
 from __future__ import annotations
@@ -37,6 +37,7 @@ import numpy.typing as npt
 from ..errors import ConfigError, InputError, SignalError
 from ..io.session import FacetPlane
 from ..log import logger
+from ..paper import FACETS
 from ..protocol import SIDES as SIDES
 from ..protocol import other_side
 from ..table import Table, markdown_table
@@ -46,7 +47,7 @@ FloatArray = npt.NDArray[np.float64]
 DEFAULT_MIN_SEPARATION_MM = 15.0
 """Default minimum distance [mm] between the two planes: about half the smallest expected distance
 between a vertebra's left and right facet joints (simulated 28–40 mm)."""
-CLINICAL_THRESHOLD_MM = 5.0
+CLINICAL_THRESHOLD_MM = FACETS.threshold_mm
 """A facet plane within this distance [mm] of the labelled one is clinically effective (the paper)."""
 
 
@@ -255,16 +256,8 @@ def _fmt(mean: float | None, std: float | None) -> str:
     return f"{mean:.2f} ± {std:.2f}" if std is not None else f"{mean:.2f}"
 
 
-PAPER_FACETS = FacetTable(
-    n=40,
-    within=37,
-    within_mean_mm=2.08,
-    within_std_mm=2.63,
-    beyond=3,
-    beyond_mean_mm=8.43,
-    beyond_std_mm=8.98,
-)
-"""The paper's facet result: 4 test subjects × 5 vertebrae × 2 facets."""
+PAPER_FACETS = FacetTable(**FACETS._asdict())
+"""The paper's facet result (`spinefuse.paper.FACETS`): 4 test subjects × 5 vertebrae × 2 facets."""
 
 
 def facet_table(

@@ -34,6 +34,7 @@ from ..io import Labels, Session, open_session
 from ..models.checkpoint import load_state, save_tensors
 from ..models.frames import Preprocessing
 from ..models.scoring import ScoringConfig, load_frame_model
+from ..notice import data_description
 from ..progress import CountProgress, StageProgress
 from ..table import Table, markdown_table
 from ..train.cnn import CNNTrainConfig, RunResult, evaluate_checkpoint, train_model
@@ -352,11 +353,7 @@ def _detect_on(
 
 def facets_markdown(result: FacetTrainResult, manifest: Path | str | None = None) -> str:
     """The paper's facet result beside ours, the chance baseline, the frame accuracy and every plane."""
-    data = (
-        "SIMULATED sessions (spinefuse.sim), not recordings of people"
-        if result.simulated
-        else "recorded sessions"
-    )
+    data = data_description(result.simulated)
     test_subjects = next((v for k, v in result.subjects.items() if k.endswith("test")), [])
     n_sweeps = len({d["session_id"] for d in result.detections})
     acc = result.test_frames

@@ -18,6 +18,7 @@ import numpy.typing as npt
 from ..config import Config
 from ..errors import SignalError
 from ..io import Session, open_session
+from ..notice import SIMULATED, simulated_caption
 from ..signals.force import metadata_sensor_yaw_deg, tangential_component
 from ..signals.grid import fit_spine_axis, position_along_mm
 from ..sim.anatomy import Subject, sample_subject
@@ -119,7 +120,7 @@ def figure_force_vs_setpoint(config: ForceFigureConfig | None = None) -> FigureR
                 ax.text(
                     v.centre_mm, 0.92, v.level, ha="center", fontsize=7, transform=ax.get_xaxis_transform()
                 )
-            ax.set_title(f"{subject.subject_id}: SIMULATED subject, BMI {subject.bmi:g}")
+            ax.set_title(f"{subject.subject_id}: {SIMULATED} subject, BMI {subject.bmi:g}")
             ax.set_ylabel("tangential force Fy [N]")
             ax.legend(loc="lower left", ncol=len(config.setpoints_n))
             groups.append(
@@ -141,7 +142,7 @@ def figure_force_vs_setpoint(config: ForceFigureConfig | None = None) -> FigureR
         for g in groups
     )
     caption = (
-        "SIMULATED data. Tangential force Fy along the lumbar spine at set points "
+        f"{simulated_caption(True)}Tangential force Fy along the lumbar spine at set points "
         f"{', '.join(f'{f:g}' for f in config.setpoints_n)} N ({config.speed_mm_s:g} mm/s) for a "
         f"subject with BMI < 23 ({config.bmis[0]:g}) and one with BMI > 23 ({config.bmis[1]:g}). A higher "
         f"set point gives sharper vertebral spikes (mean peak-to-peak Fy over the spinous processes: {amp})."
@@ -175,13 +176,13 @@ def figure_force_over_vertebra(config: ForceFigureConfig | None = None) -> Figur
     ax.set_xlabel("position along the scan [mm]")
     ax.set_ylabel("force [N]")
     ax.set_title(
-        f"SIMULATED force over one vertebra ({vertebra.level}, {config.vertebra_setpoint_n:g} N, "
+        f"{SIMULATED} force over one vertebra ({vertebra.level}, {config.vertebra_setpoint_n:g} N, "
         f"{config.speed_mm_s:g} mm/s)"
     )
     ax.legend()
     mark_simulated(fig, True)
     caption = (
-        f"SIMULATED data. Force over a single vertebra ({vertebra.level} of a subject with BMI "
+        f"{simulated_caption(True)}Force over a single vertebra ({vertebra.level} of a subject with BMI "
         f"{subject.bmi:g}, {config.vertebra_setpoint_n:g} N, {config.speed_mm_s:g} mm/s): over flat back the "
         "reaction force is along z; over the spinous process the tangential component Fy rises, crosses "
         "back at the apex and reverses sign on the far side."

@@ -5,6 +5,8 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Any
 
+from ..notice import simulated_caption
+
 if TYPE_CHECKING:
     from matplotlib.figure import Figure
 
@@ -46,4 +48,5 @@ def skipped(name: str, caption: str, missing: str, why: str | None = None) -> Fi
 
 
 def sim_prefix(simulated: bool) -> str:
-    return "SIMULATED data. " if simulated else ""
+    """'SIMULATED data. ' before a simulated result's caption (`notice.simulated_caption`)."""
+    return simulated_caption(simulated)

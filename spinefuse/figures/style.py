@@ -5,6 +5,7 @@ from __future__ import annotations
 
 from typing import TYPE_CHECKING, Any
 
+from ..notice import SIMULATED
 from ..report.colours import LEVEL_COLOURS, SIGNAL_COLOURS
 
 if TYPE_CHECKING:
@@ -21,8 +22,6 @@ __all__ = [
     "new_figure",
 ]
 
-SIMULATED = "SIMULATED"
-"""The mark every figure, table and summary made from simulated data carries."""
 METHOD_COLOURS: dict[str, str] = {
     "force": SIGNAL_COLOURS["force"],
     "us": SIGNAL_COLOURS["us"],

@@ -12,8 +12,9 @@ import numpy as np
 
 from ..evaluate.levels import METHOD_NAMES, scores_from_dict, table_iv
 from ..facet.evaluate import PAPER_FACETS, FacetTable
+from ..paper import FACETS, TABLE_II, TABLE_III
 from ..table import Table, markdown_table
-from ..train.cnn_study import MODE_TITLES, PAPER_TABLE_II, confusion_table
+from ..train.cnn_study import MODE_TITLES, confusion_table
 from .result import FigureResult, sim_prefix
 
 
@@ -40,7 +41,7 @@ def table_ii(study: dict[str, Any]) -> FigureResult:
             cell = row.get(mode)
             if not isinstance(cell, dict):
                 continue
-            paper = PAPER_TABLE_II.get(arch, {}).get(mode)
+            paper = TABLE_II[arch].get(mode) if arch in TABLE_II else None
             rows.append(
                 {
                     "architecture": arch,
@@ -90,18 +91,22 @@ def table_ii(study: dict[str, Any]) -> FigureResult:
 
 
 def table_iii(study: dict[str, Any]) -> FigureResult:
-    """Table III: the confusion matrix of the best CNN on the test subjects (paper: 0.938, n 1,392)."""
+    """Table III: the confusion matrix of the best CNN on the test subjects, beside `paper.TABLE_III`."""
     simulated = bool(study.get("simulated"))
     test, best = study["test"], study.get("best") or ["?", "?"]
     (gg, gv), (vg, vv) = test["confusion"]
     caption = (
         f"{sim_prefix(simulated)}Table III: confusion matrix of the best frame CNN ({best[0]}, "
         f"{MODE_TITLES.get(best[1], best[1])}) on the test subjects: accuracy {test['accuracy']:.3f} over "
-        f"n = {test['n']} frames (paper: ResNet18 fine-tuned, 0.938 over n = 1,392)."
+        f"n = {test['n']} frames (paper: ResNet18 fine-tuned, {TABLE_III.accuracy:.3f} over "
+        f"n = {TABLE_III.n_frames:,})."
     )
     accuracy = Table.of(
         ("", "ours", "paper"),
-        (("accuracy", f"{test['accuracy']:.3f}", "0.938"), ("frames", test["n"], "1392")),
+        (
+            ("accuracy", f"{test['accuracy']:.3f}", f"{TABLE_III.accuracy:.3f}"),
+            ("frames", test["n"], str(TABLE_III.n_frames)),
+        ),
     )
     confusion = confusion_table(test["confusion"])
     body = f"{markdown_table(confusion)}\n\n{markdown_table(accuracy)}\n"
@@ -111,7 +116,7 @@ def table_iii(study: dict[str, Any]) -> FigureResult:
             ["gap", gg, gv],
             ["vertebra", vg, vv],
             ["accuracy", test["accuracy"], ""],
-            ["paper_accuracy", 0.938, ""],
+            ["paper_accuracy", TABLE_III.accuracy, ""],
         ]
     )
     data = {
@@ -119,7 +124,7 @@ def table_iii(study: dict[str, Any]) -> FigureResult:
         "accuracy": test["accuracy"],
         "n": test["n"],
         "best": best,
-        "paper_accuracy": 0.938,
+        "paper_accuracy": TABLE_III.accuracy,
     }
     return FigureResult(
         "table_iii",
@@ -191,7 +196,8 @@ def table_facets(facets: dict[str, Any]) -> FigureResult:
     caption = (
         f"{sim_prefix(simulated)}Facet planes detected within / beyond {ours.threshold_mm:g} mm of the "
         f"labelled plane on the test sweeps ({ours.n} planes), with the error mean ± std [mm], ours beside "
-        f"the paper's ({PAPER_FACETS.n} planes: {PAPER_FACETS.within} within at 2.08 ± 2.63 mm)."
+        f"the paper's ({FACETS.n} planes: {FACETS.within} within at {FACETS.within_mean_mm:.2f} ± "
+        f"{FACETS.within_std_mm:.2f} mm)."
     )
     body = ours.markdown()
     csv_rows: list[list[Any]] = [
@@ -262,7 +268,7 @@ def figure_facet_errors(facets: dict[str, Any]) -> FigureResult:
     within = int(np.sum(errors < threshold))
     caption = (
         f"{sim_prefix(simulated)}Facet-plane error of every test plane: {within}/{len(dets)} within "
-        f"{threshold:g} mm (paper: 37/40 at 2.08 ± 2.63 mm, the other 3 at 8.43 ± 8.98 mm); bars coloured by "
+        f"{threshold:g} mm (paper: {FACETS.within_text}, the other {FACETS.beyond_text}); bars coloured by "
         "level."
     )
     data = {

@@ -10,8 +10,9 @@ from collections.abc import Sequence
 from pathlib import Path
 
 from ..fsutil import write_atomic
+from ..notice import SIMULATED
 from .result import FigureResult
-from .style import RC, SIMULATED
+from .style import RC
 
 FIGURE_FORMATS = ("pdf", "svg", "png")
 INDEX_MD = "index.md"

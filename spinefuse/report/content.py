@@ -12,6 +12,7 @@ from typing import TYPE_CHECKING, Any
 
 from ..evaluate.levels import CORRECT_IOU, LEVELS, table_iv
 from ..fusion.localiser import RELIANCE_MIN_DROP
+from ..notice import SESSION_BANNER
 from ..table import Table
 from .document import session_name
 
@@ -52,10 +53,8 @@ class Image:
 
 Block = Heading | Paragraph | Banner | Bullets | Table | Image
 
-SIMULATED_BANNER = (
-    "SIMULATED: this session comes from spinefuse's simulator, not from a person. The results show what "
-    "the software does on synthetic data; they say nothing about clinical accuracy."
-)
+SIMULATED_BANNER = SESSION_BANNER
+"""The banner of a simulated session's report (`notice.SESSION_BANNER`)."""
 NOT_PREDICTED = "–"
 
 

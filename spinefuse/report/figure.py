@@ -12,6 +12,7 @@ from typing import TYPE_CHECKING, Any
 
 from ..evaluate.levels import LEVEL_CLASSES, cell_edges_mm, lumbar_extents
 from ..evaluate.segments import segments_from_classes
+from ..notice import simulated_title
 from .colours import LEVEL_COLOURS, SIGNAL_COLOURS
 from .document import session_name
 
@@ -80,7 +81,7 @@ def figure_data(analysis: Analysis) -> dict[str, Any]:
             }
         )
     sig = analysis.signals
-    title = f"{session_name(analysis)}{' (SIMULATED)' if analysis.simulated else ''}"
+    title = simulated_title(session_name(analysis), analysis.simulated)
     return {
         "title": title,
         "simulated": analysis.simulated,

@@ -7,6 +7,7 @@ import base64
 from html import escape
 from typing import TYPE_CHECKING
 
+from ..notice import simulated_title
 from ..table import Table, html_table
 from .colours import LEVEL_COLOURS
 from .content import Banner, Block, Bullets, Heading, Image, Paragraph, report_blocks
@@ -63,5 +64,5 @@ def render_html(blocks: list[Block], png_bytes: bytes, title: str) -> str:
 def report_html(analysis: Analysis, png_bytes: bytes) -> str:
     """The report as one self-contained HTML page (the content of `report_markdown`), with the figure
     `png_bytes` (e.g. `figure.figure_png(analysis)`) embedded."""
-    title = f"spinefuse report: {session_name(analysis)}{' (SIMULATED)' if analysis.simulated else ''}"
+    title = simulated_title(f"spinefuse report: {session_name(analysis)}", analysis.simulated)
     return render_html(report_blocks(analysis), png_bytes, title)

@@ -24,6 +24,7 @@ from scipy.spatial.transform import Rotation, Slerp
 from ..checks import check_option
 from ..errors import ConfigError, SignalError
 from ..io.session import PoseTrack, Session, WrenchTrack
+from ..paper import AUTHORS_FORCE_FILTER, AUTHORS_PAIRING_RATE_HZ, FORCE_FILTER
 from .contact import SteadyContact, SteadyContactConfig, steady_contact
 from .convention import (
     ConventionChoice,
@@ -58,11 +59,11 @@ class ForceFilterConfig:
 
     name: str = "paper"
     domain: FilterDomain = "time"
-    drift_cutoff: float = 0.05
+    drift_cutoff: float = FORCE_FILTER.drift_cutoff
     """Cut-off of the low-pass whose output is subtracted as drift [Hz | cycles/mm | × Nyquist]."""
-    lowpass_cutoff: float = 0.3
+    lowpass_cutoff: float = FORCE_FILTER.lowpass_cutoff
     """Cut-off of the smoothing low-pass [Hz | cycles/mm | × Nyquist]."""
-    order: int = 2
+    order: int = FORCE_FILTER.order
     zero_phase: bool = True
     """True: `sosfiltfilt` (offline, no shift, −6 dB at the cut-off); False: causal `sosfilt` (−3 dB, lag)."""
     normalised: bool = False
@@ -132,10 +133,11 @@ class ForceFilterConfig:
             return cls(
                 name="authors-code",
                 domain="space",
-                drift_cutoff=0.01,
-                lowpass_cutoff=0.05,
-                normalised=True,
-                pairing_rate_hz=30.0,
+                drift_cutoff=AUTHORS_FORCE_FILTER.drift_cutoff,
+                lowpass_cutoff=AUTHORS_FORCE_FILTER.lowpass_cutoff,
+                order=AUTHORS_FORCE_FILTER.order,
+                normalised=AUTHORS_FORCE_FILTER.normalised,
+                pairing_rate_hz=AUTHORS_PAIRING_RATE_HZ,
                 note="mariatirindelli/FacetJointNavigation: force paired with the 30 fps image stream, "
                 "interpolated on an equally spaced position grid with as many points as samples, then "
                 "butter(2, Wn) + filtfilt with Wn = 0.01 (drift, subtracted) and 0.05 (smoothing) of that "

@@ -28,6 +28,7 @@ import numpy.typing as npt
 from ..checks import check_option
 from ..errors import ConfigError, SignalError
 from ..io.session import ScalarTrack, Session
+from ..paper import AUTHORS_US_FILTER, US_FILTER
 from .filters import FilterDomain, check_filter_settings, cutoff_unit, lowpass
 from .grid import SpatialGrid, SpineAxis, fit_spine_axis, make_grid, position_along_mm, resample
 
@@ -50,9 +51,9 @@ class UltrasoundFilterConfig:
 
     name: str = "paper"
     domain: FilterDomain = "time"
-    lowpass_cutoff: float = 0.3
+    lowpass_cutoff: float = US_FILTER.lowpass_cutoff
     """Cut-off of the low-pass [Hz | cycles/mm | × Nyquist]."""
-    order: int = 2
+    order: int = US_FILTER.order
     zero_phase: bool = True
     """True: `sosfiltfilt` (offline, no shift, gain 0.5 at the cut-off); False: causal (1/√2, lag)."""
     normalised: bool = False
@@ -98,8 +99,9 @@ class UltrasoundFilterConfig:
             return cls(
                 name=name,
                 domain="space",
-                lowpass_cutoff=0.05,
-                normalised=True,
+                lowpass_cutoff=AUTHORS_US_FILTER.lowpass_cutoff,
+                order=AUTHORS_US_FILTER.order,
+                normalised=AUTHORS_US_FILTER.normalised,
                 note="mariatirindelli/FacetJointNavigation: probabilities interpolated on an equally spaced "
                 "position grid with one point per frame, then butter(2, 0.05) + filtfilt.",
             )

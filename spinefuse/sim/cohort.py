@@ -29,6 +29,8 @@ from ..checks import check_option
 from ..config import Config
 from ..errors import ConfigError
 from ..fsutil import write_json
+from ..notice import SIMULATED, SIMULATOR
+from ..paper import SPLITS, table_i
 from ..progress import CountProgress
 from ..protocol import SWEEP_SETPOINT_N, SWEEP_SPEED_MM_S
 from .anatomy import LEVELS, AnatomyRanges, Subject, sample_subject
@@ -40,8 +42,9 @@ from .session import SimulationConfig, simulate_session
 FAMILY_FILE = "family.json"
 """Written beside the manifest of a family's cohort: the family's name, description and ranges."""
 
-PAPER_SPLITS = {19: (12, 3, 4), 13: (7, 2, 4)}
-"""Train/val/test subject counts of the paper (Datasets 1 and 3: 19 subjects; Dataset 2: 13)."""
+PAPER_SPLITS = {table_i(dataset).subjects: split for dataset, split in SPLITS.items()}
+"""Train/val/test subject counts of the paper by cohort size (`paper.SPLITS`; Datasets 1 and 3: 19
+subjects; Dataset 2: 13)."""
 
 
 @dataclass(frozen=True)
@@ -64,8 +67,8 @@ class CohortSpec(Config):
 
     datasets: tuple[int, ...] = (1, 2, 3)
     subjects: dict[int, int] | None = None
-    setpoints_n: tuple[float, ...] = (2.0, 10.0, 15.0)
-    speeds_mm_s: tuple[float, ...] = (12.0, 20.0, 40.0)
+    setpoints_n: tuple[float, ...] = table_i(2).setpoints_n
+    speeds_mm_s: tuple[float, ...] = table_i(2).speeds_mm_s
 
     PRESETS: ClassVar[tuple[str, ...]] = ("paper",)
 
@@ -82,8 +85,8 @@ class CohortSpec(Config):
         return cls(datasets=tuple(datasets), subjects=subjects)
 
     def n_subjects(self, dataset: int) -> int:
-        default = {1: 19, 2: 13, 3: 19}[dataset]
-        return (self.subjects or {}).get(dataset, default)
+        """The subjects of `dataset`: as given, else the paper's Table I count."""
+        return (self.subjects or {}).get(dataset, table_i(dataset).subjects)
 
 
 def plan_cohort(
@@ -122,7 +125,8 @@ def _protocols(
     spec: CohortSpec, dataset: int, subject: Subject
 ) -> list[tuple[ScanProtocol, str, str | None]]:
     if dataset == 1:
-        return [(ScanProtocol(force_setpoint_n=2.0, speed_mm_s=20.0), "scan-2N-20mms", None)]
+        f, v = table_i(1).setpoints_n[0], table_i(1).speeds_mm_s[0]
+        return [(ScanProtocol(force_setpoint_n=f, speed_mm_s=v), f"scan-{f:g}N-{v:g}mms", None)]
     if dataset == 2:
         return [
             (ScanProtocol(force_setpoint_n=f, speed_mm_s=v), f"scan-{f:g}N-{v:g}mms", None)
@@ -264,7 +268,7 @@ def _manifest(
         "schema_version": 1,
         "name": f"spinefuse simulated cohort (seed {seed})",
         "description": (
-            "SIMULATED data from spinefuse.sim mirroring Table I of the Force-Ultrasound Fusion paper "
+            f"{SIMULATED} data from {SIMULATOR} mirroring Table I of the Force-Ultrasound Fusion paper "
             f"(datasets {', '.join(map(str, spec.datasets))}); frames {frame_size[0]}×{frame_size[1]} px. "
             "Not recordings of people."
         ),

@@ -38,6 +38,7 @@ from ..fusion.ranges import ranges_of_sessions
 from ..fusion.sequence import VARIANTS, Sequence1D, Variant
 from ..io import open_session
 from ..models.scoring import load_frame_model
+from ..notice import SIMULATED
 from ..progress import StageProgress
 from ..signals.settings import SignalSettings
 from .cnn import CNNTrainConfig, evaluate_checkpoint, train_model
@@ -297,7 +298,7 @@ def train_bundle(
         trained_on={
             "simulated": simulated,
             "description": f"labelled sessions of {manifest_path.name}"
-            + (" (SIMULATED)" if simulated else ""),
+            + (f" ({SIMULATED})" if simulated else ""),
             "manifest": str(manifest_path.resolve()),
             "recipe": config.to_dict(),
             "subjects": split,

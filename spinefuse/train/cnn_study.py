@@ -24,20 +24,16 @@ from ..checks import check_options
 from ..errors import ConfigError
 from ..fsutil import write_atomic
 from ..models.frames import TRAINING_MODES, TrainingMode, architecture
+from ..notice import data_description
+from ..paper import CV_FOLDS, TABLE_II, TABLE_III, table_ii_dict
 from ..progress import CountProgress, StageProgress
 from ..table import Table, markdown_table
 from .cnn import CNNTrainConfig, evaluate_checkpoint, train_model
 from .data import FrameSet, balanced, load_frames, read_manifest, subject_folds
 
 MODE_TITLES = {"random": "random init", "finetune": "fine-tune all", "last-layer": "last layer"}
-PAPER_TABLE_II = {
-    "resnet18": {"random": (0.817, 0.118), "finetune": (0.929, 0.006), "last-layer": (0.600, 0.02)},
-    "densenet121": {"random": (0.878, 0.047), "finetune": (0.890, 0.014), "last-layer": (0.577, 0.006)},
-    "vgg11_bn": {"random": (0.635, 0.15), "finetune": (0.878, 0.055), "last-layer": (0.63, 0.03)},
-}
-"""The paper's Table II (5-fold CV accuracy, mean and std), for side-by-side reports."""
-PAPER_FOLDS = 5
-"""The paper's cross-validation: 5 folds over the train+val subjects."""
+PAPER_FOLDS = CV_FOLDS
+"""The paper's cross-validation: 5 folds over the train+val subjects (`spinefuse.paper.CV_FOLDS`)."""
 QUICK_FOLDS = 2
 """Folds of a quick study (`CNNTrainConfig.preset("quick")`) unless folds are given."""
 
@@ -267,7 +263,7 @@ def table_ii_markdown(result: StudyResult, folds: int) -> str:
         for m in modes:
             accs = by_mode.get(m)
             ours = f"{np.mean(accs):.3f} ± {np.std(accs):.3f}" if accs else "—"
-            paper = PAPER_TABLE_II.get(arch, {}).get(m)
+            paper = TABLE_II[arch].get(m) if arch in TABLE_II else None
             cells += [ours, f"{paper[0]:.3f} ± {paper[1]:.3f}" if paper else "—"]
         rows.append(cells)
     return (
@@ -292,7 +288,8 @@ def table_iii_markdown(test: dict[str, Any], best: tuple[str, str]) -> str:
     """Table III layout: the confusion matrix of the best model on the test subjects."""
     return (
         f"Best model: {best[0]} ({MODE_TITLES[best[1]]}); test subjects {', '.join(test['subjects'])}; "
-        f"n = {test['n']} frames; accuracy {test['accuracy']:.3f} (paper: 0.938, n = 1,392)\n\n"
+        f"n = {test['n']} frames; accuracy {test['accuracy']:.3f} (paper: {TABLE_III.accuracy:.3f}, "
+        f"n = {TABLE_III.n_frames:,})\n\n"
         + markdown_table(confusion_table(test["confusion"]))
         + "\n"
     )
@@ -302,11 +299,7 @@ def write_study(result: StudyResult, out: Path, base: CNNTrainConfig, folds: int
     """tables.md, table_ii.csv and study.json, each written whole (temporary name, then renamed)."""
     out.mkdir(parents=True, exist_ok=True)
     assert result.best is not None and result.test is not None
-    data = (
-        "SIMULATED sessions (spinefuse.sim), not recordings of people"
-        if result.simulated
-        else "recorded sessions"
-    )
+    data = data_description(result.simulated)
     text = (
         f"# Frame CNN study\n\nData: {data}, from {manifest}.\n\n"
         + table_ii_markdown(result, folds)
@@ -342,7 +335,7 @@ def write_study(result: StudyResult, out: Path, base: CNNTrainConfig, folds: int
         "best": list(result.best),
         "test": result.test,
         "checkpoint": str(result.checkpoint),
-        "paper_table_ii": PAPER_TABLE_II,
+        "paper_table_ii": table_ii_dict(),
     }
     for name, content in (
         ("tables.md", text),

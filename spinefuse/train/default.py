@@ -34,6 +34,7 @@ from ..fusion.ranges import ranges_of_sessions
 from ..fusion.sequence import VARIANTS, Sequence1D, Variant
 from ..io import open_session
 from ..models.scoring import load_frame_model
+from ..notice import SIMULATED, SIMULATOR
 from ..progress import StageProgress
 from ..signals.settings import SignalSettings
 from .cnn import CNNTrainConfig, evaluate_checkpoint, train_model
@@ -197,7 +198,7 @@ def _build(work: Path, config: DefaultModelsConfig, report: StageProgress) -> Pa
         frame_cnn=trained.frame_cnn,
         trained_on={
             "simulated": True,
-            "description": "SIMULATED sessions from spinefuse.sim (Dataset-2-like cohorts of the "
+            "description": f"{SIMULATED} sessions from {SIMULATOR} (Dataset-2-like cohorts of the "
             f"randomisation families {', '.join(config.families)}); not recordings of people",
             "recipe": config.to_dict(),
             "families": list(config.families),
@@ -402,7 +403,7 @@ def score_models(
     results = {v: _evaluate(path, seqs) for v, path in trained.localisers.items()}
     scores = {v: r.scores for v, r in results.items()}
     held_out = {
-        "note": "SIMULATED test subjects, never seen in training or in any choice (epochs are chosen on "
+        "note": f"{SIMULATED} test subjects, never seen in training or in any choice (epochs are chosen on "
         "the validation subjects)",
         "frame_cnn_accuracy": cnn_test["accuracy"],
         "frame_cnn_frames": cnn_test["n"],

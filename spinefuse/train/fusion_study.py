@@ -29,6 +29,7 @@ from ..fsutil import write_atomic
 from ..fusion.localiser import LocaliseConfig, load_localiser
 from ..io import open_session
 from ..models.scoring import load_frame_model
+from ..notice import data_description
 from ..progress import CountProgress, StageProgress
 from ..protocol import is_optimal
 from ..signals.settings import SignalSettings
@@ -374,11 +375,7 @@ def comparison_caption(config: CompareConfig) -> str:
 def write_fusion_study(study: FusionStudy, out: Path, base: FusionTrainConfig, seeds: Sequence[int]) -> None:
     """fusion.md (Table IV per seed; correct levels, mean ± std over seeds) and fusion.json, written whole."""
     out.mkdir(parents=True, exist_ok=True)
-    data = (
-        "SIMULATED sessions (spinefuse.sim), not recordings of people"
-        if study.simulated
-        else "recorded sessions"
-    )
+    data = data_description(study.simulated)
     lines = [f"# Fusion study\n\nData: {data}. Settings: {base.to_dict()}.\n"]
     correct = study.correct_by_seed()
     raw_correct = study.correct_by_seed(raw=True)

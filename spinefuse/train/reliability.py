@@ -28,6 +28,7 @@ from ..evaluate.calibration import ReliabilityBins, reliability_bins, softmax
 from ..evaluate.levels import LEVEL_CLASSES, SessionScores, score_session
 from ..fusion.localiser import LocaliseConfig, Localiser, localise
 from ..fusion.sequence import Sequence1D, logits
+from ..notice import SIMULATED
 
 if TYPE_CHECKING:
     from matplotlib.figure import Figure
@@ -174,5 +175,5 @@ def reliability_figure(records: dict[str, CalibrationRecord], *, simulated: bool
             ax.set_ylabel("accuracy" if kind == "sample" else "fraction correct (IoU > 0.5)")
             ax.legend(loc="upper left", fontsize=7)
     if simulated:
-        fig.suptitle("SIMULATED data", color="#c0392b")
+        fig.suptitle(f"{SIMULATED} data", color="#c0392b")
     return fig
