@@ -1,21 +1,27 @@
-"""Access to the recording contract in data_schema/: JSON Schemas and the topic-role table."""
+"""Access to the contract in data_schema/: JSON Schemas of the documents spinefuse reads (recording metadata,
+labels, cohort manifests, mapping files, checkpoint sidecars, model bundles) and the topic-role table."""
 
 from __future__ import annotations
 
 import json
 from functools import cache
 from importlib import resources
+from pathlib import Path
 from typing import Any, Literal
 
 import jsonschema
 
-DocumentKind = Literal["metadata", "labels", "manifest", "mapping"]
+from .errors import DocumentError
+
+DocumentKind = Literal["metadata", "labels", "manifest", "mapping", "sidecar", "bundle"]
 
 _SCHEMA_FILES: dict[str, str] = {
     "metadata": "session_metadata.schema.json",
     "labels": "labels.schema.json",
     "manifest": "cohort_manifest.schema.json",
     "mapping": "mapping.schema.json",
+    "sidecar": "checkpoint_sidecar.schema.json",
+    "bundle": "model_bundle.schema.json",
 }
 
 
@@ -45,3 +51,11 @@ def validate_document(doc: Any, kind: DocumentKind) -> list[str]:
         where = "/".join(str(p) for p in err.absolute_path) or "(document)"
         problems.append(f"{where}: {err.message}")
     return problems
+
+
+def require_valid(doc: Any, kind: DocumentKind, source: str | Path, what: str) -> None:
+    """Raise `DocumentError` (reason 'corrupt') naming `source` and every problem when `doc` does not follow
+    the schema of `kind`; `what` names the document in the message ('checkpoint sidecar')."""
+    problems = validate_document(doc, kind)
+    if problems:
+        raise DocumentError(source, "corrupt", f"not a valid {what}: " + "; ".join(problems))

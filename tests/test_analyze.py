@@ -204,7 +204,7 @@ def test_a_saturated_probability_makes_us_only_abstain_and_fusion_use_force(
     assert doc["methods"]["fusion"]["inputs_removed"] == ["us"]
     assert doc["signal_check"]["signals"]["us"]["informative"] is False
     assert doc["signal_check"]["signals"]["force"]["informative"] is True
-    assert doc["scan_ranges"]["trained"] == bundle.info["trained_ranges"]
+    assert doc["scan_ranges"]["trained"] == bundle.info.trained_ranges
     # with the check off the flat signal is used as before, and the report says so
     off = analyze_session(
         labelled_session, bundle, AnalyzeOptions(signal_check=SignalCheckConfig.preset("off"))
@@ -262,8 +262,7 @@ def test_an_18_mm_vertebral_period_is_warned_about(tiny_bundle: Path, tmp_path: 
 
 def test_an_old_bundle_says_its_ranges_are_unknown(labelled_session: Path, tiny_bundle: Path) -> None:
     bundle = load_bundle(tiny_bundle)
-    info = {k: v for k, v in bundle.info.items() if k != "trained_ranges"}
-    old = replace(bundle, info=info)
+    old = replace(bundle, info=replace(bundle.info, trained_ranges=None))
     analysis = analyze_session(labelled_session, old)
     assert analysis.trained_ranges is None
     assert "trained ranges unknown: the model bundle does not record the conditions it was trained on" in (

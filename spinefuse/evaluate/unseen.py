@@ -413,26 +413,26 @@ def bundle_info(bundle: Any) -> BundleInfo:
     which is what a recipe without a family simulates."""
     from ..cohort.cache import models_sha256
 
-    trained_on = bundle.info.get("trained_on") or {}
-    families = _find_families(trained_on)
+    record = bundle.info.trained_on
+    families = [] if record is None else _find_families(record.to_dict())
     source = "the bundle's training record"
     if not families:
-        families = ["paper"] if trained_on.get("simulated") else []
+        families = ["paper"] if record is not None and record.simulated else []
         source = (
             "the training record names no family: a simulated recipe without one uses the unrandomised "
             "simulator ('paper')"
             if families
             else "the training record names no family and is not simulated"
         )
-    recipe = _sub(trained_on, "recipe")
+    recipe = {} if record is None else dict(record.recipe)
     return BundleInfo(
         root=str(bundle.root),
         models_sha256=models_sha256(bundle.describe()),
-        description=str(trained_on.get("description") or "not recorded"),
+        description=(record.description if record is not None else None) or "not recorded",
         families=tuple(families),
         families_source=source,
         recipe=recipe,
-        created_by=str(bundle.info.get("created_by") or ""),
+        created_by=bundle.info.created_by or "",
     )
 
 

@@ -24,19 +24,23 @@ Every report records the bundle's folder and which of these it was (`ModelBundle
 `trained_ranges` in bundle.json (optional; `fusion.ranges.TrainedRanges`) records the vertebral period,
 scan speed, frame size and scan length its training sessions covered; bundles written before it load
 with the ranges unknown.
+
+bundle.json follows data_schema/model_bundle.schema.json; it is read as a `BundleDocument` (its training
+record as a `TrainingRecord`), and one that does not follow the schema raises `DocumentError` naming it.
 """
 
 from __future__ import annotations
 
-import json
 import os
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, NamedTuple
 
-from ..errors import ConfigError
-from ..fsutil import write_json
+from ..errors import ConfigError, DocumentError
+from ..fsutil import read_json, write_json
 from ..log import logger
+from ..schema import require_valid
 from ..signals.settings import SignalSettings
 from .localiser import Localiser, load_localiser
 from .ranges import TrainedRanges
@@ -103,6 +107,106 @@ def load_default_bundle(models: str | Path | None = None) -> ModelBundle:
     return bundle
 
 
+@dataclass(frozen=True)
+class TrainingRecord:
+    """What a bundle's models were trained on (bundle.json `trained_on`): the fields spinefuse reads, typed,
+    and the record as its recipe wrote it (`record`: subjects, sessions, held-out scores, ...)."""
+
+    simulated: bool | None = None
+    """Whether every training session was simulated; None: not recorded."""
+    description: str | None = None
+    recipe: Mapping[str, Any] = field(default_factory=dict)
+    """The recipe's settings (`train.default.DefaultRecipe.to_dict()` or `train.bundle`'s)."""
+    record: Mapping[str, Any] = field(default_factory=dict)
+    """The whole record as written (these fields included)."""
+
+    @classmethod
+    def from_dict(cls, doc: Mapping[str, Any]) -> TrainingRecord:
+        simulated, description = doc.get("simulated"), doc.get("description")
+        return cls(
+            simulated=None if simulated is None else bool(simulated),
+            description=None if description is None else str(description),
+            recipe=dict(doc.get("recipe") or {}),
+            record=dict(doc),
+        )
+
+    def to_dict(self) -> dict[str, Any]:
+        typed = {"simulated": self.simulated, "description": self.description, "recipe": dict(self.recipe)}
+        out = dict(self.record)
+        for key, value in typed.items():
+            if key in out or (value is not None and value != {}):
+                out[key] = value
+        return out
+
+
+@dataclass(frozen=True)
+class BundleDocument:
+    """bundle.json: the checkpoints of a bundle (paths relative to its folder), the signal settings, the
+    training record and the trained ranges; `from_dict` checks data_schema/model_bundle.schema.json."""
+
+    localisers: Mapping[str, str | None]
+    """Checkpoint per variant ('force', 'us', 'fusion'); None: the variant is not in the bundle."""
+    signals: Mapping[str, Any]
+    """`signals.settings.SignalSettings.to_dict()`."""
+    frame_cnn: str | None = None
+    trained_on: TrainingRecord | None = None
+    """None: bundle.json has no training record."""
+    created_by: str | None = None
+    trained_ranges: Mapping[str, Any] | None = None
+    """`fusion.ranges.TrainedRanges.to_dict()`; None: a bundle written before ranges were recorded."""
+    schema_version: int = 1
+    kind: str = BUNDLE_KIND
+
+    @classmethod
+    def from_dict(cls, doc: Mapping[str, Any], source: str | Path = BUNDLE_FILE) -> BundleDocument:
+        """From bundle.json's JSON; `ConfigError` when it is not a bundle's (another `kind`), `DocumentError`
+        naming `source` when it does not follow the schema."""
+        if doc.get("kind") != BUNDLE_KIND:
+            raise ConfigError(f"{source}: not a spinefuse model bundle (kind {BUNDLE_KIND!r} expected)")
+        require_valid(dict(doc), "bundle", source, "model bundle description")
+        ranges = doc.get("trained_ranges")
+        return cls(
+            localisers=dict(doc["localisers"]),
+            signals=dict(doc["signals"]),
+            frame_cnn=doc.get("frame_cnn"),
+            trained_on=None if doc.get("trained_on") is None else TrainingRecord.from_dict(doc["trained_on"]),
+            created_by=doc.get("created_by"),
+            trained_ranges=None if ranges is None else dict(ranges),
+            schema_version=int(doc["schema_version"]),
+        )
+
+    def to_dict(self) -> dict[str, Any]:
+        """The JSON of bundle.json (`write_bundle` writes this)."""
+        doc: dict[str, Any] = {
+            "schema_version": self.schema_version,
+            "kind": self.kind,
+            "frame_cnn": self.frame_cnn,
+            "localisers": dict(self.localisers),
+            "signals": dict(self.signals),
+        }
+        if self.trained_on is not None:
+            doc["trained_on"] = self.trained_on.to_dict()
+        if self.created_by is not None:
+            doc["created_by"] = self.created_by
+        if self.trained_ranges is not None:
+            doc["trained_ranges"] = dict(self.trained_ranges)
+        return doc
+
+    @property
+    def ranges(self) -> TrainedRanges | None:
+        """`trained_ranges` parsed; None when not recorded."""
+        return None if self.trained_ranges is None else TrainedRanges.from_dict(dict(self.trained_ranges))
+
+
+def read_bundle_document(path: str | Path) -> BundleDocument:
+    """bundle.json at `path` (a bundle folder or the file): `DocumentError` naming it when missing,
+    unreadable or invalid; `ConfigError` when it is not a model bundle's."""
+    path = Path(path)
+    doc_path = path / BUNDLE_FILE if path.is_dir() or not path.suffix else path
+    doc = read_json(doc_path, what="model bundle description")
+    return BundleDocument.from_dict(doc, doc_path)
+
+
 @dataclass(frozen=True, eq=False)
 class ModelBundle:
     """Loaded models of a bundle and its description."""
@@ -111,20 +215,19 @@ class ModelBundle:
     frame_model: FrameModel | None
     localisers: dict[Variant, Localiser]
     settings: SignalSettings
-    info: dict[str, Any] = field(default_factory=dict)
+    info: BundleDocument
+    """bundle.json, typed."""
     source: str = "given"
     """How the bundle was found (`BundleChoice.source`); 'given' when loaded from a path directly."""
 
     @property
     def trained_on_simulated(self) -> bool | None:
-        value = self.info.get("trained_on", {}).get("simulated")
-        return bool(value) if value is not None else None
+        return None if self.info.trained_on is None else self.info.trained_on.simulated
 
     @property
     def trained_ranges(self) -> TrainedRanges | None:
         """The conditions the training sessions covered; None for a bundle that does not record them."""
-        doc = self.info.get("trained_ranges")
-        return TrainedRanges.from_dict(doc) if isinstance(doc, dict) else None
+        return self.info.ranges
 
     def describe(self) -> dict[str, Any]:
         """JSON-ready provenance (paths and hashes, no weights)."""
@@ -134,9 +237,9 @@ class ModelBundle:
             "frame_cnn": self.frame_model.describe() if self.frame_model else None,
             "localisers": {v: loc.describe() for v, loc in self.localisers.items()},
             "signals": self.settings.to_dict(),
-            "trained_on": self.info.get("trained_on"),
-            "trained_ranges": self.info.get("trained_ranges"),
-            "created_by": self.info.get("created_by"),
+            "trained_on": None if self.info.trained_on is None else self.info.trained_on.to_dict(),
+            "trained_ranges": None if self.info.trained_ranges is None else dict(self.info.trained_ranges),
+            "created_by": self.info.created_by,
         }
 
 
@@ -164,32 +267,26 @@ def write_bundle(
             relative[name] = str(Path(path).with_suffix(".safetensors").resolve().relative_to(root.resolve()))
         except ValueError as exc:
             raise ConfigError(f"{path}: a bundle's checkpoints must lie inside its folder {root}") from exc
-    doc = {
-        "schema_version": 1,
-        "kind": BUNDLE_KIND,
-        "frame_cnn": relative.pop("frame_cnn"),
-        "localisers": relative,
-        "signals": settings.to_dict(),
-        "trained_on": trained_on or {},
-        "created_by": created_by,
-    }
-    if ranges is not None:
-        doc["trained_ranges"] = ranges.to_dict()
-    return write_json(root / BUNDLE_FILE, doc, default=str)
+    doc = BundleDocument(
+        frame_cnn=relative.pop("frame_cnn"),
+        localisers=relative,
+        signals=settings.to_dict(),
+        trained_on=TrainingRecord.from_dict(trained_on or {}),
+        created_by=created_by,
+        trained_ranges=None if ranges is None else ranges.to_dict(),
+    )
+    return write_json(root / BUNDLE_FILE, doc.to_dict(), default=str)
 
 
 def bundle_files(root: Path) -> set[str] | None:
     """Names of the entries of folder `root` that belong to the bundle there (bundle.json, the checkpoints
     it names and their sidecars, the folders holding them); None when `root` holds no readable bundle."""
-    doc_path = root / BUNDLE_FILE
     try:
-        doc = json.loads(doc_path.read_text())
-    except (OSError, ValueError):
-        return None
-    if not isinstance(doc, dict) or doc.get("kind") != BUNDLE_KIND:
+        doc = read_bundle_document(root / BUNDLE_FILE)
+    except (DocumentError, ConfigError):
         return None
     names = {BUNDLE_FILE}
-    named = [doc.get("frame_cnn"), *(doc.get("localisers") or {}).values()]
+    named = [doc.frame_cnn, *doc.localisers.values()]
     for rel in named:
         if isinstance(rel, str) and rel:
             first = Path(rel).parts[0]
@@ -213,22 +310,17 @@ def load_bundle(root: str | Path, *, source: str = "given") -> ModelBundle:
             f"{root}: no model bundle here (no {BUNDLE_FILE}); train one with "
             f"`spinefuse train default --out {root}` or pass --models DIR"
         )
-    try:
-        doc = json.loads(doc_path.read_text())
-    except (OSError, json.JSONDecodeError) as exc:
-        raise ConfigError(f"{doc_path}: not readable as JSON ({exc})") from exc
-    if not isinstance(doc, dict) or doc.get("kind") != BUNDLE_KIND:
-        raise ConfigError(f"{doc_path}: not a spinefuse model bundle (kind {BUNDLE_KIND!r} expected)")
-    settings = SignalSettings.from_dict(doc.get("signals") or {})
+    doc = read_bundle_document(doc_path)
+    settings = SignalSettings.from_dict(dict(doc.signals))
     localisers: dict[Variant, Localiser] = {}
-    for variant, rel in (doc.get("localisers") or {}).items():
+    for variant, rel in doc.localisers.items():
         if variant not in VARIANTS:
             raise ConfigError(f"{doc_path}: unknown localiser variant {variant!r}")
         if rel is None:
             continue
         loc = load_localiser(root / rel)
-        trained_with = loc.sidecar.get("signals")
-        if trained_with is not None and SignalSettings.from_dict(trained_with) != settings:
+        trained_with = loc.sidecar.signals
+        if trained_with is not None and SignalSettings.from_dict(dict(trained_with)) != settings:
             raise ConfigError(
                 f"{loc.path}: trained with other signal settings than {doc_path} states; the signals "
                 "would not be made the way the model expects"
@@ -236,7 +328,7 @@ def load_bundle(root: str | Path, *, source: str = "given") -> ModelBundle:
         localisers[variant] = loc
     if not localisers:
         raise ConfigError(f"{doc_path}: the bundle names no level localiser")
-    frame_model = load_frame_model(root / doc["frame_cnn"]) if doc.get("frame_cnn") else None
+    frame_model = load_frame_model(root / doc.frame_cnn) if doc.frame_cnn else None
     return ModelBundle(root, frame_model, localisers, settings, doc, source)
 
 

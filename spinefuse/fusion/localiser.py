@@ -27,7 +27,7 @@ from ..errors import ConfigError
 from ..evaluate.calibration import softmax
 from ..evaluate.decode import DecodeConfig, Durations, decode_levels
 from ..evaluate.levels import LEVEL_CLASSES, N_CLASSES, PredictedLevel, predicted_levels
-from ..models.checkpoint import load_state
+from ..models.checkpoint import LocaliserSidecar, load_state, sidecar_of
 from .sequence import CHANNEL_NAMES, CHANNELS, VARIANTS, Sequence1D, Variant, logits, probabilities
 
 FloatArray = npt.NDArray[np.float64]
@@ -76,22 +76,22 @@ class Localiser:
 
     module: Any
     variant: Variant
-    sidecar: dict[str, Any]
+    sidecar: LocaliserSidecar
     weights_sha256: str
     path: Path
 
     def describe(self) -> dict[str, Any]:
         """JSON-ready provenance for reports (no weights)."""
-        training = self.sidecar.get("training", {})
+        side = self.sidecar
         return {
             "variant": self.variant,
             "path": str(self.path),
             "weights_sha256": self.weights_sha256,
-            "network": self.sidecar.get("network"),
-            "epoch": self.sidecar.get("metrics", {}).get("epoch"),
-            "val_correct_levels": self.sidecar.get("metrics", {}).get("val_correct_levels"),
-            "trained_on_simulated": training.get("simulated"),
-            "signals": self.sidecar.get("signals"),
+            "network": dict(side.network),
+            "epoch": side.epoch,
+            "val_correct_levels": side.val_correct_levels,
+            "trained_on_simulated": side.training.get("simulated"),
+            "signals": None if side.signals is None else dict(side.signals),
             "temperature": self.temperature,
             "durations": self.durations.to_dict(),
         }
@@ -99,20 +99,21 @@ class Localiser:
     @property
     def temperature(self) -> float:
         """Temperature fitted on the validation sequences (sidecar `calibration`), 1 when absent."""
-        value = (self.sidecar.get("calibration") or {}).get("temperature")
-        return float(value) if isinstance(value, int | float) and value > 0 else 1.0
+        value = None if self.sidecar.calibration is None else self.sidecar.calibration.temperature
+        return float(value) if value is not None and value > 0 else 1.0
 
     @property
     def durations(self) -> Durations:
         """Level and gap lengths learned from the training labels (sidecar `durations`), else the
         documented `evaluate.decode.DEFAULT_DURATIONS`."""
-        return Durations.from_dict(self.sidecar.get("durations"))
+        durations = self.sidecar.durations
+        return Durations.from_dict(None if durations is None else dict(durations))
 
     @property
     def class_priors(self) -> FloatArray | None:
         """Class frequencies of the training labels (sidecar `class_priors`), None when absent."""
-        value = self.sidecar.get("class_priors")
-        if not isinstance(value, list) or len(value) != N_CLASSES:
+        value = self.sidecar.class_priors
+        if value is None or len(value) != N_CLASSES:
             return None
         return np.asarray(value, dtype=np.float64)
 
@@ -121,15 +122,14 @@ def load_localiser(path: str | Path) -> Localiser:
     """Load a level-localiser checkpoint (.safetensors + sidecar written by `train.fusion`)."""
     from ..models.mstcn import MSTCN, MSTCNConfig
 
-    state, sidecar = load_state(path)
+    state, doc = load_state(path, kind="level-localiser")
     weights = Path(path).with_suffix(".safetensors")
-    if sidecar.get("kind") != "level-localiser":
-        raise ConfigError(f"{weights}: not a level-localiser checkpoint (kind {sidecar.get('kind')!r})")
-    variant = sidecar.get("variant")
+    sidecar = LocaliserSidecar.from_dict(doc, sidecar_of(weights))
+    variant = sidecar.variant
     if variant not in VARIANTS:
         raise ConfigError(f"{weights}: unknown variant {variant!r} in its sidecar")
     try:
-        config = MSTCNConfig(**sidecar["network"])
+        config = MSTCNConfig(**sidecar.network)  # type: ignore[arg-type]
     except (KeyError, TypeError) as exc:
         raise ConfigError(f"{weights}: the sidecar's network description is unusable ({exc})") from exc
     if config.in_channels != len(CHANNELS[variant]) or config.n_classes != N_CLASSES:
@@ -143,7 +143,7 @@ def load_localiser(path: str | Path) -> Localiser:
     except RuntimeError as exc:
         raise ConfigError(f"{weights}: weights do not fit the network in its sidecar ({exc})") from exc
     module.eval()
-    return Localiser(module, variant, sidecar, str(sidecar.get("weights_sha256", "")), weights)
+    return Localiser(module, variant, sidecar, sidecar.weights_sha256 or "", weights)
 
 
 class LevelEstimate(NamedTuple):

@@ -44,8 +44,8 @@ from .backends import (
     int8_path,
     select_backend,
 )
-from .checkpoint import file_sha256, load_state
-from .frames import CLASSES, Preprocessing, architecture, build_frame_model
+from .checkpoint import FrameSidecar, file_sha256, load_state, sidecar_of
+from .frames import Preprocessing, architecture, build_frame_model
 
 if TYPE_CHECKING:
     pass
@@ -127,7 +127,7 @@ class FrameModel:
     preprocessing: Preprocessing
     architecture: str
     classes: tuple[str, ...]
-    sidecar: dict[str, Any]
+    sidecar: FrameSidecar
     weights_sha256: str
     path: Path | None = None
     positive_class: str = VERTEBRA
@@ -236,23 +236,14 @@ def load_frame_model(path: str | Path, *, positive_class: str = VERTEBRA) -> Fra
     _refuse_pickle(path)
     weights = path.with_suffix(".safetensors")
     state, doc = load_state(weights)
-    name = doc.get("architecture")
-    if not isinstance(name, str):
-        raise ConfigError(
-            f"{weights}: the sidecar names no 'architecture' (one of resnet18, densenet121, ...)"
-        )
-    classes = tuple(str(c) for c in doc.get("classes", CLASSES))
+    sidecar = FrameSidecar.from_dict(doc, sidecar_of(weights))  # architecture, preprocessing: schema-checked
+    classes = sidecar.class_names
     if positive_class not in classes:
         raise ConfigError(
             f"{weights}: the sidecar's classes {list(classes)} have no {positive_class!r} class"
         )
-    if "preprocessing" not in doc:
-        raise ConfigError(f"{weights}: the sidecar has no 'preprocessing' (input size, normalisation)")
-    try:
-        preprocessing = Preprocessing.from_dict(doc["preprocessing"])
-    except (KeyError, TypeError, ValueError, IndexError) as exc:
-        raise ConfigError(f"{weights}: unreadable 'preprocessing' in the sidecar ({exc})") from exc
-    arch = architecture(name)
+    preprocessing = sidecar.preprocessing
+    arch = architecture(sidecar.architecture)
 
     def build() -> Any:
         module = build_frame_model(arch.name, mode="random", num_classes=len(classes))
@@ -265,9 +256,9 @@ def load_frame_model(path: str | Path, *, positive_class: str = VERTEBRA) -> Fra
             ) from exc
         return module.eval()
 
-    sha = str(doc.get("weights_sha256") or file_sha256(weights))
+    sha = sidecar.weights_sha256 or file_sha256(weights)
     model = FrameModel(
-        None, preprocessing, arch.name, classes, doc, sha, weights, positive_class, loader=build
+        None, preprocessing, arch.name, classes, sidecar, sha, weights, positive_class, loader=build
     )
     if not (export_dir(model, preprocessing.input_size) / "model.onnx").is_file():
         # no export of these weights yet: build now, so that weights that do not fit fail at loading

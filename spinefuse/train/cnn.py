@@ -19,9 +19,17 @@ import numpy.typing as npt
 
 from ..checks import check_option
 from ..config import Config
-from ..errors import ConfigError
+from ..errors import ConfigError, DocumentError
 from ..log import logger
-from ..models.checkpoint import file_sha256, load_state, read_sidecar, save_checkpoint, save_tensors
+from ..models.checkpoint import (
+    TrainingStateSidecar,
+    file_sha256,
+    load_state,
+    read_sidecar,
+    save_checkpoint,
+    save_tensors,
+    sidecar_of,
+)
 from ..models.frames import CLASSES, Preprocessing, TrainingMode, architecture, build_frame_model
 from ..progress import StageProgress
 from .data import FrameSet
@@ -239,8 +247,12 @@ def _resume(
     last = run_dir / "last.safetensors"
     if not last.is_file():
         return 0
-    doc = read_sidecar(last)
-    if doc.get("key") != config.key() or doc.get("data") != data_key:
+    try:
+        saved = TrainingStateSidecar.from_dict(read_sidecar(last), sidecar_of(last))
+    except (DocumentError, KeyError) as exc:
+        logger.warning("%s: the saved run cannot be resumed (%s); starting again", run_dir, exc)
+        return 0
+    if saved.key != config.key() or saved.data != data_key:
         logger.info("%s: settings or subjects changed since the saved run; starting again", run_dir)
         return 0
     state, _ = load_state(last)
@@ -251,15 +263,13 @@ def _resume(
             _, i, name = key.split(".", 2)
             optim_state["state"].setdefault(int(i), {})[name] = value.reshape(()) if name == "step" else value
     optimiser.load_state_dict(optim_state)
-    epoch = int(doc["epoch"])
+    epoch = saved.epoch
     scheduler.last_epoch = epoch
     for group in optimiser.param_groups:
         group["lr"] = config.lr * config.lr_gamma ** (epoch // config.lr_step_epochs)
-    result.history = list(doc.get("history", []))
-    result.best_epoch, result.val_accuracy = (
-        int(doc.get("best_epoch", 0)),
-        float(doc.get("val_accuracy", -1.0)),
-    )
+    result.history = [dict(h) for h in saved.history]
+    result.best_epoch = saved.best_epoch
+    result.val_accuracy = -1.0 if saved.val_accuracy is None else saved.val_accuracy
     result.resumed_from = epoch
     if (run_dir / "best.safetensors").is_file():
         result.checkpoint = run_dir / "best.safetensors"

@@ -12,10 +12,12 @@ from spinefuse.errors import ConfigError, DocumentError
 from spinefuse.fusion import bundle as bundle_module
 from spinefuse.fusion.bundle import (
     SHIPPED_BUNDLE,
+    TrainingRecord,
     bundle_files,
     default_models_dir,
     find_bundle,
     load_bundle,
+    read_bundle_document,
     read_trained_on,
     write_bundle,
 )
@@ -166,3 +168,69 @@ def test_read_trained_on_gives_the_record_or_says_what_is_wrong(tmp_path: Path) 
     (tmp_path / "bundle.json").write_text("{not json")
     with pytest.raises(DocumentError, match="not a valid model bundle description"):
         read_trained_on(tmp_path / "bundle.json")
+
+
+def test_the_shipped_bundle_json_is_read_typed_and_given_back_unchanged() -> None:
+    raw = json.loads((SHIPPED_BUNDLE / "bundle.json").read_text())
+    doc = read_bundle_document(SHIPPED_BUNDLE)
+    assert doc.to_dict() == raw and list(doc.to_dict()) == list(raw)
+    assert doc.frame_cnn == raw["frame_cnn"] and dict(doc.localisers) == raw["localisers"]
+    assert doc.trained_on is not None and doc.trained_on.simulated is True
+    assert (
+        doc.trained_on.recipe == raw["trained_on"]["recipe"] and doc.created_by == "spinefuse train default"
+    )
+    assert doc.ranges is not None and doc.ranges.n_sessions == raw["trained_ranges"]["n_sessions"]
+    bundle = load_bundle(SHIPPED_BUNDLE)
+    assert bundle.info == doc and bundle.trained_on_simulated is True
+    assert bundle.describe()["trained_on"] == raw["trained_on"]
+
+
+def test_write_bundle_writes_the_typed_document(tmp_path: Path) -> None:
+    settings = SignalSettings()
+    root = tmp_path / "b"
+    force = _localiser(root / "force", settings)
+    trained_on = {"simulated": False, "manifest": "m.json", "description": "two sessions"}
+    path = write_bundle(
+        root, localisers={"force": force}, settings=settings, trained_on=trained_on, created_by="test"
+    )
+    written = json.loads(path.read_text())
+    assert list(written) == [
+        "schema_version",
+        "kind",
+        "frame_cnn",
+        "localisers",
+        "signals",
+        "trained_on",
+        "created_by",
+    ]
+    assert written["trained_on"] == trained_on and written["localisers"] == {"force": "force.safetensors"}
+    doc = read_bundle_document(path)
+    assert doc.to_dict() == written and doc.trained_on == TrainingRecord.from_dict(trained_on)
+    assert doc.trained_on is not None and doc.trained_on.simulated is False and doc.ranges is None
+    assert load_bundle(root).trained_on_simulated is False
+
+
+def test_a_bundle_json_against_its_schema_is_a_document_error_naming_it(tmp_path: Path) -> None:
+    settings = SignalSettings()
+    root = tmp_path / "b"
+    path = write_bundle(root, localisers={"force": _localiser(root / "force", settings)}, settings=settings)
+    good = json.loads(path.read_text())
+    for edit, words in (
+        (lambda d: d.pop("signals"), "'signals' is a required property"),
+        (lambda d: d.update(localisers={"force": 3}), "localisers/force"),
+        (lambda d: d.update(trained_on={"simulated": "yes"}), "trained_on/simulated"),
+        (lambda d: d.update(typo=1), "'typo' was unexpected"),
+        (lambda d: d.update(schema_version=2), "schema_version"),
+    ):
+        doc = json.loads(json.dumps(good))
+        edit(doc)
+        path.write_text(json.dumps(doc))
+        with pytest.raises(DocumentError) as info:
+            load_bundle(root)
+        assert info.value.path == path and info.value.reason == "corrupt"
+        assert str(info.value).startswith(f"{path}: not a valid model bundle description: ")
+        assert words in str(info.value)
+        assert bundle_files(root) is None  # not taken for a bundle either
+    path.write_text("[1, 2]")
+    with pytest.raises(DocumentError, match="must hold a JSON object"):
+        load_bundle(root)

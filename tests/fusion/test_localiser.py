@@ -12,7 +12,7 @@ import torch
 from spinefuse.errors import ConfigError
 from spinefuse.fusion.localiser import LocaliseConfig, Localiser, load_localiser, localise
 from spinefuse.fusion.sequence import make_sequence
-from spinefuse.models.checkpoint import save_checkpoint
+from spinefuse.models.checkpoint import Calibration, LocaliserSidecar, save_checkpoint
 from spinefuse.models.mstcn import MSTCN, MSTCNConfig
 
 
@@ -35,7 +35,7 @@ def test_levels_confidence_and_reliance_follow_the_network() -> None:
     force = np.zeros(100)
     force[40:60] = 1.0
     seq = _sequence(force, np.full(100, 0.3))
-    loc = localise(Localiser(ForceOnly(), "fusion", {}, "", Path("x")), seq)
+    loc = localise(Localiser(ForceOnly(), "fusion", LocaliserSidecar("fusion", {}), "", Path("x")), seq)
     assert list(loc.found) == ["L5"]
     level = loc.levels["L5"]
     assert (level.start_mm, level.end_mm, level.n_runs) == (39.5, 59.5, 1)
@@ -49,13 +49,13 @@ def test_levels_confidence_and_reliance_follow_the_network() -> None:
     trusted = loc.trusted()
     assert trusted is not None and trusted[50] == "force"
     assert trusted[10] == "either"  # background: the force there is already 0, removing it changes nothing
-    single = localise(Localiser(ForceOnly(), "force", {}, "", Path("x")), seq)
+    single = localise(Localiser(ForceOnly(), "force", LocaliserSidecar("force", {}), "", Path("x")), seq)
     assert single.reliance is None and single.trusted() is None
 
 
 def test_unchanged_samples_are_either() -> None:
     seq = _sequence(np.zeros(30), np.zeros(30))
-    loc = localise(Localiser(ForceOnly(), "fusion", {}, "", Path("x")), seq)
+    loc = localise(Localiser(ForceOnly(), "fusion", LocaliserSidecar("fusion", {}), "", Path("x")), seq)
     assert loc.trusted() == ["either"] * 30 and loc.found == {}
 
 
@@ -78,7 +78,11 @@ def _two_levels() -> Any:
 
 
 def test_a_low_confidence_level_is_abstained() -> None:
-    loc = localise(Localiser(TwoLevels(), "fusion", {}, "", Path("x")), _two_levels(), reliance=False)
+    loc = localise(
+        Localiser(TwoLevels(), "fusion", LocaliserSidecar("fusion", {}), "", Path("x")),
+        _two_levels(),
+        reliance=False,
+    )
     assert list(loc.levels)[:2] == ["L5", "L4"]
     l5, l4 = loc.levels["L5"], loc.levels["L4"]
     assert (l5.start_mm, l5.end_mm) == (19.5, 39.5) and (l4.start_mm, l4.end_mm) == (59.5, 79.5)
@@ -87,7 +91,7 @@ def test_a_low_confidence_level_is_abstained() -> None:
     assert "L4" not in loc.found and "L5" in loc.found
     # a lower threshold finds it
     lenient = localise(
-        Localiser(TwoLevels(), "fusion", {}, "", Path("x")),
+        Localiser(TwoLevels(), "fusion", LocaliserSidecar("fusion", {}), "", Path("x")),
         _two_levels(),
         reliance=False,
         config=LocaliseConfig(abstain_below=0.3),
@@ -96,7 +100,7 @@ def test_a_low_confidence_level_is_abstained() -> None:
 
 
 def test_the_sidecar_temperature_calibrates_and_the_raw_argmax_is_kept() -> None:
-    side = {"calibration": {"temperature": 2.0}}
+    side = LocaliserSidecar("fusion", {}, calibration=Calibration(2.0))
     loc = localise(Localiser(TwoLevels(), "fusion", side, "", Path("x")), _two_levels(), reliance=False)
     assert loc.temperature == 2.0
     assert loc.levels["L5"].confidence == pytest.approx(np.exp(2.0) / (np.exp(2.0) + 6.0), rel=1e-6)

@@ -13,7 +13,7 @@ import torch
 from scipy.signal import find_peaks
 from torch import nn
 
-from spinefuse.errors import ConfigError, SpinefuseError
+from spinefuse.errors import ConfigError, DocumentError, SpinefuseError
 from spinefuse.io import open_session
 from spinefuse.io.session import CallableFrameSource, FrameStream, ScalarTrack
 from spinefuse.models.checkpoint import save_checkpoint
@@ -79,7 +79,7 @@ def test_train_save_load_gives_identical_predictions(checkpoint: tuple[Path, nn.
     assert loaded.classes == CLASSES
     assert loaded.vertebra_index == 1
     assert loaded.preprocessing.input_size == (64, 64)
-    assert loaded.weights_sha256 == loaded.sidecar["weights_sha256"]
+    assert loaded.weights_sha256 == loaded.sidecar.weights_sha256
     assert not loaded.network().training
     x = torch.randn(5, 3, 64, 64)
     with torch.inference_mode():
@@ -218,7 +218,7 @@ def test_broken_sidecars_are_refused(checkpoint: tuple[Path, nn.Module], tmp_pat
     no_arch = save_checkpoint(
         tmp_path / "a", model, {k: v for k, v in _sidecar().items() if k != "architecture"}
     )
-    with pytest.raises(ConfigError, match="architecture"):
+    with pytest.raises(DocumentError, match=r"a\.json: not a valid checkpoint sidecar: .*'architecture'"):
         load_frame_model(no_arch)
     wrong = save_checkpoint(tmp_path / "b", model, _sidecar() | {"architecture": "densenet121"})
     with pytest.raises(ConfigError, match="do not fit a densenet121"):

@@ -13,6 +13,7 @@ from spinefuse.evaluate.calibration import expected_calibration_error
 from spinefuse.fusion.localiser import LocaliseConfig, Localiser
 from spinefuse.fusion.sequence import make_sequence
 from spinefuse.io import Labels, LevelSegment
+from spinefuse.models.checkpoint import Calibration, LocaliserSidecar
 from spinefuse.train.reliability import CalibrationRecord, evaluate_localiser, reliability_figure
 
 
@@ -42,7 +43,7 @@ def _softmax(z: np.ndarray) -> np.ndarray:
 
 
 def test_evaluation_scores_decoded_and_raw_and_records_calibration() -> None:
-    side = {"calibration": {"temperature": 2.0}}
+    side = LocaliserSidecar("fusion", {}, calibration=Calibration(2.0))
     result = evaluate_localiser(Localiser(TwoLevels(), "fusion", side, "", Path("x")), [_sequence()])
     decoded, raw = result.scores[0], result.raw_scores[0]
     assert decoded.n_correct == 2 and raw.n_correct == 2
@@ -69,7 +70,9 @@ def test_evaluation_scores_decoded_and_raw_and_records_calibration() -> None:
 
 def test_records_pool_and_draw() -> None:
     result = evaluate_localiser(
-        Localiser(TwoLevels(), "fusion", {}, "", Path("x")), [_sequence()], LocaliseConfig.preset("raw")
+        Localiser(TwoLevels(), "fusion", LocaliserSidecar("fusion", {}), "", Path("x")),
+        [_sequence()],
+        LocaliseConfig.preset("raw"),
     )
     rec = result.calibration
     assert rec.temperature == 1.0 and np.array_equal(rec.sample_before, rec.sample_after)
