@@ -74,6 +74,12 @@ class SetpointRule(NamedTuple):
     optimal_speed_mm_s: float
     """The scan speed [mm/s] of the test sessions."""
 
+    @property
+    def text(self) -> str:
+        """'10 N below BMI 23, 15 N from 23'."""
+        t = f"{self.bmi_threshold:g}"
+        return f"{self.low_n:g} N below BMI {t}, {self.high_n:g} N from {t}"
+
 
 SETPOINT_RULE = SetpointRule(bmi_threshold=23.0, low_n=10.0, high_n=15.0, optimal_speed_mm_s=20.0)
 """Acquisition section: 10 N if BMI < 23, 15 N above, 20 mm/s (the paper's optimal parameters)."""

@@ -14,6 +14,7 @@ from spinefuse import paper, protocol
 from spinefuse.evaluate.levels import CORRECT_IOU, PAPER_TABLE_IV
 from spinefuse.facet.evaluate import CLINICAL_THRESHOLD_MM, PAPER_FACETS
 from spinefuse.figures import figure_facet_errors, table_facets, table_ii, table_iii, table_iv_result
+from spinefuse.figures.force import ForceFigureConfig
 from spinefuse.reproduce import ReproduceConfig
 from spinefuse.signals.force import ForceFilterConfig
 from spinefuse.signals.ultrasound import UltrasoundFilterConfig
@@ -173,7 +174,10 @@ def test_configs_default_to_the_paper_module() -> None:
     rule = paper.SETPOINT_RULE
     assert protocol.optimal_setpoint_n(rule.bmi_threshold - 0.1) == rule.low_n == 10.0
     assert protocol.optimal_setpoint_n(rule.bmi_threshold) == rule.high_n == 15.0
-    assert CORRECT_IOU == paper.OVERLAP_THRESHOLD
+    assert paper.OVERLAP_THRESHOLD == CORRECT_IOU
+    assert rule.text == "10 N below BMI 23, 15 N from 23"
+    figure = ForceFigureConfig()
+    assert figure.setpoints_n == paper.table_i(2).setpoints_n and figure.speed_mm_s == rule.optimal_speed_mm_s
     with pytest.raises(KeyError, match="dataset 4"):
         paper.table_i(4)
 

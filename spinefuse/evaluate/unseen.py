@@ -40,6 +40,7 @@ from ..errors import ConfigError
 from ..io.session import Labels
 from ..log import logger
 from ..notice import UNSEEN_STUDY_NOTICE, simulated_title
+from ..paper import SETPOINT_RULE
 from ..progress import StageProgress
 from ..table import Table, markdown_table
 from .levels import (
@@ -705,8 +706,9 @@ def study_markdown(study: UnseenStudy, command: str = "", note: str = "") -> str
         f"- Trained on: {b.description}. Families: {', '.join(b.families) or 'none'} ({b.families_source}).",
         f"- Training recipe: {recipe}.",
         f"- Test cohort per family: {s.get('subjects')} simulated subjects, Dataset-2-like, one scan each "
-        "at the paper's optimal parameters (10 N below BMI 23, 15 N from 23; 20 mm/s unless the family "
-        f"draws its own speed), frames {s.get('frame_size')}, cohort seed {s.get('seed')} (training seed "
+        f"at the paper's optimal parameters ({SETPOINT_RULE.text}; {SETPOINT_RULE.optimal_speed_mm_s:g} "
+        f"mm/s unless the family draws its own speed), frames {s.get('frame_size')}, cohort seed "
+        f"{s.get('seed')} (training seed "
         f"{b.recipe.get('seed', 'not recorded')}); corruptions at the 'paper' rates.",
         "- Scoring: Table IV (IoU > 0.5 correct; distance over the predicted labelled levels, population "
         f"std). Low confidence: below {study.low_confidence:g}.",

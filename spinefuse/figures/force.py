@@ -19,6 +19,7 @@ from ..config import Config
 from ..errors import SignalError
 from ..io import Session, open_session
 from ..notice import SIMULATED, simulated_caption
+from ..paper import SETPOINT_RULE, table_i
 from ..signals.force import metadata_sensor_yaw_deg, tangential_component
 from ..signals.grid import fit_spine_axis, position_along_mm
 from ..sim.anatomy import Subject, sample_subject
@@ -35,13 +36,13 @@ class ForceFigureConfig(Config):
     """Who is scanned and how (SIMULATED subjects; the paper's set points and 20 mm/s)."""
 
     bmis: tuple[float, float] = (21.5, 27.5)
-    setpoints_n: tuple[float, ...] = (2.0, 10.0, 15.0)
-    speed_mm_s: float = 20.0
+    setpoints_n: tuple[float, ...] = table_i(2).setpoints_n
+    speed_mm_s: float = SETPOINT_RULE.optimal_speed_mm_s
     muscularity: float = 0.3
     seed: int = 1
     vertebra_index: int = 2
     """Which vertebra (0: L5, caudal first) the single-vertebra figure shows."""
-    vertebra_setpoint_n: float = 15.0
+    vertebra_setpoint_n: float = SETPOINT_RULE.high_n
     window_mm: float = 15.0
     """Margin either side of the vertebra in the single-vertebra figure [mm]."""
 

@@ -281,12 +281,15 @@ def write_bundle(
 def bundle_files(root: Path) -> set[str] | None:
     """Names of the entries of folder `root` that belong to the bundle there (bundle.json, the checkpoints
     it names and their sidecars, the folders holding them); None when `root` holds no readable bundle."""
-    try:
-        doc = read_bundle_document(root / BUNDLE_FILE)
-    except (DocumentError, ConfigError):
+    try:  # lenient on purpose: a bundle.json of the bundle kind marks the folder as a bundle's, valid or not
+        doc = read_json(root / BUNDLE_FILE, what="model bundle description")
+    except DocumentError:
         return None
+    if doc.get("kind") != BUNDLE_KIND:
+        return None
+    localisers = doc.get("localisers")
+    named = [doc.get("frame_cnn"), *(localisers.values() if isinstance(localisers, dict) else ())]
     names = {BUNDLE_FILE}
-    named = [doc.frame_cnn, *doc.localisers.values()]
     for rel in named:
         if isinstance(rel, str) and rel:
             first = Path(rel).parts[0]

@@ -230,7 +230,9 @@ def test_a_bundle_json_against_its_schema_is_a_document_error_naming_it(tmp_path
         assert info.value.path == path and info.value.reason == "corrupt"
         assert str(info.value).startswith(f"{path}: not a valid model bundle description: ")
         assert words in str(info.value)
-        assert bundle_files(root) is None  # not taken for a bundle either
+    # an invalid bundle.json of the bundle kind still marks its files as the bundle's (to be replaced whole)
+    assert bundle_files(root) == {"bundle.json", "force.safetensors", "force.json"}
     path.write_text("[1, 2]")
+    assert bundle_files(root) is None
     with pytest.raises(DocumentError, match="must hold a JSON object"):
         load_bundle(root)

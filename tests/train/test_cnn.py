@@ -174,6 +174,31 @@ def test_an_interrupted_run_resumes(cohort: Path, tmp_path: Path) -> None:
     assert fresh.resumed_from == 0
 
 
+def test_a_resume_state_with_an_invalid_sidecar_starts_again(
+    cohort: Path, tmp_path: Path, caplog: pytest.LogCaptureFixture
+) -> None:
+    frames = balanced(load_frames(read_manifest(cohort).sessions, (32, 32)), seed=0, max_per_class=30)
+    config = replace(TINY, epochs=2)
+
+    class StopError(Exception):
+        pass
+
+    def stop_after_first(label: str, done: int, total: int) -> None:
+        if done == 1:
+            raise StopError
+
+    with pytest.raises(StopError):
+        train_model(frames, frames, config, tmp_path / "run", progress=stop_after_first)
+    last = tmp_path / "run" / "last.json"
+    state = json.loads(last.read_text())
+    assert state["kind"] == "training-state" and state["epoch"] == 1
+    last.write_text(json.dumps({k: v for k, v in state.items() if k != "epoch"}))
+    with caplog.at_level("WARNING", logger="spinefuse"):
+        again = train_model(frames, frames, config, tmp_path / "run")
+    assert again.resumed_from == 0 and [h["epoch"] for h in again.history] == [1, 2]
+    assert f"{last}: not a valid checkpoint sidecar" in caplog.text and "'epoch'" in caplog.text
+
+
 def test_imagenet_modes_need_weights_and_say_how(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
     with pytest.raises(ConfigError, match=r"--imagenet-weights PATH .* or --imagenet-weights download"):
         build_frame_model("resnet18", mode="finetune")
