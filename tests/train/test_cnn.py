@@ -154,19 +154,22 @@ def test_inner_split_holds_back_subjects_and_refuses_one() -> None:
         inner_split(["a"], seed=0)
 
 
+class _StopError(Exception):
+    pass
+
+
+def _stop_after_first(label: str, done: int, total: int) -> None:
+    """A progress callback that interrupts a run after its first epoch."""
+    if done == 1:
+        raise _StopError
+
+
 def test_an_interrupted_run_resumes(cohort: Path, tmp_path: Path) -> None:
     frames = balanced(load_frames(read_manifest(cohort).sessions, (32, 32)), seed=0, max_per_class=30)
     config = replace(TINY, epochs=3)
 
-    class StopError(Exception):
-        pass
-
-    def stop_after_first(label: str, done: int, total: int) -> None:
-        if done == 1:
-            raise StopError
-
-    with pytest.raises(StopError):
-        train_model(frames, frames, config, tmp_path / "run", progress=stop_after_first)
+    with pytest.raises(_StopError):
+        train_model(frames, frames, config, tmp_path / "run", progress=_stop_after_first)
     resumed = train_model(frames, frames, config, tmp_path / "run")
     assert resumed.resumed_from == 1
     assert [h["epoch"] for h in resumed.history] == [1, 2, 3]
@@ -180,15 +183,8 @@ def test_a_resume_state_with_an_invalid_sidecar_starts_again(
     frames = balanced(load_frames(read_manifest(cohort).sessions, (32, 32)), seed=0, max_per_class=30)
     config = replace(TINY, epochs=2)
 
-    class StopError(Exception):
-        pass
-
-    def stop_after_first(label: str, done: int, total: int) -> None:
-        if done == 1:
-            raise StopError
-
-    with pytest.raises(StopError):
-        train_model(frames, frames, config, tmp_path / "run", progress=stop_after_first)
+    with pytest.raises(_StopError):
+        train_model(frames, frames, config, tmp_path / "run", progress=_stop_after_first)
     last = tmp_path / "run" / "last.json"
     state = json.loads(last.read_text())
     assert state["kind"] == "training-state" and state["epoch"] == 1
