@@ -21,7 +21,8 @@ from typing import NamedTuple
 
 from ..evaluate.levels import METHOD_NAMES
 from ..fsutil import write_folder
-from ..protocol import BMI_THRESHOLD
+from ..notice import SIMULATED, SIMULATOR
+from ..protocol import BMI_THRESHOLD, HIGH_SETPOINT_N, LOW_SETPOINT_N
 from ..table import Table, html_table, markdown_table
 from .aggregate import GROUPINGS, METHODS, UNKNOWN, CohortResults, GroupRow, group_rows, load_results
 
@@ -161,7 +162,8 @@ def _sections(results: CohortResults, rows: Sequence[GroupRow]) -> list[Section]
                 ]
             label = group
             if results.simulated == "some":  # a mixed cohort: say which groups are simulated
-                label += {"yes": " (SIMULATED)", "some": " (partly SIMULATED)"}.get(of_group[0].simulated, "")
+                marks = {"yes": f" ({SIMULATED})", "some": f" (partly {SIMULATED})"}
+                label += marks.get(of_group[0].simulated, "")
             table.append((label, str(of_group[0].n_sessions), *cells))
         sections.append(Section(GROUPING_TITLES[grouping], Table(headers, tuple(table))))
     if partial:
@@ -206,10 +208,10 @@ def _cohort_name(results: CohortResults) -> str:
 def _banner(results: CohortResults) -> str | None:
     mark = results.simulated
     if mark == "yes":
-        return "SIMULATED: every session is simulated (spinefuse.sim), not a recording of a person."
+        return f"{SIMULATED}: every session is simulated ({SIMULATOR}), not a recording of a person."
     if mark == "some":
         n = sum(1 for s in results.completed if s.simulated)
-        return f"SIMULATED: {n} of {len(results.completed)} sessions are simulated (spinefuse.sim)."
+        return f"{SIMULATED}: {n} of {len(results.completed)} sessions are simulated ({SIMULATOR})."
     return None
 
 
@@ -235,7 +237,8 @@ def _facts(results: CohortResults) -> list[str]:
     facts.append(
         "Correct: a labelled level whose predicted run has IoU > 0.5 with its label. Distance: |predicted − "
         "labelled centre| [mm] over every predicted labelled level, mean ± std (population std). "
-        f"BMI groups: the paper's set-point rule (10 N below BMI {BMI_THRESHOLD:g}, 15 N from it)."
+        f"BMI groups: the paper's set-point rule ({LOW_SETPOINT_N:g} N below BMI {BMI_THRESHOLD:g}, "
+        f"{HIGH_SETPOINT_N:g} N from it)."
     )
     return facts
 
