@@ -9,6 +9,7 @@ from typing import Annotated
 import typer
 
 from spinefuse.analyze import default_report_dir
+from spinefuse.checks import parse_frame_size
 from spinefuse.errors import ConfigError
 from spinefuse.fusion.bundle import find_bundle
 from spinefuse.io import open_session
@@ -20,7 +21,7 @@ from spinefuse.robot.setup import CaptureSetup, default_sweep_path, open_capture
 from spinefuse.robot.target import TargetResult, capture_at_level
 
 from .common import console, progress_bar, user_errors
-from .simulate import FrameSizeOpt, SeedOpt, parse_frame_size
+from .simulate import FrameSizeOpt, SeedOpt
 
 
 def _vector(text: str, option: str) -> Vec3:

@@ -9,7 +9,6 @@ import typer
 from rich.markup import escape
 from rich.table import Table
 
-from spinefuse.errors import ConfigError
 from spinefuse.facet.evaluate import CLINICAL_THRESHOLD_MM, DEFAULT_MIN_SEPARATION_MM, SIDES
 from spinefuse.notice import simulated_notice
 
@@ -42,8 +41,6 @@ def facet(
     from spinefuse.models.scoring import ScoringConfig
 
     with user_errors():
-        if first_side is not None and first_side not in SIDES:
-            raise ConfigError(f"--first-side must be 'right' or 'left', not {first_side!r}")
         scoring = ScoringConfig(stride=stride)
         if json_out:
             result = detect_facets(

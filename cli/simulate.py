@@ -7,6 +7,7 @@ from typing import Annotated
 
 import typer
 
+from spinefuse.checks import parse_frame_size
 from spinefuse.errors import ConfigError
 from spinefuse.notice import SIMULATED
 from spinefuse.protocol import OPTIMAL_SPEED_MM_S
@@ -37,17 +38,6 @@ FamilyOpt = Annotated[
         help=f"Randomisation family: {', '.join(list_families())} (default: none, the paper's simulator).",
     ),
 ]
-
-
-def parse_frame_size(text: str) -> tuple[int, int]:
-    """'800x600' → (800, 600)."""
-    try:
-        width, height = (int(v) for v in text.lower().split("x"))
-    except ValueError:
-        raise ConfigError(f"frame size must look like 800x600, not {text!r}") from None
-    if not (16 <= width <= 4096 and 16 <= height <= 4096):
-        raise ConfigError(f"frame size {width}x{height} is outside 16..4096 px")
-    return width, height
 
 
 @app.command("session")

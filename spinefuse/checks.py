@@ -61,3 +61,15 @@ def check_range(
         shown = f"{value:g}" if isinstance(value, int | float) else repr(value)
         raise ConfigError(f"{what} {shown} is outside {named}{low:g}-{high:g}{suffix}")
     return value
+
+
+def parse_frame_size(text: str, low: int = 16, high: int = 4096) -> tuple[int, int]:
+    """'800x600' → (800, 600) [px]; `ConfigError` when it is not WIDTHxHEIGHT or a side is outside
+    `low`..`high` px."""
+    try:
+        width, height = (int(v) for v in text.lower().split("x"))
+    except ValueError:
+        raise ConfigError(f"frame size must look like 800x600, not {text!r}") from None
+    if not (low <= width <= high and low <= height <= high):
+        raise ConfigError(f"frame size {width}x{height} is outside {low}..{high} px")
+    return width, height

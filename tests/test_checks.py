@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import pytest
 
-from spinefuse.checks import check_at_least, check_option, check_options, check_range
+from spinefuse.checks import check_at_least, check_option, check_options, check_range, parse_frame_size
 from spinefuse.errors import ConfigError
 
 
@@ -38,3 +38,14 @@ def test_check_at_least_includes_the_bound() -> None:
         check_at_least("--epochs", 0, 1)
     with pytest.raises(ConfigError, match=r"^--seeds must be at least 2$"):
         check_at_least("--seeds", -3, 2)
+
+
+def test_parse_frame_size_reads_width_by_height_within_bounds() -> None:
+    assert parse_frame_size("800x600") == (800, 600)
+    assert parse_frame_size("16X4096") == (16, 4096)
+    with pytest.raises(ConfigError, match=r"^frame size must look like 800x600, not 'big'$"):
+        parse_frame_size("big")
+    with pytest.raises(ConfigError, match=r"^frame size 15x600 is outside 16\.\.4096 px$"):
+        parse_frame_size("15x600")
+    with pytest.raises(ConfigError, match=r"outside 32\.\.64 px"):
+        parse_frame_size("65x40", low=32, high=64)

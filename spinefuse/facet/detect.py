@@ -17,6 +17,7 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
+from ..checks import check_option
 from ..errors import ConfigError, SignalError
 from ..io import Labels, OpenOptions, Session, open_session
 from ..models.scoring import FrameModel, FrameScores, ScoringConfig, load_frame_model, score_frames
@@ -179,8 +180,11 @@ def detect_facets(
     (scored for its 'facet' class). `scoring` defaults to every frame (stride 1: a sweep is ~15 s).
     `first_side`: the side crossed first; default from the metadata's `sweep_first_side`, else its
     `scan_direction` (`spinefuse.facet.evaluate.first_side_of`). Raises `SpinefuseError` subclasses:
-    unreadable recording or checkpoint, a model without a 'facet' class, a sweep without frames or pose.
+    unreadable recording or checkpoint, a model without a 'facet' class, a sweep without frames or pose, an
+    unknown `first_side` (checked before anything is read).
     """
+    if first_side is not None:
+        check_option("first side", first_side, SIDES)
     session = sweep_path if isinstance(sweep_path, Session) else open_session(sweep_path, open_options)
     if isinstance(model_path, FrameModel):
         model = model_path

@@ -93,7 +93,7 @@ def test_a_missing_sweep_and_bad_options(tmp_path: Path) -> None:
     result = runner.invoke(app, ["facet", str(missing), "--model", str(model)])
     assert result.exit_code == 1 and result.stderr.strip() == f"Error: {missing}: no such file or folder"
     side = runner.invoke(app, ["facet", str(missing), "--model", str(model), "--first-side", "up"])
-    assert side.exit_code == 1 and "--first-side must be 'right' or 'left'" in side.stderr
+    assert side.exit_code == 1 and "unknown first side 'up' (one of right, left)" in side.stderr
 
 
 def test_train_facet_errors_are_one_line(tmp_path: Path) -> None:

@@ -138,3 +138,9 @@ def test_a_bad_first_side_names_the_recording(
     bad = replace(sweep, metadata={**sweep.metadata, "sweep_first_side": "cranial"})
     with pytest.raises(ConfigError, match=rf"{Path(sweep.source).name}: sweep_first_side must be"):
         locate_facets(bad, _oracle(bad, subject, config))
+
+
+def test_an_unknown_first_side_is_refused_before_anything_is_read(tmp_path: Path) -> None:
+    missing = tmp_path / "none.mcap"
+    with pytest.raises(ConfigError, match=r"^unknown first side 'up' \(one of right, left\)$"):
+        detect_facets(missing, tmp_path / "none.safetensors", first_side="up")
