@@ -337,14 +337,11 @@ def load_bundle(root: str | Path, *, source: str = "given") -> ModelBundle:
 
 def read_trained_on(bundle_json: str | Path) -> dict[str, Any]:
     """The ``trained_on`` record of a bundle.json (what the models were trained and scored on): families,
-    frame-CNN cross-validation, held-out results. `DocumentError` when the file is missing, corrupt or has
-    no such record."""
+    frame-CNN cross-validation, held-out results, as written. Read by `read_bundle_document` (checked
+    against the schema); `DocumentError` when the file is missing, corrupt, invalid or has no such record."""
     from ..errors import DocumentError
-    from ..fsutil import read_json
 
-    path = Path(bundle_json)
-    doc = read_json(path, what="model bundle description (bundle.json)")
-    trained_on = doc.get("trained_on")
-    if not isinstance(trained_on, dict):
-        raise DocumentError(path, "corrupt", "a bundle.json must hold a 'trained_on' object")
-    return trained_on
+    document = read_bundle_document(bundle_json)
+    if document.trained_on is None:
+        raise DocumentError(Path(bundle_json), "corrupt", "a bundle.json must hold a 'trained_on' object")
+    return dict(document.trained_on.record)

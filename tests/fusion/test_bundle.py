@@ -161,12 +161,16 @@ def test_read_trained_on_gives_the_record_or_says_what_is_wrong(tmp_path: Path) 
     with pytest.raises(DocumentError) as missing:
         read_trained_on(tmp_path / "bundle.json")
     assert missing.value.reason == "missing"
-    (tmp_path / "bundle.json").write_text(json.dumps({"localisers": {}}))
+    untrained = {k: v for k, v in doc.items() if k != "trained_on"}
+    (tmp_path / "bundle.json").write_text(json.dumps(untrained))
     with pytest.raises(DocumentError, match="must hold a 'trained_on' object") as corrupt:
         read_trained_on(tmp_path / "bundle.json")
     assert corrupt.value.reason == "corrupt"
     (tmp_path / "bundle.json").write_text("{not json")
     with pytest.raises(DocumentError, match="not a valid model bundle description"):
+        read_trained_on(tmp_path / "bundle.json")
+    (tmp_path / "bundle.json").write_text(json.dumps({**doc, "localisers": "all"}))
+    with pytest.raises(DocumentError, match="localisers"):  # checked against the schema
         read_trained_on(tmp_path / "bundle.json")
 
 
