@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from pathlib import Path
+from typing import Any
 
 import pytest
 
@@ -28,13 +29,13 @@ def external() -> Path:
 
 
 @pytest.fixture(scope="session")
-def tiny_bundle(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    """A model bundle from the default recipe, shrunk to seconds (one family, 3 simulated subjects, 1 CNN
-    epoch at 32 px, 3 localiser epochs, no held-out family): real models, not good ones."""
+def tiny_recipe() -> Any:
+    """The default recipe shrunk to seconds (one family, 3 simulated subjects, 1 CNN epoch at 32 px,
+    3 localiser epochs, no held-out family)."""
     from spinefuse.train.cnn import CNNTrainConfig
-    from spinefuse.train.default import DefaultModelsConfig, train_default_models
+    from spinefuse.train.default import DefaultModelsConfig
 
-    config = DefaultModelsConfig(
+    return DefaultModelsConfig(
         subjects=3,
         frame_size=(48, 36),
         cnn=CNNTrainConfig.preset(
@@ -50,7 +51,14 @@ def tiny_bundle(tmp_path_factory: pytest.TempPathFactory) -> Path:
         families=("paper",),
         held_out_families=(),
     )
-    return train_default_models(tmp_path_factory.mktemp("models") / "bundle", config).parent
+
+
+@pytest.fixture(scope="session")
+def tiny_bundle(tmp_path_factory: pytest.TempPathFactory, tiny_recipe: Any) -> Path:
+    """A model bundle from `tiny_recipe`: real models, not good ones."""
+    from spinefuse.train.default import train_default_models
+
+    return train_default_models(tmp_path_factory.mktemp("models") / "bundle", tiny_recipe).parent
 
 
 @pytest.fixture(scope="session")

@@ -129,23 +129,10 @@ def test_a_bundle_with_foreign_files_is_refused_and_kept(tiny_bundle: Path, tmp_
     default_module.check_bundle_target(tmp_path / "empty")
 
 
-def test_the_same_seed_trains_the_same_bundle(tiny_bundle: Path, tmp_path: Path) -> None:
-    config = DefaultModelsConfig(  # the tiny_bundle fixture's recipe
-        subjects=3,
-        frame_size=(48, 36),
-        cnn=CNNTrainConfig.preset(
-            "quick",
-            architecture="small_resnet",
-            mode="random",
-            epochs=1,
-            input_size=(32, 32),
-            max_frames_per_class=60,
-        ),
-        fusion_epochs=3,
-        seed=4,
-        families=("paper",),
-        held_out_families=(),
-    )
+def test_the_same_seed_trains_the_same_bundle(
+    tiny_bundle: Path, tiny_recipe: DefaultModelsConfig, tmp_path: Path
+) -> None:
+    config = tiny_recipe
     first = json.loads((tiny_bundle / "bundle.json").read_text())["trained_on"]
     assert first["recipe"] == json.loads(json.dumps(config.to_dict(), default=str))
     again = json.loads(train_default_models(tmp_path / "again", config).read_text())["trained_on"]
