@@ -1,4 +1,4 @@
-"""GPU real-time factor of frame scoring and of `spinefuse analyze`, 224-px and default (64-px) bundles.
+"""GPU real-time factor of frame scoring and of `spinefuse analyze`: 224-px ResNet18 and the shipped bundle.
 
     python benchmarks/bench_gpu.py [--seconds 60] [--frame-size 800x600] [--repeat 3] [--workdir DIR]
         [--out r.json]
@@ -73,10 +73,11 @@ def main() -> None:
         "bundles": {},
     }
     print(f"{results['machine']['gpu']}; session {duration:.1f} s, {len(session.frames)} frames", flush=True)
-    for px in (224, 64):
-        bundle_dir = root / f"bundle-{px}"
+    from spinefuse.fusion.bundle import SHIPPED_BUNDLE
+
+    for px, bundle_dir in (("224", root / "bundle-224"), ("shipped", SHIPPED_BUNDLE)):
         if not (bundle_dir / "bundle.json").is_file():
-            make_bundle(bundle_dir, px)
+            make_bundle(bundle_dir, 224)
         bundle = load_bundle(bundle_dir)
         model = bundle.frame_model
         assert model is not None
@@ -98,7 +99,7 @@ def main() -> None:
                 "stream_f_per_s": len(session.frames) / best,
             }
             print(
-                f"{px} px stride {stride}: scoring {best:.3f} s = {duration / best:.0f}x real time "
+                f"{px} bundle, stride {stride}: scoring {best:.3f} s = {duration / best:.0f}x real time "
                 f"({len(gpu) / best:.0f} scored frames/s)",
                 flush=True,
             )
@@ -125,12 +126,12 @@ def main() -> None:
         run = analyze_run(session_path, bundle_dir, "auto", root / f"cli-report-{px}", dict(os.environ))
         out["cli_process"] = run | {"real_time_factor": duration / run["process_wall_s"]}
         print(
-            f"{px} px: analysis in-process {best:.2f} s = {duration / best:.0f}x real time; command line "
+            f"{px} bundle: analysis in-process {best:.2f} s = {duration / best:.0f}x real time; command line "
             f"{run['process_wall_s']:.2f} s = {duration / run['process_wall_s']:.1f}x (backend "
             f"{run['backend']}); GPU vs CPU max |dp| {out['max_abs_dp_gpu_vs_cpu']:.2e}",
             flush=True,
         )
-        results["bundles"][f"{px}"] = out
+        results["bundles"][px] = out
     rtf = results["bundles"]["224"]["analysis_in_process"]["real_time_factor"]
     if rtf < 100:
         print(f"TARGET MISSED: analysis at 224 px on the GPU {rtf:.0f}x real time < 100x")
