@@ -15,6 +15,8 @@ from __future__ import annotations
 
 import platform
 import time
+from collections.abc import Callable
+from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass, field
 from datetime import UTC, datetime
 from pathlib import Path
@@ -355,6 +357,20 @@ def default_report_dir(recording: str | Path) -> Path:
     return path.with_name(f"{path.name.rsplit('.', 1)[0]}-report")
 
 
+def _in_background(fn: Callable[[Path], str], path: Path) -> Future[tuple[str, float]]:
+    """`fn(path)` and its wall time [s], run in a thread: hashing a recording (hashlib releases the GIL)
+    overlaps frame scoring instead of adding to it. `result()` raises what `fn` raised."""
+
+    def timed() -> tuple[str, float]:
+        start = time.perf_counter()
+        return fn(path), time.perf_counter() - start
+
+    pool = ThreadPoolExecutor(1, thread_name_prefix="spinefuse-hash")
+    future = pool.submit(timed)
+    pool.shutdown(wait=False)
+    return future
+
+
 def analyze_session(
     path: str | Path,
     bundle: ModelBundle,
@@ -373,9 +389,7 @@ def analyze_session(
     path = Path(path)
     session = open_session(path, open_options, fmt=fmt)
     timings["open"] = time.perf_counter() - start
-    start = time.perf_counter()
-    digest = input_sha256(path)
-    timings["hash"] = time.perf_counter() - start
+    hashing = _in_background(input_sha256, path)
 
     def on_frames(done: int, total: int) -> None:
         if progress:
@@ -392,6 +406,7 @@ def analyze_session(
     )
     timings["signals"] = time.perf_counter() - start
     timings.update({f"signals.{k}": v for k, v in signals.timings_s.items()})
+    digest, timings["hash"] = hashing.result()
     session_id = str(session.metadata.get("session_id") or path.stem)
     start = time.perf_counter()
     quality = check_signals(signals, options.signal_check)

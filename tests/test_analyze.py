@@ -269,3 +269,20 @@ def test_an_old_bundle_says_its_ranges_are_unknown(labelled_session: Path, tiny_
         analysis.warnings
     )
     assert "Trained ranges unknown" in report_markdown(analysis)
+
+
+def test_the_recording_is_hashed_beside_frame_scoring_and_its_error_reaches_the_caller(
+    labelled_session: Path, tiny_bundle: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    import threading
+
+    threads: list[str] = []
+
+    def unreadable(path: Path) -> str:
+        threads.append(threading.current_thread().name)
+        raise RecordingError(path, "cannot be read (disk error)")
+
+    monkeypatch.setattr(analyze_module, "input_sha256", unreadable)
+    with pytest.raises(RecordingError, match="disk error"):
+        analyze_session(labelled_session, load_bundle(tiny_bundle))
+    assert len(threads) == 1 and threads[0].startswith("spinefuse-hash")
