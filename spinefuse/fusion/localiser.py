@@ -17,7 +17,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field, replace
 from pathlib import Path
-from typing import Any, ClassVar, NamedTuple
+from typing import Any, ClassVar, NamedTuple, Protocol
 
 import numpy as np
 import numpy.typing as npt
@@ -28,7 +28,8 @@ from ..evaluate.calibration import softmax
 from ..evaluate.decode import DecodeConfig, Durations, decode_levels
 from ..evaluate.levels import LEVEL_CLASSES, N_CLASSES, PredictedLevel, predicted_levels
 from ..models.checkpoint import LocaliserSidecar, load_state, sidecar_of
-from .sequence import CHANNEL_NAMES, CHANNELS, VARIANTS, Sequence1D, Variant, logits, probabilities
+from ..models.mstcn_numpy import MSTCNConfig, NumpyMSTCN
+from .sequence import CHANNEL_NAMES, CHANNELS, VARIANTS, Sequence1D, Variant, network_inputs
 
 FloatArray = npt.NDArray[np.float64]
 RELIANCE_MIN_DROP = 0.05
@@ -70,11 +71,20 @@ class LocaliseConfig:
         }
 
 
+class SequenceNetwork(Protocol):
+    """What a localiser runs: x N×C×T and mask N×1×T (float32) → logits stages×N×classes×T (float32);
+    `models.mstcn_numpy.NumpyMSTCN` for a loaded checkpoint."""
+
+    def __call__(
+        self, x: npt.NDArray[np.float32], mask: npt.NDArray[np.float32]
+    ) -> npt.NDArray[np.float32]: ...
+
+
 @dataclass(frozen=True, eq=False)
 class Localiser:
-    """A trained level localiser: the network (eval mode, CPU) and what travels with its weights."""
+    """A trained level localiser: the network (eval mode, numpy) and what travels with its weights."""
 
-    module: Any
+    network: SequenceNetwork
     variant: Variant
     sidecar: LocaliserSidecar
     weights_sha256: str
@@ -95,6 +105,15 @@ class Localiser:
             "temperature": self.temperature,
             "durations": self.durations.to_dict(),
         }
+
+    def logits(self, seq: Sequence1D) -> FloatArray:
+        """Class logits C×T of the network's last stage on `seq`."""
+        x, mask = network_inputs(seq, self.variant)
+        return np.asarray(self.network(x, mask)[-1, 0], dtype=np.float64)
+
+    def probabilities(self, seq: Sequence1D, temperature: float = 1.0) -> FloatArray:
+        """Class probabilities C×T of the last stage: softmax of the logits divided by `temperature`."""
+        return softmax(self.logits(seq), temperature)
 
     @property
     def temperature(self) -> float:
@@ -119,10 +138,9 @@ class Localiser:
 
 
 def load_localiser(path: str | Path) -> Localiser:
-    """Load a level-localiser checkpoint (.safetensors + sidecar written by `train.fusion`)."""
-    from ..models.mstcn import MSTCN, MSTCNConfig
-
-    state, doc = load_state(path, kind="level-localiser")
+    """Load a level-localiser checkpoint (.safetensors + sidecar written by `train.fusion`) to run in numpy
+    (`models.mstcn_numpy`; no torch)."""
+    state, doc = load_state(path, kind="level-localiser", framework="numpy")
     weights = Path(path).with_suffix(".safetensors")
     sidecar = LocaliserSidecar.from_dict(doc, sidecar_of(weights))
     variant = sidecar.variant
@@ -137,13 +155,11 @@ def load_localiser(path: str | Path) -> Localiser:
             f"{weights}: network has {config.in_channels} inputs and {config.n_classes} classes; variant "
             f"{variant!r} needs {len(CHANNELS[variant])} and {N_CLASSES}"
         )
-    module = MSTCN(config)
     try:
-        module.load_state_dict(state)
-    except RuntimeError as exc:
+        network = NumpyMSTCN.from_state(config, state)
+    except ConfigError as exc:
         raise ConfigError(f"{weights}: weights do not fit the network in its sidecar ({exc})") from exc
-    module.eval()
-    return Localiser(module, variant, sidecar, sidecar.weights_sha256 or "", weights)
+    return Localiser(network, variant, sidecar, sidecar.weights_sha256 or "", weights)
 
 
 class LevelEstimate(NamedTuple):
@@ -221,7 +237,7 @@ def localise(
     """Classes, level estimates and (for fusion, when `reliance`) per-sample channel reliance of `seq`."""
     config = config or LocaliseConfig()
     temperature = localiser.temperature if config.calibrated else 1.0
-    probs = softmax(logits(localiser.module, seq, localiser.variant), temperature)
+    probs = localiser.probabilities(seq, temperature)
     raw = np.asarray(probs.argmax(axis=0), dtype=np.int64)
     classes = raw
     if config.constrained:
@@ -246,7 +262,7 @@ def localise(
         chosen = probs[classes, idx]
         drops = {}
         for channel, name in enumerate(CHANNEL_NAMES):
-            ablated = probabilities(localiser.module, _without_channel(seq, channel), "fusion", temperature)
+            ablated = localiser.probabilities(_without_channel(seq, channel), temperature)
             drops[name] = np.clip(chosen - ablated[classes, idx], 0.0, None)
     raw_runs = runs if not config.constrained else predicted_levels(raw, seq.positions_mm)
     return Localisation(

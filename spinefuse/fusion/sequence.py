@@ -19,6 +19,7 @@ Variant = Literal["fusion", "force", "us"]
 VARIANTS: tuple[Variant, ...] = ("fusion", "force", "us")
 CHANNELS: dict[Variant, tuple[int, ...]] = {"fusion": (0, 1), "force": (0,), "us": (1,)}
 CHANNEL_NAMES: tuple[str, str] = ("force", "us")
+Float32Array = npt.NDArray[np.float32]
 IGNORE = -100
 """Class of samples without a label (ignored by the loss)."""
 
@@ -55,18 +56,23 @@ def make_sequence(
     return Sequence1D(session_id, subject_id, positions_mm, inputs, classes, valid, labels)
 
 
+def network_inputs(seq: Sequence1D, variant: Variant) -> tuple[Float32Array, Float32Array]:
+    """(x 1×C×T, mask 1×1×T) float32 arrays of `seq` for `variant`: what the network reads."""
+    x = np.ascontiguousarray(seq.inputs[list(CHANNELS[variant])], dtype=np.float32)[None]
+    return x, seq.valid.astype(np.float32)[None, None]
+
+
 def tensors(seq: Sequence1D, variant: Variant) -> tuple[Any, Any, Any]:
-    """(x 1×C×T, classes 1×T, mask 1×1×T) torch tensors of `seq` for `variant`."""
+    """(x 1×C×T, classes 1×T, mask 1×1×T) torch tensors of `seq` for `variant` (training)."""
     import torch
 
-    x = torch.from_numpy(seq.inputs[list(CHANNELS[variant])])[None]
-    y = torch.from_numpy(seq.classes)[None]
-    mask = torch.from_numpy(seq.valid.astype(np.float32))[None, None]
-    return x, y, mask
+    x, mask = network_inputs(seq, variant)
+    return torch.from_numpy(x), torch.from_numpy(seq.classes)[None], torch.from_numpy(mask)
 
 
 def logits(model: Any, seq: Sequence1D, variant: Variant) -> npt.NDArray[np.float64]:
-    """Class logits C×T of the last stage, in eval mode without gradients."""
+    """Class logits C×T of the last stage of the torch network `model` (training and validation), in eval
+    mode without gradients. A loaded localiser runs in numpy: `fusion.localiser.Localiser.logits`."""
     import torch
 
     model.eval()
@@ -79,12 +85,13 @@ def logits(model: Any, seq: Sequence1D, variant: Variant) -> npt.NDArray[np.floa
 def probabilities(
     model: Any, seq: Sequence1D, variant: Variant, temperature: float = 1.0
 ) -> npt.NDArray[np.float64]:
-    """Class probabilities C×T of the last stage: softmax of the logits divided by `temperature`."""
+    """Class probabilities C×T of the last stage of the torch network `model`: softmax of the logits
+    divided by `temperature`."""
     from ..evaluate.calibration import softmax
 
     return softmax(logits(model, seq, variant), temperature)
 
 
 def predict(model: Any, seq: Sequence1D, variant: Variant) -> npt.NDArray[np.int64]:
-    """Per-sample classes from the last stage."""
+    """Per-sample classes from the last stage of the torch network `model`."""
     return np.asarray(probabilities(model, seq, variant).argmax(axis=0), dtype=np.int64)

@@ -17,7 +17,7 @@ import os
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, ClassVar
+from typing import Any, ClassVar, Literal
 
 from .. import __version__
 from ..errors import ConfigError
@@ -339,11 +339,13 @@ class TrainingStateSidecar(_Sidecar):
         return out | self._tail()
 
 
-def load_state(path: str | Path, *, kind: str | None = None) -> tuple[dict[str, Any], dict[str, Any]]:
-    """Tensors and sidecar of a checkpoint (of `kind`, when given: `read_sidecar`); the weights' hash must
-    match the sidecar's."""
+def load_state(
+    path: str | Path, *, kind: str | None = None, framework: Literal["torch", "numpy"] = "torch"
+) -> tuple[dict[str, Any], dict[str, Any]]:
+    """Tensors (torch tensors, or numpy arrays with `framework='numpy'`, which imports no torch) and
+    sidecar of a checkpoint (of `kind`, when given: `read_sidecar`); the weights' hash must match the
+    sidecar's."""
     from safetensors import SafetensorError
-    from safetensors.torch import load_file
 
     weights = Path(path).with_suffix(".safetensors")
     if not weights.is_file():
@@ -353,7 +355,14 @@ def load_state(path: str | Path, *, kind: str | None = None) -> tuple[dict[str, 
     if expected and expected != file_sha256(weights):
         raise ConfigError(f"{weights}: weights do not match the hash in {sidecar_of(weights).name}")
     try:
-        state = dict(load_file(str(weights)))
+        if framework == "numpy":
+            from safetensors.numpy import load_file as load_numpy
+
+            state: dict[str, Any] = dict(load_numpy(str(weights)))
+        else:
+            from safetensors.torch import load_file
+
+            state = dict(load_file(str(weights)))
     except (SafetensorError, OSError) as exc:
         raise ConfigError(f"{weights}: not a readable safetensors file ({exc})") from exc
     return state, doc

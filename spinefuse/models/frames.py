@@ -25,6 +25,7 @@ CLASSES: tuple[str, ...] = ("gap", "vertebra")
 TrainingMode = Literal["finetune", "last-layer", "random"]
 TRAINING_MODES: tuple[TrainingMode, ...] = ("finetune", "last-layer", "random")
 """The paper's modes: ImageNet init + fine-tune all layers; ImageNet init + last layer only; random init."""
+Float32Array = npt.NDArray[np.float32]
 IMAGENET_MEAN = (0.485, 0.456, 0.406)
 IMAGENET_STD = (0.229, 0.224, 0.225)
 
@@ -66,6 +67,22 @@ class Preprocessing:
         for idx, t in tensors:
             out[idx] = t
         return self._normalise(out)
+
+    def batch_array(self, images: list[npt.NDArray[Any]]) -> Float32Array:
+        """`batch` in numpy (no torch): a float32 array N×C×H×W equal to `batch`'s tensor to float32
+        rounding (`models.resize`: the same bilinear and antialias rule)."""
+        from .resize import resize_bilinear
+
+        gray = [to_gray(img) for img in images]
+        out = np.empty((len(images), *self.input_size), dtype=np.float32)
+        for shape in {g.shape for g in gray}:  # frames of a stream share a shape; handle mixed ones too
+            idx = [i for i, g in enumerate(gray) if g.shape == shape]
+            antialias = shape[0] > self.input_size[0]  # torch's rule in `_resize`
+            out[idx] = resize_bilinear(np.stack([gray[i] for i in idx]), self.input_size, antialias=antialias)
+        k = self.channels
+        mean = np.asarray(self.mean[:k], dtype=np.float32).reshape(1, -1, 1, 1)
+        std = np.asarray(self.std[:k], dtype=np.float32).reshape(1, -1, 1, 1)
+        return np.asarray((out[:, None] - mean) / std, dtype=np.float32)
 
     def stack_raw(self, images: list[npt.NDArray[Any]]) -> tuple[Any, float] | None:
         """The frames as one N×1×H×W integer tensor (not yet float) and the scale of their dtype, for

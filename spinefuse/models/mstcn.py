@@ -7,36 +7,20 @@ takes the softmax of stage s − 1. Inputs: 2 channels (force, US probability) f
 single-modality baselines. The loss per stage is cross-entropy plus 0.15 × the truncated mean squared
 difference (τ = 4, i.e. clamped at 16) of the log-softmax between neighbouring samples, the previous
 sample detached; stage losses are summed.
+
+This torch network is what training runs; analysis runs the same network in numpy (`models.mstcn_numpy`,
+where `MSTCNConfig` is defined so that it needs no torch).
 """
 
 from __future__ import annotations
-
-from dataclasses import asdict, dataclass
-from typing import Any
 
 import torch
 import torch.nn.functional as F  # noqa: N812
 from torch import nn
 
+from .mstcn_numpy import MSTCNConfig
 
-@dataclass(frozen=True)
-class MSTCNConfig:
-    """Architecture of the fusion network."""
-
-    in_channels: int = 2
-    n_classes: int = 7
-    n_stages: int = 3
-    n_layers: int = 9
-    n_maps: int = 32
-    dropout: float = 0.5
-
-    def to_dict(self) -> dict[str, Any]:
-        return asdict(self)
-
-    @property
-    def receptive_field(self) -> int:
-        """Samples one output of a single stage sees: 1 + 2 × (1 + 2 + … + 2^(L−1))."""
-        return 1 + 2 * ((1 << self.n_layers) - 1)
+__all__ = ["MSTCN", "MSTCNConfig", "count_parameters", "mstcn_loss"]
 
 
 class DilatedResidualLayer(nn.Module):

@@ -24,10 +24,10 @@ import numpy as np
 import numpy.typing as npt
 
 from ..errors import InputError
-from ..evaluate.calibration import ReliabilityBins, reliability_bins, softmax
+from ..evaluate.calibration import ReliabilityBins, reliability_bins
 from ..evaluate.levels import LEVEL_CLASSES, SessionScores, score_session
 from ..fusion.localiser import LocaliseConfig, Localiser, localise
-from ..fusion.sequence import Sequence1D, logits
+from ..fusion.sequence import Sequence1D
 from ..notice import SIMULATED
 
 if TYPE_CHECKING:
@@ -119,7 +119,7 @@ def evaluate_localiser(
         raw_scores.append(
             score_session(loc.raw_classes, seq.positions_mm, seq.labels, session=seq.session_id)
         )
-        before = softmax(logits(localiser.module, seq, localiser.variant))
+        before = localiser.probabilities(seq)
         keep = seq.valid & (seq.classes >= 0)
         parts["sample_before"].append(before.max(axis=0)[keep])
         parts["sample_after"].append(loc.probabilities.max(axis=0)[keep])

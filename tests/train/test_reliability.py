@@ -7,7 +7,6 @@ from typing import Any
 
 import numpy as np
 import pytest
-import torch
 
 from spinefuse.evaluate.calibration import expected_calibration_error
 from spinefuse.fusion.localiser import LocaliseConfig, Localiser
@@ -17,15 +16,13 @@ from spinefuse.models.checkpoint import Calibration, LocaliserSidecar
 from spinefuse.train.reliability import CalibrationRecord, evaluate_localiser, reliability_figure
 
 
-class TwoLevels(torch.nn.Module):
+def two_levels_network(x: np.ndarray, mask: np.ndarray) -> np.ndarray:
     """L5 (logit 4) where force is 1, a weak L4 (logit 1.2) where the US is 1, gap (logit 1) elsewhere."""
-
-    def forward(self, x: torch.Tensor, mask: Any = None) -> torch.Tensor:
-        logits = torch.zeros(x.shape[0], 7, x.shape[2])
-        logits[:, 1] = 8.0 * (x[:, 0] - 0.5)
-        logits[:, 2] = 1.2 * x[:, 1]
-        logits[:, 6] = (1.0 - x[:, 0]) * (1.0 - x[:, 1])
-        return logits[None]
+    logits = np.zeros((x.shape[0], 7, x.shape[2]), dtype=np.float32)
+    logits[:, 1] = 8.0 * (x[:, 0] - 0.5)
+    logits[:, 2] = 1.2 * x[:, 1]
+    logits[:, 6] = (1.0 - x[:, 0]) * (1.0 - x[:, 1])
+    return logits[None]
 
 
 def _sequence() -> Any:
@@ -44,7 +41,7 @@ def _softmax(z: np.ndarray) -> np.ndarray:
 
 def test_evaluation_scores_decoded_and_raw_and_records_calibration() -> None:
     side = LocaliserSidecar("fusion", {}, calibration=Calibration(2.0))
-    result = evaluate_localiser(Localiser(TwoLevels(), "fusion", side, "", Path("x")), [_sequence()])
+    result = evaluate_localiser(Localiser(two_levels_network, "fusion", side, "", Path("x")), [_sequence()])
     decoded, raw = result.scores[0], result.raw_scores[0]
     assert decoded.n_correct == 2 and raw.n_correct == 2
     # the raw argmax calls the sacrum and the end of the scan a gap: frame accuracy 50 %; decoded, the
@@ -70,7 +67,7 @@ def test_evaluation_scores_decoded_and_raw_and_records_calibration() -> None:
 
 def test_records_pool_and_draw() -> None:
     result = evaluate_localiser(
-        Localiser(TwoLevels(), "fusion", LocaliserSidecar("fusion", {}), "", Path("x")),
+        Localiser(two_levels_network, "fusion", LocaliserSidecar("fusion", {}), "", Path("x")),
         [_sequence()],
         LocaliseConfig.preset("raw"),
     )
