@@ -14,6 +14,7 @@ ranges the bundle was trained on (`fusion.ranges`); each figure outside gets a w
 from __future__ import annotations
 
 import platform
+import sys
 import time
 from collections.abc import Callable
 from concurrent.futures import Future, ThreadPoolExecutor
@@ -183,17 +184,25 @@ class Analysis:
 
 
 def software_versions() -> dict[str, str]:
+    """Versions of spinefuse, Python, numpy, scipy and torch: torch's own version string when it is
+    imported (it ran), else its package metadata's (torch is not imported for this)."""
+    from importlib.metadata import PackageNotFoundError, version
+
     import numpy
     import scipy
-    import torch
 
-    return {
+    out = {
         "spinefuse": __version__,
         "python": platform.python_version(),
         "numpy": numpy.__version__,
         "scipy": scipy.__version__,
-        "torch": str(torch.__version__),
     }
+    torch = sys.modules.get("torch")
+    try:
+        out["torch"] = str(torch.__version__) if torch is not None else version("torch")
+    except PackageNotFoundError:
+        out["torch"] = "not installed"
+    return out
 
 
 def _base_positions(session: Session, signals: SessionSignals) -> tuple[FloatArray, FloatArray] | None:

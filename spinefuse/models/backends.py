@@ -218,8 +218,7 @@ def quantize_frame_model(
     if not images:
         raise ConfigError("int8 calibration needs at least one frame")
     batches = [
-        np.ascontiguousarray(preprocessing.batch(images[i : i + batch_size]).numpy(), dtype=np.float32)
-        for i in range(0, len(images), batch_size)
+        preprocessing.batch_array(images[i : i + batch_size]) for i in range(0, len(images), batch_size)
     ]
     digest = hashlib.sha256()
     for b in batches:
@@ -274,10 +273,8 @@ class Runner:
         self.preprocessing = preprocessing
 
     def prepare(self, images: list[npt.NDArray[Any]]) -> Any:
-        import torch
-
-        with torch.inference_mode():
-            return self.preprocessing.batch(images).numpy()
+        """N×C×H×W float32 numpy (`Preprocessing.batch_array`: no torch)."""
+        return self.preprocessing.batch_array(images)
 
     def run(self, prepared: Any) -> Float32Array:
         raise NotImplementedError

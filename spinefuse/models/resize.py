@@ -2,7 +2,10 @@
 align_corners=False)` (with and without `antialias`) to float32 rounding: frame preprocessing without torch.
 
 Bilinear resizing is separable: out = Wh · image · Wwᵀ with one weight matrix per axis (output × input
-pixels, each row summing to 1), built once per (input size, output size, antialias) and cached.
+pixels, each row summing to 1), built once per (input size, output size, antialias) and cached. The
+matrices are banded (an output pixel reads a few neighbouring input pixels), so each is applied as a few
+dense blocks of about `BLOCK_OUTPUTS` output pixels and the input pixels they read: at 800×600 → 224×224 a
+tenth of the multiplications of the full matrices (measured: benchmarks/README.md, "Frame preprocessing").
 
 * Without antialias: output pixel i reads source coordinate s = (i + 0.5)·scale − 0.5 (scale = input /
   output size), clamped at 0; weights 1 − λ and λ on pixels ⌊s⌋ and ⌊s⌋ + 1 (the last pixel repeated at the
@@ -18,11 +21,14 @@ Index and weight arithmetic is float32, as torch does it for float32 frames.
 from __future__ import annotations
 
 from functools import lru_cache
+from typing import NamedTuple
 
 import numpy as np
 import numpy.typing as npt
 
 Float32Array = npt.NDArray[np.float32]
+BLOCK_OUTPUTS = 16
+"""Output pixels per dense block of a banded weight matrix."""
 
 
 def _plain_weights(n_in: int, n_out: int) -> Float32Array:
@@ -50,8 +56,7 @@ def _antialias_weights(n_in: int, n_out: int) -> Float32Array:
         stop = min(int(centre + support + np.float32(0.5)), n_in)
         j = np.arange(start, stop, dtype=np.float32)
         w = np.maximum(np.float32(1.0) - np.abs((j - centre + np.float32(0.5)) * inv), np.float32(0.0))
-        total = w.sum(dtype=np.float32)
-        weights[i, start:stop] = w / total if total != 0 else w
+        weights[i, start:stop] = w / w.sum(dtype=np.float32)  # the nearest pixel weighs > 0
     return weights
 
 
@@ -63,11 +68,42 @@ def resize_weights(n_in: int, n_out: int, antialias: bool) -> Float32Array:
     return weights
 
 
+class _Block(NamedTuple):
+    """Output pixels [out_start, out_stop) read input pixels [in_start, in_stop) with `weights`
+    (inputs × outputs: the block of the weight matrix, transposed)."""
+
+    out_start: int
+    out_stop: int
+    in_start: int
+    in_stop: int
+    weights: Float32Array
+
+
+@lru_cache(maxsize=64)
+def _blocks(n_in: int, n_out: int, antialias: bool) -> tuple[_Block, ...]:
+    matrix = resize_weights(n_in, n_out, antialias)
+    blocks = []
+    for start in range(0, n_out, BLOCK_OUTPUTS):
+        stop = min(start + BLOCK_OUTPUTS, n_out)
+        used = np.flatnonzero(matrix[start:stop].any(axis=0))  # every row has a nonzero weight
+        first, last = int(used[0]), int(used[-1]) + 1
+        block = np.ascontiguousarray(matrix[start:stop, first:last].T)
+        block.setflags(write=False)
+        blocks.append(_Block(start, stop, first, last, block))
+    return tuple(blocks)
+
+
 def resize_bilinear(images: Float32Array, size: tuple[int, int], *, antialias: bool) -> Float32Array:
     """N×H×W float32 frames resized to N×`size` (height, width) [px] (see the module docstring)."""
     x = np.asarray(images, dtype=np.float32)
     n, h, w = x.shape
-    rows = resize_weights(h, size[0], antialias)
-    cols = resize_weights(w, size[1], antialias)
-    across = (x.reshape(n * h, w) @ cols.T).reshape(n, h, size[1])  # width first, as torch
-    return np.asarray(np.matmul(rows, across), dtype=np.float32)
+    out_h, out_w = size
+    flat = x.reshape(n * h, w)
+    across = np.empty((n * h, out_w), dtype=np.float32)  # width first, as torch
+    for b in _blocks(w, out_w, antialias):
+        np.matmul(flat[:, b.in_start : b.in_stop], b.weights, out=across[:, b.out_start : b.out_stop])
+    rows = across.reshape(n, h, out_w)
+    out = np.empty((n, out_h, out_w), dtype=np.float32)
+    for b in _blocks(h, out_h, antialias):
+        out[:, b.out_start : b.out_stop] = np.matmul(b.weights.T, rows[:, b.in_start : b.in_stop])
+    return out

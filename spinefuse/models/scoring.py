@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import os
 import queue
+import sys
 import threading
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager, suppress
@@ -235,7 +236,7 @@ def load_frame_model(path: str | Path, *, positive_class: str = VERTEBRA) -> Fra
     path = Path(path)
     _refuse_pickle(path)
     weights = path.with_suffix(".safetensors")
-    state, doc = load_state(weights)
+    state, doc = load_state(weights, framework="numpy")  # torch only once the network is built
     sidecar = FrameSidecar.from_dict(doc, sidecar_of(weights))  # architecture, preprocessing: schema-checked
     classes = sidecar.class_names
     if positive_class not in classes:
@@ -246,9 +247,11 @@ def load_frame_model(path: str | Path, *, positive_class: str = VERTEBRA) -> Fra
     arch = architecture(sidecar.architecture)
 
     def build() -> Any:
+        import torch
+
         module = build_frame_model(arch.name, mode="random", num_classes=len(classes))
         try:
-            module.load_state_dict(state, strict=True)
+            module.load_state_dict({k: torch.from_numpy(v) for k, v in state.items()}, strict=True)
         except RuntimeError as exc:
             first = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
             raise ConfigError(
@@ -266,14 +269,35 @@ def load_frame_model(path: str | Path, *, positive_class: str = VERTEBRA) -> Fra
     return model
 
 
-def resolve_device(device: str) -> str:
-    """'auto' → 'cuda' when torch sees a GPU, else 'cpu'; other names are checked and returned."""
-    import torch
+NVIDIA_DRIVER = Path("/proc/driver/nvidia/version")
+"""Present where an NVIDIA kernel driver is loaded (Linux)."""
 
+
+def cuda_may_be_present() -> bool:
+    """Whether a CUDA GPU could be here, without importing torch: an NVIDIA driver is loaded
+    (`NVIDIA_DRIVER`) or the CUDA driver library (libcuda) can be found."""
+    if NVIDIA_DRIVER.exists():
+        return True
+    import ctypes.util
+
+    return ctypes.util.find_library("cuda") is not None
+
+
+def resolve_device(device: str) -> str:
+    """'auto' → 'cuda' when torch sees a GPU, else 'cpu' (torch is imported only when `cuda_may_be_present`);
+    other names are checked and returned."""
     if device == "auto":
+        if not cuda_may_be_present():
+            return "cpu"
+        import torch
+
         return "cuda" if torch.cuda.is_available() else "cpu"
-    if device == "cpu" or device.startswith("cuda"):
-        if device.startswith("cuda") and not torch.cuda.is_available():
+    if device == "cpu":
+        return device
+    if device.startswith("cuda"):
+        import torch
+
+        if not torch.cuda.is_available():
             raise ConfigError(f"device {device!r} asked for, but torch sees no CUDA GPU")
         return device
     raise ConfigError(f"unknown device {device!r} (auto, cpu, cuda, cuda:N)")
@@ -401,7 +425,11 @@ def score_frames(
 
 @contextmanager
 def _torch_threads(threads: int) -> Iterator[None]:
-    """Torch intra-op threads set to `threads` inside, restored afterwards."""
+    """Torch intra-op threads set to `threads` inside, restored afterwards; nothing when torch is not
+    imported (the network runs on another backend, and torch is not loaded for this)."""
+    if "torch" not in sys.modules:
+        yield
+        return
     import torch
 
     previous = torch.get_num_threads()

@@ -1,14 +1,19 @@
 """Start-up: `spinefuse --help`, `inspect` and `validate` load no inference runtime (torch, ONNX Runtime,
-OpenVINO); those are imported only when frames are scored."""
+OpenVINO); those are imported only when frames are scored, and `analyze` with the frame CNN on OpenVINO or
+ONNX Runtime from a cached export imports no torch at all (the localisers and preprocessing run in numpy)."""
 
 from __future__ import annotations
 
 import json
+import os
 import subprocess
 import sys
 from pathlib import Path
 
 import pytest
+
+from spinefuse.fusion.bundle import SHIPPED_BUNDLE, load_bundle
+from spinefuse.models.backends import available, export_onnx
 
 HEAVY = ("torch", "torchvision", "onnxruntime", "openvino", "onnx")
 CHILD = r"""
@@ -22,9 +27,10 @@ print(json.dumps(sorted(sys.modules)))
 """
 
 
-def _modules_after(*args: str) -> set[str]:
+def _modules_after(*args: str, export_cache: Path | None = None) -> set[str]:
+    env = os.environ | ({"SPINEFUSE_EXPORT_CACHE": str(export_cache)} if export_cache else {})
     out = subprocess.run(
-        [sys.executable, "-c", CHILD, *args], capture_output=True, text=True, check=True, timeout=300
+        [sys.executable, "-c", CHILD, *args], capture_output=True, text=True, check=True, timeout=300, env=env
     )
     return set(json.loads(out.stdout.strip().splitlines()[-1]))
 
@@ -43,7 +49,7 @@ def test_commands_that_score_nothing_import_no_inference_runtime(
 
 
 def test_scoring_does_import_them(labelled_session: Path, tiny_bundle: Path, tmp_path: Path) -> None:
-    """The check above can fail: `analyze` imports torch (and the backend it runs)."""
+    """The check above can fail: `analyze` without an export of the frame CNN imports torch (to make one)."""
     loaded = _modules_after(
         "analyze",
         str(labelled_session),
@@ -52,6 +58,43 @@ def test_scoring_does_import_them(labelled_session: Path, tiny_bundle: Path, tmp
         "--out",
         str(tmp_path / "r"),
         "--no-reliance",
+        export_cache=tmp_path / "empty-cache",
     )
     assert "torch" in loaded
     assert (tmp_path / "r" / "report.html").is_file()
+    assert any((tmp_path / "empty-cache").glob("*/model.onnx"))  # ... and left the export for next time
+
+
+@pytest.mark.parametrize("backend", [b for b in ("onnxruntime", "openvino") if available(b)])
+@pytest.mark.parametrize("bundle", ["tiny", "shipped"])
+def test_analyze_from_a_cached_export_imports_no_torch(
+    backend: str, bundle: str, labelled_session: Path, tiny_bundle: Path, tmp_path: Path
+) -> None:
+    root = tiny_bundle if bundle == "tiny" else SHIPPED_BUNDLE
+    cache = tmp_path / "cache"
+    frame_model = load_bundle(root).frame_model
+    assert frame_model is not None
+    export_onnx(
+        frame_model, frame_model.preprocessing.input_size, cache
+    )  # made beforehand, as by a first run
+    out = tmp_path / "r"
+    loaded = _modules_after(
+        "analyze",
+        str(labelled_session),
+        "--models",
+        str(root),
+        "--out",
+        str(out),
+        "--backend",
+        backend,
+        export_cache=cache,
+    )
+    assert "spinefuse.fusion.localiser" in loaded and "spinefuse.models.mstcn_numpy" in loaded
+    assert {"torch", "torchvision"}.isdisjoint(name.split(".")[0] for name in loaded)
+    report = json.loads((out / "report.json").read_text())
+    scoring = report["signals"]["us"]["config"]["scoring"]
+    assert scoring["backend"] == backend and not scoring["backend_note"]  # the frame CNN ran on it
+    ran = [m for m in report["methods"].values() if m["ran"]]  # the localisers localised
+    assert ran and all(len(m["classes"]) > 10 for m in ran)
+    if bundle == "shipped":
+        assert len(ran) == 3 and report["methods"]["fusion"]["levels"]

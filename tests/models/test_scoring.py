@@ -153,13 +153,17 @@ def test_scoring_streams_one_batch_at_a_time(
 ) -> None:
     model = load_frame_model(checkpoint[0])
     sizes: list[int] = []
-    batch = Preprocessing.batch
 
-    def spy(self: Preprocessing, images: list[Any]) -> Any:
-        sizes.append(len(images))
-        return batch(self, images)
+    def spying(method: Any) -> Any:
+        def spy(self: Preprocessing, images: list[Any]) -> Any:
+            sizes.append(len(images))
+            return method(self, images)
 
-    monkeypatch.setattr(Preprocessing, "batch", spy)
+        return spy
+
+    # torch preprocesses with `batch`, the ONNX backends with `batch_array`: one of them runs per batch
+    monkeypatch.setattr(Preprocessing, "batch", spying(Preprocessing.batch))
+    monkeypatch.setattr(Preprocessing, "batch_array", spying(Preprocessing.batch_array))
     scores = score_frames(model, _stream(40), ScoringConfig(stride=2, batch_size=8))
     assert sizes == [8, 8, 5] and len(scores) == 21  # 20 every-other frames and the last
 
@@ -183,6 +187,31 @@ def test_config_validation_and_device() -> None:
     assert resolve_device("auto") == ("cuda" if torch.cuda.is_available() else "cpu")
     with pytest.raises(ConfigError, match="unknown device"):
         resolve_device("tpu")
+
+
+def test_auto_device_asks_torch_only_where_a_driver_is(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    import ctypes.util
+
+    from spinefuse.models import scoring
+
+    asked: list[bool] = []
+    monkeypatch.setattr(torch.cuda, "is_available", lambda: asked.append(True) or True)
+    monkeypatch.setattr(scoring, "NVIDIA_DRIVER", tmp_path / "absent")
+    monkeypatch.setattr(ctypes.util, "find_library", lambda name: None)
+    assert not scoring.cuda_may_be_present()
+    assert resolve_device("auto") == "cpu" and asked == []  # no driver: torch not asked
+    assert resolve_device("cpu") == "cpu" and asked == []
+    monkeypatch.setattr(ctypes.util, "find_library", lambda name: "libcuda.so.1" if name == "cuda" else None)
+    assert resolve_device("auto") == "cuda" and asked == [True]  # libcuda found: torch decides
+    monkeypatch.setattr(ctypes.util, "find_library", lambda name: None)
+    (tmp_path / "version").write_text("NVRM version: 550\n")
+    monkeypatch.setattr(scoring, "NVIDIA_DRIVER", tmp_path / "version")
+    assert resolve_device("auto") == "cuda" and asked == [True, True]  # a loaded driver: torch decides
+    monkeypatch.setattr(torch.cuda, "is_available", lambda: False)
+    with pytest.raises(ConfigError, match="torch sees no CUDA GPU"):
+        resolve_device("cuda:0")  # an explicit CUDA device is always checked through torch
 
 
 def test_loading_never_unpickles(
