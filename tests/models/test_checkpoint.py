@@ -10,7 +10,7 @@ from pathlib import Path
 import jsonschema
 import pytest
 
-from spinefuse.errors import DocumentError
+from spinefuse.errors import ConfigError, DocumentError
 from spinefuse.fusion.bundle import SHIPPED_BUNDLE
 from spinefuse.fusion.localiser import load_localiser
 from spinefuse.models.checkpoint import (
@@ -135,3 +135,19 @@ def test_training_state_sidecars_are_typed() -> None:
     assert validate_document(doc | {"epoch": -1}, "sidecar") == ["epoch: -1 is less than the minimum of 0"]
     with pytest.raises(DocumentError, match=r"last\.json: not a valid checkpoint sidecar: .*'epoch'"):
         TrainingStateSidecar.from_dict({k: v for k, v in doc.items() if k != "epoch"}, "run/last.json")
+
+
+def test_weights_load_as_numpy_without_torch_or_as_torch(tmp_path: Path) -> None:
+    import numpy as np
+    import torch
+
+    weights = _copy("fusion", tmp_path)
+    arrays, doc = load_state(weights, framework="numpy")
+    tensors, same_doc = load_state(weights)
+    assert doc == same_doc and arrays.keys() == tensors.keys() and len(arrays) == 120
+    for name, array in arrays.items():
+        assert isinstance(array, np.ndarray) and isinstance(tensors[name], torch.Tensor)
+        assert array.dtype == np.float32 and np.array_equal(array, tensors[name].numpy())
+    weights.write_bytes(weights.read_bytes()[:100])  # truncated: the hash check names it first
+    with pytest.raises(ConfigError, match="do not match the hash"):
+        load_state(weights, framework="numpy")
