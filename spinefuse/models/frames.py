@@ -19,6 +19,7 @@ import numpy as np
 import numpy.typing as npt
 
 from ..errors import ConfigError
+from .resize import resize_bilinear
 
 CLASSES: tuple[str, ...] = ("gap", "vertebra")
 """Output classes, in order: index 1 is the vertebra probability."""
@@ -71,14 +72,12 @@ class Preprocessing:
     def batch_array(self, images: list[npt.NDArray[Any]]) -> Float32Array:
         """`batch` in numpy (no torch): a float32 array N×C×H×W equal to `batch`'s tensor to float32
         rounding (`models.resize`: the same bilinear and antialias rule)."""
-        from .resize import resize_bilinear
-
         gray = [to_gray(img) for img in images]
         out = np.empty((len(images), *self.input_size), dtype=np.float32)
         for shape in {g.shape for g in gray}:  # frames of a stream share a shape; handle mixed ones too
             idx = [i for i, g in enumerate(gray) if g.shape == shape]
-            antialias = shape[0] > self.input_size[0]  # torch's rule in `_resize`
-            out[idx] = resize_bilinear(np.stack([gray[i] for i in idx]), self.input_size, antialias=antialias)
+            stacked = np.stack([gray[i] for i in idx])
+            out[idx] = resize_bilinear(stacked, self.input_size, antialias=self.antialias(shape[0]))
         k = self.channels
         mean = np.asarray(self.mean[:k], dtype=np.float32).reshape(1, -1, 1, 1)
         std = np.asarray(self.std[:k], dtype=np.float32).reshape(1, -1, 1, 1)
@@ -114,8 +113,12 @@ class Preprocessing:
             size=self.input_size,
             mode="bilinear",
             align_corners=False,
-            antialias=stacked.shape[-2] > self.input_size[0],
+            antialias=self.antialias(stacked.shape[-2]),
         )
+
+    def antialias(self, height: int) -> bool:
+        """Whether frames `height` px high are resized with antialias: when they are downscaled in height."""
+        return height > self.input_size[0]
 
     def _normalise(self, x: Any) -> Any:
         import torch
