@@ -4,24 +4,20 @@ from __future__ import annotations
 
 import math
 from pathlib import Path
-from typing import Annotated
+from typing import TYPE_CHECKING, Annotated
 
 import typer
 
-from spinefuse.analyze import default_report_dir
 from spinefuse.checks import parse_frame_size
 from spinefuse.errors import ConfigError
-from spinefuse.fusion.bundle import find_bundle
-from spinefuse.io import open_session
 from spinefuse.notice import SIMULATED
 from spinefuse.protocol import OPTIMAL_SPEED_MM_S
-from spinefuse.robot import SafetyLimits, run_capture
-from spinefuse.robot.protocol import Vec3
-from spinefuse.robot.setup import CaptureSetup, default_sweep_path, open_capture_backend, setup_protocol
-from spinefuse.robot.target import TargetResult, capture_at_level
 
 from .common import console, progress_bar, user_errors
 from .simulate import FrameSizeOpt, SeedOpt
+
+if TYPE_CHECKING:
+    from spinefuse.robot.protocol import Vec3
 
 
 def _vector(text: str, option: str) -> Vec3:
@@ -89,6 +85,14 @@ def capture(
 ) -> None:
     """Capture one transverse scan from the sacrum (approach, scan at the set point and speed, write MCAP);
     with --target, then locate that level, turn 90° and record the paramedian-sagittal facet sweep."""
+    # the robot stack (scipy, the simulator) only when a capture runs, not for `spinefuse --help`
+    from spinefuse.analyze import default_report_dir
+    from spinefuse.fusion.bundle import find_bundle
+    from spinefuse.io import open_session
+    from spinefuse.robot import SafetyLimits, run_capture
+    from spinefuse.robot.setup import CaptureSetup, default_sweep_path, open_capture_backend, setup_protocol
+    from spinefuse.robot.target import TargetResult, capture_at_level
+
     with user_errors():
         setup = CaptureSetup(
             backend=backend,

@@ -9,8 +9,6 @@ from importlib import resources
 from pathlib import Path
 from typing import Any, Literal
 
-import jsonschema
-
 from .errors import DocumentError
 
 DocumentKind = Literal["metadata", "labels", "manifest", "mapping", "sidecar", "bundle"]
@@ -45,6 +43,8 @@ def topic_roles() -> dict[str, Any]:
 
 def validate_document(doc: Any, kind: DocumentKind) -> list[str]:
     """Every problem of `doc` against the schema of `kind`, as 'path: message' lines (empty when valid)."""
+    import jsonschema  # ~0.06 s to import: when a document is checked, not when spinefuse starts
+
     validator = jsonschema.Draft202012Validator(load_schema(kind))
     problems = []
     for err in sorted(validator.iter_errors(doc), key=lambda e: list(map(str, e.absolute_path))):

@@ -18,7 +18,6 @@ from typing import Literal
 
 import numpy as np
 import numpy.typing as npt
-from scipy.signal import butter, sosfilt, sosfilt_zi, sosfiltfilt
 
 from ..errors import ConfigError, InputError
 
@@ -51,6 +50,8 @@ def _sos(cutoff: float, rate: float, order: int) -> FloatArray:
         raise ConfigError(
             f"cut-off {cutoff:g} lies outside (0, Nyquist = {rate / 2:g}) for samples at rate {rate:g}"
         )
+    from scipy.signal import butter  # scipy.signal takes ~0.6 s to import: only when a filter runs
+
     return np.asarray(butter(order, wn, output="sos"), dtype=np.float64)
 
 
@@ -69,6 +70,8 @@ def lowpass(
         raise InputError("lowpass expects a 1D signal")
     if len(data) < 3:
         return data.copy()
+    from scipy.signal import sosfilt, sosfilt_zi, sosfiltfilt
+
     sos = _sos(cutoff, rate, order)
     if zero_phase:
         # A zero-phase low-pass passes a straight line unchanged, so filter the residual of the

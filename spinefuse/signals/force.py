@@ -15,11 +15,10 @@ after filtering (NaN in `values`, False in `valid`).
 from __future__ import annotations
 
 from dataclasses import asdict, dataclass, field
-from typing import Any, ClassVar
+from typing import TYPE_CHECKING, Any, ClassVar
 
 import numpy as np
 import numpy.typing as npt
-from scipy.spatial.transform import Rotation, Slerp
 
 from ..checks import check_option
 from ..errors import ConfigError, SignalError
@@ -38,6 +37,9 @@ from .convention import (
 )
 from .filters import FilterDomain, band_filter, check_filter_settings, cutoff_unit
 from .grid import SpatialGrid, SpineAxis, fit_spine_axis, make_grid, position_along_mm, resample
+
+if TYPE_CHECKING:
+    from scipy.spatial.transform import Rotation
 
 FloatArray = npt.NDArray[np.float64]
 Int64Array = npt.NDArray[np.int64]
@@ -204,6 +206,8 @@ def _orientation_known(pose: PoseTrack | None) -> bool:
 
 
 def _rotations_at(pose: PoseTrack, t_ns: Int64Array) -> Rotation:
+    from scipy.spatial.transform import Rotation, Slerp  # not at start-up: `inspect` imports this module
+
     q = pose.orientation_xyzw
     ok = np.all(np.isfinite(q), axis=1) & (np.linalg.norm(np.nan_to_num(q), axis=1) > 1e-9)
     t_pose, index = np.unique(pose.t_ns[ok], return_index=True)

@@ -50,7 +50,6 @@ from typing import ClassVar
 
 import numpy as np
 import numpy.typing as npt
-import scipy.fft as sfft
 
 from spinefuse.checks import check_option
 from spinefuse.config import Config
@@ -176,6 +175,8 @@ def _gaussian_transfer(rows: int, cols: int, sigma_rc: tuple[float, float]) -> F
 
 def _blur(field: F32, sigma_rc: tuple[float, float]) -> F32:
     """Periodic Gaussian blur of a real 2-D field with sigma (rows, cols) [px]."""
+    import scipy.fft as sfft  # imported on first use: `spinefuse --help` lists the families of this package
+
     rows, cols = field.shape
     tf = _gaussian_transfer(rows, cols, sigma_rc)[:, : cols // 2 + 1]
     return np.asarray(sfft.irfft2(sfft.rfft2(field) * tf, s=(rows, cols)), dtype=np.float32)
@@ -187,6 +188,8 @@ def _filtered_noise(
     """White Gaussian noise filtered by a Gaussian of sigma (rows, cols) [px], periodic: complex (a speckle
     field) or real. White noise is white in the frequency domain too, so it is drawn there, and only where the
     filter passes anything (|f| < 4.5 filter widths): a small part of the plane for smooth fields."""
+    import scipy.fft as sfft
+
     fr = np.fft.fftfreq(rows)
     fc = np.fft.rfftfreq(cols) if real else np.fft.fftfreq(cols)
     keep_r = np.flatnonzero(np.abs(fr) * (2.0 * np.pi * max(sigma_rc[0], 1e-3)) < 4.5)

@@ -1,5 +1,6 @@
 """Start-up: `spinefuse --help`, `inspect` and `validate` load no inference runtime (torch, ONNX Runtime,
-OpenVINO); those are imported only when frames are scored."""
+OpenVINO); those are imported only when frames are scored. The help of every command loads none of the
+heavy numeric packages either (scipy, matplotlib, pandas): they are imported where they are used."""
 
 from __future__ import annotations
 
@@ -11,6 +12,7 @@ from pathlib import Path
 import pytest
 
 HEAVY = ("torch", "torchvision", "onnxruntime", "openvino", "onnx")
+HEAVY_FOR_HELP = (*HEAVY, "scipy", "matplotlib", "pandas")
 CHILD = r"""
 import json, sys
 from spinefuse_cli.main import app
@@ -22,11 +24,37 @@ print(json.dumps(sorted(sys.modules)))
 """
 
 
-def _modules_after(*args: str) -> set[str]:
+EVERY_HELP = r"""
+import json, sys
+import typer
+from spinefuse_cli.main import app
+
+def paths(command, prefix):
+    yield prefix
+    for name, sub in getattr(command, "commands", {}).items():  # a group's sub-commands
+        yield from paths(sub, [*prefix, name])
+
+shown = []
+for path in paths(typer.main.get_command(app), []):
+    try:
+        app([*path, "--help"], standalone_mode=False)
+    except SystemExit:
+        pass
+    shown.append(" ".join(path))
+print(json.dumps({"shown": shown, "modules": sorted(sys.modules)}))
+"""
+"""Shows the help of the program and of every (sub)command in one process, then lists the loaded modules."""
+
+
+def _child(code: str, *args: str) -> str:
     out = subprocess.run(
-        [sys.executable, "-c", CHILD, *args], capture_output=True, text=True, check=True, timeout=300
+        [sys.executable, "-c", code, *args], capture_output=True, text=True, check=True, timeout=300
     )
-    return set(json.loads(out.stdout.strip().splitlines()[-1]))
+    return out.stdout.strip().splitlines()[-1]
+
+
+def _modules_after(*args: str) -> set[str]:
+    return set(json.loads(_child(CHILD, *args)))
 
 
 @pytest.mark.parametrize("command", ["--help", "inspect", "validate"])
@@ -42,6 +70,16 @@ def test_commands_that_score_nothing_import_no_inference_runtime(
     assert top.isdisjoint(HEAVY), sorted(top & set(HEAVY))
 
 
+def test_help_of_every_command_imports_no_heavy_package() -> None:
+    doc = json.loads(_child(EVERY_HELP))
+    shown = set(doc["shown"])
+    # the walk reached the top level, the commands and the sub-commands of the groups
+    assert {"", "analyze", "inspect", "capture", "simulate session", "train bundle", "cohort run"} <= shown
+    top = {name.split(".")[0] for name in doc["modules"]}
+    assert "spinefuse_cli" in top
+    assert top.isdisjoint(HEAVY_FOR_HELP), sorted(top & set(HEAVY_FOR_HELP))
+
+
 def test_scoring_does_import_them(labelled_session: Path, tiny_bundle: Path, tmp_path: Path) -> None:
     """The check above can fail: `analyze` imports torch (and the backend it runs)."""
     loaded = _modules_after(
@@ -53,5 +91,5 @@ def test_scoring_does_import_them(labelled_session: Path, tiny_bundle: Path, tmp
         str(tmp_path / "r"),
         "--no-reliance",
     )
-    assert "torch" in loaded
+    assert {"torch", "scipy.signal", "matplotlib"} <= loaded
     assert (tmp_path / "r" / "report.html").is_file()
