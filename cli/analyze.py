@@ -74,7 +74,7 @@ def analyze(
     from spinefuse.fusion.bundle import load_default_bundle
     from spinefuse.fusion.localiser import LocaliseConfig
     from spinefuse.models.scoring import ScoringConfig
-    from spinefuse.report import report_dict, terminal_table, write_report
+    from spinefuse.report import FIGURE_MODULES, report_dict, terminal_table, write_report
     from spinefuse.signals.convention import check_choice
     from spinefuse.signals.quality import SignalCheckConfig
 
@@ -101,6 +101,7 @@ def analyze(
                     task, description=stage, completed=done, total=total
                 ),
                 fmt=fmt,
+                background_imports=FIGURE_MODULES,  # matplotlib's import overlaps the frame scoring
             )
         files = write_report(analysis, target)
         annotated = None

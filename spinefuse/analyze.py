@@ -32,6 +32,7 @@ from .fusion.bundle import ModelBundle
 from .fusion.localiser import Localisation, LocaliseConfig, localise
 from .fusion.ranges import RangeCheckConfig, ScanFigures, TrainedRanges, range_warnings, scan_figures
 from .fusion.sequence import CHANNEL_NAMES, CHANNELS, VARIANTS, Sequence1D, Variant, make_sequence
+from .imports import import_in_background
 from .io import Labels, OpenOptions, Session, open_session
 from .io.fingerprint import input_sha256
 from .models.scoring import ScoringConfig
@@ -379,10 +380,16 @@ def analyze_session(
     open_options: OpenOptions | None = None,
     fmt: str | None = None,
     progress: StageProgress | None = None,
+    background_imports: tuple[str, ...] = (),
 ) -> Analysis:
     """Analyse one recording with the models of `bundle`. Raises `SpinefuseError` (e.g. `RecordingError`)
     when the recording cannot be read or has no probe pose; a missing force or ultrasound stream only
-    stops the methods that need it. `fmt` forces a reader (as `io.open_session`)."""
+    stops the methods that need it. `fmt` forces a reader (as `io.open_session`).
+
+    `background_imports` (e.g. `report.FIGURE_MODULES` when a report follows) are imported in a background
+    thread (`spinefuse.imports`) from the end of the first batch of frames on: frame scoring spends its
+    time in native code that releases the GIL, while opening, hashing and the force signal would compete
+    with the import for it (queued after the signals when no frame is scored)."""
     options = options or AnalyzeOptions()
     timings: dict[str, float] = {}
     start = time.perf_counter()
@@ -392,6 +399,7 @@ def analyze_session(
     hashing = _in_background(input_sha256, path)
 
     def on_frames(done: int, total: int) -> None:
+        import_in_background(*background_imports)  # queued once; a no-op from the second batch on
         if progress:
             progress("scoring frames", done, total)
 
@@ -405,6 +413,7 @@ def analyze_session(
         force_convention=options.force_convention,
     )
     timings["signals"] = time.perf_counter() - start
+    import_in_background(*background_imports)
     timings.update({f"signals.{k}": v for k, v in signals.timings_s.items()})
     digest, timings["hash"] = hashing.result()
     session_id = str(session.metadata.get("session_id") or path.stem)

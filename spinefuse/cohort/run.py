@@ -41,7 +41,7 @@ from ..fsutil import json_text, read_json, write_json, write_new_file
 from ..fusion.bundle import ModelBundle, load_bundle
 from ..io.fingerprint import input_sha256
 from ..progress import SessionProgress
-from ..report import json_ready, write_report
+from ..report import FIGURE_MODULES, json_ready, write_report
 from ..train.data import Manifest, read_manifest
 from .cache import (
     RESULT_FILE,
@@ -289,7 +289,7 @@ def process_session(task: CohortTask, job: CohortJob) -> SessionOutcome:
         bundle = worker_bundle(job.bundle_dir, job.models_sha256)
         partial = fresh_partial(job.out_dir, task.session_id)
         with _torch_threads(job.threads, job.restore_threads):
-            analysis = analyze_session(task.path, bundle, job.options)
+            analysis = analyze_session(task.path, bundle, job.options, background_imports=FIGURE_MODULES)
         key = replace(key, input_sha256=analysis.input_sha256)  # what was analysed, should the file change
         write_report(analysis, partial)
         doc = json_ready(result_document(analysis, task))

@@ -7,7 +7,7 @@
   classes and probabilities, scores and the labels (`report_dict`);
 - levels.csv: one row per method × level, predicted and labelled (`levels_rows`);
 - levels.png: the signals along the scan and each method's predicted levels (`result_figure`,
-  `figure_data`);
+  `figure_data`; `FIGURE_MODULES` are what it imports, to import in the background beforehand);
 - report.md and report.html: the same readable report, the HTML self-contained (`report_markdown`,
   `report_html`).
 
@@ -18,12 +18,13 @@ the first probe pose; robot base positions in metres in the data files and milli
 from __future__ import annotations
 
 from .document import REPORT_VERSION, json_ready, levels_csv, levels_rows, report_dict, report_json
-from .figure import figure_data, figure_png, result_figure
+from .figure import FIGURE_MODULES, figure_data, figure_png, result_figure
 from .html import report_html
 from .markdown import TerminalTable, report_markdown, terminal_table
 from .write import FILE_NAMES, ReportFiles, render_report, write_report
 
 __all__ = [
+    "FIGURE_MODULES",
     "FILE_NAMES",
     "REPORT_VERSION",
     "ReportFiles",

@@ -3,6 +3,10 @@ method with its predicted level extents (and the labelled ones beneath, when the
 
 `figure_data` gives what is drawn (tests check it, not pixels); `result_figure` draws it on a
 `matplotlib.figure.Figure` with the Agg canvas, without pyplot and without changing matplotlib's backend.
+
+Importing matplotlib takes about 0.4 s, more than half of a report's time in a fresh process: `spinefuse
+analyze` imports `FIGURE_MODULES` in the background while the frames are scored (`spinefuse.imports`), and
+`result_figure` waits for that import before drawing.
 """
 
 from __future__ import annotations
@@ -12,6 +16,7 @@ from typing import TYPE_CHECKING, Any
 
 from ..evaluate.levels import LEVEL_CLASSES, cell_edges_mm, lumbar_extents
 from ..evaluate.segments import segments_from_classes
+from ..imports import wait_for_imports
 from ..notice import simulated_title
 from .colours import LEVEL_COLOURS, SIGNAL_COLOURS
 from .document import session_name
@@ -24,6 +29,9 @@ if TYPE_CHECKING:
 _LEVEL_OF_CLASS = {cls: name for name, cls in LEVEL_CLASSES.items()}
 PNG_DPI = 120
 _SIGNAL_NAMES = {"force": "force", "us": "US"}
+FIGURE_MODULES = ("matplotlib.figure", "matplotlib.backends.backend_agg", "matplotlib.patches")
+"""What `result_figure` imports: give them to `imports.import_in_background` (or `analyze_session`'s
+`background_imports`) early, and their ~0.4 s import overlaps the analysis; `result_figure` waits for it."""
 
 
 def _segment(level: str, start_mm: float, end_mm: float, **extra: Any) -> dict[str, Any]:
@@ -97,11 +105,17 @@ def figure_data(analysis: Analysis) -> dict[str, Any]:
 
 
 def _bars(ax: Any, segments: list[dict[str, Any]], y: tuple[float, float], alpha: float, names: bool) -> None:
-    for seg in segments:
-        ax.broken_barh(
-            [(seg["start_mm"], seg["end_mm"] - seg["start_mm"])], y, facecolors=seg["colour"], alpha=alpha
-        )
-        if names:
+    if not segments:
+        return
+    # one collection for the row's bars (drawn in the same order as one collection per bar would be)
+    ax.broken_barh(
+        [(seg["start_mm"], seg["end_mm"] - seg["start_mm"]) for seg in segments],
+        y,
+        facecolors=[seg["colour"] for seg in segments],
+        alpha=alpha,
+    )
+    if names:
+        for seg in segments:
             ax.text(
                 seg["centre_mm"],
                 y[0] + y[1] / 2,
@@ -117,6 +131,7 @@ def _bars(ax: Any, segments: list[dict[str, Any]], y: tuple[float, float], alpha
 
 def result_figure(analysis: Analysis) -> Figure:
     """The result figure of `analysis` (see the module docstring)."""
+    wait_for_imports(*FIGURE_MODULES)
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
     from matplotlib.patches import Patch

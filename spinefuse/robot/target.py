@@ -60,7 +60,9 @@ def capture_at_level(
         return lambda done, total: progress(name, done, total) if progress else None
 
     scan = run_capture(driver, protocol, limits, scan_path, subject_id=subject_id, progress=stage("scanning"))
-    analysis = analyze_session(scan, bundle)
+    from ..report.figure import FIGURE_MODULES
+
+    analysis = analyze_session(scan, bundle, background_imports=FIGURE_MODULES if report_dir else ())
     if report_dir is not None:
         from ..report import write_report
 
