@@ -388,8 +388,8 @@ def analyze_session(
 
     `background_imports` (e.g. `report.FIGURE_MODULES` when a report follows) are imported in a background
     thread (`spinefuse.imports`) from the end of the first batch of frames on: frame scoring spends its
-    time in native code that releases the GIL, while opening, hashing and the force signal would compete
-    with the import for it (queued after the signals when no frame is scored)."""
+    time in native code that releases the GIL, while opening the recording and the force signal (which
+    imports scipy) hold it (queued after the signals when no frame is scored)."""
     options = options or AnalyzeOptions()
     timings: dict[str, float] = {}
     start = time.perf_counter()
