@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 from matplotlib.backends.backend_agg import FigureCanvasAgg
+from matplotlib.colors import to_rgb
 from matplotlib.figure import Figure
 
 from spinefuse.analyze import Analysis
@@ -63,6 +64,13 @@ def test_result_figure_renders_one_row_per_method_on_agg(analysis: Analysis) -> 
         names = [t.get_text() for t in ax.texts]  # predicted levels' names, then the 5 labelled ones
         expected = [lv.level for lv in method.levels] or ["no level predicted"]
         assert names == [*expected, "L5", "L4", "L3", "L2", "L1"]
+    for ax, entry in zip(fig.axes[1:], figure_data(analysis)["methods"], strict=True):
+        # one bar per segment, each row's bars one collection: faint other runs, predicted, labelled
+        rows = [entry[key] for key in ("other_runs", "segments", "truth") if entry[key]]
+        assert [len(c.get_paths()) for c in ax.collections] == [len(row) for row in rows]
+        for collection, row in zip(ax.collections, rows, strict=True):
+            colours = [tuple(np.round(c[:3], 3)) for c in collection.get_facecolors()]
+            assert colours == [tuple(np.round(to_rgb(seg["colour"]), 3)) for seg in row]
     assert "S1-10N-40mms (SIMULATED)" in texts
     png = figure_png(analysis)
     assert png.startswith(b"\x89PNG\r\n\x1a\n") and len(png) > 10_000
