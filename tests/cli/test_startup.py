@@ -1,6 +1,8 @@
 """Start-up: `spinefuse --help`, `inspect` and `validate` load no inference runtime (torch, ONNX Runtime,
 OpenVINO); those are imported only when frames are scored, and `analyze` with the frame CNN on OpenVINO or
-ONNX Runtime from a cached export imports no torch at all (the localisers and preprocessing run in numpy)."""
+ONNX Runtime from a cached export imports no torch at all (the localisers and preprocessing run in numpy).
+The help of every command loads none of the heavy numeric packages either (scipy, matplotlib, pandas): they
+are imported where they are used."""
 
 from __future__ import annotations
 
@@ -16,6 +18,7 @@ from spinefuse.fusion.bundle import SHIPPED_BUNDLE, load_bundle
 from spinefuse.models.backends import available, export_onnx
 
 HEAVY = ("torch", "torchvision", "onnxruntime", "openvino", "onnx")
+HEAVY_FOR_HELP = (*HEAVY, "scipy", "matplotlib", "pandas")
 CHILD = r"""
 import json, sys
 from spinefuse_cli.main import app
@@ -27,12 +30,38 @@ print(json.dumps(sorted(sys.modules)))
 """
 
 
-def _modules_after(*args: str, export_cache: Path | None = None) -> set[str]:
+EVERY_HELP = r"""
+import json, sys
+import typer
+from spinefuse_cli.main import app
+
+def paths(command, prefix):
+    yield prefix
+    for name, sub in getattr(command, "commands", {}).items():  # a group's sub-commands
+        yield from paths(sub, [*prefix, name])
+
+shown = []
+for path in paths(typer.main.get_command(app), []):
+    try:
+        app([*path, "--help"], standalone_mode=False)
+    except SystemExit:
+        pass
+    shown.append(" ".join(path))
+print(json.dumps({"shown": shown, "modules": sorted(sys.modules)}))
+"""
+"""Shows the help of the program and of every (sub)command in one process, then lists the loaded modules."""
+
+
+def _child(code: str, *args: str, export_cache: Path | None = None) -> str:
     env = os.environ | ({"SPINEFUSE_EXPORT_CACHE": str(export_cache)} if export_cache else {})
     out = subprocess.run(
-        [sys.executable, "-c", CHILD, *args], capture_output=True, text=True, check=True, timeout=300, env=env
+        [sys.executable, "-c", code, *args], capture_output=True, text=True, check=True, timeout=300, env=env
     )
-    return set(json.loads(out.stdout.strip().splitlines()[-1]))
+    return out.stdout.strip().splitlines()[-1]
+
+
+def _modules_after(*args: str, export_cache: Path | None = None) -> set[str]:
+    return set(json.loads(_child(CHILD, *args, export_cache=export_cache)))
 
 
 @pytest.mark.parametrize("command", ["--help", "inspect", "validate"])
@@ -48,6 +77,16 @@ def test_commands_that_score_nothing_import_no_inference_runtime(
     assert top.isdisjoint(HEAVY), sorted(top & set(HEAVY))
 
 
+def test_help_of_every_command_imports_no_heavy_package() -> None:
+    doc = json.loads(_child(EVERY_HELP))
+    shown = set(doc["shown"])
+    # the walk reached the top level, the commands and the sub-commands of the groups
+    assert {"", "analyze", "inspect", "capture", "simulate session", "train bundle", "cohort run"} <= shown
+    top = {name.split(".")[0] for name in doc["modules"]}
+    assert "spinefuse_cli" in top
+    assert top.isdisjoint(HEAVY_FOR_HELP), sorted(top & set(HEAVY_FOR_HELP))
+
+
 def test_scoring_does_import_them(labelled_session: Path, tiny_bundle: Path, tmp_path: Path) -> None:
     """The check above can fail: `analyze` without an export of the frame CNN imports torch (to make one)."""
     loaded = _modules_after(
@@ -60,7 +99,7 @@ def test_scoring_does_import_them(labelled_session: Path, tiny_bundle: Path, tmp
         "--no-reliance",
         export_cache=tmp_path / "empty-cache",
     )
-    assert "torch" in loaded
+    assert {"torch", "scipy.signal", "matplotlib"} <= loaded
     assert (tmp_path / "r" / "report.html").is_file()
     assert any((tmp_path / "empty-cache").glob("*/model.onnx"))  # ... and left the export for next time
 
