@@ -1,7 +1,8 @@
 """The whole `spinefuse analyze` process on a SIMULATED session, per frame-CNN backend, against torch eager.
 
     python benchmarks/bench_analyze.py [--seconds 60] [--short-seconds 10] [--frame-size 800x600]
-        [--repeat 1] [--backends auto,onnxruntime,torch] [--int8] [--workdir DIR] [--out r.json]
+        [--repeat 1] [--backends auto,onnxruntime,torch] [--precisions fp32,int8] [--skip-shipped]
+        [--calibration-frames 64] [--workdir DIR] [--out r.json]
 
 A SIMULATED session of about `--seconds` (20 mm/s, 30 fps frames of the paper's 800×600 grabber, F/T at
 500 Hz, pose at 100 Hz) is analysed by the command line (`spinefuse analyze S --models B --out R`) in a
@@ -19,9 +20,12 @@ Targets (ratios measured in the same run, printed as `TARGET MISSED: ...` when m
   one (same bundle and backend).
 
 Sessions are cached in `--workdir` (default `$TMPDIR/spinefuse-bench-analyze`), as are the ONNX exports
-(made once per weights before the timed runs, their time reported). `--int8` adds the int8 section: frame
-scoring speed of the int8 export at 224 px, and the frame accuracy of a ResNet18 trained briefly on
-SIMULATED frames, fp32 vs int8, on held-out frames of another simulated subject.
+(made once per weights before the timed runs, their time reported). With `int8` among `--precisions` the
+224-px bundle is first quantised by the command line (`spinefuse train quantize B --calibration S
+--frames N`, on the short session; kept in the bundle) and the 224-px runs are repeated with
+`--precision int8`. The targets are checked for each precision; the torch fp32 run is the baseline of both.
+The accuracy cost of int8 is not measured here (untrained weights): `spinefuse train quantize --test`
+measures it on labelled recordings.
 """
 
 from __future__ import annotations
@@ -49,7 +53,7 @@ def _done():
     hwm = next(l.split()[1] for l in open("/proc/self/status") if l.startswith("VmHWM"))
     cpu = os.times()
     marks.update(in_process_s=time.perf_counter() - T0, vmhwm_mib=int(hwm) / 1024,
-                 process_cpu_s=cpu.user + cpu.system)
+                 process_cpu_s=cpu.user + cpu.system, torch_imported="torch" in sys.modules)
     with open(os.environ["BENCH_MARKS"], "w") as f:
         json.dump(marks, f)
 atexit.register(_done)
@@ -95,11 +99,13 @@ def simulate(path: Path, seconds: float, frame_size: tuple[int, int]) -> float:
     return time.perf_counter() - start
 
 
-def analyze_run(session: Path, bundle: Path, backend: str, out: Path, env: dict[str, str]) -> dict[str, Any]:
-    """One `spinefuse analyze` process; its marks, stage times and the backend that ran."""
+def analyze_run(
+    session: Path, bundle: Path, backend: str, out: Path, env: dict[str, str], precision: str = "fp32"
+) -> dict[str, Any]:
+    """One `spinefuse analyze` process; its marks, stage times and the backend and precision that ran."""
     marks = out.with_suffix(".marks.json")
     cmd = [sys.executable, "-c", CLI, "analyze", str(session), "--models", str(bundle), "--out", str(out)]
-    cmd += ["--backend", backend]
+    cmd += ["--backend", backend, "--precision", precision]
     start = time.perf_counter()
     subprocess.run(cmd, env=env | {"BENCH_MARKS": str(marks)}, capture_output=True, text=True, check=True)
     wall = time.perf_counter() - start
@@ -136,114 +142,16 @@ def prepare_exports(bundle: Path) -> dict[str, float]:
     return out
 
 
-def int8_section(workdir: Path, session: Path, steps: int, px: int) -> dict[str, Any]:
-    """int8 vs fp32: scoring speed at 224 px (untrained weights) and frame accuracy of a trained model."""
-    import numpy as np
-    import torch
-    from bench_score import _frames_of
-    from torch import nn
-
-    from spinefuse.io import open_session
-    from spinefuse.models.backends import CPU_ORDER, available, quantize_frame_model
-    from spinefuse.models.checkpoint import save_checkpoint
-    from spinefuse.models.frames import CLASSES, Preprocessing, build_frame_model
-    from spinefuse.models.scoring import ScoringConfig, load_frame_model, score_frames
-    from spinefuse.sim.anatomy import sample_subject
-    from spinefuse.sim.corruptions import CorruptionRates
-    from spinefuse.sim.dynamics import ScanProtocol
-    from spinefuse.sim.session import SimulationConfig, simulate_session
-
-    backends = [b for b in CPU_ORDER if b != "torch" and available(b)]
-    out: dict[str, Any] = {"speed": {}, "accuracy": {}}
-    # 1. speed at 224 px on the benchmark session's frames (calibrated on 64 of them)
-    frames = open_session(session).frames
-    assert frames is not None
-    cnn = load_frame_model(make_bundle(workdir / "int8-224", 224) / "frame_cnn")
+def quantize(bundle: Path, calibration: Path, frames: int, env: dict[str, str]) -> dict[str, Any]:
+    """`spinefuse train quantize BUNDLE --calibration S --frames N` in a fresh process, unless the bundle
+    already holds its int8 model; its wall time [s] (0 when it was there)."""
+    if (bundle / "frame_cnn.int8.onnx").is_file():
+        return {"quantize_s": 0.0, "frames": frames}
+    cmd = [sys.executable, "-m", "spinefuse_cli.main", "train", "quantize", str(bundle)]
+    cmd += ["--calibration", str(calibration), "--frames", str(frames)]
     start = time.perf_counter()
-    step = max(1, len(frames) // 64)
-    quantize_frame_model(cnn, [frames[i].image for i in range(0, len(frames), step)][:64])
-    out["speed"]["quantise_s"] = time.perf_counter() - start
-    part = frames[: min(len(frames), 360)]  # 120 scored frames at stride 3
-    for backend in ["torch", *backends]:
-        for precision in ("fp32", "int8") if backend != "torch" else ("fp32",):
-            config = ScoringConfig(backend=backend, precision=precision)  # type: ignore[arg-type]
-            score_frames(cnn, part[:12], config)  # warm-up: compile, first batch
-            start = time.perf_counter()
-            scores = score_frames(cnn, part, config)
-            wall = time.perf_counter() - start
-            key = f"{backend} {precision}"
-            out["speed"][key] = {"scored_frames": len(scores), "scored_f_per_s": len(scores) / wall}
-            print(f"int8 speed, 224 px: {key}: {len(scores) / wall:.1f} scored frames/s", flush=True)
-    # 2. accuracy: ResNet18 trained `steps` Adam steps at `px` on 3 simulated subjects, tested on a 4th
-    rng = np.random.default_rng(0)
-    paths = []
-    for seed in range(4):
-        path = workdir / f"int8-train{seed}.mcap"
-        if not path.is_file():
-            config = SimulationConfig(
-                frame_size=(400, 300),
-                corruptions=CorruptionRates.preset("paper"),
-                protocol=ScanProtocol(force_setpoint_n=15.0),
-            )
-            simulate_session(
-                sample_subject(np.random.default_rng(100 + seed), f"T{seed}"),
-                path,
-                config=config,
-                seed=100 + seed,
-            )
-        paths.append(path)
-    train_images: list[Any] = []
-    train_classes = []
-    for path in paths[:3]:
-        images, classes = _frames_of(path, 70, rng)
-        train_images += images
-        train_classes.append(classes)
-    y_train = torch.from_numpy(np.concatenate(train_classes))
-    test_images, test_classes = _frames_of(paths[3], 100, rng)
-    prep = Preprocessing(input_size=(px, px))
-    x_train = prep.batch(train_images)
-    torch.manual_seed(0)
-    model = build_frame_model("resnet18")
-    optimiser = torch.optim.Adam(model.parameters(), lr=5e-4)
-    order = torch.Generator().manual_seed(0)
-    start = time.perf_counter()
-    model.train()
-    for _ in range(steps):
-        idx = torch.randint(0, len(y_train), (16,), generator=order)
-        optimiser.zero_grad()
-        nn.functional.cross_entropy(model(x_train[idx]), y_train[idx]).backward()
-        optimiser.step()
-    out["accuracy"].update(
-        train_frames=len(y_train),
-        test_frames=len(test_classes),
-        steps=steps,
-        input_px=px,
-        train_s=time.perf_counter() - start,
-        data="SIMULATED",
-    )
-    side = {"architecture": "resnet18", "classes": list(CLASSES), "preprocessing": prep.to_dict()}
-    trained = load_frame_model(save_checkpoint(workdir / f"int8-trained-{px}" / "cnn", model.eval(), side))
-    calibration = train_images[::4]  # 105 training frames; the test subject is never seen
-    quantize_frame_model(trained, calibration)
-    out["accuracy"]["calibration_frames"] = len(calibration)
-    from spinefuse.io.session import CallableFrameSource, FrameStream
-
-    t = np.arange(len(test_images), dtype=np.int64) * 33_333_333
-    stream = FrameStream(CallableFrameSource(t, lambda i: test_images[i]))
-    probs = {}
-    for backend in ["torch", *backends]:
-        for precision in ("fp32", "int8") if backend != "torch" else ("fp32",):
-            config = ScoringConfig(stride=1, backend=backend, precision=precision)  # type: ignore[arg-type]
-            p = score_frames(trained, stream, config).probability
-            key = f"{backend} {precision}"
-            probs[key] = p
-            acc = float(np.mean((p > 0.5) == (test_classes == 1)))
-            out["accuracy"][key] = {
-                "test_accuracy": acc,
-                "max_abs_dp_vs_torch": float(np.max(np.abs(p - probs["torch fp32"]))),
-            }
-            print(f"int8 accuracy ({px} px, SIMULATED held-out subject): {key}: {acc:.3f}", flush=True)
-    return out
+    subprocess.run(cmd, env=env, capture_output=True, text=True, check=True)
+    return {"quantize_s": time.perf_counter() - start, "frames": frames}
 
 
 def main() -> None:
@@ -256,10 +164,8 @@ def main() -> None:
     parser.add_argument("--repeat", type=int, default=1)
     parser.add_argument("--skip-shipped", action="store_true", help="only the 224-px bundle")
     parser.add_argument("--backends", default="auto,onnxruntime,torch")
-    parser.add_argument("--int8", action="store_true")
-    parser.add_argument("--int8-only", action="store_true", help="only the int8 section")
-    parser.add_argument("--int8-steps", type=int, default=60)
-    parser.add_argument("--int8-px", type=int, default=128)
+    parser.add_argument("--precisions", default="fp32,int8", help="int8 quantises the 224-px bundle first")
+    parser.add_argument("--calibration-frames", type=int, default=64)
     parser.add_argument(
         "--workdir", type=Path, default=Path(tempfile.gettempdir()) / "spinefuse-bench-analyze"
     )
@@ -297,62 +203,75 @@ def main() -> None:
         make_bundle(bundles["224 px"], 224)
     for label, bundle in bundles.items():
         results[f"exports_{label}"] = prepare_exports(bundle)
-    if args.int8_only:
-        results["int8"] = int8_section(root, sessions[args.seconds], args.int8_steps, args.int8_px)
-        if args.out:
-            args.out.write_text(json.dumps(results, indent=2) + "\n")
-        return
+    precisions = args.precisions.split(",")
+    calibration = sessions[min(lengths)]
+    if "int8" in precisions:
+        results["quantize_224 px"] = quantize(bundles["224 px"], calibration, args.calibration_frames, env)
     backends = args.backends.split(",")
-    plan = [("224 px", b, args.seconds) for b in backends]
+    plan = [("224 px", b, "fp32", args.seconds) for b in backends]
+    if "int8" in precisions:
+        plan += [("224 px", b, "int8", args.seconds) for b in backends if b != "torch"]
     if not args.skip_shipped:
-        plan += [("shipped bundle", b, args.seconds) for b in ("auto", "torch")]
+        plan += [("shipped bundle", b, "fp32", args.seconds) for b in ("auto", "torch")]
     if args.short_seconds < args.seconds:
-        plan.append(("224 px", "auto", args.short_seconds))
-    for label, backend, seconds in plan:
-        folder = label.replace(" ", "-")
+        plan += [("224 px", "auto", p, args.short_seconds) for p in precisions]
+    for label, backend, precision, seconds in plan:
+        folder = f"{label.replace(' ', '-')}-{backend}-{precision}"
         runs = [
             analyze_run(
-                sessions[seconds], bundles[label], backend, root / f"report-{folder}-{backend}-{k}", env
+                sessions[seconds], bundles[label], backend, root / f"report-{folder}-{k}", env, precision
             )
             for k in range(args.repeat)
         ]
         best = min(runs, key=lambda r: r["process_wall_s"])
-        name = f"{label} {backend} {seconds:g} s"
+        name = f"{label} {backend} {precision} {seconds:g} s"
         results["runs"][name] = best
         print(
             f"{name}: process {best['process_wall_s']:.2f} s (RTF {best['real_time_factor']:.3f}; "
-            f"imports "
-            f"{best['imports_s']:.2f}, models {best['load_models_s']:.2f}, frame scoring "
+            f"imports {best['imports_s']:.2f}, models {best['load_models_s']:.2f}, frame scoring "
             f"{best['frame_scoring_s']:.2f}, report files {best['report_s']:.2f}); "
-            f"backend {best['backend']}; CPU time [s]: process {best['process_cpu_s']:.1f}, frame scoring "
-            f"{best['scoring_cpu_s']:.1f}; "
-            f"peak {best['vmhwm_mib']:.0f} MiB",
+            f"ran {best['backend']} {best['precision']}; CPU time [s]: process {best['process_cpu_s']:.1f}, "
+            f"frame scoring {best['scoring_cpu_s']:.1f}; peak {best['vmhwm_mib']:.0f} MiB; "
+            f"torch imported: {best.get('torch_imported')}",
             flush=True,
         )
     long = f"{args.seconds:g} s"
-    auto = results["runs"][f"224 px auto {long}"]
-    targets: dict[str, Any] = {"process_rtf": auto["real_time_factor"]}
-    if auto["real_time_factor"] > 0.2:
-        results["missed"].append(f"whole process at 224 px: {auto['real_time_factor']:.3f}x duration > 0.2")
-    if f"224 px torch {long}" in results["runs"]:
-        torch_run = results["runs"][f"224 px torch {long}"]
-        speedup = torch_run["frame_scoring_s"] / auto["frame_scoring_s"]
-        targets["scoring_speedup_vs_torch"] = speedup
-        targets["process_speedup_vs_torch"] = torch_run["process_wall_s"] / auto["process_wall_s"]
-        targets["scoring_cpu_ratio_torch_over_auto"] = torch_run["scoring_cpu_s"] / auto["scoring_cpu_s"]
-        targets["process_cpu_s_over_duration"] = auto["process_cpu_s"] / auto["duration_s"]
-        if speedup < 2.0:
-            results["missed"].append(f"frame scoring {speedup:.2f}x faster than torch eager < 2")
-    if args.short_seconds < args.seconds:
-        short = results["runs"][f"224 px auto {args.short_seconds:g} s"]
-        ratio = auto["vmhwm_mib"] / short["vmhwm_mib"]
-        targets["memory_ratio"] = ratio
-        if ratio > 1.3:
-            results["missed"].append(f"peak memory {long} / {args.short_seconds:g} s = {ratio:.3f} > 1.3")
+    targets: dict[str, Any] = {}
+    torch_run = results["runs"].get(f"224 px torch fp32 {long}")
+    for precision in precisions:
+        auto = results["runs"].get(f"224 px auto {precision} {long}")
+        if auto is None:
+            continue
+        rtf = auto["real_time_factor"]
+        targets[f"process_rtf_{precision}"] = rtf
+        if rtf > 0.2:
+            results["missed"].append(f"whole process at 224 px, {precision}: {rtf:.3f}x duration > 0.2")
+        if torch_run is not None:
+            speedup = torch_run["frame_scoring_s"] / auto["frame_scoring_s"]
+            targets[f"scoring_speedup_vs_torch_{precision}"] = speedup
+            targets[f"scoring_cpu_ratio_torch_over_auto_{precision}"] = (
+                torch_run["scoring_cpu_s"] / auto["scoring_cpu_s"]
+            )
+            targets[f"process_speedup_vs_torch_{precision}"] = (
+                torch_run["process_wall_s"] / auto["process_wall_s"]
+            )
+            if speedup < 2.0:
+                results["missed"].append(
+                    f"frame scoring, {precision}: {speedup:.2f}x faster than torch eager < 2"
+                )
+        short = results["runs"].get(f"224 px auto {precision} {args.short_seconds:g} s")
+        if short is not None:
+            ratio = auto["vmhwm_mib"] / short["vmhwm_mib"]
+            targets[f"memory_ratio_{precision}"] = ratio
+            if ratio > 1.3:
+                results["missed"].append(
+                    f"peak memory {long} / {args.short_seconds:g} s, {precision}: {ratio:.3f} > 1.3"
+                )
+    shipped = results["runs"].get(f"shipped bundle auto fp32 {long}")
+    if shipped is not None:
+        targets["shipped_process_rtf"] = shipped["real_time_factor"]
     results["targets"] = targets
     print("ratios:", ", ".join(f"{k} {v:.3f}" for k, v in targets.items()))
-    if args.int8:
-        results["int8"] = int8_section(root, sessions[args.seconds], args.int8_steps, args.int8_px)
     results["machine"]["load_after"] = os.getloadavg()
     for line in results["missed"]:
         print(f"TARGET MISSED: {line}")
