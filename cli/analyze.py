@@ -16,6 +16,7 @@ from .common import (
     ForceConventionOpt,
     FormatOpt,
     ModelsOpt,
+    PrecisionOpt,
     RecordingArg,
     RecordingOptions,
     RelianceOpt,
@@ -39,6 +40,7 @@ def analyze(
     ] = None,
     stride: StrideOpt = 3,
     backend: BackendOpt = "auto",
+    precision: PrecisionOpt = "fp32",
     reliance: RelianceOpt = True,
     abstain_below: Annotated[
         float,
@@ -71,17 +73,20 @@ def analyze(
 ) -> None:
     """Locate L5…L1 by force only, ultrasound only and fusion; score them when labelled; write reports."""
     from spinefuse.analyze import AnalyzeOptions, analyze_session, default_report_dir
+    from spinefuse.checks import check_option
     from spinefuse.fusion.bundle import load_default_bundle
     from spinefuse.fusion.localiser import LocaliseConfig
+    from spinefuse.models.backends import PRECISIONS
     from spinefuse.models.scoring import ScoringConfig
     from spinefuse.report import FIGURE_MODULES, report_dict, terminal_table, write_report
     from spinefuse.signals.convention import check_choice
     from spinefuse.signals.quality import SignalCheckConfig
 
     with user_errors():
+        chosen_precision = check_option("--precision", precision, PRECISIONS)
         options = reading.open_options()
         check_at_least("--stride", stride, 1)
-        scoring = ScoringConfig(stride=stride, backend=backend)
+        scoring = ScoringConfig(stride=stride, backend=backend, precision=chosen_precision)
         bundle = load_default_bundle(models)
         target = out if out is not None else default_report_dir(recording)
         with progress_bar() as bar:

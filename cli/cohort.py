@@ -18,6 +18,7 @@ from .common import (
     BackendOpt,
     ForceConventionOpt,
     ModelsOpt,
+    PrecisionOpt,
     RelianceOpt,
     StrideOpt,
     console,
@@ -95,6 +96,7 @@ def run_cmd(
     ] = None,
     stride: StrideOpt = 3,
     backend: BackendOpt = "auto",
+    precision: PrecisionOpt = "fp32",
     reliance: RelianceOpt = True,
     force_convention: ForceConventionOpt = "auto",
     threads: Annotated[
@@ -105,15 +107,18 @@ def run_cmd(
 ) -> None:
     """Analyse every session (cached results are reused); list broken sessions; exit 1 when none succeeded."""
     from spinefuse.analyze import AnalyzeOptions
+    from spinefuse.checks import check_option
     from spinefuse.cohort import run_cohort, write_cohort_report
     from spinefuse.fusion.bundle import find_bundle
+    from spinefuse.models.backends import PRECISIONS
     from spinefuse.models.scoring import ScoringConfig
     from spinefuse.signals.convention import check_choice
 
     with user_errors():
+        chosen_precision = check_option("--precision", precision, PRECISIONS)
         check_at_least("--stride", stride, 1)
         options = AnalyzeOptions(
-            scoring=ScoringConfig(stride=stride, backend=backend),
+            scoring=ScoringConfig(stride=stride, backend=backend, precision=chosen_precision),
             reliance=reliance,
             force_convention=check_choice(force_convention, "--force-convention"),
         )

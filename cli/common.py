@@ -164,6 +164,14 @@ BackendOpt = Annotated[
         "onnxruntime, torch), torch, openvino or onnxruntime. A missing package falls back to the next.",
     ),
 ]
+PrecisionOpt = Annotated[
+    str,
+    typer.Option(
+        "--precision",
+        help="Frame CNN precision: fp32, or int8 (the bundle's int8 model from `spinefuse train quantize`, "
+        "else the export cache's; openvino or onnxruntime only). Without one it runs fp32 and says why.",
+    ),
+]
 RelianceOpt = Annotated[
     bool, typer.Option(help="Measure which modality the fusion relied on (two extra passes).")
 ]

@@ -11,6 +11,7 @@ from .common import (
     BackendOpt,
     ForceConventionOpt,
     ModelsOpt,
+    PrecisionOpt,
     StrideOpt,
     console,
     print_json,
@@ -26,22 +27,26 @@ def replay(
     update_every: Annotated[float, typer.Option(help="Online estimate every this many seconds [s].")] = 1.0,
     stride: StrideOpt = 3,
     backend: BackendOpt = "auto",
+    precision: PrecisionOpt = "fp32",
     json_out: Annotated[bool, typer.Option("--json", help="Print the result as JSON.")] = False,
     force_convention: ForceConventionOpt = "auto",
 ) -> None:
     """Replay at acquisition rate with causal, incremental processing; latency, keeping up, vs offline."""
     from spinefuse.analyze import AnalyzeOptions
+    from spinefuse.checks import check_option
     from spinefuse.fusion.bundle import load_default_bundle
+    from spinefuse.models.backends import PRECISIONS
     from spinefuse.models.scoring import ScoringConfig
     from spinefuse.replay import FINAL_TOLERANCE_MM, ReplayOptions, replay_session
     from spinefuse.signals.convention import check_choice
 
     with user_errors():
+        chosen_precision = check_option("--precision", precision, PRECISIONS)
         options = ReplayOptions(
             rate=rate,
             update_every_s=update_every,
             analyze=AnalyzeOptions(
-                scoring=ScoringConfig(stride=stride, backend=backend),
+                scoring=ScoringConfig(stride=stride, backend=backend, precision=chosen_precision),
                 reliance=False,
                 force_convention=check_choice(force_convention, "--force-convention"),
             ),

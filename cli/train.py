@@ -263,3 +263,80 @@ def facet_cmd(
     console.print(
         f"checkpoint: {result.checkpoint}; table in {out / 'facets.md'}", markup=False, soft_wrap=True
     )
+
+
+@app.command("quantize")
+def quantize_cmd(
+    bundle: Annotated[
+        Path, typer.Argument(help="Model bundle folder (bundle.json) whose frame CNN to quantise.")
+    ],
+    calibration: Annotated[
+        list[Path],
+        typer.Option(
+            "--calibration",
+            help="Recording(s) to take the calibration frames from (any format `inspect` reads; unlabelled "
+            "is fine). Repeat for more.",
+        ),
+    ],
+    frames: Annotated[
+        int, typer.Option("--frames", help="Calibration frames in all, spread evenly over the recordings.")
+    ] = 128,
+    test: Annotated[
+        list[Path] | None,
+        typer.Option(
+            "--test",
+            help="Labelled recording(s) on which to measure the cost: frame accuracy, |Δp| and levels, "
+            "fp32 vs int8. Repeat for more.",
+        ),
+    ] = None,
+    backend: Annotated[
+        str, typer.Option("--backend", help="Runtime of the fp32-vs-int8 test: auto, openvino, onnxruntime.")
+    ] = "auto",
+) -> None:
+    """Quantise a bundle's frame CNN to int8 (post-training, calibrated on frames of the recordings) into
+    the bundle (frame_cnn.int8.onnx); `analyze --precision int8` then runs it."""
+    from spinefuse.train.quantize import QuantizeConfig, quantize_bundle
+
+    with user_errors():
+        check_at_least("--frames", frames, 1)
+        config = QuantizeConfig(frames=frames, backend=backend)
+        with progress_bar() as bar:
+            task = bar.add_task("quantising", total=None)
+            result = quantize_bundle(
+                bundle,
+                calibration,
+                config,
+                test=test or (),
+                progress=lambda stage, done, total: bar.update(
+                    task, description=stage, completed=done, total=total
+                ),
+            )
+    record = result.record
+    console.print(
+        f"int8 model: {result.path} ({record['calibration_frames']} calibration frames from "
+        f"{len(record['calibration_recordings'])} recording(s)); sidecar {result.sidecar}",
+        markup=False,
+        soft_wrap=True,
+    )
+    cost = result.cost
+    if cost is None:
+        console.print("cost not measured (give labelled --test recordings to measure it)")
+        return
+    if cost.simulated:
+        console.print(f"Test data: {simulated_notice()}.")
+    console.print(
+        f"frame accuracy on {cost.frames} labelled scored frames ({cost.backend}): fp32 "
+        f"{cost.accuracy_fp32:.4f}, int8 {cost.accuracy_int8:.4f}; |Δp| max {cost.max_abs_dp:.4f}, "
+        f"mean {cost.mean_abs_dp:.4f}",
+        markup=False,
+    )
+    for name, m in cost.methods.items():
+        console.print(
+            f"{name}: fp32 {m.correct_fp32}/{m.levels}, int8 {m.correct_int8}/{m.levels} levels correct "
+            f"(same outcomes: {'yes' if m.same_outcomes else 'no'}; largest centre shift "
+            f"{m.max_shift_mm:.1f} mm)",
+            markup=False,
+        )
+    console.print(
+        f"frame scoring: fp32 {cost.fp32_scoring_s:.2f} s, int8 {cost.int8_scoring_s:.2f} s", markup=False
+    )

@@ -1,5 +1,6 @@
 """Access to the contract in data_schema/: JSON Schemas of the documents spinefuse reads (recording metadata,
-labels, cohort manifests, mapping files, checkpoint sidecars, model bundles) and the topic-role table."""
+labels, cohort manifests, mapping files, checkpoint sidecars, model bundles, int8 model sidecars) and the
+topic-role table."""
 
 from __future__ import annotations
 
@@ -11,7 +12,7 @@ from typing import Any, Literal
 
 from .errors import DocumentError
 
-DocumentKind = Literal["metadata", "labels", "manifest", "mapping", "sidecar", "bundle"]
+DocumentKind = Literal["metadata", "labels", "manifest", "mapping", "sidecar", "bundle", "int8"]
 
 _SCHEMA_FILES: dict[str, str] = {
     "metadata": "session_metadata.schema.json",
@@ -20,6 +21,7 @@ _SCHEMA_FILES: dict[str, str] = {
     "mapping": "mapping.schema.json",
     "sidecar": "checkpoint_sidecar.schema.json",
     "bundle": "model_bundle.schema.json",
+    "int8": "int8_model.schema.json",
 }
 
 

@@ -5,8 +5,9 @@ A session's result depends on three things, each hashed (SHA-256):
 - its input: the recording's content (`io.fingerprint.input_sha256`), not its path or mtime;
 - the configuration: `AnalyzeOptions.to_dict()` and the bundle's signal settings, less the torch thread
   count (`ScoringConfig.threads`), which changes how fast, not what is computed;
-- the models: every weight hash of the bundle with the architecture and preprocessing around it, not the
-  bundle's path (a bundle copied to a cluster's shared disk keeps its key).
+- the models: every weight hash of the bundle with the architecture and preprocessing around it (and, for a
+  bundle with an int8 frame CNN, its calibration hash), not the bundle's path (a bundle copied to a
+  cluster's shared disk keeps its key).
 
 The session's key is the SHA-256 of the three (and of `CACHE_VERSION`). Its results live in
 ``OUT/sessions/<session>/``: the report files of `spinefuse.report.write_report`, `result.json` (what the
@@ -71,7 +72,7 @@ def models_document(description: dict[str, Any]) -> dict[str, Any]:
     preprocessing, signal settings; no paths and no training notes."""
     cnn = description.get("frame_cnn")
     cnn_keys = ("architecture", "classes", "preprocessing", "weights_sha256", "positive_class")
-    return {
+    doc: dict[str, Any] = {
         "frame_cnn": None if cnn is None else {k: cnn.get(k) for k in cnn_keys},
         "localisers": {
             variant: {k: loc.get(k) for k in ("variant", "weights_sha256", "network", "signals")}
@@ -79,6 +80,10 @@ def models_document(description: dict[str, Any]) -> dict[str, Any]:
         },
         "signals": description.get("signals"),
     }
+    int8 = description.get("frame_cnn_int8")
+    if int8:  # only bundles with an int8 model (`spinefuse train quantize`): older keys stay as they were
+        doc["frame_cnn_int8"] = {k: int8.get(k) for k in ("fp32_weights_sha256", "calibration_sha256")}
+    return doc
 
 
 def models_sha256(description: dict[str, Any]) -> str:

@@ -6,6 +6,8 @@ settings every localiser was trained with, and what the models were trained on:
     bundle.json
     frame_cnn.safetensors (+ .json sidecar)      optional: without it, frames are not scored
     fusion.safetensors, force.safetensors, us.safetensors (+ sidecars)
+    frame_cnn.int8.onnx (+ frame_cnn.int8.json)  optional: the frame CNN quantised to int8
+                                                 (`spinefuse train quantize`), run by `--precision int8`
 
 Any subset of the three localisers is allowed. `spinefuse train default` writes one.
 
@@ -33,7 +35,7 @@ from __future__ import annotations
 
 import os
 from collections.abc import Mapping
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, NamedTuple
 
@@ -149,6 +151,9 @@ class BundleDocument:
     signals: Mapping[str, Any]
     """`signals.settings.SignalSettings.to_dict()`."""
     frame_cnn: str | None = None
+    frame_cnn_int8: str | None = None
+    """The frame CNN quantised to int8 (an ONNX file; its JSON sidecar beside it); None: none (every
+    bundle written before `spinefuse train quantize` existed)."""
     trained_on: TrainingRecord | None = None
     """None: bundle.json has no training record."""
     created_by: str | None = None
@@ -169,6 +174,7 @@ class BundleDocument:
             localisers=dict(doc["localisers"]),
             signals=dict(doc["signals"]),
             frame_cnn=doc.get("frame_cnn"),
+            frame_cnn_int8=doc.get("frame_cnn_int8"),
             trained_on=None if doc.get("trained_on") is None else TrainingRecord.from_dict(doc["trained_on"]),
             created_by=doc.get("created_by"),
             trained_ranges=None if ranges is None else dict(ranges),
@@ -184,6 +190,8 @@ class BundleDocument:
             "localisers": dict(self.localisers),
             "signals": dict(self.signals),
         }
+        if self.frame_cnn_int8 is not None:
+            doc["frame_cnn_int8"] = self.frame_cnn_int8
         if self.trained_on is not None:
             doc["trained_on"] = self.trained_on.to_dict()
         if self.created_by is not None:
@@ -230,8 +238,8 @@ class ModelBundle:
         return self.info.ranges
 
     def describe(self) -> dict[str, Any]:
-        """JSON-ready provenance (paths and hashes, no weights)."""
-        return {
+        """JSON-ready provenance (paths and hashes, no weights); `frame_cnn_int8` only when it has one."""
+        doc: dict[str, Any] = {
             "root": str(self.root),
             "source": self.source,
             "frame_cnn": self.frame_model.describe() if self.frame_model else None,
@@ -241,6 +249,19 @@ class ModelBundle:
             "trained_ranges": None if self.info.trained_ranges is None else dict(self.info.trained_ranges),
             "created_by": self.info.created_by,
         }
+        if self.info.frame_cnn_int8:
+            doc["frame_cnn_int8"] = _int8_record(self.root / self.info.frame_cnn_int8)
+        return doc
+
+
+def _int8_record(path: Path) -> dict[str, Any]:
+    """The int8 model's path and what identifies it (from its sidecar; 'error' when that is unreadable)."""
+    try:
+        side = read_json(path.with_suffix(".json"), what="int8 model sidecar")
+    except DocumentError as exc:
+        return {"path": str(path), "error": str(exc)}
+    keys = ("fp32_weights_sha256", "input_size", "calibration_frames", "calibration_sha256", "created")
+    return {"path": str(path)} | {k: side.get(k) for k in keys}
 
 
 def write_bundle(
@@ -297,6 +318,10 @@ def bundle_files(root: Path) -> set[str] | None:
                 names.add(first)
             else:
                 names |= {Path(rel).with_suffix(".safetensors").name, Path(rel).with_suffix(".json").name}
+    int8 = doc.get("frame_cnn_int8")
+    if isinstance(int8, str) and int8:
+        parts = Path(int8).parts
+        names |= {parts[0]} if len(parts) > 1 else {int8, Path(int8).with_suffix(".json").name}
     return names
 
 
@@ -332,6 +357,8 @@ def load_bundle(root: str | Path, *, source: str = "given") -> ModelBundle:
     if not localisers:
         raise ConfigError(f"{doc_path}: the bundle names no level localiser")
     frame_model = load_frame_model(root / doc.frame_cnn) if doc.frame_cnn else None
+    if frame_model is not None and doc.frame_cnn_int8:
+        frame_model = replace(frame_model, int8_model=root / doc.frame_cnn_int8)
     return ModelBundle(root, frame_model, localisers, settings, doc, source)
 
 

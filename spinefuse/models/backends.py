@@ -18,8 +18,12 @@ partial file. Its probabilities agree with torch's within 1e-4 (tests/models/tes
 
 int8 (`precision='int8'`): `quantize_frame_model` makes a post-training static int8 (QDQ) version of the
 export from calibration frames (ONNX Runtime's quantiser, per-channel weights) and stores it beside the
-fp32 export; both ONNX Runtime and OpenVINO run it. Without one, scoring runs fp32 and says why. Its cost in
-frame accuracy is measured in `benchmarks/bench_analyze.py --int8` and stated in benchmarks/README.md.
+fp32 export, or where `out` says (a bundle's `frame_cnn.int8.onnx`: `train.quantize.quantize_bundle`,
+`spinefuse train quantize`); both ONNX Runtime and OpenVINO run it. Which int8 model runs
+(`scoring.make_runner`): the one attached to the frame model (a bundle's, `FrameModel.int8_model`) when its
+sidecar's fp32 weights hash and input size match (`check_int8_model`), else the export cache's
+(`int8_path`); without either, scoring runs fp32 and says why. Its cost in frame accuracy is measured by
+`spinefuse train quantize --test` and stated in benchmarks/README.md.
 """
 
 from __future__ import annotations
@@ -29,7 +33,7 @@ import importlib.util
 import json
 import os
 import secrets
-from collections.abc import Callable, Iterable
+from collections.abc import Callable, Iterable, Mapping
 from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, Literal
@@ -46,6 +50,8 @@ if TYPE_CHECKING:
 
 Float32Array = npt.NDArray[np.float32]
 Precision = Literal["fp32", "int8"]
+PRECISIONS: tuple[Precision, ...] = ("fp32", "int8")
+"""Names `ScoringConfig.precision` (and `--precision`) accepts."""
 BACKENDS: tuple[str, ...] = ("auto", "torch", "openvino", "onnxruntime")
 """Names `ScoringConfig.backend` (and `--backend`) accepts."""
 CPU_ORDER: tuple[str, ...] = ("openvino", "onnxruntime", "torch")
@@ -56,6 +62,8 @@ OPSET = 17
 EXPORT_VERSION = 1
 """Bumped when the export changes: older cached exports are then ignored."""
 INPUT_NAME, OUTPUT_NAME = "frames", "logits"
+INT8_METHOD = "onnxruntime quantize_static, QDQ, per-channel int8 weights, uint8 activations"
+"""How `quantize_frame_model` quantises (recorded in the int8 model's sidecar)."""
 
 
 def export_root() -> Path:
@@ -197,10 +205,14 @@ def quantize_frame_model(
     input_size: tuple[int, int] | None = None,
     root: Path | None = None,
     batch_size: int = 8,
+    out: Path | None = None,
+    meta: Mapping[str, Any] | None = None,
 ) -> Path:
     """Post-training static int8 quantisation (QDQ, per-channel int8 weights, uint8 activations) of the
     export of `model`, calibrated on `calibration` frames (raw images, as the session gives them: they are
-    preprocessed like scored frames). Replaces an earlier int8 export of the same weights; returns its path.
+    preprocessed like scored frames). Written to `out` (default: `int8_path`, in the export cache), with
+    `INT8_METHOD`, the frame count, the calibration batches' SHA-256 and `meta` in a JSON beside it
+    (`out.with_suffix('.json')`); replaces earlier files there; returns `out`.
     """
     from onnxruntime.quantization import (
         CalibrationDataReader,
@@ -233,7 +245,7 @@ def quantize_frame_model(
             return None if x is None else {INPUT_NAME: x}
 
     source = export_onnx(model, size, root)
-    out = int8_path(model, size, root)
+    out = out if out is not None else int8_path(model, size, root)
     prepared = out.with_name(f".{out.stem}.{os.getpid()}.pre.onnx")
     try:
         quant_pre_process(str(source), str(prepared))
@@ -251,13 +263,44 @@ def quantize_frame_model(
         )
     finally:
         prepared.unlink(missing_ok=True)
-    meta = {
+    record = dict(meta or {}) | {
         "calibration_frames": len(images),
         "calibration_sha256": digest.hexdigest(),
-        "method": "onnxruntime quantize_static, QDQ, per-channel int8 weights, uint8 activations",
+        "method": INT8_METHOD,
     }
-    _atomic_write(out.with_suffix(".json"), lambda tmp: tmp.write_text(json.dumps(meta, indent=2) + "\n"))
+    _atomic_write(out.with_suffix(".json"), lambda tmp: tmp.write_text(json.dumps(record, indent=2) + "\n"))
     return out
+
+
+def check_int8_model(model: FrameModel, input_size: tuple[int, int]) -> tuple[Path | None, str]:
+    """The int8 model attached to `model` (`FrameModel.int8_model`, e.g. a bundle's) if it can run for these
+    weights at `input_size` [px]: its path and ''; else None and why not ('' when none is attached). Its
+    sidecar (`.json` beside it) must name the SHA-256 of `model`'s fp32 weights and the same input size."""
+    from ..errors import SpinefuseError
+    from ..fsutil import read_json
+    from ..schema import require_valid
+
+    path = model.int8_model
+    if path is None:
+        return None, ""
+    sidecar = path.with_suffix(".json")
+    try:
+        if not path.is_file():
+            return None, f"the int8 model {path} is missing"
+        doc = read_json(sidecar, what="int8 model sidecar")
+        require_valid(doc, "int8", sidecar, "int8 model sidecar")
+    except SpinefuseError as exc:
+        return None, f"the int8 model {path} cannot be used ({exc})"
+    derived_from = doc.get("fp32_weights_sha256")
+    if derived_from != model.weights_sha256:
+        return None, (
+            f"the int8 model {path} was quantised from other weights (sha256 {str(derived_from)[:12]}…, "
+            f"the frame CNN's is {model.weights_sha256[:12]}…); quantise again"
+        )
+    size = doc.get("input_size")
+    if not isinstance(size, list) or tuple(size) != tuple(input_size):
+        return None, (f"the int8 model {path} takes {size} px input, scoring runs at {list(input_size)} px")
+    return path, ""
 
 
 class Runner:
@@ -352,7 +395,9 @@ class OnnxRuntimeRunner(Runner):
 
 
 class OpenVinoRunner(Runner):
-    """OpenVINO on the CPU with `threads` inference threads; compiled models are cached beside the export.
+    """OpenVINO on the CPU with `threads` inference threads; compiled models are cached in `cache_dir`
+    (default: beside the model; `make_runner` always gives the export cache's folder of these weights, so a
+    bundle's folder is never written to).
 
     The throughput hint gives each stream a share of the threads, and one request runs on one stream: a
     batch is therefore split over the compiled model's optimal number of requests, run at once (on two
@@ -360,7 +405,14 @@ class OpenVinoRunner(Runner):
 
     backend = "openvino"
 
-    def __init__(self, path: Path, preprocessing: Preprocessing, threads: int, precision: Precision) -> None:
+    def __init__(
+        self,
+        path: Path,
+        preprocessing: Preprocessing,
+        threads: int,
+        precision: Precision,
+        cache_dir: Path | None = None,
+    ) -> None:
         import openvino as ov
 
         super().__init__(preprocessing)
@@ -368,7 +420,7 @@ class OpenVinoRunner(Runner):
         config = {
             "INFERENCE_NUM_THREADS": threads,
             "PERFORMANCE_HINT": "THROUGHPUT",
-            "CACHE_DIR": str(path.parent / "openvino-cache"),
+            "CACHE_DIR": str(cache_dir if cache_dir is not None else path.parent / "openvino-cache"),
         }
         self._compiled = core.compile_model(str(path), "CPU", config)
         self.requests = max(1, int(self._compiled.get_property("OPTIMAL_NUMBER_OF_INFER_REQUESTS")))

@@ -40,6 +40,7 @@ from .backends import (
     Precision,
     Runner,
     TorchRunner,
+    check_int8_model,
     export_dir,
     export_onnx,
     int8_path,
@@ -83,7 +84,9 @@ class ScoringConfig:
     backend: str = "auto"
     """'auto', 'torch', 'openvino' or 'onnxruntime' (`models.backends`: order and fallbacks)."""
     precision: Precision = "fp32"
-    """'int8' runs the model's int8 export (`backends.quantize_frame_model`) where there is one."""
+    """'int8' runs the model's int8 model (a bundle's `frame_cnn.int8.onnx`, else the export cache's;
+    `backends.quantize_frame_model`) where there is one, with OpenVINO or ONNX Runtime; else fp32 (says
+    why)."""
     gpu_batch_size: int = 128
     """Frames per forward pass on a CUDA device (`batch_size` is the CPU's)."""
     prefetch: int = 2
@@ -136,6 +139,9 @@ class FrameModel:
     _prepared: dict[tuple[str, bool], Any] = field(default_factory=dict, repr=False, compare=False)
     loader: Callable[[], Any] | None = field(default=None, repr=False, compare=False)
     """Builds the module when `module` is None (set by `load_frame_model`)."""
+    int8_model: Path | None = field(default=None, compare=False)
+    """An int8 ONNX model of these weights (a bundle's `frame_cnn.int8.onnx`, `spinefuse train quantize`)
+    that `precision='int8'` runs when its sidecar matches (`backends.check_int8_model`); None: none."""
 
     def network(self) -> Any:
         """The torch module: `module`, or built by `loader` on first use (then kept)."""
@@ -167,6 +173,7 @@ class FrameModel:
             "weights_sha256": self.weights_sha256,
             "path": str(self.path) if self.path else None,
             "positive_class": self.positive_class,
+            "int8_model": str(self.int8_model) if self.int8_model else None,
         }
 
 
@@ -447,6 +454,31 @@ def _softmax_column(logits: npt.NDArray[np.float32], column: int) -> FloatArray:
     return np.asarray(e[:, column] / e.sum(axis=1), dtype=np.float64)
 
 
+def _int8_choice(
+    model: FrameModel, preprocessing: Preprocessing, root: Path | None, reasons: list[str]
+) -> tuple[Path, str] | None:
+    """The int8 model to run: the model's own (a bundle's) when it matches these weights, else the export
+    cache's; None (fp32 runs) when there is neither. Why the first choices were passed over goes to
+    `reasons`."""
+    attached, why = check_int8_model(model, preprocessing.input_size)
+    if attached is not None:
+        return attached, "int8"
+    if why:
+        reasons.append(why)
+    cached = int8_path(model, preprocessing.input_size, root)
+    if cached.is_file():
+        if why:
+            reasons.append(f"using the export cache's int8 model {cached}")
+        return cached, "int8"
+    bundle_has = "the bundle's cannot be used" if model.int8_model else "none in the bundle"
+    folder = model.path.parent if model.path is not None else "BUNDLE"
+    reasons.append(
+        f"no int8 model of these weights ({bundle_has}, none cached at {cached}); running fp32 (make one "
+        f"with `spinefuse train quantize {folder} --calibration RECORDING`)"
+    )
+    return None
+
+
 def make_runner(model: FrameModel, config: ScoringConfig, preprocessing: Preprocessing) -> tuple[Runner, str]:
     """The runner `config` asks for on this machine, and why it differs from the request ('' if not)."""
     device = resolve_device(config.device)
@@ -457,17 +489,11 @@ def make_runner(model: FrameModel, config: ScoringConfig, preprocessing: Preproc
         try:
             path, precision = export_onnx(model, preprocessing.input_size, root), "fp32"
             if config.precision == "int8":
-                quantised = int8_path(model, preprocessing.input_size, root)
-                if quantised.is_file():
-                    path, precision = quantised, "int8"
-                else:
-                    reasons.append(
-                        f"no int8 export of these weights at {quantised} (make one with "
-                        "models.backends.quantize_frame_model); running fp32"
-                    )
+                path, precision = _int8_choice(model, preprocessing, root, reasons) or (path, precision)
             runner: Runner
             if choice.backend == "openvino":
-                runner = OpenVinoRunner(path, preprocessing, config.threads, precision)  # type: ignore[arg-type]
+                cache = export_dir(model, preprocessing.input_size, root) / "openvino-cache"
+                runner = OpenVinoRunner(path, preprocessing, config.threads, precision, cache)  # type: ignore[arg-type]
             else:
                 runner = OnnxRuntimeRunner(path, preprocessing, config.threads, precision)  # type: ignore[arg-type]
             return runner, "; ".join(reasons)

@@ -178,7 +178,8 @@ def test_int8_export_runs_and_stays_close(checkpoint: Path, tmp_path: Path) -> N
     frames = _stream(_images(12, seed=5))
     config = ScoringConfig(stride=1, backend=CPU_BACKENDS[0], export_root=str(root), precision="int8")
     before = score_frames(model, frames, config)  # no int8 export yet: fp32, and the reason
-    assert before.config["precision"] == "fp32" and "no int8 export" in before.config["backend_note"]
+    assert before.config["precision"] == "fp32"
+    assert "no int8 model of these weights" in before.config["backend_note"]
     path = quantize_frame_model(model, _images(16, seed=9), root=root)
     assert path == int8_path(model, (48, 48), root) and path.with_suffix(".json").is_file()
     after = score_frames(model, frames, config)
