@@ -35,6 +35,7 @@ import numpy.typing as npt
 from ..checks import check_at_least
 from ..config import Config
 from ..errors import ConfigError, RecordingError
+from ..evaluate.levels import SessionScores
 from ..fsutil import read_json, write_json
 from ..fusion.bundle import BUNDLE_FILE, load_bundle, read_bundle_document
 from ..io import OpenOptions, open_session
@@ -143,6 +144,9 @@ class Int8Cost:
     fp32_scoring_s: float
     int8_scoring_s: float
     """Wall time [s] of scoring the test recordings' frames (after a warm-up), fp32 and int8."""
+    per_recording: dict[str, dict[str, Any]] = field(default_factory=dict)
+    """Per test recording: labelled frames, frames correct and levels correct per method, fp32 and int8,
+    and the largest |Δp|."""
 
     def to_dict(self) -> dict[str, Any]:
         return {
@@ -166,6 +170,7 @@ class Int8Cost:
                 for name, m in self.methods.items()
             },
             "scoring_s": {"fp32": self.fp32_scoring_s, "int8": self.int8_scoring_s},
+            "per_recording": self.per_recording,
         }
 
 
@@ -317,6 +322,11 @@ def quantize_bundle(
     return QuantizeResult(out, sidecar, record, cost, timings)
 
 
+def _correct(scores: SessionScores | None) -> int:
+    """Levels correct of a method's scores (0 when it gave none)."""
+    return scores.n_correct if scores is not None else 0
+
+
 def _scored_accuracy(
     probability: npt.NDArray[np.float64], classes: npt.NDArray[np.int64], indices: Sequence[int]
 ) -> tuple[int, int]:
@@ -358,6 +368,7 @@ def measure_int8_cost(
     labelled = 0
     dps: list[npt.NDArray[np.float64]] = []
     levels: dict[str, _MethodTally] = {}
+    per_recording: dict[str, dict[str, Any]] = {}
     wall = {"fp32": 0.0, "int8": 0.0}
     backend = ""
     simulated = True
@@ -374,6 +385,7 @@ def measure_int8_cost(
         classes = frame_classes(session, session.labels)
         indices = _strided_indices(len(session.frames), config.stride)
         probs: dict[str, npt.NDArray[np.float64]] = {}
+        mine: dict[str, Any] = {}
         found: dict[str, dict[str, Any]] = {}
         for precision, scoring in scorings.items():
             score_frames(model, session.frames[: min(len(session.frames), 2)], scoring)  # warm-up
@@ -389,8 +401,10 @@ def measure_int8_cost(
             probs[precision] = scores.probability
             n_ok, n_labelled = _scored_accuracy(scores.probability, classes, indices)
             correct[precision] += n_ok
+            mine[f"frames_correct_{precision}"] = n_ok
             if precision == "fp32":
                 labelled += n_labelled
+                mine["frames"] = n_labelled
             signals = session_signals(session, model, loaded.settings, scores=scores, force_convention="auto")
             quality = check_signals(signals, check)
             methods = locate_levels(
@@ -399,6 +413,15 @@ def measure_int8_cost(
             found[precision] = {m.name: m.scores for m in methods.values()}
         dps.append(np.abs(probs["int8"] - probs["fp32"]))
         n_levels = len(lumbar_extents(session.labels))
+        mine["max_abs_dp"] = float(dps[-1].max()) if dps[-1].size else float("nan")
+        mine["levels"] = {
+            name: {
+                "levels": n_levels,
+                **{f"correct_{p}": _correct(found[p].get(name)) for p in PRECISIONS},
+            }
+            for name in sorted(set(found["fp32"]) | set(found["int8"]))
+        }
+        per_recording[Path(path).name] = mine
         for name in sorted(set(found["fp32"]) | set(found["int8"])):
             a, b = found["fp32"].get(name), found["int8"].get(name)
             entry = levels.setdefault(name, _MethodTally())
@@ -431,4 +454,5 @@ def measure_int8_cost(
         simulated=simulated,
         fp32_scoring_s=wall["fp32"],
         int8_scoring_s=wall["int8"],
+        per_recording=per_recording,
     )

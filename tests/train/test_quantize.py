@@ -134,6 +134,12 @@ def test_cost_is_measured_and_recorded(quantised: tuple[Path, object]) -> None:
     assert 0.0 < evaluation["max_abs_dp"] <= MAX_ABS_DP
     assert evaluation["mean_abs_dp"] <= evaluation["max_abs_dp"]
     assert set(evaluation["levels"]) == {"Force", "US", "Fusion"}
+    mine = evaluation["per_recording"]["scan.mcap"]  # one test recording: its figures are the totals
+    assert mine["frames"] == evaluation["frames"] and mine["max_abs_dp"] == evaluation["max_abs_dp"]
+    assert mine["frames_correct_int8"] == round(accuracy["int8"] * evaluation["frames"])
+    assert {k: v["correct_int8"] for k, v in mine["levels"].items()} == {
+        k: v["correct_int8"] for k, v in evaluation["levels"].items()
+    }
     for counts in evaluation["levels"].values():
         assert counts["levels"] == 5 and 0 <= counts["correct_int8"] <= 5
         if counts["no_result_fp32"]:  # a method that abstained counts no level as correct
