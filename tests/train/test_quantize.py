@@ -250,3 +250,29 @@ def test_refusals(tiny_bundle: Path, calibration: list[Path], tmp_path: Path) ->
     (bundle / "bundle.json").write_text(json.dumps(doc))
     with pytest.raises(ConfigError, match=r"bundle\.json: the bundle has no frame CNN"):
         quantize_bundle(bundle, calibration)
+
+
+def test_int8_sidecar_schema_is_valid_and_refuses_a_sidecar_without_the_weights_hash(
+    quantised: tuple[Path, object],
+) -> None:
+    import jsonschema
+
+    from spinefuse.schema import load_schema
+
+    jsonschema.Draft202012Validator.check_schema(load_schema("int8"))
+    side = json.loads((quantised[0] / "frame_cnn.int8.json").read_text())
+    del side["fp32_weights_sha256"]
+    assert any("fp32_weights_sha256" in p for p in validate_document(side, "int8"))
+    assert any("input_size" in p for p in validate_document(side | {"input_size": [48]}, "int8"))
+
+
+def test_bundle_json_round_trips_with_and_without_the_int8_entry(
+    quantised: tuple[Path, object], tiny_bundle: Path
+) -> None:
+    from spinefuse.fusion.bundle import BundleDocument
+
+    for folder in (quantised[0], tiny_bundle):
+        doc = json.loads((folder / "bundle.json").read_text())
+        assert BundleDocument.from_dict(doc).to_dict() == doc
+    bad = json.loads((quantised[0] / "bundle.json").read_text()) | {"frame_cnn_int8": ""}
+    assert validate_document(bad, "bundle")
