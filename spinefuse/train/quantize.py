@@ -40,6 +40,7 @@ from ..fsutil import read_json, write_json
 from ..fusion.bundle import BUNDLE_FILE, load_bundle, read_bundle_document
 from ..io import OpenOptions, open_session
 from ..io.fingerprint import input_sha256
+from ..io.session import FrameStream, Labels, Session
 from ..log import logger
 from ..models.scoring import DEFAULT_STRIDE, FrameModel, ScoringConfig, load_frame_model, score_frames
 from ..progress import StageProgress
@@ -264,7 +265,7 @@ def quantize_bundle(
     naming a recording without frames (or, among `test`, without level labels)."""
     import time
 
-    from ..models.backends import quantize_frame_model
+    from ..models.backends import available, quantize_frame_model
 
     config = config or QuantizeConfig()
     root = Path(bundle)
@@ -275,7 +276,13 @@ def quantize_bundle(
     doc = read_bundle_document(doc_path)
     if not doc.frame_cnn:
         raise ConfigError(f"{doc_path}: the bundle has no frame CNN (frame_cnn) to quantise")
+    if not available("onnxruntime"):
+        raise ConfigError(
+            "int8 quantisation needs the onnxruntime package (pip install onnxruntime, or the 'fast' extra)"
+        )
     model = load_frame_model(root / doc.frame_cnn)
+    for path in test:  # before the minutes of quantising: every test recording has frames and labels
+        _require_labelled(path, open_options)
 
     def say(stage: str, done: int, total: int) -> None:
         if progress:
@@ -320,6 +327,19 @@ def quantize_bundle(
         record["evaluation"] = cost.to_dict()
         write_json(sidecar, record)
     return QuantizeResult(out, sidecar, record, cost, timings)
+
+
+def _require_labelled(
+    path: str | Path, open_options: OpenOptions | None
+) -> tuple[Session, FrameStream, Labels]:
+    """The test recording at `path`, its frames and labels; `RecordingError` naming it when it has no
+    frames or no level labels."""
+    session = open_session(path, open_options)
+    if session.frames is None or len(session.frames) == 0:
+        raise RecordingError(path, "no ultrasound frames to test the int8 model on")
+    if session.labels is None or not session.labels.levels:
+        raise RecordingError(path, "no level labels; --test needs labelled recordings")
+    return session, session.frames, session.labels
 
 
 def _correct(scores: SessionScores | None) -> int:
@@ -376,21 +396,17 @@ def measure_int8_cost(
     for k, path in enumerate(test):
         if progress:
             progress("measuring int8 on the test recordings", k, len(test))
-        session = open_session(path, open_options)
-        if session.frames is None or len(session.frames) == 0:
-            raise RecordingError(path, "no ultrasound frames to test the int8 model on")
-        if session.labels is None or not session.labels.levels:
-            raise RecordingError(path, "no level labels; --test needs labelled recordings")
+        session, frames, labels = _require_labelled(path, open_options)
         simulated &= bool(session.metadata.get("simulated", False))
-        classes = frame_classes(session, session.labels)
-        indices = _strided_indices(len(session.frames), config.stride)
+        classes = frame_classes(session, labels)
+        indices = _strided_indices(len(frames), config.stride)
         probs: dict[str, npt.NDArray[np.float64]] = {}
         mine: dict[str, Any] = {}
         found: dict[str, dict[str, Any]] = {}
         for precision, scoring in scorings.items():
-            score_frames(model, session.frames[: min(len(session.frames), 2)], scoring)  # warm-up
+            score_frames(model, frames[: min(len(frames), 2)], scoring)  # warm-up
             start = time.perf_counter()
-            scores = score_frames(model, session.frames, scoring)
+            scores = score_frames(model, frames, scoring)
             wall[precision] += time.perf_counter() - start
             if scores.config.get("precision") != precision:
                 raise ConfigError(
@@ -412,7 +428,7 @@ def measure_int8_cost(
             )
             found[precision] = {m.name: m.scores for m in methods.values()}
         dps.append(np.abs(probs["int8"] - probs["fp32"]))
-        n_levels = len(lumbar_extents(session.labels))
+        n_levels = len(lumbar_extents(labels))
         mine["max_abs_dp"] = float(dps[-1].max()) if dps[-1].size else float("nan")
         mine["levels"] = {
             name: {

@@ -67,6 +67,7 @@ def test_the_command_tree_is_what_we_document() -> None:
             ("train", "default"),
             ("train", "facet"),
             ("train", "bundle"),
+            ("train", "quantize"),
         ]
     )
 

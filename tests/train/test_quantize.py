@@ -245,6 +245,7 @@ def test_refusals(tiny_bundle: Path, calibration: list[Path], tmp_path: Path) ->
         quantize_bundle(bundle, [])
     with pytest.raises(RecordingError, match=r"cal-b\.mcap: no level labels"):
         quantize_bundle(bundle, calibration[:1], QuantizeConfig(frames=4), test=calibration[1:])
+    assert not (bundle / INT8_FILE).exists()  # refused before quantising: nothing written
     doc = json.loads((bundle / "bundle.json").read_text())
     doc["frame_cnn"] = None
     (bundle / "bundle.json").write_text(json.dumps(doc))
