@@ -120,3 +120,7 @@ def run() -> None:
             f"Error: internal error ({type(exc).__name__}: {exc}); please report it", markup=False
         )
         sys.exit(3)
+
+
+if __name__ == "__main__":  # `python -m spinefuse_cli.main ...` (benchmarks run the CLI this way)
+    run()
