@@ -420,7 +420,7 @@ def score_frames(
                 yield indices[k], times, scorer.runner.prepare(images)
                 times, images = [], []
 
-    with _torch_threads(scorer.config.threads):
+    with _torch_threads(scorer.config.threads), _one_blas_thread(scorer.runner.backend != "torch"):
         for last, times, prepared in _prefetched(batches(), scorer.config.prefetch):
             scorer.score_prepared(times, prepared)
             if progress and last != n - 1:
@@ -445,6 +445,23 @@ def _torch_threads(threads: int) -> Iterator[None]:
         yield
     finally:
         torch.set_num_threads(previous)
+
+
+@contextmanager
+def _one_blas_thread(enabled: bool) -> Iterator[None]:
+    """numpy's BLAS limited to one thread inside, when `enabled`: while OpenVINO or ONNX Runtime run the
+    network on every core, the numpy preprocessing's BLAS threads only compete with it (idle OpenBLAS
+    threads spin). Measured at 224 px with OpenVINO int8: frame scoring 8.2 → 7.5 s for a 60-s session
+    (benchmarks/README.md). Nothing without threadpoolctl."""
+    try:
+        from threadpoolctl import threadpool_limits
+    except ImportError:
+        enabled = False
+    if not enabled:
+        yield
+        return
+    with threadpool_limits(limits=1, user_api="blas"):
+        yield
 
 
 def _softmax_column(logits: npt.NDArray[np.float32], column: int) -> FloatArray:

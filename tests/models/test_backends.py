@@ -275,3 +275,31 @@ def test_online_scoring_reads_the_last_frame_once(checkpoint: Path) -> None:
     offline = score_frames(model, _stream(_images(8)), ScoringConfig(stride=3, backend="torch"))
     np.testing.assert_array_equal(online.t_ns, offline.t_ns)
     np.testing.assert_allclose(online.probability, offline.probability, rtol=0, atol=1e-5)
+
+
+@pytest.mark.parametrize("backend", [*CPU_BACKENDS, "torch"])
+def test_numpy_blas_runs_on_one_thread_while_an_onnx_runtime_scores(
+    checkpoint: Path, backend: str, tmp_path: Path
+) -> None:
+    threadpoolctl = pytest.importorskip("threadpoolctl")
+
+    def blas_threads() -> int:
+        infos = threadpoolctl.threadpool_info()
+        return max(info["num_threads"] for info in infos if info["user_api"] == "blas")
+
+    seen: list[int] = []
+    images = _images(6)
+
+    def fetch(i: int) -> np.ndarray:
+        seen.append(blas_threads())  # read in the prefetch thread, as the frames are decoded
+        return images[i]
+
+    before = blas_threads()
+    t = 1_000_000_000 + np.arange(len(images), dtype=np.int64) * FRAME_NS
+    config = ScoringConfig(stride=1, batch_size=2, backend=backend, export_root=str(tmp_path / "exports"))
+    score_frames(load_frame_model(checkpoint), FrameStream(CallableFrameSource(t, fetch)), config)
+    assert blas_threads() == before  # restored afterwards
+    if backend == "torch" or before == 1:
+        assert set(seen) == {before}
+    else:
+        assert set(seen) == {1}
