@@ -1,7 +1,6 @@
-"""int8 from the command line: the accuracy cost and the speed of `spinefuse train quantize`'s int8 model.
+"""int8 from the command line: the accuracy cost of `spinefuse train quantize`'s int8 model.
 
-    python benchmarks/bench_int8.py [--workdir DIR] [--out r.json] [--seconds 60] [--train-per-class 150]
-        [--epochs 3] [--skip-speed] [--repeat 1]
+    python benchmarks/bench_int8.py [--workdir DIR] [--out r.json] [--train-per-class 150] [--epochs 3]
 
 Everything runs on SIMULATED sessions (`spinefuse simulate session`, run as commands and printed):
 
@@ -13,10 +12,8 @@ Everything runs on SIMULATED sessions (`spinefuse simulate session`, run as comm
    of one 320×240 session of each training family, seeds 7301–7304, validation on seed 7305,
    `--epochs` epochs), put in a copy of the shipped bundle in place of its CNN, calibrated on its
    training sessions and tested on one held-out subject of each of five families (seeds 7401–7405);
-3. speed: `spinefuse analyze` of a `--seconds` 800×600 session (as `bench_analyze.py` makes it) in a fresh
-   process per run, fp32 and int8 with OpenVINO and ONNX Runtime and torch eager as the baseline, for
-   both bundles, in this one run (frame scoring = the report's `signals.frame_scoring` stage; the best of
-   `--repeat` processes by wall time).
+Its speed is measured by `bench_analyze.py` (`--precisions fp32,int8`), which quantises its 224-px
+bundle the same way.
 """
 
 from __future__ import annotations
@@ -33,8 +30,6 @@ import tempfile
 import time
 from pathlib import Path
 from typing import Any
-
-from bench_analyze import analyze_run, simulate
 
 TRAIN_FAMILIES = ("paper", "invivo", "phantom", "lowcontrast")
 TEST_FAMILIES = (*TRAIN_FAMILIES, "grabber")
@@ -128,53 +123,18 @@ def resnet_bundle(target: Path, checkpoint: Path) -> Path:
     return target
 
 
-def speed(
-    bundles: dict[str, Path], recording: Path, root: Path, env: dict[str, str], repeat: int
-) -> dict[str, Any]:
-    """`spinefuse analyze` per bundle, backend and precision, one fresh process each (best of `repeat`)."""
-    from spinefuse.models.backends import available
-
-    plan = [("torch", "fp32")] + [
-        (b, p) for b in ("openvino", "onnxruntime") if available(b) for p in ("fp32", "int8")
-    ]
-    out: dict[str, Any] = {}
-    for label, bundle in bundles.items():
-        for backend, precision in plan:
-            if label == "shipped" and backend == "torch":
-                continue
-            name = f"{label} {backend} {precision}"
-            report = root / f"report-{label}-{backend}-{precision}"
-            runs = [
-                analyze_run(recording, bundle, backend, report, env, precision=precision)
-                for _ in range(repeat)
-            ]
-            run = min(runs, key=lambda r: r["process_wall_s"])
-            out[name] = run
-            print(
-                f"{name}: ran {run['backend']} {run['precision']}; process {run['process_wall_s']:.2f} s "
-                f"({run['real_time_factor']:.3f}x duration), frame scoring {run['frame_scoring_s']:.2f} s "
-                f"(CPU {run['scoring_cpu_s']:.1f} s)",
-                flush=True,
-            )
-    return out
-
-
 def main() -> None:
     parser = argparse.ArgumentParser(
         description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
     )
     parser.add_argument("--workdir", type=Path, default=Path(tempfile.gettempdir()) / "spinefuse-bench-int8")
     parser.add_argument("--out", type=Path)
-    parser.add_argument("--seconds", type=float, default=60.0)
     parser.add_argument("--train-per-class", type=int, default=150)
     parser.add_argument("--epochs", type=int, default=3)
-    parser.add_argument("--skip-speed", action="store_true")
-    parser.add_argument("--repeat", type=int, default=1, help="speed runs per configuration (best kept)")
     args = parser.parse_args()
     root: Path = args.workdir
     root.mkdir(parents=True, exist_ok=True)
-    env = dict(os.environ) | {"SPINEFUSE_EXPORT_CACHE": str(root / "export")}
-    os.environ["SPINEFUSE_EXPORT_CACHE"] = env["SPINEFUSE_EXPORT_CACHE"]
+    os.environ["SPINEFUSE_EXPORT_CACHE"] = str(root / "export")
     log: list[str] = []
     results: dict[str, Any] = {
         "data": "SIMULATED",
@@ -208,15 +168,6 @@ def main() -> None:
     results["resnet18_224_training"] = trained
     bundle224 = resnet_bundle(root / "resnet18-224-bundle", Path(trained["checkpoint"]))
     results["resnet18_224"] = quantize(bundle224, train_sessions, test224, log)
-    # 3. speed on an 800×600 session
-    if not args.skip_speed:
-        recording = root / f"session-{args.seconds:g}s-800x600-v1.mcap"
-        results["speed_session"] = {
-            "path": str(recording),
-            "generated_s": simulate(recording, args.seconds, (800, 600)),
-        }
-        bundles = {"224 px": bundle224, "shipped": shipped}
-        results["speed"] = speed(bundles, recording, root, env, args.repeat)
     results["machine"]["load_after"] = os.getloadavg()
     if args.out:
         args.out.write_text(json.dumps(results, indent=2, default=str) + "\n")
