@@ -42,6 +42,7 @@ from typing import TYPE_CHECKING, Any, NamedTuple
 from ..errors import ConfigError, DocumentError
 from ..fsutil import read_json, write_json
 from ..log import logger
+from ..models import SHIPPED_BUNDLE
 from ..schema import require_valid
 from ..signals.settings import SignalSettings
 from .localiser import Localiser, load_localiser
@@ -55,8 +56,6 @@ BUNDLE_FILE = "bundle.json"
 BUNDLE_KIND = "spinefuse-model-bundle"
 MODELS_ENV = "SPINEFUSE_MODELS"
 """Environment variable naming the bundle `analyze` uses when none is given."""
-SHIPPED_BUNDLE = Path(__file__).resolve().parents[1] / "models" / "default_bundle"
-"""The default bundle installed with the package (package data)."""
 
 
 def default_models_dir() -> Path:

@@ -33,6 +33,7 @@ from ..errors import ConfigError
 from ..io.session import Frame, FrameStream, ScalarTrack
 from ..log import logger
 from ..progress import CountProgress
+from . import SHIPPED_BUNDLE
 from .backends import (
     BACKENDS,
     OnnxRuntimeRunner,
@@ -489,9 +490,13 @@ def _int8_choice(
         return cached, "int8"
     bundle_has = "the bundle's cannot be used" if model.int8_model else "none in the bundle"
     folder = model.path.parent if model.path is not None else "BUNDLE"
+    how = f"`spinefuse train quantize {folder} --calibration RECORDING`"
+    if model.path is not None and model.path.parent.resolve() == SHIPPED_BUNDLE:
+        how = f"a copy of the shipped bundle (cp -r {folder} MODELS), `spinefuse train quantize MODELS "
+        how += "--calibration RECORDING`, then --models MODELS"
     reasons.append(
         f"no int8 model of these weights ({bundle_has}, none cached at {cached}); running fp32 (make one "
-        f"with `spinefuse train quantize {folder} --calibration RECORDING`)"
+        f"with {how})"
     )
     return None
 

@@ -42,6 +42,7 @@ from ..io import OpenOptions, open_session
 from ..io.fingerprint import input_sha256
 from ..io.session import FrameStream, Labels, Session
 from ..log import logger
+from ..models import SHIPPED_BUNDLE
 from ..models.scoring import DEFAULT_STRIDE, FrameModel, ScoringConfig, load_frame_model, score_frames
 from ..progress import StageProgress
 from ..schema import require_valid
@@ -276,10 +277,13 @@ def quantize_bundle(
     doc = read_bundle_document(doc_path)
     if not doc.frame_cnn:
         raise ConfigError(f"{doc_path}: the bundle has no frame CNN (frame_cnn) to quantise")
-    if not available("onnxruntime"):
+    if root.resolve() == SHIPPED_BUNDLE:
         raise ConfigError(
-            "int8 quantisation needs the onnxruntime package (pip install onnxruntime, or the 'fast' extra)"
+            f"{root} is the bundle shipped with spinefuse and is not changed in place: copy it "
+            f"(cp -r {root} MODELS) and quantise the copy (spinefuse train quantize MODELS …)"
         )
+    if not available("onnxruntime"):
+        raise ConfigError("int8 quantisation needs the onnxruntime package (pip install onnxruntime)")
     model = load_frame_model(root / doc.frame_cnn)
     for path in test:  # before the minutes of quantising: every test recording has frames and labels
         _require_labelled(path, open_options)

@@ -253,6 +253,26 @@ def test_refusals(tiny_bundle: Path, calibration: list[Path], tmp_path: Path) ->
         quantize_bundle(bundle, calibration)
 
 
+
+def test_the_shipped_bundle_is_not_quantised_in_place_and_the_fallback_says_to_copy_it(
+    calibration: list[Path], tmp_path: Path
+) -> None:
+    from spinefuse.fusion.bundle import SHIPPED_BUNDLE
+
+    before = sorted(p.name for p in SHIPPED_BUNDLE.iterdir())
+    with pytest.raises(ConfigError, match=r"shipped with spinefuse and is not changed in place: copy it"):
+        quantize_bundle(SHIPPED_BUNDLE, calibration, QuantizeConfig(frames=4))
+    assert sorted(p.name for p in SHIPPED_BUNDLE.iterdir()) == before
+    model = load_bundle(SHIPPED_BUNDLE).frame_model
+    assert model is not None
+    frames = open_session(calibration[0]).frames
+    assert frames is not None
+    config = ScoringConfig(stride=1, backend="onnxruntime", precision="int8", export_root=str(tmp_path))
+    scores = score_frames(model, frames[:4], config)
+    assert scores.config["precision"] == "fp32"
+    assert f"a copy of the shipped bundle (cp -r {SHIPPED_BUNDLE} MODELS)" in scores.config["backend_note"]
+
+
 def test_int8_sidecar_schema_is_valid_and_refuses_a_sidecar_without_the_weights_hash(
     quantised: tuple[Path, object],
 ) -> None:
