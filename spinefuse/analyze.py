@@ -13,8 +13,6 @@ ranges the bundle was trained on (`fusion.ranges`); each figure outside gets a w
 
 from __future__ import annotations
 
-import platform
-import sys
 import time
 from collections.abc import Callable
 from concurrent.futures import Future, ThreadPoolExecutor
@@ -26,7 +24,6 @@ from typing import Any, NamedTuple
 import numpy as np
 import numpy.typing as npt
 
-from . import __version__
 from .errors import SignalError
 from .evaluate.levels import METHOD_NAMES, SessionScores, score_session
 from .fusion.bundle import ModelBundle
@@ -43,6 +40,7 @@ from .signals.convention import ConventionChoice, check_choice
 from .signals.grid import position_along_mm
 from .signals.quality import MODALITY_NAMES, SignalCheckConfig, SignalQuality, check_signals, dominant_period
 from .signals.session import SessionSignals, session_signals
+from .versions import software_versions
 
 FloatArray = npt.NDArray[np.float64]
 
@@ -182,28 +180,6 @@ class Analysis:
         ran = f"{scoring['backend']} {scoring.get('precision') or 'fp32'} on {scoring.get('device') or 'cpu'}"
         note = scoring.get("backend_note")
         return f"{ran} ({note})" if note else ran
-
-
-def software_versions() -> dict[str, str]:
-    """Versions of spinefuse, Python, numpy, scipy and torch: torch's own version string when it is
-    imported (it ran), else its package metadata's (torch is not imported for this)."""
-    from importlib.metadata import PackageNotFoundError, version
-
-    import numpy
-    import scipy
-
-    out = {
-        "spinefuse": __version__,
-        "python": platform.python_version(),
-        "numpy": numpy.__version__,
-        "scipy": scipy.__version__,
-    }
-    torch = sys.modules.get("torch")
-    try:
-        out["torch"] = str(torch.__version__) if torch is not None else version("torch")
-    except PackageNotFoundError:
-        out["torch"] = "not installed"
-    return out
 
 
 def _base_positions(session: Session, signals: SessionSignals) -> tuple[FloatArray, FloatArray] | None:

@@ -35,7 +35,7 @@ from multiprocessing import get_context
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, Literal
 
-from ..analyze import Analysis, AnalyzeOptions, analyze_session, software_versions
+from ..analyze import Analysis, AnalyzeOptions, analyze_session
 from ..errors import ConfigError, DocumentError, SpinefuseError
 from ..fsutil import json_text, read_json, write_json, write_new_file
 from ..fusion.bundle import ModelBundle, load_bundle
@@ -43,6 +43,7 @@ from ..io.fingerprint import input_sha256
 from ..progress import SessionProgress
 from ..report import FIGURE_MODULES, json_ready, write_report
 from ..train.data import Manifest, read_manifest
+from ..versions import software_versions
 from .cache import (
     RESULT_FILE,
     SESSIONS_DIR,

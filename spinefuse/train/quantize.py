@@ -22,7 +22,6 @@
 
 from __future__ import annotations
 
-import platform
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from datetime import UTC, datetime
@@ -46,6 +45,7 @@ from ..models import SHIPPED_BUNDLE
 from ..models.scoring import DEFAULT_STRIDE, FrameModel, ScoringConfig, load_frame_model, score_frames
 from ..progress import StageProgress
 from ..schema import require_valid
+from ..versions import software_versions
 from .data import VERTEBRA, frame_classes
 
 INT8_FILE = "frame_cnn.int8.onnx"
@@ -237,21 +237,6 @@ def calibration_frames(
     return images, sources
 
 
-def software_versions() -> dict[str, str]:
-    """Versions of what quantised the model."""
-    from importlib.metadata import PackageNotFoundError, version
-
-    from .. import __version__
-
-    out = {"spinefuse": __version__, "python": platform.python_version()}
-    for package in ("onnxruntime", "onnx", "torch", "numpy", "openvino"):
-        try:
-            out[package] = version(package)
-        except PackageNotFoundError:
-            continue
-    return out
-
-
 def quantize_bundle(
     bundle: str | Path,
     calibration: Sequence[str | Path],
@@ -309,7 +294,7 @@ def quantize_bundle(
         "calibration_stride": config.stride,
         "calibration_frames_requested": config.frames,
         "created": datetime.now(UTC).isoformat(timespec="seconds"),
-        "software": software_versions(),
+        "software": software_versions(("onnxruntime", "onnx", "openvino", "torch", "numpy")),
     }
     start = time.perf_counter()
     say(f"quantising on {len(images)} frames", 0, 1)
