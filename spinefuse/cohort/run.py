@@ -23,6 +23,7 @@ from __future__ import annotations
 import importlib
 import os
 import secrets
+import sys
 import threading
 import time
 from collections.abc import Callable, Iterator, Sequence
@@ -219,7 +220,10 @@ def _remember_bundle(bundle: ModelBundle, sha: str, bundle_dir: Path) -> None:
 
 @contextmanager
 def _torch_threads(threads: int | None, restore: bool) -> Iterator[None]:
-    if threads is None:
+    """Torch threads set to `threads` inside (restored after when `restore`). Nothing when torch is not
+    imported: then nothing but frame scoring can use it, and scoring sets its own threads
+    (`ScoringConfig.threads`), so a cohort whose frame CNN runs on OpenVINO or ONNX Runtime never loads it."""
+    if threads is None or "torch" not in sys.modules:
         yield
         return
     import torch
@@ -354,8 +358,9 @@ def select_tasks(
 
 
 def _init_pool_worker(bundle_dir: Path, expected_sha256: str, threads: int | None) -> None:
-    """Initializer of a pool worker process: torch threads, and the bundle loaded once."""
-    if threads is not None:
+    """Initializer of a pool worker process: torch threads (when torch is loaded; see `_torch_threads`), and
+    the bundle loaded once."""
+    if threads is not None and "torch" in sys.modules:
         import torch
 
         torch.set_num_threads(threads)

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import os
 import shutil
 import signal
 import subprocess
@@ -228,3 +229,49 @@ def test_a_second_run_into_the_same_folder_at_once_is_refused(
         with pytest.raises(ConfigError, match="another cohort run"):
             run_cohort(cohort_manifest, tiny_bundle, out)
     assert not (out / "run.json").exists()
+
+
+
+NO_TORCH_CHILD = r"""
+import json, sys
+from pathlib import Path
+from spinefuse.analyze import AnalyzeOptions
+from spinefuse.cohort.run import run_cohort
+from spinefuse.models.scoring import ScoringConfig
+from spinefuse.signals.quality import SignalCheckConfig
+options = AnalyzeOptions(
+    scoring=ScoringConfig(threads=1, backend="onnxruntime"), signal_check=SignalCheckConfig.preset("off")
+)
+run = run_cohort(Path(sys.argv[1]), Path(sys.argv[2]), Path(sys.argv[3]), options=options, threads=1)
+print(json.dumps({"statuses": [o.status for o in run.outcomes], "torch": "torch" in sys.modules}))
+"""
+
+
+def test_a_cohort_on_onnx_runtime_from_a_cached_export_never_imports_torch(
+    cohort_manifest: Path, tiny_bundle: Path, tmp_path: Path
+) -> None:
+    from spinefuse.fusion.bundle import load_bundle
+    from spinefuse.models.backends import available, export_onnx
+
+    if not available("onnxruntime"):
+        pytest.skip("onnxruntime is not installed")
+    model = load_bundle(tiny_bundle).frame_model
+    assert model is not None
+    cache = tmp_path / "cache"
+    export_onnx(model, model.preprocessing.input_size, cache)
+    out = tmp_path / "out"
+    done = subprocess.run(
+        [sys.executable, "-c", NO_TORCH_CHILD, str(cohort_manifest), str(tiny_bundle), str(out)],
+        capture_output=True,
+        text=True,
+        check=True,
+        timeout=600,
+        env=os.environ | {"SPINEFUSE_EXPORT_CACHE": str(cache)},
+    )
+    doc = json.loads(done.stdout.strip().splitlines()[-1])
+    assert doc["statuses"] == ["computed"] * 3
+    assert doc["torch"] is False  # threads=1 asked for torch threads: not a reason to load it
+    for session in read_manifest(cohort_manifest).sessions:
+        report = json.loads((session_dir(out, session.session_id) / "report.json").read_text())
+        scoring = report["signals"]["us"]["config"]["scoring"]
+        assert scoring["backend"] == "onnxruntime" and not scoring["backend_note"]
