@@ -43,6 +43,7 @@ import numpy.typing as npt
 
 from ..errors import ConfigError
 from ..log import logger
+from .checkpoint import file_sha256
 from .frames import ARCHITECTURES, Preprocessing
 
 if TYPE_CHECKING:
@@ -267,6 +268,7 @@ def quantize_frame_model(
         "calibration_frames": len(images),
         "calibration_sha256": digest.hexdigest(),
         "method": INT8_METHOD,
+        "model_sha256": file_sha256(out),
     }
     _atomic_write(out.with_suffix(".json"), lambda tmp: tmp.write_text(json.dumps(record, indent=2) + "\n"))
     return out
@@ -275,7 +277,8 @@ def quantize_frame_model(
 def check_int8_model(model: FrameModel, input_size: tuple[int, int]) -> tuple[Path | None, str]:
     """The int8 model attached to `model` (`FrameModel.int8_model`, e.g. a bundle's) if it can run for these
     weights at `input_size` [px]: its path and ''; else None and why not ('' when none is attached). Its
-    sidecar (`.json` beside it) must name the SHA-256 of `model`'s fp32 weights and the same input size."""
+    sidecar (`.json` beside it) must name the SHA-256 of `model`'s fp32 weights and the same input size, and
+    the SHA-256 of the int8 file itself where it records one (sidecars before that field lack it)."""
     from ..errors import SpinefuseError
     from ..fsutil import read_json
     from ..schema import require_valid
@@ -296,6 +299,12 @@ def check_int8_model(model: FrameModel, input_size: tuple[int, int]) -> tuple[Pa
         return None, (
             f"the int8 model {path} was quantised from other weights (sha256 {str(derived_from)[:12]}…, "
             f"the frame CNN's is {model.weights_sha256[:12]}…); quantise again"
+        )
+    recorded = doc.get("model_sha256")
+    if recorded is not None and recorded != file_sha256(path):
+        return None, (
+            f"the int8 model {path} is not the one its sidecar describes (being quantised again, or changed "
+            "since); quantise again"
         )
     size = doc.get("input_size")
     if not isinstance(size, list) or tuple(size) != tuple(input_size):

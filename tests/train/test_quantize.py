@@ -14,6 +14,7 @@ from spinefuse.errors import ConfigError, RecordingError
 from spinefuse.fusion.bundle import bundle_files, load_bundle, read_bundle_document
 from spinefuse.io import open_session
 from spinefuse.io.fingerprint import input_sha256
+from spinefuse.models.checkpoint import file_sha256
 from spinefuse.models.scoring import ScoringConfig, score_frames
 from spinefuse.schema import validate_document
 from spinefuse.train.quantize import (
@@ -114,6 +115,7 @@ def test_quantize_writes_the_int8_model_its_sidecar_and_bundle_json(
     assert [r["frames"] for r in side["calibration_recordings"]] == [20, 20]
     assert side["calibration_recordings"][1]["input_sha256"] == input_sha256(calibration[1])
     assert len(side["calibration_sha256"]) == 64 and "QDQ" in side["method"]
+    assert side["model_sha256"] == file_sha256(model)
     assert side["software"]["onnxruntime"] and side["created"].startswith("20")
     assert read_bundle_document(bundle).frame_cnn_int8 == INT8_FILE
     assert load_bundle(bundle).frame_model.int8_model == bundle / INT8_FILE  # type: ignore[union-attr]
@@ -231,6 +233,26 @@ def test_int8_model_of_other_weights_falls_back_with_the_reason(
     line = analysis.frame_scoring or ""
     assert line.startswith("onnxruntime fp32 on cpu (")
     assert "quantised from other weights" in line and "spinefuse train quantize" in line
+
+
+
+def test_an_int8_file_that_is_not_the_one_its_sidecar_describes_falls_back(
+    quantised: tuple[Path, object], labelled_session: Path, tmp_path: Path
+) -> None:
+    bundle = tmp_path / "bundle"
+    shutil.copytree(quantised[0], bundle)
+    source = quantised[0] / INT8_FILE
+    (bundle / INT8_FILE).write_bytes(source.read_bytes()[:-1] + bytes([source.read_bytes()[-1] ^ 1]))
+    options = AnalyzeOptions(
+        scoring=ScoringConfig(precision="int8", backend="onnxruntime", export_root=str(tmp_path / "cache")),
+        reliance=False,
+    )
+    line = analyze_session(labelled_session, load_bundle(bundle), options).frame_scoring or ""
+    assert line.startswith("onnxruntime fp32 on cpu (")
+    assert "is not the one its sidecar describes" in line
+    # the untouched copy still runs in int8
+    line = analyze_session(labelled_session, load_bundle(quantised[0]), options).frame_scoring or ""
+    assert line.startswith("onnxruntime int8 on cpu")
 
 
 def test_refusals(tiny_bundle: Path, calibration: list[Path], tmp_path: Path) -> None:
