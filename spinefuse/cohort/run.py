@@ -41,6 +41,7 @@ from ..errors import ConfigError, DocumentError, SpinefuseError
 from ..fsutil import json_text, read_json, write_json, write_new_file
 from ..fusion.bundle import ModelBundle, load_bundle
 from ..io.fingerprint import input_sha256
+from ..models.scoring import torch_threads
 from ..progress import SessionProgress
 from ..report import FIGURE_MODULES, json_ready, write_report
 from ..train.data import Manifest, read_manifest
@@ -218,25 +219,6 @@ def _remember_bundle(bundle: ModelBundle, sha: str, bundle_dir: Path) -> None:
         _BUNDLES[(str(bundle_dir), sha)] = bundle
 
 
-@contextmanager
-def _torch_threads(threads: int | None, restore: bool) -> Iterator[None]:
-    """Torch threads set to `threads` inside (restored after when `restore`). Nothing when torch is not
-    imported: then nothing but frame scoring can use it, and scoring sets its own threads
-    (`ScoringConfig.threads`), so a cohort whose frame CNN runs on OpenVINO or ONNX Runtime never loads it."""
-    if threads is None or "torch" not in sys.modules:
-        yield
-        return
-    import torch
-
-    before = torch.get_num_threads()
-    torch.set_num_threads(threads)
-    try:
-        yield
-    finally:
-        if restore:
-            torch.set_num_threads(before)
-
-
 def naming_file(message: str, path: Path) -> str:
     """`message`, prefixed with the recording's path unless it already names it."""
     return message if str(path) in message else f"{path}: {message}"
@@ -293,7 +275,7 @@ def process_session(task: CohortTask, job: CohortJob) -> SessionOutcome:
             return done("cached", key=key.digest, result_dir=final, simulated=_read_simulated(final))
         bundle = worker_bundle(job.bundle_dir, job.models_sha256)
         partial = fresh_partial(job.out_dir, task.session_id)
-        with _torch_threads(job.threads, job.restore_threads):
+        with torch_threads(job.threads, restore=job.restore_threads):
             analysis = analyze_session(task.path, bundle, job.options, background_imports=FIGURE_MODULES)
         key = replace(key, input_sha256=analysis.input_sha256)  # what was analysed, should the file change
         write_report(analysis, partial)
@@ -358,7 +340,8 @@ def select_tasks(
 
 
 def _init_pool_worker(bundle_dir: Path, expected_sha256: str, threads: int | None) -> None:
-    """Initializer of a pool worker process: torch threads (when torch is loaded; see `_torch_threads`), and
+    """Initializer of a pool worker process: torch threads (when torch is loaded: see
+    `models.scoring.torch_threads`; scoring sets its own), and
     the bundle loaded once."""
     if threads is not None and "torch" in sys.modules:
         import torch

@@ -23,6 +23,7 @@ import threading
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager, suppress
 from dataclasses import asdict, dataclass, field, replace
+from functools import cache
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -284,8 +285,13 @@ NVIDIA_DRIVER = Path("/proc/driver/nvidia/version")
 def cuda_may_be_present() -> bool:
     """Whether a CUDA GPU could be here, without importing torch: an NVIDIA driver is loaded
     (`NVIDIA_DRIVER`) or the CUDA driver library (libcuda) can be found."""
-    if NVIDIA_DRIVER.exists():
-        return True
+    return NVIDIA_DRIVER.exists() or _libcuda_found()
+
+
+@cache
+def _libcuda_found() -> bool:
+    """Whether libcuda can be found; looked up once per process (`find_library` runs `ldconfig`, ~15 ms,
+    and every scorer resolves its device)."""
     import ctypes.util
 
     return ctypes.util.find_library("cuda") is not None
@@ -421,7 +427,7 @@ def score_frames(
                 yield indices[k], times, scorer.runner.prepare(images)
                 times, images = [], []
 
-    with _torch_threads(scorer.config.threads), _one_blas_thread(scorer.runner.backend != "torch"):
+    with torch_threads(scorer.config.threads), _one_blas_thread(scorer.runner.backend != "torch"):
         for last, times, prepared in _prefetched(batches(), scorer.config.prefetch):
             scorer.score_prepared(times, prepared)
             if progress and last != n - 1:
@@ -432,10 +438,11 @@ def score_frames(
 
 
 @contextmanager
-def _torch_threads(threads: int) -> Iterator[None]:
-    """Torch intra-op threads set to `threads` inside, restored afterwards; nothing when torch is not
-    imported (the network runs on another backend, and torch is not loaded for this)."""
-    if "torch" not in sys.modules:
+def torch_threads(threads: int | None, *, restore: bool = True) -> Iterator[None]:
+    """Torch intra-op threads set to `threads` inside (restored afterwards when `restore`); nothing when
+    `threads` is None or torch is not imported (the network runs on another backend, and torch is not
+    loaded for this)."""
+    if threads is None or "torch" not in sys.modules:
         yield
         return
     import torch
@@ -445,7 +452,8 @@ def _torch_threads(threads: int) -> Iterator[None]:
     try:
         yield
     finally:
-        torch.set_num_threads(previous)
+        if restore:
+            torch.set_num_threads(previous)
 
 
 @contextmanager
@@ -579,7 +587,7 @@ class IncrementalScorer:
         `finish` need not read it again); its probability, or None."""
         if index % self.config.stride and not last:
             return None
-        with _torch_threads(self.config.threads):
+        with torch_threads(self.config.threads):
             return float(self.score_batch([frame])[0])
 
     def scores(self, frame_t_ns: npt.ArrayLike) -> FrameScores:
@@ -604,6 +612,6 @@ class IncrementalScorer:
             and (n - 1) % self.config.stride
             and (not self._times or self._times[-1] != int(frames.t_ns[n - 1]))
         ):
-            with _torch_threads(self.config.threads):
+            with torch_threads(self.config.threads):
                 self.score_batch([frames[n - 1]])
         return self.scores(frames.t_ns)

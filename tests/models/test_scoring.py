@@ -200,6 +200,8 @@ def test_auto_device_asks_torch_only_where_a_driver_is(
     monkeypatch.setattr(torch.cuda, "is_available", lambda: asked.append(True) or True)
     monkeypatch.setattr(scoring, "NVIDIA_DRIVER", tmp_path / "absent")
     monkeypatch.setattr(ctypes.util, "find_library", lambda name: None)
+    scoring._libcuda_found.cache_clear()  # looked up once per process: forget this process's answer
+    monkeypatch.setattr(scoring, "_libcuda_found", scoring._libcuda_found.__wrapped__)
     assert not scoring.cuda_may_be_present()
     assert resolve_device("auto") == "cpu" and asked == []  # no driver: torch not asked
     assert resolve_device("cpu") == "cpu" and asked == []
