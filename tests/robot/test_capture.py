@@ -122,20 +122,25 @@ def test_a_recorder_refuses_metadata_that_breaks_the_schema(tmp_path: Path) -> N
     assert list(tmp_path.iterdir()) == []
 
 
-def test_the_paramedian_sweep_at_a_level(tmp_path: Path, make_sim: Callable[..., Any]) -> None:
-    sim: SimBackend = make_sim()
-    level = sim.subject.vertebrae[2]  # L3
+def _sweep_protocol(sim: SimBackend, **overrides: Any) -> CaptureProtocol:
+    """The protocol of the sweep tests: started 10 mm above the scan's start, quick approach and turn."""
     start = sim.position_over(0.0, clearance_mm=10.0)
-    protocol = CaptureProtocol.for_bmi(
+    return CaptureProtocol.for_bmi(
         sim.subject.bmi,
         (float(start[0]), float(start[1]), float(start[2])),
         length_mm=200.0,
         approach_speed_mm_s=40.0,
         turn_rate_deg_s=30.0,
         settle_s=0.5,
-        sweep_half_width_mm=25.0,
         sweep_speed_mm_s=20.0,
+        **overrides,
     )
+
+
+def test_the_paramedian_sweep_at_a_level(tmp_path: Path, make_sim: Callable[..., Any]) -> None:
+    sim: SimBackend = make_sim()
+    level = sim.subject.vertebrae[2]  # L3
+    protocol = _sweep_protocol(sim, sweep_half_width_mm=25.0)
     limits = SafetyLimits()
     metadata = capture_metadata(sim.info, protocol, limits, kind="sweep", recorded_ns=sim.now_ns())
     metadata["sweep_id"] = f"facet-{level.level}"
@@ -199,17 +204,7 @@ def test_a_captured_sweep_gives_each_facet_on_its_side(
     it: the left plane lies on the subject's left (simulated truth) and matches the left label."""
     sim: SimBackend = make_sim()
     level = sim.subject.vertebrae[2]  # L3
-    start = sim.position_over(0.0, clearance_mm=10.0)
-    protocol = CaptureProtocol.for_bmi(
-        sim.subject.bmi,
-        (float(start[0]), float(start[1]), float(start[2])),
-        length_mm=200.0,
-        approach_speed_mm_s=40.0,
-        turn_rate_deg_s=30.0,
-        settle_s=0.5,
-        sweep_speed_mm_s=20.0,
-        sweep_first_side=first_side,
-    )
+    protocol = _sweep_protocol(sim, sweep_first_side=first_side)
     limits = SafetyLimits()
     metadata = capture_metadata(sim.info, protocol, limits, kind="sweep", recorded_ns=sim.now_ns())
     recorder = Recorder(tmp_path / "sweep.mcap", metadata, expect_labels=True)
