@@ -3,10 +3,11 @@ VENV ?= .venv
 PYTHON ?= python3
 BIN := $(VENV)/bin
 
-$(BIN)/.installed: pyproject.toml
+# constraints.txt pins every package (the lint, type-check and test tools above all) to the versions tested.
+$(BIN)/.installed: pyproject.toml constraints.txt
 	$(PYTHON) -m venv $(VENV)
-	$(BIN)/pip install --quiet --upgrade pip
-	$(BIN)/pip install --quiet -e ".[test]"
+	$(BIN)/pip install --quiet -c constraints.txt --upgrade pip
+	$(BIN)/pip install --quiet -c constraints.txt -e ".[test]"
 	touch $@
 
 # Empty: analyze uses the first bundle of $SPINEFUSE_MODELS, ~/.cache/spinefuse/models and the bundle shipped

@@ -46,7 +46,15 @@ def _print_tables(report: CohortReport) -> None:
     elif results.simulated == "some":
         n = sum(1 for s in results.completed if s.simulated)
         console.print(f"Data: {simulated_notice(n, len(results.completed))}.")
-    table = Table("Group", "Method", "Sessions", "Correct", "Distance [mm]", title="Levels by BMI group")
+    table = Table(
+        "Group",
+        "Method",
+        "Sessions",
+        "Correct",
+        "Abstained/wrong/missed/false+",
+        "Distance [mm]",
+        title="Levels by BMI group",
+    )
     for row in report.rows:
         if row.grouping not in ("all", "bmi"):
             continue
@@ -60,6 +68,7 @@ def _print_tables(report: CohortReport) -> None:
             METHOD_NAMES.get(row.method, row.method),
             f"{row.n_scored}/{row.n_sessions}",
             f"{row.n_correct}/{row.n_levels}",
+            f"{row.n_abstained}/{row.n_wrong}/{row.n_missed}/{row.n_false_positives}",
             distance,
         )
     console.print(table)

@@ -8,15 +8,19 @@ The cohort is simulated (`spinefuse simulate cohort --preset paper --datasets 1,
 US-only and fusion MS-TCNs are trained alike on the Dataset 2 training subjects (epoch chosen on the
 validation subjects) and tested on the held-out test subjects: at the paper's optimal parameters (10/15 N
 by BMI, 20 mm/s: the paper's Table IV) and at every set point and speed (harder: 2 N contact, 40 mm/s).
-Fusion is compared with each single modality per test level (paired: exact sign test on the levels one
-method got and the other missed, and a bootstrap interval of the difference in levels correct, resampling
-subjects with a fixed seed; `spinefuse.evaluate.compare`); equal counts are reported as ties, and every
-conclusion is computed from those numbers. Writes claim.md (the comparisons per seed and test set, correct
-levels by condition, the no-signal position prior, every missed level with its session's conditions; levels
-decoded under the anatomical order beside the raw per-sample argmax; calibration before/after temperature
-scaling) and the fusion study files under study/ (with the reliability diagram, study/reliability.png). The
-signals of
-the sessions are cached in sequences.npz (computing them is most of the time).
+Fusion is compared with each single modality on the test levels, with the test subject as the unit
+(`spinefuse.evaluate.compare`: per subject, levels fusion got minus levels the other got; exact sign-flip
+permutation test of those differences, the sign test over subjects beside it, and a bootstrap interval of
+the difference in levels correct resampling subjects with a fixed seed). Every comparison of claim.md (each
+seed, both test sets, against force and against US) is Holm-adjusted together; identical per-level results
+are reported as ties, fewer than 5 test subjects give "insufficient data", and every conclusion is computed
+from those numbers. Writes claim.md (the comparisons per seed and test set, correct levels by condition,
+the no-signal position prior, every missed level with its session's conditions; levels decoded under the
+anatomical order beside the raw per-sample argmax; calibration before/after temperature scaling) and the
+fusion study files under study/ (with the reliability diagram, study/reliability.png). The signals of the
+sessions are cached in sequences-<signals>.npz (computing them is most of the time), keyed by the SHA-256
+of the cohort manifest, the frame CNN (weights and sidecar) and the signal settings
+(sequences-<signals>.npz.cache-key.json): a cache made from other inputs is computed again.
 Nothing here is tuned to make fusion win: the simulator, recipe and settings are the project's defaults.
 """
 
@@ -24,13 +28,17 @@ from __future__ import annotations
 
 import argparse
 import json
+import logging
 from pathlib import Path
 
 import numpy as np
 
-from spinefuse.evaluate.compare import CompareConfig, fusion_claim
+from spinefuse import __version__
+from spinefuse.evaluate.compare import CompareConfig, PairedComparison, adjust_claims, fusion_claim
 from spinefuse.evaluate.levels import METHOD_NAMES, SessionScores, table_iv
+from spinefuse.fsutil import CacheStamp, cached
 from spinefuse.io import Labels
+from spinefuse.models.checkpoint import file_sha256, sidecar_of
 from spinefuse.protocol import is_optimal
 from spinefuse.signals.settings import SignalSettings
 from spinefuse.train.data import read_manifest
@@ -88,6 +96,22 @@ def load(path: Path) -> StudyData:
     return StudyData(out, meta["simulated"], meta["conditions"])
 
 
+def sequence_parts(manifest: Path, cnn: Path, settings: SignalSettings) -> dict[str, object]:
+    """What the cached sequences depend on: the cohort (its manifest's content: subjects, seeds, frame
+    size, sessions), the frame CNN (weights and sidecar), the signal settings and what is loaded."""
+    sidecar = sidecar_of(cnn)
+    return {
+        "what": "fusion-claim sequences (dataset 2, every test session)",
+        "cohort_manifest_sha256": file_sha256(manifest),
+        "frame_cnn_sha256": file_sha256(cnn),
+        "frame_cnn_sidecar_sha256": file_sha256(sidecar) if sidecar.is_file() else None,
+        "signals": settings.to_dict(),
+        "dataset": 2,
+        "test_sessions": "all",
+        "spinefuse": __version__,
+    }
+
+
 def counts(per: list[SessionScores], keep: set[str]) -> tuple[int, int]:
     chosen = [s for s in per if s.session in keep]
     return sum(s.n_correct for s in chosen), sum(s.n_levels for s in chosen)
@@ -104,14 +128,19 @@ def main() -> None:
     parser.add_argument("--seeds", type=int, default=3)
     parser.add_argument("--signals", default="authors-code")
     args = parser.parse_args()
+    logging.basicConfig(format="%(message)s")
+    logging.getLogger("spinefuse.cache").setLevel(logging.INFO)  # which caches are reused or made again
     args.out.mkdir(parents=True, exist_ok=True)
     settings = SignalSettings.preset(args.signals)
     cache = args.out / f"sequences-{args.signals}.npz"
-    if cache.is_file():
-        data = load(cache)
-    else:
-        data = load_sequences(args.manifest, args.cnn, 2, settings=settings, test_sessions="all")
-        save(data, cache)
+
+    def compute() -> StudyData:
+        made = load_sequences(args.manifest, args.cnn, 2, settings=settings, test_sessions="all")
+        save(made, cache)
+        return made
+
+    stamp = CacheStamp(cache, sequence_parts(args.manifest, args.cnn, settings))
+    data = cached(stamp, compute, lambda: load(cache), what="sequences")
     manifest = read_manifest(args.manifest)
     entries = {s.session_id: s for s in manifest.sessions}
     test_ids = [s.session_id for s in data.sequences["test"]]
@@ -123,7 +152,7 @@ def main() -> None:
         )
     }
     seeds = tuple(range(args.seeds))
-    compare = CompareConfig(unit="subject", seed=0)
+    compare = CompareConfig(seed=0)
     study = run_fusion_study(
         data.sequences,
         args.out / "study",
@@ -142,10 +171,23 @@ def main() -> None:
         f"{sorted({s.subject_id for s in data.sequences['test']})}.\n",
     ]
     conditions = sorted({(entries[i].force_setpoint_n, entries[i].speed_mm_s) for i in test_ids})
-    for name, keep in (
+    test_sets = (
         ("optimal parameters (the paper's Table IV protocol)", optimal),
         ("every set point and speed", set(test_ids)),
-    ):
+    )
+    # every comparison of the report (test sets × seeds × {force, US}) is one Holm family
+    unadjusted: dict[tuple[str, int], list[PairedComparison]] = {}
+    for name, keep in test_sets:
+        for seed in seeds:
+            by_method = {
+                METHOD_NAMES[v]: [s for s in study.scores[v][seed] if s.session in keep]
+                for v in ("fusion", "force", "us")
+            }
+            unadjusted[(name, seed)] = fusion_claim(
+                by_method, subjects=study.subjects, config=compare, adjust=False
+            )[0]
+    claims = adjust_claims(unadjusted)
+    for name, keep in test_sets:
         lines.append(f"\n## Test sessions at {name}: {len(keep)} sessions\n")
         lines.append(
             "| seed | force | US | fusion | force raw | US raw | fusion raw | position prior "
@@ -156,13 +198,10 @@ def main() -> None:
             c = {v: counts(study.scores[v][seed], keep) for v in ("force", "us", "fusion")}
             r = {v: counts(study.raw_scores[v][seed], keep) for v in ("force", "us", "fusion")}
             prior = counts(study.prior, keep)
-            by_method = {
-                METHOD_NAMES[v]: [s for s in study.scores[v][seed] if s.session in keep]
-                for v in ("fusion", "force", "us")
-            }
-            pairs, conclusion = fusion_claim(by_method, subjects=study.subjects, config=compare)
+            pairs, conclusion = claims[(name, seed)]
             cells = [
-                f"{p.verdict} ({p.difference:+d}, p = {p.p_value:.2g}, [{p.ci_low:+.0f}, {p.ci_high:+.0f}])"
+                f"{p.verdict} ({p.difference:+d}, {p.n_subjects} subjects, p = {p.p_value:.2g}, Holm p = "
+                f"{p.p_verdict:.2g}, [{p.ci_low:+.0f}, {p.ci_high:+.0f}])"
                 for p in pairs
             ]
             lines.append(

@@ -10,8 +10,17 @@ fusion MS-TCNs, epochs chosen on the validation subjects of the training familie
 validation subjects of every other family and is tested on every session of the held-out family. Beside it
 ("in family"), the same recipe trained on all families, scored on the held-out family's own test subjects.
 The results are laid out as the paper's Table IV (correct levels, distance mean ± std) per held-out family,
-with fusion compared to each single modality per level (`spinefuse.evaluate.compare`: exact sign test and a
-bootstrap interval over subjects); every conclusion is computed from the numbers.
+with fusion compared to each single modality over the test subjects (`spinefuse.evaluate.compare`: exact
+sign-flip permutation test of the per-subject differences, the sign test over subjects, a bootstrap interval
+resampling subjects; fewer than 5 test subjects give "insufficient data"). Every comparison of the study
+(each family's fusion against force and against US, held out and in family) is Holm-adjusted together, over
+the number of comparisons planned, so a report written while the study runs is already adjusted for all of
+them; every conclusion is computed from the numbers.
+
+Cohorts (`cohorts/<family>/`) and the finished models of each held-out run (`runs/without-<family>/`) are
+reused only when their cache key (`*.cache-key.json` beside them: SHA-256 of the family, subjects, seed,
+frame size, protocol and recipe, and for models the keys of the cohorts trained on) matches; otherwise
+they are made again.
 
 Nothing here is tuned: the families, recipe and settings are the project's defaults.
 """
@@ -20,12 +29,16 @@ from __future__ import annotations
 
 import argparse
 import json
+import logging
 from dataclasses import replace
+from functools import partial
 from pathlib import Path
 from typing import Any
 
-from spinefuse.evaluate.compare import CompareConfig, fusion_claim
+from spinefuse import __version__
+from spinefuse.evaluate.compare import CompareConfig, PairedComparison, adjust_claims, fusion_claim
 from spinefuse.evaluate.levels import METHOD_NAMES, table_iv
+from spinefuse.fsutil import CacheStamp, cached
 from spinefuse.fusion.sequence import VARIANTS
 from spinefuse.sim.cohort import CohortSpec, simulate_cohort
 from spinefuse.train.default import DefaultModelsConfig, TrainedModels, score_models, train_models
@@ -45,42 +58,84 @@ def _families(wanted: str | None) -> list[str]:
     return names
 
 
-def _cohort(out: Path, family: str, config: DefaultModelsConfig, subjects: int) -> Path:
+def _cohort_parts(family: str, config: DefaultModelsConfig, subjects: int) -> dict[str, Any]:
+    """What a family's cohort is made from (its cache key)."""
+    from spinefuse.sim import get_family
+
+    return {
+        "what": "leave-one-family-out cohort (dataset 2)",
+        "family": get_family(family).describe(),
+        "subjects": subjects,
+        "seed": config.seed,
+        "frame_size": config.frame_size,
+        "setpoints_n": config.setpoints_n,
+        "speeds_mm_s": config.speeds_mm_s,
+        "corruptions": "paper",
+        "spinefuse": __version__,
+    }
+
+
+def _cohort(out: Path, family: str, config: DefaultModelsConfig, subjects: int) -> tuple[Path, str]:
+    """The family's cohort manifest, simulated unless one made from the same parts is there, and its key."""
     manifest = out / "cohorts" / family / "cohort.manifest.json"
-    if manifest.is_file():
-        return manifest
+    stamp = CacheStamp(manifest, _cohort_parts(family, config, subjects))
     spec = CohortSpec(
         datasets=(2,), subjects={2: subjects}, setpoints_n=config.setpoints_n, speeds_mm_s=config.speeds_mm_s
     )
-    return simulate_cohort(
-        manifest.parent, spec=spec, seed=config.seed, frame_size=config.frame_size, family=family
-    )
+
+    def simulate() -> Path:
+        return simulate_cohort(
+            manifest.parent, spec=spec, seed=config.seed, frame_size=config.frame_size, family=family
+        )
+
+    return cached(stamp, simulate, lambda: manifest, what=f"cohort of {family}"), stamp.key
 
 
-def _finished(work: Path, test: Path, config: DefaultModelsConfig) -> TrainedModels | None:
+def _models_stamp(work: Path, config: DefaultModelsConfig, cohorts: dict[str, str]) -> CacheStamp:
+    """The cache key of a run's models: the recipe and the keys of the cohorts it trained on."""
+    parts = {
+        "what": "leave-one-family-out models",
+        "recipe": config.to_dict(),
+        "trained_on": cohorts,
+        "spinefuse": __version__,
+    }
+    needs = (work / "frame_cnn.safetensors", *(work / f"{v}.safetensors" for v in VARIANTS))
+    return CacheStamp(work, parts, needs)
+
+
+def _rescored(work: Path, test: Path, config: DefaultModelsConfig) -> TrainedModels:
     """The models of a run that finished before (the recipe is deterministic for its seed), scored again on
-    the held-out family; None when the run did not finish."""
-    cnn = work / "frame_cnn.safetensors"
-    localisers = {v: work / f"{v}.safetensors" for v in VARIANTS}
-    if not cnn.is_file() or not all(p.is_file() for p in localisers.values()):
-        return None
-    trained = TrainedModels(cnn, localisers, {}, {}, {}, {}, {})
+    the held-out family."""
+    trained = TrainedModels(
+        work / "frame_cnn.safetensors", {v: work / f"{v}.safetensors" for v in VARIANTS}, {}, {}, {}, {}, {}
+    )
     scored = score_models(trained, [test], config)
     return replace(
         trained, held_out=scored.held_out, test_scores=scored.test_scores, test_subjects=scored.test_subjects
     )
 
 
+def _rows(trained: TrainedModels) -> dict[str, Any]:
+    return {METHOD_NAMES[v]: trained.test_scores[v] for v in ("force", "us", "fusion")}
+
+
+def _claim(trained: TrainedModels, compare: CompareConfig) -> list[PairedComparison]:
+    """Fusion against force and against US, not yet adjusted (the study adjusts them all together)."""
+    return fusion_claim(_rows(trained), subjects=trained.test_subjects, config=compare, adjust=False)[0]
+
+
 def _section(
-    title: str, trained: TrainedModels, compare: CompareConfig, frames_of: str = "the held-out family's"
+    title: str,
+    trained: TrainedModels,
+    pairs: list[PairedComparison],
+    conclusion: str,
+    frames_of: str = "the held-out family's",
 ) -> list[str]:
-    rows = {METHOD_NAMES[v]: trained.test_scores[v] for v in ("force", "us", "fusion")}
-    pairs, conclusion = fusion_claim(rows, subjects=trained.test_subjects, config=compare)
     return [
         f"### {title}\n",
         f"Frame CNN accuracy on {frames_of} test frames: {trained.held_out['frame_cnn_accuracy']:.3f} "
         f"(n = {trained.held_out['frame_cnn_frames']}).\n",
-        table_iv(rows).to_markdown(),
+        table_iv(_rows(trained)).to_markdown(),
         f"\n{conclusion}\n",
         *[f"- {p.sentence()}" for p in pairs],
         "",
@@ -105,14 +160,20 @@ def main() -> None:
         "--results", type=Path, default=Path("examples/results/leave_one_family_out_simulated.md")
     )
     args = parser.parse_args()
+    logging.basicConfig(format="%(message)s")
+    logging.getLogger("spinefuse.cache").setLevel(logging.INFO)  # which caches are reused or made again
     config = DefaultModelsConfig()
     if args.fusion_epochs:
         config = replace(config, fusion_epochs=args.fusion_epochs)
     families = _families(args.families)
     if len(families) < 2:
         raise SystemExit("leave-one-family-out needs at least 2 families")
-    manifests = {f: _cohort(args.out, f, config, args.subjects) for f in families}
-    compare = CompareConfig(unit="subject", seed=0)
+    cohorts = {f: _cohort(args.out, f, config, args.subjects) for f in families}
+    manifests = {f: path for f, (path, _) in cohorts.items()}
+    compare = CompareConfig(seed=0)
+    held_families = _families(args.hold_out) if args.hold_out else families
+    # the Holm family: fusion against force and US for every held-out run and every in-family subset
+    planned = 2 * (len(held_families) + (0 if args.no_in_family else len(families)))
     lines = [
         "# Leave one randomisation family out (SIMULATED)\n",
         "**SIMULATED**: every session comes from spinefuse.sim; these numbers measure how the recipe "
@@ -124,34 +185,64 @@ def main() -> None:
         + (f" --hold-out {args.hold_out}" if args.hold_out else "")
         + (f" --fusion-epochs {args.fusion_epochs}" if args.fusion_epochs else "")
         + "`.\n",
-        comparison_caption(compare) + "\n",
+        comparison_caption(compare)
+        + f" Holm family: the {planned} comparisons this study plans (those not yet made count as p = 1).\n",
     ]
-    doc: dict[str, Any] = {"families": families, "config": config.to_dict(), "held_out": {}}
-    held_out: dict[str, list[str]] = {}
+    doc: dict[str, Any] = {
+        "families": families,
+        "config": config.to_dict(),
+        "compare": compare.to_dict() | {"holm_family_size": planned},
+        "held_out": {},
+        "cohort_keys": {f: key for f, (_, key) in cohorts.items()},
+    }
+    # (kind, family) -> (title, trained models, unadjusted comparisons, frames_of)
+    made: dict[tuple[str, str], tuple[str, TrainedModels, list[PairedComparison], str]] = {}
 
-    def write(extra: dict[str, list[str]] | None = None) -> None:
+    def write() -> None:
+        claims = adjust_claims({k: v[2] for k, v in made.items()}, family_size=planned)
+        doc["comparisons"] = {
+            f"{kind}/{family}": {"conclusion": text, "pairs": [p.to_dict() for p in pairs]}
+            for (kind, family), (pairs, text) in claims.items()
+        }
         body = list(lines)
-        for family, section in held_out.items():
-            body += [f"## Held out: {family}\n", *section, *(extra or {}).get(family, [])]
+        for (kind, family), (title, trained, _, frames_of) in made.items():
+            if kind != "held_out":
+                continue
+            body += [
+                f"## Held out: {family}\n",
+                *_section(title, trained, *claims[(kind, family)], frames_of),
+            ]
+            if ("in_family", family) in made:
+                title, trained, _, frames_of = made[("in_family", family)]
+                body += _section(title, trained, *claims[("in_family", family)], frames_of)
         args.results.parent.mkdir(parents=True, exist_ok=True)
         args.results.write_text("\n".join(body) + "\n")
         (args.out / "lofo.json").write_text(json.dumps(doc, indent=2, default=str) + "\n")
         print("\n".join(body), flush=True)
 
     # the held-out runs first: a study stopped early still reports every family it finished
-    for held in _families(args.hold_out) if args.hold_out else families:
+    for held in held_families:
         others = [manifests[f] for f in families if f != held]
         work = args.out / "runs" / f"without-{held}"
-        trained = _finished(work, manifests[held], config) or train_models(
-            others, work, config, test_manifests=[manifests[held]]
+        stamp = _models_stamp(work, config, {f: cohorts[f][1] for f in families if f != held})
+        test = manifests[held]
+        trained = cached(
+            stamp,
+            partial(train_models, others, work, config, test_manifests=[test]),
+            partial(_rescored, work, test, config),
+            what=f"models trained without {held}",
         )
-        held_out[held] = _section(f"Trained without {held}, tested on all of {held}", trained, compare)
+        made[("held_out", held)] = (
+            f"Trained without {held}, tested on all of {held}",
+            trained,
+            _claim(trained, compare),
+            "the held-out family's",
+        )
         doc["held_out"][held] = trained.held_out
         write()
     if args.no_in_family:
         return
     all_trained = train_models(list(manifests.values()), args.out / "runs" / "all", config)
-    in_family_sections: dict[str, list[str]] = {}
     for held in families:
         # session ids carry their cohort's folder name, which is the family's
         in_family = {s for s in all_trained.test_subjects if s.startswith(f"{held}/")}
@@ -164,11 +255,14 @@ def main() -> None:
             },
             test_subjects={k: v for k, v in all_trained.test_subjects.items() if k in in_family},
         )
-        in_family_sections[held] = _section(
-            f"In family: trained on all families, {held}'s test subjects", subset, compare, "every family's"
+        made[("in_family", held)] = (
+            f"In family: trained on all families, {held}'s test subjects",
+            subset,
+            _claim(subset, compare),
+            "every family's",
         )
     doc["in_family"] = all_trained.held_out
-    write(in_family_sections)
+    write()
 
 
 if __name__ == "__main__":

@@ -25,7 +25,7 @@ import numpy as np
 import numpy.typing as npt
 
 from .errors import SignalError
-from .evaluate.levels import METHOD_NAMES, SessionScores, score_session
+from .evaluate.levels import METHOD_NAMES, SessionScores, abstained_scores, score_session
 from .fusion.bundle import ModelBundle
 from .fusion.localiser import Localisation, LocaliseConfig, localise
 from .fusion.ranges import RangeCheckConfig, ScanFigures, TrainedRanges, range_warnings, scan_figures
@@ -103,7 +103,9 @@ class MethodResult:
     """One method on the session: its prediction and, with labels, its scores; or why it did not run.
 
     `abstained`: it did not run because its input signals carry no vertebral pattern (`reason` gives the
-    figures); `inputs_removed`: inputs that fusion ran without for that reason ('force', 'us')."""
+    figures; with labels, `scores` count every labelled level abstained); `inputs_removed`: inputs that
+    fusion ran without for that reason ('force', 'us'). Abstained levels are never counted as found
+    (`evaluate.levels`)."""
 
     variant: Variant
     reason: str | None = None
@@ -278,6 +280,7 @@ def locate_levels(
     `quality`: the signal check of each modality; a method whose every input failed it abstains, fusion
     with one failed input runs without it."""
     where = _base_positions(session, signals)
+    labelled = session.labels is not None and bool(session.labels.levels)
     failed = {m: q for m, q in (quality or {}).items() if not q.informative}
     methods: dict[Variant, MethodResult] = {}
     for k, variant in enumerate(VARIANTS, start=1):
@@ -291,7 +294,10 @@ def locate_levels(
         weak = [failed[m] for m in inputs if m in failed]
         present = all(getattr(signals, m) is not None for m in inputs)
         if present and weak and len(weak) == len(inputs):
-            methods[variant] = MethodResult(variant, reason=_abstention(weak), abstained=True)
+            none_found = abstained_scores(session.labels, session_id) if session.labels and labelled else None
+            methods[variant] = MethodResult(
+                variant, reason=_abstention(weak), scores=none_found, abstained=True
+            )
             continue
         removed = frozenset(q.modality for q in weak)
         seq = _variant_sequence(signals, variant, session_id, session.labels, removed)
@@ -300,8 +306,11 @@ def locate_levels(
             continue
         loc = localise(localiser, seq, reliance=reliance, config=config)
         scores = raw_scores = None
-        if session.labels is not None and session.labels.levels:
-            scores = score_session(loc.classes, seq.positions_mm, session.labels, session=session_id)
+        if session.labels is not None and labelled:
+            declined = [name for name, est in loc.levels.items() if est.abstained]
+            scores = score_session(
+                loc.classes, seq.positions_mm, session.labels, session=session_id, abstained=declined
+            )
             if loc.raw_classes is not None:
                 raw_scores = score_session(
                     loc.raw_classes, seq.positions_mm, session.labels, session=session_id

@@ -7,21 +7,31 @@
   hidden sibling folder, and that folder is swapped with `out_dir` in one step, so an interruption leaves
   the old set or the new one, never a mix (see `swap_folder`).
 - `read_json(path)`: a JSON document, or `DocumentError` saying whether the file is missing or corrupt.
+- `cache_key(parts)`, `CacheStamp` and `cached(...)`: an intermediate result a script keeps between runs
+  (simulated recordings, a cohort, trained models, computed signals) is keyed by the SHA-256 of what made
+  it (recipe, seed, subjects, frame size, input hashes, ...); the key and its parts are written beside the
+  item (``NAME.cache-key.json``) once the item is complete, and the item is reused only when that key
+  matches. On a mismatch the item is computed again and the reason is logged at INFO.
 """
 
 from __future__ import annotations
 
 import ctypes
+import dataclasses
 import errno
+import hashlib
 import json
 import os
 import secrets
 import shutil
 from collections.abc import Callable, Collection, Mapping
 from pathlib import Path
-from typing import Any
+from typing import Any, TypeVar
 
 from .errors import ConfigError, DocumentError
+from .log import logger
+
+T = TypeVar("T")
 
 TEMP_SUFFIX = ".partial"
 """Every temporary file or folder this module makes is hidden (a leading dot) and ends with this."""
@@ -209,3 +219,161 @@ def write_folder(
         if staged.exists():
             shutil.rmtree(staged, ignore_errors=True)
     return {name: out_dir / name for name in files}
+
+
+# ------------------------------------------------------------------------------------------ cache keys
+CACHE_KEY_SUFFIX = ".cache-key.json"
+"""The key of a cached item ``NAME`` (file or folder) lives beside it, in ``NAME.cache-key.json``."""
+cache_logger = logger.getChild("cache")
+"""``spinefuse.cache``: which cached items are reused, made, or made again and why (INFO)."""
+
+
+def _canonical(value: Any) -> Any:
+    """`json.dumps` fallback for cache keys: configs by ``to_dict()``, other dataclasses field by field,
+    paths as text, sets sorted, NumPy values as Python ones."""
+    to_dict = getattr(value, "to_dict", None)
+    if callable(to_dict) and not isinstance(value, type):
+        return to_dict()
+    if dataclasses.is_dataclass(value) and not isinstance(value, type):
+        return dataclasses.asdict(value)
+    if isinstance(value, Path):
+        return str(value)
+    if isinstance(value, set | frozenset):
+        return sorted(value, key=repr)
+    tolist = getattr(value, "tolist", None)  # NumPy arrays and scalars, without importing NumPy
+    if callable(tolist):
+        return tolist()
+    raise TypeError(f"cannot key a cache on a {type(value).__name__} ({value!r})")
+
+
+def canonical_parts(parts: Mapping[str, Any]) -> dict[str, Any]:
+    """`parts` as plain JSON values (tuples as lists, configs as dicts), the form a key is computed from
+    and stored in."""
+    doc: dict[str, Any] = json.loads(json.dumps(dict(parts), default=_canonical, allow_nan=True))
+    return doc
+
+
+def cache_key(parts: Mapping[str, Any]) -> str:
+    """Hex SHA-256 of `parts` (what made a cached item: recipe or config dict, seed, subjects, frame size,
+    family, input hashes, ...) as canonical JSON: keys sorted, no spaces, tuples as lists, configs by their
+    ``to_dict()``. Equal parts give equal keys whatever the order of their keys; a value that JSON cannot
+    hold raises TypeError rather than being keyed by its ``repr``."""
+    text = json.dumps(canonical_parts(parts), sort_keys=True, separators=(",", ":"), allow_nan=True)
+    return hashlib.sha256(text.encode()).hexdigest()
+
+
+def cache_stamp_path(item: str | Path) -> Path:
+    """Where the key of the cached file or folder `item` is kept: ``item.cache-key.json`` beside it (never
+    inside a folder, so removing or replacing the folder cannot leave a stamp claiming it)."""
+    item = Path(item)
+    return item.with_name(item.name + CACHE_KEY_SUFFIX)
+
+
+@dataclasses.dataclass(frozen=True)
+class CacheStamp:
+    """The key a cached `item` (file or folder, with the files it `needs`) must carry to be reused:
+    `cache_key(parts)`.
+
+    `write()` records the key with its parts beside the item once the item is complete; `stale_reason()`
+    says why an item on disk cannot be reused (None when it can); `clear()` removes the record before the
+    item is computed again, so that an interrupted recomputation is never taken for a finished one."""
+
+    item: Path
+    parts: Mapping[str, Any]
+    needs: tuple[Path, ...] = ()
+    """Files that must exist too for the item to be reused (e.g. the checkpoints inside a folder)."""
+
+    @property
+    def path(self) -> Path:
+        return cache_stamp_path(self.item)
+
+    @property
+    def key(self) -> str:
+        return cache_key(self.parts)
+
+    def read(self) -> dict[str, Any] | None:
+        """The stored record (``{"key": ..., "parts": {...}}``), or None when there is none or it is
+        unreadable."""
+        try:
+            doc = read_json(self.path, what="cache key")
+        except DocumentError:
+            return None
+        return doc if isinstance(doc.get("key"), str) else None
+
+    def stale_reason(self) -> str | None:
+        """None when `item` exists and its stored key is this key; otherwise why it cannot be reused:
+        no item, no (readable) key, or which parts differ (``seed: 0 → 1``)."""
+        if not self.item.exists():
+            return f"no cached {self.item.name}"
+        missing = [p.name for p in self.needs if not p.exists()]
+        if missing:
+            return f"{', '.join(missing)} missing"
+        stored = self.read()
+        if stored is None:
+            state = "unreadable" if self.path.exists() else "missing"
+            return f"its cache key ({self.path.name}) is {state}"
+        if stored["key"] == self.key:
+            return None
+        stored_parts = stored.get("parts")
+        old = _leaves(stored_parts if isinstance(stored_parts, dict) else {})
+        new = _leaves(canonical_parts(self.parts))
+        changed = [
+            f"{name}: {_short(old.get(name, _NONE))} → {_short(new.get(name, _NONE))}"
+            for name in sorted(set(old) | set(new))
+            if old.get(name, _NONE) != new.get(name, _NONE)
+        ]
+        if len(changed) > 5:
+            changed = [*changed[:5], f"{len(changed) - 5} more"]
+        return "made with other settings (" + ("; ".join(changed) or "another key") + ")"
+
+    def matches(self) -> bool:
+        """Whether `item` exists and was made by these parts."""
+        return self.stale_reason() is None
+
+    def write(self) -> Path:
+        """Record this key and its parts beside the item (whole, `write_json`)."""
+        return write_json(self.path, {"key": self.key, "parts": canonical_parts(self.parts)}, sort_keys=True)
+
+    def clear(self) -> None:
+        """Remove the record (before the item is computed again)."""
+        self.path.unlink(missing_ok=True)
+
+
+_NONE = "(none)"
+
+
+def _leaves(doc: Mapping[str, Any], prefix: str = "") -> dict[str, Any]:
+    """Nested JSON objects as dotted names → values (``plan.subject.bmi``), to say which parts changed."""
+    out: dict[str, Any] = {}
+    for name, value in doc.items():
+        if isinstance(value, dict) and value:
+            out |= _leaves(value, f"{prefix}{name}.")
+        else:
+            out[f"{prefix}{name}"] = value
+    return out
+
+
+def _short(value: Any, limit: int = 60) -> str:
+    text = value if value is _NONE else json.dumps(value, sort_keys=True, default=str)
+    return text if len(text) <= limit else text[: limit - 1] + "…"
+
+
+def cached(
+    stamp: CacheStamp, compute: Callable[[], T], load: Callable[[], T], *, what: str = "cached result"
+) -> T:
+    """`load()` the item of `stamp` when it was made by the stamp's parts; otherwise `compute()` it (which
+    writes the item) and record the key. A stale item (made by other parts, or without a key) is logged at
+    INFO with the reason; its key is removed before computing, so a run interrupted while computing leaves
+    no key claiming a half-made item."""
+    reason = stamp.stale_reason()
+    if reason is None:
+        cache_logger.info("%s: reusing %s (cache key %s)", what, stamp.item, stamp.key[:12])
+        return load()
+    if stamp.item.exists():
+        cache_logger.info("%s: cache %s is stale, %s; computing it again", what, stamp.item, reason)
+    else:
+        cache_logger.info("%s: %s; computing it", what, reason)
+    stamp.clear()
+    result = compute()
+    stamp.write()
+    return result

@@ -11,6 +11,7 @@ import pytest
 from spinefuse import analyze as analyze_module
 from spinefuse.analyze import AnalyzeOptions, analyze_session, locate_levels
 from spinefuse.errors import RecordingError, SignalError
+from spinefuse.evaluate.levels import lumbar_extents
 from spinefuse.fusion.bundle import load_bundle
 from spinefuse.io import Session, open_session
 from spinefuse.io.fingerprint import input_sha256
@@ -184,7 +185,11 @@ def test_a_saturated_probability_makes_us_only_abstain_and_fusion_use_force(
     assert not us_check.informative and us_check.contrast == pytest.approx(0.0, abs=1e-9)
     assert force_check.informative and force_check.dominant_period_mm is not None
     us = analysis.methods["us"]
-    assert us.abstained and not us.ran and us.levels == () and us.scores is None
+    assert us.abstained and not us.ran and us.levels == ()
+    assert analysis.labels is not None
+    labelled = len(lumbar_extents(analysis.labels))
+    assert us.scores is not None and us.scores.n_levels == labelled > 0  # every labelled level: abstained
+    assert us.scores.n_abstained == labelled and us.scores.n_correct == 0
     assert us.reason is not None and "contrast 0.000 < 0.05" in us.reason
     assert analysis.methods["force"].ran and analysis.methods["force"].inputs_removed == ()
     fusion = analysis.methods["fusion"]

@@ -204,6 +204,12 @@ class GroupRow(NamedTuple):
     distance_mean_mm: float | None
     distance_std_mm: float | None
     simulated: str
+    n_abstained: int = 0
+    """Labelled levels abstained (not correct; `evaluate.levels`)."""
+    n_wrong: int = 0
+    n_missed: int = 0
+    n_false_positives: int = 0
+    """Reported levels that are not labelled."""
 
     @property
     def correct_pct(self) -> float | None:
@@ -236,6 +242,10 @@ def group_rows(results: CohortResults) -> list[GroupRow]:
                         r.distance_mean_mm,
                         r.distance_std_mm,
                         mark,
+                        r.n_abstained,
+                        r.n_wrong,
+                        r.n_missed,
+                        r.n_false_positives,
                     )
                 )
     return rows

@@ -56,6 +56,10 @@ def groups_csv(rows: Sequence[GroupRow]) -> str:
                 _opt(r.distance_mean_mm, "{:.6f}"),
                 _opt(r.distance_std_mm, "{:.6f}"),
                 r.simulated,
+                r.n_abstained,
+                r.n_wrong,
+                r.n_missed,
+                r.n_false_positives,
             ]
         )
     return buf.getvalue()
@@ -73,6 +77,10 @@ SESSION_COLUMNS = (
     "method",
     "ran",
     "n_correct",
+    "n_abstained",
+    "n_wrong",
+    "n_missed",
+    "n_false_positives",
     "n_levels",
     "mean_distance_mm",
     "not_run_reason",
@@ -103,6 +111,10 @@ def sessions_csv(results: CohortResults) -> str:
                     m,
                     "no" if m in s.not_run else "yes",
                     _opt(None if sc is None else sc.n_correct),
+                    _opt(None if sc is None else sc.n_abstained),
+                    _opt(None if sc is None else sc.n_wrong),
+                    _opt(None if sc is None else sc.n_missed),
+                    _opt(None if sc is None else sc.n_false_positives),
                     _opt(None if sc is None else sc.n_levels),
                     _opt(None if sc is None else sc.mean_distance_mm, "{:.6f}"),
                     s.not_run.get(m, ""),
@@ -156,8 +168,9 @@ def _sections(results: CohortResults, rows: Sequence[GroupRow]) -> list[Section]
                 if r.n_scored < r.n_sessions:
                     mark, partial = " †", True
                 pct = f" ({r.correct_pct:.0f} %)" if r.correct_pct is not None else ""
+                declined = f", {r.n_abstained} abstained" if r.n_abstained else ""
                 cells += [
-                    (f"{r.n_correct}/{r.n_levels}{pct}" if r.n_levels else "–") + mark,
+                    (f"{r.n_correct}/{r.n_levels}{pct}{declined}" if r.n_levels else "–") + mark,
                     _distance(r.distance_mean_mm, r.distance_std_mm),
                 ]
             label = group

@@ -27,9 +27,17 @@ Scoring (Tirindelli et al., Table IV):
 - IoU is computed over grid samples: the samples of that run against those of the labelled extent.
 - A level is correctly classified when that IoU **exceeds** 0.5 (strictly greater: the paper's "exceeds
   0.5"); IoU = 0.5 exactly is not correct.
+- **An abstained level is not found.** A level the localiser reported below its confidence threshold
+  (`fusion.localiser.LocaliseConfig.abstain_below`), or every level of a method that abstained as a whole
+  (its signal carries no vertebral pattern), is scored `abstained` whatever its IoU: the robot does not go
+  to it. Its IoU and distance are still given, so an abstained level that overlapped its label is visible.
+- Every labelled level gets one status (`LevelStatus`): `correct` (reported, IoU > 0.5), `wrong`
+  (reported, IoU ≤ 0.5), `abstained` (see above) or `missed` (not predicted at all).
 - Distance: |centre of the predicted run − centre of the labelled extent| [mm], for every predicted level
   whether correct or not. A level never predicted has IoU 0, is not correct and has no distance.
-- Predicted levels that are not labelled in the session are reported separately (`extra_levels`).
+- Predicted levels that are not labelled in the session are reported separately (`extra_levels`); those
+  not abstained are **false positives** (`SessionScores.n_false_positives`): a level named where the scan
+  has none labelled (e.g. past the end of a partial scan).
 - Frame accuracy is over all 7 classes; F1@k and the edit score over the level classes only
   (`LEVEL_BG_CLASSES` = background and gap are background-like), with MS-TCN semantics (see `segments`).
 """
@@ -38,10 +46,10 @@ from __future__ import annotations
 
 import csv
 import io
-from collections.abc import Mapping, Sequence
+from collections.abc import Collection, Mapping, Sequence
 from dataclasses import dataclass, field
 from itertools import pairwise
-from typing import Any, NamedTuple
+from typing import Any, Literal, NamedTuple
 
 import numpy as np
 import numpy.typing as npt
@@ -79,7 +87,9 @@ LEVEL_BG_CLASSES: tuple[int, ...] = (BACKGROUND, GAP)
 NON_LUMBAR_LEVELS: frozenset[str] = frozenset({"S1", "T12"})
 """Level names data_schema allows that are not scored; their samples are background."""
 CORRECT_IOU = OVERLAP_THRESHOLD
-"""A level is correct when its IoU is strictly greater than this."""
+"""A level is correct when its IoU is strictly greater than this (and it is not abstained)."""
+ALL_ABSTAINED: frozenset[str] = frozenset(LEVEL_CLASSES)
+"""`abstained` of a method that abstained as a whole: every level."""
 
 
 def _grid(grid_positions_mm: npt.ArrayLike) -> FloatArray:
@@ -202,8 +212,15 @@ def classes_to_labels(
     )
 
 
+LevelStatus = Literal["correct", "wrong", "abstained", "missed"]
+STATUSES: tuple[LevelStatus, ...] = ("correct", "abstained", "wrong", "missed")
+"""The outcomes of a labelled level, in the order tables show them (see the module docstring)."""
+
+
 class LevelScore(NamedTuple):
-    """Score of one labelled level. Extents in mm along the scan; IoU over grid samples."""
+    """Score of one labelled level. Extents in mm along the scan; IoU over grid samples. `correct`: reported,
+    not abstained and IoU > 0.5; `abstained`: the method reported it below its confidence threshold (or
+    abstained as a whole), so it is not found whatever its IoU."""
 
     level: str
     labelled_mm: tuple[float, float]
@@ -212,6 +229,16 @@ class LevelScore(NamedTuple):
     correct: bool
     distance_mm: float | None
     n_runs: int = 0
+    abstained: bool = False
+
+    @property
+    def status(self) -> LevelStatus:
+        """'correct', 'wrong', 'abstained' or 'missed' (the module docstring)."""
+        if self.abstained:
+            return "abstained"
+        if self.predicted_mm is None:
+            return "missed"
+        return "correct" if self.correct else "wrong"
 
     def to_dict(self) -> dict[str, Any]:
         return {
@@ -222,6 +249,8 @@ class LevelScore(NamedTuple):
             "predicted_end_mm": None if self.predicted_mm is None else self.predicted_mm[1],
             "iou": self.iou,
             "correct": self.correct,
+            "status": self.status,
+            "abstained": self.abstained,
             "distance_mm": self.distance_mm,
             "n_runs": self.n_runs,
         }
@@ -238,8 +267,12 @@ def score_levels(
     labels: Labels,
     *,
     min_length: int = 1,
+    abstained: Collection[str] = (),
 ) -> list[LevelScore]:
-    """Score every labelled lumbar level (sorted along the scan) against a predicted class per grid sample."""
+    """Score every labelled lumbar level (sorted along the scan) against a predicted class per grid sample.
+
+    `abstained`: names of the levels the method abstained on (`ALL_ABSTAINED` for a method that abstained
+    as a whole); they are scored 'abstained', never correct."""
     classes, x = as_classes(pred_classes), _grid(grid_positions_mm)
     _check_lengths(classes, x)
     found = predicted_levels(classes, x, min_length=min_length)
@@ -247,8 +280,9 @@ def score_levels(
     for level, start_mm, end_mm in lumbar_extents(labels):
         inside = np.flatnonzero((x >= start_mm) & (x < end_mm))
         pred = found.get(level)
+        declined = level in abstained
         if pred is None:
-            scores.append(LevelScore(level, (start_mm, end_mm), None, 0.0, False, None, 0))
+            scores.append(LevelScore(level, (start_mm, end_mm), None, 0.0, False, None, 0, declined))
             continue
         iou = 0.0
         if inside.size:
@@ -262,9 +296,10 @@ def score_levels(
                 (start_mm, end_mm),
                 (pred.start_mm, pred.end_mm),
                 iou,
-                iou > CORRECT_IOU,
+                iou > CORRECT_IOU and not declined,
                 distance,
                 pred.n_runs,
+                declined,
             )
         )
     return scores
@@ -289,7 +324,10 @@ def _k_key(k: float) -> str:
 
 @dataclass(frozen=True)
 class SessionScores:
-    """Scores of one session and one method. Frame accuracy [%], F1@k and edit × 100, distances [mm]."""
+    """Scores of one session and one method. Frame accuracy [%], F1@k and edit × 100, distances [mm].
+
+    `abstained`: every level the method abstained on, labelled or not (an abstained extra level is not a
+    false positive)."""
 
     levels: tuple[LevelScore, ...]
     extra_levels: tuple[PredictedLevel, ...] = ()
@@ -298,6 +336,7 @@ class SessionScores:
     edit: float = float("nan")
     session: str = ""
     min_length: int = 1
+    abstained: frozenset[str] = frozenset()
 
     @property
     def n_correct(self) -> int:
@@ -306,6 +345,31 @@ class SessionScores:
     @property
     def n_levels(self) -> int:
         return len(self.levels)
+
+    def count(self, status: LevelStatus) -> int:
+        """Labelled levels of one status ('correct', 'abstained', 'wrong', 'missed')."""
+        return sum(1 for s in self.levels if s.status == status)
+
+    @property
+    def n_abstained(self) -> int:
+        return self.count("abstained")
+
+    @property
+    def n_wrong(self) -> int:
+        return self.count("wrong")
+
+    @property
+    def n_missed(self) -> int:
+        return self.count("missed")
+
+    @property
+    def false_positives(self) -> tuple[PredictedLevel, ...]:
+        """Reported (not abstained) levels that the session's labels do not contain."""
+        return tuple(p for p in self.extra_levels if p.level not in self.abstained)
+
+    @property
+    def n_false_positives(self) -> int:
+        return len(self.false_positives)
 
     @property
     def distances_mm(self) -> list[float]:
@@ -327,37 +391,64 @@ class SessionScores:
             "session": self.session,
             "min_length": self.min_length,
             "n_correct": self.n_correct,
+            "n_abstained": self.n_abstained,
+            "n_wrong": self.n_wrong,
+            "n_missed": self.n_missed,
+            "n_false_positives": self.n_false_positives,
             "n_levels": self.n_levels,
             "mean_distance_mm": self.mean_distance_mm,
             "frame_accuracy_pct": self.frame_accuracy,
             "f1": {_k_key(k): v for k, v in self.f1.items()},
             "f1_counts": {_k_key(k): c._asdict() for k, c in self.f1_counts.items()},
             "edit": self.edit,
+            "abstained": sorted(self.abstained, key=_level_order),
             "levels": [s.to_dict() for s in self.levels],
-            "extra_levels": [p.to_dict() for p in self.extra_levels],
+            "extra_levels": [
+                p.to_dict() | {"abstained": p.level in self.abstained} for p in self.extra_levels
+            ],
         }
+
+
+def _level_order(level: str) -> int:
+    return LEVEL_CLASSES.get(level, len(LEVEL_CLASSES) + 1)
 
 
 def scores_from_dict(doc: dict[str, Any]) -> SessionScores:
     """`SessionScores` back from its `to_dict()` (a cohort's result.json, a study's fusion.json): levels,
-    frame accuracy and edit; not the extra levels nor the F1 counts. A missing IoU reads 0, a missing run
-    count 0."""
+    extra levels, abstentions, frame accuracy and edit; not the F1 counts. A missing IoU reads 0, a missing
+    run count 0, a missing abstention flag False (documents written before abstention was scored)."""
     levels = []
     for d in doc.get("levels", []):
         predicted = None
         if d.get("predicted_start_mm") is not None and d.get("predicted_end_mm") is not None:
             predicted = (float(d["predicted_start_mm"]), float(d["predicted_end_mm"]))
+        abstained = bool(d.get("abstained"))
         levels.append(
             LevelScore(
                 str(d["level"]),
                 (float(d["labelled_start_mm"]), float(d["labelled_end_mm"])),
                 predicted,
                 float(d.get("iou") or 0.0),
-                bool(d.get("correct")),
+                bool(d.get("correct")) and not abstained,
                 None if d.get("distance_mm") is None else float(d["distance_mm"]),
                 int(d.get("n_runs") or 0),
+                abstained,
             )
         )
+    extra = tuple(
+        PredictedLevel(
+            str(d["level"]),
+            int(d.get("start_sample") or 0),
+            int(d.get("end_sample") or 0),
+            float(d["start_mm"]),
+            float(d["end_mm"]),
+            int(d.get("n_runs") or 0),
+        )
+        for d in doc.get("extra_levels", [])
+    )
+    declined = {str(v) for v in doc.get("abstained", [])}
+    declined |= {lv.level for lv in levels if lv.abstained}
+    declined |= {str(d["level"]) for d in doc.get("extra_levels", []) if d.get("abstained")}
 
     def number(key: str) -> float:
         v = doc.get(key)
@@ -365,10 +456,12 @@ def scores_from_dict(doc: dict[str, Any]) -> SessionScores:
 
     return SessionScores(
         levels=tuple(levels),
+        extra_levels=extra,
         frame_accuracy=number("frame_accuracy_pct"),
         edit=number("edit"),
         session=str(doc.get("session", "")),
         min_length=int(doc.get("min_length") or 1),
+        abstained=frozenset(declined),
     )
 
 
@@ -380,24 +473,39 @@ def score_session(
     session: str = "",
     min_length: int = 1,
     overlaps: Sequence[float] = OVERLAPS,
+    abstained: Collection[str] = (),
 ) -> SessionScores:
     """All scores of one session: per level, extra levels, frame accuracy, F1@k and edit (level classes).
 
-    With `min_length` > 1 the prediction is smoothed once (`segments.smooth_classes`) and every score is
-    computed on the smoothed sequence.
+    `abstained`: the levels the method abstained on (`ALL_ABSTAINED` when it abstained as a whole); they are
+    never correct nor false positives. With `min_length` > 1 the prediction is smoothed once
+    (`segments.smooth_classes`) and every score is computed on the smoothed sequence.
     """
     x = _grid(grid_positions_mm)
     classes = smooth_classes(pred_classes, min_length)
     _check_lengths(classes, x)
     target = labels_to_classes(labels, x)
     return SessionScores(
-        levels=tuple(score_levels(classes, x, labels)),
+        levels=tuple(score_levels(classes, x, labels, abstained=abstained)),
         extra_levels=tuple(extra_levels(classes, x, labels)),
         frame_accuracy=frame_accuracy(classes, target),
         f1_counts={k: segment_counts(classes, target, k, LEVEL_BG_CLASSES) for k in overlaps},
         edit=edit_score(classes, target, LEVEL_BG_CLASSES),
         session=session,
         min_length=min_length,
+        abstained=frozenset(abstained),
+    )
+
+
+def abstained_scores(labels: Labels, session: str = "") -> SessionScores:
+    """Scores of a method that abstained as a whole: every labelled lumbar level 'abstained'."""
+    return SessionScores(
+        levels=tuple(
+            LevelScore(level, (start, end), None, 0.0, False, None, 0, True)
+            for level, start, end in lumbar_extents(labels)
+        ),
+        session=session,
+        abstained=ALL_ABSTAINED,
     )
 
 
@@ -413,7 +521,9 @@ RAW = "raw argmax"
 
 
 class TableIVRow(NamedTuple):
-    """One method over a cohort: correct levels summed over sessions, distances over all predicted levels."""
+    """One method over a cohort: correct levels summed over sessions, distances over all predicted levels;
+    the labelled levels not correct split into abstained, wrong and missed, and the false positives
+    (reported levels that are not labelled)."""
 
     method: str
     n_sessions: int
@@ -424,6 +534,10 @@ class TableIVRow(NamedTuple):
     distance_std_mm: float | None
     decoding: str = DECODED
     """How the per-sample classes were turned into levels: `DECODED` (anatomical order) or `RAW`."""
+    n_abstained: int = 0
+    n_wrong: int = 0
+    n_missed: int = 0
+    n_false_positives: int = 0
 
     @property
     def paper(self) -> PaperRow | None:
@@ -442,6 +556,8 @@ TABLE_IV_HEADERS = (
     "Correctly classified (ours)",
     "Distance [mm] (paper)",
     "Distance [mm] (ours)",
+    "Abstained / wrong / missed (ours)",
+    "False positives (ours)",
 )
 """Columns of `TableIV.to_table`."""
 
@@ -475,6 +591,8 @@ class TableIV:
                     f"{r.n_correct}/{r.n_levels}",
                     _fmt_distance(p.distance_mean_mm, p.distance_std_mm) if p else "–",
                     _fmt_distance(r.distance_mean_mm, r.distance_std_mm),
+                    f"{r.n_abstained} / {r.n_wrong} / {r.n_missed}",
+                    str(r.n_false_positives),
                 )
             )
         return Table(TABLE_IV_HEADERS, tuple(rows))
@@ -501,6 +619,10 @@ class TableIV:
                 "paper_distance_mean_mm",
                 "paper_distance_std_mm",
                 "decoding",
+                "n_abstained",
+                "n_wrong",
+                "n_missed",
+                "n_false_positives",
             ]
         )
         for r in self.rows:
@@ -516,6 +638,10 @@ class TableIV:
                     _opt(r.distance_std_mm),
                     *(("", "", "", "") if p is None else p),
                     r.decoding,
+                    r.n_abstained,
+                    r.n_wrong,
+                    r.n_missed,
+                    r.n_false_positives,
                 ]
             )
         return buf.getvalue()
@@ -535,8 +661,9 @@ def table_iv(
     ddof: int = 0,
     raw: Mapping[str, Sequence[SessionScores]] | None = None,
 ) -> TableIV:
-    """Table IV over a cohort: per method, correct/levels summed over sessions and the distance mean ± std
-    [mm] over all predicted levels (`ddof` 0: numpy's population std; the paper does not say which).
+    """Table IV over a cohort: per method, correct/levels summed over sessions (abstained levels are not
+    correct), abstained / wrong / missed / false positives, and the distance mean ± std [mm] over all
+    predicted levels (`ddof` 0: numpy's population std; the paper does not say which).
 
     `rows` are the decoded predictions; `raw` (optional) the same methods' raw per-sample argmax, each
     listed after its decoded row and marked `RAW`. Methods the paper reports (force, US, fusion;
@@ -570,4 +697,8 @@ def _table_iv_row(method: str, sessions: Sequence[SessionScores], ddof: int, dec
         mean,
         std,
         decoding,
+        sum(s.n_abstained for s in sessions),
+        sum(s.n_wrong for s in sessions),
+        sum(s.n_missed for s in sessions),
+        sum(s.n_false_positives for s in sessions),
     )

@@ -34,9 +34,10 @@ import time
 from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, NamedTuple
+from typing import TYPE_CHECKING, Any, NamedTuple
 
 from ..errors import ConfigError
+from ..fsutil import CacheStamp, cached
 from ..io.session import Labels
 from ..log import logger
 from ..notice import UNSEEN_STUDY_NOTICE, simulated_title
@@ -44,6 +45,7 @@ from ..paper import SETPOINT_RULE
 from ..progress import StageProgress
 from ..table import Table, markdown_table
 from .levels import (
+    CORRECT_IOU,
     METHOD_NAMES,
     LevelScore,
     SessionScores,
@@ -52,6 +54,11 @@ from .levels import (
     lumbar_extents,
     table_iv,
 )
+
+if TYPE_CHECKING:
+    from ..sim.cohort import SessionPlan
+    from ..sim.families import Family
+    from ..sim.session import SimulationConfig
 
 METHODS: tuple[str, ...] = ("force", "us", "fusion")
 """The methods of Table IV, in its order."""
@@ -172,7 +179,7 @@ def method_outcome(result: Any, labels: Labels, session: str = "") -> MethodOutc
     """The outcome of one `analyze.MethodResult` (read with getattr: fields it lacks are 'n/a')."""
     method = str(result.variant)
     ran = bool(getattr(result, "ran", False))
-    scores = getattr(result, "scores", None) if ran else None
+    scores = getattr(result, "scores", None)  # a method that abstained as a whole: every level abstained
     if scores is None:
         scores = missed_scores(labels, session)
     reported = {lv.level: lv for lv in getattr(result, "levels", ())}
@@ -296,10 +303,15 @@ class AbstentionCounts:
     sessions: int
     levels: int
     correct: int
+    """Reported, not abstained, IoU > 0.5."""
     wrong: int
-    """Reported but IoU ≤ 0.5."""
+    """Reported, not abstained, IoU ≤ 0.5."""
     missed: int
     """Not reported (including the levels of a method that did not run)."""
+    abstained: int
+    """Abstained levels, and every level of a session the method abstained on as a whole."""
+    false_positives: int
+    """Reported levels (not abstained) that the session's labels do not contain."""
     method_abstained_sessions: int | None
     abstained_levels: int | None
     correct_abstained: int | None
@@ -329,9 +341,7 @@ def abstention_counts(outcomes: Sequence[MethodOutcome], low_confidence: float =
     confident_wrong = [
         lv
         for lv in levels
-        if lv.reported
-        and not lv.score.correct
-        and not lv.abstained
+        if lv.score.status == "wrong"
         and lv.confidence is not None
         and lv.confidence >= low_confidence
     ]
@@ -341,12 +351,14 @@ def abstention_counts(outcomes: Sequence[MethodOutcome], low_confidence: float =
     return AbstentionCounts(
         sessions=len(outcomes),
         levels=len(levels),
-        correct=sum(1 for lv in levels if lv.score.correct),
-        wrong=sum(1 for lv in levels if lv.reported and not lv.score.correct),
-        missed=sum(1 for lv in levels if not lv.reported),
+        correct=sum(1 for lv in levels if lv.score.status == "correct"),
+        wrong=sum(1 for lv in levels if lv.score.status == "wrong"),
+        missed=sum(1 for lv in levels if lv.score.status == "missed"),
+        abstained=sum(1 for lv in levels if lv.score.status == "abstained"),
+        false_positives=sum(o.scores.n_false_positives for o in outcomes),
         method_abstained_sessions=sum(1 for o in outcomes if o.method_abstained) if has_method_flag else None,
         abstained_levels=sum(1 for lv in levels if lv.abstained) if has_level_flags else None,
-        correct_abstained=sum(1 for lv in levels if lv.abstained and lv.score.correct)
+        correct_abstained=sum(1 for lv in levels if lv.abstained and lv.score.iou > CORRECT_IOU)
         if has_level_flags
         else None,
         low_confidence=len(low),
@@ -516,14 +528,17 @@ def summary_markdown(study: UnseenStudy) -> str:
 
 
 def abstention_markdown(study: UnseenStudy) -> str:
-    """Per family and method: correct / wrong / missed, abstentions, low confidence, confident wrong."""
+    """Per family and method: correct / abstained / wrong / missed, false positives, abstentions (levels
+    abstained and how many of those overlapped their label, IoU > 0.5), low confidence, confident wrong."""
     headers = (
         "Family",
         "Method",
         "levels",
         "correct",
+        "abstained",
         "wrong",
         "not predicted",
+        "false positives",
         "method abstained (sessions)",
         "levels abstained",
         "of them correct",
@@ -541,8 +556,10 @@ def abstention_markdown(study: UnseenStudy) -> str:
                     METHOD_NAMES[m],
                     c.levels,
                     c.correct,
+                    c.abstained,
                     c.wrong,
                     c.missed,
+                    c.false_positives,
                     _na(c.method_abstained_sessions, c.sessions),
                     _na(c.abstained_levels),
                     _na(c.correct_abstained),
@@ -801,6 +818,37 @@ class UnseenConfig:
         }
 
 
+def recording_parts(plan: SessionPlan, base: SimulationConfig, family: Family) -> dict[str, Any]:
+    """What a simulated recording of the study is made from (its cache key): the planned session (subject,
+    protocol, session seed: how the cohort seed and subject count act on it), the simulation settings
+    (frame size, corruptions) and the family's ranges."""
+    from .. import __version__
+
+    return {
+        "what": "unseen-study recording",
+        "plan": plan,
+        "simulation": base,
+        "family": family.describe(),
+        "randomised": not family.draws_nothing,
+        "spinefuse": __version__,
+    }
+
+
+def _recording(plan: SessionPlan, out: Path, base: SimulationConfig, family: Family) -> Path:
+    """The recording of `plan` under `out`: reused when its cache key (`recording_parts`, beside it) matches,
+    simulated (again) otherwise."""
+    from ..sim.cohort import run_plan
+
+    path = out / plan.relative_path
+
+    def simulate() -> Path:
+        run_plan(plan, out, base, None if family.draws_nothing else family)
+        return path
+
+    stamp = CacheStamp(path, recording_parts(plan, base, family))
+    return cached(stamp, simulate, lambda: path, what=f"{family.name} {plan.session_id}")
+
+
 def run_unseen_study(
     bundle_dir: str | Path,
     config: UnseenConfig | None = None,
@@ -818,7 +866,6 @@ def run_unseen_study(
     from ..analyze import AnalyzeOptions, analyze_session
     from ..fusion.bundle import load_bundle
     from ..sim import get_family, list_families
-    from ..sim.cohort import run_plan
     from ..sim.corruptions import CorruptionRates
     from ..sim.session import SimulationConfig
     from ..train.fusion_study import describe_conditions
@@ -860,9 +907,7 @@ def run_unseen_study(
             for i, plan in enumerate(plans):
                 if progress:
                     progress(f"{name}: simulating and analysing", i, len(plans))
-                path = out / plan.relative_path
-                if not path.is_file():
-                    run_plan(plan, out, base, None if fam.draws_nothing else fam)
+                path = _recording(plan, out, base, fam)
                 start = time.perf_counter()
                 analysis = analyze_session(path, bundle, options)
                 elapsed = time.perf_counter() - start

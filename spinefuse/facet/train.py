@@ -67,7 +67,8 @@ def facet_train_config(quick: bool = False, **overrides: Any) -> CNNTrainConfig:
     """The facet classifier's training settings: ResNet18, random init, otherwise the paper's CNN recipe
     (or `CNNTrainConfig.preset("quick")`); `overrides` on top (e.g. mode='finetune', imagenet=PATH)."""
     base = CNNTrainConfig.preset("quick") if quick else CNNTrainConfig()
-    return replace(base, **({"architecture": "resnet18", "mode": "random"} | overrides))
+    settings: dict[str, Any] = {"architecture": "resnet18", "mode": "random", **overrides}
+    return replace(base, **settings)
 
 
 def _frame_positions_mm(session: Session, t_ns: npt.ArrayLike) -> FloatArray:

@@ -328,7 +328,10 @@ def _scores(analysis: Analysis) -> list[Block]:
         Paragraph(
             "Table IV layout (Tirindelli et al.): the paper's numbers over 5 unseen subjects and 20 levels "
             "beside this one session's. A level is correctly classified when the IoU of its predicted run "
-            f"with its labelled extent exceeds {CORRECT_IOU}; distance: |predicted − labelled centre| [mm]."
+            f"with its labelled extent exceeds {CORRECT_IOU} and it is not abstained; an abstained level "
+            "(below the confidence threshold, or every level of a method that abstained) is not found "
+            "whatever its IoU. Wrong: reported with IoU ≤ 0.5; missed: not predicted; false positives: "
+            "reported levels that are not labelled. Distance: |predicted − labelled centre| [mm]."
         ),
         table_iv(
             {m.name: [m.scores] for m in scored if m.scores},
@@ -348,17 +351,19 @@ def _scores(analysis: Analysis) -> list[Block]:
                     _span(s.labelled_mm),
                     _span(s.predicted_mm),
                     f"{s.iou:.2f}",
-                    "yes" if s.correct else "no",
+                    s.status,
                     mm(s.distance_mm),
                 )
             )
         extra += [
-            f"{m.name}: {p.level} predicted at {mm(p.start_mm)}–{mm(p.end_mm)} mm, not labelled"
+            f"{m.name}: {p.level} predicted at {mm(p.start_mm)}–{mm(p.end_mm)} mm, not labelled ("
+            + ("abstained" if p.level in m.scores.abstained else "a false positive")
+            + ")"
             for p in m.scores.extra_levels
         ]
     out.append(
         Table(
-            ("Method", "Level", "Labelled [mm]", "Predicted [mm]", "IoU", "Correct", "Distance [mm]"),
+            ("Method", "Level", "Labelled [mm]", "Predicted [mm]", "IoU", "Outcome", "Distance [mm]"),
             tuple(rows),
         )
     )
@@ -367,6 +372,8 @@ def _scores(analysis: Analysis) -> list[Block]:
     ks = sorted({k for m in scored if m.scores for k in m.scores.f1})
     metrics = []
     for m in scored:
+        if not m.ran:
+            continue
         assert m.scores is not None
         f1 = m.scores.f1
         metrics.append(

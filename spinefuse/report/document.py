@@ -45,12 +45,16 @@ LEVELS_COLUMNS: tuple[str, ...] = (
     "labelled_end_mm",
     "iou",
     "correct",
+    "outcome",
     "distance_mm",
 )
 """Columns of levels.csv. Predicted columns are empty for a labelled level the method did not predict;
 label columns (`labelled` … `distance_mm`) are empty when the session has no labels, and all but
 `labelled` (false) for a predicted level that is not labelled. `abstained`: the level's confidence is
-below the threshold (reported, not counted as found). `relied_on_*`: share [0, 1] of the level's
+below the threshold (reported, not counted as found). `outcome` (with labels): `correct`, `abstained`,
+`wrong` (reported, IoU ≤ 0.5) or `missed` for a labelled level, `false_positive` for a reported level that
+is not labelled (`abstained` when it was abstained); `correct` is false for an abstained level whatever
+its IoU (`evaluate.levels`). `relied_on_*`: share [0, 1] of the level's
 predicted run where the fusion prediction relied on force / US / either (empty for single inputs)."""
 
 
@@ -249,18 +253,26 @@ def _row(
         "labelled_end_mm": score.labelled_mm[1] if score else None,
         "iou": score.iou if score else None,
         "correct": score.correct if score else None,
+        "outcome": _outcome(pred, score) if labelled else None,
         "distance_mm": score.distance_mm if score else None,
     }
     return row
 
 
+def _outcome(pred: LevelResult | None, score: LevelScore | None) -> str:
+    if score is not None:
+        return score.status
+    return "abstained" if pred is not None and pred.abstained else "false_positive"
+
+
 def levels_rows(analysis: Analysis) -> list[dict[str, Any]]:
     """Rows of levels.csv (`LEVELS_COLUMNS`): per method that ran, per level (L5 … L1) that it predicted or
-    that is labelled. Methods that did not run have no rows (report.json has their reason)."""
+    that is labelled; a method that abstained as a whole has a row (outcome `abstained`) per labelled level.
+    Methods that did not run have no rows (report.json has their reason)."""
     labelled = analysis.labels is not None
     rows: list[dict[str, Any]] = []
     for method in analysis.methods.values():
-        if not method.ran:
+        if not method.ran and method.scores is None:
             continue
         predicted = {lv.level: lv for lv in method.levels}
         scored = {s.level: s for s in method.scores.levels} if method.scores is not None else {}

@@ -64,8 +64,10 @@ def _other_runs(method: MethodResult, edges: Any) -> list[dict[str, Any]]:
 
 def figure_data(analysis: Analysis) -> dict[str, Any]:
     """What `result_figure` draws: signals on the grid [mm], labelled extents, and per method its predicted
-    level segments (`segments`, one per predicted level: exactly `MethodResult.levels`), the other runs of
-    level classes (`other_runs`), the labelled segments beneath (`truth`) or the reason it did not run."""
+    level segments (`segments`, one per predicted level: exactly `MethodResult.levels`, each with whether it
+    was abstained), the other runs of level classes (`other_runs`), the labelled segments beneath (`truth`)
+    or the reason it did not run. Abstained levels are drawn hatched and unfilled, named 'L4?', so that
+    they cannot be taken for found ones."""
     x = analysis.signals.grid.positions_mm
     edges = cell_edges_mm(x)
     labelled = (
@@ -82,7 +84,10 @@ def figure_data(analysis: Analysis) -> dict[str, Any]:
                 "ran": m.ran,
                 "reason": m.reason,
                 "segments": [
-                    _segment(lv.level, lv.start_mm, lv.end_mm, confidence=lv.confidence) for lv in m.levels
+                    _segment(
+                        lv.level, lv.start_mm, lv.end_mm, confidence=lv.confidence, abstained=lv.abstained
+                    )
+                    for lv in m.levels
                 ],
                 "other_runs": _other_runs(m, edges),
                 "truth": labelled if m.ran else [],
@@ -127,6 +132,36 @@ def _bars(ax: Any, segments: list[dict[str, Any]], y: tuple[float, float], alpha
                 fontweight="bold",
                 clip_on=True,
             )
+
+
+ABSTAINED_HATCH = "////"
+
+
+def _abstained_bars(ax: Any, segments: list[dict[str, Any]], y: tuple[float, float]) -> None:
+    """Abstained levels: an outline in the level's colour, hatched, unfilled, named with a '?'."""
+    if not segments:
+        return
+    ax.broken_barh(
+        [(seg["start_mm"], seg["end_mm"] - seg["start_mm"]) for seg in segments],
+        y,
+        facecolors="none",
+        edgecolors=[seg["colour"] for seg in segments],
+        hatch=ABSTAINED_HATCH,
+        linewidth=1.0,
+    )
+    for seg in segments:
+        ax.text(
+            seg["centre_mm"],
+            y[0] + y[1] / 2,
+            f"{seg['level']}?",
+            ha="center",
+            va="center",
+            fontsize=7,
+            color=seg["colour"],
+            fontweight="bold",
+            clip_on=True,
+            bbox={"facecolor": "white", "edgecolor": "none", "pad": 0.5},
+        )
 
 
 def result_figure(analysis: Analysis) -> Figure:
@@ -196,7 +231,8 @@ def result_figure(analysis: Analysis) -> Figure:
             continue
         pred_y = (0.52, 0.43) if m["truth"] else (0.2, 0.6)
         _bars(ax, m["other_runs"], pred_y, 0.3, names=False)
-        _bars(ax, m["segments"], pred_y, 0.9, names=True)
+        _bars(ax, [seg for seg in m["segments"] if not seg["abstained"]], pred_y, 0.9, names=True)
+        _abstained_bars(ax, [seg for seg in m["segments"] if seg["abstained"]], pred_y)
         if not m["segments"]:
             mid = pred_y[0] + pred_y[1] / 2
             ax.text(
@@ -208,6 +244,9 @@ def result_figure(analysis: Analysis) -> Figure:
     axes[-1].set_xlabel("position along the scan [mm]")
     axes[0].set_xlim(*data["x_range_mm"])
     handles = [Patch(color=colour, label=level) for level, colour in LEVEL_COLOURS.items()]
+    handles.append(
+        Patch(facecolor="none", edgecolor="0.3", hatch=ABSTAINED_HATCH, label="abstained (L4?): not found")
+    )
     fig.legend(
         handles=handles,
         loc="lower center",

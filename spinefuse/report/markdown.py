@@ -53,9 +53,10 @@ class TerminalTable(NamedTuple):
 
 
 def terminal_table(analysis: Analysis) -> TerminalTable:
-    """Level × method: the predicted centre [mm]; with labels, '✓ IoU' / '✗ IoU' per labelled level (and a
-    last row of correct levels); '(abstained)' after a level below the confidence threshold. Methods that
-    did not run read 'not run' ('abstained' when their signals carry no vertebral pattern)."""
+    """Level × method: the predicted centre [mm]; with labels, '✓ IoU' / '✗ IoU' per labelled level (an
+    abstained level is never ✓), and last rows of correct levels and of abstained / wrong / missed / false
+    positives; '(abstained)' after a level below the confidence threshold. Methods that did not run read
+    'not run' ('abstained' when their signals carry no vertebral pattern)."""
     labelled = analysis.labels is not None
     methods = list(analysis.methods.values())
     rows: list[list[str]] = []
@@ -79,5 +80,14 @@ def terminal_table(analysis: Analysis) -> TerminalTable:
         rows.append(
             ["correct"]
             + [f"{m.scores.n_correct}/{m.scores.n_levels}" if m.scores else "not run" for m in methods]
+        )
+        rows.append(
+            ["abstained/wrong/missed/false+"]
+            + [
+                f"{m.scores.n_abstained}/{m.scores.n_wrong}/{m.scores.n_missed}/{m.scores.n_false_positives}"
+                if m.scores
+                else "not run"
+                for m in methods
+            ]
         )
     return TerminalTable(["Level", *(m.name for m in methods)], rows)

@@ -23,7 +23,7 @@ import numpy as np
 import numpy.typing as npt
 
 from ..errors import ConfigError
-from ..evaluate.compare import CompareConfig, PairedComparison, fusion_claim
+from ..evaluate.compare import CompareConfig, PairedComparison, adjust_claims, fusion_claim
 from ..evaluate.levels import BACKGROUND, METHOD_NAMES, N_CLASSES, SessionScores, score_session, table_iv
 from ..fsutil import write_atomic
 from ..fusion.localiser import LocaliseConfig, load_localiser
@@ -61,7 +61,7 @@ class FusionStudy:
     levels: LocaliseConfig = field(default_factory=LocaliseConfig)
     """How the levels were decoded, calibrated and abstained."""
     subjects: dict[str, str] = field(default_factory=dict)
-    """Test session → subject (the bootstrap of the paired comparison resamples subjects)."""
+    """Test session → subject (the paired comparison's unit: its test and bootstrap are over subjects)."""
     validation: dict[Variant, dict[int, dict[str, float]]] = field(default_factory=dict)
     """Per variant and seed, the chosen epoch's validation scores: `val_correct` (levels), `val_loss`,
     `best_epoch`. Seeds and bundles are chosen on these, never on the test scores."""
@@ -77,15 +77,28 @@ class FusionStudy:
         return {METHOD_NAMES[v]: CalibrationRecord.concat(by.values()) for v, by in self.calibration.items()}
 
     def comparisons(
-        self, seed: int, config: CompareConfig | None = None
+        self, seed: int, config: CompareConfig | None = None, *, adjust: bool = True
     ) -> tuple[list[PairedComparison], str] | None:
-        """Fusion against each single modality on the test levels of one seed (paired, per level), and
-        the conclusion; None when a variant is missing."""
+        """Fusion against each single modality on the test levels of one seed (paired, over subjects),
+        Holm-adjusted between the two unless `adjust` is False, and the conclusion; None when a variant is
+        missing. `all_comparisons` adjusts over every seed of the study instead."""
         names: tuple[Variant, ...] = ("fusion", "force", "us")
         if any(v not in self.scores or seed not in self.scores[v] for v in names):
             return None
         by_method = {METHOD_NAMES[v]: self.scores[v][seed] for v in names}
-        return fusion_claim(by_method, subjects=self.subjects, config=config)
+        return fusion_claim(by_method, subjects=self.subjects, config=config, adjust=adjust)
+
+    def all_comparisons(
+        self, seeds: Sequence[int], config: CompareConfig | None = None
+    ) -> dict[int, tuple[list[PairedComparison], str]]:
+        """`comparisons` of every seed (those with all three variants), Holm-adjusted together: every
+        comparison the study reports is one of the family."""
+        raw: dict[int, list[PairedComparison]] = {}
+        for seed in seeds:
+            found = self.comparisons(seed, config, adjust=False)
+            if found is not None:
+                raw[seed] = found[0]
+        return adjust_claims(raw)
 
 
 def choose_seed(validation: dict[int, dict[str, float]]) -> int:
@@ -361,14 +374,18 @@ def failures_markdown(study: FusionStudy) -> str:
 
 
 def comparison_caption(config: CompareConfig) -> str:
-    """How the paired comparison was made (the settings that ran)."""
+    """How the paired comparison was made (the settings that ran; `evaluate.compare`)."""
     return (
-        "Each labelled test level is a pair (fusion correct?, single modality correct?). Exact two-sided "
-        "sign test on the discordant pairs; "
-        f"{config.confidence:.0%} bootstrap percentile interval of the difference in levels correct "
-        f"({config.resamples} resamples of whole {config.unit}s, seed {config.seed}); a difference counts "
-        f"as significant when p < {config.alpha:g} and the interval excludes 0. Equal counts are reported "
-        "as ties."
+        "The unit is the test subject: per subject, d = levels fusion classified correctly − levels the "
+        "single modality did, over the subject's sessions (its levels are not independent). Exact two-sided "
+        "sign-flip permutation test of the d (all sign flips up to "
+        f"{config.max_exact_subjects} subjects that differ, else {config.permutations} random flips, seed "
+        f"{config.seed}), the exact sign test over subjects beside it; p-values Holm-adjusted over every "
+        f"comparison of the study. {config.confidence:.0%} bootstrap percentile interval of the difference "
+        f"in levels correct ({config.resamples} resamples of whole subjects, seed {config.seed}). A "
+        f"difference counts as significant when the adjusted p < {config.alpha:g} and the interval excludes "
+        "0. Identical per-level results are reported as ties; with fewer than "
+        f"{config.min_subjects} test subjects no verdict is drawn ('insufficient data')."
     )
 
 
@@ -416,11 +433,7 @@ def write_fusion_study(study: FusionStudy, out: Path, base: FusionTrainConfig, s
             "Reliability diagrams: reliability.png (all seeds pooled).\n\n" + calibration_markdown(study)
         )
     comparisons: dict[str, Any] = {}
-    for seed in seeds:
-        found = study.comparisons(seed)
-        if found is None:
-            continue
-        pairs, conclusion = found
+    for seed, (pairs, conclusion) in study.all_comparisons(seeds).items():
         if not comparisons:
             lines.append(
                 "\n## Fusion against each single modality (paired per test level)\n\n"

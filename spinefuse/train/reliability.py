@@ -25,7 +25,7 @@ import numpy.typing as npt
 
 from ..errors import InputError
 from ..evaluate.calibration import ReliabilityBins, reliability_bins
-from ..evaluate.levels import LEVEL_CLASSES, SessionScores, score_session
+from ..evaluate.levels import CORRECT_IOU, LEVEL_CLASSES, SessionScores, score_session
 from ..fusion.localiser import LocaliseConfig, Localiser, localise
 from ..fusion.sequence import Sequence1D
 from ..notice import SIMULATED
@@ -114,7 +114,10 @@ def evaluate_localiser(
             raise InputError(f"{seq.session_id}: test sequences need labels")
         loc = localise(localiser, seq, reliance=False, config=config)
         assert loc.raw_classes is not None
-        decoded = score_session(loc.classes, seq.positions_mm, seq.labels, session=seq.session_id)
+        declined = [name for name, est in loc.levels.items() if est.abstained]
+        decoded = score_session(
+            loc.classes, seq.positions_mm, seq.labels, session=seq.session_id, abstained=declined
+        )
         scores.append(decoded)
         raw_scores.append(
             score_session(loc.raw_classes, seq.positions_mm, seq.labels, session=seq.session_id)
@@ -124,7 +127,8 @@ def evaluate_localiser(
         parts["sample_before"].append(before.max(axis=0)[keep])
         parts["sample_after"].append(loc.probabilities.max(axis=0)[keep])
         parts["sample_correct"].append((loc.raw_classes == seq.classes)[keep])
-        correct = {s.level: s.correct for s in decoded.levels}
+        # calibration judges whether a level would be right, so abstained levels count by their IoU here
+        correct = {s.level: s.iou > CORRECT_IOU for s in decoded.levels}
         for name, run in loc.runs.items():
             parts["level_before"].append([float(np.mean(before[LEVEL_CLASSES[name], run.start : run.end]))])
             parts["level_after"].append([loc.levels[name].confidence])

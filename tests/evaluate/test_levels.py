@@ -24,7 +24,7 @@ from spinefuse.evaluate import (
     score_session,
     table_iv,
 )
-from spinefuse.evaluate.levels import cell_edges_mm
+from spinefuse.evaluate.levels import abstained_scores, cell_edges_mm, scores_from_dict
 from spinefuse.io.session import Labels, LevelSegment
 
 
@@ -232,15 +232,15 @@ def test_table_iv() -> None:
 
     md = table.to_markdown().splitlines()
     assert md[0].startswith("| Method | Correctly classified (paper) | Correctly classified (ours)")
-    assert md[2] == "| Force | 18/20 | 2/4 | 5.97 ± 5.91 | 3.00 ± 1.63 |"
-    assert md[3] == "| US | 16/20 | 2/4 | 3.22 ± 3.07 | 3.00 ± 1.00 |"
-    assert md[4] == "| Fusion | 20/20 | 4/4 | 3.47 ± 2.78 | 3.00 ± 1.87 |"
-    assert md[5] == "| cnn+state machine | – | 0/2 | – | – |"
+    assert md[2] == "| Force | 18/20 | 2/4 | 5.97 ± 5.91 | 3.00 ± 1.63 | 0 / 1 / 1 | 0 |"
+    assert md[3] == "| US | 16/20 | 2/4 | 3.22 ± 3.07 | 3.00 ± 1.00 | 0 / 0 / 2 | 0 |"
+    assert md[4] == "| Fusion | 20/20 | 4/4 | 3.47 ± 2.78 | 3.00 ± 1.87 | 0 / 0 / 0 | 0 |"
+    assert md[5] == "| cnn+state machine | – | 0/2 | – | – | 0 / 0 / 2 | 0 |"
 
     lines = table.to_csv().splitlines()
     assert lines[0].split(",")[:4] == ["method", "n_sessions", "n_correct", "n_levels"]
-    assert lines[1] == "force,2,2,4,3,3.0,1.632993161855452,18,20,5.97,5.91,decoded"
-    assert lines[4] == "cnn+state machine,1,0,2,0,,,,,,,decoded"
+    assert lines[1] == "force,2,2,4,3,3.0,1.632993161855452,18,20,5.97,5.91,decoded,0,1,1,0"
+    assert lines[4] == "cnn+state machine,1,0,2,0,,,,,,,decoded,0,0,2,0"
     json.dumps(table.to_dict())
 
 
@@ -255,9 +255,9 @@ def test_table_iv_lists_the_raw_argmax_after_each_decoded_row() -> None:
         ("fusion", "raw argmax", 1),
     ]
     md = table.to_markdown().splitlines()
-    assert md[3] == "| Force (raw argmax) | 18/20 | 0/2 | 5.97 ± 5.91 | 9.00 ± 0.00 |"
-    assert md[5] == "| Fusion (raw argmax) | 20/20 | 1/2 | 3.47 ± 2.78 | 4.50 ± 3.50 |"
-    assert table.to_csv().splitlines()[2].endswith(",raw argmax")
+    assert md[3] == "| Force (raw argmax) | 18/20 | 0/2 | 5.97 ± 5.91 | 9.00 ± 0.00 | 0 / 1 / 1 | 0 |"
+    assert md[5] == "| Fusion (raw argmax) | 20/20 | 1/2 | 3.47 ± 2.78 | 4.50 ± 3.50 | 0 / 1 / 0 | 0 |"
+    assert table.to_csv().splitlines()[2].endswith(",raw argmax,0,1,1,0")
     assert table.to_dict()["rows"][1]["decoding"] == "raw argmax"
 
 
@@ -269,3 +269,42 @@ def test_table_iv_from_scored_sessions() -> None:
     row = table_iv({"fusion": [perfect, shifted]}).rows[0]
     assert (row.n_correct, row.n_levels, row.n_distances) == (4, 4, 4)
     assert row.distance_mean_mm == pytest.approx(0.5)  # 0, 0, 2, 0
+
+
+def test_an_abstained_level_that_overlaps_its_label_is_not_found() -> None:
+    """The scoring rule: abstained is not found whatever the IoU; each labelled level has one status; a
+    reported level that is not labelled is a false positive unless it was abstained too."""
+    lab = labels(("L5", 10.0, 20.0), ("L4", 30.0, 40.0), ("L3", 50.0, 60.0), ("L2", 70.0, 80.0))
+    # L5 exact, L4 exact but abstained, L3 shifted to IoU 2/18, L2 never predicted, L1 predicted unlabelled
+    pred = run(100, (1, 10, 20), (2, 30, 40), (3, 58, 68), (5, 85, 95))
+    scores = score_session(pred, grid(100), lab, session="s", abstained=["L4"])
+    by = {s.level: s for s in scores.levels}
+    assert by["L4"].iou == pytest.approx(1.0) and by["L4"].distance_mm == pytest.approx(0.5)
+    assert not by["L4"].correct and by["L4"].abstained
+    assert [s.status for s in scores.levels] == ["correct", "abstained", "wrong", "missed"]
+    assert (scores.n_correct, scores.n_abstained, scores.n_wrong, scores.n_missed) == (1, 1, 1, 1)
+    assert [p.level for p in scores.false_positives] == ["L1"] and scores.n_false_positives == 1
+    assert score_session(pred, grid(100), lab, abstained=["L4", "L1"]).n_false_positives == 0
+    assert score_session(pred, grid(100), lab).n_correct == 2  # without abstention L4 counts
+
+    doc = json.loads(json.dumps(scores.to_dict()))
+    assert (doc["n_correct"], doc["n_abstained"], doc["n_wrong"], doc["n_missed"]) == (1, 1, 1, 1)
+    assert doc["n_false_positives"] == 1 and doc["abstained"] == ["L4"]
+    assert [lv["status"] for lv in doc["levels"]] == ["correct", "abstained", "wrong", "missed"]
+    back = scores_from_dict(doc)
+    assert [s.status for s in back.levels] == [s.status for s in scores.levels]
+    assert back.n_false_positives == 1 and back.abstained == frozenset({"L4"})
+
+    row = table_iv({"fusion": [scores, scores]}).rows[0]
+    counts = (row.n_correct, row.n_abstained, row.n_wrong, row.n_missed, row.n_false_positives)
+    assert counts == (2, 2, 2, 2, 2)
+    assert row.n_levels == 8
+    assert "| 2 / 2 / 2 | 2 |" in table_iv({"fusion": [scores, scores]}).to_markdown()
+
+
+def test_a_method_that_abstained_as_a_whole_has_every_level_abstained() -> None:
+    lab = labels(("L5", 10.0, 20.0), ("L4", 30.0, 40.0))
+    scores = abstained_scores(lab, "s")
+    assert [s.status for s in scores.levels] == ["abstained", "abstained"]
+    assert (scores.n_correct, scores.n_levels, scores.n_false_positives) == (0, 2, 0)
+    assert table_iv({"us": [scores]}).rows[0].n_abstained == 2

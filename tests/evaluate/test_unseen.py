@@ -56,6 +56,10 @@ def _outcome(
     method_abstained: bool | None = None,
 ) -> MethodOutcome:
     flags = abstained if abstained is not None else [None] * len(scores)
+    # as `evaluate.levels.score_session` scores them: an abstained level is never correct
+    scores = [
+        s._replace(abstained=True, correct=False) if a else s for s, a in zip(scores, flags, strict=True)
+    ]
     return MethodOutcome(
         method=method,
         scores=SessionScores(levels=tuple(scores)),
@@ -114,7 +118,8 @@ def test_family_table_counts_and_distances() -> None:
     rows = {r.method: r for r in table.rows}
     assert [r.method for r in table.rows] == ["Force", "US"]
     force, us = rows["Force"], rows["US"]
-    assert (force.n_correct, force.n_levels, force.n_distances) == (4, 6, 5)
+    assert (force.n_correct, force.n_levels, force.n_distances) == (3, 6, 5)  # L4 of s1 abstained
+    assert (force.n_abstained, force.n_wrong, force.n_missed) == (1, 1, 1)
     d = [1.0, 1.0, 2.0, 0.0, 10.0]
     assert force.distance_mean_mm == pytest.approx(np.mean(d))
     assert force.distance_std_mm == pytest.approx(np.std(d))
@@ -124,13 +129,14 @@ def test_family_table_counts_and_distances() -> None:
 def test_abstention_counts_exact() -> None:
     sessions = _sessions(with_flags=True)
     force = abstention_counts([s.methods["force"] for s in sessions], low_confidence=0.5)
-    assert (force.levels, force.correct, force.wrong, force.missed) == (6, 4, 1, 1)
-    assert force.abstained_levels == 1 and force.correct_abstained == 1  # L4 of s1: correct, abstained
+    # L4 of s1 overlaps its label (IoU 0.8) but is abstained: not correct
+    assert (force.levels, force.correct, force.abstained, force.wrong, force.missed) == (6, 3, 1, 1, 1)
+    assert force.abstained_levels == 1 and force.correct_abstained == 1
     assert force.low_confidence == 1  # L4 of s1 at 0.4
     assert force.confident_wrong == 1  # L3 of s2: wrong at 0.9, not abstained
     assert force.method_abstained_sessions == 0 and force.not_run_sessions == 0
     us = abstention_counts([s.methods["us"] for s in sessions], low_confidence=0.5)
-    assert (us.correct, us.wrong, us.missed, us.not_run_sessions) == (2, 1, 3, 1)
+    assert (us.correct, us.abstained, us.wrong, us.missed, us.not_run_sessions) == (2, 1, 0, 3, 1)
     assert us.method_abstained_sessions == 1
     assert us.abstained_levels == 1 and us.correct_abstained == 0
     assert us.confident_wrong == 0  # its wrong level is at 0.3 and abstained
@@ -146,11 +152,11 @@ def test_fields_not_carried_are_na_not_zero() -> None:
     info = BundleInfo("b", "0" * 64, "SIMULATED", ("paper",), "test")
     md = study_markdown(UnseenStudy({"invivo": sessions}, info, {"subjects": 2}))
     row = next(line for line in md.splitlines() if line.startswith("| invivo | Force | 6 |"))
-    assert row.split(" | ")[6:8] == [NA, NA]
+    assert row.split(" | ")[8:10] == [NA, NA]
     assert "SIMULATED" in md
     flagged = study_markdown(UnseenStudy({"invivo": _sessions(True)}, info, {"subjects": 2}))
     row = next(line for line in flagged.splitlines() if line.startswith("| invivo | Force | 6 |"))
-    assert row.split(" | ")[6:8] == ["0/2", "1"]
+    assert row.split(" | ")[3:10] == ["3", "1", "1", "1", "0", "0/2", "1"]
     partial = UnseenStudy({"invivo": sessions}, info, {}, planned=("invivo", "phantom"))
     assert partial.pending() == ["phantom"]
     assert "PARTIAL: not evaluated (yet): phantom." in study_markdown(partial)
@@ -160,8 +166,8 @@ def test_fields_not_carried_are_na_not_zero() -> None:
 def test_findings_follow_the_numbers() -> None:
     info = BundleInfo("b", "0" * 64, "SIMULATED", ("paper",), "test")
     text = findings(UnseenStudy({"invivo": _sessions(True)}, info, {}))
-    assert "On the 1 family its training never used: Force 4/6 (67 %), US 2/6 (33 %)" in text[0]
-    assert "invivo: most levels correct: Force (4/6); fewest: US (2/6)." in text
+    assert "On the 1 family its training never used: Force 3/6 (50 %), US 2/6 (33 %)" in text[0]
+    assert "invivo: most levels correct: Force (3/6); fewest: US (2/6)." in text
 
 
 def test_method_outcome_reads_optional_fields() -> None:

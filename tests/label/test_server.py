@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import os
 import shutil
 import socket
 import threading
@@ -170,15 +171,21 @@ def _chromium() -> tuple[str, str] | None:
     return (browser, driver) if browser and driver else None
 
 
-@pytest.mark.skipif(_chromium() is None, reason="Debian's chromium and chromium-driver are not installed")
 def test_page_in_headless_chromium(served: LabelServer, recording: Path) -> None:
-    """Open the page, drag a level's edge on the plot, save, reload, and read the file."""
+    """Open the page, drag a level's edge on the plot, save, reload, and read the file. Skipped without
+    Debian's chromium and chromium-driver, except under CI=true (.ci/run installs them): there it fails."""
+    found = _chromium()
+    if found is None:
+        missing = "Debian's chromium and chromium-driver are not installed"
+        if os.environ.get("CI") == "true":
+            pytest.fail(f"{missing}; CI must run the real-browser test (.ci/run installs them)")
+        pytest.skip(missing)
     webdriver = pytest.importorskip("selenium.webdriver")
     from selenium.webdriver.common.action_chains import ActionChains
     from selenium.webdriver.common.by import By
     from selenium.webdriver.support.ui import WebDriverWait
 
-    browser, driver_path = _chromium()  # type: ignore[misc]
+    browser, driver_path = found
     options = webdriver.ChromeOptions()
     options.binary_location = browser
     for flag in (

@@ -14,6 +14,7 @@ import pytest
 
 from spinefuse.analyze import Analysis, AnalyzeOptions, analyze_session
 from spinefuse.fusion.bundle import ModelBundle, load_bundle, write_bundle
+from spinefuse.fusion.localiser import LocaliseConfig
 from spinefuse.fusion.sequence import VARIANTS, Variant
 from spinefuse.io import open_session
 from spinefuse.models.checkpoint import save_checkpoint
@@ -31,9 +32,15 @@ PROTOCOL = ScanProtocol(speed_mm_s=40.0)
 """Twice the default speed: ~8 s and ~250 frames for the whole lumbar spine."""
 NETWORK = MSTCNConfig(n_stages=1, n_layers=4, n_maps=8)
 """A tiny localiser: 40 epochs take ~1 s and predict some levels, right and wrong."""
-OPTIONS = AnalyzeOptions(scoring=ScoringConfig(threads=1), signal_check=SignalCheckConfig.preset("off"))
+OPTIONS = AnalyzeOptions(
+    scoring=ScoringConfig(threads=1),
+    signal_check=SignalCheckConfig.preset("off"),
+    levels=LocaliseConfig(abstain_below=0.25),
+)
 """The frame CNN is untrained, so its probability carries no vertebral pattern and US-only would abstain;
-the check is off here so that every method runs and renders (`checked` has it on)."""
+the check is off here so that every method runs and renders (`checked` has it on). The tiny localisers'
+confidences lie at 0.14-0.49: at 0.25 some of their levels are abstained and some reported (at the default
+0.5 every level would be abstained)."""
 
 
 @contextmanager

@@ -35,6 +35,7 @@ def test_figure_data_draws_the_predicted_and_labelled_levels(analysis: Analysis)
         segments = [(s["level"], s["start_mm"], s["end_mm"], s["centre_mm"]) for s in entry["segments"]]
         assert segments == [(lv.level, lv.start_mm, lv.end_mm, lv.centre_mm) for lv in method.levels]
         assert [s["confidence"] for s in entry["segments"]] == [lv.confidence for lv in method.levels]
+        assert [s["abstained"] for s in entry["segments"]] == [lv.abstained for lv in method.levels]
         assert entry["truth"] == data["labelled"]
         # chosen runs plus the other runs are every sample predicted as a level class
         loc = method.localisation
@@ -60,16 +61,28 @@ def test_result_figure_renders_one_row_per_method_on_agg(analysis: Analysis) -> 
     assert fig.axes[-1].get_xlabel() == "position along the scan [mm]"
     assert [ax.get_ylabel() for ax in fig.axes[1:]] == [m.name for m in analysis.methods.values()]
     texts = _texts(fig)
+    n_abstained = 0
     for ax, method in zip(fig.axes[1:], analysis.methods.values(), strict=True):
-        names = [t.get_text() for t in ax.texts]  # predicted levels' names, then the 5 labelled ones
-        expected = [lv.level for lv in method.levels] or ["no level predicted"]
+        names = [t.get_text() for t in ax.texts]  # found levels, abstained ones ('L4?'), the 5 labelled
+        found = [lv.level for lv in method.levels if not lv.abstained]
+        declined = [f"{lv.level}?" for lv in method.levels if lv.abstained]
+        expected = [*found, *declined] or ["no level predicted"]
         assert names == [*expected, "L5", "L4", "L3", "L2", "L1"]
+        n_abstained += len(declined)
+    assert n_abstained > 0  # the fixture has abstained levels to draw
     for ax, entry in zip(fig.axes[1:], figure_data(analysis)["methods"], strict=True):
-        # one bar per segment, each row's bars one collection: faint other runs, predicted, labelled
-        rows = [entry[key] for key in ("other_runs", "segments", "truth") if entry[key]]
+        # one bar per segment, each row's bars one collection: faint other runs, found, abstained, labelled
+        found = [seg for seg in entry["segments"] if not seg["abstained"]]
+        declined = [seg for seg in entry["segments"] if seg["abstained"]]
+        rows = [row for row in (entry["other_runs"], found, declined, entry["truth"]) if row]
         assert [len(c.get_paths()) for c in ax.collections] == [len(row) for row in rows]
         for collection, row in zip(ax.collections, rows, strict=True):
-            colours = [tuple(np.round(c[:3], 3)) for c in collection.get_facecolors()]
+            if row is declined:  # outlined in the level's colour, hatched, not filled
+                assert collection.get_hatch() == "////" and len(collection.get_facecolors()) == 0
+                colours = [tuple(np.round(c[:3], 3)) for c in collection.get_edgecolors()]
+            else:
+                assert not collection.get_hatch()
+                colours = [tuple(np.round(c[:3], 3)) for c in collection.get_facecolors()]
             assert colours == [tuple(np.round(to_rgb(seg["colour"]), 3)) for seg in row]
     assert "S1-10N-40mms (SIMULATED)" in texts
     png = figure_png(analysis)

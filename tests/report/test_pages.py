@@ -52,10 +52,9 @@ def test_markdown_has_banner_levels_scores_and_provenance(analysis: Analysis) ->
     for method in analysis.methods.values():
         assert method.scores is not None
         for s in method.scores.levels:
-            correct = "yes" if s.correct else "no"
             assert (
                 f"| {method.name} | {s.level} | " in md
-                and f"| {s.iou:.2f} | {correct} | {mm(s.distance_mm)} |" in md
+                and f"| {s.iou:.2f} | {s.status} | {mm(s.distance_mm)} |" in md
             )
     assert analysis.input_sha256 in md
     assert analysis.models["frame_cnn"]["weights_sha256"] in md
@@ -174,15 +173,20 @@ def test_html_and_markdown_escape_text(analysis: Analysis) -> None:
 def test_terminal_table(analysis: Analysis, unlabelled: Analysis, no_frames: Analysis) -> None:
     headers, rows = terminal_table(analysis)
     assert headers == ["Level", "Fusion", "Force", "US"]
-    assert [r[0] for r in rows] == ["L5", "L4", "L3", "L2", "L1", "correct"]
+    assert [r[0] for r in rows] == ["L5", "L4", "L3", "L2", "L1", "correct", "abstained/wrong/missed/false+"]
     for j, method in enumerate(analysis.methods.values(), start=1):
         assert method.scores is not None
         abstained = {lv.level for lv in method.levels if lv.abstained}
         for i, s in enumerate(method.scores.levels):
             flag = " (abstained)" if s.level in abstained else ""
             assert rows[i][j] == f"{'✓' if s.correct else '✗'} {s.iou:.2f}{flag}"
-        assert rows[-1][j] == f"{method.scores.n_correct}/5"
+            assert not (s.correct and flag)  # an abstained level is never ✓
+        sc = method.scores
+        assert rows[-2][j] == f"{sc.n_correct}/5"
+        assert rows[-1][j] == f"{sc.n_abstained}/{sc.n_wrong}/{sc.n_missed}/{sc.n_false_positives}"
+        assert sc.n_correct + sc.n_abstained + sc.n_wrong + sc.n_missed == 5
     assert any("✓" in c for r in rows for c in r)
+    assert any("✗" in c and "(abstained)" in c for r in rows for c in r)
 
     headers, rows = terminal_table(unlabelled)
     assert "correct" not in [r[0] for r in rows]

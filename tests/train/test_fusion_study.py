@@ -91,8 +91,9 @@ def test_fusion_study_writes_table_iv_for_each_variant(tmp_path: Path) -> None:
         for p in pairs:
             fusion_correct = doc["sessions"]["fusion"][seed][0]["n_correct"]
             assert p["a_correct"] == fusion_correct and p["n_pairs"] == 5
-            assert p["verdict"] in ("tie", "better", "worse", "no significant difference")
-            assert (p["verdict"] == "tie") == (p["a_correct"] == p["b_correct"])
+            # one test subject: a difference is never a verdict, only identical results are a tie
+            assert p["verdict"] in ("tie", "insufficient data") and p["n_subjects"] == 1
+            assert (p["verdict"] == "tie") == (p["a_only"] == p["b_only"] == 0)
     assert "## Fusion against each single modality (paired per test level)" in text
 
 

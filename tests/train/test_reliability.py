@@ -43,7 +43,8 @@ def test_evaluation_scores_decoded_and_raw_and_records_calibration() -> None:
     side = LocaliserSidecar("fusion", {}, calibration=Calibration(2.0))
     result = evaluate_localiser(Localiser(two_levels_network, "fusion", side, "", Path("x")), [_sequence()])
     decoded, raw = result.scores[0], result.raw_scores[0]
-    assert decoded.n_correct == 2 and raw.n_correct == 2
+    # L4 overlaps its label but its calibrated confidence is below 0.5: abstained, not found (raw: found)
+    assert decoded.n_correct == 1 and decoded.n_abstained == 1 and raw.n_correct == 2
     # the raw argmax calls the sacrum and the end of the scan a gap: frame accuracy 50 %; decoded, the
     # sacrum is background (the gap cannot precede L5), only the end (40 samples) stays a gap
     assert raw.frame_accuracy == pytest.approx(50.0) and decoded.frame_accuracy == pytest.approx(
