@@ -15,10 +15,13 @@ Writes examples/results/compact_cnn_simulated.md (or `--results`).
 from __future__ import annotations
 
 import argparse
+import shlex
+import sys
 import time
 from dataclasses import replace
 from pathlib import Path
 
+from spinefuse.provenance import provenance
 from spinefuse.sim.cohort import CohortSpec, simulate_cohort
 from spinefuse.train.cnn import CNNTrainConfig, evaluate_checkpoint, train_model
 from spinefuse.train.data import FrameSet, balanced, load_frames, read_manifest
@@ -97,6 +100,7 @@ def _write(
     best = max(fitting, key=lambda r: (r[4], -r[3]))
     lines = [
         "# Compact frame CNN for the shipped bundle (SIMULATED)\n",
+        provenance("python examples/compact_cnn_study.py " + shlex.join(sys.argv[1:])).markdown(),
         "**SIMULATED** sessions from spinefuse.sim (one cohort of the 'paper' family: "
         f"{args.subjects} subjects at {', '.join(f'{f:g}' for f in recipe.setpoints_n)} N, "
         f"{', '.join(f'{v:g}' for v in recipe.speeds_mm_s)} mm/s, frames {recipe.frame_size[0]}×"

@@ -29,6 +29,8 @@ from __future__ import annotations
 import argparse
 import json
 import logging
+import shlex
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -40,6 +42,7 @@ from spinefuse.fsutil import CacheStamp, cached
 from spinefuse.io import Labels
 from spinefuse.models.checkpoint import file_sha256, sidecar_of
 from spinefuse.protocol import is_optimal
+from spinefuse.provenance import provenance
 from spinefuse.signals.settings import SignalSettings
 from spinefuse.train.data import read_manifest
 from spinefuse.train.fusion import FusionTrainConfig, Sequence1D
@@ -163,7 +166,8 @@ def main() -> None:
         conditions=data.conditions,
     )
     lines = [
-        "# Fusion against each single modality, paired per level (SIMULATED data)\n",
+        "# Fusion against each single modality, over test subjects (SIMULATED data)\n",
+        provenance("python examples/fusion_claim.py " + shlex.join(sys.argv[1:])).markdown(),
         f"Cohort: {args.manifest} (simulated, corruptions on); frame CNN {args.cnn}; "
         f"signals '{args.signals}'; "
         f"{args.epochs} epochs per run, seeds {list(seeds)}; train {len(data.sequences['train'])} / val "

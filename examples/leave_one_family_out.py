@@ -30,6 +30,8 @@ from __future__ import annotations
 import argparse
 import json
 import logging
+import shlex
+import sys
 from dataclasses import replace
 from functools import partial
 from pathlib import Path
@@ -40,6 +42,7 @@ from spinefuse.evaluate.compare import CompareConfig, PairedComparison, adjust_c
 from spinefuse.evaluate.levels import METHOD_NAMES, table_iv
 from spinefuse.fsutil import CacheStamp, cached
 from spinefuse.fusion.sequence import VARIANTS
+from spinefuse.provenance import provenance
 from spinefuse.sim.cohort import CohortSpec, simulate_cohort
 from spinefuse.train.default import DefaultModelsConfig, TrainedModels, score_models, train_models
 from spinefuse.train.fusion_study import comparison_caption
@@ -75,9 +78,11 @@ def _cohort_parts(family: str, config: DefaultModelsConfig, subjects: int) -> di
     }
 
 
-def _cohort(out: Path, family: str, config: DefaultModelsConfig, subjects: int) -> tuple[Path, str]:
+def _cohort(
+    out: Path, family: str, config: DefaultModelsConfig, subjects: int, folder: str = "cohorts"
+) -> tuple[Path, str]:
     """The family's cohort manifest, simulated unless one made from the same parts is there, and its key."""
-    manifest = out / "cohorts" / family / "cohort.manifest.json"
+    manifest = out / folder / family / "cohort.manifest.json"
     stamp = CacheStamp(manifest, _cohort_parts(family, config, subjects))
     spec = CohortSpec(
         datasets=(2,), subjects={2: subjects}, setpoints_n=config.setpoints_n, speeds_mm_s=config.speeds_mm_s
@@ -149,6 +154,12 @@ def main() -> None:
     parser.add_argument("--out", type=Path, required=True)
     parser.add_argument("--families", default=None, help="comma-separated (default: every family)")
     parser.add_argument("--subjects", type=int, default=3, help="subjects per family (the recipe's 3)")
+    parser.add_argument(
+        "--test-subjects",
+        type=int,
+        default=None,
+        help="subjects of the held-out family's test cohort (default: --subjects; its own cohort otherwise)",
+    )
     parser.add_argument("--fusion-epochs", type=int, default=None)
     parser.add_argument(
         "--hold-out", default=None, help="comma-separated families to hold out in turn (default: each family)"
@@ -172,24 +183,35 @@ def main() -> None:
     manifests = {f: path for f, (path, _) in cohorts.items()}
     compare = CompareConfig(seed=0)
     held_families = _families(args.hold_out) if args.hold_out else families
+    test_subjects = args.test_subjects or args.subjects
+    tests = {
+        f: manifests[f]
+        if test_subjects == args.subjects
+        else _cohort(args.out, f, config, test_subjects, "test-cohorts")[0]
+        for f in held_families
+    }
+    command = "python examples/leave_one_family_out.py " + shlex.join(sys.argv[1:])
     # the Holm family: fusion against force and US for every held-out run and every in-family subset
     planned = 2 * (len(held_families) + (0 if args.no_in_family else len(families)))
     lines = [
         "# Leave one randomisation family out (SIMULATED)\n",
+        provenance(command).markdown(),
         "**SIMULATED**: every session comes from spinefuse.sim; these numbers measure how the recipe "
         "generalises from some simulated families to another, not how it does on people.\n",
-        f"Families: {', '.join(families)}; {args.subjects} subjects each (10 and 15 N, 20 mm/s); recipe "
-        f"{config.cnn.architecture} at {config.cnn.input_size[0]}×{config.cnn.input_size[1]} px, "
+        f"Families: {', '.join(families)}; {args.subjects} subjects each to train on (10 and 15 N, 20 mm/s), "
+        f"{test_subjects} subjects of the held-out family to test on"
+        + (" (a cohort of their own, simulated with the same seed)" if test_subjects != args.subjects else "")
+        + f"; recipe {config.cnn.architecture} at {config.cnn.input_size[0]}×{config.cnn.input_size[1]} px, "
         f"{config.cnn.epochs} CNN epochs, {config.fusion_epochs} localiser epochs, seed {config.seed}. "
-        f"Command: `python examples/leave_one_family_out.py --out <folder> --subjects {args.subjects}"
-        + (f" --hold-out {args.hold_out}" if args.hold_out else "")
-        + (f" --fusion-epochs {args.fusion_epochs}" if args.fusion_epochs else "")
-        + "`.\n",
+        "Levels are scored as `spinefuse analyze` gives them (signal check on; abstained levels are not "
+        "found).\n",
         comparison_caption(compare)
         + f" Holm family: the {planned} comparisons this study plans (those not yet made count as p = 1).\n",
     ]
     doc: dict[str, Any] = {
+        "provenance": provenance(command).to_dict(),
         "families": families,
+        "test_subjects": test_subjects,
         "config": config.to_dict(),
         "compare": compare.to_dict() | {"holm_family_size": planned},
         "held_out": {},
@@ -225,7 +247,7 @@ def main() -> None:
         others = [manifests[f] for f in families if f != held]
         work = args.out / "runs" / f"without-{held}"
         stamp = _models_stamp(work, config, {f: cohorts[f][1] for f in families if f != held})
-        test = manifests[held]
+        test = tests[held]
         trained = cached(
             stamp,
             partial(train_models, others, work, config, test_manifests=[test]),

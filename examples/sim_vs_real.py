@@ -28,6 +28,7 @@ Nothing is tuned to match: the gaps are reported as they are. Writes `examples/f
 from __future__ import annotations
 
 import argparse
+import shlex
 import sys
 import tempfile
 import time
@@ -43,6 +44,8 @@ ROOT = Path(__file__).resolve().parents[1]
 EXTERNAL = ROOT.parent / "shared" / "external" / "spine-us"
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from bmode_vs_real import image_area, read_real  # noqa: E402  (the project's real-frame reader)
+
+from spinefuse.provenance import provenance  # noqa: E402
 
 
 @dataclass
@@ -437,6 +440,8 @@ def main() -> int:
         "each frame (the real capture's mm per px is unknown). Nothing was tuned to match."
     )
     md = table(real, sims, meta)
+    header = provenance("python examples/sim_vs_real.py " + shlex.join(sys.argv[1:])).markdown()
+    md = md.replace("\n\n", "\n\n" + header, 1)  # below the title
     (args.out_dir / "results").mkdir(parents=True, exist_ok=True)
     (args.out_dir / "results" / "sim_vs_real.md").write_text(md)
     figure(real, sims, args.out_dir / "figures" / "sim_vs_real.png")

@@ -497,6 +497,17 @@ def score_session(
     )
 
 
+def missed_scores(labels: Labels, session: str = "") -> SessionScores:
+    """Scores of a method that predicted nothing (it could not run): every labelled lumbar level missed."""
+    return SessionScores(
+        levels=tuple(
+            LevelScore(level, (start, end), None, 0.0, False, None, 0)
+            for level, start, end in lumbar_extents(labels)
+        ),
+        session=session,
+    )
+
+
 def abstained_scores(labels: Labels, session: str = "") -> SessionScores:
     """Scores of a method that abstained as a whole: every labelled lumbar level 'abstained'."""
     return SessionScores(

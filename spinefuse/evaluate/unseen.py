@@ -32,7 +32,7 @@ import os
 import tempfile
 import time
 from collections.abc import Callable, Iterable, Mapping, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, NamedTuple
 
@@ -43,7 +43,9 @@ from ..log import logger
 from ..notice import UNSEEN_STUDY_NOTICE, simulated_title
 from ..paper import SETPOINT_RULE
 from ..progress import StageProgress
+from ..provenance import Provenance, git_commit
 from ..table import Table, markdown_table
+from .compare import CompareConfig, PairedComparison, adjust_claims, fusion_claim
 from .levels import (
     CORRECT_IOU,
     METHOD_NAMES,
@@ -51,7 +53,7 @@ from .levels import (
     SessionScores,
     TableIV,
     TableIVRow,
-    lumbar_extents,
+    missed_scores,
     table_iv,
 )
 
@@ -158,17 +160,6 @@ class SessionOutcome:
             "warnings": list(self.warnings),
             "analysis_s": self.analysis_s,
         }
-
-
-def missed_scores(labels: Labels, session: str = "") -> SessionScores:
-    """Scores of a method that predicted nothing: every labelled lumbar level not predicted."""
-    return SessionScores(
-        levels=tuple(
-            LevelScore(level, (start, end), None, 0.0, False, None, 0)
-            for level, start, end in lumbar_extents(labels)
-        ),
-        session=session,
-    )
 
 
 def _flag(value: Any) -> bool | None:
@@ -716,6 +707,7 @@ def study_markdown(study: UnseenStudy, command: str = "", note: str = "") -> str
     made_by = f", created by `{b.created_by}`" if b.created_by else ""
     lines = [
         f"# {simulated_title('Unseen randomisation families', True)}\n",
+        study_provenance(study, command).markdown(),
         SIMULATED_NOTICE + "\n",
         "## What ran\n",
         f"- Bundle: `{b.root}`, models sha256 `{b.models_sha256}` (weights hashes, architectures and "
@@ -727,8 +719,9 @@ def study_markdown(study: UnseenStudy, command: str = "", note: str = "") -> str
         f"mm/s unless the family draws its own speed), frames {s.get('frame_size')}, cohort seed "
         f"{s.get('seed')} (training seed "
         f"{b.recipe.get('seed', 'not recorded')}); corruptions at the 'paper' rates.",
-        "- Scoring: Table IV (IoU > 0.5 correct; distance over the predicted labelled levels, population "
-        f"std). Low confidence: below {study.low_confidence:g}.",
+        "- Scoring: Table IV (IoU > 0.5 and not abstained: correct; an abstained level is not found; "
+        "distance over the predicted labelled levels, population std). Low confidence: below "
+        f"{study.low_confidence:g}.",
     ]
     if command:
         lines.append(f"- Command: `{command}`")
@@ -745,6 +738,8 @@ def study_markdown(study: UnseenStudy, command: str = "", note: str = "") -> str
         abstention_markdown(study),
         "\n## Force convention and signal checks\n",
         signals_markdown(study),
+        "\n## Fusion against each single modality\n",
+        *claim_markdown(study),
         "\n## Findings (computed from the table above)\n",
         *(f"- {f}" for f in findings(study)),
         "\n## Each family in the paper's Table IV layout\n",
@@ -757,6 +752,59 @@ def study_markdown(study: UnseenStudy, command: str = "", note: str = "") -> str
     return "\n".join(lines) + "\n"
 
 
+def study_claims(
+    study: UnseenStudy, config: CompareConfig | None = None
+) -> dict[str, tuple[list[PairedComparison], str]]:
+    """Per family, fusion against force and against US over its sessions (one per subject: the subject is
+    the unit), Holm-adjusted over every comparison of the study (`evaluate.compare`)."""
+    config = config or CompareConfig()
+    raw: dict[str, list[PairedComparison]] = {}
+    for name, sessions in study.families.items():
+        if not all(m in s.methods for s in sessions for m in METHODS):
+            continue
+        rows = {
+            METHOD_NAMES[m]: [replace(s.methods[m].scores, session=s.session_id) for s in sessions]
+            for m in METHODS
+        }
+        subjects = {s.session_id: s.session_id for s in sessions}
+        raw[name] = fusion_claim(rows, subjects=subjects, config=config, adjust=False)[0]
+    planned = 2 * len(study.planned) if study.planned else None  # a partial study is adjusted for all
+    return adjust_claims(raw, family_size=max(planned or 0, 2 * len(raw)) or None)
+
+
+def claim_markdown(study: UnseenStudy) -> list[str]:
+    """The claim check of every family: a table of verdicts and the sentences behind them."""
+    claims = study_claims(study)
+    if not claims:
+        return ["No family has all three methods.\n"]
+    n = sum(len(pairs) for pairs, _ in claims.values())
+    rows = []
+    sentences = []
+    for name, (pairs, conclusion) in claims.items():
+        cells = [
+            f"{p.verdict} ({p.difference:+d} levels, {p.n_subjects} subjects, Holm p = {p.p_verdict:.2g})"
+            for p in pairs
+        ]
+        rows.append((name, *cells, conclusion))
+        sentences += [f"- {name}: {p.sentence()}" for p in pairs]
+    table = Table.of(("Family", "Fusion vs Force", "Fusion vs US", "Conclusion"), rows)
+    return [
+        "Each family's sessions are one per subject; the comparison is over subjects (exact sign-flip "
+        "permutation test of the per-subject differences in levels correct, bootstrap over subjects, "
+        f"'insufficient data' below {CompareConfig().min_subjects} subjects), Holm-adjusted over the {n} "
+        "comparisons of this study (`spinefuse.evaluate.compare`).\n",
+        markdown_table(table) + "\n",
+        *sentences,
+        "",
+    ]
+
+
+def study_provenance(study: UnseenStudy, command: str) -> Provenance:
+    """The results header of the study (`spinefuse.provenance`): the command, this checkout's commit, the
+    bundle and its models SHA-256."""
+    return Provenance(command, git_commit(), study.bundle.root, study.bundle.models_sha256)
+
+
 def write_study(
     study: UnseenStudy, md_path: str | Path, command: str = "", note: str = ""
 ) -> tuple[Path, Path]:
@@ -764,7 +812,7 @@ def write_study(
     md = Path(md_path)
     md.parent.mkdir(parents=True, exist_ok=True)
     js = md.with_suffix(".json")
-    doc = study.to_dict() | {"command": command, "note": note}
+    doc = {"provenance": study_provenance(study, command).to_dict()} | study.to_dict() | {"note": note}
     for path, content in (
         (md, study_markdown(study, command, note)),
         (js, json.dumps(doc, indent=2, default=str) + "\n"),

@@ -129,13 +129,22 @@ def _force_convention(analysis: Analysis) -> list[Block]:
     if decision is None:
         return []
     rows = tuple(
-        (e.name, _num(e.figure, "+.3g"), e.implies or "undecided", e.strength, e.detail)
+        (
+            e.name,
+            _num(e.figure, "+.3g"),
+            e.implies or "undecided",
+            e.strength,
+            "–" if e.p_value is None else f"{e.p_value:.3g} (5 % threshold {_num(e.null_threshold, '.3g')})",
+            e.detail,
+        )
         for e in decision.evidence
     )
     return [
         Heading(2, "Force convention"),
         Paragraph(f"Along-spine force: {decision.summary()}."),
-        Table(("Evidence", "Figure", "Implies", "Strength", "How it was measured"), rows),
+        Table(
+            ("Evidence", "Figure", "Implies", "Strength", "p against its null", "How it was measured"), rows
+        ),
     ]
 
 

@@ -493,7 +493,7 @@ def force_convention(
     if grid.n >= 10 and np.all(np.isfinite(along_g)) and np.all(np.isfinite(normal_g)):
         rate = 1.0 / grid.step_mm
         band = [band_filter(v - np.mean(v), 1.0 / long, 1.0 / short, rate) for v in (along_g, normal_g)]
-        lag = lag_evidence(band[0], band[1], steady_grid, config)
+        lag = lag_evidence(band[0], band[1], steady_grid, config, step_mm=grid.step_mm)
     else:
         lag = lag_evidence(np.zeros(0), np.zeros(0), np.zeros(0, dtype=bool), config)
     if declared != "auto":

@@ -18,12 +18,31 @@ plus disc ~10 mm; the range `spinefuse.sim.anatomy` draws from, 32–40 mm × 1.
 room below those, 60 mm above the largest adult lumbar spacing for a scan path that crosses the spine at
 an angle.
 
-Thresholds (defaults): band fraction ≥ 0.6, autocorrelation peak ≥ 0.35, ultrasound contrast ≥ 0.05. They
-were set against a null, not against the simulator: white noise low-passed at 1/27, 1/15 and 1/7 cycles/mm
-(the range of cut-offs the filter presets run at 5–20 mm/s) over 150–300 mm passes both periodicity tests
-in 0–10 % of draws (fewer for longer scans), unfiltered white noise in none, while a sinusoid with a period
-of 18 or 36 mm under noise of equal power passes in all. A contrast below 0.05 means the probability moves
-by less than 5 % of its scale between vertebrae and gaps: the CNN does not tell them apart.
+Thresholds (defaults): band fraction ≥ 0.6, autocorrelation peak ≥ 0.35, ultrasound contrast ≥ 0.05. The
+two pattern thresholds are set at a 5 % false-positive rate against nulls, not against the simulator
+(`signals.nulls`, `examples/signal_thresholds.py`, `examples/results/signal_thresholds.md`). Both figures
+are functions of the power spectrum alone, so a phase-randomised copy of a signal always gets the signal's
+verdict and cannot be its null; each threshold is set against noise whose spectrum is that of a signal
+without a vertebral pattern:
+
+* the band fraction against **red noise** (AR(1), φ 0.8-0.98, 150-300 mm), the null it rejects: derived
+  0.63 at 5 %; 0.6 kept (6.3 % on red noise alone, 0.3 % for the whole check). It cannot reject noise
+  the filters have already confined to vertebral wavelengths: white noise through the default
+  `authors-code` chain has a band fraction ≥ 0.6 in 35 % of draws.
+* the autocorrelation peak against **filter-chain noise** (white noise through the default chain at
+  5-40 mm/s, 150-300 mm), such that the whole check passes it at 5 %: derived 0.34; 0.35 kept (4.7 %
+  [4.5, 5.0] pooled). The rate is pooled over scan lengths and speeds: short force scans at 10-20 mm/s,
+  whose chain keeps mostly vertebral wavelengths (13-67 mm at 10 mm/s), pass in up to 24 % (150 mm at
+  10 mm/s), scans at 5 or 40 mm/s in under 2 %.
+* white noise passes in none of 4000 draws.
+
+Neither figure can tell a vertebral pattern from narrowband noise inside the band (a controller
+oscillation, a periodic artefact) or from any other periodic pattern. Detection power of the defaults on
+synthetic bump trains (25-45 mm apart, 150-250 mm) through the default chains, with filter-chain noise at
+an RMS signal-to-noise ratio of 0 / 0.5 / 1 / 2 / 4: 0.06 / 0.08 / 0.35 / 0.77 / 0.85 (0.97-1.00 at
+SNR 2 at 10-20 mm/s; low at 40 mm/s, where the chain's low-pass erases a 25-45 mm pattern). The contrast
+threshold is a least effect size, not a test: a contrast below 0.05 means the probability moves by less
+than 5 % of its scale between vertebrae and gaps, and the CNN does not tell them apart.
 """
 
 from __future__ import annotations
@@ -57,14 +76,24 @@ class SignalCheckConfig:
     band_mm: tuple[float, float] = (15.0, 60.0)
     """Wavelengths [mm] of the vertebral band along the spine (shortest, longest)."""
     min_band_fraction: float = 0.6
-    """Least share [0, 1] of the signal's power inside the band."""
+    """Least share [0, 1] of the signal's power inside the band. Set at a 5 % false-positive rate against
+    red noise (AR(1); derived 0.63, whose rate 0.6 matches within 1.3 points: module docstring)."""
     min_autocorrelation: float = 0.35
-    """Least normalised autocorrelation [-1, 1] at the dominant period."""
+    """Least normalised autocorrelation [-1, 1] at the dominant period. Set so that white noise through
+    the default filter chain (5-40 mm/s, 150-300 mm, pooled) passes the whole check at 5 % (derived 0.34)."""
     min_contrast: float = 0.05
-    """Least robust range (5th–95th percentile) of the ultrasound probability [0, 1]."""
+    """Least robust range (5th–95th percentile) of the ultrasound probability [0, 1]: an effect size, not
+    set against a null."""
     contrast_percentiles: tuple[float, float] = (5.0, 95.0)
 
     PRESETS: ClassVar[tuple[str, ...]] = ("default", "off")
+    FALSE_POSITIVE_RATE: ClassVar[float] = 0.05
+    """The rate the default pattern thresholds were set at (`signals.nulls.derive_check_thresholds`)."""
+    NULLS: ClassVar[dict[str, str]] = {
+        "min_band_fraction": "red noise, AR(1) φ 0.8-0.98, 150-300 mm",
+        "min_autocorrelation": "white noise through the default authors-code chain, 5-40 mm/s, 150-300 mm",
+    }
+    """The null each pattern threshold was set against."""
 
     def __post_init__(self) -> None:
         lo, hi = self.band_mm
@@ -184,6 +213,22 @@ def autocorrelation_peak(
             shift = 0.5 * (a - c) / curve if curve < 0 else 0.0
             best = (float(b), float((k + shift) * step_mm))
     return best
+
+
+def pattern_statistics(
+    values: npt.ArrayLike, step_mm: float, band_mm: tuple[float, float] = (15.0, 60.0)
+) -> tuple[float, float, float | None]:
+    """(band fraction, autocorrelation peak, dominant period [mm] or None) of an equally spaced, finite
+    signal with its linear trend removed, as `check_signal` measures them (0, 0, None for a flat one):
+    what `signals.nulls` computes on surrogate signals."""
+    x = np.asarray(values, dtype=np.float64).ravel()
+    if x.size < 4:
+        return 0.0, 0.0, None
+    d = _detrended(x)
+    if float(np.std(d)) <= 1e-9 * max(1.0, float(np.max(np.abs(x)))):
+        return 0.0, 0.0, None
+    peak, period = autocorrelation_peak(d, step_mm, band_mm)
+    return band_fraction(d, step_mm, band_mm), peak, period
 
 
 def check_signal(

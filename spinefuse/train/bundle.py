@@ -8,7 +8,9 @@ From a cohort manifest (data_schema/cohort_manifest.schema.json) whose sessions 
    fold's model at its last epoch on the fold's own subjects: no epoch is picked on the fold it reports);
 3. the frame CNN for the bundle: trained on the train subjects, its epoch chosen on the val subjects;
 4. the force-only, US-only and fusion localisers on the signals the new CNN makes, epochs chosen on val;
-5. held-out scores on the test subjects (frame accuracy, levels correct per method) into bundle.json.
+5. held-out scores on the test subjects into bundle.json: frame accuracy, and per method the levels correct /
+   abstained / wrong / missed with every test recording run through `analyze` with its defaults
+   (`train.heldout`), as a user would.
 
 Resumable: the work lives in `<out>.building/` beside the target until the bundle is complete; every
 finished stage is recorded in its `stages.json` with the recipe's hash, and a rerun with the same recipe
@@ -45,6 +47,7 @@ from .cnn import CNNTrainConfig, evaluate_checkpoint, train_model
 from .data import Manifest, ManifestSession, balanced, load_frames, read_manifest, subject_folds
 from .default import check_bundle_target
 from .fusion import FusionTrainConfig, session_sequence, train_fusion
+from .heldout import SCORED_BY, TestRecording, pipeline_scores, summary, training_bundle
 from .reliability import evaluate_localiser
 
 MIN_TRAIN_SUBJECTS = 1
@@ -264,10 +267,12 @@ def train_bundle(
 
     localisers: dict[Variant, Path] = {}
     held_out: dict[str, Any] = {}
+    retrained = False
     for variant in VARIANTS:
         path = work / f"{variant}.safetensors"
         result = stages.get(variant)
         if result is None or not path.is_file():
+            retrained = True
             fusion_run = train_fusion(
                 seqs["train"],
                 seqs["val"],
@@ -279,16 +284,18 @@ def train_bundle(
             )
             assert fusion_run.checkpoint is not None
             evaluation = evaluate_localiser(load_localiser(fusion_run.checkpoint), seqs["test"])
-            result = {
-                "best_epoch": fusion_run.best_epoch,
-                "correct_levels": sum(s.n_correct for s in evaluation.scores),
-                "raw_correct_levels": sum(s.n_correct for s in evaluation.raw_scores),
-                "levels": sum(s.n_levels for s in evaluation.scores),
-                "calibration": evaluation.calibration.summary(),
-            }
+            result = {"best_epoch": fusion_run.best_epoch, "calibration": evaluation.calibration.summary()}
             stages.finish(variant, result)
         localisers[variant] = work / variant
         held_out[variant] = result
+    scored = None if retrained else stages.get("held_out_levels")
+    if scored is None:  # the published level scores: the test recordings through `analyze`, as users run it
+        bundle = training_bundle(work, cnn_path, localisers, config.signals, simulated=simulated)
+        tests = [TestRecording(e.path, e.session_id, e.subject_id) for e in entries["test"]]
+        found = pipeline_scores(bundle, tests, progress=report)
+        scored = {v: summary(found.decoded[v], found.raw[v]) for v in found.decoded}
+        stages.finish("held_out_levels", scored)
+    held_out = {v: scored[v] | doc for v, doc in held_out.items()}
 
     bundle_json = write_bundle(
         work,
@@ -305,7 +312,11 @@ def train_bundle(
             "sessions": {part: [s.session_id for s in v] for part, v in entries.items()},
             "left_out": skipped,
             "frame_cnn_cv": cv,
-            "held_out": {"frame_cnn_accuracy": frame_cnn["test_accuracy"], "localisers": held_out},
+            "held_out": {
+                "frame_cnn_accuracy": frame_cnn["test_accuracy"],
+                "scored_by": SCORED_BY,
+                "localisers": held_out,
+            },
         },
         created_by="spinefuse train bundle",
         ranges=ranges_of_sessions(s.path for s in entries["train"]),

@@ -23,8 +23,6 @@ from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import Any, NamedTuple
 
-import numpy as np
-
 from .. import __version__
 from ..errors import ConfigError
 from ..evaluate.levels import METHOD_NAMES, SessionScores
@@ -40,6 +38,7 @@ from ..signals.settings import SignalSettings
 from .cnn import CNNTrainConfig, evaluate_checkpoint, train_model
 from .data import ManifestSession, balanced, load_frames, read_manifest
 from .fusion import FusionTrainConfig, session_sequence, train_fusion
+from .heldout import SCORED_BY, TestRecording, pipeline_scores, summary, training_bundle
 from .reliability import LocaliserEvaluation, evaluate_localiser
 
 
@@ -161,25 +160,35 @@ def check_bundle_target(out: Path) -> None:
         )
 
 
-def _build(work: Path, config: DefaultModelsConfig, report: StageProgress) -> Path:
-    """Everything of the bundle inside `work`; returns bundle.json's path."""
+def recipe_cohort(
+    config: DefaultModelsConfig,
+    family: str,
+    subjects: int,
+    out_dir: Path,
+    progress: StageProgress | None = None,
+) -> Path:
+    """The recipe's SIMULATED Dataset-2-like cohort of one family in `out_dir` (deterministic for the
+    recipe's seed: the same sessions every time); returns its manifest's path."""
     from ..sim.cohort import CohortSpec, simulate_cohort
 
+    spec = CohortSpec(
+        datasets=(2,), subjects={2: subjects}, setpoints_n=config.setpoints_n, speeds_mm_s=config.speeds_mm_s
+    )
+    return simulate_cohort(
+        out_dir,
+        spec=spec,
+        seed=config.seed,
+        frame_size=config.frame_size,
+        progress=None if progress is None else lambda d, t: progress(f"simulating sessions ({family})", d, t),
+        family=family,
+    )
+
+
+def _build(work: Path, config: DefaultModelsConfig, report: StageProgress) -> Path:
+    """Everything of the bundle inside `work`; returns bundle.json's path."""
+
     def cohort(family: str, subjects: int) -> Path:
-        spec = CohortSpec(
-            datasets=(2,),
-            subjects={2: subjects},
-            setpoints_n=config.setpoints_n,
-            speeds_mm_s=config.speeds_mm_s,
-        )
-        return simulate_cohort(
-            work / "cohort" / family,
-            spec=spec,
-            seed=config.seed,
-            frame_size=config.frame_size,
-            progress=lambda d, t: report(f"simulating sessions ({family})", d, t),
-            family=family,
-        )
+        return recipe_cohort(config, family, subjects, work / "cohort" / family, report)
 
     manifests = [cohort(f, config.subjects) for f in config.families]
     trained = train_models(manifests, work, config, report)
@@ -218,10 +227,7 @@ def _per_family(trained: TrainedModels, family: str) -> dict[str, Any]:
     out: dict[str, Any] = {}
     for variant, scores in trained.test_scores.items():
         mine = [s for s in scores if s.session.startswith(f"{family}/")]
-        out[variant] = {
-            "correct_levels": sum(s.n_correct for s in mine),
-            "levels": sum(s.n_levels for s in mine),
-        }
+        out[variant] = summary(mine)
     return out
 
 
@@ -283,18 +289,6 @@ def _sequences(
 def _evaluate(path: Path, seqs: Sequence[Sequence1D]) -> LocaliserEvaluation:
     """Levels decoded under the anatomical order (and the raw argmax) with calibration, as analyze runs."""
     return evaluate_localiser(load_localiser(path), seqs)
-
-
-def _summary(result: LocaliserEvaluation) -> dict[str, Any]:
-    distances = [d for s in result.scores for d in s.distances_mm]
-    return {
-        "correct_levels": sum(s.n_correct for s in result.scores),
-        "raw_correct_levels": sum(s.n_correct for s in result.raw_scores),
-        "levels": sum(s.n_levels for s in result.scores),
-        "distance_mean_mm": float(np.mean(distances)) if distances else None,
-        "distance_std_mm": float(np.std(distances)) if distances else None,
-        "calibration": result.calibration.summary(),
-    }
 
 
 def train_models(
@@ -392,7 +386,11 @@ def score_models(
     *,
     entries: Sequence[ManifestSession] | None = None,
 ) -> ScoredModels:
-    """Frame accuracy and level scores of `trained` on every session of `manifests` (or on `entries`)."""
+    """Frame accuracy and level scores of `trained` on every session of `manifests` (or on `entries`).
+
+    Level scores come from `analyze_session` with its defaults (`train.heldout`): what a user gets from
+    `spinefuse analyze` on those recordings. Calibration (reliability, ECE) is measured on the localisers'
+    input sequences (`train.reliability`)."""
     say = report or (lambda _s, _d, _t: None)
     chosen = list(entries) if entries is not None else _entries(manifests, ("all",))[0]["all"]
     frames = balanced(
@@ -400,16 +398,24 @@ def score_models(
     )
     cnn_test = evaluate_checkpoint(trained.frame_cnn, frames)
     seqs = _sequences(chosen, load_frame_model(trained.frame_cnn), config, say)
-    results = {v: _evaluate(path, seqs) for v, path in trained.localisers.items()}
-    scores = {v: r.scores for v, r in results.items()}
+    calibration = {v: _evaluate(path, seqs).calibration for v, path in trained.localisers.items()}
+    bundle = training_bundle(
+        trained.frame_cnn.parent, trained.frame_cnn, trained.localisers, config.signals, simulated=True
+    )
+    recordings = [TestRecording(e.path, e.session_id, e.subject_id) for e in chosen]
+    scored = pipeline_scores(bundle, recordings, progress=say)
     held_out = {
         "note": f"{SIMULATED} test subjects, never seen in training or in any choice (epochs are chosen on "
         "the validation subjects)",
+        "scored_by": SCORED_BY,
         "frame_cnn_accuracy": cnn_test["accuracy"],
         "frame_cnn_frames": cnn_test["n"],
-        "localisers": {v: _summary(r) for v, r in results.items()},
+        "localisers": {
+            v: summary(scored.decoded[v], scored.raw[v]) | {"calibration": calibration[v].summary()}
+            for v in trained.localisers
+        },
     }
-    return ScoredModels(held_out, scores, {s.session_id: s.subject_id for s in seqs})
+    return ScoredModels(held_out, scored.decoded, {e.session_id: e.subject_id for e in chosen})
 
 
 def _torch_version() -> str:

@@ -26,6 +26,7 @@ from spinefuse.evaluate.unseen import (
     missed_scores,
     optimal_plans,
     run_unseen_study,
+    study_claims,
     study_markdown,
     true_convention,
 )
@@ -264,3 +265,40 @@ def test_session_outcome_leaves_out_methods_the_bundle_lacks() -> None:
     assert list(out.methods) == ["fusion"] and out.methods["fusion"].scores.n_correct == 1
     assert out.convention == ConventionOutcome("reaction", None, None, None)
     assert out.informative is None and out.warnings == ("w",)
+
+
+def _claim_study(n_subjects: int) -> UnseenStudy:
+    """`n_subjects` sessions (one per subject): fusion and US get all three levels, force misses L3."""
+    lab = [(10.0, 20.0), (40.0, 50.0), (70.0, 80.0)]
+    right = [_score(lv, lab[i], lab[i], 1.0) for i, lv in enumerate(("L5", "L4", "L3"))]
+    force = [*right[:2], _score("L3", lab[2], None, 0)]
+    sessions = [
+        SessionOutcome(
+            "invivo",
+            f"S{k}",
+            "",
+            {
+                "force": _outcome("force", force, [0.9, 0.9, None], None),
+                "us": _outcome("us", right, [0.9] * 3, None),
+                "fusion": _outcome("fusion", right, [0.9] * 3, None),
+            },
+        )
+        for k in range(n_subjects)
+    ]
+    info = BundleInfo("b", "0" * 64, "SIMULATED", ("paper",), "test")
+    return UnseenStudy({"invivo": sessions}, info, {"subjects": n_subjects})
+
+
+def test_the_claim_check_is_over_subjects_and_holm_adjusted() -> None:
+    # 6 subjects each +1 for fusion over force: exact p = 2/64; Holm over the study's 2 comparisons doubles it
+    pairs, _ = study_claims(_claim_study(6))["invivo"]
+    vs_force, vs_us = pairs
+    assert vs_force.p_value == pytest.approx(2 / 64) and vs_force.p_adjusted == pytest.approx(4 / 64)
+    assert vs_force.verdict == "no significant difference" and vs_us.verdict == "tie"
+    pairs, conclusion = study_claims(_claim_study(7))["invivo"]
+    assert pairs[0].p_adjusted == pytest.approx(4 / 128) and pairs[0].verdict == "better"
+    assert pairs[0].n_subjects == 7 and pairs[0].difference == 7
+    assert "better against Force" in conclusion and "tie against US" in conclusion
+    assert study_claims(_claim_study(4))["invivo"][0][0].verdict == "insufficient data"
+    md = study_markdown(_claim_study(7))
+    assert "| invivo | better (+7 levels, 7 subjects, Holm p = 0.031) | tie" in md

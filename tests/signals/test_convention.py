@@ -276,3 +276,61 @@ def test_decide_combines_scores() -> None:
     assert check_choice("auto") == "auto"
     with pytest.raises(ConfigError):
         check_choice("both")
+
+
+# ------------------------------------------------------------------------- nulls and verification
+
+
+def test_lag_evidence_is_tested_against_circular_shifts() -> None:
+    """The lag's verdict comes from the recording's own null; its p-value and 5 % threshold are recorded.
+    Unrelated band-limited forces with a large |r| by chance stay undecided."""
+    from spinefuse.signals.nulls import Chain, chain_noise
+
+    config = ConventionConfig()
+    rng = np.random.default_rng(4)
+    s = np.arange(260.0)
+    gaps = np.cumsum(36.0 * (1 + 0.08 * rng.standard_normal(12)))
+    slope = np.sum([np.exp(-0.5 * ((s - g) / 6.0) ** 2) * (s - g) for g in gaps], axis=0)  # irregular
+    steady = np.ones(s.size, dtype=bool)
+    related = lag_evidence(-slope, slope + 0.2 * rng.standard_normal(s.size), steady, config)
+    assert related.strength == "strong" and related.implies == "reaction"
+    assert related.p_value is not None and related.p_value <= config.strong_fpr
+    assert related.null_threshold is not None and related.null_threshold < abs(related.figure)
+    assert related.to_dict()["null"].startswith("circular shifts")
+    chain = Chain("band", 1 / 15.0, 1 / 80.0)
+    a, b = chain_noise(260, 2, chain, seed=1)
+    unrelated = lag_evidence(a, b, steady, config)
+    assert unrelated.p_value is not None and unrelated.p_value > config.fpr
+    assert unrelated.strength == "none" and unrelated.implies is None
+    short = lag_evidence(a[:30], b[:30], steady[:30], config)
+    assert short.strength == "none" and "too short" in short.detail
+    with pytest.raises(ConfigError):
+        ConventionConfig(fpr=0.01, strong_fpr=0.05)
+
+
+def test_a_decision_is_unverified_without_a_ground_truth() -> None:
+    strong_r = Evidence("lag", -0.9, "", "reaction", "strong", "")
+    decision = decide((strong_r,))
+    assert not decision.verified and decision.verification == "unverified" and decision.truth is None
+    assert "unverified" in decision.summary() and "physical model" in decision.evidence_basis
+    doc = decision.to_dict()
+    assert doc["verified"] is False and doc["verification"] == "unverified" and doc["truth"] is None
+    assert doc["evidence_basis"] == decision.evidence_basis
+    assert decision.with_truth("reaction").verified
+    wrong = decision.with_truth("applied")
+    assert not wrong.verified and wrong.verification == "contradicted" and "contradicted" in wrong.summary()
+    assert decide((strong_r,), "applied", "option").evidence_basis == "a declaration"
+    with pytest.raises(ConfigError):
+        decision.with_truth("sideways")  # type: ignore[arg-type]
+
+
+def test_the_real_scan_decision_is_unverified(external: Path) -> None:
+    """The real robotic scan has no label of its sensor's convention: the decision (applied, from the
+    lag) rests on a physical model and says so."""
+    session = open_session(external / "spine-us" / "Move_thread_output0.csv")
+    decision = session_force_convention(session, SignalSettings().force)
+    assert decision.decision == "applied" and decision.source == "evidence"
+    assert not decision.verified and decision.verification == "unverified"
+    assert "unverified" in decision.summary() and decision.to_dict()["verified"] is False
+    lag = next(e for e in decision.evidence if e.name == "lag")
+    assert lag.p_value is not None and lag.p_value <= ConventionConfig().fpr

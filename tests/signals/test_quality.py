@@ -126,3 +126,14 @@ def test_config_presets_and_validation() -> None:
         SignalCheckConfig(band_mm=(60.0, 15.0))
     with pytest.raises(ConfigError, match="min_autocorrelation"):
         SignalCheckConfig(min_autocorrelation=2.0)
+
+
+def test_pattern_statistics_are_the_checks_figures() -> None:
+    """What `signals.nulls` measures on surrogates is what the check measures on a signal."""
+    from spinefuse.signals.quality import pattern_statistics
+
+    x = _vertebrae(30.0, noise=0.5, seed=4)
+    q = check_signal(x, 1.0, "force")
+    bf, ac, period = pattern_statistics(x, 1.0)
+    assert (bf, ac, period) == (q.band_fraction, q.autocorrelation, q.dominant_period_mm)
+    assert pattern_statistics(np.full(50, 0.3), 1.0) == (0.0, 0.0, None)

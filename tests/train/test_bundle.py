@@ -122,7 +122,11 @@ def test_bundle_trains_analyses_and_resumes(cohort: Path, tmp_path: Path) -> Non
     for v in ("fusion", "force", "us"):  # decoded and raw argmax, and calibration on the test subjects
         assert 0 <= held[v]["raw_correct_levels"] <= n_test_levels
         assert held[v]["calibration"]["temperature"] > 0 and held[v]["calibration"]["n_samples"] > 0
-    assert trained["held_out"]["localisers"]["force"] == stages["force"]
+    force = trained["held_out"]["localisers"]["force"]
+    assert {k: force[k] for k in stages["force"]} == stages["force"]  # the finished stage, not retrained
+    assert "analyze" in trained["held_out"]["scored_by"]
+    counts = [force[f"{k}_levels"] for k in ("correct", "abstained", "wrong", "missed")]
+    assert sum(counts) == n_test_levels
 
     bundle = load_bundle(out)
     ranges = bundle.trained_ranges  # measured on the training subjects' recordings

@@ -154,3 +154,48 @@ def test_no_folder_means_the_default_models_folder(tmp_path: Path, monkeypatch: 
     with pytest.raises(ConfigError, match=rf"{target.name}.*is not a spinefuse model bundle"):
         train_default_models(None, DefaultModelsConfig(subjects=3))
     assert [p.name for p in tmp_path.iterdir()] == ["models"] and (target / "notes.txt").read_text() == "mine"
+
+
+def test_published_scores_are_what_analyze_gives(
+    tiny_bundle: Path, tiny_recipe: DefaultModelsConfig, tmp_path: Path
+) -> None:
+    """bundle.json's held-out level scores, recomputed the way a user gets them: the recipe's test
+    recordings simulated again and each run through `analyze_session` (defaults, signal check on) with the
+    bundle loaded from disk."""
+    from spinefuse.analyze import AnalyzeOptions, analyze_session
+    from spinefuse.train.default import _entries, recipe_cohort
+
+    held = json.loads((tiny_bundle / "bundle.json").read_text())["trained_on"]["held_out"]
+    assert "analyze" in held["scored_by"] and "signal check on" in held["scored_by"]
+    manifest = recipe_cohort(tiny_recipe, "paper", tiny_recipe.subjects, tmp_path / "paper")
+    tests = _entries([manifest], ("test",))[0]["test"]
+    assert [t.session_id for t in tests] == held_sessions(tiny_bundle)
+    bundle = load_bundle(tiny_bundle)
+    totals: dict[str, dict[str, int]] = {}
+    distances: dict[str, list[float]] = {}
+    for entry in tests:
+        analysis = analyze_session(entry.path, bundle, AnalyzeOptions())
+        for variant, method in analysis.methods.items():
+            assert method.scores is not None or not method.ran
+            t = totals.setdefault(variant, {"correct": 0, "abstained": 0, "levels": 0})
+            if method.scores is not None:
+                t["correct"] += method.scores.n_correct
+                t["abstained"] += method.scores.n_abstained
+                distances.setdefault(variant, []).extend(method.scores.distances_mm)
+            t["levels"] += 5
+    for variant, doc in held["localisers"].items():
+        t = totals[variant]
+        assert (doc["correct_levels"], doc["abstained_levels"], doc["levels"]) == (
+            t["correct"],
+            t["abstained"],
+            t["levels"],
+        ), variant
+        mine = distances.get(variant, [])
+        assert doc["distance_mean_mm"] == (pytest.approx(sum(mine) / len(mine)) if mine else None), variant
+        assert doc["correct_levels"] + doc["abstained_levels"] + doc["wrong_levels"] + doc[
+            "missed_levels"
+        ] == doc["levels"]
+
+
+def held_sessions(bundle_dir: Path) -> list[str]:
+    return list(json.loads((bundle_dir / "bundle.json").read_text())["trained_on"]["sessions"]["test"])
