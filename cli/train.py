@@ -198,7 +198,11 @@ def default_cmd(
     console.print(f"families trained on: {', '.join(trained_on['families'])}")
     console.print(f"held-out frame CNN accuracy: {held_out['frame_cnn_accuracy']:.3f}")
     for variant, r in held_out["localisers"].items():
-        console.print(f"held-out {variant}: {r['correct_levels']}/{r['levels']} levels correctly classified")
+        console.print(
+            f"held-out {variant}: {r['correct_levels']}/{r['levels']} levels correctly classified "
+            f"({r.get('abstained_levels', 0)} abstained, {r.get('wrong_levels', 0)} wrong, "
+            f"{r.get('missed_levels', 0)} missed)"
+        )
     for family, doc in trained_on["held_out_by_family"].items():
         if "test" in doc:
             counts = ", ".join(

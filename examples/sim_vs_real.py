@@ -441,7 +441,7 @@ def main() -> int:
     )
     md = table(real, sims, meta)
     header = provenance("python examples/sim_vs_real.py " + shlex.join(sys.argv[1:])).markdown()
-    md = md.replace("\n\n", "\n\n" + header, 1)  # below the title
+    md = md.replace("\n\n", "\n\n" + header + "\n", 1)  # below the title
     (args.out_dir / "results").mkdir(parents=True, exist_ok=True)
     (args.out_dir / "results" / "sim_vs_real.md").write_text(md)
     figure(real, sims, args.out_dir / "figures" / "sim_vs_real.png")

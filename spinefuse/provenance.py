@@ -42,7 +42,7 @@ class Provenance(NamedTuple):
         lines = [f"> Command: `{self.command}`", f"> Commit: {self.commit}", f"> Bundle: {bundle}"]
         if self.historical:
             lines.append(f"> Historical: {self.historical}")
-        return "\n".join(lines) + "\n\n"
+        return "\n".join(lines) + "\n"
 
     def to_dict(self) -> dict[str, Any]:
         return self._asdict()

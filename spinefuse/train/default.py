@@ -15,6 +15,7 @@ other settings, and pass `--models`.
 
 from __future__ import annotations
 
+import json
 import os
 import shutil
 import tempfile
@@ -224,11 +225,53 @@ def _build(work: Path, config: DefaultModelsConfig, report: StageProgress) -> Pa
 
 def _per_family(trained: TrainedModels, family: str) -> dict[str, Any]:
     """Held-out scores of the test sessions of one training family (ids carry the family's folder)."""
-    out: dict[str, Any] = {}
-    for variant, scores in trained.test_scores.items():
-        mine = [s for s in scores if s.session.startswith(f"{family}/")]
-        out[variant] = summary(mine)
-    return out
+    return _family_scores(trained.test_scores, family)
+
+
+def _family_scores(test_scores: dict[Variant, list[SessionScores]], family: str) -> dict[str, Any]:
+    return {
+        variant: summary([s for s in scores if s.session.startswith(f"{family}/")])
+        for variant, scores in test_scores.items()
+    }
+
+
+def rescore_default_bundle(root: str | Path, report: StageProgress | None = None) -> Path:
+    """Compute bundle.json's held-out level scores again for the bundle in `root`, made by this recipe with
+    its defaults: its test recordings are simulated again (the recipe is deterministic for its seed; the
+    session ids are checked against the record) and each is run through `analyze_session` with its defaults
+    on the bundle loaded from `root` (`train.heldout`), as a user would. The weights, the calibration
+    figures and the frame-CNN accuracy are kept; bundle.json is rewritten whole. Returns its path."""
+    from ..fsutil import read_json, write_json
+    from ..fusion.bundle import load_bundle
+
+    root = Path(root)
+    doc = read_json(root / BUNDLE_FILE, what="model bundle description")
+    record = doc.get("trained_on") or {}
+    config = DefaultModelsConfig()
+    recipe = json.loads(json.dumps(config.to_dict(), default=str))
+    if record.get("recipe") != recipe or doc.get("created_by") != "spinefuse train default":
+        raise ConfigError(f"{root}: not a bundle of the default recipe with its default settings")
+    bundle = load_bundle(root)
+    with tempfile.TemporaryDirectory(prefix="spinefuse-rescore-") as tmp:
+        manifests = [recipe_cohort(config, f, config.subjects, Path(tmp) / f) for f in config.families]
+        tests = _entries(manifests, ("test",))[0]["test"]
+        if [e.session_id for e in tests] != list(record["sessions"]["test"]):
+            raise ConfigError(f"{root}: the recipe no longer simulates the test sessions it was scored on")
+        scored = pipeline_scores(bundle, _recordings(tests), progress=report)
+        held = record["held_out"]
+        held["scored_by"] = SCORED_BY
+        for v, per in held["localisers"].items():
+            per |= summary(scored.decoded[v], scored.raw[v])
+        for family in config.families:
+            record["held_out_by_family"][family]["in_family_test"] = _family_scores(scored.decoded, family)
+        for family in config.held_out_families:
+            manifest = recipe_cohort(config, family, config.held_out_subjects, Path(tmp) / family)
+            found = pipeline_scores(bundle, _recordings(_entries([manifest], ("all",))[0]["all"]))
+            test = record["held_out_by_family"][family]["test"]
+            test["scored_by"] = SCORED_BY
+            for v, per in test["localisers"].items():
+                per |= summary(found.decoded[v], found.raw[v])
+    return write_json(root / BUNDLE_FILE, doc, default=str)
 
 
 @dataclass
@@ -402,8 +445,7 @@ def score_models(
     bundle = training_bundle(
         trained.frame_cnn.parent, trained.frame_cnn, trained.localisers, config.signals, simulated=True
     )
-    recordings = [TestRecording(e.path, e.session_id, e.subject_id) for e in chosen]
-    scored = pipeline_scores(bundle, recordings, progress=say)
+    scored = pipeline_scores(bundle, _recordings(chosen), progress=say)
     held_out = {
         "note": f"{SIMULATED} test subjects, never seen in training or in any choice (epochs are chosen on "
         "the validation subjects)",
@@ -416,6 +458,10 @@ def score_models(
         },
     }
     return ScoredModels(held_out, scored.decoded, {e.session_id: e.subject_id for e in chosen})
+
+
+def _recordings(entries: Sequence[ManifestSession]) -> list[TestRecording]:
+    return [TestRecording(e.path, e.session_id, e.subject_id) for e in entries]
 
 
 def _torch_version() -> str:
