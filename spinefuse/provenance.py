@@ -48,15 +48,19 @@ class Provenance(NamedTuple):
         return self._asdict()
 
 
+_NOT_CODE = (":(exclude)examples/results", ":(exclude)examples/figures")
+"""Results being written are not code: a study rewriting its own results file is not a dirty checkout."""
+
+
 def git_commit(root: Path = _ROOT) -> str:
     """`abc1234…` of the checkout holding spinefuse, '(with uncommitted changes)' when its tracked files
-    differ from it; 'unknown (not a git checkout)' elsewhere."""
+    other than results and figures differ from it; 'unknown (not a git checkout)' elsewhere."""
     try:
         head = subprocess.run(
             ["git", "-C", str(root), "rev-parse", "HEAD"], capture_output=True, text=True, check=True
         ).stdout.strip()
         dirty = subprocess.run(
-            ["git", "-C", str(root), "status", "--porcelain", "--untracked-files=no"],
+            ["git", "-C", str(root), "status", "--porcelain", "--untracked-files=no", "--", ".", *_NOT_CODE],
             capture_output=True,
             text=True,
             check=True,
