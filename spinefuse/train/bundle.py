@@ -47,7 +47,7 @@ from .cnn import CNNTrainConfig, evaluate_checkpoint, train_model
 from .data import Manifest, ManifestSession, balanced, load_frames, read_manifest, subject_folds
 from .default import check_bundle_target
 from .fusion import FusionTrainConfig, session_sequence, train_fusion
-from .heldout import SCORED_BY, TestRecording, pipeline_scores, summary, training_bundle
+from .heldout import SCORED_BY, HeldOutRecording, pipeline_scores, summary, training_bundle
 from .reliability import evaluate_localiser
 
 MIN_TRAIN_SUBJECTS = 1
@@ -291,7 +291,7 @@ def train_bundle(
     scored = None if retrained else stages.get("held_out_levels")
     if scored is None:  # the published level scores: the test recordings through `analyze`, as users run it
         bundle = training_bundle(work, cnn_path, localisers, config.signals, simulated=simulated)
-        tests = [TestRecording(e.path, e.session_id, e.subject_id) for e in entries["test"]]
+        tests = [HeldOutRecording(e.path, e.session_id, e.subject_id) for e in entries["test"]]
         found = pipeline_scores(bundle, tests, progress=report)
         scored = {v: summary(found.decoded[v], found.raw[v]) for v in found.decoded}
         stages.finish("held_out_levels", scored)

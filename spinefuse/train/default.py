@@ -39,7 +39,7 @@ from ..signals.settings import SignalSettings
 from .cnn import CNNTrainConfig, evaluate_checkpoint, train_model
 from .data import ManifestSession, balanced, load_frames, read_manifest
 from .fusion import FusionTrainConfig, session_sequence, train_fusion
-from .heldout import SCORED_BY, TestRecording, pipeline_scores, summary, training_bundle
+from .heldout import SCORED_BY, HeldOutRecording, pipeline_scores, summary, training_bundle
 from .reliability import LocaliserEvaluation, evaluate_localiser
 
 
@@ -460,8 +460,8 @@ def score_models(
     return ScoredModels(held_out, scored.decoded, {e.session_id: e.subject_id for e in chosen})
 
 
-def _recordings(entries: Sequence[ManifestSession]) -> list[TestRecording]:
-    return [TestRecording(e.path, e.session_id, e.subject_id) for e in entries]
+def _recordings(entries: Sequence[ManifestSession]) -> list[HeldOutRecording]:
+    return [HeldOutRecording(e.path, e.session_id, e.subject_id) for e in entries]
 
 
 def _torch_version() -> str:

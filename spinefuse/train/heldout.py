@@ -36,7 +36,7 @@ SCORED_BY = (
 )
 
 
-class TestRecording(NamedTuple):
+class HeldOutRecording(NamedTuple):
     """A labelled held-out recording and the ids it is reported under."""
 
     path: Path
@@ -54,14 +54,17 @@ def training_bundle(
 ) -> ModelBundle:
     """The trained checkpoints as a loaded bundle, before bundle.json is written (`analyze_session` needs
     one); the trained ranges are not known yet, so no range warning is raised (they change no level)."""
-    record = TrainingRecord(simulated=simulated)
-    info = BundleDocument(localisers={v: str(p) for v, p in localisers.items()}, signals=settings.to_dict())
+    info = BundleDocument(
+        localisers={v: str(p) for v, p in localisers.items()},
+        signals=settings.to_dict(),
+        trained_on=TrainingRecord(simulated=simulated),
+    )
     return ModelBundle(
         root,
         load_frame_model(frame_cnn) if frame_cnn is not None else None,
         {v: load_localiser(p) for v, p in localisers.items()},
         settings,
-        replace(info, trained_on=record),
+        info,
         source="training",
     )
 
@@ -76,7 +79,7 @@ class PipelineScores(NamedTuple):
 
 def pipeline_scores(
     bundle: ModelBundle,
-    recordings: Sequence[TestRecording],
+    recordings: Sequence[HeldOutRecording],
     options: AnalyzeOptions = PIPELINE_OPTIONS,
     progress: StageProgress | None = None,
 ) -> PipelineScores:
