@@ -82,6 +82,7 @@ def figure_data(analysis: Analysis) -> dict[str, Any]:
                 "variant": m.variant,
                 "name": m.name,
                 "ran": m.ran,
+                "abstained": m.abstained,
                 "reason": m.reason,
                 "segments": [
                     _segment(
@@ -220,7 +221,7 @@ def result_figure(analysis: Analysis) -> Figure:
             ax.text(
                 0.5,
                 0.5,
-                f"not run: {m['reason']}",
+                f"{'abstained' if m['abstained'] else 'not run'}: {m['reason']}",
                 transform=ax.transAxes,
                 ha="center",
                 va="center",

@@ -108,3 +108,12 @@ def test_unlabelled_figure_has_no_truth(unlabelled: Analysis) -> None:
     assert data["labelled"] == [] and all(m["truth"] == [] for m in data["methods"])
     fig = result_figure(unlabelled)
     assert all("labelled" not in [t.get_text() for t in ax.get_yticklabels()] for ax in fig.axes)
+
+
+def test_a_method_that_abstained_says_so(checked: Analysis) -> None:
+    us = checked.methods["us"]
+    assert us.abstained and us.reason is not None
+    entry = next(m for m in figure_data(checked)["methods"] if m["variant"] == "us")
+    assert entry["abstained"] and not entry["ran"] and entry["segments"] == []
+    texts = _texts(result_figure(checked))
+    assert f"abstained: {us.reason}" in texts and f"not run: {us.reason}" not in texts
