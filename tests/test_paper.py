@@ -61,10 +61,11 @@ def test_table_iv_prints_the_paper_module_numbers_beside_ours() -> None:
     rows = _md_rows(result.tables["md"])
     for method, title in (("force", "Force"), ("us", "US"), ("fusion", "Fusion")):
         ref = paper.TABLE_IV[method]
-        paper_correct, ours_correct, paper_distance, _ = rows[title]
+        paper_correct, ours_correct, paper_distance, _, outcomes, false_positives = rows[title]
         assert paper_correct == f"{ref.n_correct}/{ref.n_levels}" == ref.correct_text
         assert paper_distance == ref.distance_text
         assert ours_correct == "3/4"
+        assert (outcomes, false_positives) == ("0 / 1 / 0", "0")  # abstained / wrong / missed
     by_method = {r["method"]: r for r in csv.DictReader(io.StringIO(result.tables["csv"]))}
     assert int(by_method["Fusion"]["paper_n_correct"]) == paper.TABLE_IV["fusion"].n_correct
     assert float(by_method["Force"]["paper_distance_std_mm"]) == paper.TABLE_IV["force"].distance_std_mm

@@ -48,13 +48,18 @@ def test_html_table_exact_escaped_with_swatches_on_body_cells_only() -> None:
 
 
 def test_table_iv_and_facet_table_render_through_the_one_renderer() -> None:
-    iv = TableIV((TableIVRow("fusion", 2, 7, 10, 9, 1.5, 0.25), TableIVRow("prior", 2, 3, 10, 0, None, None)))
+    iv = TableIV(
+        (
+            TableIVRow("fusion", 2, 7, 10, 9, 1.5, 0.25, n_abstained=2, n_wrong=1, n_false_positives=1),
+            TableIVRow("prior", 2, 3, 10, 0, None, None, n_missed=7),
+        )
+    )
     assert iv.to_markdown() == (
         "| Method | Correctly classified (paper) | Correctly classified (ours) | Distance [mm] (paper) "
-        "| Distance [mm] (ours) |\n"
-        "|---|---|---|---|---|\n"
-        "| Fusion | 20/20 | 7/10 | 3.47 ± 2.78 | 1.50 ± 0.25 |\n"
-        "| prior | – | 3/10 | – | – |\n"
+        "| Distance [mm] (ours) | Abstained / wrong / missed (ours) | False positives (ours) |\n"
+        "|---|---|---|---|---|---|---|\n"
+        "| Fusion | 20/20 | 7/10 | 3.47 ± 2.78 | 1.50 ± 0.25 | 2 / 1 / 0 | 1 |\n"
+        "| prior | – | 3/10 | – | – | 0 / 0 / 7 | 0 |\n"
     )
     assert iv.to_markdown() == markdown_table(iv.to_table()) + "\n"
     facets = PAPER_FACETS.to_table(title="paper again")
