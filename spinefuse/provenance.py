@@ -20,7 +20,7 @@ _ROOT = Path(__file__).resolve().parents[1]
 _KEYS = {"Command": "command", "Commit": "commit", "Bundle": "bundle", "Historical": "historical"}
 _LINE = re.compile(r"^> (Command|Commit|Bundle|Historical): (.*)$")
 _BUNDLE = re.compile(r"^`(?P<root>[^`]*)`, models SHA-256 `(?P<sha>[0-9a-f]{64})`$")
-NO_BUNDLE = "none (the study trains its own models)"
+NO_BUNDLE = "none (no model bundle ran)"
 
 
 class Provenance(NamedTuple):
