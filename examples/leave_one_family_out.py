@@ -239,7 +239,8 @@ def main() -> None:
                 body += _section(title, trained, *claims[("in_family", family)], frames_of)
         args.results.parent.mkdir(parents=True, exist_ok=True)
         args.results.write_text("\n".join(body) + "\n")
-        (args.out / "lofo.json").write_text(json.dumps(doc, indent=2, default=str) + "\n")
+        for path in (args.out / "lofo.json", args.results.with_suffix(".json")):  # the JSON beside the report
+            path.write_text(json.dumps(doc, indent=2, default=str) + "\n")
         print("\n".join(body), flush=True)
 
     # the held-out runs first: a study stopped early still reports every family it finished
