@@ -38,8 +38,9 @@ if TYPE_CHECKING:
     from ..analyze import AnalyzeOptions
     from ..signals.settings import SignalSettings
 
-CACHE_VERSION = 1
-"""Bumped when what a cached result contains changes: every older result is then recomputed."""
+CACHE_VERSION = 2
+"""Bumped when what a cached result contains changes: every older result is then recomputed (2: scores
+carry abstained levels and false positives, `evaluate.levels`)."""
 SESSIONS_DIR = "sessions"
 KEY_FILE = "key.json"
 RESULT_FILE = "result.json"
