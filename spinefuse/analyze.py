@@ -5,9 +5,8 @@ The pipeline of README.md ("Layout") for one session, with what each stage took.
 is kept with the reason, and the others still run.
 
 Before a modality is used its signal is checked for a vertebral pattern (`signals.quality`): a method
-reading only a signal that fails abstains (no levels, the reason with the measured figures), and fusion
-runs with that input removed, as a missing input enters the network (zeros, not masked), or abstains when
-both fail. The recording's vertebral period, scan speed, frame size and scan length are compared with the
+reading only a signal that fails abstains (no levels, the reason with the measured figures), fusion gives
+the other modality's own localiser's levels (`MethodResult.fallback`), and abstains when both fail. The recording's vertebral period, scan speed, frame size and scan length are compared with the
 ranges the bundle was trained on (`fusion.ranges`); each figure outside gets a warning.
 """
 
@@ -16,7 +15,7 @@ from __future__ import annotations
 import time
 from collections.abc import Callable
 from concurrent.futures import Future, ThreadPoolExecutor
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any, NamedTuple
@@ -116,6 +115,9 @@ class MethodResult:
     """Scores of the raw per-sample argmax (before decoding), for comparison."""
     abstained: bool = False
     inputs_removed: tuple[str, ...] = ()
+    fallback: Variant | None = None
+    """Fusion only: the single-modality method whose levels fusion gives because its other input failed
+    the signal check (`locate_levels`); None when the fusion network itself ran."""
 
     @property
     def found(self) -> tuple[LevelResult, ...]:
@@ -277,12 +279,16 @@ def locate_levels(
 ) -> dict[Variant, MethodResult]:
     """Run every localiser of `bundle` that the signals allow; score against the session's labels.
 
-    `quality`: the signal check of each modality; a method whose every input failed it abstains, fusion
-    with one failed input runs without it."""
+    `quality`: the signal check of each modality; a method whose every input failed it abstains. Fusion
+    with one failed input degrades to its other input: it gives that modality's own localiser's levels
+    (`MethodResult.fallback`; a network trained on both inputs is outside its training with one of them
+    zeroed, and fell below the remaining modality there). Without that localiser in the bundle, the fusion
+    network runs with the failed input entering as a missing one."""
     where = _base_positions(session, signals)
     labelled = session.labels is not None and bool(session.labels.levels)
     failed = {m: q for m, q in (quality or {}).items() if not q.informative}
     methods: dict[Variant, MethodResult] = {}
+    degraded: frozenset[str] = frozenset()
     for k, variant in enumerate(VARIANTS, start=1):
         if progress:
             progress("locating levels", k - 1, len(VARIANTS))
@@ -300,6 +306,9 @@ def locate_levels(
             )
             continue
         removed = frozenset(q.modality for q in weak)
+        if variant == "fusion" and len(removed) == 1 and _single(removed) in bundle.localisers:
+            degraded = removed  # fusion degrades to the other modality's localiser, made below
+            continue
         seq = _variant_sequence(signals, variant, session_id, session.labels, removed)
         if isinstance(seq, str):
             methods[variant] = MethodResult(variant, reason=seq)
@@ -324,7 +333,40 @@ def locate_levels(
             raw_scores,
             inputs_removed=tuple(sorted(removed)),
         )
-    return methods
+    if degraded:
+        methods["fusion"] = _fallback(methods[_single(degraded)], next(iter(degraded)))
+    return {v: methods[v] for v in VARIANTS if v in methods}
+
+
+def _single(removed: frozenset[str]) -> Variant:
+    """The single-modality variant left when fusion loses the one input in `removed`."""
+    return "us" if "force" in removed else "force"
+
+
+def _fallback(single: MethodResult, removed: str) -> MethodResult:
+    """Fusion as the single-modality result `single` (its other input, `removed`, failed the signal check):
+    the same levels and scores; reliance all on the kept input (removing it removes every input, so the
+    drop is the chosen class's whole probability)."""
+    if single.localisation is None:
+        return MethodResult(
+            "fusion",
+            reason=f"{removed} is not informative here and the {single.variant}-only method did not run "
+            f"({single.reason})",
+            inputs_removed=(removed,),
+        )
+    loc = single.localisation
+    chosen = loc.probabilities[loc.classes, np.arange(loc.classes.size)]
+    fused = replace(loc, variant="fusion", reliance={single.variant: chosen, removed: np.zeros_like(chosen)})
+    return MethodResult(
+        "fusion",
+        None,
+        fused,
+        tuple(lv._replace(reliance=fused.level_reliance(lv.level)) for lv in single.levels),
+        single.scores,
+        single.raw_scores,
+        inputs_removed=(removed,),
+        fallback=single.variant,
+    )
 
 
 def _check_warnings(quality: dict[str, SignalQuality], enabled: bool) -> list[str]:

@@ -195,7 +195,14 @@ def test_a_saturated_probability_makes_us_only_abstain_and_fusion_use_force(
     fusion = analysis.methods["fusion"]
     assert fusion.ran and fusion.inputs_removed == ("us",) and fusion.localisation is not None
     assert fusion.localisation.reliance is not None
-    assert np.all(fusion.localisation.reliance["us"] == 0.0)  # the US channel entered as zeros
+    assert np.all(fusion.localisation.reliance["us"] == 0.0)
+    # fusion degrades to its informative input: force-only's levels and scores, relying on force only
+    force = analysis.methods["force"]
+    assert fusion.fallback == "force" and force.scores is not None
+    assert [lv._replace(reliance=None) for lv in fusion.levels] == list(force.levels)
+    assert fusion.scores == force.scores and fusion.scores.n_levels == labelled
+    assert np.array_equal(fusion.localisation.classes, force.localisation.classes)  # type: ignore[union-attr]
+    assert all(lv.reliance is not None and lv.reliance["us"] == 0.0 for lv in fusion.levels)
     assert any(
         w.startswith("not informative here: the ultrasound signal") and w.endswith("fusion uses force only")
         for w in analysis.warnings
@@ -203,10 +210,11 @@ def test_a_saturated_probability_makes_us_only_abstain_and_fusion_use_force(
     markdown = report_markdown(analysis)
     assert "| ultrasound | not informative here | " in markdown
     assert "Abstained (no levels reported): the ultrasound signal shows no vertebral pattern" in markdown
-    assert "Ran without the ultrasound input" in markdown
+    assert "not informative here (Signal check): fusion gives the force-only levels" in markdown
     doc = report_dict(analysis)
     assert doc["methods"]["us"]["abstained"] is True and doc["methods"]["us"]["levels"] == []
     assert doc["methods"]["fusion"]["inputs_removed"] == ["us"]
+    assert doc["methods"]["fusion"]["fallback"] == "force"
     assert doc["signal_check"]["signals"]["us"]["informative"] is False
     assert doc["signal_check"]["signals"]["force"]["informative"] is True
     assert doc["scan_ranges"]["trained"] == bundle.info.trained_ranges

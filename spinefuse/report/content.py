@@ -277,7 +277,17 @@ def _predictions(analysis: Analysis) -> list[Block]:
             continue
         if method.inputs_removed:
             removed = " and ".join("ultrasound" if m == "us" else m for m in method.inputs_removed)
-            out.append(Paragraph(f"Ran without the {removed} input: not informative here (Signal check)."))
+            if method.fallback:
+                kept = "force" if method.fallback == "force" else "ultrasound"
+                out.append(
+                    Paragraph(
+                        f"The {removed} input is not informative here (Signal check): fusion gives the "
+                        f"{kept}-only levels."
+                    )
+                )
+            else:
+                text = f"Ran without the {removed} input: not informative here (Signal check)."
+                out.append(Paragraph(text))
         if not method.levels:
             out.append(Paragraph("Ran, but predicted no lumbar level."))
             continue

@@ -142,6 +142,7 @@ def _method(method: MethodResult) -> dict[str, Any]:
         "reason": method.reason,
         "abstained": method.abstained,
         "inputs_removed": list(method.inputs_removed),
+        "fallback": method.fallback,
         "levels": [level.to_dict() for level in method.levels],
         "classes": None if loc is None else loc.classes,
         "raw_classes": None if loc is None else loc.raw_classes,
