@@ -6,8 +6,9 @@ is kept with the reason, and the others still run.
 
 Before a modality is used its signal is checked for a vertebral pattern (`signals.quality`): a method
 reading only a signal that fails abstains (no levels, the reason with the measured figures), fusion gives
-the other modality's own localiser's levels (`MethodResult.fallback`), and abstains when both fail. The recording's vertebral period, scan speed, frame size and scan length are compared with the
-ranges the bundle was trained on (`fusion.ranges`); each figure outside gets a warning.
+the other modality's own localiser's levels (`MethodResult.fallback`), and abstains when both fail. The
+recording's vertebral period, scan speed, frame size and scan length are compared with the ranges the
+bundle was trained on (`fusion.ranges`); each figure outside gets a warning.
 """
 
 from __future__ import annotations
