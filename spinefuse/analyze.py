@@ -335,7 +335,7 @@ def locate_levels(
             inputs_removed=tuple(sorted(removed)),
         )
     if degraded:
-        methods["fusion"] = _fallback(methods[_single(degraded)], next(iter(degraded)))
+        methods["fusion"] = _fallback(methods[_single(degraded)], next(iter(degraded)), reliance)
     return {v: methods[v] for v in VARIANTS if v in methods}
 
 
@@ -344,10 +344,10 @@ def _single(removed: frozenset[str]) -> Variant:
     return "us" if "force" in removed else "force"
 
 
-def _fallback(single: MethodResult, removed: str) -> MethodResult:
+def _fallback(single: MethodResult, removed: str, reliance: bool = True) -> MethodResult:
     """Fusion as the single-modality result `single` (its other input, `removed`, failed the signal check):
-    the same levels and scores; reliance all on the kept input (removing it removes every input, so the
-    drop is the chosen class's whole probability)."""
+    the same levels and scores; with `reliance`, all of it on the kept input (removing it removes every
+    input, so the drop is the chosen class's whole probability)."""
     if single.localisation is None:
         return MethodResult(
             "fusion",
@@ -357,7 +357,8 @@ def _fallback(single: MethodResult, removed: str) -> MethodResult:
         )
     loc = single.localisation
     chosen = loc.probabilities[loc.classes, np.arange(loc.classes.size)]
-    fused = replace(loc, variant="fusion", reliance={single.variant: chosen, removed: np.zeros_like(chosen)})
+    drops = {single.variant: chosen, removed: np.zeros_like(chosen)} if reliance else None
+    fused = replace(loc, variant="fusion", reliance=drops)
     return MethodResult(
         "fusion",
         None,

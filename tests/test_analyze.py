@@ -203,6 +203,10 @@ def test_a_saturated_probability_makes_us_only_abstain_and_fusion_use_force(
     assert fusion.scores == force.scores and fusion.scores.n_levels == labelled
     assert np.array_equal(fusion.localisation.classes, force.localisation.classes)  # type: ignore[union-attr]
     assert all(lv.reliance is not None and lv.reliance["us"] == 0.0 for lv in fusion.levels)
+    quiet = analyze_session(labelled_session, bundle, AnalyzeOptions(reliance=False)).methods["fusion"]
+    assert quiet.fallback == "force" and quiet.localisation is not None
+    assert quiet.localisation.reliance is None
+    assert all(lv.reliance is None for lv in quiet.levels) and quiet.scores == force.scores
     assert any(
         w.startswith("not informative here: the ultrasound signal") and w.endswith("fusion uses force only")
         for w in analysis.warnings

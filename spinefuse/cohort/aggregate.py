@@ -197,7 +197,8 @@ class GroupRow(NamedTuple):
     n_sessions: int
     """Sessions of the group (completed)."""
     n_scored: int
-    """Of them, those where the method ran and levels were labelled."""
+    """Of them, those with labelled levels where the method ran or abstained as a whole (then every level
+    counts as abstained)."""
     n_correct: int
     n_levels: int
     n_distances: int

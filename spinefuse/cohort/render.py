@@ -203,6 +203,8 @@ def _sections(results: CohortResults, rows: Sequence[GroupRow]) -> list[Section]
         if not s.labelled:
             unscored.append((s.session_id, "all", "the session has no level labels"))
         for m, reason in s.not_run.items():
+            if m in s.scores:  # abstained as a whole: scored, every level abstained
+                continue
             unscored.append((s.session_id, METHOD_NAMES.get(m, m), f"not run: {reason}"))
     if unscored:
         sections.append(Section("Not scored", Table(("Session", "Method", "Why"), tuple(unscored))))

@@ -295,7 +295,8 @@ def train_bundle(
         found = pipeline_scores(bundle, tests, progress=report)
         scored = {v: summary(found.decoded[v], found.raw[v]) for v in found.decoded}
         stages.finish("held_out_levels", scored)
-    held_out = {v: scored[v] | doc for v, doc in held_out.items()}
+    # the pipeline's counts win over anything a stage from an older run recorded under the same keys
+    held_out = {v: doc | scored[v] for v, doc in held_out.items()}
 
     bundle_json = write_bundle(
         work,

@@ -415,7 +415,8 @@ def measure_int8_cost(
             methods = locate_levels(
                 session, signals, loaded, Path(path).stem, reliance=False, quality=quality
             )
-            found[precision] = {m.name: m.scores for m in methods.values()}
+            # a method that abstained as a whole has scores (every level abstained) but no result
+            found[precision] = {m.name: m.scores if m.ran else None for m in methods.values()}
         dps.append(np.abs(probs["int8"] - probs["fp32"]))
         n_levels = len(lumbar_extents(labels))
         mine["max_abs_dp"] = float(dps[-1].max()) if dps[-1].size else float("nan")
@@ -438,7 +439,7 @@ def measure_int8_cost(
             same = (a is None and b is None) or (
                 a is not None
                 and b is not None
-                and [s.correct for s in a.levels] == [s.correct for s in b.levels]
+                and [s.status for s in a.levels] == [s.status for s in b.levels]
             )
             entry.same = entry.same and same
             if a is not None and b is not None:
