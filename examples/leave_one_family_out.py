@@ -43,8 +43,13 @@ from spinefuse.evaluate.levels import METHOD_NAMES, table_iv
 from spinefuse.fsutil import CacheStamp, cached
 from spinefuse.fusion.sequence import VARIANTS
 from spinefuse.provenance import provenance
-from spinefuse.sim.cohort import CohortSpec, simulate_cohort
-from spinefuse.train.default import DefaultModelsConfig, TrainedModels, score_models, train_models
+from spinefuse.train.default import (
+    DefaultModelsConfig,
+    TrainedModels,
+    recipe_cohort,
+    score_models,
+    train_models,
+)
 from spinefuse.train.fusion_study import comparison_caption
 
 
@@ -84,15 +89,7 @@ def _cohort(
     """The family's cohort manifest, simulated unless one made from the same parts is there, and its key."""
     manifest = out / folder / family / "cohort.manifest.json"
     stamp = CacheStamp(manifest, _cohort_parts(family, config, subjects))
-    spec = CohortSpec(
-        datasets=(2,), subjects={2: subjects}, setpoints_n=config.setpoints_n, speeds_mm_s=config.speeds_mm_s
-    )
-
-    def simulate() -> Path:
-        return simulate_cohort(
-            manifest.parent, spec=spec, seed=config.seed, frame_size=config.frame_size, family=family
-        )
-
+    simulate = partial(recipe_cohort, config, family, subjects, manifest.parent)
     return cached(stamp, simulate, lambda: manifest, what=f"cohort of {family}"), stamp.key
 
 

@@ -497,27 +497,22 @@ def score_session(
     )
 
 
-def missed_scores(labels: Labels, session: str = "") -> SessionScores:
-    """Scores of a method that predicted nothing (it could not run): every labelled lumbar level missed."""
+def missed_scores(labels: Labels, session: str = "", *, abstained: bool = False) -> SessionScores:
+    """Scores of a method that predicted nothing: every labelled lumbar level missed (it could not run) or,
+    with `abstained`, abstained (it abstained as a whole)."""
     return SessionScores(
         levels=tuple(
-            LevelScore(level, (start, end), None, 0.0, False, None, 0)
+            LevelScore(level, (start, end), None, 0.0, False, None, 0, abstained)
             for level, start, end in lumbar_extents(labels)
         ),
         session=session,
+        abstained=ALL_ABSTAINED if abstained else frozenset(),
     )
 
 
 def abstained_scores(labels: Labels, session: str = "") -> SessionScores:
     """Scores of a method that abstained as a whole: every labelled lumbar level 'abstained'."""
-    return SessionScores(
-        levels=tuple(
-            LevelScore(level, (start, end), None, 0.0, False, None, 0, True)
-            for level, start, end in lumbar_extents(labels)
-        ),
-        session=session,
-        abstained=ALL_ABSTAINED,
-    )
+    return missed_scores(labels, session, abstained=True)
 
 
 PaperRow = LevelResult
