@@ -24,10 +24,11 @@ from typing import Any, NamedTuple
 import numpy as np
 import numpy.typing as npt
 
-from .errors import SignalError
+from .errors import ConfigError, SignalError
 from .evaluate.levels import METHOD_NAMES, SessionScores, abstained_scores, score_session
 from .fusion.bundle import ModelBundle
-from .fusion.localiser import Localisation, LocaliseConfig, localise
+from .fusion.designs import PAPER_DESIGN, DesignName, FusionDesign, fuse
+from .fusion.localiser import Localisation, LocaliseConfig, Localiser, localisation_of, localise
 from .fusion.ranges import RangeCheckConfig, ScanFigures, TrainedRanges, range_warnings, scan_figures
 from .fusion.sequence import CHANNEL_NAMES, CHANNELS, VARIANTS, Sequence1D, Variant, make_sequence
 from .imports import import_in_background
@@ -119,6 +120,9 @@ class MethodResult:
     fallback: Variant | None = None
     """Fusion only: the single-modality method whose levels fusion gives because its other input failed
     the signal check (`locate_levels`); None when the fusion network itself ran."""
+    design: DesignName | None = None
+    """Fusion only: the design that combined the inputs (`fusion.designs`); None for the single
+    modalities and when fusion gave a single modality's levels (`fallback`)."""
 
     @property
     def found(self) -> tuple[LevelResult, ...]:
@@ -165,6 +169,9 @@ class Analysis:
     scan: ScanFigures | None = None
     """The recording's period, speed, frame size and length, as compared with `trained_ranges`."""
     trained_ranges: TrainedRanges | None = None
+    designs: dict[DesignName, MethodResult] = field(default_factory=dict)
+    """Fusion by each design asked for besides the bundle's (`analyze_session(designs=...)`), on the same
+    signals; `methods['fusion']` is the one the bundle (or the options) chose."""
 
     @property
     def positions_mm(self) -> FloatArray:
@@ -288,13 +295,16 @@ def locate_levels(
     where = _base_positions(session, signals)
     labelled = session.labels is not None and bool(session.labels.levels)
     failed = {m: q for m, q in (quality or {}).items() if not q.informative}
+    config = config or LocaliseConfig()
+    design = bundle.design if config.fusion_design in (None, bundle.design.name) else None
+    design = design or FusionDesign(config.fusion_design or PAPER_DESIGN)
     methods: dict[Variant, MethodResult] = {}
-    degraded: frozenset[str] = frozenset()
-    for k, variant in enumerate(VARIANTS, start=1):
+    order: tuple[Variant, ...] = ("force", "us", "fusion")  # fusion may pool the other two
+    for k, variant in enumerate(order, start=1):
         if progress:
             progress("locating levels", k - 1, len(VARIANTS))
-        localiser = bundle.localisers.get(variant)
-        if localiser is None:
+        localiser = _localiser_of(bundle, variant, design)
+        if localiser is None and not (variant == "fusion" and design.pools):
             methods[variant] = MethodResult(variant, reason=f"the model bundle has no {variant} localiser")
             continue
         inputs = [CHANNEL_NAMES[c] for c in CHANNELS[variant]]
@@ -308,13 +318,21 @@ def locate_levels(
             continue
         removed = frozenset(q.modality for q in weak)
         if variant == "fusion" and len(removed) == 1 and _single(removed) in bundle.localisers:
-            degraded = removed  # fusion degrades to the other modality's localiser, made below
+            methods["fusion"] = _fallback(methods[_single(removed)], next(iter(removed)), reliance)
             continue
         seq = _variant_sequence(signals, variant, session_id, session.labels, removed)
         if isinstance(seq, str):
             methods[variant] = MethodResult(variant, reason=seq)
             continue
-        loc = localise(localiser, seq, reliance=reliance, config=config)
+        if variant == "fusion" and design.pools:
+            loc_or_reason = _pooled(design, methods, seq, bundle, reliance, config)
+            if isinstance(loc_or_reason, str):
+                methods[variant] = MethodResult(variant, reason=loc_or_reason)
+                continue
+            loc = loc_or_reason
+        else:
+            assert localiser is not None
+            loc = localise(localiser, seq, reliance=reliance, config=config)
         scores = raw_scores = None
         if session.labels is not None and labelled:
             declined = [name for name, est in loc.levels.items() if est.abstained]
@@ -333,10 +351,49 @@ def locate_levels(
             scores,
             raw_scores,
             inputs_removed=tuple(sorted(removed)),
+            design=design.name if variant == "fusion" else None,
         )
-    if degraded:
-        methods["fusion"] = _fallback(methods[_single(degraded)], next(iter(degraded)), reliance)
     return {v: methods[v] for v in VARIANTS if v in methods}
+
+
+def _localiser_of(bundle: ModelBundle, variant: Variant, design: FusionDesign) -> Localiser | None:
+    """The network that runs `variant`: for fusion, the one of its design (None for a pooling design)."""
+    if variant != "fusion":
+        return bundle.localisers.get(variant)
+    if design.name == "early-dropout":
+        if bundle.design_localiser is None:
+            raise ConfigError(f"{bundle.root}: the bundle has no early-dropout fusion network")
+        return bundle.design_localiser
+    return None if design.pools else bundle.localisers.get("fusion")
+
+
+def _pooled(
+    design: FusionDesign,
+    methods: dict[Variant, MethodResult],
+    seq: Sequence1D,
+    bundle: ModelBundle,
+    reliance: bool,
+    config: LocaliseConfig,
+) -> Localisation | str:
+    """Fusion by a pooling design from the force and US localisations (or why it cannot run). Removing
+    one input leaves the other's posterior: that is the reliance measured."""
+    single = {v: methods.get(v) for v in ("force", "us")}
+    locs = {v: m.localisation for v, m in single.items() if m is not None and m.localisation is not None}
+    if len(locs) < 2:
+        missing = [v for v in ("force", "us") if v not in locs]
+        return f"{design.name} fusion pools the force and US posteriors; {' and '.join(missing)} did not run"
+    p_force, p_us = locs["force"].probabilities, locs["us"].probabilities
+    reference = bundle.localisers["force"]
+    return localisation_of(
+        "fusion",
+        fuse(design, p_force, p_us, seq.positions_mm),
+        seq,
+        durations=reference.durations,
+        priors=reference.class_priors,
+        config=config,
+        temperature=1.0,
+        ablated={"force": p_us, "us": p_force} if reliance else None,
+    )
 
 
 def _single(removed: frozenset[str]) -> Variant:
@@ -419,6 +476,7 @@ def analyze_session(
     fmt: str | None = None,
     progress: StageProgress | None = None,
     background_imports: tuple[str, ...] = (),
+    designs: tuple[DesignName, ...] = (),
 ) -> Analysis:
     """Analyse one recording with the models of `bundle`. Raises `SpinefuseError` (e.g. `RecordingError`)
     when the recording cannot be read or has no probe pose; a missing force or ultrasound stream only
@@ -427,7 +485,9 @@ def analyze_session(
     `background_imports` (e.g. `report.FIGURE_MODULES` when a report follows) are imported in a background
     thread (`spinefuse.imports`) from the end of the first batch of frames on: frame scoring spends its
     time in native code that releases the GIL, while opening the recording and the force signal (which
-    imports scipy) hold it (queued after the signals when no frame is scored)."""
+    imports scipy) hold it (queued after the signals when no frame is scored).
+
+    `designs`: fusion designs to run as well, for comparison (`Analysis.designs`)."""
     options = options or AnalyzeOptions()
     timings: dict[str, float] = {}
     start = time.perf_counter()
@@ -468,6 +528,18 @@ def analyze_session(
         quality=quality if options.signal_check.enabled else None,
     )
     timings["localise"] = time.perf_counter() - start
+    compared = {
+        name: locate_levels(
+            session,
+            signals,
+            bundle,
+            session_id,
+            reliance=False,
+            config=replace(options.levels, fusion_design=name),
+            quality=quality if options.signal_check.enabled else None,
+        )["fusion"]
+        for name in designs
+    }
     if not any(m.ran or m.abstained for m in methods.values()):
         reasons = "; ".join(f"{m.name}: {m.reason}" for m in methods.values())
         raise SignalError(f"{path}: no method could run ({reasons})")
@@ -501,4 +573,5 @@ def analyze_session(
         signal_quality=quality,
         scan=scan,
         trained_ranges=bundle.trained_ranges,
+        designs=compared,
     )

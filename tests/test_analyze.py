@@ -13,6 +13,8 @@ from spinefuse.analyze import AnalyzeOptions, analyze_session, locate_levels
 from spinefuse.errors import RecordingError, SignalError
 from spinefuse.evaluate.levels import lumbar_extents
 from spinefuse.fusion.bundle import load_bundle
+from spinefuse.fusion.designs import FusionDesign
+from spinefuse.fusion.localiser import LocaliseConfig
 from spinefuse.io import Session, open_session
 from spinefuse.io.fingerprint import input_sha256
 from spinefuse.io.session import ScalarTrack
@@ -67,9 +69,12 @@ def test_levels_are_decoded_in_order_and_low_confidence_ones_abstained(
     from spinefuse.report.markdown import report_markdown
 
     bundle = load_bundle(tiny_bundle)
-    # a threshold no confidence reaches: every level is abstained, reported, and none is found
+    # a threshold no confidence reaches: every level is abstained, reported, and none is found; fusion by
+    # the paper's network, so that each method's temperature is its own localiser's
     options = AnalyzeOptions(
-        reliance=False, levels=LocaliseConfig(abstain_below=1.0), signal_check=SignalCheckConfig.preset("off")
+        reliance=False,
+        levels=LocaliseConfig(abstain_below=1.0, fusion_design="early"),
+        signal_check=SignalCheckConfig.preset("off"),
     )
     analysis = analyze_session(labelled_session, bundle, options)
     assert analysis.options["levels"]["abstain_below"] == 1.0
@@ -229,6 +234,43 @@ def test_a_saturated_probability_makes_us_only_abstain_and_fusion_use_force(
     assert all(m.ran and not m.inputs_removed for m in off.methods.values())
     assert not off.signal_quality["us"].informative
     assert any("the signal check is off, so it is used anyway" in w for w in off.warnings)
+
+
+def test_fusion_designs_pool_the_single_modalities_or_run_their_network(
+    labelled_session: Path, tiny_bundle: Path
+) -> None:
+    bundle = load_bundle(tiny_bundle)
+    recorded = bundle.info.fusion_design
+    assert recorded is not None and recorded["name"] == bundle.design.name
+    assert set(recorded["validation"]["candidates"]) == {"early", "early-dropout", "late", "gated"}
+    assert (tiny_bundle / "fusion_dropout.safetensors").is_file()
+    off = SignalCheckConfig.preset("off")
+    # a late pool that weighs US by 0 is force-only
+    force_only = replace(
+        bundle, info=replace(bundle.info, fusion_design=FusionDesign("late", weights=(1.0, 0.0)).to_dict())
+    )
+    analysis = analyze_session(
+        labelled_session, force_only, AnalyzeOptions(signal_check=off), designs=("early", "early-dropout")
+    )
+    fusion, force = analysis.methods["fusion"], analysis.methods["force"]
+    assert fusion.design == "late" and fusion.fallback is None and fusion.localisation is not None
+    assert force.localisation is not None
+    assert np.allclose(fusion.localisation.probabilities, force.localisation.probabilities)
+    assert np.array_equal(fusion.localisation.classes, force.localisation.classes)
+    assert fusion.scores == force.scores
+    # reliance: removing US leaves force's posterior (no drop); removing force leaves US's
+    assert fusion.localisation.reliance is not None
+    assert np.allclose(fusion.localisation.reliance["us"], 0.0, atol=1e-12)
+    # the designs asked for besides run on the same signals, each its own network
+    assert set(analysis.designs) == {"early", "early-dropout"}
+    assert analysis.designs["early"].design == "early" and analysis.designs["early"].scores is not None
+    early = analyze_session(
+        labelled_session,
+        bundle,
+        AnalyzeOptions(signal_check=off, levels=LocaliseConfig(fusion_design="early")),
+    ).methods["fusion"]
+    assert early.scores == analysis.designs["early"].scores
+    assert report_dict(analysis)["methods"]["fusion"]["design"] == "late"
 
 
 def test_fusion_abstains_when_neither_signal_is_informative(

@@ -81,6 +81,12 @@ def models_document(description: dict[str, Any]) -> dict[str, Any]:
         },
         "signals": description.get("signals"),
     }
+    design = description.get("fusion_design")
+    if design and design.get("name", "early") != "early":  # bundles fusing the paper's way keep their keys
+        localiser = design.get("localiser") or {}
+        doc["fusion_design"] = {k: v for k, v in design.items() if k != "localiser"} | {
+            "weights_sha256": localiser.get("weights_sha256")
+        }
     int8 = description.get("frame_cnn_int8")
     if int8:  # only bundles with an int8 model (`spinefuse train quantize`): older keys stay as they were
         doc["frame_cnn_int8"] = {k: int8.get(k) for k in ("fp32_weights_sha256", "calibration_sha256")}

@@ -45,6 +45,7 @@ from ..log import logger
 from ..models import SHIPPED_BUNDLE
 from ..schema import require_valid
 from ..signals.settings import SignalSettings
+from .designs import FusionDesign
 from .localiser import Localiser, load_localiser
 from .ranges import TrainedRanges
 from .sequence import VARIANTS, Variant
@@ -158,6 +159,9 @@ class BundleDocument:
     created_by: str | None = None
     trained_ranges: Mapping[str, Any] | None = None
     """`fusion.ranges.TrainedRanges.to_dict()`; None: a bundle written before ranges were recorded."""
+    fusion_design: Mapping[str, Any] | None = None
+    """`fusion.designs.FusionDesign.to_dict()`; None: the paper's early fusion (bundles written before
+    designs were chosen on validation)."""
     schema_version: int = 1
     kind: str = BUNDLE_KIND
 
@@ -177,6 +181,7 @@ class BundleDocument:
             trained_on=None if doc.get("trained_on") is None else TrainingRecord.from_dict(doc["trained_on"]),
             created_by=doc.get("created_by"),
             trained_ranges=None if ranges is None else dict(ranges),
+            fusion_design=None if doc.get("fusion_design") is None else dict(doc["fusion_design"]),
             schema_version=int(doc["schema_version"]),
         )
 
@@ -197,12 +202,19 @@ class BundleDocument:
             doc["created_by"] = self.created_by
         if self.trained_ranges is not None:
             doc["trained_ranges"] = dict(self.trained_ranges)
+        if self.fusion_design is not None:
+            doc["fusion_design"] = dict(self.fusion_design)
         return doc
 
     @property
     def ranges(self) -> TrainedRanges | None:
         """`trained_ranges` parsed; None when not recorded."""
         return None if self.trained_ranges is None else TrainedRanges.from_dict(dict(self.trained_ranges))
+
+    @property
+    def design(self) -> FusionDesign:
+        """`fusion_design` parsed (`early` when not recorded)."""
+        return FusionDesign.from_dict(self.fusion_design)
 
 
 def read_bundle_document(path: str | Path) -> BundleDocument:
@@ -226,6 +238,13 @@ class ModelBundle:
     """bundle.json, typed."""
     source: str = "given"
     """How the bundle was found (`BundleChoice.source`); 'given' when loaded from a path directly."""
+    design_localiser: Localiser | None = None
+    """The `early-dropout` design's network, when the bundle's design is that one."""
+
+    @property
+    def design(self) -> FusionDesign:
+        """How the bundle's fusion combines its inputs (bundle.json `fusion_design`)."""
+        return self.info.design
 
     @property
     def trained_on_simulated(self) -> bool | None:
@@ -247,9 +266,21 @@ class ModelBundle:
             "trained_on": None if self.info.trained_on is None else self.info.trained_on.to_dict(),
             "trained_ranges": None if self.info.trained_ranges is None else dict(self.info.trained_ranges),
             "created_by": self.info.created_by,
+            "fusion_design": self._design_record(),
         }
         if self.info.frame_cnn_int8:
             doc["frame_cnn_int8"] = _int8_record(self.root / self.info.frame_cnn_int8)
+        return doc
+
+    def _design_record(self) -> dict[str, Any]:
+        design = self.design
+        doc: dict[str, Any] = {"name": design.name}
+        if design.name == "late":
+            doc["weights"] = list(design.weights)
+        if design.name == "gated":
+            doc["gate"] = list(design.gate)
+        if self.design_localiser is not None:
+            doc["localiser"] = self.design_localiser.describe()
         return doc
 
 
@@ -272,6 +303,7 @@ def write_bundle(
     trained_on: dict[str, Any] | None = None,
     created_by: str = "",
     ranges: TrainedRanges | None = None,
+    design: FusionDesign | None = None,
 ) -> Path:
     """Write `bundle.json` in `root` naming checkpoints inside it; returns its path. `ranges`: what the
     training sessions covered (omitted: `analyze` says the trained ranges are unknown)."""
@@ -294,6 +326,7 @@ def write_bundle(
         trained_on=TrainingRecord.from_dict(trained_on or {}),
         created_by=created_by,
         trained_ranges=None if ranges is None else ranges.to_dict(),
+        fusion_design=None if design is None else design.to_dict(),
     )
     return write_json(root / BUNDLE_FILE, doc.to_dict(), default=str)
 
@@ -309,6 +342,9 @@ def bundle_files(root: Path) -> set[str] | None:
         return None
     localisers = doc.get("localisers")
     named = [doc.get("frame_cnn"), *(localisers.values() if isinstance(localisers, dict) else ())]
+    design = doc.get("fusion_design")
+    if isinstance(design, dict):
+        named.append(design.get("checkpoint"))
     names = {BUNDLE_FILE}
     for rel in named:
         if isinstance(rel, str) and rel:
@@ -345,20 +381,30 @@ def load_bundle(root: str | Path, *, source: str = "given") -> ModelBundle:
             raise ConfigError(f"{doc_path}: unknown localiser variant {variant!r}")
         if rel is None:
             continue
-        loc = load_localiser(root / rel)
-        trained_with = loc.sidecar.signals
-        if trained_with is not None and SignalSettings.from_dict(dict(trained_with)) != settings:
-            raise ConfigError(
-                f"{loc.path}: trained with other signal settings than {doc_path} states; the signals "
-                "would not be made the way the model expects"
-            )
-        localisers[variant] = loc
+        localisers[variant] = _checked(load_localiser(root / rel), settings, doc_path)
     if not localisers:
         raise ConfigError(f"{doc_path}: the bundle names no level localiser")
     frame_model = load_frame_model(root / doc.frame_cnn) if doc.frame_cnn else None
     if frame_model is not None and doc.frame_cnn_int8:
         frame_model = replace(frame_model, int8_model=root / doc.frame_cnn_int8)
-    return ModelBundle(root, frame_model, localisers, settings, doc, source)
+    design = doc.design
+    design_localiser = None
+    if design.name == "early-dropout":
+        if not design.checkpoint:
+            raise ConfigError(f"{doc_path}: fusion design early-dropout names no checkpoint")
+        design_localiser = _checked(load_localiser(root / design.checkpoint), settings, doc_path)
+    return ModelBundle(root, frame_model, localisers, settings, doc, source, design_localiser)
+
+
+def _checked(loc: Localiser, settings: SignalSettings, doc_path: Path) -> Localiser:
+    """`loc`, when it was trained with the bundle's signal settings; `ConfigError` otherwise."""
+    trained_with = loc.sidecar.signals
+    if trained_with is not None and SignalSettings.from_dict(dict(trained_with)) != settings:
+        raise ConfigError(
+            f"{loc.path}: trained with other signal settings than {doc_path} states; the signals "
+            "would not be made the way the model expects"
+        )
+    return loc
 
 
 def read_trained_on(bundle_json: str | Path) -> dict[str, Any]:

@@ -29,6 +29,7 @@ from ..evaluate.decode import DecodeConfig, Durations, decode_levels
 from ..evaluate.levels import LEVEL_CLASSES, N_CLASSES, PredictedLevel, predicted_levels
 from ..models.checkpoint import LocaliserSidecar, load_state, sidecar_of
 from ..models.mstcn_numpy import MSTCNConfig, NumpyMSTCN
+from .designs import DESIGNS, PAPER_DESIGN, DesignName
 from .sequence import CHANNEL_NAMES, CHANNELS, VARIANTS, Sequence1D, Variant, network_inputs
 
 FloatArray = npt.NDArray[np.float64]
@@ -47,19 +48,24 @@ class LocaliseConfig:
     """Apply the temperature stored in the sidecar (T = 1 when it has none)."""
     abstain_below: float = 0.5
     """A level whose (calibrated) confidence is below this [0, 1] is abstained: reported, not found."""
+    fusion_design: DesignName | None = None
+    """How fusion combines its inputs (`fusion.designs`); None: the design the bundle records."""
 
     PRESETS: ClassVar[tuple[str, ...]] = ("default", "raw")
 
     def __post_init__(self) -> None:
         if not 0.0 <= self.abstain_below <= 1.0:
             raise ConfigError(f"abstain_below must lie in [0, 1], got {self.abstain_below}")
+        if self.fusion_design is not None:
+            check_option("fusion design", self.fusion_design, DESIGNS)
 
     @classmethod
     def preset(cls, name: str) -> LocaliseConfig:
-        """`default`; `raw`: the per-sample argmax, uncalibrated, never abstaining."""
+        """`default`; `raw`: the paper's pipeline: its early fusion, the per-sample argmax, uncalibrated,
+        never abstaining."""
         check_option("localisation preset", name, cls.PRESETS)
         if name == "raw":
-            return cls(constrained=False, calibrated=False, abstain_below=0.0)
+            return cls(constrained=False, calibrated=False, abstain_below=0.0, fusion_design=PAPER_DESIGN)
         return cls()
 
     def to_dict(self) -> dict[str, Any]:
@@ -68,6 +74,7 @@ class LocaliseConfig:
             "decode": self.decode.to_dict(),
             "calibrated": self.calibrated,
             "abstain_below": self.abstain_below,
+            "fusion_design": self.fusion_design,
         }
 
 
@@ -238,16 +245,42 @@ def localise(
     config = config or LocaliseConfig()
     temperature = localiser.temperature if config.calibrated else 1.0
     probs = localiser.probabilities(seq, temperature)
+    ablated: dict[str, FloatArray] | None = None
+    if reliance and localiser.variant == "fusion":
+        ablated = {
+            name: localiser.probabilities(_without_channel(seq, channel), temperature)
+            for channel, name in enumerate(CHANNEL_NAMES)
+        }
+    return localisation_of(
+        localiser.variant,
+        probs,
+        seq,
+        durations=localiser.durations,
+        priors=localiser.class_priors,
+        config=config,
+        temperature=temperature,
+        ablated=ablated,
+    )
+
+
+def localisation_of(
+    variant: Variant,
+    probs: FloatArray,
+    seq: Sequence1D,
+    *,
+    durations: Durations,
+    priors: FloatArray | None,
+    config: LocaliseConfig,
+    temperature: float = 1.0,
+    ablated: dict[str, FloatArray] | None = None,
+) -> Localisation:
+    """Classes and level estimates of the class probabilities `probs` (C×T) on `seq`'s grid, decoded as
+    `config` says; `ablated`: per input name, the probabilities with that input removed (reliance)."""
     raw = np.asarray(probs.argmax(axis=0), dtype=np.int64)
     classes = raw
     if config.constrained:
         classes = decode_levels(
-            probs,
-            seq.positions_mm,
-            durations=localiser.durations,
-            priors=localiser.class_priors,
-            valid=seq.valid,
-            config=config.decode,
+            probs, seq.positions_mm, durations=durations, priors=priors, valid=seq.valid, config=config.decode
         ).classes
     runs = predicted_levels(classes, seq.positions_mm)
     levels = {}
@@ -257,14 +290,11 @@ def localise(
             name, r.start_mm, r.end_mm, r.centre_mm, confidence, r.n_runs, confidence < config.abstain_below
         )
     drops: dict[str, FloatArray] | None = None
-    if reliance and localiser.variant == "fusion":
+    if ablated is not None:
         idx = np.arange(probs.shape[1])
         chosen = probs[classes, idx]
-        drops = {}
-        for channel, name in enumerate(CHANNEL_NAMES):
-            ablated = localiser.probabilities(_without_channel(seq, channel), temperature)
-            drops[name] = np.clip(chosen - ablated[classes, idx], 0.0, None)
+        drops = {name: np.clip(chosen - p[classes, idx], 0.0, None) for name, p in ablated.items()}
     raw_runs = runs if not config.constrained else predicted_levels(raw, seq.positions_mm)
     return Localisation(
-        localiser.variant, probs, classes, levels, runs, drops, raw, raw_runs, temperature, config.constrained
+        variant, probs, classes, levels, runs, drops, raw, raw_runs, temperature, config.constrained
     )

@@ -143,6 +143,7 @@ def _method(method: MethodResult) -> dict[str, Any]:
         "abstained": method.abstained,
         "inputs_removed": list(method.inputs_removed),
         "fallback": method.fallback,
+        "design": method.design,
         "levels": [level.to_dict() for level in method.levels],
         "classes": None if loc is None else loc.classes,
         "raw_classes": None if loc is None else loc.raw_classes,

@@ -28,6 +28,7 @@ from .. import __version__
 from ..errors import ConfigError
 from ..evaluate.levels import METHOD_NAMES, SessionScores
 from ..fusion.bundle import BUNDLE_FILE, bundle_files, write_bundle
+from ..fusion.designs import DESIGNS, FusionDesign
 from ..fusion.localiser import load_localiser
 from ..fusion.ranges import ranges_of_sessions
 from ..fusion.sequence import VARIANTS, Sequence1D, Variant
@@ -38,6 +39,7 @@ from ..progress import StageProgress
 from ..signals.settings import SignalSettings
 from .cnn import CNNTrainConfig, evaluate_checkpoint, train_model
 from .data import ManifestSession, balanced, load_frames, read_manifest
+from .designs import choose_design
 from .fusion import FusionTrainConfig, session_sequence, train_fusion
 from .heldout import SCORED_BY, HeldOutRecording, pipeline_scores, summary, training_bundle
 from .reliability import LocaliserEvaluation, evaluate_localiser
@@ -72,6 +74,9 @@ class DefaultModelsConfig:
     """The compact `small_resnet` at 48×48 px (1.2 MB in float32), the candidate with the best validation
     accuracy in `examples/compact_cnn_study.py --subjects 12` (examples/results/compact_cnn_simulated.md)."""
     fusion_epochs: int = 40
+    fusion_dropout: float = 0.5
+    """Share of training sequences per epoch that the `early-dropout` fusion network sees with one input
+    removed or corrupted (`train.fusion.corrupt_input`); the paper's fusion network is trained without."""
     signals: SignalSettings = field(default_factory=SignalSettings)
 
     def to_dict(self) -> dict[str, Any]:
@@ -206,6 +211,7 @@ def _build(work: Path, config: DefaultModelsConfig, report: StageProgress) -> Pa
         localisers=trained.localisers,
         settings=config.signals,
         frame_cnn=trained.frame_cnn,
+        design=trained.design,
         trained_on={
             "simulated": True,
             "description": f"{SIMULATED} sessions from {SIMULATOR} (Dataset-2-like cohorts of the "
@@ -287,6 +293,8 @@ class TrainedModels:
     test_scores: dict[Variant, list[SessionScores]]
     test_subjects: dict[str, str]
     """Test session → subject."""
+    design: FusionDesign = field(default_factory=FusionDesign)
+    """The fusion design chosen on the validation sequences (`train.designs`)."""
 
 
 def _entries(
@@ -396,6 +404,7 @@ def train_models(
         assert run.checkpoint is not None
         localisers[variant] = run.checkpoint
         runs[variant] = {"best_epoch": run.best_epoch, "val_correct_levels": run.best_correct}
+    design = _choose_design(work, localisers, seqs, config, say)
     trained = TrainedModels(
         cnn_path,
         localisers,
@@ -404,6 +413,7 @@ def train_models(
         {"frame_cnn_best_epoch": cnn_run.best_epoch, "frame_cnn_val_accuracy": cnn_run.val_accuracy},
         {},
         {},
+        design=design,
     )
     scored = score_models(trained, [], config, say, entries=parts["test"])
     trained.held_out |= scored.held_out
@@ -411,6 +421,42 @@ def train_models(
         trained.held_out["localisers"][name] |= run_doc
     trained.test_scores, trained.test_subjects = scored.test_scores, scored.test_subjects
     return trained
+
+
+def _choose_design(
+    work: Path,
+    localisers: dict[Variant, Path],
+    seqs: dict[str, list[Sequence1D]],
+    config: DefaultModelsConfig,
+    say: StageProgress,
+) -> FusionDesign:
+    """Train the `early-dropout` network, then choose the fusion design on the validation sequences."""
+    run = train_fusion(
+        seqs["train"],
+        seqs["val"],
+        FusionTrainConfig(
+            variant="fusion",
+            epochs=config.fusion_epochs,
+            seed=config.seed,
+            modality_dropout=config.fusion_dropout,
+        ),
+        work / DROPOUT_CHECKPOINT,
+        progress=lambda d, t: say("training the fusion localiser with modality dropout", d, t),
+        signals=config.signals,
+        simulated=True,
+    )
+    assert run.checkpoint is not None
+    loaded = {v: load_localiser(p) for v, p in localisers.items()}
+    return choose_design(
+        loaded,
+        seqs["val"],
+        dropout=load_localiser(run.checkpoint),
+        dropout_checkpoint=run.checkpoint.name,
+    )
+
+
+DROPOUT_CHECKPOINT = "fusion_dropout"
+"""File stem of the `early-dropout` fusion network in a bundle."""
 
 
 class ScoredModels(NamedTuple):
@@ -443,9 +489,14 @@ def score_models(
     seqs = _sequences(chosen, load_frame_model(trained.frame_cnn), config, say)
     calibration = {v: _evaluate(path, seqs).calibration for v, path in trained.localisers.items()}
     bundle = training_bundle(
-        trained.frame_cnn.parent, trained.frame_cnn, trained.localisers, config.signals, simulated=True
+        trained.frame_cnn.parent,
+        trained.frame_cnn,
+        trained.localisers,
+        config.signals,
+        simulated=True,
+        design=trained.design,
     )
-    scored = pipeline_scores(bundle, _recordings(chosen), progress=say)
+    scored = pipeline_scores(bundle, _recordings(chosen), progress=say, designs=DESIGNS)
     held_out = {
         "note": f"{SIMULATED} test subjects, never seen in training or in any choice (epochs are chosen on "
         "the validation subjects)",
@@ -456,6 +507,8 @@ def score_models(
             v: summary(scored.decoded[v], scored.raw[v]) | {"calibration": calibration[v].summary()}
             for v in trained.localisers
         },
+        "fusion_designs": {name: summary(scores) for name, scores in scored.designs.items()},
+        "fusion_design": trained.design.name,
     }
     return ScoredModels(held_out, scored.decoded, {e.session_id: e.subject_id for e in chosen})
 

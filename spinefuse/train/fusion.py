@@ -15,7 +15,7 @@ the validation sequences are the held-out sessions of training; the test session
 from __future__ import annotations
 
 from collections.abc import Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -64,6 +64,9 @@ class FusionTrainConfig(Config):
     lr: float = 5e-4
     seed: int = 0
     network: MSTCNConfig = field(default_factory=MSTCNConfig)
+    modality_dropout: float = 0.0
+    """Fusion only: probability [0, 1] that a training sequence, each epoch, loses one input (zeros, as a
+    missing signal enters) or has it corrupted (`corrupt_input`); 0: the paper's training."""
 
 
 @dataclass
@@ -130,7 +133,11 @@ def train_fusion(
         model.train()
         total = 0.0
         for i in order_rng.permutation(len(train)):
-            x, y, mask = tensors(train[int(i)], config.variant)
+            seq = train[int(i)]
+            drop = config.variant == "fusion" and config.modality_dropout > 0
+            if drop and order_rng.random() < config.modality_dropout:
+                seq = corrupt_input(seq, order_rng)
+            x, y, mask = tensors(seq, config.variant)
             optimiser.zero_grad()
             loss = mstcn_loss(model(x, mask), y, mask)
             loss.backward()  # type: ignore[no-untyped-call]
@@ -172,6 +179,26 @@ def train_fusion(
         out_path, model, fixed | {"metrics": metrics, "calibration": calibration}
     )
     return run
+
+
+def corrupt_input(seq: Sequence1D, rng: np.random.Generator) -> Sequence1D:
+    """`seq` with one input (chosen at random) removed (zeros, half the time), shifted circularly by a
+    random 30–70 % of its valid length (a signal in the wrong place), or with a random 20–50 % stretch
+    replaced by its mean (a stretch without pattern); what modality dropout trains on."""
+    inputs = seq.inputs.copy()
+    channel = int(rng.integers(2))
+    idx = np.flatnonzero(seq.valid)
+    how = rng.random()
+    if how < 0.5 or idx.size < 4:
+        inputs[channel] = 0.0
+    elif how < 0.75:
+        values = inputs[channel]
+        values[idx] = np.roll(values[idx], int(idx.size * rng.uniform(0.3, 0.7)))
+    else:
+        length = int(idx.size * rng.uniform(0.2, 0.5))
+        start = int(rng.integers(0, idx.size - length + 1))
+        inputs[channel, idx[start : start + length]] = float(np.mean(inputs[channel, idx]))
+    return replace(seq, inputs=inputs)
 
 
 def calibrate(model: Any, val: Sequence[Sequence1D], variant: Variant) -> dict[str, Any]:

@@ -22,6 +22,7 @@ from ..analyze import AnalyzeOptions, analyze_session
 from ..errors import ConfigError
 from ..evaluate.levels import SessionScores, missed_scores
 from ..fusion.bundle import BundleDocument, ModelBundle, TrainingRecord
+from ..fusion.designs import DesignName, FusionDesign
 from ..fusion.localiser import load_localiser
 from ..fusion.sequence import Variant
 from ..models.scoring import load_frame_model
@@ -51,14 +52,20 @@ def training_bundle(
     settings: SignalSettings,
     *,
     simulated: bool | None = None,
+    design: FusionDesign | None = None,
 ) -> ModelBundle:
     """The trained checkpoints as a loaded bundle, before bundle.json is written (`analyze_session` needs
-    one); the trained ranges are not known yet, so no range warning is raised (they change no level)."""
+    one); the trained ranges are not known yet, so no range warning is raised (they change no level).
+    `design`: how its fusion combines the inputs (an `early-dropout` checkpoint relative to `root`)."""
     info = BundleDocument(
         localisers={v: str(p) for v, p in localisers.items()},
         signals=settings.to_dict(),
         trained_on=TrainingRecord(simulated=simulated),
+        fusion_design=None if design is None else design.to_dict(),
     )
+    dropout = None
+    if design is not None and design.name == "early-dropout" and design.checkpoint:
+        dropout = load_localiser(root / design.checkpoint)
     return ModelBundle(
         root,
         load_frame_model(frame_cnn) if frame_cnn is not None else None,
@@ -66,6 +73,7 @@ def training_bundle(
         settings,
         info,
         source="training",
+        design_localiser=dropout,
     )
 
 
@@ -75,6 +83,8 @@ class PipelineScores(NamedTuple):
 
     decoded: dict[Variant, list[SessionScores]]
     raw: dict[Variant, list[SessionScores | None]]
+    designs: dict[str, list[SessionScores]]
+    """Fusion by each design asked for (`pipeline_scores(designs=...)`)."""
 
 
 def pipeline_scores(
@@ -82,16 +92,22 @@ def pipeline_scores(
     recordings: Sequence[HeldOutRecording],
     options: AnalyzeOptions = PIPELINE_OPTIONS,
     progress: StageProgress | None = None,
+    designs: Sequence[DesignName] = (),
 ) -> PipelineScores:
     """Scores of every method of `bundle` on every recording, named by its `session_id`. A method that
     abstained as a whole scores every labelled level abstained; one that could not run (a missing stream)
-    scores every level missed. Raises `ConfigError` for a recording without labels."""
+    scores every level missed. Raises `ConfigError` for a recording without labels. `designs`: fusion
+    designs scored as well, on the same signals (`PipelineScores.designs`)."""
     decoded: dict[Variant, list[SessionScores]] = {v: [] for v in bundle.localisers}
     raw: dict[Variant, list[SessionScores | None]] = {v: [] for v in bundle.localisers}
+    by_design: dict[str, list[SessionScores]] = {d: [] for d in designs}
     for done, rec in enumerate(recordings, start=1):
-        analysis = analyze_session(rec.path, bundle, options)
+        analysis = analyze_session(rec.path, bundle, options, designs=tuple(designs))
         if analysis.labels is None:
             raise ConfigError(f"{rec.path}: held-out recordings need level labels to be scored")
+        for name, method in analysis.designs.items():
+            scores = method.scores if method.scores is not None else missed_scores(analysis.labels)
+            by_design[name].append(replace(scores, session=rec.session_id))
         for variant in decoded:
             method = analysis.methods[variant]
             scores = method.scores if method.scores is not None else missed_scores(analysis.labels)
@@ -101,7 +117,7 @@ def pipeline_scores(
             )
         if progress:
             progress("scoring the held-out recordings as analyze does", done, len(recordings))
-    return PipelineScores(decoded, raw)
+    return PipelineScores(decoded, raw, by_design)
 
 
 def summary(
