@@ -52,6 +52,14 @@ def analyze(
         ),
     ] = 0.5,
     force_convention: ForceConventionOpt = "auto",
+    fusion_design: Annotated[
+        str | None,
+        typer.Option(
+            "--fusion-design",
+            help="How fusion combines force and ultrasound: early (the paper's MS-TCN), early-dropout, "
+            "late or gated (default: the design the bundle chose on validation).",
+        ),
+    ] = None,
     json_out: Annotated[bool, typer.Option("--json", help="Print report.json instead of the table.")] = False,
     annotate: Annotated[
         Path | None,
@@ -75,6 +83,7 @@ def analyze(
     from spinefuse.analyze import AnalyzeOptions, analyze_session, default_report_dir
     from spinefuse.checks import check_option
     from spinefuse.fusion.bundle import load_default_bundle
+    from spinefuse.fusion.designs import DESIGNS
     from spinefuse.fusion.localiser import LocaliseConfig
     from spinefuse.models.backends import PRECISIONS
     from spinefuse.models.scoring import ScoringConfig
@@ -84,6 +93,7 @@ def analyze(
 
     with user_errors():
         chosen_precision = check_option("--precision", precision, PRECISIONS)
+        design = None if fusion_design is None else check_option("--fusion-design", fusion_design, DESIGNS)
         options = reading.open_options()
         check_at_least("--stride", stride, 1)
         scoring = ScoringConfig(stride=stride, backend=backend, precision=chosen_precision)
@@ -97,7 +107,7 @@ def analyze(
                 AnalyzeOptions(
                     scoring=scoring,
                     reliance=reliance,
-                    levels=LocaliseConfig(abstain_below=abstain_below),
+                    levels=LocaliseConfig(abstain_below=abstain_below, fusion_design=design),
                     force_convention=check_choice(force_convention, "--force-convention"),
                     signal_check=SignalCheckConfig.preset("default" if signal_check else "off"),
                 ),

@@ -40,10 +40,13 @@ from typing import Any
 from spinefuse import __version__
 from spinefuse.evaluate.compare import CompareConfig, PairedComparison, adjust_claims, fusion_claim
 from spinefuse.evaluate.levels import METHOD_NAMES, table_iv
-from spinefuse.fsutil import CacheStamp, cached
+from spinefuse.fsutil import CacheStamp, cached, read_json
+from spinefuse.fusion.designs import FusionDesign
 from spinefuse.fusion.sequence import VARIANTS
 from spinefuse.provenance import provenance
 from spinefuse.train.default import (
+    DESIGN_FILE,
+    DROPOUT_CHECKPOINT,
     DefaultModelsConfig,
     TrainedModels,
     recipe_cohort,
@@ -51,6 +54,7 @@ from spinefuse.train.default import (
     train_models,
 )
 from spinefuse.train.fusion_study import comparison_caption
+from spinefuse.train.heldout import InputRemoved, summary
 
 
 def _families(wanted: str | None) -> list[str]:
@@ -101,24 +105,99 @@ def _models_stamp(work: Path, config: DefaultModelsConfig, cohorts: dict[str, st
         "trained_on": cohorts,
         "spinefuse": __version__,
     }
-    needs = (work / "frame_cnn.safetensors", *(work / f"{v}.safetensors" for v in VARIANTS))
+    needs = (
+        work / "frame_cnn.safetensors",
+        *(work / f"{v}.safetensors" for v in VARIANTS),
+        work / f"{DROPOUT_CHECKPOINT}.safetensors",
+        work / DESIGN_FILE,
+    )
     return CacheStamp(work, parts, needs)
 
 
 def _rescored(work: Path, test: Path, config: DefaultModelsConfig) -> TrainedModels:
     """The models of a run that finished before (the recipe is deterministic for its seed), scored again on
     the held-out family."""
+    design = FusionDesign.from_dict(read_json(work / DESIGN_FILE, what="fusion design"))
     trained = TrainedModels(
-        work / "frame_cnn.safetensors", {v: work / f"{v}.safetensors" for v in VARIANTS}, {}, {}, {}, {}, {}
+        work / "frame_cnn.safetensors",
+        {v: work / f"{v}.safetensors" for v in VARIANTS},
+        {},
+        {},
+        {},
+        {},
+        {},
+        design=design,
     )
     scored = score_models(trained, [test], config)
     return replace(
-        trained, held_out=scored.held_out, test_scores=scored.test_scores, test_subjects=scored.test_subjects
+        trained,
+        held_out=scored.held_out,
+        test_scores=scored.test_scores,
+        test_subjects=scored.test_subjects,
+        design_scores=scored.design_scores,
+        removed=scored.removed,
     )
 
 
 def _rows(trained: TrainedModels) -> dict[str, Any]:
-    return {METHOD_NAMES[v]: trained.test_scores[v] for v in ("force", "us", "fusion")}
+    """Table IV's rows: force, US and fusion by the design validation chose, then fusion by every design
+    (the paper's early fusion is `fusion (early)`)."""
+    rows = {METHOD_NAMES[v]: trained.test_scores[v] for v in ("force", "us", "fusion")}
+    for name, scores in trained.design_scores.items():
+        rows[f"{METHOD_NAMES['fusion']} ({name})"] = scores
+    return rows
+
+
+def _pooled(runs: list[TrainedModels]) -> TrainedModels:
+    """The test sessions of several held-out runs as one (session and subject ids already carry their
+    family's folder, so no two families share one)."""
+    first = runs[0]
+    removed = {m: InputRemoved() for m in first.removed}
+    for run in runs:
+        for m, r in run.removed.items():
+            target = removed[m]
+            target.fusion += r.fusion
+            target.single += r.single
+            target.levels_equal += r.levels_equal
+            target.levels_compared += r.levels_compared
+            target.abstained_where_single_right += r.abstained_where_single_right
+    frames = sum(r.held_out["frame_cnn_frames"] for r in runs)
+    accuracy = sum(r.held_out["frame_cnn_accuracy"] * r.held_out["frame_cnn_frames"] for r in runs) / frames
+    return replace(
+        first,
+        held_out={
+            "frame_cnn_accuracy": accuracy,
+            "frame_cnn_frames": frames,
+            "designs_chosen": "each run's own ("
+            + ", ".join(f"`{r.design.name}`" for r in runs)
+            + " in the order of the sections below)",
+        },
+        test_scores={v: [s for r in runs for s in r.test_scores[v]] for v in first.test_scores},
+        test_subjects={k: v for r in runs for k, v in r.test_subjects.items()},
+        design_scores={d: [s for r in runs for s in r.design_scores.get(d, [])] for d in first.design_scores},
+        removed=removed,
+    )
+
+
+def _removed_table(trained: TrainedModels) -> list[str]:
+    """Fusion against the remaining modality's localiser with one input taken out of every test recording."""
+    if not trained.removed:
+        return []
+    lines = [
+        "One input taken out of every test recording (as a recording without that stream is analysed):\n",
+        "| input taken out | remaining localiser | fusion | fusion levels equal to the localiser's | "
+        "fusion abstained where the localiser was right |",
+        "|---|---|---|---|---|",
+    ]
+    for modality, record in trained.removed.items():
+        single, fusion = summary(record.single), summary(record.fusion)
+        lines.append(
+            f"| {'ultrasound' if modality == 'us' else modality} | "
+            f"{single['correct_levels']}/{single['levels']} | "
+            f"{fusion['correct_levels']}/{fusion['levels']} | "
+            f"{record.levels_equal}/{record.levels_compared} | {record.abstained_where_single_right} |"
+        )
+    return [*lines, ""]
 
 
 def _claim(trained: TrainedModels, compare: CompareConfig) -> list[PairedComparison]:
@@ -138,6 +217,9 @@ def _section(
         f"Frame CNN accuracy on {frames_of} test frames: {trained.held_out['frame_cnn_accuracy']:.3f} "
         f"(n = {trained.held_out['frame_cnn_frames']}).\n",
         table_iv(_rows(trained)).to_markdown(),
+        f"\nFusion (top row) is the design chosen on validation: "
+        f"{trained.held_out.get('designs_chosen') or '`' + trained.design.name + '`'}.\n",
+        *_removed_table(trained),
         f"\n{conclusion}\n",
         *[f"- {p.sentence()}" for p in pairs],
         "",
@@ -189,7 +271,7 @@ def main() -> None:
     }
     command = "python examples/leave_one_family_out.py " + shlex.join(sys.argv[1:])
     # the Holm family: fusion against force and US for every held-out run and every in-family subset
-    planned = 2 * (len(held_families) + (0 if args.no_in_family else len(families)))
+    planned = 2 * (len(held_families) + 1 + (0 if args.no_in_family else len(families)))
     lines = [
         "# Leave one randomisation family out (SIMULATED)\n",
         provenance(command).markdown(),
@@ -218,12 +300,27 @@ def main() -> None:
     made: dict[tuple[str, str], tuple[str, TrainedModels, list[PairedComparison], str]] = {}
 
     def write() -> None:
+        held = [v[1] for k, v in made.items() if k[0] == "held_out"]
+        if len(held) > 1:  # every held-out family's test sessions together, subjects kept apart by family
+            pooled = _pooled(held)
+            made[("pooled", "held-out families")] = (
+                f"Pooled over the {len(held)} held-out families",
+                pooled,
+                _claim(pooled, compare),
+                "every held-out family's",
+            )
         claims = adjust_claims({k: v[2] for k, v in made.items()}, family_size=planned)
         doc["comparisons"] = {
             f"{kind}/{family}": {"conclusion": text, "pairs": [p.to_dict() for p in pairs]}
             for (kind, family), (pairs, text) in claims.items()
         }
         body = list(lines)
+        if ("pooled", "held-out families") in made:
+            title, trained, _, frames_of = made[("pooled", "held-out families")]
+            body += [
+                f"## {title}\n",
+                *_section(title, trained, *claims[("pooled", "held-out families")], frames_of),
+            ]
         for (kind, family), (title, trained, _, frames_of) in made.items():
             if kind != "held_out":
                 continue

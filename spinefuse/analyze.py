@@ -4,9 +4,14 @@ The pipeline of README.md ("Layout") for one session, with what each stage took.
 (`spinefuse.report` does). A method that cannot run on the session (a missing stream, a missing model)
 is kept with the reason, and the others still run.
 
+Fusion combines its inputs as the bundle's design says (`fusion.designs`, chosen on validation: the paper's
+early MS-TCN, that network trained with modality dropout, or a late or gated pool of the force and US
+localisers' calibrated posteriors); `LocaliseConfig.fusion_design` overrides it.
+
 Before a modality is used its signal is checked for a vertebral pattern (`signals.quality`): a method
 reading only a signal that fails abstains (no levels, the reason with the measured figures), fusion gives
-the other modality's own localiser's levels (`MethodResult.fallback`), and abstains when both fail. The
+the other modality's own localiser's levels (`MethodResult.fallback`; likewise when the recording lacks
+one of the two streams), and abstains when both fail. The
 recording's vertebral period, scan speed, frame size and scan length are compared with the ranges the
 bundle was trained on (`fusion.ranges`); each figure outside gets a warning.
 """
@@ -317,8 +322,14 @@ def locate_levels(
             )
             continue
         removed = frozenset(q.modality for q in weak)
-        if variant == "fusion" and len(removed) == 1 and _single(removed) in bundle.localisers:
-            methods["fusion"] = _fallback(methods[_single(removed)], next(iter(removed)), reliance)
+        absent = frozenset(m for m in inputs if getattr(signals, m) is None)
+        if (
+            variant == "fusion"
+            and len(removed | absent) == 1
+            and _single(removed | absent) in bundle.localisers
+        ):
+            lost = removed | absent
+            methods["fusion"] = _fallback(methods[_single(lost)], next(iter(lost)), reliance, bool(absent))
             continue
         seq = _variant_sequence(signals, variant, session_id, session.labels, removed)
         if isinstance(seq, str):
@@ -401,15 +412,17 @@ def _single(removed: frozenset[str]) -> Variant:
     return "us" if "force" in removed else "force"
 
 
-def _fallback(single: MethodResult, removed: str, reliance: bool = True) -> MethodResult:
-    """Fusion as the single-modality result `single` (its other input, `removed`, failed the signal check):
-    the same levels and scores; with `reliance`, all of it on the kept input (removing it removes every
-    input, so the drop is the chosen class's whole probability)."""
+def _fallback(
+    single: MethodResult, removed: str, reliance: bool = True, absent: bool = False
+) -> MethodResult:
+    """Fusion as the single-modality result `single` (its other input, `removed`, failed the signal check,
+    or is `absent` from the recording): the same levels and scores; with `reliance`, all of it on the kept
+    input (removing it removes every input, so the drop is the chosen class's whole probability)."""
     if single.localisation is None:
+        why = "is missing" if absent else "is not informative here"
         return MethodResult(
             "fusion",
-            reason=f"{removed} is not informative here and the {single.variant}-only method did not run "
-            f"({single.reason})",
+            reason=f"{removed} {why} and the {single.variant}-only method did not run ({single.reason})",
             inputs_removed=(removed,),
         )
     loc = single.localisation

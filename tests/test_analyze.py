@@ -114,16 +114,21 @@ def test_base_position_is_where_the_probe_passed_the_centre(
             assert abs(s[i] - level.centre_mm) < 1.0  # the probe passed within 1 mm of the centre
 
 
-def test_without_frames_only_force_runs(
+def test_without_frames_us_cannot_run_and_fusion_gives_force_only(
     labelled_session: Path, tiny_bundle: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
     session = open_session(labelled_session)
     monkeypatch.setattr(analyze_module, "open_session", lambda *a, **k: replace(session, frames=None))
-    analysis = analyze_session(labelled_session, load_bundle(tiny_bundle))
-    assert analysis.methods["force"].ran
-    for variant in ("us", "fusion"):
-        method = analysis.methods[variant]
-        assert not method.ran and "no ultrasound frames" in (method.reason or "")
+    off = AnalyzeOptions(signal_check=SignalCheckConfig.preset("off"))
+    analysis = analyze_session(labelled_session, load_bundle(tiny_bundle), off)
+    force, us, fusion = (analysis.methods[v] for v in ("force", "us", "fusion"))
+    assert force.ran and not us.ran and "no ultrasound frames" in (us.reason or "")
+    assert fusion.ran and fusion.fallback == "force" and fusion.inputs_removed == ("us",)
+    assert [lv._replace(reliance=None) for lv in fusion.levels] == list(force.levels)
+    assert fusion.scores == force.scores
+    assert "The ultrasound input is missing from the recording: fusion gives the force-only levels." in (
+        report_markdown(analysis)
+    )
 
 
 def test_nothing_to_do_is_an_error(

@@ -279,12 +279,9 @@ def _predictions(analysis: Analysis) -> list[Block]:
             removed = " and ".join("ultrasound" if m == "us" else m for m in method.inputs_removed)
             if method.fallback:
                 kept = "force" if method.fallback == "force" else "ultrasound"
-                out.append(
-                    Paragraph(
-                        f"The {removed} input is not informative here (Signal check): fusion gives the "
-                        f"{kept}-only levels."
-                    )
-                )
+                absent = all(m in analysis.signals.missing for m in method.inputs_removed)
+                why = "is missing from the recording" if absent else "is not informative here (Signal check)"
+                out.append(Paragraph(f"The {removed} input {why}: fusion gives the {kept}-only levels."))
             else:
                 text = f"Ran without the {removed} input: not informative here (Signal check)."
                 out.append(Paragraph(text))

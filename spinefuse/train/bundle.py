@@ -8,6 +8,8 @@ From a cohort manifest (data_schema/cohort_manifest.schema.json) whose sessions 
    fold's model at its last epoch on the fold's own subjects: no epoch is picked on the fold it reports);
 3. the frame CNN for the bundle: trained on the train subjects, its epoch chosen on the val subjects;
 4. the force-only, US-only and fusion localisers on the signals the new CNN makes, epochs chosen on val;
+   then the fusion network trained with modality dropout, and the fusion design chosen on val
+   (`train.designs`: early, early-dropout, late or gated), recorded in bundle.json;
 5. held-out scores on the test subjects into bundle.json: frame accuracy, and per method the levels correct /
    abstained / wrong / missed with every test recording run through `analyze` with its defaults
    (`train.heldout`), as a user would.
@@ -35,6 +37,7 @@ from ..errors import ConfigError
 from ..evaluate.levels import METHOD_NAMES
 from ..fsutil import swap_folder
 from ..fusion.bundle import write_bundle
+from ..fusion.designs import FusionDesign
 from ..fusion.localiser import load_localiser
 from ..fusion.ranges import ranges_of_sessions
 from ..fusion.sequence import VARIANTS, Sequence1D, Variant
@@ -45,7 +48,8 @@ from ..progress import StageProgress
 from ..signals.settings import SignalSettings
 from .cnn import CNNTrainConfig, evaluate_checkpoint, train_model
 from .data import Manifest, ManifestSession, balanced, load_frames, read_manifest, subject_folds
-from .default import check_bundle_target
+from .default import DROPOUT_CHECKPOINT, check_bundle_target
+from .designs import choose_design
 from .fusion import FusionTrainConfig, session_sequence, train_fusion
 from .heldout import SCORED_BY, HeldOutRecording, pipeline_scores, summary, training_bundle
 from .reliability import evaluate_localiser
@@ -66,6 +70,9 @@ class BundleTrainConfig:
     folds: int = 3
     """Subject-level folds of the frame CNN's cross-validation (0 or 1: none)."""
     fusion_epochs: int = 40
+    fusion_dropout: float = 0.5
+    """Share of training sequences per epoch the `early-dropout` fusion network sees with one input removed
+    or corrupted (`train.default.DefaultModelsConfig.fusion_dropout`)."""
     signals: SignalSettings = field(default_factory=SignalSettings)
     seed: int = 0
     dataset: int | str | None = None
@@ -288,9 +295,37 @@ def train_bundle(
             stages.finish(variant, result)
         localisers[variant] = work / variant
         held_out[variant] = result
+    design_doc = None if retrained else stages.get("fusion_design")
+    dropout = work / f"{DROPOUT_CHECKPOINT}.safetensors"
+    if design_doc is None or not dropout.is_file():
+        retrained = True
+        design_run = train_fusion(
+            seqs["train"],
+            seqs["val"],
+            FusionTrainConfig(
+                variant="fusion",
+                epochs=config.fusion_epochs,
+                seed=config.seed,
+                modality_dropout=config.fusion_dropout,
+            ),
+            work / DROPOUT_CHECKPOINT,
+            progress=_stage(report, "fusion localiser with modality dropout"),
+            signals=config.signals,
+            simulated=simulated,
+        )
+        assert design_run.checkpoint is not None
+        loaded = {v: load_localiser(work / v) for v in VARIANTS}
+        chosen = choose_design(
+            loaded, seqs["val"], dropout=load_localiser(dropout), dropout_checkpoint=dropout.name
+        )
+        design_doc = chosen.to_dict()
+        stages.finish("fusion_design", design_doc)
+    design = FusionDesign.from_dict(design_doc)
     scored = None if retrained else stages.get("held_out_levels")
     if scored is None:  # the published level scores: the test recordings through `analyze`, as users run it
-        bundle = training_bundle(work, cnn_path, localisers, config.signals, simulated=simulated)
+        bundle = training_bundle(
+            work, cnn_path, localisers, config.signals, simulated=simulated, design=design
+        )
         tests = [HeldOutRecording(e.path, e.session_id, e.subject_id) for e in entries["test"]]
         found = pipeline_scores(bundle, tests, progress=report)
         scored = {v: summary(found.decoded[v], found.raw[v]) for v in found.decoded}
@@ -320,6 +355,7 @@ def train_bundle(
             },
         },
         created_by="spinefuse train bundle",
+        design=design,
         ranges=ranges_of_sessions(s.path for s in entries["train"]),
     )
     (work / "stages.json").unlink(missing_ok=True)

@@ -19,7 +19,7 @@ import json
 import os
 import shutil
 import tempfile
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import Any, NamedTuple
@@ -27,6 +27,7 @@ from typing import Any, NamedTuple
 from .. import __version__
 from ..errors import ConfigError
 from ..evaluate.levels import METHOD_NAMES, SessionScores
+from ..fsutil import write_json
 from ..fusion.bundle import BUNDLE_FILE, bundle_files, write_bundle
 from ..fusion.designs import DESIGNS, FusionDesign
 from ..fusion.localiser import load_localiser
@@ -41,7 +42,7 @@ from .cnn import CNNTrainConfig, evaluate_checkpoint, train_model
 from .data import ManifestSession, balanced, load_frames, read_manifest
 from .designs import choose_design
 from .fusion import FusionTrainConfig, session_sequence, train_fusion
-from .heldout import SCORED_BY, HeldOutRecording, pipeline_scores, summary, training_bundle
+from .heldout import SCORED_BY, HeldOutRecording, InputRemoved, pipeline_scores, summary, training_bundle
 from .reliability import LocaliserEvaluation, evaluate_localiser
 
 
@@ -198,6 +199,7 @@ def _build(work: Path, config: DefaultModelsConfig, report: StageProgress) -> Pa
 
     manifests = [cohort(f, config.subjects) for f in config.families]
     trained = train_models(manifests, work, config, report)
+    (work / DESIGN_FILE).unlink()  # bundle.json records the design
     train_entries, _ = _entries(manifests, ("train",))
     ranges = ranges_of_sessions(e.path for e in train_entries["train"])  # what the localisers learnt from
     families: dict[str, Any] = {
@@ -230,11 +232,14 @@ def _build(work: Path, config: DefaultModelsConfig, report: StageProgress) -> Pa
 
 
 def _per_family(trained: TrainedModels, family: str) -> dict[str, Any]:
-    """Held-out scores of the test sessions of one training family (ids carry the family's folder)."""
-    return _family_scores(trained.test_scores, family)
+    """Held-out scores of the test sessions of one training family (ids carry the family's folder), with
+    fusion by every design under `fusion_designs`."""
+    return _family_scores(trained.test_scores, family) | {
+        "fusion_designs": _family_scores(trained.design_scores, family)
+    }
 
 
-def _family_scores(test_scores: dict[Variant, list[SessionScores]], family: str) -> dict[str, Any]:
+def _family_scores(test_scores: Mapping[Any, list[SessionScores]], family: str) -> dict[str, Any]:
     return {
         variant: summary([s for s in scores if s.session.startswith(f"{family}/")])
         for variant, scores in test_scores.items()
@@ -247,7 +252,7 @@ def rescore_default_bundle(root: str | Path, report: StageProgress | None = None
     session ids are checked against the record) and each is run through `analyze_session` with its defaults
     on the bundle loaded from `root` (`train.heldout`), as a user would. The weights, the calibration
     figures and the frame-CNN accuracy are kept; bundle.json is rewritten whole. Returns its path."""
-    from ..fsutil import read_json, write_json
+    from ..fsutil import read_json
     from ..fusion.bundle import load_bundle
 
     root = Path(root)
@@ -295,6 +300,10 @@ class TrainedModels:
     """Test session → subject."""
     design: FusionDesign = field(default_factory=FusionDesign)
     """The fusion design chosen on the validation sequences (`train.designs`)."""
+    design_scores: dict[str, list[SessionScores]] = field(default_factory=dict)
+    """Fusion by every design on the test sessions, scored as `test_scores`."""
+    removed: dict[str, InputRemoved] = field(default_factory=dict)
+    """Per input: fusion against the other modality's localiser with that input taken out of the tests."""
 
 
 def _entries(
@@ -405,6 +414,7 @@ def train_models(
         localisers[variant] = run.checkpoint
         runs[variant] = {"best_epoch": run.best_epoch, "val_correct_levels": run.best_correct}
     design = _choose_design(work, localisers, seqs, config, say)
+    write_json(work / DESIGN_FILE, design.to_dict())  # read back by runs reusing these checkpoints
     trained = TrainedModels(
         cnn_path,
         localisers,
@@ -420,6 +430,7 @@ def train_models(
     for name, run_doc in runs.items():
         trained.held_out["localisers"][name] |= run_doc
     trained.test_scores, trained.test_subjects = scored.test_scores, scored.test_subjects
+    trained.design_scores, trained.removed = scored.design_scores, scored.removed
     return trained
 
 
@@ -457,6 +468,8 @@ def _choose_design(
 
 DROPOUT_CHECKPOINT = "fusion_dropout"
 """File stem of the `early-dropout` fusion network in a bundle."""
+DESIGN_FILE = "fusion_design.json"
+"""Where `train_models` records the chosen design beside its checkpoints."""
 
 
 class ScoredModels(NamedTuple):
@@ -465,6 +478,8 @@ class ScoredModels(NamedTuple):
     held_out: dict[str, Any]
     test_scores: dict[Variant, list[SessionScores]]
     test_subjects: dict[str, str]
+    design_scores: dict[str, list[SessionScores]]
+    removed: dict[str, InputRemoved]
 
 
 def score_models(
@@ -496,7 +511,7 @@ def score_models(
         simulated=True,
         design=trained.design,
     )
-    scored = pipeline_scores(bundle, _recordings(chosen), progress=say, designs=DESIGNS)
+    scored = pipeline_scores(bundle, _recordings(chosen), progress=say, designs=DESIGNS, removals=True)
     held_out = {
         "note": f"{SIMULATED} test subjects, never seen in training or in any choice (epochs are chosen on "
         "the validation subjects)",
@@ -509,8 +524,10 @@ def score_models(
         },
         "fusion_designs": {name: summary(scores) for name, scores in scored.designs.items()},
         "fusion_design": trained.design.name,
+        "one_input_removed": {m: r.summary() for m, r in scored.removed.items()},
     }
-    return ScoredModels(held_out, scored.decoded, {e.session_id: e.subject_id for e in chosen})
+    subjects = {e.session_id: e.subject_id for e in chosen}
+    return ScoredModels(held_out, scored.decoded, subjects, scored.designs, scored.removed)
 
 
 def _recordings(entries: Sequence[ManifestSession]) -> list[HeldOutRecording]:

@@ -12,19 +12,20 @@ found).
 from __future__ import annotations
 
 from collections.abc import Sequence
-from dataclasses import replace
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any, NamedTuple
 
 import numpy as np
 
-from ..analyze import AnalyzeOptions, analyze_session
+from ..analyze import Analysis, AnalyzeOptions, MethodResult, analyze_session, locate_levels
 from ..errors import ConfigError
 from ..evaluate.levels import SessionScores, missed_scores
 from ..fusion.bundle import BundleDocument, ModelBundle, TrainingRecord
 from ..fusion.designs import DesignName, FusionDesign
 from ..fusion.localiser import load_localiser
 from ..fusion.sequence import Variant
+from ..io import Labels, open_session
 from ..models.scoring import load_frame_model
 from ..progress import StageProgress
 from ..signals.settings import SignalSettings
@@ -85,6 +86,46 @@ class PipelineScores(NamedTuple):
     raw: dict[Variant, list[SessionScores | None]]
     designs: dict[str, list[SessionScores]]
     """Fusion by each design asked for (`pipeline_scores(designs=...)`)."""
+    removed: dict[str, InputRemoved]
+    """Per input ('force', 'us'): fusion and the other modality's localiser with that input taken out of
+    the recording (`pipeline_scores(removals=True)`); empty otherwise."""
+
+
+@dataclass
+class InputRemoved:
+    """Fusion against the remaining modality's localiser when one input is taken out of every recording."""
+
+    fusion: list[SessionScores] = field(default_factory=list)
+    single: list[SessionScores] = field(default_factory=list)
+    levels_equal: int = 0
+    """Predicted levels whose name, extent, confidence and abstention fusion gives exactly as the remaining
+    localiser does (a level only one of them predicts counts as unequal)."""
+    levels_compared: int = 0
+    abstained_where_single_right: int = 0
+    """Labelled levels fusion abstained on while the remaining localiser found them (right, not abstained)."""
+
+    def add(self, fusion: MethodResult, single: MethodResult, labels: Labels, session_id: str) -> None:
+        scores = [m.scores if m.scores is not None else missed_scores(labels) for m in (fusion, single)]
+        self.fusion.append(replace(scores[0], session=session_id))
+        self.single.append(replace(scores[1], session=session_id))
+        mine = {lv.level: lv._replace(reliance=None) for lv in fusion.levels}
+        theirs = {lv.level: lv._replace(reliance=None) for lv in single.levels}
+        names = set(mine) | set(theirs)
+        self.levels_compared += len(names)
+        self.levels_equal += sum(mine.get(n) == theirs.get(n) for n in names)
+        right = {s.level for s in scores[1].levels if s.correct}
+        self.abstained_where_single_right += sum(
+            1 for s in scores[0].levels if s.level in right and s.status == "abstained"
+        )
+
+    def summary(self) -> dict[str, Any]:
+        return {
+            "fusion": summary(self.fusion),
+            "single": summary(self.single),
+            "levels_equal": self.levels_equal,
+            "levels_compared": self.levels_compared,
+            "abstained_where_single_right": self.abstained_where_single_right,
+        }
 
 
 def pipeline_scores(
@@ -93,14 +134,17 @@ def pipeline_scores(
     options: AnalyzeOptions = PIPELINE_OPTIONS,
     progress: StageProgress | None = None,
     designs: Sequence[DesignName] = (),
+    removals: bool = False,
 ) -> PipelineScores:
     """Scores of every method of `bundle` on every recording, named by its `session_id`. A method that
     abstained as a whole scores every labelled level abstained; one that could not run (a missing stream)
     scores every level missed. Raises `ConfigError` for a recording without labels. `designs`: fusion
-    designs scored as well, on the same signals (`PipelineScores.designs`)."""
+    designs scored as well, on the same signals (`PipelineScores.designs`); `removals`: fusion with each
+    input taken out as well (`PipelineScores.removed`)."""
     decoded: dict[Variant, list[SessionScores]] = {v: [] for v in bundle.localisers}
     raw: dict[Variant, list[SessionScores | None]] = {v: [] for v in bundle.localisers}
     by_design: dict[str, list[SessionScores]] = {d: [] for d in designs}
+    removed = {m: InputRemoved() for m in (("force", "us") if removals else ())}
     for done, rec in enumerate(recordings, start=1):
         analysis = analyze_session(rec.path, bundle, options, designs=tuple(designs))
         if analysis.labels is None:
@@ -115,9 +159,42 @@ def pipeline_scores(
             raw[variant].append(
                 None if method.raw_scores is None else replace(method.raw_scores, session=rec.session_id)
             )
+        if removed:
+            _remove_each_input(analysis, bundle, rec, options, removed)
         if progress:
             progress("scoring the held-out recordings as analyze does", done, len(recordings))
-    return PipelineScores(decoded, raw, by_design)
+    return PipelineScores(decoded, raw, by_design, removed)
+
+
+def _remove_each_input(
+    analysis: Analysis,
+    bundle: ModelBundle,
+    rec: HeldOutRecording,
+    options: AnalyzeOptions,
+    removed: dict[str, InputRemoved],
+) -> None:
+    """Locate the levels again on the analysis's signals with each input taken out, as a recording without
+    that stream is analysed."""
+    assert analysis.labels is not None
+    session = open_session(rec.path)
+    for modality, record in removed.items():
+        signals = replace(
+            analysis.signals,
+            **{modality: None},  # type: ignore[arg-type]
+            missing=analysis.signals.missing | {modality: f"the {modality} input was taken out"},
+        )
+        quality = {m: q for m, q in analysis.signal_quality.items() if m != modality}
+        methods = locate_levels(
+            session,
+            signals,
+            bundle,
+            rec.session_id,
+            reliance=False,
+            config=options.levels,
+            quality=quality if options.signal_check.enabled else None,
+        )
+        other: Variant = "us" if modality == "force" else "force"
+        record.add(methods["fusion"], methods[other], analysis.labels, rec.session_id)
 
 
 def summary(
