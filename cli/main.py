@@ -31,7 +31,7 @@ from .common import (
 from .facet import facet
 from .figures import figures
 from .label import label
-from .render import force_convention_line, session_tables, validation_table
+from .render import force_convention_line, frame_region, frame_region_line, session_tables, validation_table
 from .replay import replay
 from .reproduce import reproduce
 from .simulate import app as simulate_app
@@ -71,19 +71,22 @@ def inspect(
     *,
     reading: RecordingOptions,
 ) -> None:
-    """Show topics, types, counts, rates, roles, time base and gaps of a recording, and the sign
-    convention of its force with the evidence."""
+    """Show topics, types, counts, rates, roles, time base and gaps of a recording, the sign
+    convention of its force with the evidence, and the image region of its frames."""
     with user_errors():
         session = open_session(recording, reading.open_options(), fmt=fmt)
         convention = inspect_force_convention(session, check_choice(force_convention, "--force-convention"))
+        region = frame_region(session)
     if json_out:
         doc = session.summary()
         doc["force_convention"] = convention if isinstance(convention, str) else convention.to_dict()
+        doc["frame_region"] = region if region is None or isinstance(region, str) else region.to_dict()
         print_json(doc)
         return
     for item in session_tables(session):
         console.print(item)
     console.print(force_convention_line(convention), markup=False, soft_wrap=True)
+    console.print(frame_region_line(region), markup=False, soft_wrap=True)
 
 
 @app.command()

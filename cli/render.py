@@ -5,8 +5,10 @@ from __future__ import annotations
 from rich.markup import escape
 from rich.table import Table
 
+from spinefuse.errors import SpinefuseError
 from spinefuse.io import Session
 from spinefuse.io.validate import ValidationReport
+from spinefuse.models.frame_region import FrameRegion, session_frame_region
 from spinefuse.signals.convention import ConventionDecision
 
 
@@ -16,6 +18,24 @@ def force_convention_line(convention: ConventionDecision | str) -> str:
         return f"Force convention: not decided ({convention})"
     line = f"Force convention: {convention.summary()}"
     return line + "".join(f"\nWarning: {w}" for w in convention.warnings)
+
+
+def frame_region(session: Session) -> FrameRegion | str | None:
+    """The image region of the session's frames (`models.frame_region`), the reason it could not be
+    found, or None without frames."""
+    try:
+        return session_frame_region(session)
+    except SpinefuseError as exc:
+        return str(exc)
+
+
+def frame_region_line(region: FrameRegion | str | None) -> str:
+    """The `inspect` line on the frames' image region (what the frame CNN and the bone cue read)."""
+    if region is None:
+        return "Frame region: no frames"
+    if isinstance(region, str):
+        return f"Frame region: not decided ({region})"
+    return f"Frame region: {region.summary()}"
 
 
 def _rate(value: float | None) -> str:

@@ -381,8 +381,27 @@ def _add_frames(session: Session, head: PlusHeader, rows: list[dict[str, str]], 
     if len(keep):
         cls = _RawFrames if head.compressed_size is None else _ZlibFrames
         source = cls(head, t[volume][keep], volume[keep], session.source)
-        session.frames = FrameStream(source, topic="image", encoding=encoding, shape=head.frame_shape)
+        session.frames = FrameStream(
+            source,
+            topic="image",
+            encoding=encoding,
+            shape=head.frame_shape,
+            pixel_spacing_mm=element_spacing_mm(head.fields),
+        )
     return info
+
+
+def element_spacing_mm(fields: dict[str, str]) -> tuple[float, float] | None:
+    """(row, column) pixel spacing [mm/px] from the header's ``ElementSpacing = x y [z]`` (column first),
+    as written; None when absent or not two positive numbers. PLUS writes ``1 1 1`` when it does not know
+    the spacing: `models.frame_region` judges whether it is plausible."""
+    try:
+        values = [float(v) for v in fields.get("ElementSpacing", "").split()]
+    except ValueError:
+        return None
+    if len(values) < 2 or not (values[0] > 0 and values[1] > 0):
+        return None
+    return values[1], values[0]
 
 
 def _add_pose(

@@ -157,11 +157,15 @@ class FrameStream(Sequence[Frame]):
         shape: tuple[int, ...] | None = None,
         start: int = 0,
         stop: int | None = None,
+        pixel_spacing_mm: tuple[float, float] | None = None,
     ) -> None:
         self._source = source
         self.topic = topic
         self.encoding = encoding
         self.shape = shape
+        self.pixel_spacing_mm = pixel_spacing_mm
+        """(row, column) pixel spacing [mm/px] the recording gives for its frames (PLUS ``ElementSpacing``);
+        None where it gives none. Taken as the recording says it; `models.frame_region` checks it."""
         self._start = start
         self._stop = len(source.t_ns) if stop is None else stop
 
@@ -190,6 +194,7 @@ class FrameStream(Sequence[Frame]):
                 shape=self.shape,
                 start=self._start + start,
                 stop=self._start + max(start, stop),
+                pixel_spacing_mm=self.pixel_spacing_mm,
             )
         n = len(self)
         i = index + n if index < 0 else index

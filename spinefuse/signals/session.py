@@ -7,7 +7,7 @@ compute (`SignalError`).
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import TYPE_CHECKING
 
 from ..errors import SignalError
@@ -20,6 +20,7 @@ from .settings import SignalSettings
 from .ultrasound import UltrasoundSignal, session_ultrasound_signal
 
 if TYPE_CHECKING:
+    from ..models.frame_region import FrameRegion
     from ..models.scoring import FrameModel, FrameScores, ScoringConfig
 
 
@@ -34,6 +35,9 @@ class SessionSignals:
     settings: SignalSettings
     missing: dict[str, str] = field(default_factory=dict)
     timings_s: dict[str, float] = field(default_factory=dict)
+    frame_region: FrameRegion | None = None
+    """The image region the frames were prepared with before the frame CNN (`models.frame_region`); None
+    when no frames were scored here. Also recorded in `us.config['frame_region']` (report.json)."""
 
 
 def session_signals(
@@ -45,14 +49,17 @@ def session_signals(
     scores: FrameScores | None = None,
     progress: CountProgress | None = None,
     force_convention: ConventionChoice = "auto",
+    prepare_frames: bool = True,
 ) -> SessionSignals:
     """Force and ultrasound signals of `session`. Frames are scored with `frame_model` when both exist
     (or `scores` of them are given, e.g. from an online scorer); otherwise a recorded probability stream is
     used; otherwise the ultrasound signal is missing. `force_convention`: 'auto' decides the sign
     convention of the along-spine force from the recording (or its metadata's declaration), 'reaction' or
-    'applied' declares it (`signals.convention`)."""
+    'applied' declares it (`signals.convention`). With `prepare_frames` the frames are cropped to their
+    image region (`models.frame_region`, decided once from a sample of them) before the CNN scores them."""
     import time
 
+    from ..models.frame_region import session_frame_region
     from ..models.scoring import score_frames
 
     settings = settings or SignalSettings()
@@ -74,9 +81,14 @@ def session_signals(
     timings["force_signal"] = time.perf_counter() - start
     start = time.perf_counter()
     has_frames = session.frames is not None and len(session.frames) > 0
+    region: FrameRegion | None = None
     if scores is None and has_frames and frame_model is not None:
         assert session.frames is not None
-        scores = score_frames(frame_model, session.frames, scoring, progress=progress)
+        frames = session.frames
+        if prepare_frames:
+            region = session_frame_region(session)
+            frames = region.prepared_stream(frames) if region is not None else frames
+        scores = score_frames(frame_model, frames, scoring, progress=progress)
     timings["frame_scoring"] = time.perf_counter() - start
     start = time.perf_counter()
     us: UltrasoundSignal | None = None
@@ -88,7 +100,9 @@ def session_signals(
     else:
         try:
             us = session_ultrasound_signal(session, scores, grid, settings.us, axis)
+            if region is not None:
+                us = replace(us, config=us.config | {"frame_region": region.to_dict()})
         except SignalError as exc:
             missing["us"] = str(exc)
     timings["us_signal"] = time.perf_counter() - start
-    return SessionSignals(grid, axis, force, us, settings, missing, timings)
+    return SessionSignals(grid, axis, force, us, settings, missing, timings, region)

@@ -24,6 +24,11 @@ def test_both_signals_on_one_grid(labelled_session: Path, tiny_bundle: Path) -> 
     assert signals.us.source == "frames" and signals.us.config["name"] == "authors-code"
     assert np.nanmin(signals.force.values) == 0.0 and np.nanmax(signals.force.values) == 1.0
     assert set(signals.timings_s) == {"force_signal", "frame_scoring", "us_signal"}
+    # the simulator's frames are all image: the region is the whole frame, the CNN reads them unchanged
+    region = signals.frame_region
+    assert region is not None and not region.applied and region.overlay is None
+    assert signals.us.config["frame_region"] == region.to_dict()
+    assert region.rows == (0, region.frame_shape[0]) and region.cols == (0, region.frame_shape[1])
 
 
 def test_missing_streams_are_named_not_fatal(labelled_session: Path, tiny_bundle: Path) -> None:
