@@ -19,6 +19,12 @@ measures both sides with the same code:
   √2 at the real CSV's sample rate [N]; dominant period of Fy (peak of its spectrum in 0.05–3 Hz after the
   paper's drift removal, a 0.05 Hz Butterworth low-pass subtracted) [s] and the distance it spans [mm].
 
+A family's row averages its sessions (the percentiles, widths and levels of each session, then their mean);
+the gaps table gives the span of those family means and, beside it, the span over every simulated session
+measured alone (a family's randomisation draws per session, so a mean of a few sessions shows its middle,
+not its range). The families share their session seeds (100, 101, …), so sessions of the same index draw
+the same contact and scan values in families that randomise them alike.
+
 Nothing is tuned to match: the gaps are reported as they are. Writes `examples/figures/sim_vs_real.png` and
 `examples/results/sim_vs_real.md`.
 
@@ -32,7 +38,8 @@ import shlex
 import sys
 import tempfile
 import time
-from dataclasses import dataclass, replace
+from collections.abc import Callable
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
@@ -68,6 +75,7 @@ class Measures:
     period_mm: float
     fy_trace: tuple[np.ndarray, np.ndarray]  # position [mm], Fy [N]
     note: str = ""
+    sessions: list[Measures] = field(default_factory=list)  # a family's sessions, each measured alone
 
 
 def _fwhm(profile: np.ndarray) -> float:
@@ -243,6 +251,26 @@ def measure_family(
     per = [measure_frames(f, b) for f, b in zip(all_frames, boxes, strict=True)]
     hist = np.mean([p[0] for p in per], axis=0)
     fp = force_parts
+    sessions = [
+        Measures(
+            f"{name}-{i}",
+            frames[:1],
+            p[0],
+            p[1],
+            p[2],
+            p[3],
+            p[4],
+            p[5],
+            x[0],
+            x[1],
+            x[2],
+            x[3],
+            x[4],
+            x[5],
+            (x[6], x[7]),
+        )
+        for i, (frames, p, x) in enumerate(zip(all_frames, per, fp, strict=True))
+    ]
     return Measures(
         name,
         all_frames[0][np.linspace(len(all_frames[0]) * 0.3, len(all_frames[0]) * 0.7, 3).astype(int)],
@@ -260,6 +288,7 @@ def measure_family(
         float(np.median([x[5] for x in fp])),
         (fp[0][6], fp[0][7]),
         "; ".join(notes),
+        sessions,
     )
 
 
@@ -270,7 +299,7 @@ def w1(hist: np.ndarray, ref: np.ndarray) -> float:
 
 def gaps(real: Measures, sims: list[Measures]) -> str:
     """Per measure: the real value, the families' span, and whether the real value lies inside it."""
-    measures = {
+    measures: dict[str, Callable[[Measures], float]] = {
         "gray mean": lambda m: m.mean,
         "gray std": lambda m: m.std,
         "speckle ACF FWHM axial [px]": lambda m: m.acf_axial_px,
@@ -284,17 +313,24 @@ def gaps(real: Measures, sims: list[Measures]) -> str:
         "Fy period [mm]": lambda m: m.period_mm,
     }
     lines = [
-        "| measure | REAL | SIMULATED families (min … max) | REAL inside? | closest family |",
-        "|---|---|---|---|---|",
+        "| measure | REAL | SIMULATED families (min … max) | REAL inside? | closest family "
+        "| SIMULATED sessions (min … max) | REAL inside the sessions? |",
+        "|---|---|---|---|---|---|---|",
     ]
+
+    def where(r: float, lo: float, hi: float) -> str:
+        return "yes" if lo <= r <= hi else ("no (above)" if r > hi else "no (below)")
+
     for label, get in measures.items():
         values = {m.name: float(get(m)) for m in sims}
         lo, hi = min(values.values()), max(values.values())
         r = float(get(real))
         closest = min(values, key=lambda k: abs(values[k] - r))
-        inside = "yes" if lo <= r <= hi else ("no (above)" if r > hi else "no (below)")
+        each = [float(get(x)) for m in sims for x in m.sessions] or list(values.values())
+        s_lo, s_hi = min(each), max(each)
         lines.append(
-            f"| {label} | {r:.3g} | {lo:.3g} … {hi:.3g} | {inside} | {closest} ({values[closest]:.3g}) |"
+            f"| {label} | {r:.3g} | {lo:.3g} … {hi:.3g} | {where(r, lo, hi)} "
+            f"| {closest} ({values[closest]:.3g}) | {s_lo:.3g} … {s_hi:.3g} | {where(r, s_lo, s_hi)} |"
         )
     w = {m.name: w1(m.hist, real.hist) for m in sims}
     best = min(w, key=lambda k: w[k])

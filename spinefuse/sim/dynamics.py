@@ -9,7 +9,10 @@ Model (1 kHz internal step):
   causes, so a higher set point brings out sharper bony features.
 * Tissue: normal force `F_n = k δ + k₂ δ² + c δ̇` for indentation `δ = h(s) − z_probe` [mm].
 * Force control: an admittance law `ż_probe = −K (F_set − F_n)` with `K = 2π f_bw / k`, i.e. a closed loop
-  of finite bandwidth `f_bw`; it lags the surface, so bumps also show in the normal force.
+  of finite bandwidth `f_bw`; it lags the surface, so bumps also show in the normal force. Optionally
+  (`ContactModel.path_stiffness_n_mm`, off by default) an impedance controller's spring `K_c` to a planned
+  straight path `z_ref`: `ż_probe = −K (F_set − F_n + K_c (z_probe − z_ref))`, which leaves a tracking error
+  of the force where the back departs from the path.
 * The reaction is normal to the local surface (slope θ = dh/ds): a tangential component
   `−F_n sin θ` that rises on the caudal flank of a spinous process, crosses zero at its apex and reverses on
   the cranial flank, plus viscoelastic shear/friction: a first-order state that builds towards `−μ F_n`
@@ -17,7 +20,16 @@ Model (1 kHz internal step):
   inertia during acceleration.
 * Subject motion (a corruption): brief displacements of the back surface.
 * Optionally (domain randomisation): a start further along the spine, pauses and small reversals of the
-  motion (`event_profile`), a delayed force feedback (`ContactModel.lag_s`).
+  motion (`event_profile`), a delayed force feedback (`ContactModel.lag_s`), and, all off by default (the
+  paper's subjects held their breath and its probe stood normal to the skin):
+  - breathing (`ContactModel.breathing_mm`, `breathing_hz`): the back surface rises and falls along the
+    probe axis at the respiratory rate, with breath-to-breath variation of rate and depth; the force loop
+    of finite bandwidth follows it only in part, so it modulates the contact force;
+  - probe tilt (`ContactModel.tilt_deg`): the probe axis pitched in the scan plane away from the surface
+    normal, so that the normal reaction has a component F_n sin(tilt) along the sensor's y;
+  - stick-slip at the skin (`ContactModel.stick_slip`): static friction above the kinetic one lets shear
+    build elastically in the skin (`skin_shear_stiffness_n_mm` times the distance travelled while stuck)
+    until it exceeds the static limit, then slip drops it back: a sawtooth against the motion.
 
 Sensor frame: z along the probe axis into the patient, y along the scan direction (cranial), x lateral;
 the sensor reports the force the environment exerts on the probe, so the contact force appears as −z.
@@ -80,6 +92,22 @@ class ContactModel(Config):
     """Scale of the shear left by placing the probe (random sign and size), relaxing after the start."""
     lag_s: float = 0.0
     """Delay of the force feedback in the controller [s] (sensor filtering and transport)."""
+    breathing_mm: float = 0.0
+    """Peak-to-peak respiratory displacement of the back surface along the probe axis [mm] (0: breath held,
+    as in the paper's protocol)."""
+    breathing_hz: float = 0.25
+    """Mean respiratory rate [Hz] (adults at rest: 12–20 breaths per minute, 0.2–0.33 Hz)."""
+    tilt_deg: float = 0.0
+    """Pitch of the probe axis from the surface normal in the scan plane [deg] (signed: + gives +y)."""
+    stick_slip: float = 0.0
+    """Static friction in excess of the kinetic one, as a fraction of the kinetic `friction` (0: none)."""
+    skin_shear_stiffness_n_mm: float = 0.5
+    """Tangential stiffness of the stuck skin under the probe footprint [N/mm] (with `stick_slip`)."""
+    path_stiffness_n_mm: float = 0.0
+    """Stiffness of the controller's virtual spring to its planned path [N/mm] (0: pure force control).
+    An impedance controller with a force feed-forward holds the probe to a straight line between the skin
+    heights where the scan starts and ends: where the back bulges from that chord by Δh the force departs
+    from the set point by Δh times this spring in series with the tissue, until the scan passes on."""
 
     def reaction_n(self, stiffness_n_mm: float, indent_mm: float, rate_mm_s: float) -> float:
         """Normal reaction [N] of tissue of `stiffness_n_mm` indented by `indent_mm` [mm] at `rate_mm_s`:
@@ -237,6 +265,8 @@ def simulate_scan(
     h = np.interp(s, grid, height)
     slope = np.interp(s, grid, np.gradient(height, grid))
     h = h + _motion_displacement(t, motion)
+    if contact.breathing_mm > 0.0:
+        h = h + breathing_displacement(t, contact.breathing_mm, contact.breathing_hz, rng)
     gain = 2 * np.pi * contact.bandwidth_hz / (k + 2 * k2 * static_indent)
     n = len(t)
     z = np.empty(n)
@@ -245,6 +275,13 @@ def simulate_scan(
     z[0] = h[0] - static_indent
     prev_delta = static_indent
     lag = max(0, round(contact.lag_s / dt_s))
+    k_c = contact.path_stiffness_n_mm
+    z_ref = np.zeros(n)
+    if k_c > 0.0:
+        # the planned path: a straight line between the skin heights at the start and the end of the travel
+        s_lo, s_hi = float(s.min()), float(s.max())
+        h_lo, h_hi = (float(np.interp(x, grid, height)) for x in (s_lo, s_hi))
+        z_ref = h_lo + (h_hi - h_lo) * (s - s_lo) / max(s_hi - s_lo, 1e-9) - static_indent
     for i in range(n):
         d = max(0.0, h[i] - z[i])
         rate = (d - prev_delta) / dt_s if i else 0.0
@@ -252,11 +289,17 @@ def simulate_scan(
         delta[i], f_n[i], prev_delta = d, f, d
         if i + 1 < n:
             seen = f if lag == 0 else (f_n[i - lag] if i >= lag else f_set)
-            z[i + 1] = z[i] - gain * (f_set - seen) * dt_s
-    theta = np.arctan(slope)
+            if k_c > 0.0:
+                z[i + 1] = z[i] - gain * (f_set - seen + k_c * (z[i] - z_ref[i])) * dt_s
+            else:
+                z[i + 1] = z[i] - gain * (f_set - seen) * dt_s
+    # the reaction is normal to the surface; the probe axis stands at the surface slope minus its tilt
+    theta = np.arctan(slope) - np.deg2rad(contact.tilt_deg)
     tangential = -f_n * np.sin(theta)
     normal = f_n * np.cos(theta)
     shear = _shear(v, f_n, contact, dt_s, initial_shear) + _motion_shear(t, motion)
+    if contact.stick_slip > 0.0:
+        shear = shear + _stick_slip(v, f_n, contact, dt_s, rng)
     accel_m_s2 = np.gradient(v, dt_s) * 1e-3
     inertia = -contact.probe_mass_kg * accel_m_s2
     fy = tangential + shear + inertia
@@ -274,6 +317,60 @@ def _shear(v: FloatArray, f_n: FloatArray, contact: ContactModel, dt_s: float, i
     for i, goal in enumerate(target):
         state += alpha * (goal - state)
         out[i] = state
+    return out
+
+
+def breathing_displacement(
+    t_s: FloatArray, peak_to_peak_mm: float, rate_hz: float, rng: np.random.Generator | None
+) -> FloatArray:
+    """Respiratory displacement of the back surface along the probe axis [mm] at times `t_s` [s].
+
+    A raised cosine (the n = 1 case of Lujan et al. 1999, "A method for incorporating organ motion due to
+    breathing into 3D dose calculations", Med. Phys. 26:715–720) of `peak_to_peak_mm` at `rate_hz`, from 0
+    at full exhalation. With `rng`, a random starting phase and breath-to-breath variation: the rate by
+    ~10 % and the depth by ~20 % (std), smooth over about one breath (resting adults' breath duration and
+    tidal volume vary by 10–30 % from breath to breath; Tobin et al. 1983, "Breathing patterns. 1. Normal
+    subjects", Chest 84:202–205). Without `rng`, a regular cosine starting at exhalation.
+    """
+    t = np.asarray(t_s, dtype=np.float64)
+    if peak_to_peak_mm <= 0.0 or t.size == 0:
+        return np.zeros_like(t)
+    phase0, rate, depth = 0.0, np.full_like(t, rate_hz), np.ones_like(t)
+    if rng is not None:
+        phase0 = float(rng.uniform(0.0, 2.0 * np.pi))
+        period = 1.0 / rate_hz
+        knots = np.arange(t[0] - period, t[-1] + 2.0 * period, 0.5 * period)
+        kernel = np.hanning(5)
+        for target, cv in ((rate, 0.10), (depth, 0.20)):
+            noise = np.convolve(rng.standard_normal(knots.size + 4), kernel, mode="valid")
+            noise /= max(float(noise.std()), 1e-9)
+            target *= np.clip(1.0 + cv * np.interp(t, knots, noise), 0.5, 1.5)
+    dt = np.diff(t, prepend=t[0])
+    phase = phase0 + 2.0 * np.pi * np.cumsum(rate * dt)
+    return np.asarray(0.5 * peak_to_peak_mm * depth * (1.0 - np.cos(phase)))
+
+
+def _stick_slip(
+    v: FloatArray, f_n: FloatArray, contact: ContactModel, dt_s: float, rng: np.random.Generator | None
+) -> FloatArray:
+    """Stick-slip at the skin [N, along y]: while the probe moves, the stuck skin loads elastically by
+    `skin_shear_stiffness_n_mm` per mm travelled until the load exceeds the static excess
+    `stick_slip · friction · F_n` (each cycle's limit ±30 %, drawn from `rng` when given), then it slips back
+    to the kinetic level; it points against the motion, and a reversal unloads it."""
+    out = np.zeros_like(v)
+    k_t = contact.skin_shear_stiffness_n_mm
+    excess, direction, scale = 0.0, 0.0, 1.0
+    for i in range(len(v)):
+        speed = float(v[i])
+        if abs(speed) > 1e-6:
+            d = 1.0 if speed > 0.0 else -1.0
+            if d != direction:
+                excess, direction = 0.0, d
+            excess += k_t * abs(speed) * dt_s
+            if excess >= contact.stick_slip * contact.friction * float(f_n[i]) * scale:
+                excess = 0.0
+                scale = float(rng.uniform(0.7, 1.3)) if rng is not None else 1.0
+        out[i] = -direction * excess
     return out
 
 

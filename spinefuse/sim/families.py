@@ -52,10 +52,12 @@ _REF_MHZ = 7.5  # the default probe's centre frequency, at which BModeConfig's s
 class ImageRanges(Config):
     """Image formation. Degenerate ranges (low = high) fix a value; `None` keeps the renderer's default.
 
-    Sources: display dynamic range 40–80 dB and gain ±10 dB are the controls of clinical scanners'
+    Sources: display dynamic range 30–80 dB and gain ±10 dB are the controls of clinical scanners'
     musculoskeletal presets (Szabo, "Diagnostic Ultrasound Imaging: Inside Out", 2004, ch. 10, display and
-    log compression); soft-tissue attenuation 0.5–1 dB/cm/MHz one way (Szabo 2004, table 4.x; Goss et al.
-    1978) is 7.5–15 dB/cm round trip at 7.5 MHz, which operators roughly undo with TGC slopes of ~6–16 dB/cm;
+    log compression; the low end, 30–40 dB, is the high-contrast setting operators pick to make bone and
+    needle echoes stand out, which also widens the speckle's gray-level spread by 255 / DR per dB);
+    soft-tissue attenuation 0.5–1 dB/cm/MHz one way (Szabo 2004, table 4.x; Goss et al. 1978) is 7.5–15
+    dB/cm round trip at 7.5 MHz, which operators roughly undo with TGC slopes of ~6–16 dB/cm;
     linear arrays for the lumbar spine run at 5–12 MHz; speckle cell size scales with the wavelength: axial
     with the pulse length (∝ 1/f), lateral with λ·F-number (∝ 1/f) (Wagner et al. 1983, "Statistics of
     speckle in ultrasound B-scans", IEEE Trans. Sonics Ultrason. 30:156–163); lumbar presets image 4–7 cm
@@ -68,6 +70,16 @@ class ImageRanges(Config):
     tgc_db_cm: Range | None = None
     frequency_mhz: Range | None = None
     """Centre frequency [MHz]; the speckle sizes scale with 7.5 MHz / f from the renderer's defaults."""
+    pulse_length_scale: Range | None = None
+    """Axial speckle size at a given centre frequency, relative to the renderer's probe [factor]: the pulse
+    length goes as 1 / (fractional bandwidth · f), and linear arrays' −6 dB fractional bandwidths run from
+    ~40 % (older or narrow-band probes) to ~100 % (broadband composite arrays) (Szabo 2004, ch. 5 and 7),
+    i.e. about a ~70 % probe: 0.7–1.75."""
+    beam_width_scale: Range | None = None
+    """Lateral speckle size at a given centre frequency, relative to the renderer's probe [factor]: the
+    beam width goes as λ · F-number, and a linear array's F-number (focal depth over active aperture) runs
+    from ~1–2 near its focus to 3–4 away from it or with a narrow aperture (Szabo 2004, ch. 7; Wagner et al.
+    1983), so the same probe's speckle is 0.7–1.5× as wide as the renderer's."""
     depth_mm: Range | None = None
     width_mm: Range | None = None
     coupling: Range = (1.0, 1.0)
@@ -97,9 +109,18 @@ class ContactRanges(Config):
     and report the force of the probe on the tissue instead of the tissue on the probe. Friction of a probe on
     gel-lubricated skin: μ ~0.05–0.3 (lubricated skin 0.05–0.2, drying gel towards dry-skin values ~0.3–0.5;
     Derler & Gerhardt 2012, "Tribology of skin", Tribol. Lett. 45:1–27). Indentation stiffness of back soft
-    tissue varies ~2–3× across subjects (Zheng & Mak 1996, IEEE Trans. Biomed. Eng. 43:912–918). Robot force
-    control for ultrasound runs at a closed-loop bandwidth of a few Hz; feedback lags 1–5 ms (FRI cycle) to
-    tens of ms (sensor low-pass filters, ROS transport).
+    tissue varies ~2–3× across subjects (Zheng & Mak 1996, IEEE Trans. Biomed. Eng. 43:912–918), and the same
+    subject's paraspinal muscles stiffen further when they brace against the probe, hence a range of
+    0.5–2.5× about the subject's own stiffness. Robot force control for ultrasound runs at a closed-loop
+    bandwidth from well below to well above 1 Hz: a compliance force controller on a UR5 reached ~17 Hz
+    (Mathiassen et al. 2016, "An ultrasound robotic system using the commercial robot UR5", Front. Robot. AI
+    3:1), while admittance controllers of robotic ultrasound lag by more than 90° already at respiratory
+    rates (~0.3 Hz; the admittance baseline benchmarked in Int. J. Robot. Res., 2026,
+    doi:10.1177/02783649261441635), and force loops around soft tissue are tuned conservatively for the
+    patient's safety: 0.5–4 Hz here. The loop's tracking error follows from its bandwidth: the
+    surface's relief, the lordosis ramp and breathing all show in the force by the part the loop cannot
+    follow, times the tissue stiffness. Feedback lags 1–5 ms (FRI cycle) to tens of ms (sensor low-pass
+    filters, ROS transport).
     """
 
     on_tissue_probability: float = 0.0
@@ -114,6 +135,37 @@ class ContactRanges(Config):
     stiffness_scale: Range = (1.0, 1.0)
     bandwidth_hz: Range | None = None
     lag_s: Range = (0.0, 0.0)
+    breathing_mm: Range = (0.0, 0.0)
+    """Peak-to-peak respiratory displacement of the back surface along the probe axis [mm]. Prone subjects
+    breathe with their abdomen against the table, which moves the lower back: pelvic targets tracked in
+    prone patients oscillate with respiration by ~1–3 mm, more than supine (Butler et al. 2013,
+    "Intrafraction displacement of prone versus supine prostate positioning monitored by real-time
+    electromagnetic tracking", J. Appl. Clin. Med. Phys. 14:198–208); 0 is a held breath (the paper's
+    protocol), up to 3 mm free quiet breathing over a long scan."""
+    breathing_hz: Range = (0.2, 0.33)
+    """Respiratory rate [Hz]: adults at rest breathe 12–20 times a minute (standard clinical vital-sign
+    range); drawn only where `breathing_mm` is not zero."""
+    tilt_deg: Range = (0.0, 0.0)
+    """Magnitude of the probe's pitch from the surface normal in the scan plane [deg]; its sign is drawn.
+    A robot that holds the orientation it was placed with meets the back at the placement error plus the
+    change of the surface slope under it; systems that servo the probe to the normal still leave errors of
+    a few degrees (Jiang et al. 2020, "Automatic normal positioning of robotic ultrasound probe based only on
+    confidence map optimization and force measurement", IEEE Robot. Autom. Lett. 5:1342–1349)."""
+    stick_slip: Range = (0.0, 0.0)
+    """Static friction of the skin in excess of the kinetic one, as a fraction of it. Skin's static friction
+    exceeds its kinetic friction and shows stick-slip, more so as the gel dries or is absorbed (Derler &
+    Gerhardt 2012, above; Adams et al. 2007, "Friction and lubrication of human skin", Tribol. Lett.
+    26:239–253); 0 is a well-lubricated contact that slides smoothly."""
+    skin_shear_stiffness_n_mm: Range = (0.5, 0.5)
+    """Tangential stiffness of the stuck tissue under the probe [N/mm], G·A/h: a shear modulus G of soft
+    tissue of 5–30 kPa (a third of the Young's moduli measured by indentation, Zheng & Mak 1996) over a
+    footprint A ≈ 4 cm² and a compliant layer h of 10–20 mm gives ~0.1–1.2 N/mm."""
+    path_stiffness_n_mm: Range = (0.0, 0.0)
+    """Stiffness of an impedance controller's spring to its planned straight path [N/mm] (0: pure force
+    control). The paper's robot (KUKA LBR iiwa) offers Cartesian impedance control with translational
+    stiffness 0–5000 N/m (KUKA Sunrise.OS manual, CartesianImpedanceControlMode); robotic ultrasound uses
+    the compliant end, a few hundred N/m with the contact force fed forward, so that a back bulging from the
+    path by millimetres moves the force by newtons: 0–0.5 N/mm."""
 
 
 @dataclass(frozen=True)
@@ -188,10 +240,12 @@ _ADULT = AnatomyRanges(
     sacrum_tilt=(0.0, 0.3),
 )
 _INVIVO_IMAGE = ImageRanges(
-    gain_db=(-6.0, 6.0),
-    dynamic_range_db=(40.0, 80.0),
+    gain_db=(-10.0, 10.0),
+    dynamic_range_db=(30.0, 80.0),
     tgc_db_cm=(6.0, 16.0),
     frequency_mhz=(5.0, 12.0),
+    pulse_length_scale=(0.7, 1.75),
+    beam_width_scale=(0.7, 1.5),
     depth_mm=(40.0, 60.0),
     width_mm=(38.0, 50.0),
     coupling=(0.75, 1.0),
@@ -201,10 +255,15 @@ _NATIVE_SENSOR = ContactRanges(
     force_offset_n=0.3,
     thermal_drift_n_s=(0.0, 0.05),
     force_noise_n=(0.02, 0.15),
-    friction=(0.05, 0.3),
-    stiffness_scale=(0.6, 1.6),
-    bandwidth_hz=(1.5, 4.0),
+    friction=(0.05, 0.4),
+    stiffness_scale=(0.5, 2.5),
+    bandwidth_hz=(0.5, 4.0),
     lag_s=(0.0, 0.02),
+    breathing_mm=(0.0, 3.0),
+    tilt_deg=(0.0, 8.0),
+    stick_slip=(0.0, 0.4),
+    skin_shear_stiffness_n_mm=(0.1, 1.2),
+    path_stiffness_n_mm=(0.0, 0.5),
 )
 _OPERATOR = ScanRanges(start_offset_mm=(-3.0, 8.0), pauses_per_scan=0.3, reversals_per_scan=0.3)
 
@@ -239,7 +298,10 @@ FAMILIES: dict[str, Family] = {
                 image_box_fraction=(0.7, 0.95),
                 overlay_probability=0.7,
             ),
-            contact=replace(_NATIVE_SENSOR, friction=(0.03, 0.15), stiffness_scale=(0.8, 2.5)),
+            # a phantom on the table does not breathe
+            contact=replace(
+                _NATIVE_SENSOR, friction=(0.03, 0.15), stiffness_scale=(0.8, 2.5), breathing_mm=(0.0, 0.0)
+            ),
             scan=_OPERATOR,
         ),
         Family(
@@ -275,7 +337,7 @@ FAMILIES: dict[str, Family] = {
             "fast scans (25–40 mm/s) with a slower, lagging controller",
             anatomy=_ADULT,
             image=_INVIVO_IMAGE,
-            contact=replace(_NATIVE_SENSOR, bandwidth_hz=(1.0, 2.5), lag_s=(0.01, 0.04)),
+            contact=replace(_NATIVE_SENSOR, bandwidth_hz=(0.5, 2.5), lag_s=(0.01, 0.04)),
             scan=replace(_OPERATOR, speed_mm_s=(25.0, 40.0)),
         ),
         Family(
@@ -394,6 +456,21 @@ def draw_session_config(
         lag_s=_u(rng, ct.lag_s),
     )
     stiffness_scale = _u(rng, ct.stiffness_scale)
+    # breathing, probe tilt, stick-slip: drawn only where the family varies them (degenerate ranges draw
+    # nothing, so families without them keep their earlier draws)
+    breathing = round(_u(rng, ct.breathing_mm), 3)
+    if breathing > 0.0:
+        contact = replace(contact, breathing_mm=breathing, breathing_hz=round(_u(rng, ct.breathing_hz), 4))
+    if ct.tilt_deg[1] > 0.0:
+        tilt = _u(rng, ct.tilt_deg) * (1.0 if rng.random() < 0.5 else -1.0)
+        contact = replace(contact, tilt_deg=round(tilt, 3))
+    stick = round(_u(rng, ct.stick_slip), 4)
+    if stick > 0.0:
+        k_t = round(_u(rng, ct.skin_shear_stiffness_n_mm), 4)
+        contact = replace(contact, stick_slip=stick, skin_shear_stiffness_n_mm=k_t)
+    path_k = round(_u(rng, ct.path_stiffness_n_mm), 4)
+    if path_k > 0.0:
+        contact = replace(contact, path_stiffness_n_mm=path_k)
     record["contact"] = {
         "reports": reports,
         "sensor_yaw_deg": round(base.sensor_yaw_deg + yaw, 3),
@@ -404,6 +481,12 @@ def draw_session_config(
         "stiffness_scale": round(stiffness_scale, 4),
         "bandwidth_hz": round(contact.bandwidth_hz, 3),
         "lag_s": round(contact.lag_s, 4),
+        "breathing_mm": contact.breathing_mm,
+        "breathing_hz": contact.breathing_hz,
+        "tilt_deg": contact.tilt_deg,
+        "stick_slip": contact.stick_slip,
+        "skin_shear_stiffness_n_mm": contact.skin_shear_stiffness_n_mm,
+        "path_stiffness_n_mm": contact.path_stiffness_n_mm,
     }
     config = replace(
         base,
@@ -465,15 +548,22 @@ def draw_session_config(
     if phantom:
         bmode = _phantom(bmode)
     changes: dict[str, float] = {}
+    probe: dict[str, float] = {}  # recorded, not BModeConfig fields
     for name in ("gain_db", "dynamic_range_db", "tgc_db_cm", "depth_mm", "width_mm"):
         r = getattr(im, name)
         if r is not None:
             changes[name] = round(_u(rng, r), 3)
     if im.frequency_mhz is not None:
         f = round(_u(rng, im.frequency_mhz), 3)
+        pulse = 1.0 if im.pulse_length_scale is None else round(_u(rng, im.pulse_length_scale), 3)
+        beam = 1.0 if im.beam_width_scale is None else round(_u(rng, im.beam_width_scale), 3)
         changes["frequency_mhz"] = f
-        changes["speckle_axial_mm"] = round(bmode.speckle_axial_mm * _REF_MHZ / f, 4)
-        changes["speckle_lateral_mm"] = round(bmode.speckle_lateral_mm * _REF_MHZ / f, 4)
+        changes["speckle_axial_mm"] = round(bmode.speckle_axial_mm * _REF_MHZ / f * pulse, 4)
+        changes["speckle_lateral_mm"] = round(bmode.speckle_lateral_mm * _REF_MHZ / f * beam, 4)
+        if im.pulse_length_scale is not None:
+            probe["pulse_length_scale"] = pulse
+        if im.beam_width_scale is not None:
+            probe["beam_width_scale"] = beam
     bmode = replace(bmode, **changes)  # type: ignore[arg-type]
     coupling = round(_u(rng, im.coupling), 3)
     box = (0.0, 0.0, 1.0, 1.0)
@@ -489,6 +579,7 @@ def draw_session_config(
     record["image"] = {
         "appearance": "phantom" if phantom else "invivo",
         **changes,
+        **probe,
         "coupling": coupling,
         "image_box": list(box),
         "overlay": overlay,

@@ -15,6 +15,7 @@ from spinefuse.sim import list_families, simulate_family_cohort
 from spinefuse.sim.anatomy import Subject, sample_subject
 from spinefuse.sim.cohort import FAMILY_FILE, CohortSpec, simulate_cohort
 from spinefuse.sim.display import DisplayConfig, FrameGrabber
+from spinefuse.sim.dynamics import ScanProtocol
 from spinefuse.sim.families import FAMILIES, Family, draw_session_config, get_family, session_rng
 from spinefuse.sim.session import SimulationConfig, simulate_session
 
@@ -170,7 +171,14 @@ def test_reversals_and_pauses_keep_first_crossings(tmp_path: Path) -> None:
             partial_stop_probability=0.0,
         ),
     )
-    _, config, session = _session(tmp_path, fam, 6)
+
+    # the first seed whose draw has both (Poisson counts: a given seed may draw no pause)
+    def drawn(k: int) -> ScanProtocol:
+        subject = sample_subject(np.random.default_rng(k), f"S{k}", ranges=fam.anatomy)
+        return draw_session_config(fam, subject, SimulationConfig(), session_rng(k)).protocol
+
+    seed = next(k for k in range(6, 60) if drawn(k).reversals and drawn(k).pauses)
+    _, config, session = _session(tmp_path, fam, seed)
     assert config.protocol.reversals and config.protocol.pauses
     assert session.pose is not None and session.labels is not None
     p = session.pose.position_m
