@@ -8,6 +8,8 @@ from typing import Annotated
 
 import typer
 
+from spinefuse.errors import ConfigError
+
 from .common import FormatOpt, MappingOpt, RecordingArg, TimeBaseOpt, console, open_options, user_errors
 
 
@@ -16,8 +18,15 @@ def label(
     port: Annotated[int, typer.Option(help="Port on 127.0.0.1 to serve the page on.")] = 8765,
     models: Annotated[
         Path | None,
-        typer.Option("--models", help="Model bundle whose prediction the levels start from (no labels yet)."),
+        typer.Option(
+            "--models",
+            help="Model bundle: its frame CNN draws the ultrasound trace, its prediction is where the levels "
+            "start when there are no labels (default: the bundle `analyze` uses, the shipped one included).",
+        ),
     ] = None,
+    no_models: Annotated[
+        bool, typer.Option("--no-models", help="Use no model bundle (no prediction, no trace from frames).")
+    ] = False,
     labels: Annotated[
         Path | None, typer.Option("--labels", help="Labels file (default: the recording's labels sidecar).")
     ] = None,
@@ -43,16 +52,18 @@ def label(
     """Label the vertebral levels of a recording on a local web page (Ctrl-C to stop serving)."""
     from spinefuse.label import LabelServer, open_workspace
     from spinefuse.label.document import write_labelled_copy
-    from spinefuse.label.workspace import export_frame_labels, import_frame_labels, saved_labels
+    from spinefuse.label.workspace import export_frame_labels, import_frame_labels, label_bundle, saved_labels
 
     with user_errors():
         options = open_options(time_base, mapping)
-        bundle = None
-        if models is not None and import_csv is None and export_csv is None and into_mcap is None:
-            from spinefuse.fusion.bundle import load_bundle
-
-            bundle = load_bundle(models)
+        bundle, no_bundle = None, None
+        if models is not None and no_models:
+            raise ConfigError("--models and --no-models exclude each other")
+        if not no_models and import_csv is None and export_csv is None and into_mcap is None:
+            bundle, no_bundle = label_bundle(models)
         workspace = open_workspace(recording, options, bundle=bundle, labels_file=labels, fmt=fmt)
+        if no_bundle:
+            workspace.notes.append(no_bundle)
         if import_csv is not None:
             n, backup = import_frame_labels(workspace, import_csv, annotator)
             kept = f" (previous file kept as {backup})" if backup else ""

@@ -1,9 +1,11 @@
 """What the labelling page edits: one recording's frames and signals along the scan and its level extents.
 
-`open_workspace` reads the recording, makes the force (and, with a frame model or a recorded probability
-stream, the ultrasound) signal on the scan's grid, places every frame along the scan [mm], and picks the
-extents to start from, in this order: a draft left by an interrupted edit, the labels file, the model
-bundle's prediction (the most trusted method that ran), nothing.
+`open_workspace` reads the recording, makes the force (and, with the bundle's frame CNN or a recorded
+probability stream, the ultrasound) signal on the scan's grid, places every frame along the scan [mm], and
+picks the extents to start from, in this order: a draft left by an interrupted edit, the labels file, the
+labels carried in the recording (its labels attachment or sidecar), the model bundle's prediction (the
+most trusted method that ran, as `analyze` gives it), nothing. `label_bundle` picks the bundle as
+`analyze` does (`fusion.bundle.find_bundle`: --models, $SPINEFUSE_MODELS, the user cache, the shipped one).
 """
 
 from __future__ import annotations
@@ -19,10 +21,12 @@ import numpy.typing as npt
 from ..errors import ConfigError, SchemaError
 from ..io import OpenOptions, Session, open_session
 from ..io.fingerprint import input_sha256
+from ..io.session import Labels
 from ..signals.grid import position_along_mm
 from ..signals.session import session_signals
 from .document import (
     Extent,
+    check_extents,
     extents_from_frames,
     extents_of,
     frame_csv,
@@ -58,11 +62,14 @@ class LabelWorkspace:
     initial: list[Extent]
     initial_source: str
     prediction: list[Extent] | None = None
+    carried: list[Extent] | None = None
+    """The mm extents of the labels the recording carries (None: it carries none)."""
     notes: list[str] = field(default_factory=list)
 
     def current(self) -> tuple[list[Extent], str]:
-        """The extents to show now (draft, else labels file, else prediction) and where they come from."""
-        return _initial(self.labels_file, self.sha256, self.prediction, [])
+        """The extents to show now (draft, else labels file, else the recording's labels, else prediction)
+        and where they come from."""
+        return _initial(self.labels_file, self.sha256, self.carried, self.prediction, [])
 
     @property
     def draft_file(self) -> Path:
@@ -96,7 +103,11 @@ class LabelWorkspace:
 
 
 def _initial(
-    labels_file: Path, sha: str, prediction: list[Extent] | None, notes: list[str]
+    labels_file: Path,
+    sha: str,
+    carried: list[Extent] | None,
+    prediction: list[Extent] | None,
+    notes: list[str],
 ) -> tuple[list[Extent], str]:
     draft = draft_path(labels_file)
     if draft.is_file():
@@ -110,9 +121,46 @@ def _initial(
             notes.append(f"{draft.name} cannot be read ({exc}) and is ignored")
     if labels_file.is_file():
         return extents_of(read_labels(labels_file, sha)), "labels file"
+    if carried:
+        return carried, "recording"
     if prediction:
         return prediction, "model prediction"
     return [], "none"
+
+
+def label_bundle(models: str | Path | None = None) -> tuple[ModelBundle | None, str | None]:
+    """The bundle `analyze` would use (`find_bundle(models)`) and None, or None and why there is none.
+    A bundle that is found but cannot be loaded raises, as in `analyze`."""
+    from ..fusion.bundle import find_bundle, load_bundle
+
+    try:
+        choice = find_bundle(models)
+    except ConfigError as exc:  # only without `models`: no bundle anywhere
+        return None, f"no model prediction and no ultrasound trace from frames: {exc}"
+    return load_bundle(choice.path, source=choice.source), None
+
+
+def _carried(session: Session, target: Path, notes: list[str]) -> list[Extent] | None:
+    """The mm extents of the labels `session` carries, unless they came from `target` itself (the labels
+    file comes first anyway); None, with a note, when they are unusable."""
+    labels: Labels | None = session.labels
+    if labels is None or not labels.levels or Path(labels.source).resolve() == target.resolve():
+        return None
+    source = labels.source or str(session.source)
+    extents = [
+        Extent(s.level, float(s.start_mm), float(s.end_mm))
+        for s in labels.levels
+        if s.start_mm is not None and s.end_mm is not None
+    ]
+    try:
+        extents = check_extents(extents, source)
+    except SchemaError as exc:
+        notes.append(f"the labels in the recording are not used: {exc}")
+        return None
+    if not extents:
+        notes.append(f"the labels in the recording ({source}) give no level in mm; not used")
+        return None
+    return extents
 
 
 def open_workspace(
@@ -123,15 +171,18 @@ def open_workspace(
     labels_file: Path | None = None,
     fmt: str | None = None,
 ) -> LabelWorkspace:
-    """Prepare `recording` for labelling. Raises `SpinefuseError` for an unreadable recording, a session
-    without probe pose, or a labels file that is invalid or was made on another recording."""
+    """Prepare `recording` for labelling (the module docstring gives where the levels start from). The
+    bundle's frame CNN, when it has one, scores the frames for the ultrasound trace; its localisers run
+    only when there is nothing else to start from. Raises `SpinefuseError` for an unreadable recording, a
+    session without probe pose, or a labels file that is invalid or was made on another recording."""
     recording = Path(recording)
     session = open_session(recording, options, fmt=fmt)
     sha = input_sha256(recording)
     target = labels_file or labels_path(recording)
     notes: list[str] = []
+    carried = _carried(session, target, notes)
     prediction: list[Extent] | None = None
-    if bundle is not None and not target.is_file():
+    if bundle is not None and not (target.is_file() or draft_path(target).is_file() or carried):
         from ..analyze import analyze_session, by_trust
 
         analysis = analyze_session(recording, bundle, open_options=options, fmt=fmt)
@@ -140,6 +191,8 @@ def open_workspace(
         if trusted:
             prediction = [Extent(lv.level, lv.start_mm, lv.end_mm) for lv in trusted[0].levels]
             notes.append(f"levels start from the {trusted[0].name} prediction of the model bundle")
+    elif bundle is not None:
+        signals = session_signals(session, bundle.frame_model, bundle.settings)
     else:
         signals = session_signals(session, None)
     frames = session.frames
@@ -147,7 +200,9 @@ def open_workspace(
     if session.pose is None:  # session_signals has refused already; kept for the type checker
         raise SchemaError(recording, ["no probe pose"])
     positions = position_along_mm(signals.axis, session.pose, t_ns) if len(t_ns) else np.zeros(0)
-    initial, source = _initial(target, sha, prediction, notes)
+    initial, source = _initial(target, sha, carried, prediction, notes)
+    if source == "recording" and session.labels is not None:
+        notes.append(f"levels start from the labels in the recording ({session.labels.source})")
     return LabelWorkspace(
         recording=recording,
         sha256=sha,
@@ -161,6 +216,7 @@ def open_workspace(
         initial=initial,
         initial_source=source,
         prediction=prediction,
+        carried=carried,
         notes=notes,
     )
 

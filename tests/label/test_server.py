@@ -65,7 +65,9 @@ def test_session_frames_save_and_export(served: LabelServer, recording: Path) ->
     assert status == 200 and kind == "application/json"
     assert data["frames"]["count"] == len(ws.session.frames) > 0
     assert data["sha256"] == input_sha256(recording)
-    assert data["initial_source"] == "none" and data["levels"] == []
+    labels = ws.session.labels.levels
+    carried = [{"level": s.level, "start_mm": s.start_mm, "end_mm": s.end_mm} for s in labels]
+    assert data["initial_source"] == "recording" and data["levels"] == carried and carried
     assert len(data["force"]) == len(data["grid_mm"])
     status, png, kind = _get(served.url + "api/frame/3")
     assert kind == "image/png" and png.startswith(b"\x89PNG")
