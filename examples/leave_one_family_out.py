@@ -54,7 +54,7 @@ from spinefuse.train.default import (
     train_models,
 )
 from spinefuse.train.fusion_study import comparison_caption
-from spinefuse.train.heldout import InputRemoved, summary
+from spinefuse.train.heldout import InputRemoved, removed_table
 
 
 def _families(wanted: str | None) -> list[str]:
@@ -152,15 +152,7 @@ def _pooled(runs: list[TrainedModels]) -> TrainedModels:
     """The test sessions of several held-out runs as one (session and subject ids already carry their
     family's folder, so no two families share one)."""
     first = runs[0]
-    removed = {m: InputRemoved() for m in first.removed}
-    for run in runs:
-        for m, r in run.removed.items():
-            target = removed[m]
-            target.fusion += r.fusion
-            target.single += r.single
-            target.levels_equal += r.levels_equal
-            target.levels_compared += r.levels_compared
-            target.abstained_where_single_right += r.abstained_where_single_right
+    removed = {m: InputRemoved.merged([r.removed[m] for r in runs]) for m in first.removed}
     frames = sum(r.held_out["frame_cnn_frames"] for r in runs)
     accuracy = sum(r.held_out["frame_cnn_accuracy"] * r.held_out["frame_cnn_frames"] for r in runs) / frames
     return replace(
@@ -183,21 +175,8 @@ def _removed_table(trained: TrainedModels) -> list[str]:
     """Fusion against the remaining modality's localiser with one input taken out of every test recording."""
     if not trained.removed:
         return []
-    lines = [
-        "One input taken out of every test recording (as a recording without that stream is analysed):\n",
-        "| input taken out | remaining localiser | fusion | fusion levels equal to the localiser's | "
-        "fusion abstained where the localiser was right |",
-        "|---|---|---|---|---|",
-    ]
-    for modality, record in trained.removed.items():
-        single, fusion = summary(record.single), summary(record.fusion)
-        lines.append(
-            f"| {'ultrasound' if modality == 'us' else modality} | "
-            f"{single['correct_levels']}/{single['levels']} | "
-            f"{fusion['correct_levels']}/{fusion['levels']} | "
-            f"{record.levels_equal}/{record.levels_compared} | {record.abstained_where_single_right} |"
-        )
-    return [*lines, ""]
+    header = "One input taken out of every test recording (as a recording without that stream is analysed):\n"
+    return [header, *removed_table(trained.removed), ""]
 
 
 def _claim(trained: TrainedModels, compare: CompareConfig) -> list[PairedComparison]:

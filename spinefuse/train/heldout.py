@@ -11,7 +11,7 @@ found).
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any, NamedTuple
@@ -118,6 +118,18 @@ class InputRemoved:
             1 for s in scores[0].levels if s.level in right and s.status == "abstained"
         )
 
+    @classmethod
+    def merged(cls, records: Sequence[InputRemoved]) -> InputRemoved:
+        """The records of several sets of recordings as one."""
+        out = cls()
+        for r in records:
+            out.fusion += r.fusion
+            out.single += r.single
+            out.levels_equal += r.levels_equal
+            out.levels_compared += r.levels_compared
+            out.abstained_where_single_right += r.abstained_where_single_right
+        return out
+
     def summary(self) -> dict[str, Any]:
         return {
             "fusion": summary(self.fusion),
@@ -217,3 +229,22 @@ def summary(
     if raw is not None:
         out["raw_correct_levels"] = sum(s.n_correct for s in raw if s is not None)
     return out
+
+
+def removed_table(removed: Mapping[str, InputRemoved]) -> list[str]:
+    """Markdown lines: per input taken out, the remaining localiser's and fusion's levels right, how many of
+    fusion's levels equal the localiser's, and where fusion abstained although the localiser was right."""
+    lines = [
+        "| input taken out | remaining localiser | fusion | fusion levels equal to the localiser's | "
+        "fusion abstained where the localiser was right |",
+        "|---|---|---|---|---|",
+    ]
+    for modality, record in removed.items():
+        single, fusion = summary(record.single), summary(record.fusion)
+        lines.append(
+            f"| {'ultrasound' if modality == 'us' else modality} | "
+            f"{single['correct_levels']}/{single['levels']} | "
+            f"{fusion['correct_levels']}/{fusion['levels']} | "
+            f"{record.levels_equal}/{record.levels_compared} | {record.abstained_where_single_right} |"
+        )
+    return lines
