@@ -290,10 +290,10 @@ def _study_checkpoint(out: Path) -> Path:
 
 
 def _fusion(out: Path, config: ReproduceConfig, report: StageProgress) -> None:
-    from .signals.settings import SignalSettings
+    from .signals.settings import PAPER_PRESET, SignalSettings
     from .train.fusion_study import load_sequences, run_fusion_study
 
-    settings = SignalSettings()
+    settings = SignalSettings.preset(PAPER_PRESET)
     data = load_sequences(
         _manifest(out),
         _study_checkpoint(out),
@@ -325,7 +325,7 @@ def _bundle(out: Path, config: ReproduceConfig) -> None:
     """The CNN study's final model and, per variant, the seed chosen on the validation subjects
     (`choose_seed`: most validation levels, then lowest validation loss); test scores play no part."""
     from .fusion.bundle import write_bundle
-    from .signals.settings import SignalSettings
+    from .signals.settings import PAPER_PRESET, SignalSettings
     from .train.fusion_study import choose_seed
 
     fusion = read_json(out / OUTPUTS["fusion"], what="fusion study")
@@ -348,7 +348,7 @@ def _bundle(out: Path, config: ReproduceConfig) -> None:
     write_bundle(
         root,
         localisers=localisers,
-        settings=SignalSettings(),
+        settings=SignalSettings.preset(PAPER_PRESET),
         frame_cnn=cnn,
         trained_on={
             "simulated": True,

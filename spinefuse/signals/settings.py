@@ -15,9 +15,15 @@ from .contact import SteadyContactConfig
 from .force import ForceFilterConfig
 from .ultrasound import UltrasoundFilterConfig
 
-DEFAULT_PRESET = "authors-code"
-"""Filter preset of the default models: what the paper's authors' code runs (see `signals.force`); the
-paper's text values (preset 'paper', 0.3 Hz on the time axis) erase the vertebral pattern above ~10 mm/s."""
+DEFAULT_PRESET = "spatial"
+"""Filter preset of the default models: cut-offs fixed in cycles per mm along the spine, so scan speed and
+frame rate do not move them (examples/results/filter_presets_simulated.md). The paper's variants stay
+presets: `PAPER_PRESET`, and 'paper' (its text values, 0.3 Hz on the time axis, which erase the vertebral
+pattern above ~10 mm/s)."""
+PAPER_PRESET = "authors-code"
+"""What the paper's authors' code runs (see `signals.force`): cut-offs as fractions of the Nyquist of a grid
+with one point per sample, so the spatial cut-off moves with speed and frame rate. Used to reproduce the
+paper's Table IV (`spinefuse reproduce`, `spinefuse train fusion`)."""
 
 
 _STEADY_FIELDS = {f.name for f in fields(SteadyContactConfig)}

@@ -151,6 +151,20 @@ def test_the_shipped_bundle_is_small_complete_and_simulated() -> None:
         assert 0 <= scores["correct_levels"] <= scores["levels"] and scores["levels"] > 0, variant
     grabber = doc["trained_on"]["held_out_by_family"]["grabber"]["test"]["localisers"]
     assert set(grabber) == named and all(s["levels"] > 0 for s in grabber.values())
+    # the fusion design was chosen on validation, and every design and each input taken out was scored
+    design = doc["fusion_design"]
+    candidates = design["validation"]["candidates"]
+    assert set(candidates) == {"early", "early-dropout", "late", "gated"}
+    best = max(c["correct_levels"] for c in candidates.values())
+    assert candidates[design["name"]]["correct_levels"] == best and bundle.design.name == design["name"]
+    assert set(held["fusion_designs"]) == set(candidates) and held["fusion_design"] == design["name"]
+    chosen = held["fusion_designs"][design["name"]]
+    assert chosen["correct_levels"] == held["localisers"]["fusion"]["correct_levels"]  # the same fusion
+    for removed, record in held["one_input_removed"].items():
+        # with one input taken out, fusion is the remaining localiser, level for level
+        assert record["levels_equal"] == record["levels_compared"] > 0, removed
+        assert record["fusion"]["correct_levels"] == record["single"]["correct_levels"], removed
+        assert record["abstained_where_single_right"] == 0, removed
 
 
 def test_read_trained_on_gives_the_record_or_says_what_is_wrong(tmp_path: Path) -> None:

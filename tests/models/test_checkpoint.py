@@ -43,7 +43,7 @@ def test_shipped_localiser_sidecars_round_trip(name: str) -> None:
     assert side.epoch == doc["metrics"]["epoch"] and side.trained_on_simulated is True
     assert side.calibration is not None and side.calibration.temperature == doc["calibration"]["temperature"]
     assert side.class_priors is not None and len(side.class_priors) == 7
-    assert side.signals is not None and side.signals["force"]["name"] == "authors-code"
+    assert side.signals is not None and side.signals["force"]["name"] == "spatial"
     loc = load_localiser(SHIPPED_BUNDLE / f"{name}.safetensors")
     assert loc.sidecar == side and loc.temperature == side.calibration.temperature
     assert loc.weights_sha256 == doc["weights_sha256"]

@@ -112,10 +112,11 @@ def analysis(built: Built) -> Analysis:
 
 @pytest.fixture(scope="session")
 def no_frames(built: Built) -> Analysis:
-    """The session without frames: only force runs; US and fusion have their reasons."""
+    """The session without frames: US cannot run (its reason), fusion gives the force-only levels."""
     with one_thread():
         out = analyze_session(built.no_frames_path, built.bundle, OPTIONS)
-    assert [v for v, m in out.methods.items() if m.ran] == ["force"]
+    assert [v for v, m in out.methods.items() if m.ran] == ["fusion", "force"]
+    assert out.methods["fusion"].fallback == "force"
     return out
 
 

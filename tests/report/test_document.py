@@ -125,12 +125,19 @@ def test_method_not_run_keeps_its_reason_in_json(no_frames: Analysis) -> None:
     reason = no_frames.signals.missing["us"]
     assert "no ultrasound frames" in reason
     assert doc["signals"]["missing"] == {"us": reason} and doc["signals"]["us"] is None
-    for variant in ("fusion", "us"):
-        entry = doc["methods"][variant]
-        assert entry["ran"] is False and entry["reason"] == reason
-        assert entry["classes"] is None and entry["levels"] == [] and entry["scores"] is None
+    entry = doc["methods"]["us"]
+    assert entry["ran"] is False and entry["reason"] == reason
+    assert entry["classes"] is None and entry["levels"] == [] and entry["scores"] is None
     assert doc["methods"]["force"]["ran"] is True
     assert len(doc["methods"]["force"]["classes"]) == no_frames.signals.grid.n
+    fusion = doc["methods"]["fusion"]  # the force-only levels, saying why
+    assert fusion["ran"] is True and fusion["fallback"] == "force" and fusion["inputs_removed"] == ["us"]
+    def without_reliance(levels: list[dict[str, object]]) -> list[dict[str, object]]:
+        return [{k: v for k, v in lv.items() if k != "reliance"} for lv in levels]
+
+    assert fusion["levels"] and without_reliance(fusion["levels"]) == without_reliance(
+        doc["methods"]["force"]["levels"]
+    )
 
 
 def _expected_rows(analysis: Analysis, variant: str) -> int:
@@ -204,7 +211,8 @@ def test_levels_rows_without_labels_or_with_a_method_not_run(
     assert _strict(report_json(unlabelled))["labels"] is None
 
     rows = levels_rows(no_frames)
-    assert {r["method"] for r in rows} == {"force"} and len(rows) == _expected_rows(no_frames, "force")
+    assert {r["method"] for r in rows} == {"force", "fusion"}  # fusion gives the force-only levels; US none
+    assert len(rows) == 2 * _expected_rows(no_frames, "force")
 
 
 @pytest.mark.parametrize("value", [float("nan"), float("inf")])

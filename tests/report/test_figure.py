@@ -94,12 +94,13 @@ def test_methods_not_run_show_their_reason(no_frames: Analysis) -> None:
     reason = no_frames.signals.missing["us"]
     assert data["us"] is None and data["force"] is not None and data["signal_missing"] == {"us": reason}
     by_variant = {m["variant"]: m for m in data["methods"]}
-    for variant in ("fusion", "us"):
-        assert by_variant[variant]["ran"] is False and by_variant[variant]["reason"] == reason
-        assert by_variant[variant]["segments"] == [] and by_variant[variant]["truth"] == []
+    assert by_variant["us"]["ran"] is False and by_variant["us"]["reason"] == reason
+    assert by_variant["us"]["segments"] == [] and by_variant["us"]["truth"] == []
     assert by_variant["force"]["ran"] and by_variant["force"]["truth"] == data["labelled"]
+    # fusion gives the force-only levels
+    assert by_variant["fusion"]["ran"] and by_variant["fusion"]["segments"] == by_variant["force"]["segments"]
     texts = _texts(result_figure(no_frames))
-    assert sum(f"not run: {reason}" == t for t in texts) == 2
+    assert sum(f"not run: {reason}" == t for t in texts) == 1
     assert any(f"US signal missing: {reason}" in t for t in texts)
 
 

@@ -60,7 +60,7 @@ def test_markdown_has_banner_levels_scores_and_provenance(analysis: Analysis) ->
     assert analysis.models["frame_cnn"]["weights_sha256"] in md
     for loc in analysis.models["localisers"].values():
         assert loc["weights_sha256"] in md
-    assert "| Force filter | authors-code: space domain, drift 0.01 / low-pass 0.05 fraction of Nyquist" in md
+    assert "| Force filter | spatial: space domain, drift 0.00666667 / low-pass 0.0666667 cycles/mm" in md
     assert "| Software: torch | " in md and "| Stage | Time [s] |" in md and "| open | " in md
 
 
@@ -68,10 +68,11 @@ def test_markdown_and_html_show_why_a_method_did_not_run(no_frames: Analysis) ->
     reason = no_frames.signals.missing["us"]
     md = report_markdown(no_frames, figure_name="fig.png")
     html = report_html(no_frames, PNG)
-    assert md.count(f"Not run: {reason}") == 2 and html.count(f"<p>Not run: {reason}</p>") == 2
+    assert md.count(f"Not run: {reason}") == 1 and html.count(f"<p>Not run: {reason}</p>") == 1  # US only
     assert "| ultrasound | missing |  | " + reason + " |" in md
     assert "](fig.png)" in md
-    assert "Not scored (did not run): Fusion, US." in md
+    assert "Not scored (did not run): US." in md
+    assert "The ultrasound input is missing from the recording: fusion gives the force-only levels." in md
     force = no_frames.methods["force"]
     assert table_iv({"force": [force.scores]}, raw={"force": [force.raw_scores]}).to_markdown() in md  # type: ignore[list-item]
 
@@ -199,7 +200,8 @@ def test_terminal_table(analysis: Analysis, unlabelled: Analysis, no_frames: Ana
     assert all(re.fullmatch(r"-?\d+\.\d mm( \(abstained\))?|–", c) for r in rows for c in r[1:])
 
     headers, rows = terminal_table(no_frames)
-    assert all(r[1] == "not run" and r[3] == "not run" for r in rows)
+    assert headers[1:] == ["Fusion", "Force", "US"]
+    assert all(r[1] == r[2] != "not run" and r[3] == "not run" for r in rows)  # fusion gives force's levels
 
 
 def test_report_table_cells_are_escaped_by_the_table_renderer(no_frames: Analysis) -> None:

@@ -154,3 +154,18 @@ def test_a_folder_holding_other_files_is_refused(analysis: Analysis, tmp_path: P
         write_report(analysis, out)
     assert sorted(p.name for p in out.iterdir()) == ["notes.txt", "report.json"]
     assert (out / "notes.txt").read_text() == "mine" and (out / "report.json").read_text() == "old"
+
+
+def test_a_timed_report_records_its_own_rendering_in_every_file(analysis: Analysis, tmp_path: Path) -> None:
+    """`timed=True` (the command line): report.figure and report enter the analysis' timings, and the
+    written report.json and report.md show them; without it the files depend on the analysis only."""
+    from dataclasses import replace
+
+    mine = replace(analysis, timings_s=dict(analysis.timings_s))
+    files = write_report(mine, tmp_path / "r", timed=True)
+    stages = json.loads(files.json.read_text())["timings_s"]
+    assert stages == mine.timings_s and 0 < stages["report.figure"] <= stages["report"]
+    assert files.md.read_text() == report_markdown(mine, figure_name="levels.png")
+    assert "report.figure" in files.md.read_text()
+    plain = write_report(analysis, tmp_path / "plain")
+    assert "report.figure" not in json.loads(plain.json.read_text())["timings_s"]

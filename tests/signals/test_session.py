@@ -21,7 +21,7 @@ def test_both_signals_on_one_grid(labelled_session: Path, tiny_bundle: Path) -> 
     assert signals.missing == {}
     assert signals.force is not None and signals.us is not None
     assert signals.force.grid is signals.grid and len(signals.us) == signals.grid.n
-    assert signals.us.source == "frames" and signals.us.config["name"] == "authors-code"
+    assert signals.us.source == "frames" and signals.us.config["name"] == "spatial"
     assert np.nanmin(signals.force.values) == 0.0 and np.nanmax(signals.force.values) == 1.0
     assert set(signals.timings_s) == {"force_signal", "frame_scoring", "us_signal"}
     # the simulator's frames are all image: the region is the whole frame, the CNN reads them unchanged

@@ -41,7 +41,7 @@ def test_bundle_records_what_it_was_trained_on(tiny_bundle: Path) -> None:
         assert side["durations"]["level_mm"]["n"] > 0 and side["calibration"]["temperature"] > 0
     bundle = load_bundle(tiny_bundle)
     assert bundle.frame_model is not None and bundle.trained_on_simulated is True
-    assert bundle.settings.force.name == "authors-code"
+    assert bundle.settings.force.name == "spatial"
     ranges = bundle.trained_ranges  # measured on the training split's sessions
     assert ranges is not None and ranges.n_sessions == 2 * len(subjects["train"])
     assert ranges.speed_mm_s is not None and ranges.speed_mm_s[0] == pytest.approx(20.0, rel=0.03)
