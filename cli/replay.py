@@ -24,14 +24,15 @@ def replay(
     recording: Annotated[Path, typer.Argument(help="Recording with frames (any format `inspect` reads).")],
     rate: Annotated[float, typer.Option(help="Playback speed: 1 = acquisition rate, 0 = no waiting.")] = 1.0,
     models: ModelsOpt = None,
-    update_every: Annotated[float, typer.Option(help="Online estimate every this many seconds [s].")] = 1.0,
+    update_every: Annotated[float, typer.Option(help="Online estimate every this many seconds [s].")] = 0.25,
     stride: StrideOpt = 3,
     backend: BackendOpt = "auto",
     precision: PrecisionOpt = "fp32",
     json_out: Annotated[bool, typer.Option("--json", help="Print the result as JSON.")] = False,
     force_convention: ForceConventionOpt = "auto",
 ) -> None:
-    """Replay at acquisition rate with causal, incremental processing; latency, keeping up, vs offline."""
+    """Replay at acquisition rate with causal, incremental processing: levels committed once the probe has
+    passed them (never renamed), latency, keeping up, and the final result vs offline."""
     from spinefuse.analyze import AnalyzeOptions
     from spinefuse.checks import check_option
     from spinefuse.fusion.bundle import load_default_bundle
@@ -65,9 +66,13 @@ def replay(
         return
     lat = result.latency_summary()
     for u in result.updates:
-        found = ", ".join(f"{k} {v:.0f} mm" for k, v in u.levels_mm.items()) or (u.note or "no level yet")
+        found = ", ".join(
+            f"{c.level} {c.start_mm:.0f}-{c.end_mm:.0f} mm ({c.confidence:.2f})" for c in u.committed
+        ) or (u.note or "no level committed yet")
+        probe = f"probe {u.probe_mm:.0f} mm" if u.probe_mm is not None else "probe unknown"
+        pending = f"; next {u.pending}" if u.pending else ""
         console.print(
-            f"t = {u.t_s:5.1f} s ({u.frames} frames, {u.compute_s * 1e3:.0f} ms): {found}", markup=False
+            f"t = {u.t_s:5.1f} s ({probe}, {u.compute_s * 1e3:.0f} ms): {found}{pending}", markup=False
         )
     if lat["p50_ms"] is not None:
         console.print(

@@ -7,6 +7,12 @@ localisers are run on what has arrived so far — nothing from the future. Measu
 scored frame (its arrival to its probability), the compute time of each update, whether the pipeline keeps
 up, and at the end the result on the whole stream against offline `analyze_session`.
 
+Each update's levels come from the streaming localiser (`fusion.streaming`): a level is named only once the
+probe has passed its end, a committed level keeps its name (its extent may refine), and a level not yet
+reached is never named. The offline result (`final`) is what `analyze` reports on the whole stream. A
+recording without frames but with a recorded probability stream (e.g. the authors' CSV) is streamed on its
+pose samples' times.
+
 The final online result uses the same frames, filters and models as offline, so it equals offline up to
 float rounding of single-frame vs batched scoring (`FINAL_TOLERANCE`).
 """
@@ -22,13 +28,15 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
-from .analyze import AnalyzeOptions, MethodResult, analyze_session, by_trust, locate_levels
+from .analyze import AnalyzeOptions, MethodResult, analyze_session, locate_levels
 from .config import Config
 from .errors import ConfigError, SignalError
+from .evaluate.levels import METHOD_NAMES
 from .fusion.bundle import ModelBundle
 from .fusion.sequence import Variant
-from .io import OpenOptions, open_session
-from .models.scoring import IncrementalScorer
+from .fusion.streaming import CommittedLevel, StreamingConfig, StreamingLocaliser
+from .io import OpenOptions, Session, open_session
+from .models.scoring import FrameScores, IncrementalScorer
 from .progress import CountProgress
 from .signals.quality import check_signals
 from .signals.session import session_signals
@@ -44,8 +52,9 @@ class ReplayOptions(Config):
     session time [s]."""
 
     rate: float = 1.0
-    update_every_s: float = 1.0
+    update_every_s: float = 0.25
     analyze: AnalyzeOptions = field(default_factory=lambda: AnalyzeOptions(reliance=False))
+    streaming: StreamingConfig = field(default_factory=StreamingConfig)
 
     def __post_init__(self) -> None:
         if not self.rate >= 0:
@@ -56,8 +65,10 @@ class ReplayOptions(Config):
 
 @dataclass(frozen=True)
 class ReplayUpdate:
-    """The online estimate at session time `t_s` [s]: levels found so far (centre [mm] along the scan) by
-    the method trusted first (fusion, else force, else US), and what computing it took [s]."""
+    """The online estimate at session time `t_s` [s]: the probe's position along the scan [mm], the levels
+    committed so far by the streaming localiser (`levels_mm`: their centres [mm]; `committed`: extent,
+    confidence, when committed), the level expected next (`pending`), the method that streamed, and what
+    computing the update took [s]."""
 
     t_s: float
     frames: int
@@ -65,6 +76,22 @@ class ReplayUpdate:
     levels_mm: dict[str, float]
     compute_s: float
     note: str = ""
+    probe_mm: float | None = None
+    committed: tuple[CommittedLevel, ...] = ()
+    pending: str | None = None
+
+    def to_dict(self) -> dict[str, Any]:
+        return {
+            "t_s": self.t_s,
+            "frames": self.frames,
+            "probe_mm": self.probe_mm,
+            "method": self.method,
+            "levels_mm": self.levels_mm,
+            "committed": [c.to_dict() for c in self.committed],
+            "pending": self.pending,
+            "compute_s": self.compute_s,
+            "note": self.note,
+        }
 
 
 @dataclass(frozen=True)
@@ -102,6 +129,13 @@ class ReplayResult:
             "max_ms": float(lat.max()),
         }
 
+    def update_summary(self) -> dict[str, float | None]:
+        """Compute time per update [ms]: median and maximum."""
+        times = [u.compute_s * 1e3 for u in self.updates]
+        if not times:
+            return {"p50_ms": None, "max_ms": None}
+        return {"p50_ms": float(np.median(times)), "max_ms": float(max(times))}
+
     def to_dict(self) -> dict[str, Any]:
         return {
             "source": str(self.source),
@@ -112,7 +146,8 @@ class ReplayResult:
             "busy_s": self.busy_s,
             "wall_s": self.wall_s,
             "keeps_up": self.keeps_up,
-            "updates": [u.__dict__ for u in self.updates],
+            "updates": [u.to_dict() for u in self.updates],
+            "update_compute_ms": self.update_summary(),
             "final_levels": {v: [lv.to_dict() for lv in m.levels] for v, m in self.final.items()},
             "max_centre_difference_mm": self.max_centre_difference_mm,
             "same_levels": self.same_levels,
@@ -137,6 +172,46 @@ def compare(
     return same, worst
 
 
+def _update(
+    seen: Session,
+    t_s: float,
+    count: int,
+    bundle: ModelBundle,
+    stream: StreamingLocaliser,
+    options: ReplayOptions,
+    scores: FrameScores | None,
+    clock: Callable[[], float],
+    final: bool = False,
+) -> ReplayUpdate:
+    """One online update: signals of what has arrived, the streaming localiser on them."""
+    start = clock()
+    try:
+        signals = session_signals(
+            seen,
+            bundle.frame_model,
+            bundle.settings,
+            scores=scores,
+            force_convention=options.analyze.force_convention,
+        )
+        out = stream.update(t_s, seen, signals, final=final)
+        method = METHOD_NAMES[out.method] if out.method else None
+        note, probe = out.note, out.probe_mm
+    except SignalError as exc:
+        method, note, probe = None, str(exc), None
+    committed = stream.committed
+    return ReplayUpdate(
+        t_s,
+        count,
+        method,
+        {c.level: c.centre_mm for c in committed},
+        clock() - start,
+        note,
+        probe,
+        committed,
+        stream.rule.pending,
+    )
+
+
 def replay_session(
     path: str | Path,
     bundle: ModelBundle,
@@ -151,20 +226,31 @@ def replay_session(
     options = options or ReplayOptions()
     path = Path(path)
     session = open_session(path, open_options)
-    if session.frames is None or len(session.frames) == 0 or bundle.frame_model is None:
-        raise ConfigError(f"{path}: replay needs ultrasound frames and a frame CNN in the model bundle")
-    frames = session.frames
+    has_frames = session.frames is not None and len(session.frames) > 0
+    if not (has_frames and bundle.frame_model is not None) and not (
+        session.probability is not None and session.pose is not None and len(session.pose.t_ns) > 1
+    ):
+        raise ConfigError(
+            f"{path}: replay needs ultrasound frames and a frame CNN in the model bundle, or a recorded "
+            "probability stream with the probe pose"
+        )
     session_id = str(session.metadata.get("session_id") or path.stem)
-    scorer = IncrementalScorer(bundle.frame_model, options.analyze.scoring)
-    t0 = int(frames.t_ns[0])
+    stream = StreamingLocaliser(bundle, options.streaming, options.analyze.levels)
+    scorer = None
+    if has_frames and bundle.frame_model is not None:
+        scorer = IncrementalScorer(bundle.frame_model, options.analyze.scoring)
+    frames = session.frames if scorer is not None else None
+    clock_t_ns = frames.t_ns if frames is not None else session.pose.t_ns  # type: ignore[union-attr]
+    t0 = int(clock_t_ns[0])
     latencies: list[float] = []
     updates: list[ReplayUpdate] = []
     busy = 0.0
     wall_start = clock()
     next_update_s = options.update_every_s
-    n = len(frames)
-    for index, frame in enumerate(frames):
-        t_s = (frame.t_ns - t0) / 1e9
+    n = len(clock_t_ns)
+    for index in range(n):
+        t_ns = int(clock_t_ns[index])
+        t_s = (t_ns - t0) / 1e9
         if options.rate > 0:
             due = wall_start + t_s / options.rate
             wait = due - clock()
@@ -174,36 +260,30 @@ def replay_session(
         else:
             arrival = clock()
         start = clock()
-        if scorer.offer(frame, index, last=index == n - 1) is not None:
+        if (
+            scorer is not None
+            and frames is not None
+            and scorer.offer(frames[index], index, last=index == n - 1) is not None
+        ):
             done = clock()
             latencies.append((done - arrival) * 1e3)
             busy += done - start
         if t_s >= next_update_s or index == n - 1:
             next_update_s += options.update_every_s
-            start = clock()
-            seen = session.until(frame.t_ns)
-            assert seen.frames is not None
-            try:
-                signals = session_signals(
-                    seen,
-                    bundle.frame_model,
-                    bundle.settings,
-                    scores=scorer.scores(seen.frames.t_ns),
-                    force_convention=options.analyze.force_convention,
-                )
-                methods = locate_levels(seen, signals, bundle, session_id, reliance=False)
-                best = next(iter(by_trust(methods)), None)
-                note = "" if best else "no method could run yet"
-                levels = {lv.level: lv.centre_mm for lv in best.levels} if best else {}
-            except SignalError as exc:
-                best, levels, note = None, {}, str(exc)
-            compute = clock() - start
-            busy += compute
-            updates.append(ReplayUpdate(t_s, index + 1, best.name if best else None, levels, compute, note))
+            seen = session.until(t_ns)
+            scores = None
+            if scorer is not None:
+                assert seen.frames is not None
+                scores = scorer.scores(seen.frames.t_ns)
+            update = _update(
+                seen, t_s, index + 1, bundle, stream, options, scores, clock, final=index == n - 1
+            )
+            busy += update.compute_s
+            updates.append(update)
         if progress:
             progress(index + 1, n)
     start = clock()
-    final_scores = scorer.finish(frames)
+    final_scores = scorer.finish(frames) if scorer is not None and frames is not None else None
     signals = session_signals(
         session,
         bundle.frame_model,
@@ -220,7 +300,7 @@ def replay_session(
     same, worst = compare(final, offline)
     return ReplayResult(
         source=path,
-        duration_s=(int(frames.t_ns[-1]) - t0) / 1e9,
+        duration_s=(int(clock_t_ns[-1]) - t0) / 1e9,
         rate=options.rate,
         frame_latency_ms=np.asarray(latencies, dtype=np.float64),
         updates=tuple(updates),

@@ -94,3 +94,31 @@ def test_bad_options_and_cli(labelled_session: Path, tiny_bundle: Path) -> None:
     assert "offline analyze" in ok.output and "frame latency p50" in ok.output
     bad = runner.invoke(app, ["replay", str(labelled_session), "--rate", "-2", "--models", str(tiny_bundle)])
     assert bad.exit_code == 1 and bad.output.count("Error:") == 1
+
+
+def test_json_gives_probe_committed_and_pending_per_update(labelled_session: Path, tiny_bundle: Path) -> None:
+    import json
+
+    runner = CliRunner()
+    out = runner.invoke(
+        app,
+        [
+            *("replay", str(labelled_session), "--rate", "0", "--update-every", "0.5", "--json"),
+            *("--models", str(tiny_bundle)),
+        ],
+    )
+    assert out.exit_code == 0, out.output
+    doc = json.loads(out.stdout)
+    updates = doc["updates"]
+    assert len(updates) >= 2 and doc["update_compute_ms"]["p50_ms"] > 0
+    levels = ("L5", "L4", "L3", "L2", "L1")
+    for u in updates:
+        assert {"t_s", "probe_mm", "committed", "pending", "levels_mm"} <= u.keys()
+        names = [c["level"] for c in u["committed"]]
+        if names:  # consecutive levels in anatomical order
+            first = levels.index(names[0])
+            assert names == list(levels[first : first + len(names)])
+        for c in u["committed"]:  # never ahead of the probe
+            assert c["end_mm"] <= u["probe_mm"] and c["committed_probe_mm"] <= u["probe_mm"] + 1e-9
+        if names and names[-1] != "L1":
+            assert u["pending"] == levels[levels.index(names[-1]) + 1]
