@@ -242,13 +242,25 @@ def test_a_saturated_probability_makes_us_only_abstain_and_fusion_use_force(
 
 
 def test_fusion_designs_pool_the_single_modalities_or_run_their_network(
-    labelled_session: Path, tiny_bundle: Path
+    labelled_session: Path, tiny_bundle: Path, tmp_path: Path
 ) -> None:
+    import json
+    import shutil
+
     bundle = load_bundle(tiny_bundle)
     recorded = bundle.info.fusion_design
     assert recorded is not None and recorded["name"] == bundle.design.name
     assert set(recorded["validation"]["candidates"]) == {"early", "early-dropout", "late", "gated"}
     assert (tiny_bundle / "fusion_dropout.safetensors").is_file()
+    # the early-dropout network is kept and loaded whichever design was chosen, so every design can run
+    assert recorded["checkpoint"] == "fusion_dropout.safetensors" and bundle.design_localiser is not None
+    for name in ("early", "late", "gated"):
+        doc = json.loads((tiny_bundle / "bundle.json").read_text())
+        doc["fusion_design"]["name"] = name
+        copy = tmp_path / name
+        shutil.copytree(tiny_bundle, copy)
+        (copy / "bundle.json").write_text(json.dumps(doc))
+        assert load_bundle(copy).design_localiser is not None, name
     off = SignalCheckConfig.preset("off")
     # a late pool that weighs US by 0 is force-only
     force_only = replace(

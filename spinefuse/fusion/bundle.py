@@ -239,7 +239,7 @@ class ModelBundle:
     source: str = "given"
     """How the bundle was found (`BundleChoice.source`); 'given' when loaded from a path directly."""
     design_localiser: Localiser | None = None
-    """The `early-dropout` design's network, when the bundle's design is that one."""
+    """The `early-dropout` design's network, when the bundle has one (whichever design it uses)."""
 
     @property
     def design(self) -> FusionDesign:
@@ -388,10 +388,10 @@ def load_bundle(root: str | Path, *, source: str = "given") -> ModelBundle:
     if frame_model is not None and doc.frame_cnn_int8:
         frame_model = replace(frame_model, int8_model=root / doc.frame_cnn_int8)
     design = doc.design
+    if design.name == "early-dropout" and not design.checkpoint:
+        raise ConfigError(f"{doc_path}: fusion design early-dropout names no checkpoint")
     design_localiser = None
-    if design.name == "early-dropout":
-        if not design.checkpoint:
-            raise ConfigError(f"{doc_path}: fusion design early-dropout names no checkpoint")
+    if design.checkpoint:
         design_localiser = _checked(load_localiser(root / design.checkpoint), settings, doc_path)
     return ModelBundle(root, frame_model, localisers, settings, doc, source, design_localiser)
 

@@ -46,7 +46,8 @@ class FusionDesign:
     gate: tuple[float, float] = (0.0, 4.0)
     """`gated`: the gate's bias a and slope b on the reliability difference r_force − r_us."""
     checkpoint: str | None = None
-    """`early-dropout`: its checkpoint, relative to the bundle folder."""
+    """The `early-dropout` network's checkpoint, relative to the bundle folder (kept whichever design is
+    chosen, so that every design can run); None: the bundle has none."""
     validation: Mapping[str, Any] = field(default_factory=dict)
     """What the choice was made on: the validation sessions, their perturbations and each design's score."""
 

@@ -221,13 +221,14 @@ def choose_design(
     posteriors = validation_posteriors(localisers, val, dropout)
     weights, late_nll = fit_late(posteriors)
     gate, gate_nll = fit_gate(posteriors)
+    kept = dropout_checkpoint if dropout is not None else None  # the bundle keeps it, whichever is chosen
     candidates: dict[DesignName, FusionDesign] = {
-        "early": FusionDesign("early"),
-        "late": FusionDesign("late", weights=weights),
-        "gated": FusionDesign("gated", gate=gate),
+        "early": FusionDesign("early", checkpoint=kept),
+        "late": FusionDesign("late", weights=weights, checkpoint=kept),
+        "gated": FusionDesign("gated", gate=gate, checkpoint=kept),
     }
     if dropout is not None:
-        candidates["early-dropout"] = FusionDesign("early-dropout", checkpoint=dropout_checkpoint)
+        candidates["early-dropout"] = FusionDesign("early-dropout", checkpoint=kept)
     figures: dict[DesignName, Any] = {}
     for name in DESIGNS:
         if name not in candidates:

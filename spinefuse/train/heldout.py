@@ -65,7 +65,7 @@ def training_bundle(
         fusion_design=None if design is None else design.to_dict(),
     )
     dropout = None
-    if design is not None and design.name == "early-dropout" and design.checkpoint:
+    if design is not None and design.checkpoint:
         dropout = load_localiser(root / design.checkpoint)
     return ModelBundle(
         root,
