@@ -344,3 +344,74 @@ def quantize_cmd(
     console.print(
         f"frame scoring: fp32 {cost.fp32_scoring_s:.2f} s, int8 {cost.int8_scoring_s:.2f} s", markup=False
     )
+
+
+@app.command("adapt")
+def adapt_cmd(
+    bundle: Annotated[Path, typer.Argument(help="Model bundle folder (bundle.json) to adapt.")],
+    recordings: Annotated[
+        list[Path],
+        typer.Argument(help="Unlabelled recordings of the lab's set-up (any format `analyze` reads)."),
+    ],
+    out: Annotated[
+        Path, typer.Option("--out", help="Bundle folder to write (refused if it holds anything else).")
+    ],
+    epochs: Annotated[int, typer.Option(help="Fine-tuning epochs of the frame CNN.")] = 4,
+    lr: Annotated[float, typer.Option(help="Learning rate of the frame CNN's fine-tuning.")] = 2e-4,
+    localiser_epochs: Annotated[
+        int, typer.Option(help="Fine-tuning epochs of the US-only localiser (0: keep the bundle's).")
+    ] = 20,
+    min_levels: Annotated[
+        int, typer.Option(help="Levels the force localiser must find, none abstained, to label a recording.")
+    ] = 2,
+    val_fraction: Annotated[
+        float, typer.Option(help="Share of the subjects that validate (at least one).")
+    ] = 0.34,
+    seed: Annotated[int, typer.Option(help="Random seed (split, shuffles).")] = 0,
+    threads: Annotated[int | None, typer.Option(help="Torch CPU threads.")] = None,
+) -> None:
+    """Adapt a bundle to a lab's unlabelled scans: where the force localiser is confident its levels label
+    the frames; the frame CNN (and the US-only localiser) are fine-tuned on them and kept only when
+    validation on held-out subjects prefers them. Refused when the force is not informative."""
+    from spinefuse.train.adapt import AdaptConfig, adapt_bundle
+
+    with user_errors():
+        config = AdaptConfig(
+            epochs=epochs,
+            lr=lr,
+            localiser_epochs=localiser_epochs,
+            min_levels=min_levels,
+            val_fraction=val_fraction,
+            seed=seed,
+            threads=threads,
+        )
+        with progress_bar() as bar:
+            task = bar.add_task("analysing the recordings", total=None)
+            path = adapt_bundle(
+                bundle,
+                recordings,
+                out,
+                config,
+                progress=lambda stage, done, total: bar.update(
+                    task, description=stage, completed=done, total=total
+                ),
+            )
+        from spinefuse.fusion.bundle import read_trained_on
+
+        trained = read_trained_on(path)
+    recs = trained["recordings"]
+    if recs and all(r["simulated"] for r in recs):
+        console.print(f"Data: {simulated_notice()}.")
+    used = [r for r in recs if r["role"] != "left out"]
+    console.print(
+        f"force pseudo-labels on {len(used)} of {len(recs)} recording(s) (split by {trained['split_by']}: "
+        f"{len(trained['subjects']['adapt'])} subject(s) adapt, {len(trained['subjects']['validate'])} "
+        "validate)",
+        markup=False,
+    )
+    for r in recs:
+        if r["role"] == "left out":
+            console.print(f"left out {r['path']}: {r['reason']}", markup=False, soft_wrap=True)
+    console.print(trained["validation"]["why"], markup=False, soft_wrap=True)
+    console.print("agreement with the force pseudo-labels, not accuracy: test on labelled recordings")
+    console.print(f"bundle: {path}", markup=False)

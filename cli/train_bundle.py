@@ -18,12 +18,26 @@ def train_bundle_cmd(
     folds: Annotated[int, typer.Option(help="Subject-level folds of the frame CNN's cross-validation.")] = 3,
     epochs: Annotated[int, typer.Option(help="Epochs of the frame CNN.")] = 6,
     fusion_epochs: Annotated[int, typer.Option(help="Epochs of each level localiser (paper: 110).")] = 40,
-    input_size: Annotated[int, typer.Option(help="Square CNN input size in pixels (paper: 224).")] = 64,
+    input_size: Annotated[
+        int | None,
+        typer.Option(help="Square CNN input size in pixels (paper: 224; default: --init's, else 64)."),
+    ] = None,
     arch: Annotated[
-        str, typer.Option("--arch", help="Frame CNN: resnet18, densenet121, vgg11_bn.")
-    ] = "resnet18",
+        str | None,
+        typer.Option(
+            "--arch",
+            help="Frame CNN: resnet18, densenet121, vgg11_bn, small_resnet (default: --init's, or resnet18).",
+        ),
+    ] = None,
     dataset: Annotated[str | None, typer.Option(help="Only this manifest dataset (default: all).")] = None,
     seed: Annotated[int, typer.Option(help="Random seed (splits, initialisation, shuffles).")] = 0,
+    init: Annotated[
+        Path | None,
+        typer.Option(
+            "--init",
+            help="Start every network from this bundle's weights (frame CNN, localisers) instead of random.",
+        ),
+    ] = None,
 ) -> None:
     """Train the frame CNN (with subject-level CV) and the three localisers; resumable when interrupted."""
     from dataclasses import replace
@@ -33,6 +47,12 @@ def train_bundle_cmd(
     from spinefuse.train.cnn import CNNTrainConfig
 
     with user_errors():
+        if init is not None and (arch is None or input_size is None):
+            init_arch, init_size = _init_frame_cnn(init)
+            arch = arch or init_arch
+            input_size = input_size or init_size
+        arch = arch or "resnet18"
+        input_size = input_size or 64
         base = BundleTrainConfig()
         config = replace(
             base,
@@ -49,6 +69,7 @@ def train_bundle_cmd(
             fusion_epochs=fusion_epochs,
             seed=seed,
             dataset=int(dataset) if dataset is not None and dataset.isdigit() else dataset,
+            init=None if init is None else str(init),
         )
         with progress_bar() as bar:
             task = bar.add_task("reading the manifest", total=None)
@@ -65,8 +86,28 @@ def train_bundle_cmd(
     if cv.get("folds"):
         k = len(cv["folds"])
         console.print(f"frame CNN {k}-fold CV accuracy: {cv['mean_accuracy']:.3f} ± {cv['std_accuracy']:.3f}")
+    if "init" in trained:
+        console.print(f"started from the weights of {trained['init']['bundle']}", markup=False)
     held = trained["held_out"]
     console.print(f"held-out frame CNN accuracy: {held['frame_cnn_accuracy']:.3f}")
     for variant, r in held["localisers"].items():
         console.print(f"held-out {variant}: {r['correct_levels']}/{r['levels']} levels correctly classified")
     console.print(f"bundle: {path}", markup=False)
+
+
+def _init_frame_cnn(init: Path) -> tuple[str, int]:
+    """Architecture and (square) input size [px] of the frame CNN of the bundle `init`."""
+    from spinefuse.errors import ConfigError
+    from spinefuse.fusion.bundle import read_bundle_document
+    from spinefuse.models.checkpoint import read_sidecar
+
+    doc = read_bundle_document(init)
+    if doc.frame_cnn is None:
+        raise ConfigError(f"{init}: --init needs a bundle with a frame CNN")
+    side = read_sidecar(init / doc.frame_cnn)
+    height, width = (int(v) for v in side["preprocessing"]["input_size"])
+    if height != width:
+        raise ConfigError(
+            f"{init}: its frame CNN reads {height}×{width} px frames; train bundle trains square ones"
+        )
+    return str(side["architecture"]), height

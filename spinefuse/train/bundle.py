@@ -14,6 +14,9 @@ From a cohort manifest (data_schema/cohort_manifest.schema.json) whose sessions 
    abstained / wrong / missed with every test recording run through `analyze` with its defaults
    (`train.heldout`), as a user would.
 
+With `BundleTrainConfig.init` (`train bundle --init BUNDLE`) every network starts from that bundle's
+weights (`InitWeights`) instead of a random initialisation, and bundle.json's `trained_on.init` says which.
+
 Resumable: the work lives in `<out>.building/` beside the target until the bundle is complete; every
 finished stage is recorded in its `stages.json` with the recipe's hash, and a rerun with the same recipe
 and manifest skips it (the CNN runs also resume inside an interrupted epoch loop). A finished bundle
@@ -27,7 +30,7 @@ import json
 import math
 import shutil
 from collections.abc import Callable, Sequence
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -46,11 +49,11 @@ from ..models.scoring import load_frame_model
 from ..notice import SIMULATED
 from ..progress import StageProgress
 from ..signals.settings import SignalSettings
-from .cnn import CNNTrainConfig, evaluate_checkpoint, train_model
+from .cnn import CNNTrainConfig, check_init, evaluate_checkpoint, train_model
 from .data import Manifest, ManifestSession, balanced, load_frames, read_manifest, subject_folds
 from .default import DROPOUT_CHECKPOINT, check_bundle_target
 from .designs import choose_design
-from .fusion import FusionTrainConfig, session_sequence, train_fusion
+from .fusion import FusionTrainConfig, localiser_network, session_sequence, train_fusion
 from .heldout import SCORED_BY, HeldOutRecording, pipeline_scores, summary, training_bundle
 from .reliability import evaluate_localiser
 
@@ -77,6 +80,11 @@ class BundleTrainConfig:
     seed: int = 0
     dataset: int | str | None = None
     """Only the manifest's sessions of this dataset (None: all)."""
+    init: str | None = None
+    """A bundle folder whose weights every network starts from instead of a random initialisation (the
+    frame CNN, each localiser of the same variant, the `early-dropout` network from that bundle's design
+    checkpoint or else its fusion localiser); None: random. Its frame CNN must have the recipe's
+    architecture and input size."""
 
     def to_dict(self) -> dict[str, Any]:
         return asdict(self) | {"signals": self.signals.to_dict()}
@@ -84,6 +92,59 @@ class BundleTrainConfig:
     def needed_subjects(self) -> int:
         """Labelled subjects the recipe needs: test + val + train, and enough for the folds."""
         return max(len(SPLITS) - 1 + MIN_TRAIN_SUBJECTS, self.folds if self.folds > 1 else 0)
+
+
+@dataclass(frozen=True)
+class InitWeights:
+    """The checkpoints of a bundle that `train_bundle` starts from (`BundleTrainConfig.init`)."""
+
+    root: Path
+    frame_cnn: Path
+    localisers: dict[Variant, Path]
+    dropout: Path
+    """What the `early-dropout` network starts from: the bundle's design checkpoint, else its fusion."""
+    record: dict[str, Any]
+    """bundle.json `trained_on.init`: the folder, its models SHA-256, what it was trained on."""
+    simulated: bool | None
+
+    @classmethod
+    def of(cls, root: str | Path) -> InitWeights:
+        """The weights of the bundle in `root`; `ConfigError` naming it when it lacks a frame CNN or a
+        localiser of each variant."""
+        from ..cohort.cache import models_sha256
+        from ..fusion.bundle import load_bundle
+
+        root = Path(root)
+        bundle = load_bundle(root)
+        doc = bundle.info
+        missing = [v for v in VARIANTS if not doc.localisers.get(v)]
+        if doc.frame_cnn is None or missing:
+            what = ", ".join(
+                (["frame CNN"] if doc.frame_cnn is None else []) + [f"{v} localiser" for v in missing]
+            )
+            raise ConfigError(
+                f"{root}: --init needs a bundle with a frame CNN and all three localisers ({what} missing)"
+            )
+        localisers: dict[Variant, Path] = {v: root / str(doc.localisers[v]) for v in VARIANTS}
+        design = bundle.design
+        dropout = root / design.checkpoint if design.checkpoint else localisers["fusion"]
+        trained = doc.trained_on
+        record = {
+            "bundle": str(root.resolve()),
+            "models_sha256": models_sha256(bundle.describe()),
+            "created_by": doc.created_by,
+            "trained_on": None if trained is None else trained.description,
+            "note": "every network started from this bundle's weights instead of a random initialisation",
+        }
+        return cls(root, root / doc.frame_cnn, localisers, dropout, record, bundle.trained_on_simulated)
+
+
+def _fusion_config(
+    variant: Variant, config: BundleTrainConfig, init: Path | None, **extra: Any
+) -> FusionTrainConfig:
+    """The localiser recipe of `variant`, with the network of `init` when fine-tuning from it."""
+    base = FusionTrainConfig(variant=variant, epochs=config.fusion_epochs, seed=config.seed, **extra)
+    return base if init is None else replace(base, network=localiser_network(init))
 
 
 def _labelled(manifest: Manifest, dataset: int | str | None) -> tuple[list[ManifestSession], list[str]]:
@@ -194,6 +255,9 @@ def train_bundle(
             f"{need - 2} to train{folds}"
             f". Label more recordings with `spinefuse label`{why}"
         )
+    init = None if config.init is None else InitWeights.of(config.init)
+    if init is not None:
+        check_init(init.frame_cnn, config.cnn)
     work = out.with_name(f".{out.name}.building")
     work.mkdir(parents=True, exist_ok=True)
     stages = _Stages(work, _recipe_key(config, manifest_path, sessions))
@@ -224,6 +288,7 @@ def train_bundle(
                     work / "cv" / f"fold{k}",
                     progress=_stage(report, f"frame CNN, fold {k}/{config.folds}"),
                     label=f"fold {k}",
+                    init=None if init is None else init.frame_cnn,
                 )
                 cv["folds"].append({"subjects": fold, "last_epoch_accuracy": run.history[-1]["val_accuracy"]})
             accs = [f["last_epoch_accuracy"] for f in cv["folds"]]
@@ -241,6 +306,7 @@ def train_bundle(
             work / "cnn",
             progress=lambda _l, d, t: report("frame CNN for the bundle", d, t),
             label="bundle frame CNN",
+            init=None if init is None else init.frame_cnn,
         )
         assert run.checkpoint is not None
         shutil.copy(run.checkpoint, cnn_path)
@@ -280,14 +346,16 @@ def train_bundle(
         result = stages.get(variant)
         if result is None or not path.is_file():
             retrained = True
+            start = None if init is None else init.localisers[variant]
             fusion_run = train_fusion(
                 seqs["train"],
                 seqs["val"],
-                FusionTrainConfig(variant=variant, epochs=config.fusion_epochs, seed=config.seed),
+                _fusion_config(variant, config, start),
                 work / variant,
                 progress=_stage(report, f"{METHOD_NAMES[variant]} localiser"),
                 signals=config.signals,
                 simulated=simulated,
+                init=start,
             )
             assert fusion_run.checkpoint is not None
             evaluation = evaluate_localiser(load_localiser(fusion_run.checkpoint), seqs["test"])
@@ -299,19 +367,16 @@ def train_bundle(
     dropout = work / f"{DROPOUT_CHECKPOINT}.safetensors"
     if design_doc is None or not dropout.is_file():
         retrained = True
+        start = None if init is None else init.dropout
         design_run = train_fusion(
             seqs["train"],
             seqs["val"],
-            FusionTrainConfig(
-                variant="fusion",
-                epochs=config.fusion_epochs,
-                seed=config.seed,
-                modality_dropout=config.fusion_dropout,
-            ),
+            _fusion_config("fusion", config, start, modality_dropout=config.fusion_dropout),
             work / DROPOUT_CHECKPOINT,
             progress=_stage(report, "fusion localiser with modality dropout"),
             signals=config.signals,
             simulated=simulated,
+            init=start,
         )
         assert design_run.checkpoint is not None
         loaded = {v: load_localiser(work / v) for v in VARIANTS}
@@ -332,6 +397,12 @@ def train_bundle(
         stages.finish("held_out_levels", scored)
     # the pipeline's counts win over anything a stage from an older run recorded under the same keys
     held_out = {v: doc | scored[v] for v, doc in held_out.items()}
+    started = {} if init is None else {"init": init.record}
+    if init is not None:  # every session the weights have seen: this manifest's and the init bundle's
+        simulated = simulated and init.simulated is True
+    description = f"labelled sessions of {manifest_path.name}" + (f" ({SIMULATED})" if simulated else "")
+    if init is not None:
+        description += f", starting from the weights of the bundle {init.root} ({init.record['trained_on']})"
 
     bundle_json = write_bundle(
         work,
@@ -340,8 +411,7 @@ def train_bundle(
         frame_cnn=cnn_path,
         trained_on={
             "simulated": simulated,
-            "description": f"labelled sessions of {manifest_path.name}"
-            + (f" ({SIMULATED})" if simulated else ""),
+            "description": description,
             "manifest": str(manifest_path.resolve()),
             "recipe": config.to_dict(),
             "subjects": split,
@@ -353,7 +423,8 @@ def train_bundle(
                 "scored_by": SCORED_BY,
                 "localisers": held_out,
             },
-        },
+        }
+        | started,
         created_by="spinefuse train bundle",
         design=design,
         ranges=ranges_of_sessions(s.path for s in entries["train"]),

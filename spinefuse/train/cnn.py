@@ -122,10 +122,14 @@ def train_model(
     *,
     progress: StageProgress | None = None,
     label: str = "",
+    init: Path | None = None,
 ) -> RunResult:
     """Train one model, keep the epoch with the best validation accuracy, resume an interrupted run.
 
     `run_dir` holds `last.safetensors` (with the optimiser state, for resuming) and `best.safetensors`.
+    `init`: a frame-classifier checkpoint of the same architecture and input size to start from instead
+    of `config.mode`'s initialisation (fine-tuning a bundle's frame CNN); a run started from other
+    weights is not resumed.
     """
     if config.epochs < 1:
         raise ConfigError(f"training needs at least 1 epoch, not {config.epochs}")
@@ -141,6 +145,10 @@ def train_model(
         ",".join(sorted(set(train.subjects.tolist()))) + "|" + ",".join(sorted(set(val.subjects.tolist())))
     )
     model = build_frame_model(config.architecture, mode=config.mode, imagenet=config.imagenet)
+    started_from: dict[str, str] | None = None
+    if init is not None:
+        started_from = {"path": str(init), "weights_sha256": load_initial_weights(model, init, config)}
+        data_key += "|init:" + started_from["weights_sha256"]
     params = [p for p in model.parameters() if p.requires_grad]
     optimiser = torch.optim.Adam(params, lr=config.lr)
     scheduler = torch.optim.lr_scheduler.StepLR(
@@ -175,7 +183,7 @@ def train_model(
         if val_acc > result.val_accuracy:
             result.val_accuracy, result.best_epoch = val_acc, epoch + 1
             result.checkpoint = save_checkpoint(
-                run_dir / "best", model, _sidecar(config, preprocessing, result, train, val)
+                run_dir / "best", model, _sidecar(config, preprocessing, result, train, val, started_from)
             )
         _save_last(run_dir, config, data_key, model, optimiser, result, epoch + 1)
         if progress:
@@ -185,21 +193,66 @@ def train_model(
     return result
 
 
+def check_init(init: Path, config: CNNTrainConfig) -> dict[str, Any]:
+    """The sidecar of the frame-classifier checkpoint `init`, when a run of `config` can start from it;
+    `ConfigError` naming the file when its kind, architecture, input size or preprocessing differ."""
+    doc = read_sidecar(init)
+    if doc.get("kind", "frame-classifier") != "frame-classifier":
+        raise ConfigError(f"{init}: not a frame-classifier checkpoint (kind {doc.get('kind')!r})")
+    arch = architecture(config.architecture).name
+    if doc.get("architecture") != arch:
+        raise ConfigError(
+            f"{init}: a {doc.get('architecture')} frame CNN cannot initialise a {arch} (choose --arch "
+            f"{doc.get('architecture')})"
+        )
+    theirs = Preprocessing.from_dict(doc["preprocessing"])
+    if theirs != Preprocessing(input_size=config.input_size):
+        h, w = theirs.input_size
+        raise ConfigError(
+            f"{init}: its frame CNN reads {h}×{w} px frames (preprocessing {theirs.to_dict()}); a run at "
+            f"{config.input_size[0]}×{config.input_size[1]} px with the default preprocessing cannot start "
+            f"from it (choose --input-size {h})"
+        )
+    return doc
+
+
+def load_initial_weights(model: Any, init: Path, config: CNNTrainConfig) -> str:
+    """Load the frame-classifier checkpoint `init` into `model` (built for `config`, `check_init`);
+    returns the weights' SHA-256."""
+    check_init(init, config)
+    state, doc = load_state(init)
+    try:
+        model.load_state_dict(state)
+    except RuntimeError as exc:
+        raise ConfigError(
+            f"{init}: weights do not fit {config.architecture}: {str(exc).splitlines()[0]}"
+        ) from None
+    return str(doc.get("weights_sha256") or file_sha256(init.with_suffix(".safetensors")))
+
+
 def _sidecar(
-    config: CNNTrainConfig, preprocessing: Preprocessing, result: RunResult, train: FrameSet, val: FrameSet
+    config: CNNTrainConfig,
+    preprocessing: Preprocessing,
+    result: RunResult,
+    train: FrameSet,
+    val: FrameSet,
+    started_from: dict[str, str] | None = None,
 ) -> dict[str, Any]:
+    training: dict[str, Any] = {
+        "config": config.to_dict(),
+        "train_subjects": sorted(set(train.subjects.tolist())),
+        "val_subjects": sorted(set(val.subjects.tolist())),
+        "train_frames": train.counts(),
+        "val_frames": val.counts(),
+    }
+    if started_from is not None:
+        training["init"] = started_from
     return {
         "kind": "frame-classifier",
         "architecture": architecture(config.architecture).name,
         "classes": list(CLASSES),
         "preprocessing": preprocessing.to_dict(),
-        "training": {
-            "config": config.to_dict(),
-            "train_subjects": sorted(set(train.subjects.tolist())),
-            "val_subjects": sorted(set(val.subjects.tolist())),
-            "train_frames": train.counts(),
-            "val_frames": val.counts(),
-        },
+        "training": training,
         "metrics": {"val_accuracy": result.val_accuracy, "best_epoch": result.best_epoch},
     }
 

@@ -90,11 +90,14 @@ def train_fusion(
     *,
     signals: SignalSettings | None = None,
     simulated: bool | None = None,
+    init: Path | None = None,
 ) -> FusionRun:
     """Train one variant; save the best validation epoch as `out_path` (.safetensors + sidecar).
 
     `signals` (the settings the sequences were made with) and `simulated` (whether they come from simulated
-    sessions) are recorded in the sidecar, so that analysis can make its signals the same way."""
+    sessions) are recorded in the sidecar, so that analysis can make its signals the same way. `init`: a
+    level-localiser checkpoint of the same variant and network to start from instead of a random
+    initialisation (recorded in the sidecar's `training.init`)."""
     import torch
 
     if not train or not val:
@@ -107,6 +110,7 @@ def train_fusion(
         **(config.network.to_dict() | {"in_channels": len(CHANNELS[config.variant]), "n_classes": N_CLASSES})
     )
     model = MSTCN(network)
+    started_from = None if init is None else load_initial_localiser(model, init, config.variant, network)
     optimiser = torch.optim.Adam(model.parameters(), lr=config.lr)
     run = FusionRun(config)
     labels = [s.labels for s in train if s.labels is not None]
@@ -125,7 +129,8 @@ def train_fusion(
             "config": config.to_dict(),
             "train": [s.session_id for s in train],
             "val": [s.session_id for s in val],
-        },
+        }
+        | ({} if started_from is None else {"init": started_from}),
     }
     best_state: dict[str, Any] = {}
     order_rng = np.random.default_rng(config.seed)
@@ -179,6 +184,37 @@ def train_fusion(
         out_path, model, fixed | {"metrics": metrics, "calibration": calibration}
     )
     return run
+
+
+def load_initial_localiser(model: Any, init: Path, variant: Variant, network: MSTCNConfig) -> dict[str, str]:
+    """Load the level-localiser checkpoint `init` into `model` (an MS-TCN of `network` for `variant`);
+    returns its path and weights' SHA-256. `ConfigError` naming the file when it is another variant's or
+    another network's."""
+    from ..models.checkpoint import load_state
+
+    state, doc = load_state(init, kind="level-localiser")
+    inputs = ["force", "us"] if variant == "fusion" else [variant]
+    if list(doc.get("inputs") or []) != inputs:
+        raise ConfigError(
+            f"{init}: a localiser of {doc.get('inputs')} cannot initialise the {variant} localiser ({inputs})"
+        )
+    if dict(doc.get("network") or {}) != network.to_dict():
+        raise ConfigError(
+            f"{init}: its network {doc.get('network')} differs from the one trained ({network.to_dict()})"
+        )
+    try:
+        model.load_state_dict(state)
+    except RuntimeError as exc:
+        raise ConfigError(f"{init}: weights do not fit the MS-TCN: {str(exc).splitlines()[0]}") from None
+    return {"path": str(init), "weights_sha256": str(doc.get("weights_sha256"))}
+
+
+def localiser_network(init: Path) -> MSTCNConfig:
+    """The MS-TCN settings of the level-localiser checkpoint `init` (to fine-tune it with the same)."""
+    from ..models.checkpoint import read_sidecar
+
+    doc = read_sidecar(init, kind="level-localiser")
+    return MSTCNConfig(**dict(doc["network"]))
 
 
 def corrupt_input(seq: Sequence1D, rng: np.random.Generator) -> Sequence1D:

@@ -68,6 +68,7 @@ def test_the_command_tree_is_what_we_document() -> None:
             ("train", "facet"),
             ("train", "bundle"),
             ("train", "quantize"),
+            ("train", "adapt"),
         ]
     )
 
