@@ -2,11 +2,11 @@
 
 from __future__ import annotations
 
+import time
 from pathlib import Path
 from typing import Annotated
 
 import typer
-from rich.table import Table
 
 from spinefuse.checks import check_at_least
 from spinefuse.notice import simulated_notice
@@ -80,6 +80,9 @@ def analyze(
     reading: RecordingOptions,
 ) -> None:
     """Locate L5…L1 by force only, ultrasound only and fusion; score them when labelled; write reports."""
+    entered = time.perf_counter()
+    from rich.table import Table
+
     from spinefuse.analyze import AnalyzeOptions, analyze_session, default_report_dir
     from spinefuse.checks import check_option
     from spinefuse.fusion.bundle import load_default_bundle
@@ -91,6 +94,9 @@ def analyze(
     from spinefuse.signals.convention import check_choice
     from spinefuse.signals.quality import SignalCheckConfig
 
+    from . import STARTED
+
+    imported = time.perf_counter()
     with user_errors():
         chosen_precision = check_option("--precision", precision, PRECISIONS)
         design = None if fusion_design is None else check_option("--fusion-design", fusion_design, DESIGNS)
@@ -98,6 +104,7 @@ def analyze(
         check_at_least("--stride", stride, 1)
         scoring = ScoringConfig(stride=stride, backend=backend, precision=chosen_precision)
         bundle = load_default_bundle(models)
+        loaded = time.perf_counter()
         target = out if out is not None else default_report_dir(recording)
         with progress_bar() as bar:
             task = bar.add_task("analysing", total=None)
@@ -118,7 +125,15 @@ def analyze(
                 fmt=fmt,
                 background_imports=FIGURE_MODULES,  # matplotlib's import overlaps the frame scoring
             )
-        files = write_report(analysis, target)
+        before = {
+            "startup": entered - STARTED,
+            "imports": imported - entered,
+            "load_models": loaded - imported,
+        }
+        stages = dict(analysis.timings_s)
+        analysis.timings_s.clear()
+        analysis.timings_s.update(before | stages)  # in the order they ran
+        files = write_report(analysis, target, timed=True)
         annotated = None
         if annotate is not None:
             from spinefuse.io import open_session

@@ -157,7 +157,8 @@ def run_cmd(
     counts = result.counts
     console.print(
         f"{len(result.outcomes)} sessions: {counts['computed']} computed, {counts['cached']} cached, "
-        f"{counts['failed']} failed ({result.executor}, {result.wall_s:.1f} s); summary: {result.summary}",
+        f"{counts['failed']} failed ({result.executor}, {result.wall_s:.1f} s, "
+        f"{result.sessions_per_min:.1f} sessions/min); summary: {result.summary}",
         markup=False,
         soft_wrap=True,
     )

@@ -10,14 +10,17 @@ from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from dataclasses import asdict, dataclass
 from pathlib import Path
-from typing import Annotated, Any, TypeVar
+from typing import TYPE_CHECKING, Annotated, Any, TypeVar
 
 import typer
 from rich.console import Console
-from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 
 from spinefuse.errors import SpinefuseError
-from spinefuse.io import OpenOptions, load_mapping
+
+if TYPE_CHECKING:  # imported where used: `--help` and start-up stay free of numpy and the readers
+    from rich.progress import Progress
+
+    from spinefuse.io import OpenOptions
 
 console = Console(highlight=False)
 err_console = Console(stderr=True, highlight=False)
@@ -38,6 +41,8 @@ def user_errors() -> Iterator[None]:
 
 def progress_bar() -> Progress:
     """The bar every long command shows (cleared when done)."""
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+
     return Progress(
         TextColumn("{task.description}"),
         BarColumn(),
@@ -77,6 +82,8 @@ def open_options(time_base: str | None, mapping: Path | None, **overrides: Any) 
         raise typer.BadParameter(
             f"time base must be 'log' or 'header', not {time_base!r}", param_hint="--time-base"
         )
+    from spinefuse.io import OpenOptions, load_mapping
+
     base = load_mapping(mapping) if mapping is not None else OpenOptions()
     return base.merged(time_base=time_base.lower() if time_base else None, **overrides)
 

@@ -1,21 +1,19 @@
-"""`spinefuse` commands. Each parses its arguments, calls one library function and renders the result."""
+"""`spinefuse` commands. Each parses its arguments, calls one library function and renders the result.
+
+Start-up: `run()` imports only the module of the command named on the command line (`spinefuse analyze
+--help` never imports the simulator, the trainers or numpy); `app`, the whole command tree, is built on
+first access (`spinefuse --help`, tests)."""
 
 from __future__ import annotations
 
+import importlib
 import sys
-from typing import Annotated
+from typing import Annotated, Any
 
 import typer
 
 from spinefuse import __version__
-from spinefuse.io import open_session
-from spinefuse.io.validate import validate_recording
-from spinefuse.signals.convention import check_choice
-from spinefuse.signals.force import inspect_force_convention
 
-from .analyze import analyze
-from .capture import capture
-from .cohort import app as cohort_app
 from .common import (
     EXIT_INVALID,
     ForceConventionOpt,
@@ -28,40 +26,61 @@ from .common import (
     recording_options,
     user_errors,
 )
-from .facet import facet
-from .figures import figures
-from .label import label
-from .render import force_convention_line, frame_region, frame_region_line, session_tables, validation_table
-from .replay import replay
-from .reproduce import reproduce
-from .simulate import app as simulate_app
-from .train import app as train_app
-from .train_bundle import train_bundle_cmd
 
-app = typer.Typer(
-    name="spinefuse",
-    help="Force-ultrasound fusion for robotic spine ultrasound.",
-    no_args_is_help=True,
-    add_completion=False,
-    pretty_exceptions_enable=False,
-)
+_COMMANDS: dict[str, tuple[str, str]] = {
+    "analyze": ("analyze", "analyze"),
+    "capture": ("capture", "capture"),
+    "facet": ("facet", "facet"),
+    "replay": ("replay", "replay"),
+    "figures": ("figures", "figures"),
+    "label": ("label", "label"),
+    "reproduce": ("reproduce", "reproduce"),
+}
+"""Commands defined in other modules: name → (module of this package, function)."""
+_GROUPS: dict[str, tuple[str, str]] = {
+    "cohort": ("cohort", "app"),
+    "simulate": ("simulate", "app"),
+    "train": ("train", "app"),
+}
+"""Command groups defined in other modules: name → (module, its `typer.Typer`)."""
 
-app.command()(analyze)
-app.command()(capture)
-app.command()(facet)
-app.command()(replay)
-app.command()(figures)
-app.command()(label)
-app.command()(reproduce)
-app.add_typer(cohort_app, name="cohort")
-app.add_typer(simulate_app, name="simulate")
-train_app.command("bundle")(train_bundle_cmd)
-app.add_typer(train_app, name="train")
+
+_OWN = ("inspect", "validate", "version")
+"""Commands defined in this module."""
+
+
+def _load(module: str, attribute: str) -> Any:
+    return getattr(importlib.import_module(f".{module}", __package__), attribute)
+
+
+def build_app(only: str | None = None) -> typer.Typer:
+    """The command tree; with `only` (a command or group name), just that one besides the commands of this
+    module (cheap to register: they import what they use when they run)."""
+    tree = typer.Typer(
+        name="spinefuse",
+        help="Force-ultrasound fusion for robotic spine ultrasound.",
+        no_args_is_help=True,
+        add_completion=False,
+        pretty_exceptions_enable=False,
+    )
+    for name, (module, attribute) in _COMMANDS.items():
+        if only is None or only == name:
+            tree.command()(_load(module, attribute))
+    for name, (module, attribute) in _GROUPS.items():
+        if only is None or only == name:
+            group = _load(module, attribute)
+            if name == "train":
+                group.command("bundle")(_load("train_bundle", "train_bundle_cmd"))
+            tree.add_typer(group, name=name)
+    tree.command()(inspect)
+    tree.command()(validate)
+    tree.command()(version)
+    return tree
+
 
 JsonOpt = Annotated[bool, typer.Option("--json", help="Print JSON instead of tables.")]
 
 
-@app.command()
 @recording_options
 def inspect(
     recording: RecordingArg,
@@ -73,6 +92,12 @@ def inspect(
 ) -> None:
     """Show topics, types, counts, rates, roles, time base and gaps of a recording, the sign
     convention of its force with the evidence, and the image region of its frames."""
+    from spinefuse.io import open_session
+    from spinefuse.signals.convention import check_choice
+    from spinefuse.signals.force import inspect_force_convention
+
+    from .render import force_convention_line, frame_region, frame_region_line, session_tables
+
     with user_errors():
         session = open_session(recording, reading.open_options(), fmt=fmt)
         convention = inspect_force_convention(session, check_choice(force_convention, "--force-convention"))
@@ -89,7 +114,6 @@ def inspect(
     console.print(frame_region_line(region), markup=False, soft_wrap=True)
 
 
-@app.command()
 @recording_options
 def validate(
     recording: RecordingArg,
@@ -98,6 +122,10 @@ def validate(
     reading: RecordingOptions,
 ) -> None:
     """Check a recording against data_schema; list every problem; exit 2 when there are errors."""
+    from spinefuse.io.validate import validate_recording
+
+    from .render import validation_table
+
     with user_errors():
         report = validate_recording(recording, reading.open_options())
     if json_out:
@@ -108,7 +136,6 @@ def validate(
         raise typer.Exit(EXIT_INVALID)
 
 
-@app.command()
 def version() -> None:
     """Print the spinefuse version."""
     console.print(f"spinefuse {__version__}")
@@ -116,13 +143,24 @@ def version() -> None:
 
 def run() -> None:
     """Console entry point: never lets a traceback reach the user."""
+    name = sys.argv[1] if len(sys.argv) > 1 else None
+    known = name in _COMMANDS or name in _GROUPS or name in _OWN
     try:
-        app()
+        (build_app(name) if known else build_app())()
     except Exception as exc:  # a bug: say so in one line rather than dumping a traceback
         err_console.print(
             f"Error: internal error ({type(exc).__name__}: {exc}); please report it", markup=False
         )
         sys.exit(3)
+
+
+def __getattr__(name: str) -> Any:
+    """`app`: the whole command tree, built on first access."""
+    if name == "app":
+        tree = build_app()
+        globals()["app"] = tree
+        return tree
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
 
 if __name__ == "__main__":  # `python -m spinefuse_cli.main ...` (benchmarks run the CLI this way)

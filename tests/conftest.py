@@ -17,6 +17,7 @@ def export_cache(tmp_path_factory: pytest.TempPathFactory) -> Path:
 
     path = tmp_path_factory.mktemp("export-cache")
     os.environ["SPINEFUSE_EXPORT_CACHE"] = str(path)
+    os.environ["SPINEFUSE_VALIDATED_CACHE"] = str(tmp_path_factory.mktemp("validated-cache"))
     return path
 
 

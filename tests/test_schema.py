@@ -303,3 +303,38 @@ def test_readme_names_every_default_topic() -> None:
     for role in topic_roles()["roles"].values():
         for topic in role["default_topics"]:
             assert f"`{topic}`" in readme, topic
+
+
+def test_a_valid_document_is_remembered_and_an_invalid_one_always_checked(tmp_path, monkeypatch) -> None:
+    """The second check of the same valid document needs no jsonschema (a fresh process imports none); a
+    changed document is checked again, and its problems are listed every time."""
+    import json
+    import os
+    import subprocess
+    import sys
+
+    from spinefuse.fusion.bundle import SHIPPED_BUNDLE
+
+    doc = json.loads((SHIPPED_BUNDLE / "bundle.json").read_text())
+    code = (
+        "import json, sys\n"
+        "from spinefuse.schema import validate_document\n"
+        "doc = json.loads(open(sys.argv[1]).read())\n"
+        "print(json.dumps([validate_document(doc, 'bundle'), 'jsonschema' in sys.modules]))\n"
+    )
+    env = os.environ | {"SPINEFUSE_VALIDATED_CACHE": str(tmp_path / "validated")}
+    path = tmp_path / "bundle.json"
+
+    def check(d: object) -> list[object]:
+        path.write_text(json.dumps(d))
+        out = subprocess.run(
+            [sys.executable, "-c", code, str(path)], env=env, capture_output=True, text=True, check=True
+        )
+        return list(json.loads(out.stdout))
+
+    assert check(doc) == [[], True]  # checked, and remembered
+    assert check(doc) == [[], False]  # remembered: no jsonschema
+    broken = dict(doc, schema_version="one")
+    for _ in range(2):
+        problems, imported = check(broken)
+        assert problems and imported

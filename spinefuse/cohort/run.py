@@ -41,7 +41,7 @@ from ..errors import ConfigError, DocumentError, SpinefuseError
 from ..fsutil import json_text, read_json, write_json, write_new_file
 from ..fusion.bundle import ModelBundle, load_bundle
 from ..io.fingerprint import input_sha256
-from ..models.scoring import torch_threads
+from ..models.scoring import reuse_runners, reusing_runners, torch_threads
 from ..progress import SessionProgress
 from ..report import FIGURE_MODULES, json_ready, write_report
 from ..train.data import Manifest, read_manifest
@@ -130,6 +130,9 @@ class SessionOutcome:
     result_dir: Path | None = None
     simulated: bool | None = None
     seconds: float = 0.0
+    worker: tuple[int, int] | None = None
+    """Who ran it: (process id, bundles that process had loaded by then: 1 for a warm worker); None when it
+    was cached or failed before the models were needed. Not in run.json (executor-dependent)."""
 
     @property
     def session_id(self) -> str:
@@ -191,11 +194,18 @@ class CohortRun:
         """Whether at least one session has a result."""
         return any(o.ok for o in self.outcomes)
 
+    @property
+    def sessions_per_min(self) -> float:
+        """Sessions (computed, cached or failed) per minute of the run's wall time."""
+        return 60.0 * len(self.outcomes) / self.wall_s if self.wall_s > 0 else float("inf")
+
 
 # --- one session (runs on any executor) -------------------------------------------------------------
 
 _BUNDLES: dict[tuple[str, str], ModelBundle] = {}
 _BUNDLES_LOCK = threading.Lock()
+_LOADS = [0]
+"""Bundles this process has loaded from disk (`worker_bundle` or handed over by `_remember_bundle`)."""
 
 
 def worker_bundle(bundle_dir: Path, expected_sha256: str) -> ModelBundle:
@@ -205,6 +215,7 @@ def worker_bundle(bundle_dir: Path, expected_sha256: str) -> ModelBundle:
         bundle = _BUNDLES.get(cache_key)
         if bundle is None:
             bundle = load_bundle(bundle_dir)
+            _LOADS[0] += 1
             if models_sha256(bundle.describe()) != expected_sha256:
                 raise ConfigError(
                     f"{bundle_dir}: the model bundle seen here is not the one the run started with "
@@ -216,6 +227,8 @@ def worker_bundle(bundle_dir: Path, expected_sha256: str) -> ModelBundle:
 
 def _remember_bundle(bundle: ModelBundle, sha: str, bundle_dir: Path) -> None:
     with _BUNDLES_LOCK:
+        if (str(bundle_dir), sha) not in _BUNDLES:
+            _LOADS[0] += 1
         _BUNDLES[(str(bundle_dir), sha)] = bundle
 
 
@@ -284,7 +297,13 @@ def process_session(task: CohortTask, job: CohortJob) -> SessionOutcome:
         write_key(partial, key, session_id=task.session_id, source=str(task.path))
         commit(partial, final)
         partial = None
-        return done("computed", key=key.digest, result_dir=final, simulated=analysis.simulated)
+        return done(
+            "computed",
+            key=key.digest,
+            result_dir=final,
+            simulated=analysis.simulated,
+            worker=(os.getpid(), _LOADS[0]),
+        )
     except SpinefuseError as exc:
         return done("failed", error=naming_file(str(exc), task.path))
     except Exception as exc:  # a bug, met on this session only: keep it from stopping the others
@@ -339,10 +358,27 @@ def select_tasks(
 # --- executors -----------------------------------------------------------------------------------
 
 
+_BLAS_LIMITS: list[Any] = []
+
+
+def _limit_blas(threads: int) -> None:
+    """numpy's BLAS (OpenBLAS, MKL) held to `threads` threads for the rest of this worker process: with one
+    worker per core, each worker's BLAS would otherwise start a thread per core, whose idle threads spin
+    against the other workers (the localisers and resizing use BLAS). Nothing without threadpoolctl."""
+    try:
+        from threadpoolctl import threadpool_limits
+    except ImportError:
+        return
+    _BLAS_LIMITS.append(threadpool_limits(limits=threads, user_api="blas"))
+
+
 def _init_pool_worker(bundle_dir: Path, expected_sha256: str, threads: int | None) -> None:
-    """Initializer of a pool worker process: torch threads (when torch is loaded: see
-    `models.scoring.torch_threads`; scoring sets its own), and
-    the bundle loaded once."""
+    """Initializer of a pool worker process, which stays warm for every session it is given: torch threads
+    (when torch is loaded: see `models.scoring.torch_threads`; scoring sets its own) and numpy's BLAS
+    threads, the bundle loaded once, and the frame CNN's runner made once (`models.scoring.reuse_runners`)."""
+    reuse_runners()
+    if threads is not None:
+        _limit_blas(threads)
     if threads is not None and "torch" in sys.modules:
         import torch
 
@@ -557,8 +593,9 @@ def run_cohort(
             _run_pool(tasks, job, workers, on_done)
         else:
             executor = "serial (this process)"
-            for task in tasks:
-                on_done(process_session(task, job))
+            with reusing_runners():
+                for task in tasks:
+                    on_done(process_session(task, job))
     outcomes.sort(key=lambda o: o.task.index)
     wall = time.perf_counter() - t0
     summary = _write_summary(

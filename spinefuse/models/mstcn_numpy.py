@@ -6,12 +6,18 @@ feature maps, the dilated residual layers (dilated convolution, kernel 3, paddin
 convolution → + input, × mask; dropout is off), a 1×1 convolution to the classes × mask; stage s > 1 takes
 the softmax over the classes of stage s − 1, × mask. float32 throughout, like torch. A dilated convolution
 is one matrix product of its three taps (stacked, M×3M) with the zero-padded input shifted by −d, 0 and +d.
+
+The products run on one BLAS thread (`_one_blas_thread`): a multi-threaded BLAS rounds differently with
+another thread count, so without it a cohort's pool workers (one BLAS thread each) and a serial run (one
+per core) gave confidences differing in the last bits. The matrices are small (M = 64, T ≤ a few 1000).
 """
 
 from __future__ import annotations
 
-from collections.abc import Mapping
+from collections.abc import Iterator, Mapping
+from contextlib import contextmanager
 from dataclasses import asdict, dataclass
+from functools import cache
 from typing import Any, NamedTuple
 
 import numpy as np
@@ -20,6 +26,27 @@ import numpy.typing as npt
 from ..errors import ConfigError
 
 Float32Array = npt.NDArray[np.float32]
+
+
+@cache
+def _blas_controller() -> Any:
+    """threadpoolctl's controller of this process's thread pools (made once: ~ms), or None without it."""
+    try:
+        from threadpoolctl import ThreadpoolController
+    except ImportError:
+        return None
+    return ThreadpoolController()
+
+
+@contextmanager
+def _one_blas_thread() -> Iterator[None]:
+    """numpy's BLAS on one thread inside (the same rounding whatever the process's thread count)."""
+    controller = _blas_controller()
+    if controller is None:
+        yield
+        return
+    with controller.limit(limits=1, user_api="blas"):
+        yield
 
 
 @dataclass(frozen=True)
@@ -143,9 +170,10 @@ class NumpyMSTCN:
         m = np.ones_like(inputs[:, :1]) if mask is None else np.asarray(mask, dtype=np.float32)
         outputs = []
         out = inputs
-        for k, stage in enumerate(self.stages):
-            out = self._stage(stage, out if k == 0 else _softmax_classes(out) * m, m)
-            outputs.append(out)
+        with _one_blas_thread():
+            for k, stage in enumerate(self.stages):
+                out = self._stage(stage, out if k == 0 else _softmax_classes(out) * m, m)
+                outputs.append(out)
         return np.stack(outputs)
 
     @staticmethod

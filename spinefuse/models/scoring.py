@@ -541,6 +541,55 @@ def make_runner(model: FrameModel, config: ScoringConfig, preprocessing: Preproc
     return TorchRunner(module, device, preprocessing, config.optimize), "; ".join(reasons)
 
 
+_reuse = threading.local()
+"""`reusing_runners`' cache of this thread: key → (model, runner, note)."""
+
+
+@contextmanager
+def reusing_runners() -> Iterator[None]:
+    """Inside (on this thread, nested freely): every scorer reuses the runner made before for the same
+    model object and the same backend settings, instead of making one per recording (`make_runner`:
+    compiling the export, 0.04–0.25 s; building the torch module, seconds). A warm cohort worker scores
+    many sessions this way. Runners made with a fallback note are not kept (what was missing may appear)."""
+    outer = getattr(_reuse, "runners", None)
+    reuse_runners()
+    try:
+        yield
+    finally:
+        if outer is None:
+            _reuse.runners = None
+
+
+def reuse_runners() -> None:
+    """`reusing_runners` from now on, for the rest of this thread (a pool worker's initializer)."""
+    if getattr(_reuse, "runners", None) is None:
+        _reuse.runners = {}
+
+
+def _runner_for(model: FrameModel, config: ScoringConfig, preprocessing: Preprocessing) -> tuple[Runner, str]:
+    """`make_runner`, or inside `reusing_runners` the runner it made before for these settings."""
+    kept: dict[tuple[Any, ...], tuple[FrameModel, Runner, str]] | None = getattr(_reuse, "runners", None)
+    if kept is None:
+        return make_runner(model, config, preprocessing)
+    key = (
+        id(model),
+        config.backend,
+        config.device,
+        config.precision,
+        config.threads,
+        config.optimize,
+        config.export_root,
+        preprocessing,
+    )
+    hit = kept.get(key)
+    if hit is not None and hit[0] is model:
+        return hit[1], hit[2]
+    runner, note = make_runner(model, config, preprocessing)
+    if not note:
+        kept[key] = (model, runner, note)
+    return runner, note
+
+
 class IncrementalScorer:
     """Scores frames as they arrive (online use) or batch by batch (`score_frames`), keeping what it scored.
 
@@ -558,7 +607,7 @@ class IncrementalScorer:
             size = (int(self.config.input_size[0]), int(self.config.input_size[1]))
             preprocessing = replace(preprocessing, input_size=size)
         self._preprocessing = preprocessing
-        self.runner, self.backend_note = make_runner(model, self.config, preprocessing)
+        self.runner, self.backend_note = _runner_for(model, self.config, preprocessing)
         if self.backend_note:
             log = logger.info if self.config.backend == "auto" else logger.warning
             log("frame scoring: %s", self.backend_note)

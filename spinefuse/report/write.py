@@ -8,6 +8,7 @@ report is refused (`ConfigError`) rather than replaced.
 
 from __future__ import annotations
 
+import time
 from pathlib import Path
 from typing import TYPE_CHECKING, NamedTuple
 
@@ -36,22 +37,32 @@ FILE_NAMES = ReportFiles(
 )
 
 
-def render_report(analysis: Analysis) -> tuple[bytes, bytes, bytes, bytes, bytes]:
-    """The five files' contents, in `ReportFiles` order."""
+def render_report(analysis: Analysis, *, timed: bool = False) -> tuple[bytes, bytes, bytes, bytes, bytes]:
+    """The five files' contents, in `ReportFiles` order.
+
+    `timed`: first record in `analysis.timings_s` what rendering takes [s]: `report.figure` (levels.png)
+    and `report` (the figure, levels.csv, report.md and report.html); the two small text files that show
+    the timings are rendered again (~2 ms each) and report.json (~10–40 ms, not counted) last, so that
+    every file shows the analysis' timings. Without it the files depend on the analysis only."""
+    start = time.perf_counter()
     png = figure_png(analysis)
-    return (
-        report_json(analysis).encode(),
-        levels_csv(analysis).encode(),
-        png,
-        report_markdown(analysis, figure_name=FILE_NAMES.png.name).encode(),
-        report_html(analysis, png).encode(),
-    )
+    if timed:
+        analysis.timings_s["report.figure"] = time.perf_counter() - start
+        report_markdown(analysis, figure_name=FILE_NAMES.png.name)
+        report_html(analysis, png)
+    csv = levels_csv(analysis).encode()
+    if timed:
+        analysis.timings_s["report"] = time.perf_counter() - start
+    md = report_markdown(analysis, figure_name=FILE_NAMES.png.name).encode()
+    html = report_html(analysis, png).encode()
+    return (report_json(analysis).encode(), csv, png, md, html)
 
 
-def write_report(analysis: Analysis, out_dir: str | Path) -> ReportFiles:
+def write_report(analysis: Analysis, out_dir: str | Path, *, timed: bool = False) -> ReportFiles:
     """Write the report of `analysis` into `out_dir` (created if missing), whole or not at all; returns the
-    files' paths. A folder holding anything but a report's files is refused (`ConfigError`)."""
-    contents = render_report(analysis)
+    files' paths. A folder holding anything but a report's files is refused (`ConfigError`). `timed`:
+    the report's own rendering time enters `analysis.timings_s` and the files (`render_report`)."""
+    contents = render_report(analysis, timed=timed)
     out_dir = Path(out_dir)
     write_folder(out_dir, dict(zip((p.name for p in FILE_NAMES), contents, strict=True)))
     return ReportFiles(*(out_dir / name for name in FILE_NAMES))

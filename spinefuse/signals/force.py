@@ -15,7 +15,7 @@ after filtering (NaN in `values`, False in `valid`).
 from __future__ import annotations
 
 from dataclasses import asdict, dataclass, field
-from typing import TYPE_CHECKING, Any, ClassVar
+from typing import Any, ClassVar
 
 import numpy as np
 import numpy.typing as npt
@@ -37,9 +37,6 @@ from .convention import (
 )
 from .filters import FilterDomain, band_filter, check_filter_settings, cutoff_unit
 from .grid import SpatialGrid, SpineAxis, fit_spine_axis, make_grid, position_along_mm, resample
-
-if TYPE_CHECKING:
-    from scipy.spatial.transform import Rotation
 
 FloatArray = npt.NDArray[np.float64]
 Int64Array = npt.NDArray[np.int64]
@@ -205,19 +202,68 @@ def _orientation_known(pose: PoseTrack | None) -> bool:
     return not bool(np.all(q[ok] == _IDENTITY_XYZW))
 
 
-def _rotations_at(pose: PoseTrack, t_ns: Int64Array) -> Rotation:
-    from scipy.spatial.transform import Rotation, Slerp  # not at start-up: `inspect` imports this module
+def _quat_mul(p: FloatArray, q: FloatArray) -> FloatArray:
+    """Hamilton products p ⊗ q of quaternions (x, y, z, w), row by row."""
+    px, py, pz, pw = np.moveaxis(p, -1, 0)
+    qx, qy, qz, qw = np.moveaxis(q, -1, 0)
+    return np.stack(
+        (
+            pw * qx + px * qw + py * qz - pz * qy,
+            pw * qy - px * qz + py * qw + pz * qx,
+            pw * qz + px * qy - py * qx + pz * qw,
+            pw * qw - px * qx - py * qy - pz * qz,
+        ),
+        axis=-1,
+    )
 
+
+def _matrices(q: FloatArray) -> FloatArray:
+    """Rotation matrices (n, 3, 3) of unit quaternions (x, y, z, w)."""
+    x, y, z, w = np.moveaxis(q, -1, 0)
+    return np.stack(
+        (
+            np.stack((1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)), axis=-1),
+            np.stack((2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)), axis=-1),
+            np.stack((2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)), axis=-1),
+        ),
+        axis=-2,
+    )
+
+
+def _rotations_at(pose: PoseTrack, t_ns: Int64Array) -> FloatArray:
+    """The probe's rotation matrices (n, 3, 3, probe → base) at `t_ns` [ns]: the pose orientations
+    interpolated by slerp along the shortest arc (as `scipy.spatial.transform.Slerp`), held at the ends.
+    numpy only: scipy.spatial takes ~0.25 s to import."""
     q = pose.orientation_xyzw
     ok = np.all(np.isfinite(q), axis=1) & (np.linalg.norm(np.nan_to_num(q), axis=1) > 1e-9)
     t_pose, index = np.unique(pose.t_ns[ok], return_index=True)
-    rotations = Rotation.from_quat(q[ok][index])
+    quats = q[ok][index].astype(np.float64)
+    quats /= np.linalg.norm(quats, axis=1, keepdims=True)
     if len(t_pose) == 1:
-        return Rotation.from_quat(np.tile(rotations.as_quat(), (len(t_ns), 1)))
+        return np.repeat(_matrices(quats), len(t_ns), axis=0)
     ref = t_pose[0]
     xp = (t_pose - ref).astype(np.float64) * 1e-9
     x = np.clip((t_ns - ref).astype(np.float64) * 1e-9, xp[0], xp[-1])
-    return Slerp(xp, rotations)(x)
+    k = np.clip(np.searchsorted(xp, x, side="right") - 1, 0, len(xp) - 2)
+    alpha = (x - xp[k]) / (xp[k + 1] - xp[k])
+    start = quats[k]
+    conj = start * np.array([-1.0, -1.0, -1.0, 1.0])
+    delta = _quat_mul(conj, quats[k + 1])
+    delta[delta[:, 3] < 0] *= -1.0  # the shortest arc
+    sin_half = np.linalg.norm(delta[:, :3], axis=1)
+    half = np.arctan2(sin_half, delta[:, 3])  # half the relative angle, in [0, pi/2]
+    axis_ = np.divide(
+        delta[:, :3], sin_half[:, None], out=np.zeros_like(delta[:, :3]), where=sin_half[:, None] > 0
+    )
+    step = np.concatenate((axis_ * np.sin(alpha * half)[:, None], np.cos(alpha * half)[:, None]), axis=1)
+    return _matrices(_quat_mul(start, step))
+
+
+def _apply(rotations: FloatArray, vectors: FloatArray) -> FloatArray:
+    """Each rotation matrix (n, 3, 3) applied to its vector (n, 3), or all of them to one vector (3,)."""
+    if vectors.ndim == 1:
+        return rotations @ vectors
+    return np.asarray(np.einsum("nij,nj->ni", rotations, vectors), dtype=np.float64)
 
 
 def _band_rms(s_mm: FloatArray, values: FloatArray, band_mm: tuple[float, float]) -> float:
@@ -280,11 +326,11 @@ def tangential_component(
     frame = wrench.frame_id or "the sensor frame"
     out = np.full(len(t_ns), np.nan)
     reason = "the pose carries no orientation"
-    rotations: Rotation | None = None
+    rotations: FloatArray | None = None
     if _orientation_known(pose):
         rotations = _rotations_at(pose, t_ns[ok])
         yaw = 0.0 if sensor_yaw_deg is None else float(sensor_yaw_deg)
-        base = rotations.apply(force[ok] @ _rz(yaw).T)
+        base = _apply(rotations, force[ok] @ _rz(yaw).T)
         along = base @ axis.direction
         desc = (
             f"force along the spine axis: {frame} force rotated by a {yaw:g} deg mounting yaw and the pose "
@@ -309,7 +355,7 @@ def tangential_component(
     k = int(np.argmax(rms))
     sign, sign_from = 1.0, "as the sensor reports it"
     if rotations is not None:
-        mapped = float(np.mean(rotations.apply(np.eye(3)[k]) @ axis.direction))
+        mapped = float(np.mean(_apply(rotations, np.eye(3)[k]) @ axis.direction))
         if abs(mapped) > 0.5:
             sign, sign_from = float(np.sign(mapped)), "from the pose"
     out[ok] = sign * force[ok, k]
@@ -428,16 +474,27 @@ def robust_normalise(
     return out, record, None
 
 
+def running_median(x: FloatArray, window: int) -> FloatArray:
+    """Median over `window` (odd) samples centred on each sample, the ends extended by their edge value:
+    `scipy.ndimage.median_filter(x, size=window, mode='nearest')` (the same numbers: a median of an odd
+    count is one of the samples), in numpy, in chunks of 4096 samples."""
+    half = window // 2
+    padded = np.pad(np.asarray(x, dtype=np.float64), half, mode="edge")
+    views = np.lib.stride_tricks.sliding_window_view(padded, window)
+    out = np.empty(len(x))
+    for start in range(0, len(x), 4096):
+        out[start : start + 4096] = np.median(views[start : start + 4096], axis=1)
+    return out
+
+
 def despike(x: FloatArray, window: int, sigma: float) -> tuple[FloatArray, int]:
     """Hampel filter: samples further than `sigma` robust standard deviations (1.4826 × the median
     absolute deviation of the whole signal from its running median over `window` samples) from that
     running median are replaced by it. Returns the cleaned signal and how many samples were replaced."""
-    from scipy.ndimage import median_filter
-
     window = max(5, window | 1)
     if len(x) < window:
         return x.copy(), 0
-    med = np.asarray(median_filter(x, size=window, mode="nearest"), dtype=np.float64)
+    med = running_median(x, window)
     resid = x - med
     scale = 1.4826 * float(np.median(np.abs(resid - np.median(resid))))
     if scale <= 0:

@@ -99,7 +99,7 @@ def test_scoring_does_import_them(labelled_session: Path, tiny_bundle: Path, tmp
         "--no-reliance",
         export_cache=tmp_path / "empty-cache",
     )
-    assert {"torch", "scipy.signal", "matplotlib"} <= loaded
+    assert {"torch", "matplotlib"} <= loaded
     assert (tmp_path / "r" / "report.html").is_file()
     assert any((tmp_path / "empty-cache").glob("*/model.onnx"))  # ... and left the export for next time
 
@@ -129,11 +129,64 @@ def test_analyze_from_a_cached_export_imports_no_torch(
         export_cache=cache,
     )
     assert "spinefuse.fusion.localiser" in loaded and "spinefuse.models.mstcn_numpy" in loaded
+    assert {"scipy.signal", "scipy.spatial"}.isdisjoint(loaded)  # the force filters and slerp are numpy
     assert {"torch", "torchvision"}.isdisjoint(name.split(".")[0] for name in loaded)
     report = json.loads((out / "report.json").read_text())
     scoring = report["signals"]["us"]["config"]["scoring"]
     assert scoring["backend"] == backend and not scoring["backend_note"]  # the frame CNN ran on it
+    stages = report["timings_s"]  # every stage of the process, start-up and report included, in order
+    order = ["startup", "imports", "load_models", "open", "signals", "localise", "report.figure", "report"]
+    assert [k for k in stages if k in order] == order and all(stages[k] >= 0 for k in order)
+    assert stages["report"] >= stages["report.figure"]
     ran = [m for m in report["methods"].values() if m["ran"]]  # the localisers localised
     assert ran and all(len(m["classes"]) > 10 for m in ran)
     if bundle == "shipped":
         assert len(ran) == 3 and report["methods"]["fusion"]["levels"]
+
+
+RUN = r"""
+import json, sys
+from spinefuse_cli.main import run
+sys.argv = ["spinefuse", *sys.argv[1:]]
+try:
+    run()
+except SystemExit:
+    pass
+print(json.dumps(sorted(sys.modules)))
+"""
+"""What the `spinefuse` script does, then the loaded modules."""
+
+
+def test_analyze_help_from_the_entry_point_loads_only_its_command() -> None:
+    """`spinefuse analyze --help` imports the analyze command's module and nothing numeric: no numpy, no
+    reader, no simulator or trainer (the other commands' modules), no jsonschema."""
+    loaded = set(json.loads(_child(RUN, "analyze", "--help")))
+    assert "spinefuse_cli.analyze" in loaded  # it ran
+    unwanted = {"numpy", "scipy", "matplotlib", "jsonschema", "pandas", *HEAVY}
+    assert {m.split(".")[0] for m in loaded}.isdisjoint(unwanted), sorted(
+        {m.split(".")[0] for m in loaded} & unwanted
+    )
+    others = {"spinefuse_cli.simulate", "spinefuse_cli.train", "spinefuse_cli.facet", "spinefuse_cli.capture"}
+    assert loaded.isdisjoint(others | {"spinefuse.sim", "spinefuse.train", "spinefuse.io"})
+
+
+def test_inspect_from_the_entry_point_needs_no_scipy_for_the_force_convention(labelled_session: Path) -> None:
+    """`inspect` decides the force convention (band filters, slerp of the pose) in numpy and imports no
+    other command's module."""
+    loaded = set(json.loads(_child(RUN, "inspect", str(labelled_session))))
+    assert "spinefuse.signals.force" in loaded and "spinefuse.io.mcap" in loaded  # it inspected
+    assert loaded.isdisjoint(
+        {"scipy.signal", "scipy.spatial", "matplotlib", "spinefuse.sim", "spinefuse.train"}
+    )
+
+
+def test_the_whole_app_still_has_every_command() -> None:
+    """`app` (built on first access) and the one-command trees `run` builds agree on the commands."""
+    import typer
+
+    from spinefuse_cli.main import app, build_app
+
+    every = set(typer.main.get_command(app).commands)  # type: ignore[attr-defined]
+    assert {"analyze", "inspect", "validate", "version", "cohort", "simulate", "train", "label"} <= every
+    one = set(typer.main.get_command(build_app("analyze")).commands)  # type: ignore[attr-defined]
+    assert one == {"analyze", "inspect", "validate", "version"}

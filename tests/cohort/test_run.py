@@ -186,6 +186,24 @@ def test_a_local_pool_gives_the_same_results(workspace, tiny_bundle: Path, optio
     assert _key(workspace.out, redo) == workspace.run.outcomes[1].key
 
 
+def test_warm_pool_workers_load_the_bundle_once_for_many_sessions(
+    workspace, tiny_bundle: Path, options: AnalyzeOptions
+) -> None:
+    """Three sessions on two warm workers: each session names its worker process, which had loaded the
+    bundle exactly once (in its initializer), and one worker ran at least two sessions; results equal the
+    serial run's."""
+    shutil.rmtree(workspace.out)
+    run = run_cohort(workspace.manifest, tiny_bundle, workspace.out, options=options, workers=2, threads=1)
+    assert run.counts["computed"] == 3, [o.error for o in run.outcomes]
+    workers = [o.worker for o in run.outcomes]
+    assert all(w is not None and w[1] == 1 for w in workers), workers
+    pids = [w[0] for w in workers if w is not None]
+    assert os.getpid() not in pids and len(set(pids)) <= 2 and len(set(pids)) < len(pids)
+    assert run.sessions_per_min == pytest.approx(60.0 * 3 / run.wall_s)
+    for o in run.outcomes:
+        assert _result(workspace.out, o.session_id) == _result(workspace.run.out_dir, o.session_id)
+
+
 def test_each_session_records_its_split_and_a_split_selects_its_subjects(
     workspace, tiny_bundle: Path, options: AnalyzeOptions
 ) -> None:
@@ -229,7 +247,6 @@ def test_a_second_run_into_the_same_folder_at_once_is_refused(
         with pytest.raises(ConfigError, match="another cohort run"):
             run_cohort(cohort_manifest, tiny_bundle, out)
     assert not (out / "run.json").exists()
-
 
 
 NO_TORCH_CHILD = r"""

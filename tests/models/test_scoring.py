@@ -338,3 +338,23 @@ def test_default_stride_on_the_real_cnn_probabilities(external: Path) -> None:
         found = got.positions_mm[find_peaks(np.nan_to_num(got.values), prominence=0.02)[0]]
         assert len(strong) >= 10
         assert np.max(np.min(np.abs(strong[:, None] - found[None, :]), axis=1)) <= 2.0
+
+
+def test_reusing_runners_makes_one_runner_per_model_and_settings(tiny_bundle: Path) -> None:
+    """Inside `reusing_runners` (a warm cohort worker) scorers of the same model and settings share one
+    runner; other settings, another model object, or outside it: a new one."""
+    from spinefuse.fusion.bundle import load_bundle
+    from spinefuse.models.scoring import IncrementalScorer, reusing_runners
+
+    model = load_bundle(tiny_bundle).frame_model
+    assert model is not None
+    config = ScoringConfig(backend="torch", threads=1)
+    with reusing_runners():
+        first = IncrementalScorer(model, config).runner
+        assert IncrementalScorer(model, config).runner is first
+        with reusing_runners():  # nested: the same cache
+            assert IncrementalScorer(model, config).runner is first
+        assert IncrementalScorer(model, replace(config, threads=2)).runner is not first
+        other = load_bundle(tiny_bundle).frame_model
+        assert other is not None and IncrementalScorer(other, config).runner is not first
+    assert IncrementalScorer(model, config).runner is not first

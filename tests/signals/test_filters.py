@@ -91,3 +91,50 @@ def test_drift_removal_removes_a_slow_ramp() -> None:
 def test_filters_refuse_cut_offs_beyond_nyquist() -> None:
     with pytest.raises(ConfigError):
         lowpass(np.zeros(100), 30.0, 50.0)
+
+
+# ------------------------------------------------------------------------- numpy filters against scipy
+
+
+@pytest.mark.parametrize("order", [1, 2, 3])
+@pytest.mark.parametrize("wn", [0.0002, 0.0012, 0.05, 0.6])
+def test_the_numpy_filters_equal_scipys(order: int, wn: float) -> None:
+    """Design (orders 1–2 in closed form, 3 via scipy), steady-state start, causal and zero-phase passes
+    agree with scipy.signal's butter, sosfilt_zi, sosfilt and sosfiltfilt; the design is cached."""
+    from scipy.signal import butter, sosfilt, sosfilt_zi, sosfiltfilt
+
+    from spinefuse.signals import filters
+
+    ref = butter(order, wn, output="sos")
+    mine = filters._sos(wn, 2.0, order)
+    np.testing.assert_allclose(mine, ref, rtol=1e-13, atol=1e-300)
+    assert filters._sos(wn, 2.0, order) is mine
+    np.testing.assert_allclose(filters._steady_state(mine), sosfilt_zi(ref), rtol=1e-9)
+    rng = np.random.default_rng(order)
+    for n in (3, 10, 257, 6000):
+        x = np.cumsum(rng.standard_normal(n))
+        pad = min(n - 1, int(np.ceil(2.0 / wn)))
+        scale = float(np.max(np.abs(x)))
+        zero_phase = sosfiltfilt(ref, x, padtype="even", padlen=pad)
+        np.testing.assert_allclose(filters._sosfiltfilt_even(mine, x, pad), zero_phase, atol=1e-9 * scale)
+        causal = sosfilt(ref, x, zi=sosfilt_zi(ref) * x[0])[0]
+        zi = filters._steady_state(mine) * x[0]
+        np.testing.assert_allclose(filters._sosfilt(mine, x, zi), causal, atol=1e-9 * scale)
+
+
+def test_filtering_imports_no_scipy() -> None:
+    """The presets' 2nd-order filters run without scipy.signal (~0.6 s to import)."""
+    import subprocess
+    import sys
+
+    code = (
+        "import sys, numpy as np\n"
+        "from spinefuse.signals.filters import band_filter, lowpass\n"
+        "x = np.random.default_rng(0).standard_normal(5000)\n"
+        "band_filter(x, 0.05, 0.3, 500.0); lowpass(x, 0.3, 500.0, zero_phase=False)\n"
+        "print(sorted(m for m in sys.modules if m.startswith('scipy')))\n"
+    )
+    out = subprocess.run(
+        [sys.executable, "-c", code], capture_output=True, text=True, check=True, timeout=120
+    )
+    assert out.stdout.strip() == "[]"

@@ -252,3 +252,30 @@ def test_robust_signal_ignores_spikes_and_transients(sessions: dict[str, Session
     assert spread(robust.values) == pytest.approx(spread(clean.values), abs=0.05)
     assert spread(legacy.values) < 0.5 * spread(robust.values)  # the spike and transient set the scale
     assert legacy.config["ran"] == {"robust": False, "steady": steady, "normalisation": {"method": "min-max"}}
+
+
+def test_numpy_slerp_and_running_median_equal_scipys() -> None:
+    """`_rotations_at` (numpy slerp, shortest arc, held at the ends) rotates as scipy's Slerp does, for
+    unnormalised quaternions of either sign; `running_median` is ndimage's median_filter, exactly."""
+    from types import SimpleNamespace
+
+    from scipy.ndimage import median_filter
+    from scipy.spatial.transform import Rotation, Slerp
+
+    from spinefuse.signals.force import _apply, _rotations_at, running_median
+
+    rng = np.random.default_rng(5)
+    n = 40
+    q = Rotation.from_rotvec(np.cumsum(rng.normal(0.0, 0.3, (n, 3)), axis=0)).as_quat()
+    q *= rng.uniform(0.5, 2.0, (n, 1)) * np.where(rng.random((n, 1)) < 0.3, -1.0, 1.0)
+    t = np.cumsum(rng.integers(5_000_000, 20_000_000, n)).astype(np.int64)
+    at = np.concatenate([t, rng.integers(t[0] - 10**8, t[-1] + 10**8, 300)]).astype(np.int64)
+    mine = _rotations_at(SimpleNamespace(orientation_xyzw=q, t_ns=t), at)  # type: ignore[arg-type]
+    span = (t[-1] - t[0]) * 1e-9
+    ref = Slerp((t - t[0]) * 1e-9, Rotation.from_quat(q))(np.clip((at - t[0]) * 1e-9, 0.0, span))
+    v = rng.normal(size=(len(at), 3))
+    np.testing.assert_allclose(_apply(mine, v), ref.apply(v), atol=1e-12)
+    np.testing.assert_allclose(_apply(mine, np.eye(3)[0]), ref.apply(np.eye(3)[0]), atol=1e-12)
+    x = rng.normal(size=9001)
+    for window in (5, 51):
+        assert np.array_equal(running_median(x, window), median_filter(x, size=window, mode="nearest"))
