@@ -98,10 +98,12 @@ def _report(docs: dict[str, dict[str, Any]], chosen: str, command: str) -> str:
     for preset, doc in docs.items():
         record = doc["trained_on"]
         for family, entry in record["held_out_by_family"].items():
-            scores = entry.get("in_family_test") or (entry.get("test") or {}).get("localisers") or {}
-            designs = (entry.get("test") or {}).get("fusion_designs") or {}
             if "in_family_test" in entry:
-                designs = {}
+                scores = entry["in_family_test"]
+                designs = scores.get("fusion_designs") or {}
+            else:
+                scores = (entry.get("test") or {}).get("localisers") or {}
+                designs = (entry.get("test") or {}).get("fusion_designs") or {}
             cells = [_count(scores.get(v)) for v in ("force", "us", "fusion")]
             cells += [_count(designs.get(d)) for d in _designs(docs)]
             lines.append(f"| {preset} | {family} | " + " | ".join(cells) + " |")

@@ -314,21 +314,17 @@ def locate_levels(
             continue
         inputs = [CHANNEL_NAMES[c] for c in CHANNELS[variant]]
         weak = [failed[m] for m in inputs if m in failed]
-        present = all(getattr(signals, m) is not None for m in inputs)
-        if present and weak and len(weak) == len(inputs):
-            none_found = abstained_scores(session.labels, session_id) if session.labels and labelled else None
-            methods[variant] = MethodResult(
-                variant, reason=_abstention(weak), scores=none_found, abstained=True
-            )
-            continue
         removed = frozenset(q.modality for q in weak)
         absent = frozenset(m for m in inputs if getattr(signals, m) is None)
-        if (
-            variant == "fusion"
-            and len(removed | absent) == 1
-            and _single(removed | absent) in bundle.localisers
-        ):
-            lost = removed | absent
+        lost = removed | absent
+        if weak and len(lost) == len(inputs):  # every input failed the check or is missing
+            none_found = abstained_scores(session.labels, session_id) if session.labels and labelled else None
+            missing = "".join(f"{signals.missing.get(m, f'no {m} signal')}; " for m in sorted(absent))
+            methods[variant] = MethodResult(
+                variant, reason=missing + _abstention(weak), scores=none_found, abstained=True
+            )
+            continue
+        if variant == "fusion" and len(lost) == 1 and _single(lost) in bundle.localisers:
             methods["fusion"] = _fallback(methods[_single(lost)], next(iter(lost)), reliance, bool(absent))
             continue
         seq = _variant_sequence(signals, variant, session_id, session.labels, removed)

@@ -42,7 +42,15 @@ from .cnn import CNNTrainConfig, evaluate_checkpoint, train_model
 from .data import ManifestSession, balanced, load_frames, read_manifest
 from .designs import choose_design
 from .fusion import FusionTrainConfig, session_sequence, train_fusion
-from .heldout import SCORED_BY, HeldOutRecording, InputRemoved, pipeline_scores, summary, training_bundle
+from .heldout import (
+    SCORED_BY,
+    HeldOutRecording,
+    InputRemoved,
+    PipelineScores,
+    pipeline_scores,
+    summary,
+    training_bundle,
+)
 from .reliability import LocaliserEvaluation, evaluate_localiser
 
 
@@ -268,20 +276,25 @@ def rescore_default_bundle(root: str | Path, report: StageProgress | None = None
         tests = _entries(manifests, ("test",))[0]["test"]
         if [e.session_id for e in tests] != list(record["sessions"]["test"]):
             raise ConfigError(f"{root}: the recipe no longer simulates the test sessions it was scored on")
-        scored = pipeline_scores(bundle, _recordings(tests), progress=report)
+        scored = pipeline_scores(bundle, _recordings(tests), progress=report, designs=DESIGNS, removals=True)
         held = record["held_out"]
         held["scored_by"] = SCORED_BY
         for v, per in held["localisers"].items():
             per |= summary(scored.decoded[v], scored.raw[v])
+        held |= _design_record(scored, bundle.design.name)
         for family in config.families:
-            record["held_out_by_family"][family]["in_family_test"] = _family_scores(scored.decoded, family)
+            record["held_out_by_family"][family]["in_family_test"] = _family_scores(
+                scored.decoded, family
+            ) | {"fusion_designs": _family_scores(scored.designs, family)}
         for family in config.held_out_families:
             manifest = recipe_cohort(config, family, config.held_out_subjects, Path(tmp) / family)
-            found = pipeline_scores(bundle, _recordings(_entries([manifest], ("all",))[0]["all"]))
+            recordings = _recordings(_entries([manifest], ("all",))[0]["all"])
+            found = pipeline_scores(bundle, recordings, designs=DESIGNS, removals=True)
             test = record["held_out_by_family"][family]["test"]
             test["scored_by"] = SCORED_BY
             for v, per in test["localisers"].items():
                 per |= summary(found.decoded[v], found.raw[v])
+            test |= _design_record(found, bundle.design.name)
     return write_json(root / BUNDLE_FILE, doc, default=str)
 
 
@@ -522,12 +535,18 @@ def score_models(
             v: summary(scored.decoded[v], scored.raw[v]) | {"calibration": calibration[v].summary()}
             for v in trained.localisers
         },
-        "fusion_designs": {name: summary(scores) for name, scores in scored.designs.items()},
-        "fusion_design": trained.design.name,
-        "one_input_removed": {m: r.summary() for m, r in scored.removed.items()},
-    }
+    } | _design_record(scored, trained.design.name)
     subjects = {e.session_id: e.subject_id for e in chosen}
     return ScoredModels(held_out, scored.decoded, subjects, scored.designs, scored.removed)
+
+
+def _design_record(scored: PipelineScores, design: str) -> dict[str, Any]:
+    """What bundle.json records of fusion by every design and with each input taken out."""
+    return {
+        "fusion_designs": {name: summary(scores) for name, scores in scored.designs.items()},
+        "fusion_design": design,
+        "one_input_removed": {m: r.summary() for m, r in scored.removed.items()},
+    }
 
 
 def _recordings(entries: Sequence[ManifestSession]) -> list[HeldOutRecording]:
