@@ -35,7 +35,7 @@ from .fusion.bundle import ModelBundle
 from .fusion.designs import PAPER_DESIGN, DesignName, FusionDesign, fuse
 from .fusion.localiser import Localisation, LocaliseConfig, Localiser, localisation_of, localise
 from .fusion.ranges import RangeCheckConfig, ScanFigures, TrainedRanges, range_warnings, scan_figures
-from .fusion.sequence import CHANNEL_NAMES, CHANNELS, VARIANTS, Sequence1D, Variant, make_sequence
+from .fusion.sequence import CHANNEL_NAMES, CHANNELS, VARIANTS, Sequence1D, Variant, signals_sequence
 from .imports import import_in_background
 from .io import Labels, OpenOptions, Session, open_session
 from .io.fingerprint import input_sha256
@@ -209,44 +209,6 @@ def _base_positions(session: Session, signals: SessionSignals) -> tuple[FloatArr
     return (s[keep], pose.position_m[keep]) if np.any(keep) else None
 
 
-def _variant_sequence(
-    signals: SessionSignals,
-    variant: Variant,
-    session_id: str,
-    labels: Labels | None,
-    removed: frozenset[str] = frozenset(),
-) -> Sequence1D | str:
-    """The input sequence of `variant`, or the reason it cannot be made. Channels named in `removed`
-    enter as a missing signal does: zeros, their validity ignored."""
-    needs = [("force", signals.force), ("us", signals.us)]
-    missing = [
-        signals.missing.get(name, f"no {name} signal")
-        for k, (name, sig) in enumerate(needs)
-        if k in CHANNELS[variant] and sig is None
-    ]
-    if missing:
-        return "; ".join(missing)
-    n = signals.grid.n
-    force = signals.force if "force" not in removed else None
-    us = signals.us if "us" not in removed else None
-    valid = np.ones(n, dtype=bool)
-    if 0 in CHANNELS[variant] and force is not None:
-        valid &= force.valid
-    if 1 in CHANNELS[variant] and us is not None:
-        valid &= us.valid
-    if not np.any(valid):
-        return "no grid sample has valid inputs"
-    return make_sequence(
-        session_id,
-        "",
-        signals.grid.positions_mm,
-        force.values if force is not None else np.zeros(n),
-        us.values if us is not None else np.zeros(n),
-        valid,
-        labels,
-    )
-
-
 def _abstention(weak: list[SignalQuality]) -> str:
     """Why a method whose inputs all failed the signal check abstains."""
     if len(weak) == 1:
@@ -327,7 +289,7 @@ def locate_levels(
         if variant == "fusion" and len(lost) == 1 and _single(lost) in bundle.localisers:
             methods["fusion"] = _fallback(methods[_single(lost)], next(iter(lost)), reliance, bool(absent))
             continue
-        seq = _variant_sequence(signals, variant, session_id, session.labels, removed)
+        seq = signals_sequence(signals, variant, session_id, session.labels, removed)
         if isinstance(seq, str):
             methods[variant] = MethodResult(variant, reason=seq)
             continue

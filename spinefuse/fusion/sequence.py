@@ -7,13 +7,16 @@ Invalid samples are 0 in the inputs and masked out of the network and the loss.
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Any, Literal
+from typing import TYPE_CHECKING, Any, Literal
 
 import numpy as np
 import numpy.typing as npt
 
 from ..evaluate.levels import labels_to_classes
 from ..io import Labels
+
+if TYPE_CHECKING:
+    from ..signals.session import SessionSignals
 
 Variant = Literal["fusion", "force", "us"]
 VARIANTS: tuple[Variant, ...] = ("fusion", "force", "us")
@@ -95,3 +98,42 @@ def probabilities(
 def predict(model: Any, seq: Sequence1D, variant: Variant) -> npt.NDArray[np.int64]:
     """Per-sample classes from the last stage of the torch network `model`."""
     return np.asarray(probabilities(model, seq, variant).argmax(axis=0), dtype=np.int64)
+
+
+def signals_sequence(
+    signals: SessionSignals,
+    variant: Variant,
+    session_id: str = "",
+    labels: Labels | None = None,
+    removed: frozenset[str] = frozenset(),
+) -> Sequence1D | str:
+    """The input sequence of `variant` from a session's signals (`analyze`, `replay`), or the reason it
+    cannot be made. Channels named in `removed` enter as a missing signal does: zeros, their validity
+    ignored."""
+    needs = [("force", signals.force), ("us", signals.us)]
+    missing = [
+        signals.missing.get(name, f"no {name} signal")
+        for k, (name, sig) in enumerate(needs)
+        if k in CHANNELS[variant] and sig is None
+    ]
+    if missing:
+        return "; ".join(missing)
+    n = signals.grid.n
+    force = signals.force if "force" not in removed else None
+    us = signals.us if "us" not in removed else None
+    valid = np.ones(n, dtype=bool)
+    if 0 in CHANNELS[variant] and force is not None:
+        valid &= force.valid
+    if 1 in CHANNELS[variant] and us is not None:
+        valid &= us.valid
+    if not np.any(valid):
+        return "no grid sample has valid inputs"
+    return make_sequence(
+        session_id,
+        "",
+        signals.grid.positions_mm,
+        force.values if force is not None else np.zeros(n),
+        us.values if us is not None else np.zeros(n),
+        valid,
+        labels,
+    )

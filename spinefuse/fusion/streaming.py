@@ -43,7 +43,7 @@ from ..signals.grid import position_along_mm
 from ..signals.session import SessionSignals
 from .bundle import ModelBundle
 from .localiser import LocaliseConfig, Localiser
-from .sequence import CHANNELS, Sequence1D, Variant, make_sequence, network_inputs
+from .sequence import Sequence1D, Variant, network_inputs, signals_sequence
 
 FloatArray = npt.NDArray[np.float64]
 TRUST_ORDER: tuple[Variant, ...] = ("fusion", "force", "us")
@@ -236,26 +236,8 @@ def decode_runs(
 def stream_sequence(signals: SessionSignals, variant: Variant) -> Sequence1D | None:
     """The input sequence of `variant` from the signals so far, or None when an input is missing or no
     sample is valid (as `analyze` builds it, without labels)."""
-    force, us = signals.force, signals.us
-    if (0 in CHANNELS[variant] and force is None) or (1 in CHANNELS[variant] and us is None):
-        return None
-    n = signals.grid.n
-    valid = np.ones(n, dtype=bool)
-    if 0 in CHANNELS[variant] and force is not None:
-        valid &= force.valid
-    if 1 in CHANNELS[variant] and us is not None:
-        valid &= us.valid
-    if not np.any(valid):
-        return None
-    return make_sequence(
-        "stream",
-        "",
-        signals.grid.positions_mm,
-        force.values if force is not None else np.zeros(n),
-        us.values if us is not None else np.zeros(n),
-        valid,
-        None,
-    )
+    seq = signals_sequence(signals, variant, "stream")
+    return None if isinstance(seq, str) else seq
 
 
 def probe_position_mm(session: Session, signals: SessionSignals) -> float:

@@ -25,14 +25,6 @@ from spinefuse_cli.main import app
 
 
 @pytest.fixture
-def recording(labelled_session: Path, tmp_path: Path) -> Path:
-    """A copy of the simulated scan without its labels attachment's sidecar, in its own folder."""
-    copy = tmp_path / "scan.mcap"
-    copy.write_bytes(labelled_session.read_bytes())
-    return copy
-
-
-@pytest.fixture
 def served(recording: Path) -> Iterator[LabelServer]:
     server = LabelServer(open_workspace(recording), port=0)
     thread = threading.Thread(target=server.serve_forever, daemon=True)

@@ -29,13 +29,6 @@ def no_user_bundle(monkeypatch: pytest.MonkeyPatch, tmp_path: Path) -> None:
 
 
 @pytest.fixture
-def recording(labelled_session: Path, tmp_path: Path) -> Path:
-    copy = tmp_path / "scan.mcap"
-    copy.write_bytes(labelled_session.read_bytes())
-    return copy
-
-
-@pytest.fixture
 def unlabelled(labelled_session: Path, tmp_path: Path) -> Path:
     """The simulated scan without its labels attachment."""
     from spinefuse.io.copy import copy_records, copy_writer
