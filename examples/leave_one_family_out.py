@@ -296,10 +296,7 @@ def main() -> None:
         body = list(lines)
         if ("pooled", "held-out families") in made:
             title, trained, _, frames_of = made[("pooled", "held-out families")]
-            body += [
-                f"## {title}\n",
-                *_section(title, trained, *claims[("pooled", "held-out families")], frames_of),
-            ]
+            body += _section(title, trained, *claims[("pooled", "held-out families")], frames_of)
         for (kind, family), (title, trained, _, frames_of) in made.items():
             if kind != "held_out":
                 continue

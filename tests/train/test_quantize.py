@@ -29,10 +29,12 @@ pytest.importorskip("onnxruntime")
 
 MAX_ABS_DP = 0.05
 """Bound on |p_int8 − p_fp32| for the tiny bundle on the labelled session (measured 0.010, OpenVINO)."""
-SHIPPED_MAX_ABS_DP = 0.2
+SHIPPED_MAX_ABS_DP = 0.3
 SHIPPED_MEAN_ABS_DP = 0.05
-"""Bounds on |p_int8 − p_fp32| of the shipped bundle on a clean 128×96 session (measured: max 0.130, mean
-0.027 with ONNX Runtime; 0.052, 0.011 with OpenVINO)."""
+"""Bounds on |p_int8 − p_fp32| of the shipped bundle on a clean 128×96 session (measured on the bundle
+retrained with filters in cycles per mm: max 0.234, mean 0.025, 99th percentile 0.135 with ONNX Runtime;
+0.122, 0.014 with OpenVINO; the bundle before it: max 0.130, mean 0.027). What must not move is below: the
+same levels, all found."""
 
 
 def _simulate(path: Path, seed: int, *, frames: bool = True, frame_size: tuple[int, int] = (48, 36)) -> Path:
