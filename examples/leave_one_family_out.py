@@ -40,8 +40,7 @@ from typing import Any
 from spinefuse import __version__
 from spinefuse.evaluate.compare import CompareConfig, PairedComparison, adjust_claims, fusion_claim
 from spinefuse.evaluate.levels import METHOD_NAMES, table_iv
-from spinefuse.fsutil import CacheStamp, cached, read_json
-from spinefuse.fusion.designs import FusionDesign
+from spinefuse.fsutil import CacheStamp, cached
 from spinefuse.fusion.sequence import VARIANTS
 from spinefuse.provenance import provenance
 from spinefuse.train.default import (
@@ -50,6 +49,7 @@ from spinefuse.train.default import (
     DefaultModelsConfig,
     TrainedModels,
     recipe_cohort,
+    refit_design,
     score_models,
     train_models,
 )
@@ -114,10 +114,10 @@ def _models_stamp(work: Path, config: DefaultModelsConfig, cohorts: dict[str, st
     return CacheStamp(work, parts, needs)
 
 
-def _rescored(work: Path, test: Path, config: DefaultModelsConfig) -> TrainedModels:
-    """The models of a run that finished before (the recipe is deterministic for its seed), scored again on
-    the held-out family."""
-    design = FusionDesign.from_dict(read_json(work / DESIGN_FILE, what="fusion design"))
+def _rescored(work: Path, test: Path, config: DefaultModelsConfig, trained_on: list[Path]) -> TrainedModels:
+    """The models of a run that finished before (the recipe is deterministic for its seed), their fusion
+    design chosen again on the validation subjects of `trained_on`, scored again on the held-out family."""
+    design = refit_design(work, trained_on, config)
     trained = TrainedModels(
         work / "frame_cnn.safetensors",
         {v: work / f"{v}.safetensors" for v in VARIANTS},
@@ -250,7 +250,8 @@ def main() -> None:
     }
     command = "python examples/leave_one_family_out.py " + shlex.join(sys.argv[1:])
     # the Holm family: fusion against force and US for every held-out run and every in-family subset
-    planned = 2 * (len(held_families) + 1 + (0 if args.no_in_family else len(families)))
+    pooled = 1 if len(held_families) > 1 else 0
+    planned = 2 * (len(held_families) + pooled + (0 if args.no_in_family else len(families)))
     lines = [
         "# Leave one randomisation family out (SIMULATED)\n",
         provenance(command).markdown(),
@@ -322,7 +323,7 @@ def main() -> None:
         trained = cached(
             stamp,
             partial(train_models, others, work, config, test_manifests=[test]),
-            partial(_rescored, work, test, config),
+            partial(_rescored, work, test, config, others),
             what=f"models trained without {held}",
         )
         made[("held_out", held)] = (
@@ -347,6 +348,10 @@ def main() -> None:
                 v: [s for s in per if s.session in in_family] for v, per in all_trained.test_scores.items()
             },
             test_subjects={k: v for k, v in all_trained.test_subjects.items() if k in in_family},
+            design_scores={
+                d: [s for s in per if s.session in in_family] for d, per in all_trained.design_scores.items()
+            },
+            removed={},  # counted over every family's test sessions: not this family's alone
         )
         made[("in_family", held)] = (
             f"In family: trained on all families, {held}'s test subjects",

@@ -29,10 +29,10 @@ from typing import Any, NamedTuple
 import numpy as np
 import numpy.typing as npt
 
-from .errors import ConfigError, SignalError
+from .errors import SignalError
 from .evaluate.levels import METHOD_NAMES, SessionScores, abstained_scores, score_session
 from .fusion.bundle import ModelBundle
-from .fusion.designs import PAPER_DESIGN, DesignName, FusionDesign, fuse
+from .fusion.designs import DesignName, FusionDesign, fuse
 from .fusion.localiser import Localisation, LocaliseConfig, Localiser, localisation_of, localise
 from .fusion.ranges import RangeCheckConfig, ScanFigures, TrainedRanges, range_warnings, scan_figures
 from .fusion.sequence import CHANNEL_NAMES, CHANNELS, VARIANTS, Sequence1D, Variant, signals_sequence
@@ -263,8 +263,9 @@ def locate_levels(
     labelled = session.labels is not None and bool(session.labels.levels)
     failed = {m: q for m, q in (quality or {}).items() if not q.informative}
     config = config or LocaliseConfig()
-    design = bundle.design if config.fusion_design in (None, bundle.design.name) else None
-    design = design or FusionDesign(config.fusion_design or PAPER_DESIGN)
+    design = bundle.design  # its fitted parameters serve every design asked for instead
+    if config.fusion_design is not None and config.fusion_design != design.name:
+        design = replace(design, name=config.fusion_design)
     methods: dict[Variant, MethodResult] = {}
     order: tuple[Variant, ...] = ("force", "us", "fusion")  # fusion may pool the other two
     for k, variant in enumerate(order, start=1):
@@ -272,7 +273,10 @@ def locate_levels(
             progress("locating levels", k - 1, len(VARIANTS))
         localiser = _localiser_of(bundle, variant, design)
         if localiser is None and not (variant == "fusion" and design.pools):
-            methods[variant] = MethodResult(variant, reason=f"the model bundle has no {variant} localiser")
+            what = (
+                "early-dropout fusion network" if design.name == "early-dropout" else f"{variant} localiser"
+            )
+            methods[variant] = MethodResult(variant, reason=f"the model bundle has no {what}")
             continue
         inputs = [CHANNEL_NAMES[c] for c in CHANNELS[variant]]
         weak = [failed[m] for m in inputs if m in failed]
@@ -330,8 +334,6 @@ def _localiser_of(bundle: ModelBundle, variant: Variant, design: FusionDesign) -
     if variant != "fusion":
         return bundle.localisers.get(variant)
     if design.name == "early-dropout":
-        if bundle.design_localiser is None:
-            raise ConfigError(f"{bundle.root}: the bundle has no early-dropout fusion network")
         return bundle.design_localiser
     return None if design.pools else bundle.localisers.get("fusion")
 

@@ -288,6 +288,14 @@ def test_fusion_designs_pool_the_single_modalities_or_run_their_network(
     ).methods["fusion"]
     assert early.scores == analysis.designs["early"].scores
     assert report_dict(analysis)["methods"]["fusion"]["design"] == "late"
+    # a design asked for instead of the bundle's runs with the parameters the bundle fitted on validation
+    gated = FusionDesign("gated", weights=(1.0, 0.0), gate=(0.0, 4.0)).to_dict()
+    asked = analyze_session(
+        labelled_session,
+        replace(bundle, info=replace(bundle.info, fusion_design=gated)),
+        AnalyzeOptions(signal_check=off, levels=LocaliseConfig(fusion_design="late")),
+    ).methods["fusion"]
+    assert asked.design == "late" and asked.scores == force.scores
 
 
 def test_fusion_abstains_when_neither_signal_is_informative(

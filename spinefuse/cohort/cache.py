@@ -38,9 +38,10 @@ if TYPE_CHECKING:
     from ..analyze import AnalyzeOptions
     from ..signals.settings import SignalSettings
 
-CACHE_VERSION = 2
+CACHE_VERSION = 3
 """Bumped when what a cached result contains changes: every older result is then recomputed (2: scores
-carry abstained levels and false positives, `evaluate.levels`)."""
+carry abstained levels and false positives, `evaluate.levels`; 3: fusion by the bundle's design, and its
+other modality's levels when a stream is missing)."""
 SESSIONS_DIR = "sessions"
 KEY_FILE = "key.json"
 RESULT_FILE = "result.json"
@@ -81,12 +82,11 @@ def models_document(description: dict[str, Any]) -> dict[str, Any]:
         },
         "signals": description.get("signals"),
     }
-    design = description.get("fusion_design")
-    if design and design.get("name", "early") != "early":  # bundles fusing the paper's way keep their keys
-        localiser = design.get("localiser") or {}
-        doc["fusion_design"] = {k: v for k, v in design.items() if k != "localiser"} | {
-            "weights_sha256": localiser.get("weights_sha256")
-        }
+    design = description.get("fusion_design") or {"name": "early"}
+    localiser = design.get("localiser") or {}
+    doc["fusion_design"] = {k: v for k, v in design.items() if k != "localiser"} | {
+        "weights_sha256": localiser.get("weights_sha256")
+    }
     int8 = description.get("frame_cnn_int8")
     if int8:  # only bundles with an int8 model (`spinefuse train quantize`): older keys stay as they were
         doc["frame_cnn_int8"] = {k: int8.get(k) for k in ("fp32_weights_sha256", "calibration_sha256")}

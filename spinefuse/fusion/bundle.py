@@ -274,11 +274,11 @@ class ModelBundle:
 
     def _design_record(self) -> dict[str, Any]:
         design = self.design
-        doc: dict[str, Any] = {"name": design.name}
-        if design.name == "late":
-            doc["weights"] = list(design.weights)
-        if design.name == "gated":
-            doc["gate"] = list(design.gate)
+        doc: dict[str, Any] = {
+            "name": design.name,
+            "weights": list(design.weights),
+            "gate": list(design.gate),
+        }
         if self.design_localiser is not None:
             doc["localiser"] = self.design_localiser.describe()
         return doc

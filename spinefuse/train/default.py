@@ -479,6 +479,18 @@ def _choose_design(
     )
 
 
+def refit_design(work: Path, manifests: Sequence[Path], config: DefaultModelsConfig) -> FusionDesign:
+    """The fusion design of the models `train_models` left in `work`, chosen again on the 'd2-val' subjects
+    of `manifests` (the validation step alone: no network is trained); also written to its design file."""
+    val = _entries(manifests, ("val",))[0]["val"]
+    seqs = _sequences(val, load_frame_model(work / "frame_cnn.safetensors"), config, lambda *_: None)
+    loaded = {v: load_localiser(work / f"{v}.safetensors") for v in VARIANTS}
+    dropout = work / f"{DROPOUT_CHECKPOINT}.safetensors"
+    design = choose_design(loaded, seqs, dropout=load_localiser(dropout), dropout_checkpoint=dropout.name)
+    write_json(work / DESIGN_FILE, design.to_dict())
+    return design
+
+
 DROPOUT_CHECKPOINT = "fusion_dropout"
 """File stem of the `early-dropout` fusion network in a bundle."""
 DESIGN_FILE = "fusion_design.json"

@@ -47,7 +47,8 @@ FloatArray = npt.NDArray[np.float64]
 LATE_GRID = np.round(np.arange(0.0, 2.01, 0.25), 2)
 """Exponents tried for each modality in the late pool."""
 GATE_BIAS_GRID = np.round(np.arange(-3.0, 3.01, 0.5), 2)
-GATE_SLOPE_GRID = np.round(np.arange(0.0, 20.01, 2.0), 2)
+GATE_SLOPE_GRID = np.array([0.0, 1.0, 2.0, 4.0, 6.0, 8.0, 12.0, 16.0, 20.0, 25.0, 30.0, 40.0, 60.0, 80.0])
+"""Slopes tried for the gate (on the reliability difference, which lies in [-1, 1])."""
 
 
 def _noisy(values: npt.NDArray[np.float32], valid: npt.NDArray[np.bool_]) -> npt.NDArray[np.float32]:
@@ -222,13 +223,12 @@ def choose_design(
     weights, late_nll = fit_late(posteriors)
     gate, gate_nll = fit_gate(posteriors)
     kept = dropout_checkpoint if dropout is not None else None  # the bundle keeps it, whichever is chosen
-    candidates: dict[DesignName, FusionDesign] = {
-        "early": FusionDesign("early", checkpoint=kept),
-        "late": FusionDesign("late", weights=weights, checkpoint=kept),
-        "gated": FusionDesign("gated", gate=gate, checkpoint=kept),
-    }
+    # every candidate carries every fitted parameter, so that the bundle can run any design as validated
+    fitted = FusionDesign("early", weights=weights, gate=gate, checkpoint=kept)
+    names: list[DesignName] = ["early", "late", "gated"]
     if dropout is not None:
-        candidates["early-dropout"] = FusionDesign("early-dropout", checkpoint=kept)
+        names.append("early-dropout")
+    candidates = {name: replace(fitted, name=name) for name in names}
     figures: dict[DesignName, Any] = {}
     for name in DESIGNS:
         if name not in candidates:

@@ -14,7 +14,7 @@ from spinefuse.fusion.sequence import make_sequence
 from spinefuse.io import Labels
 from spinefuse.io.session import LevelSegment
 from spinefuse.models.checkpoint import LocaliserSidecar
-from spinefuse.train.designs import PERTURBATIONS, choose_design, fit_late, validation_posteriors
+from spinefuse.train.designs import PERTURBATIONS, choose_design, fit_gate, fit_late, validation_posteriors
 
 LEVELS = {
     "L5": (20.0, 40.0),
@@ -96,6 +96,9 @@ def test_pooling_recovers_where_the_paper_network_relies_on_one_input() -> None:
     assert early["as recorded"] == 10 and early["us noisy"] == 10 and early["force noisy"] < 10
     assert all(chosen[p] == 10 for p in PERTURBATIONS)
     assert figures[design.name]["correct_levels"] > figures["early"]["correct_levels"]
+    # whichever design is chosen, the record carries both fitted parameter sets
+    posts = validation_posteriors(localisers, val)  # type: ignore[arg-type]
+    assert design.weights == fit_late(posts)[0] and design.gate == fit_gate(posts)[0]
 
 
 def test_choosing_needs_labelled_validation() -> None:
