@@ -82,6 +82,13 @@ def main() -> int:
     except (SpinefuseError, OSError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
+    unseen = [f for f in scored if f not in trained_families]
+    if not scored or not unseen:
+        what = "no recording (*.mcap)" if not scored else "no family the bundle was not trained on"
+        print(
+            f"error: {args.work} holds {what}; run examples/unseen_families.py --work first", file=sys.stderr
+        )
+        return 2
     compare = CompareConfig(seed=0)
     subjects: dict[str, dict[str, str]] = {}
     for family, folder in ((f.name, f) for f in families if f.name in scored):
@@ -95,7 +102,6 @@ def main() -> int:
         f: fusion_claim(_rows(s), subjects=subjects[f], config=compare, adjust=False)[0]
         for f, s in scored.items()
     }
-    unseen = [f for f in scored if f not in trained_families]
     unseen_rows = {
         name: [x for f in unseen for x in _rows(scored[f])[name]]
         for name in _rows(next(iter(scored.values())))
