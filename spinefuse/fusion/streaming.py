@@ -35,14 +35,13 @@ import numpy.typing as npt
 from ..config import Config
 from ..errors import ConfigError, SignalError
 from ..evaluate.calibration import softmax
-from ..evaluate.decode import decode_levels
-from ..evaluate.levels import LEVEL_CLASSES, LEVELS, predicted_levels
+from ..evaluate.levels import LEVELS
 from ..io import Session
 from ..log import logger
 from ..signals.grid import position_along_mm
 from ..signals.session import SessionSignals
 from .bundle import ModelBundle
-from .localiser import LocaliseConfig, Localiser
+from .localiser import LocaliseConfig, Localiser, localisation_of
 from .sequence import Sequence1D, Variant, network_inputs, signals_sequence
 
 FloatArray = npt.NDArray[np.float64]
@@ -217,19 +216,16 @@ def decode_runs(
     localise = localise or LocaliseConfig()
     temperature = localiser.temperature if localise.calibrated else 1.0
     probs = padded_probabilities(localiser, seq, probe_mm, config, temperature)
-    classes = decode_levels(
+    loc = localisation_of(
+        localiser.variant,
         probs,
-        seq.positions_mm,
+        seq,
         durations=localiser.durations,
         priors=localiser.class_priors,
-        valid=seq.valid,
-        config=localise.decode,
-    ).classes
-    runs = predicted_levels(classes, seq.positions_mm)
-    out = [
-        Run(n, r.start_mm, r.end_mm, float(np.mean(probs[LEVEL_CLASSES[n], r.start : r.end])))
-        for n, r in runs.items()
-    ]
+        config=replace(localise, constrained=True),
+        temperature=temperature,
+    )
+    out = [Run(name, est.start_mm, est.end_mm, est.confidence) for name, est in loc.levels.items()]
     return sorted(out, key=lambda r: r.start_mm)
 
 

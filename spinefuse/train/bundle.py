@@ -51,8 +51,8 @@ from ..progress import StageProgress
 from ..signals.settings import SignalSettings
 from .cnn import CNNTrainConfig, check_init, evaluate_checkpoint, train_model
 from .data import Manifest, ManifestSession, balanced, load_frames, read_manifest, subject_folds
-from .default import DROPOUT_CHECKPOINT, check_bundle_target
-from .designs import choose_design
+from .default import check_bundle_target
+from .designs import DROPOUT_CHECKPOINT, choose_folder_design
 from .fusion import FusionTrainConfig, localiser_network, session_sequence, train_fusion
 from .heldout import SCORED_BY, HeldOutRecording, pipeline_scores, summary, training_bundle
 from .reliability import evaluate_localiser
@@ -379,11 +379,7 @@ def train_bundle(
             init=start,
         )
         assert design_run.checkpoint is not None
-        loaded = {v: load_localiser(work / v) for v in VARIANTS}
-        chosen = choose_design(
-            loaded, seqs["val"], dropout=load_localiser(dropout), dropout_checkpoint=dropout.name
-        )
-        design_doc = chosen.to_dict()
+        design_doc = choose_folder_design(work, seqs["val"]).to_dict()
         stages.finish("fusion_design", design_doc)
     design = FusionDesign.from_dict(design_doc)
     scored = None if retrained else stages.get("held_out_levels")

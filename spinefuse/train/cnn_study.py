@@ -289,9 +289,7 @@ def table_iii_markdown(test: dict[str, Any], best: tuple[str, str]) -> str:
     return (
         f"Best model: {best[0]} ({MODE_TITLES[best[1]]}); test subjects {', '.join(test['subjects'])}; "
         f"n = {test['n']} frames; accuracy {test['accuracy']:.3f} (paper: {TABLE_III.accuracy:.3f}, "
-        f"n = {TABLE_III.n_frames:,})\n\n"
-        + markdown_table(confusion_table(test["confusion"]))
-        + "\n"
+        f"n = {TABLE_III.n_frames:,})\n\n" + markdown_table(confusion_table(test["confusion"])) + "\n"
     )
 
 

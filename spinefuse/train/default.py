@@ -40,7 +40,7 @@ from ..progress import StageProgress
 from ..signals.settings import SignalSettings
 from .cnn import CNNTrainConfig, evaluate_checkpoint, train_model
 from .data import ManifestSession, balanced, load_frames, read_manifest
-from .designs import choose_design
+from .designs import DROPOUT_CHECKPOINT, choose_folder_design
 from .fusion import FusionTrainConfig, session_sequence, train_fusion
 from .heldout import (
     SCORED_BY,
@@ -426,7 +426,7 @@ def train_models(
         assert run.checkpoint is not None
         localisers[variant] = run.checkpoint
         runs[variant] = {"best_epoch": run.best_epoch, "val_correct_levels": run.best_correct}
-    design = _choose_design(work, localisers, seqs, config, say)
+    design = _choose_design(work, seqs, config, say)
     write_json(work / DESIGN_FILE, design.to_dict())  # read back by runs reusing these checkpoints
     trained = TrainedModels(
         cnn_path,
@@ -449,12 +449,12 @@ def train_models(
 
 def _choose_design(
     work: Path,
-    localisers: dict[Variant, Path],
     seqs: dict[str, list[Sequence1D]],
     config: DefaultModelsConfig,
     say: StageProgress,
 ) -> FusionDesign:
-    """Train the `early-dropout` network, then choose the fusion design on the validation sequences."""
+    """Train the `early-dropout` network beside the localisers in `work`, then choose the fusion design on
+    the validation sequences."""
     run = train_fusion(
         seqs["train"],
         seqs["val"],
@@ -470,13 +470,7 @@ def _choose_design(
         simulated=True,
     )
     assert run.checkpoint is not None
-    loaded = {v: load_localiser(p) for v, p in localisers.items()}
-    return choose_design(
-        loaded,
-        seqs["val"],
-        dropout=load_localiser(run.checkpoint),
-        dropout_checkpoint=run.checkpoint.name,
-    )
+    return choose_folder_design(work, seqs["val"])
 
 
 def refit_design(work: Path, manifests: Sequence[Path], config: DefaultModelsConfig) -> FusionDesign:
@@ -484,15 +478,11 @@ def refit_design(work: Path, manifests: Sequence[Path], config: DefaultModelsCon
     of `manifests` (the validation step alone: no network is trained); also written to its design file."""
     val = _entries(manifests, ("val",))[0]["val"]
     seqs = _sequences(val, load_frame_model(work / "frame_cnn.safetensors"), config, lambda *_: None)
-    loaded = {v: load_localiser(work / f"{v}.safetensors") for v in VARIANTS}
-    dropout = work / f"{DROPOUT_CHECKPOINT}.safetensors"
-    design = choose_design(loaded, seqs, dropout=load_localiser(dropout), dropout_checkpoint=dropout.name)
+    design = choose_folder_design(work, seqs)
     write_json(work / DESIGN_FILE, design.to_dict())
     return design
 
 
-DROPOUT_CHECKPOINT = "fusion_dropout"
-"""File stem of the `early-dropout` fusion network in a bundle."""
 DESIGN_FILE = "fusion_design.json"
 """Where `train_models` records the chosen design beside its checkpoints."""
 

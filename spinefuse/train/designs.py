@@ -23,6 +23,7 @@ from __future__ import annotations
 
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import replace
+from pathlib import Path
 from typing import Any, NamedTuple
 
 import numpy as np
@@ -40,8 +41,8 @@ from ..fusion.designs import (
     pool_late,
     reliability,
 )
-from ..fusion.localiser import LocaliseConfig, Localiser, localisation_of
-from ..fusion.sequence import Sequence1D, Variant
+from ..fusion.localiser import LocaliseConfig, Localiser, load_localiser, localisation_of
+from ..fusion.sequence import VARIANTS, Sequence1D, Variant
 
 FloatArray = npt.NDArray[np.float64]
 LATE_GRID = np.round(np.arange(0.0, 2.01, 0.25), 2)
@@ -250,6 +251,18 @@ def choose_design(
         "candidates": figures,
     }
     return replace(candidates[chosen], validation=validation)
+
+
+DROPOUT_CHECKPOINT = "fusion_dropout"
+"""File stem of the `early-dropout` fusion network beside the other localisers (in a bundle too)."""
+
+
+def choose_folder_design(work: Path, val: Sequence[Sequence1D]) -> FusionDesign:
+    """`choose_design` for the localisers trained into `work` (`<variant>.safetensors` and the
+    early-dropout network `DROPOUT_CHECKPOINT`), on the validation sequences `val`."""
+    loaded = {v: load_localiser(work / f"{v}.safetensors") for v in VARIANTS}
+    dropout = work / f"{DROPOUT_CHECKPOINT}.safetensors"
+    return choose_design(loaded, val, dropout=load_localiser(dropout), dropout_checkpoint=dropout.name)
 
 
 def design_summary(design: FusionDesign) -> str:
