@@ -22,6 +22,7 @@ import numpy.typing as npt
 
 from ..errors import ConfigError, SchemaError
 from ..io import Labels, Session, open_session
+from ..models.frame_region import session_frame_region
 from ..models.frames import to_gray
 from ..progress import CountProgress
 from ..schema import validate_document
@@ -196,7 +197,8 @@ def load_frames(
     margin_mm: float = 1.0,
     progress: CountProgress | None = None,
 ) -> FrameSet:
-    """Every labelled frame of `sessions`, resized to `input_size` (height, width) and kept as uint8."""
+    """Every labelled frame of `sessions`, prepared as `analyze` prepares it before scoring (cropped to the
+    image region, `models.frame_region`), resized to `input_size` (height, width) and kept as uint8."""
     images: list[npt.NDArray[np.uint8]] = []
     classes: list[npt.NDArray[np.int64]] = []
     subjects: list[str] = []
@@ -208,8 +210,9 @@ def load_frames(
             raise ConfigError(f"{entry.path}: training needs frames and level labels")
         cls = frame_classes(session, session.labels, margin_mm)
         wanted = np.flatnonzero(cls >= 0)
-        chosen = set(wanted.tolist())
-        batch = [np.asarray(frame.image) for i, frame in enumerate(session.frames) if i in chosen]
+        region = session_frame_region(session)
+        frames = region.prepared_stream(session.frames) if region is not None else session.frames
+        batch = [np.asarray(frame.image) for frame in frames.iter_indices(wanted.tolist())]
         images.append(resize_frames(batch, input_size))
         classes.append(cls[wanted])
         subjects.extend([entry.subject_id] * len(wanted))
