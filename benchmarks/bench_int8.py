@@ -73,8 +73,9 @@ def quantize(bundle: Path, calibration: list[Path], test: list[Path], log: list[
 
 def train_resnet(root: Path, sessions: list[Path], val: Path, per_class: int, epochs: int) -> dict[str, Any]:
     """A ResNet18 at 224 px trained from random weights on `sessions` (library trainer); its checkpoint."""
+    from spinefuse.io.manifest import ManifestSession
     from spinefuse.train.cnn import CNNTrainConfig, train_model
-    from spinefuse.train.data import ManifestSession, balanced, load_frames
+    from spinefuse.train.data import balanced, load_frames
 
     def entries(paths: list[Path]) -> list[ManifestSession]:
         return [ManifestSession(p.stem, p.stem, p, None) for p in paths]

@@ -35,8 +35,9 @@ from torch import nn
 
 from spinefuse.io import open_session
 from spinefuse.io.session import FrameStream, Session
+from spinefuse.models.frame_model import FrameModel
 from spinefuse.models.frames import CLASSES, IMAGENET_MEAN, IMAGENET_STD, Preprocessing, build_frame_model
-from spinefuse.models.scoring import DEFAULT_STRIDE, FrameModel, ScoringConfig, score_frames
+from spinefuse.models.scoring import DEFAULT_STRIDE, ScoringConfig, score_frames
 from spinefuse.signals.grid import fit_spine_axis, make_grid, position_along_mm
 from spinefuse.signals.ultrasound import (
     UltrasoundFilterConfig,

@@ -38,7 +38,7 @@ app = typer.Typer(
 
 
 def _print_tables(report: CohortReport) -> None:
-    from spinefuse.evaluate.levels import METHOD_NAMES
+    from spinefuse.levels.scheme import METHOD_NAMES
 
     results = report.results
     if results.simulated == "yes":

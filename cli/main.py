@@ -94,7 +94,7 @@ def inspect(
     convention of its force with the evidence, and the image region of its frames."""
     from spinefuse.io import open_session
     from spinefuse.signals.convention import check_choice
-    from spinefuse.signals.force import inspect_force_convention
+    from spinefuse.signals.session import inspect_force_convention
 
     from .render import force_convention_line, frame_region, frame_region_line, session_tables
 

@@ -10,8 +10,8 @@ import typer
 from spinefuse.checks import check_at_least, check_option, check_options
 from spinefuse.models.frames import TRAINING_MODES
 from spinefuse.notice import simulated_notice
+from spinefuse.studies.cnn import run_cnn_study, study_folds, table_ii_markdown, table_iii_markdown
 from spinefuse.train.cnn import CNNTrainConfig
-from spinefuse.train.cnn_study import run_cnn_study, study_folds, table_ii_markdown, table_iii_markdown
 
 from .common import console, progress_bar, user_errors
 
@@ -115,13 +115,8 @@ def fusion_cmd(
 ) -> None:
     """Train force-only, US-only and fusion MS-TCNs alike and score held-out subjects (Table IV)."""
     from spinefuse.signals.settings import SignalSettings
+    from spinefuse.studies.fusion import TEST_SESSIONS, load_sequences, run_fusion_study, table_iv_markdown
     from spinefuse.train.fusion import VARIANTS, FusionTrainConfig
-    from spinefuse.train.fusion_study import (
-        TEST_SESSIONS,
-        load_sequences,
-        run_fusion_study,
-        table_iv_markdown,
-    )
 
     with user_errors():
         chosen = check_options("variant", variant or VARIANTS, VARIANTS)

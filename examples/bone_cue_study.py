@@ -40,13 +40,13 @@ from spinefuse.models import SHIPPED_BUNDLE
 from spinefuse.models.frame_region import session_frame_region
 from spinefuse.models.scoring import ScoringConfig, score_frames
 from spinefuse.notice import SIMULATED
-from spinefuse.provenance import Provenance, provenance
 from spinefuse.signals.bone_cue import bone_cue_track
 from spinefuse.signals.grid import position_along_mm
 from spinefuse.signals.quality import check_signal
 from spinefuse.signals.session import session_signals
 from spinefuse.signals.ultrasound import ultrasound_signal_from_track
 from spinefuse.sim.request import SessionRequest, simulate_requested_session
+from spinefuse.studies.provenance import Provenance, provenance
 from spinefuse.train.data import frame_classes
 
 CHANNELS = ("cnn_raw", "cnn", "cue", "both")

@@ -21,10 +21,11 @@ import time
 from dataclasses import replace
 from pathlib import Path
 
-from spinefuse.provenance import provenance
+from spinefuse.io.manifest import read_manifest
 from spinefuse.sim.cohort import CohortSpec, simulate_cohort
+from spinefuse.studies.provenance import provenance
 from spinefuse.train.cnn import CNNTrainConfig, evaluate_checkpoint, train_model
-from spinefuse.train.data import FrameSet, balanced, load_frames, read_manifest
+from spinefuse.train.data import FrameSet, balanced, load_frames
 from spinefuse.train.default import DefaultModelsConfig
 
 CANDIDATES = (

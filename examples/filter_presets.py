@@ -28,10 +28,9 @@ from spinefuse.fusion.bundle import load_bundle
 from spinefuse.io import open_session
 from spinefuse.models import SHIPPED_BUNDLE
 from spinefuse.notice import SIMULATED
-from spinefuse.provenance import provenance
-from spinefuse.signals.quality import check_signals
-from spinefuse.signals.session import session_signals
+from spinefuse.signals.session import check_signals, session_signals
 from spinefuse.signals.settings import SignalSettings
+from spinefuse.studies.provenance import provenance
 from spinefuse.train.default import DefaultModelsConfig, _entries, recipe_cohort
 
 

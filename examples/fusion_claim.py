@@ -37,22 +37,23 @@ import numpy as np
 
 from spinefuse import __version__
 from spinefuse.evaluate.compare import CompareConfig, PairedComparison, adjust_claims, fusion_claim
-from spinefuse.evaluate.levels import METHOD_NAMES, SessionScores, table_iv
+from spinefuse.evaluate.levels import SessionScores, table_iv
 from spinefuse.fsutil import CacheStamp, cached
 from spinefuse.io import Labels
+from spinefuse.io.manifest import read_manifest
+from spinefuse.levels.scheme import METHOD_NAMES
 from spinefuse.models.checkpoint import file_sha256, sidecar_of
 from spinefuse.protocol import is_optimal
-from spinefuse.provenance import provenance
 from spinefuse.signals.settings import SignalSettings
-from spinefuse.train.data import read_manifest
-from spinefuse.train.fusion import FusionTrainConfig, Sequence1D
-from spinefuse.train.fusion_study import (
+from spinefuse.studies.fusion import (
     StudyData,
     calibration_markdown,
     comparison_caption,
     load_sequences,
     run_fusion_study,
 )
+from spinefuse.studies.provenance import provenance
+from spinefuse.train.fusion import FusionTrainConfig, Sequence1D
 
 
 def save(data: StudyData, path: Path) -> None:

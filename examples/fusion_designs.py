@@ -22,8 +22,8 @@ from typing import Any
 from spinefuse.errors import SpinefuseError
 from spinefuse.fsutil import read_json, write_atomic
 from spinefuse.notice import SIMULATED
-from spinefuse.provenance import Provenance, git_commit
 from spinefuse.signals.settings import SignalSettings
+from spinefuse.studies.provenance import Provenance, git_commit
 from spinefuse.train.default import DefaultModelsConfig, train_default_models
 
 VARIANT_NAMES = {"force": "force-only", "us": "US-only", "fusion": "fusion (early, the paper's)"}

@@ -35,8 +35,8 @@ from spinefuse.fusion.bundle import load_bundle, read_trained_on
 from spinefuse.fusion.sequence import Variant
 from spinefuse.models import SHIPPED_BUNDLE
 from spinefuse.notice import SIMULATED
-from spinefuse.provenance import provenance
 from spinefuse.sim import list_families
+from spinefuse.studies.provenance import provenance
 from spinefuse.train.bundle import BundleTrainConfig, train_bundle
 from spinefuse.train.cnn import CNNTrainConfig
 from spinefuse.train.default import DefaultModelsConfig, recipe_cohort

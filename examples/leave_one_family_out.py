@@ -39,10 +39,12 @@ from typing import Any
 
 from spinefuse import __version__
 from spinefuse.evaluate.compare import CompareConfig, PairedComparison, adjust_claims, fusion_claim
-from spinefuse.evaluate.levels import METHOD_NAMES, table_iv
+from spinefuse.evaluate.levels import table_iv
 from spinefuse.fsutil import CacheStamp, cached
 from spinefuse.fusion.sequence import VARIANTS
-from spinefuse.provenance import provenance
+from spinefuse.levels.scheme import METHOD_NAMES
+from spinefuse.studies.fusion import comparison_caption
+from spinefuse.studies.provenance import provenance
 from spinefuse.train.default import (
     DESIGN_FILE,
     DROPOUT_CHECKPOINT,
@@ -53,7 +55,6 @@ from spinefuse.train.default import (
     score_models,
     train_models,
 )
-from spinefuse.train.fusion_study import comparison_caption
 from spinefuse.train.heldout import InputRemoved, removed_table
 
 

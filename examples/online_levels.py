@@ -31,8 +31,8 @@ from pathlib import Path
 from typing import Any
 
 from spinefuse.errors import SpinefuseError
-from spinefuse.provenance import Provenance
 from spinefuse.replay import ReplayOptions, ReplayResult, replay_session
+from spinefuse.studies.provenance import Provenance
 
 REAL_CSV = (
     Path(__file__).resolve().parents[2] / "shared" / "external" / "spine-us" / "Move_thread_output0.csv"
@@ -85,11 +85,11 @@ def session_metrics(result: ReplayResult, labels: dict[str, tuple[float, float]]
 
 
 def simulate(family: str, seed: int, subjects: int, work: Path) -> list[Path]:
-    from spinefuse.evaluate.unseen import optimal_plans
     from spinefuse.sim import get_family
     from spinefuse.sim.cohort import run_plan
     from spinefuse.sim.corruptions import CorruptionRates
     from spinefuse.sim.session import SimulationConfig
+    from spinefuse.studies.unseen import optimal_plans
 
     base = SimulationConfig(frame_size=(128, 96), corruptions=CorruptionRates.preset("paper"))
     fam = get_family(family)
@@ -228,7 +228,7 @@ def main() -> int:
     start = time.perf_counter()
     try:
         from spinefuse.models import SHIPPED_BUNDLE
-        from spinefuse.provenance import bundle_sha256, git_commit
+        from spinefuse.studies.provenance import bundle_sha256, git_commit
 
         header = Provenance(
             command, git_commit(), "spinefuse/models/default_bundle", bundle_sha256(SHIPPED_BUNDLE)

@@ -34,10 +34,10 @@ import numpy as np
 import numpy.typing as npt
 
 from spinefuse.io import Session, open_session
-from spinefuse.provenance import provenance
 from spinefuse.signals import nulls
 from spinefuse.signals.convention import ConventionConfig, friction_evidence, lag_evidence
 from spinefuse.signals.quality import SignalCheckConfig, pattern_statistics
+from spinefuse.studies.provenance import provenance
 
 FloatArray = npt.NDArray[np.float64]
 ROOT = Path(__file__).resolve().parents[1]
@@ -265,9 +265,9 @@ def signal_check_section(count: int, seed: int, sims: Sequence[Path], lines: lis
 
 
 def convention_section(sims: Sequence[Path], count: int, seed: int, lines: list[str]) -> None:
-    from spinefuse.evaluate.unseen import true_convention
     from spinefuse.signals.force import session_force_convention
     from spinefuse.signals.settings import SignalSettings
+    from spinefuse.studies.unseen import true_convention
 
     config = ConventionConfig()
     rng = np.random.default_rng(seed + 300)

@@ -52,7 +52,7 @@ EXTERNAL = ROOT.parent / "shared" / "external" / "spine-us"
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from bmode_vs_real import image_area, read_real  # noqa: E402  (the project's real-frame reader)
 
-from spinefuse.provenance import provenance  # noqa: E402
+from spinefuse.studies.provenance import provenance  # noqa: E402
 
 
 @dataclass

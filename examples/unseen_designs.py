@@ -22,15 +22,16 @@ from typing import Any
 
 from spinefuse.errors import SpinefuseError
 from spinefuse.evaluate.compare import CompareConfig, adjust_claims, fusion_claim
-from spinefuse.evaluate.levels import METHOD_NAMES, SessionScores, table_iv
+from spinefuse.evaluate.levels import SessionScores, table_iv
 from spinefuse.fsutil import write_atomic
 from spinefuse.fusion.bundle import load_bundle
 from spinefuse.fusion.designs import DESIGNS
 from spinefuse.io import open_session
+from spinefuse.levels.scheme import METHOD_NAMES
 from spinefuse.models import SHIPPED_BUNDLE
-from spinefuse.provenance import provenance
+from spinefuse.studies.fusion import comparison_caption
+from spinefuse.studies.provenance import provenance
 from spinefuse.train.default import DefaultModelsConfig
-from spinefuse.train.fusion_study import comparison_caption
 from spinefuse.train.heldout import (
     HeldOutRecording,
     InputRemoved,

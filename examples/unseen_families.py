@@ -11,7 +11,7 @@ the paper's optimal parameters, frames 128×96, a seed other than the training's
 with the bundle, and the report gives per family force / US / fusion levels correctly classified (IoU > 0.5)
 and distance mean ± std [mm], what each method abstained on or reported with low confidence (where the
 analysis carries it; 'n/a' otherwise), the force convention decided against the simulated sensor's, and
-findings computed from the numbers (`spinefuse.evaluate.unseen`). Writes OUT (.md) and OUT with .json.
+findings computed from the numbers (`spinefuse.studies.unseen`). Writes OUT (.md) and OUT with .json.
 """
 
 from __future__ import annotations
@@ -24,8 +24,8 @@ import time
 from pathlib import Path
 
 from spinefuse.errors import SpinefuseError
-from spinefuse.evaluate.unseen import UnseenConfig, run_unseen_study, write_study
 from spinefuse.sim import list_families
+from spinefuse.studies.unseen import UnseenConfig, run_unseen_study, write_study
 
 
 def frame_size(text: str) -> tuple[int, int]:

@@ -23,7 +23,7 @@ UNSEEN_STUDY_NOTICE = (
     "recording of a person. These figures say how the bundle copes with conditions its training did not "
     "contain, on simulated data; they are not clinical accuracy."
 )
-"""The notice of the unseen-family study (`evaluate.unseen`)."""
+"""The notice of the unseen-family study (`studies.unseen`)."""
 REPRODUCE_NOTICE = (
     f"**{SIMULATED}**: every number below comes from sessions simulated by {SIMULATOR}, not from "
     "recordings of people; they check that the pipeline runs end to end and behaves like the paper's, "

@@ -6,10 +6,6 @@ as the work advances; the CLI passes one that updates its progress bar."""
 from __future__ import annotations
 
 from collections.abc import Callable
-from typing import TYPE_CHECKING
-
-if TYPE_CHECKING:
-    from .cohort.run import SessionOutcome
 
 CountProgress = Callable[[int, int], None]
 """``progress(done, total)``: items (frames, sessions, files) done out of `total`."""
@@ -22,6 +18,3 @@ DistanceProgress = Callable[[float, float], None]
 
 StageDistanceProgress = Callable[[str, float, float], None]
 """``progress(stage, done_mm, total_mm)``: the named stage (scanning, sweeping) and its distance [mm]."""
-
-SessionProgress = Callable[["SessionOutcome", int, int], None]
-"""``progress(outcome, done, total)``: called as each session of a cohort run finishes."""

@@ -28,18 +28,18 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
-from .analyze import AnalyzeOptions, MethodResult, analyze_session, locate_levels
+from .analyze import AnalyzeOptions, analyze_session, locate_levels
 from .config import Config
 from .errors import ConfigError, SignalError
-from .evaluate.levels import METHOD_NAMES
 from .fusion.bundle import ModelBundle
 from .fusion.sequence import Variant
 from .fusion.streaming import CommittedLevel, StreamingConfig, StreamingLocaliser
 from .io import OpenOptions, Session, open_session
+from .levels.scheme import METHOD_NAMES
 from .models.scoring import FrameScores, IncrementalScorer
 from .progress import CountProgress
-from .signals.quality import check_signals
-from .signals.session import session_signals
+from .results import MethodResult
+from .signals.session import check_signals, session_signals
 
 FloatArray = npt.NDArray[np.float64]
 FINAL_TOLERANCE_MM = 1.0

@@ -269,7 +269,7 @@ def _simulate(out: Path, config: ReproduceConfig, report: StageProgress) -> None
 
 
 def _cnn(out: Path, config: ReproduceConfig, report: StageProgress) -> None:
-    from .train.cnn_study import run_cnn_study
+    from .studies.cnn import run_cnn_study
 
     run_cnn_study(
         _manifest(out),
@@ -291,7 +291,7 @@ def _study_checkpoint(out: Path) -> Path:
 
 def _fusion(out: Path, config: ReproduceConfig, report: StageProgress) -> None:
     from .signals.settings import PAPER_PRESET, SignalSettings
-    from .train.fusion_study import load_sequences, run_fusion_study
+    from .studies.fusion import load_sequences, run_fusion_study
 
     settings = SignalSettings.preset(PAPER_PRESET)
     data = load_sequences(
@@ -326,7 +326,7 @@ def _bundle(out: Path, config: ReproduceConfig) -> None:
     (`choose_seed`: most validation levels, then lowest validation loss); test scores play no part."""
     from .fusion.bundle import write_bundle
     from .signals.settings import PAPER_PRESET, SignalSettings
-    from .train.fusion_study import choose_seed
+    from .studies.fusion import choose_seed
 
     fusion = read_json(out / OUTPUTS["fusion"], what="fusion study")
     validation = fusion.get("validation")

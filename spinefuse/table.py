@@ -4,7 +4,7 @@
 Every table spinefuse writes is built as a `Table` of plain-text cells and rendered here: the reports
 (`report.content`), the cohort tables (`cohort.render`), the paper's Tables II–IV and the facet table
 (`figures.tables`, `evaluate.levels`, `facet.evaluate`) and the study reports (`train`, `facet.train`,
-`evaluate.unseen`, `reproduce`). Cells are escaped only here (`md_cell`, `html.escape`), so a caller never
+`studies.unseen`, `reproduce`). Cells are escaped only here (`md_cell`, `html.escape`), so a caller never
 writes '|' or '\\|' itself. This module imports nothing of spinefuse, so every layer can use it.
 """
 

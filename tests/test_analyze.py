@@ -11,13 +11,13 @@ import pytest
 from spinefuse import analyze as analyze_module
 from spinefuse.analyze import AnalyzeOptions, analyze_session, locate_levels
 from spinefuse.errors import RecordingError, SignalError
-from spinefuse.evaluate.levels import lumbar_extents
 from spinefuse.fusion.bundle import load_bundle
 from spinefuse.fusion.designs import FusionDesign
 from spinefuse.fusion.localiser import LocaliseConfig
 from spinefuse.io import Session, open_session
 from spinefuse.io.fingerprint import input_sha256
 from spinefuse.io.session import ScalarTrack
+from spinefuse.levels.scheme import lumbar_extents
 from spinefuse.models.scoring import ScoringConfig
 from spinefuse.report import report_dict, report_markdown
 from spinefuse.signals.quality import SignalCheckConfig, check_signal
@@ -63,8 +63,8 @@ def test_three_methods_scored_against_the_labels(labelled_session: Path, tiny_bu
 def test_levels_are_decoded_in_order_and_low_confidence_ones_abstained(
     labelled_session: Path, tiny_bundle: Path
 ) -> None:
-    from spinefuse.evaluate.levels import LEVELS
     from spinefuse.fusion.localiser import LocaliseConfig
+    from spinefuse.levels.scheme import LEVELS
     from spinefuse.report.document import report_dict
     from spinefuse.report.markdown import report_markdown
 

@@ -16,7 +16,7 @@ import pytest
 import spinefuse
 from spinefuse.config import Config
 from spinefuse.errors import ConfigError
-from spinefuse.evaluate.decode import DecodeConfig
+from spinefuse.fusion.decode import DecodeConfig
 from spinefuse.fusion.localiser import LocaliseConfig
 from spinefuse.reproduce import ReproduceConfig
 from spinefuse.signals.force import ForceFilterConfig

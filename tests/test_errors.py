@@ -10,7 +10,7 @@ import pytest
 
 import spinefuse
 from spinefuse.errors import InputError, SpinefuseError
-from spinefuse.evaluate.segments import frame_accuracy
+from spinefuse.levels.segments import frame_accuracy
 from spinefuse.sim.display import DisplayConfig
 
 PACKAGE = Path(spinefuse.__file__).parent

@@ -6,9 +6,9 @@ import ast
 from pathlib import Path
 
 from spinefuse import notice
-from spinefuse.evaluate.unseen import SIMULATED_NOTICE
 from spinefuse.figures.result import sim_prefix
 from spinefuse.report.content import SIMULATED_BANNER
+from spinefuse.studies.unseen import SIMULATED_NOTICE
 
 ROOT = Path(__file__).resolve().parents[1]
 

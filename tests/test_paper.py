@@ -11,15 +11,16 @@ from typing import Any
 import pytest
 
 from spinefuse import paper, protocol
-from spinefuse.evaluate.levels import CORRECT_IOU, PAPER_TABLE_IV
+from spinefuse.evaluate.levels import PAPER_TABLE_IV
 from spinefuse.facet.evaluate import CLINICAL_THRESHOLD_MM, PAPER_FACETS
 from spinefuse.figures import figure_facet_errors, table_facets, table_ii, table_iii, table_iv_result
 from spinefuse.figures.force import ForceFigureConfig
+from spinefuse.levels.scheme import CORRECT_IOU
 from spinefuse.reproduce import ReproduceConfig
 from spinefuse.signals.force import ForceFilterConfig
 from spinefuse.signals.ultrasound import UltrasoundFilterConfig
 from spinefuse.sim.cohort import PAPER_SPLITS, CohortSpec
-from spinefuse.train.cnn_study import PAPER_FOLDS, table_ii_markdown, table_iii_markdown
+from spinefuse.studies.cnn import PAPER_FOLDS, table_ii_markdown, table_iii_markdown
 
 README = Path(__file__).resolve().parents[1] / "README.md"
 
@@ -106,7 +107,7 @@ def test_table_ii_and_iii_print_the_paper_module_numbers() -> None:
 
 
 def test_cnn_study_tables_and_json_use_the_paper_module() -> None:
-    from spinefuse.train.cnn_study import StudyResult
+    from spinefuse.studies.cnn import StudyResult
 
     result = StudyResult(folds={"densenet121": {"random": [0.5, 0.7]}})
     md = table_ii_markdown(result, 2)

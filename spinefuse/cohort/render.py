@@ -19,8 +19,8 @@ from datetime import UTC, datetime
 from pathlib import Path
 from typing import NamedTuple
 
-from ..evaluate.levels import METHOD_NAMES
 from ..fsutil import write_folder
+from ..levels.scheme import METHOD_NAMES
 from ..notice import SIMULATED, SIMULATOR
 from ..protocol import BMI_THRESHOLD, HIGH_SETPOINT_N, LOW_SETPOINT_N
 from ..table import Table, html_table, markdown_table

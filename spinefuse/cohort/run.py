@@ -36,15 +36,15 @@ from multiprocessing import get_context
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, Literal
 
-from ..analyze import Analysis, AnalyzeOptions, analyze_session
+from ..analyze import AnalyzeOptions, analyze_session
 from ..errors import ConfigError, DocumentError, SpinefuseError
 from ..fsutil import json_text, read_json, write_json, write_new_file
 from ..fusion.bundle import ModelBundle, load_bundle
 from ..io.fingerprint import input_sha256
+from ..io.manifest import Manifest, read_manifest
 from ..models.scoring import reuse_runners, reusing_runners, torch_threads
-from ..progress import SessionProgress
 from ..report import FIGURE_MODULES, json_ready, write_report
-from ..train.data import Manifest, read_manifest
+from ..results import Analysis
 from ..versions import software_versions
 from .cache import (
     RESULT_FILE,
@@ -155,6 +155,10 @@ class SessionOutcome:
             "simulated": self.simulated,
             "seconds": round(self.seconds, 3),
         }
+
+
+SessionProgress = Callable[[SessionOutcome, int, int], None]
+"""``progress(outcome, done, total)``: called as each session of a cohort run finishes."""
 
 
 @dataclass(frozen=True)

@@ -20,7 +20,8 @@ import numpy.typing as npt
 from ..checks import check_option
 from ..errors import ConfigError, SignalError
 from ..io import Labels, OpenOptions, Session, open_session
-from ..models.scoring import FrameModel, FrameScores, ScoringConfig, load_frame_model, score_frames
+from ..models.frame_model import FrameModel
+from ..models.scoring import FrameScores, ScoringConfig, load_frame_model, score_frames
 from ..progress import CountProgress
 from ..signals.grid import fit_spine_axis, position_along_mm
 from .evaluate import (

@@ -31,15 +31,16 @@ import numpy.typing as npt
 from ..errors import ConfigError
 from ..fsutil import write_atomic
 from ..io import Labels, Session, open_session
+from ..io.manifest import ManifestSession, read_manifest
 from ..models.checkpoint import load_state, save_tensors
 from ..models.frames import Preprocessing
 from ..models.scoring import ScoringConfig, load_frame_model
 from ..notice import data_description
 from ..progress import CountProgress, StageProgress
+from ..studies.cnn import MODE_TITLES, _split_names, confusion_table
 from ..table import Table, markdown_table
 from ..train.cnn import CNNTrainConfig, RunResult, evaluate_checkpoint, train_model
-from ..train.cnn_study import MODE_TITLES, _split_names, confusion_table
-from ..train.data import FrameSet, ManifestSession, balanced, read_manifest, resize_frames
+from ..train.data import FrameSet, balanced, resize_frames
 from .evaluate import (
     CLINICAL_THRESHOLD_MM,
     DEFAULT_MIN_SEPARATION_MM,

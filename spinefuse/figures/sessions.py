@@ -5,7 +5,7 @@ ones for those sessions.
 Cases are chosen by the conditions recorded in the session metadata (`extra.corruptions` of simulated
 sessions): noisy US = lowest bone visibility / coupling and most device noise; noisy force = most
 subject-motion events and muscularity; good = the least of both. Every caption says which were chosen and
-why (`train.fusion_study.describe_conditions`)."""
+why (`studies.fusion.describe_conditions`)."""
 
 from __future__ import annotations
 
@@ -17,7 +17,7 @@ import numpy as np
 from ..errors import DocumentError
 from ..fsutil import read_json
 from ..log import logger
-from ..train.fusion_study import describe_conditions
+from ..studies.fusion import describe_conditions
 from .result import FigureResult, sim_prefix
 from .style import LEVEL_COLOURS, METHOD_COLOURS, SIGNAL_COLOURS, mark_simulated, new_figure
 

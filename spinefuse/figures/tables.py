@@ -10,11 +10,12 @@ from typing import Any
 
 import numpy as np
 
-from ..evaluate.levels import METHOD_NAMES, scores_from_dict, table_iv
+from ..evaluate.levels import scores_from_dict, table_iv
 from ..facet.evaluate import PAPER_FACETS, FacetTable
+from ..levels.scheme import METHOD_NAMES
 from ..paper import FACETS, TABLE_II, TABLE_III
+from ..studies.cnn import MODE_TITLES, confusion_table
 from ..table import Table, markdown_table
-from ..train.cnn_study import MODE_TITLES, confusion_table
 from .result import FigureResult, sim_prefix
 
 

@@ -51,7 +51,7 @@ from .ranges import TrainedRanges
 from .sequence import VARIANTS, Variant
 
 if TYPE_CHECKING:
-    from ..models.scoring import FrameModel
+    from ..models.frame_model import FrameModel
 
 BUNDLE_FILE = "bundle.json"
 BUNDLE_KIND = "spinefuse-model-bundle"

@@ -1,11 +1,11 @@
 """Running a trained level localiser (MS-TCN) on a sequence: classes, per-level confidence, reliance.
 
-Classes: the network's per-sample probabilities decoded under the anatomical order (`evaluate.decode`:
+Classes: the network's per-sample probabilities decoded under the anatomical order (`fusion.decode`:
 each level at most once, L5 → L1, with the level and gap durations learned from the training labels and
 stored in the sidecar); the raw per-sample argmax is kept beside them (`Localisation.raw_classes`).
 Per-level confidence: the mean calibrated probability of the level's class over its decoded run (last
 stage; calibrated: the logits divided by the temperature fitted on the validation sequences at training
-time, `evaluate.calibration`; T = 1 for a sidecar without one). A level whose confidence is below
+time, `fusion.calibration`; T = 1 for a sidecar without one). A level whose confidence is below
 `LocaliseConfig.abstain_below` is abstained: kept with its extent and confidence, flagged, not found.
 Reliance (fusion only): each input channel is removed in turn (set to 0 and masked, exactly how a missing
 signal enters the network) and the drop in the probability of the predicted class is measured per sample;
@@ -24,11 +24,11 @@ import numpy.typing as npt
 
 from ..checks import check_option
 from ..errors import ConfigError
-from ..evaluate.calibration import softmax
-from ..evaluate.decode import DecodeConfig, Durations, decode_levels
-from ..evaluate.levels import LEVEL_CLASSES, N_CLASSES, PredictedLevel, predicted_levels
+from ..levels.scheme import LEVEL_CLASSES, N_CLASSES, PredictedLevel, predicted_levels
 from ..models.checkpoint import LocaliserSidecar, load_state, sidecar_of
 from ..models.mstcn_numpy import MSTCNConfig, NumpyMSTCN
+from .calibration import softmax
+from .decode import DecodeConfig, Durations, decode_levels
 from .designs import DESIGNS, PAPER_DESIGN, DesignName
 from .sequence import CHANNEL_NAMES, CHANNELS, VARIANTS, Sequence1D, Variant, network_inputs
 
@@ -42,7 +42,7 @@ class LocaliseConfig:
     """How a localiser's probabilities become levels."""
 
     constrained: bool = True
-    """Decode under the anatomical order (`evaluate.decode`); False: the raw per-sample argmax."""
+    """Decode under the anatomical order (`fusion.decode`); False: the raw per-sample argmax."""
     decode: DecodeConfig = field(default_factory=DecodeConfig)
     calibrated: bool = True
     """Apply the temperature stored in the sidecar (T = 1 when it has none)."""
@@ -131,7 +131,7 @@ class Localiser:
     @property
     def durations(self) -> Durations:
         """Level and gap lengths learned from the training labels (sidecar `durations`), else the
-        documented `evaluate.decode.DEFAULT_DURATIONS`."""
+        documented `fusion.decode.DEFAULT_DURATIONS`."""
         durations = self.sidecar.durations
         return Durations.from_dict(None if durations is None else dict(durations))
 

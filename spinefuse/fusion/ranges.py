@@ -26,8 +26,8 @@ from typing import Any
 import numpy as np
 
 from ..errors import ConfigError, SchemaError, SignalError
-from ..evaluate.levels import lumbar_extents
 from ..io import Labels, Session, open_session
+from ..levels.scheme import lumbar_extents
 from ..signals.grid import fit_spine_axis, position_along_mm
 from ..signals.ultrasound import cruise_speed_mm_s
 

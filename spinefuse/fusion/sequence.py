@@ -12,8 +12,8 @@ from typing import TYPE_CHECKING, Any, Literal
 import numpy as np
 import numpy.typing as npt
 
-from ..evaluate.levels import labels_to_classes
 from ..io import Labels
+from ..levels.scheme import labels_to_classes
 
 if TYPE_CHECKING:
     from ..signals.session import SessionSignals
@@ -90,7 +90,7 @@ def probabilities(
 ) -> npt.NDArray[np.float64]:
     """Class probabilities C×T of the last stage of the torch network `model`: softmax of the logits
     divided by `temperature`."""
-    from ..evaluate.calibration import softmax
+    from .calibration import softmax
 
     return softmax(logits(model, seq, variant), temperature)
 

@@ -34,13 +34,13 @@ import numpy.typing as npt
 
 from ..config import Config
 from ..errors import ConfigError, SignalError
-from ..evaluate.calibration import softmax
-from ..evaluate.levels import LEVELS
 from ..io import Session
+from ..levels.scheme import LEVELS
 from ..log import logger
 from ..signals.grid import position_along_mm
 from ..signals.session import SessionSignals
 from .bundle import ModelBundle
+from .calibration import softmax
 from .localiser import LocaliseConfig, Localiser, localisation_of
 from .sequence import Sequence1D, Variant, network_inputs, signals_sequence
 

@@ -183,7 +183,8 @@ def open_workspace(
     carried = _carried(session, target, notes)
     prediction: list[Extent] | None = None
     if bundle is not None and not (target.is_file() or draft_path(target).is_file() or carried):
-        from ..analyze import analyze_session, by_trust
+        from ..analyze import analyze_session
+        from ..results import by_trust
 
         analysis = analyze_session(recording, bundle, open_options=options, fmt=fmt)
         signals = analysis.signals

@@ -47,7 +47,7 @@ from .checkpoint import file_sha256
 from .frames import ARCHITECTURES, Preprocessing
 
 if TYPE_CHECKING:
-    from .scoring import FrameModel
+    from .frame_model import FrameModel
 
 Float32Array = npt.NDArray[np.float32]
 Precision = Literal["fp32", "int8"]

@@ -210,7 +210,7 @@ class LocaliserSidecar(_Sidecar):
     signals: Mapping[str, Any] | None = None
     """`signals.settings.SignalSettings.to_dict()` of its training; None: not recorded."""
     durations: Mapping[str, Any] | None = None
-    """`evaluate.decode.Durations.to_dict()` learned from the training labels; None: not recorded."""
+    """`fusion.decode.Durations.to_dict()` learned from the training labels; None: not recorded."""
     class_priors: tuple[float, ...] | None = None
     calibration: Calibration | None = None
     training: Mapping[str, Any] = field(default_factory=dict)

@@ -20,12 +20,12 @@ import os
 import queue
 import sys
 import threading
-from collections.abc import Callable, Iterator
+from collections.abc import Iterator
 from contextlib import contextmanager, suppress
 from dataclasses import asdict, dataclass, field, replace
 from functools import cache
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 import numpy as np
 import numpy.typing as npt
@@ -49,17 +49,14 @@ from .backends import (
     select_backend,
 )
 from .checkpoint import FrameSidecar, file_sha256, load_state, sidecar_of
+from .frame_model import VERTEBRA, FrameModel
 from .frames import Preprocessing, architecture, build_frame_model
-
-if TYPE_CHECKING:
-    pass
 
 Int64Array = npt.NDArray[np.int64]
 FloatArray = npt.NDArray[np.float64]
 
 DEFAULT_STRIDE = 3
 """Score every 3rd frame by default (see the module docstring for why)."""
-VERTEBRA = "vertebra"
 _PICKLE_SUFFIXES = (".pt", ".pth", ".ckpt", ".pkl", ".pickle", ".bin", ".tar")
 
 
@@ -118,65 +115,6 @@ class ScoringConfig:
         doc = asdict(self)
         doc["input_size"] = list(self.input_size) if self.input_size else None
         return doc
-
-
-@dataclass(frozen=True)
-class FrameModel:
-    """A frame classifier ready to score: the network (eval mode) and what travels with its weights.
-
-    The module is treated as read-only: `score_frames` caches an optimised copy per device and setting.
-    """
-
-    module: Any
-    """The `torch.nn.Module`, in eval mode, on the CPU; None when `load_frame_model` deferred building it
-    (an ONNX export of these weights is cached): `network()` builds it on first use."""
-    preprocessing: Preprocessing
-    architecture: str
-    classes: tuple[str, ...]
-    sidecar: FrameSidecar
-    weights_sha256: str
-    path: Path | None = None
-    positive_class: str = VERTEBRA
-    """The class whose probability `score_frames` returns ('vertebra'; 'facet' for the facet classifier)."""
-    _prepared: dict[tuple[str, bool], Any] = field(default_factory=dict, repr=False, compare=False)
-    loader: Callable[[], Any] | None = field(default=None, repr=False, compare=False)
-    """Builds the module when `module` is None (set by `load_frame_model`)."""
-    int8_model: Path | None = field(default=None, compare=False)
-    """An int8 ONNX model of these weights (a bundle's `frame_cnn.int8.onnx`, `spinefuse train quantize`)
-    that `precision='int8'` runs when its sidecar matches (`backends.check_int8_model`); None: none."""
-
-    def network(self) -> Any:
-        """The torch module: `module`, or built by `loader` on first use (then kept)."""
-        if self.module is not None:
-            return self.module
-        key = ("module", False)
-        if key not in self._prepared:
-            if self.loader is None:
-                raise ConfigError(f"frame model {self.architecture}: no module and nothing to build it from")
-            self._prepared[key] = self.loader()
-        return self._prepared[key]
-
-    @property
-    def vertebra_index(self) -> int:
-        """Index of the 'vertebra' class in the network output."""
-        return self.classes.index(VERTEBRA)
-
-    @property
-    def positive_index(self) -> int:
-        """Index of `positive_class` in the network output (the column `score_frames` returns)."""
-        return self.classes.index(self.positive_class)
-
-    def describe(self) -> dict[str, Any]:
-        """A JSON-ready record for reports (no weights)."""
-        return {
-            "architecture": self.architecture,
-            "classes": list(self.classes),
-            "preprocessing": self.preprocessing.to_dict(),
-            "weights_sha256": self.weights_sha256,
-            "path": str(self.path) if self.path else None,
-            "positive_class": self.positive_class,
-            "int8_model": str(self.int8_model) if self.int8_model else None,
-        }
 
 
 @dataclass(frozen=True)

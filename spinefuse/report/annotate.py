@@ -33,13 +33,13 @@ import numpy.typing as npt
 
 from .. import __version__
 from ..errors import ConfigError
-from ..evaluate.levels import CLASS_NAMES
 from ..io.copy import copy_records, copy_writer
+from ..levels.scheme import CLASS_NAMES
 from ..signals.grid import position_along_mm
 
 if TYPE_CHECKING:
-    from ..analyze import Analysis, MethodResult
     from ..io import Session
+    from ..results import Analysis, MethodResult
 
 ANNOTATIONS_TOPIC = "/spinefuse/annotations"
 SCAN_TOPIC = "/spinefuse/scan"

@@ -10,14 +10,15 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any
 
-from ..evaluate.levels import CORRECT_IOU, LEVELS, table_iv
+from ..evaluate.levels import table_iv
 from ..fusion.localiser import RELIANCE_MIN_DROP
+from ..levels.scheme import CORRECT_IOU, LEVELS
 from ..notice import SESSION_BANNER
 from ..table import Table
 from .document import session_name
 
 if TYPE_CHECKING:
-    from ..analyze import Analysis, LevelResult, MethodResult
+    from ..results import Analysis, LevelResult, MethodResult
 
 
 @dataclass(frozen=True)

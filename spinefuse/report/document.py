@@ -18,11 +18,12 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from ..evaluate.levels import CLASS_NAMES, LEVELS, LevelScore
+from ..evaluate.levels import LevelScore
 from ..fusion.sequence import CHANNEL_NAMES, CHANNELS
+from ..levels.scheme import CLASS_NAMES, LEVELS
 
 if TYPE_CHECKING:
-    from ..analyze import Analysis, LevelResult, MethodResult
+    from ..results import Analysis, LevelResult, MethodResult
 
 REPORT_VERSION = 1
 LEVELS_COLUMNS: tuple[str, ...] = (

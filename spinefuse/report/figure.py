@@ -14,9 +14,9 @@ from __future__ import annotations
 import io
 from typing import TYPE_CHECKING, Any
 
-from ..evaluate.levels import LEVEL_CLASSES, cell_edges_mm, lumbar_extents
-from ..evaluate.segments import segments_from_classes
 from ..imports import wait_for_imports
+from ..levels.scheme import LEVEL_CLASSES, cell_edges_mm, lumbar_extents
+from ..levels.segments import segments_from_classes
 from ..notice import simulated_title
 from .colours import LEVEL_COLOURS, SIGNAL_COLOURS
 from .document import session_name
@@ -24,7 +24,7 @@ from .document import session_name
 if TYPE_CHECKING:
     from matplotlib.figure import Figure
 
-    from ..analyze import Analysis, MethodResult
+    from ..results import Analysis, MethodResult
 
 _LEVEL_OF_CLASS = {cls: name for name, cls in LEVEL_CLASSES.items()}
 PNG_DPI = 120

@@ -14,7 +14,7 @@ from .content import Banner, Block, Bullets, Heading, Image, Paragraph, report_b
 from .document import session_name
 
 if TYPE_CHECKING:
-    from ..analyze import Analysis
+    from ..results import Analysis
 
 CSS = """
 body { font-family: system-ui, sans-serif; max-width: 75rem; margin: 2rem auto; padding: 0 1rem;

@@ -9,7 +9,7 @@ from .content import NOT_PREDICTED, Banner, Block, Bullets, Heading, Image, Para
 from .content import report_blocks as report_blocks
 
 if TYPE_CHECKING:
-    from ..analyze import Analysis
+    from ..results import Analysis
 
 _SPECIAL = str.maketrans({c: "\\" + c for c in "\\`*_<>|"})
 

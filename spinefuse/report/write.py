@@ -19,7 +19,7 @@ from .html import report_html
 from .markdown import report_markdown
 
 if TYPE_CHECKING:
-    from ..analyze import Analysis
+    from ..results import Analysis
 
 
 class ReportFiles(NamedTuple):

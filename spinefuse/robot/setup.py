@@ -20,7 +20,7 @@ import numpy.typing as npt
 
 from ..config import Config
 from ..errors import ConfigError
-from ..evaluate.levels import LEVELS
+from ..levels.scheme import LEVELS
 from ..protocol import OPTIMAL_SPEED_MM_S
 from ..sim.anatomy import check_bmi, sample_subject
 from .backend import RobotBackend

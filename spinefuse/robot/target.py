@@ -50,8 +50,9 @@ def capture_at_level(
     """Scan, locate `level` (e.g. 'L3') with the bundle's models, sweep there. Raises `SignalError` when no
     method found the level (the robot does not move to a guess; an abstained level is not found); the scan
     file is kept in that case."""
-    from ..analyze import analyze_session, by_trust
+    from ..analyze import analyze_session
     from ..fusion.bundle import load_bundle
+    from ..results import by_trust
 
     bundle = load_bundle(bundle_dir)  # before the robot moves: a missing bundle stops nothing mid-way
     driver = as_driver(backend, limits)

@@ -644,19 +644,6 @@ def session_force_convention(
     )
 
 
-def inspect_force_convention(
-    session: Session, convention: ConventionChoice = "auto"
-) -> ConventionDecision | str:
-    """`session_force_convention` with the default signal settings' force filter, or why it cannot be
-    decided (no pose or wrench, too little force) as a sentence."""
-    from .settings import SignalSettings
-
-    try:
-        return session_force_convention(session, SignalSettings().force, convention=convention)
-    except SignalError as exc:
-        return str(exc)
-
-
 def force_signal(
     session: Session,
     grid: SpatialGrid | None = None,

@@ -48,16 +48,13 @@ than 5 % of its scale between vertebrae and gaps, and the CNN does not tell them
 from __future__ import annotations
 
 from dataclasses import asdict, dataclass
-from typing import TYPE_CHECKING, Any, ClassVar, Literal
+from typing import Any, ClassVar, Literal
 
 import numpy as np
 import numpy.typing as npt
 
 from ..checks import check_option
 from ..errors import ConfigError
-
-if TYPE_CHECKING:
-    from .session import SessionSignals
 
 FloatArray = npt.NDArray[np.float64]
 Modality = Literal["force", "us"]
@@ -292,20 +289,6 @@ def check_signal(
     return SignalQuality(
         modality, not short, fraction, peak, period, contrast, len(x), length_mm, thresholds, reason
     )
-
-
-def check_signals(
-    signals: SessionSignals, config: SignalCheckConfig | None = None
-) -> dict[str, SignalQuality]:
-    """The check of every signal the session has ('force', 'us'); a missing signal has no entry."""
-    config = config or SignalCheckConfig()
-    step = signals.grid.step_mm
-    out: dict[str, SignalQuality] = {}
-    if signals.force is not None:
-        out["force"] = check_signal(signals.force.values, step, "force", config, signals.force.valid)
-    if signals.us is not None:
-        out["us"] = check_signal(signals.us.values, step, "us", config, signals.us.valid)
-    return out
 
 
 def dominant_period(quality: dict[str, SignalQuality]) -> tuple[float, str] | None:

@@ -13,15 +13,17 @@ from typing import TYPE_CHECKING
 from ..errors import SignalError
 from ..io.session import Session
 from ..progress import CountProgress
-from .convention import ConventionChoice
-from .force import ForceSignal, force_signal
+from .convention import ConventionChoice, ConventionDecision
+from .force import ForceSignal, force_signal, session_force_convention
 from .grid import SpatialGrid, SpineAxis, fit_spine_axis, make_grid, position_along_mm
+from .quality import SignalCheckConfig, SignalQuality, check_signal
 from .settings import SignalSettings
 from .ultrasound import UltrasoundSignal, session_ultrasound_signal
 
 if TYPE_CHECKING:
+    from ..models.frame_model import FrameModel
     from ..models.frame_region import FrameRegion
-    from ..models.scoring import FrameModel, FrameScores, ScoringConfig
+    from ..models.scoring import FrameScores, ScoringConfig
 
 
 @dataclass(frozen=True, eq=False)
@@ -106,3 +108,28 @@ def session_signals(
             missing["us"] = str(exc)
     timings["us_signal"] = time.perf_counter() - start
     return SessionSignals(grid, axis, force, us, settings, missing, timings, region)
+
+
+def check_signals(
+    signals: SessionSignals, config: SignalCheckConfig | None = None
+) -> dict[str, SignalQuality]:
+    """The check of every signal the session has ('force', 'us'); a missing signal has no entry."""
+    config = config or SignalCheckConfig()
+    step = signals.grid.step_mm
+    out: dict[str, SignalQuality] = {}
+    if signals.force is not None:
+        out["force"] = check_signal(signals.force.values, step, "force", config, signals.force.valid)
+    if signals.us is not None:
+        out["us"] = check_signal(signals.us.values, step, "us", config, signals.us.valid)
+    return out
+
+
+def inspect_force_convention(
+    session: Session, convention: ConventionChoice = "auto"
+) -> ConventionDecision | str:
+    """`session_force_convention` with the default signal settings' force filter, or why it cannot be
+    decided (no pose or wrench, too little force) as a sentence."""
+    try:
+        return session_force_convention(session, SignalSettings().force, convention=convention)
+    except SignalError as exc:
+        return str(exc)

@@ -64,7 +64,7 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
-from ..analyze import MethodResult, analyze_session, locate_levels
+from ..analyze import analyze_session, locate_levels
 from ..errors import ConfigError, SpinefuseError
 from ..evaluate.levels import score_levels
 from ..fsutil import swap_folder
@@ -78,6 +78,7 @@ from ..models.frame_region import session_frame_region
 from ..models.scoring import load_frame_model
 from ..notice import SIMULATED
 from ..progress import StageProgress
+from ..results import MethodResult
 from .bundle import _stage, _Stages
 from .cnn import CNNTrainConfig, evaluate_checkpoint, train_model
 from .data import FrameSet, balanced, frame_classes, resize_frames

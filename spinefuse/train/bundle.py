@@ -37,7 +37,6 @@ from typing import Any
 import numpy as np
 
 from ..errors import ConfigError
-from ..evaluate.levels import METHOD_NAMES
 from ..fsutil import swap_folder
 from ..fusion.bundle import write_bundle
 from ..fusion.designs import FusionDesign
@@ -45,12 +44,14 @@ from ..fusion.localiser import load_localiser
 from ..fusion.ranges import ranges_of_sessions
 from ..fusion.sequence import VARIANTS, Sequence1D, Variant
 from ..io import open_session
+from ..io.manifest import Manifest, ManifestSession, read_manifest
+from ..levels.scheme import METHOD_NAMES
 from ..models.scoring import load_frame_model
 from ..notice import SIMULATED
 from ..progress import StageProgress
 from ..signals.settings import SignalSettings
 from .cnn import CNNTrainConfig, check_init, evaluate_checkpoint, train_model
-from .data import Manifest, ManifestSession, balanced, load_frames, read_manifest, subject_folds
+from .data import balanced, load_frames, subject_folds
 from .default import check_bundle_target
 from .designs import DROPOUT_CHECKPOINT, choose_folder_design
 from .fusion import FusionTrainConfig, localiser_network, session_sequence, train_fusion

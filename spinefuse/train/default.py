@@ -26,7 +26,7 @@ from typing import Any, NamedTuple
 
 from .. import __version__
 from ..errors import ConfigError
-from ..evaluate.levels import METHOD_NAMES, SessionScores
+from ..evaluate.levels import SessionScores
 from ..fsutil import write_json
 from ..fusion.bundle import BUNDLE_FILE, bundle_files, write_bundle
 from ..fusion.designs import DESIGNS, FusionDesign
@@ -34,12 +34,14 @@ from ..fusion.localiser import load_localiser
 from ..fusion.ranges import ranges_of_sessions
 from ..fusion.sequence import VARIANTS, Sequence1D, Variant
 from ..io import open_session
+from ..io.manifest import ManifestSession, read_manifest
+from ..levels.scheme import METHOD_NAMES
 from ..models.scoring import load_frame_model
 from ..notice import SIMULATED, SIMULATOR
 from ..progress import StageProgress
 from ..signals.settings import SignalSettings
 from .cnn import CNNTrainConfig, evaluate_checkpoint, train_model
-from .data import ManifestSession, balanced, load_frames, read_manifest
+from .data import balanced, load_frames
 from .designs import DROPOUT_CHECKPOINT, choose_folder_design
 from .fusion import FusionTrainConfig, session_sequence, train_fusion
 from .heldout import (

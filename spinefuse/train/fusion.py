@@ -7,8 +7,8 @@ Recipe (the paper's): Adam lr 5e-4, batch 1, 110 epochs, the MS-TCN loss; the ep
 validation sequences only (most correctly classified levels, then lowest loss).
 
 The sidecar also carries what decoding and calibration need at analysis time (`fusion.localiser`): the
-level and gap durations and the class frequencies of the training labels (`evaluate.decode`), and the
-temperature of the chosen epoch's logits fitted on the validation sequences (`evaluate.calibration`;
+level and gap durations and the class frequencies of the training labels (`fusion.decode`), and the
+temperature of the chosen epoch's logits fitted on the validation sequences (`fusion.calibration`;
 the validation sequences are the held-out sessions of training; the test sessions stay untouched).
 """
 
@@ -23,9 +23,9 @@ import numpy as np
 
 from ..config import Config
 from ..errors import ConfigError
-from ..evaluate.calibration import fit_temperature
-from ..evaluate.decode import class_priors, learn_durations
-from ..evaluate.levels import N_CLASSES, score_levels
+from ..evaluate.levels import score_levels
+from ..fusion.calibration import fit_temperature
+from ..fusion.decode import class_priors, learn_durations
 from ..fusion.sequence import (
     CHANNELS,
     VARIANTS,
@@ -36,6 +36,7 @@ from ..fusion.sequence import (
     predict,
     tensors,
 )
+from ..levels.scheme import N_CLASSES
 from ..models.checkpoint import save_checkpoint
 from ..models.mstcn import MSTCN, MSTCNConfig, mstcn_loss
 from ..progress import CountProgress
@@ -240,7 +241,7 @@ def corrupt_input(seq: Sequence1D, rng: np.random.Generator) -> Sequence1D:
 def calibrate(model: Any, val: Sequence[Sequence1D], variant: Variant) -> dict[str, Any]:
     """Temperature scaling of the last stage's logits on the labelled valid samples of `val`, with the mean
     negative log-likelihood before (T = 1) and after."""
-    from ..evaluate.calibration import softmax
+    from ..fusion.calibration import softmax
 
     z = np.concatenate([logits(model, s, variant)[:, s.valid & (s.classes >= 0)] for s in val], axis=1)
     y = np.concatenate([s.classes[s.valid & (s.classes >= 0)] for s in val])

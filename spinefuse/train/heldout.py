@@ -18,7 +18,7 @@ from typing import Any, NamedTuple
 
 import numpy as np
 
-from ..analyze import Analysis, AnalyzeOptions, MethodResult, analyze_session, locate_levels
+from ..analyze import AnalyzeOptions, analyze_session, locate_levels
 from ..errors import ConfigError
 from ..evaluate.levels import SessionScores, missed_scores
 from ..fusion.bundle import BundleDocument, ModelBundle, TrainingRecord
@@ -28,6 +28,7 @@ from ..fusion.sequence import Variant
 from ..io import Labels, open_session
 from ..models.scoring import load_frame_model
 from ..progress import StageProgress
+from ..results import Analysis, MethodResult
 from ..signals.settings import SignalSettings
 
 PIPELINE_OPTIONS = AnalyzeOptions(reliance=False)

@@ -42,7 +42,8 @@ from ..io.fingerprint import input_sha256
 from ..io.session import FrameStream, Labels, Session
 from ..log import logger
 from ..models import SHIPPED_BUNDLE
-from ..models.scoring import DEFAULT_STRIDE, FrameModel, ScoringConfig, load_frame_model, score_frames
+from ..models.frame_model import FrameModel
+from ..models.scoring import DEFAULT_STRIDE, ScoringConfig, load_frame_model, score_frames
 from ..progress import StageProgress
 from ..schema import require_valid
 from ..versions import software_versions
@@ -359,11 +360,11 @@ def measure_int8_cost(
     import time
 
     from ..analyze import locate_levels
-    from ..evaluate.levels import lumbar_extents
+    from ..levels.scheme import lumbar_extents
     from ..models.backends import PRECISIONS
     from ..models.scoring import _strided_indices
-    from ..signals.quality import SignalCheckConfig, check_signals
-    from ..signals.session import session_signals
+    from ..signals.quality import SignalCheckConfig
+    from ..signals.session import check_signals, session_signals
 
     config = config or QuantizeConfig()
     loaded = load_bundle(bundle)

@@ -2,7 +2,7 @@
 
 `evaluate_localiser` runs `fusion.localiser.localise` on each test sequence and scores both the decoded
 levels and the raw per-sample argmax (`evaluate.levels.score_session`). It also gathers what calibration
-is judged by (`evaluate.calibration`, 15 equal-width bins), before (T = 1) and after temperature scaling:
+is judged by (`fusion.calibration`, 15 equal-width bins), before (T = 1) and after temperature scaling:
 
 - per sample: confidence = the largest class probability, correct = its class is the labelled one
   (labelled valid samples only; the argmax does not depend on T);
@@ -24,10 +24,11 @@ import numpy as np
 import numpy.typing as npt
 
 from ..errors import InputError
-from ..evaluate.calibration import ReliabilityBins, reliability_bins
-from ..evaluate.levels import CORRECT_IOU, LEVEL_CLASSES, SessionScores, score_session
+from ..evaluate.levels import SessionScores, score_session
+from ..fusion.calibration import ReliabilityBins, reliability_bins
 from ..fusion.localiser import LocaliseConfig, Localiser, localise
 from ..fusion.sequence import Sequence1D
+from ..levels.scheme import CORRECT_IOU, LEVEL_CLASSES
 from ..notice import SIMULATED
 
 if TYPE_CHECKING:

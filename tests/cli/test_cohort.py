@@ -8,8 +8,8 @@ from pathlib import Path
 import pytest
 from typer.testing import CliRunner
 
+from spinefuse.io.manifest import read_manifest
 from spinefuse.sim.cohort import CohortSpec, simulate_cohort
-from spinefuse.train.data import read_manifest
 from spinefuse_cli.main import app
 
 runner = CliRunner()

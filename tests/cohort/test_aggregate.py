@@ -15,7 +15,8 @@ from spinefuse.cohort import group_rows, load_results, write_cohort_report
 from spinefuse.cohort.aggregate import bmi_group
 from spinefuse.cohort.render import REPORT_FILES
 from spinefuse.cohort.run import RUN_KIND
-from spinefuse.evaluate.levels import LEVELS, LevelScore, SessionScores
+from spinefuse.evaluate.levels import LevelScore, SessionScores
+from spinefuse.levels.scheme import LEVELS
 
 
 def _scores(correct: list[bool], distances: list[float | None]) -> dict[str, Any]:

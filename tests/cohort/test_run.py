@@ -17,7 +17,7 @@ from spinefuse.analyze import AnalyzeOptions
 from spinefuse.cohort import load_results, run_cohort, session_dir
 from spinefuse.cohort.run import select_tasks
 from spinefuse.errors import ConfigError
-from spinefuse.train.data import read_manifest
+from spinefuse.io.manifest import read_manifest
 
 
 def _result(out: Path, session_id: str) -> dict[str, object]:

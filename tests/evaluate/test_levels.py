@@ -9,23 +9,26 @@ import pytest
 
 from spinefuse.errors import SchemaError
 from spinefuse.evaluate import (
-    BACKGROUND,
-    GAP,
-    LEVEL_CLASSES,
-    N_CLASSES,
     PAPER_TABLE_IV,
     LevelScore,
     SessionScores,
-    classes_to_labels,
     extra_levels,
-    labels_to_classes,
-    predicted_levels,
     score_levels,
     score_session,
     table_iv,
 )
-from spinefuse.evaluate.levels import abstained_scores, cell_edges_mm, scores_from_dict
+from spinefuse.evaluate.levels import abstained_scores, scores_from_dict
 from spinefuse.io.session import Labels, LevelSegment
+from spinefuse.levels.scheme import (
+    BACKGROUND,
+    GAP,
+    LEVEL_CLASSES,
+    N_CLASSES,
+    cell_edges_mm,
+    classes_to_labels,
+    labels_to_classes,
+    predicted_levels,
+)
 
 
 def labels(*levels: tuple[str, float, float]) -> Labels:

@@ -13,8 +13,9 @@ import pytest
 from spinefuse.errors import ConfigError
 from spinefuse.facet import detect_facets, first_side_of, frame_positions, locate_facets
 from spinefuse.io import Session, open_session
+from spinefuse.models.frame_model import FrameModel
 from spinefuse.models.frames import Preprocessing
-from spinefuse.models.scoring import FrameModel, FrameScores, ScoringConfig
+from spinefuse.models.scoring import FrameScores, ScoringConfig
 from spinefuse.sim.anatomy import Subject, sample_subject
 from spinefuse.sim.session import SimulationConfig, _rotation
 from spinefuse.sim.sweep import SWEEP_PROTOCOL, simulate_sweep

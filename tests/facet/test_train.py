@@ -19,10 +19,10 @@ from spinefuse.facet.train import (
     train_facet,
 )
 from spinefuse.io import FacetPlane, Labels, open_session
+from spinefuse.io.manifest import read_manifest
 from spinefuse.models.checkpoint import load_state
 from spinefuse.models.scoring import load_frame_model
 from spinefuse.sim.cohort import CohortSpec, simulate_cohort
-from spinefuse.train.data import read_manifest
 
 QUICK = facet_train_config(
     quick=True, input_size=(32, 32), max_frames_per_class=100, batch_size=16, threads=1

@@ -17,10 +17,10 @@ from spinefuse.errors import ConfigError, DocumentError, SpinefuseError
 from spinefuse.io import open_session
 from spinefuse.io.session import CallableFrameSource, FrameStream, ScalarTrack
 from spinefuse.models.checkpoint import save_checkpoint
+from spinefuse.models.frame_model import FrameModel
 from spinefuse.models.frames import CLASSES, IMAGENET_MEAN, IMAGENET_STD, Preprocessing, build_frame_model
 from spinefuse.models.scoring import (
     DEFAULT_STRIDE,
-    FrameModel,
     ScoringConfig,
     load_frame_model,
     resolve_device,

@@ -12,7 +12,7 @@ from typing import NamedTuple
 import numpy as np
 import pytest
 
-from spinefuse.analyze import Analysis, AnalyzeOptions, analyze_session
+from spinefuse.analyze import AnalyzeOptions, analyze_session
 from spinefuse.fusion.bundle import ModelBundle, load_bundle, write_bundle
 from spinefuse.fusion.localiser import LocaliseConfig
 from spinefuse.fusion.sequence import VARIANTS, Variant
@@ -21,6 +21,7 @@ from spinefuse.models.checkpoint import save_checkpoint
 from spinefuse.models.frames import Preprocessing, build_frame_model
 from spinefuse.models.mstcn import MSTCNConfig
 from spinefuse.models.scoring import ScoringConfig, load_frame_model
+from spinefuse.results import Analysis
 from spinefuse.signals.quality import SignalCheckConfig
 from spinefuse.signals.settings import SignalSettings
 from spinefuse.sim.anatomy import sample_subject

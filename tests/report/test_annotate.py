@@ -12,9 +12,9 @@ from typer.testing import CliRunner
 
 from spinefuse.analyze import analyze_session
 from spinefuse.errors import ConfigError
-from spinefuse.evaluate.levels import CLASS_NAMES
 from spinefuse.fusion.bundle import load_bundle
 from spinefuse.io import open_session
+from spinefuse.levels.scheme import CLASS_NAMES
 from spinefuse.report.annotate import (
     ANNOTATIONS_TOPIC,
     EVENTS_TOPIC,

@@ -12,11 +12,11 @@ from typing import Any
 import numpy as np
 import pytest
 
-from spinefuse.analyze import Analysis
-from spinefuse.evaluate.levels import CLASS_NAMES, LEVELS, N_CLASSES
 from spinefuse.io.fingerprint import input_sha256
+from spinefuse.levels.scheme import CLASS_NAMES, LEVELS, N_CLASSES
 from spinefuse.report import json_ready, levels_csv, levels_rows, report_dict, report_json
 from spinefuse.report.document import LEVELS_COLUMNS
+from spinefuse.results import Analysis
 
 
 def _strict(text: str) -> Any:
@@ -132,6 +132,7 @@ def test_method_not_run_keeps_its_reason_in_json(no_frames: Analysis) -> None:
     assert len(doc["methods"]["force"]["classes"]) == no_frames.signals.grid.n
     fusion = doc["methods"]["fusion"]  # the force-only levels, saying why
     assert fusion["ran"] is True and fusion["fallback"] == "force" and fusion["inputs_removed"] == ["us"]
+
     def without_reliance(levels: list[dict[str, object]]) -> list[dict[str, object]]:
         return [{k: v for k, v in lv.items() if k != "reliance"} for lv in levels]
 

@@ -7,10 +7,10 @@ from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.colors import to_rgb
 from matplotlib.figure import Figure
 
-from spinefuse.analyze import Analysis
-from spinefuse.evaluate.levels import LEVEL_CLASSES, cell_edges_mm, lumbar_extents
+from spinefuse.levels.scheme import LEVEL_CLASSES, cell_edges_mm, lumbar_extents
 from spinefuse.report import figure_data, figure_png, result_figure
 from spinefuse.report.colours import LEVEL_COLOURS
+from spinefuse.results import Analysis
 
 
 def _texts(fig: Figure) -> list[str]:

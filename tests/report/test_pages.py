@@ -7,12 +7,12 @@ import re
 from dataclasses import replace
 from html.parser import HTMLParser
 
-from spinefuse.analyze import Analysis
 from spinefuse.evaluate.levels import table_iv
 from spinefuse.report import report_html, report_markdown, terminal_table
 from spinefuse.report.colours import LEVEL_COLOURS
 from spinefuse.report.content import SIMULATED_BANNER, base_mm, mm
 from spinefuse.report.markdown import md_escape
+from spinefuse.results import Analysis
 
 PNG = b"\x89PNG\r\n\x1a\nnot really a png"
 

@@ -11,7 +11,6 @@ import pytest
 
 import spinefuse.fsutil as fsutil
 import spinefuse.report.write as write_module
-from spinefuse.analyze import Analysis
 from spinefuse.errors import ConfigError
 from spinefuse.report import (
     FILE_NAMES,
@@ -22,6 +21,7 @@ from spinefuse.report import (
     report_markdown,
     write_report,
 )
+from spinefuse.results import Analysis
 
 NAMES = {"report.json", "levels.csv", "levels.png", "report.md", "report.html"}
 

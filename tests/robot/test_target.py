@@ -10,11 +10,11 @@ import numpy as np
 import pytest
 
 import spinefuse.analyze as analyze_module
-from spinefuse.analyze import LevelResult
 from spinefuse.errors import SignalError
-from spinefuse.evaluate.levels import lumbar_extents
 from spinefuse.io import open_session
 from spinefuse.io.validate import validate_recording
+from spinefuse.levels.scheme import lumbar_extents
+from spinefuse.results import LevelResult
 from spinefuse.robot.target import capture_at_level
 
 

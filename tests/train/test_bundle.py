@@ -11,10 +11,10 @@ from typer.testing import CliRunner
 from spinefuse.analyze import analyze_session
 from spinefuse.errors import ConfigError
 from spinefuse.fusion.bundle import load_bundle
+from spinefuse.io.manifest import read_manifest
 from spinefuse.sim.cohort import CohortSpec, simulate_cohort
 from spinefuse.train.bundle import BundleTrainConfig, split_subjects, train_bundle
 from spinefuse.train.cnn import CNNTrainConfig
-from spinefuse.train.data import read_manifest
 from spinefuse_cli.main import app
 
 TINY = BundleTrainConfig(

@@ -11,21 +11,13 @@ import pytest
 
 from spinefuse.errors import ConfigError
 from spinefuse.io import open_session
+from spinefuse.io.manifest import read_manifest
 from spinefuse.models.checkpoint import load_state, save_tensors
 from spinefuse.models.frames import build_frame_model
 from spinefuse.sim.cohort import CohortSpec, simulate_cohort
+from spinefuse.studies.cnn import cross_validate_fold, inner_split, run_cnn_study, study_folds
 from spinefuse.train.cnn import CNNTrainConfig, train_model
-from spinefuse.train.cnn_study import cross_validate_fold, inner_split, run_cnn_study, study_folds
-from spinefuse.train.data import (
-    GAP,
-    VERTEBRA,
-    FrameSet,
-    balanced,
-    frame_classes,
-    load_frames,
-    read_manifest,
-    subject_folds,
-)
+from spinefuse.train.data import GAP, VERTEBRA, FrameSet, balanced, frame_classes, load_frames, subject_folds
 
 TINY = CNNTrainConfig(
     mode="random",

@@ -192,9 +192,10 @@ def test_published_scores_are_what_analyze_gives(
         ), variant
         mine = distances.get(variant, [])
         assert doc["distance_mean_mm"] == (pytest.approx(sum(mine) / len(mine)) if mine else None), variant
-        assert doc["correct_levels"] + doc["abstained_levels"] + doc["wrong_levels"] + doc[
-            "missed_levels"
-        ] == doc["levels"]
+        assert (
+            doc["correct_levels"] + doc["abstained_levels"] + doc["wrong_levels"] + doc["missed_levels"]
+            == doc["levels"]
+        )
 
 
 def held_sessions(bundle_dir: Path) -> list[str]:

@@ -237,7 +237,6 @@ def test_int8_model_of_other_weights_falls_back_with_the_reason(
     assert "quantised from other weights" in line and "spinefuse train quantize" in line
 
 
-
 def test_an_int8_file_that_is_not_the_one_its_sidecar_describes_falls_back(
     quantised: tuple[Path, object], labelled_session: Path, tmp_path: Path
 ) -> None:
@@ -275,7 +274,6 @@ def test_refusals(tiny_bundle: Path, calibration: list[Path], tmp_path: Path) ->
     (bundle / "bundle.json").write_text(json.dumps(doc))
     with pytest.raises(ConfigError, match=r"bundle\.json: the bundle has no frame CNN"):
         quantize_bundle(bundle, calibration)
-
 
 
 def test_the_shipped_bundle_is_not_quantised_in_place_and_the_fallback_says_to_copy_it(

@@ -8,7 +8,7 @@ from typing import Any
 import numpy as np
 import pytest
 
-from spinefuse.evaluate.calibration import expected_calibration_error
+from spinefuse.fusion.calibration import expected_calibration_error
 from spinefuse.fusion.localiser import LocaliseConfig, Localiser
 from spinefuse.fusion.sequence import make_sequence
 from spinefuse.io import Labels, LevelSegment

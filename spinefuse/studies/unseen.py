@@ -37,25 +37,17 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any, NamedTuple
 
 from ..errors import ConfigError
+from ..evaluate.compare import CompareConfig, PairedComparison, adjust_claims, fusion_claim
+from ..evaluate.levels import LevelScore, SessionScores, TableIV, TableIVRow, missed_scores, table_iv
 from ..fsutil import CacheStamp, cached
 from ..io.session import Labels
+from ..levels.scheme import CORRECT_IOU, METHOD_NAMES
 from ..log import logger
 from ..notice import UNSEEN_STUDY_NOTICE, simulated_title
 from ..paper import SETPOINT_RULE
 from ..progress import StageProgress
-from ..provenance import Provenance, git_commit
 from ..table import Table, markdown_table
-from .compare import CompareConfig, PairedComparison, adjust_claims, fusion_claim
-from .levels import (
-    CORRECT_IOU,
-    METHOD_NAMES,
-    LevelScore,
-    SessionScores,
-    TableIV,
-    TableIVRow,
-    missed_scores,
-    table_iv,
-)
+from .provenance import Provenance, git_commit
 
 if TYPE_CHECKING:
     from ..sim.cohort import SessionPlan
@@ -178,7 +170,7 @@ def method_outcome(result: Any, labels: Labels, session: str = "") -> MethodOutc
         getattr(lv, "abstained", None) is not None for lv in reported.values()
     )
     if not reported:
-        from ..analyze import LevelResult
+        from ..results import LevelResult
 
         level_flags = "abstained" in LevelResult._fields
     levels = []
@@ -332,9 +324,7 @@ def abstention_counts(outcomes: Sequence[MethodOutcome], low_confidence: float =
     confident_wrong = [
         lv
         for lv in levels
-        if lv.score.status == "wrong"
-        and lv.confidence is not None
-        and lv.confidence >= low_confidence
+        if lv.score.status == "wrong" and lv.confidence is not None and lv.confidence >= low_confidence
     ]
     raw_correct = None
     if has_raw:
@@ -800,7 +790,7 @@ def claim_markdown(study: UnseenStudy) -> list[str]:
 
 
 def study_provenance(study: UnseenStudy, command: str) -> Provenance:
-    """The results header of the study (`spinefuse.provenance`): the command, this checkout's commit, the
+    """The results header of the study (`studies.provenance`): the command, this checkout's commit, the
     bundle and its models SHA-256."""
     return Provenance(command, git_commit(), study.bundle.root, study.bundle.models_sha256)
 
@@ -916,7 +906,7 @@ def run_unseen_study(
     from ..sim import get_family, list_families
     from ..sim.corruptions import CorruptionRates
     from ..sim.session import SimulationConfig
-    from ..train.fusion_study import describe_conditions
+    from .fusion import describe_conditions
 
     config = config or UnseenConfig()
     families = config.families or list_families()

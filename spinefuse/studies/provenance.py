@@ -72,8 +72,8 @@ def git_commit(root: Path = _ROOT) -> str:
 
 def bundle_sha256(root: str | Path) -> str:
     """The models SHA-256 of the bundle in `root` (`cohort.cache.models_sha256`)."""
-    from .cohort.cache import models_sha256
-    from .fusion.bundle import load_bundle
+    from ..cohort.cache import models_sha256
+    from ..fusion.bundle import load_bundle
 
     return models_sha256(load_bundle(root).describe())
 

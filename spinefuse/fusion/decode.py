@@ -40,7 +40,7 @@ import numpy.typing as npt
 from ..checks import check_option
 from ..errors import ConfigError, InputError
 from ..io.session import Labels
-from .levels import BACKGROUND, GAP, LEVEL_CLASSES, LEVELS, N_CLASSES, lumbar_extents
+from ..levels.scheme import BACKGROUND, GAP, LEVEL_CLASSES, LEVELS, N_CLASSES, lumbar_extents
 
 FloatArray = npt.NDArray[np.float64]
 Int64Array = npt.NDArray[np.int64]

@@ -10,7 +10,9 @@ import numpy as np
 import pytest
 
 from spinefuse.evaluate.levels import LevelScore, SessionScores
-from spinefuse.evaluate.unseen import (
+from spinefuse.io.session import Labels, LevelSegment
+from spinefuse.protocol import is_optimal
+from spinefuse.studies.unseen import (
     NA,
     BundleInfo,
     ConventionOutcome,
@@ -30,8 +32,6 @@ from spinefuse.evaluate.unseen import (
     study_markdown,
     true_convention,
 )
-from spinefuse.io.session import Labels, LevelSegment
-from spinefuse.protocol import is_optimal
 
 LABELS = Labels(
     levels=(
@@ -241,7 +241,7 @@ def test_run_end_to_end(tiny_bundle: Path, tmp_path: Path) -> None:
 
 
 def test_session_outcome_leaves_out_methods_the_bundle_lacks() -> None:
-    from spinefuse.evaluate.unseen import session_outcome
+    from spinefuse.studies.unseen import session_outcome
 
     scores = SessionScores(levels=(_score("L5", (10, 20), (10, 20), 1.0),))
     ran = SimpleNamespace(

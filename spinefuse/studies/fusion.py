@@ -24,20 +24,21 @@ import numpy.typing as npt
 
 from ..errors import ConfigError
 from ..evaluate.compare import CompareConfig, PairedComparison, adjust_claims, fusion_claim
-from ..evaluate.levels import BACKGROUND, METHOD_NAMES, N_CLASSES, SessionScores, score_session, table_iv
+from ..evaluate.levels import SessionScores, score_session, table_iv
 from ..fsutil import write_atomic
 from ..fusion.localiser import LocaliseConfig, load_localiser
 from ..io import open_session
+from ..io.manifest import ManifestSession, read_manifest
+from ..levels.scheme import BACKGROUND, METHOD_NAMES, N_CLASSES
 from ..models.scoring import load_frame_model
 from ..notice import data_description
 from ..progress import CountProgress, StageProgress
 from ..protocol import is_optimal
 from ..signals.settings import SignalSettings
 from ..table import Table, markdown_table
-from .cnn_study import _split_names
-from .data import ManifestSession, read_manifest
-from .fusion import VARIANTS, FusionTrainConfig, Sequence1D, Variant, session_sequence, train_fusion
-from .reliability import CalibrationRecord, evaluate_localiser, reliability_figure
+from ..train.fusion import VARIANTS, FusionTrainConfig, Sequence1D, Variant, session_sequence, train_fusion
+from ..train.reliability import CalibrationRecord, evaluate_localiser, reliability_figure
+from .cnn import _split_names
 
 Int64Array = npt.NDArray[np.int64]
 PRIOR = "position prior"
@@ -397,7 +398,7 @@ def write_fusion_study(study: FusionStudy, out: Path, base: FusionTrainConfig, s
     correct = study.correct_by_seed()
     raw_correct = study.correct_by_seed(raw=True)
     lines.append(
-        "Levels are decoded under the anatomical order (L5 → L1, each once; `evaluate.decode`); "
+        "Levels are decoded under the anatomical order (L5 → L1, each once; `fusion.decode`); "
         "'raw argmax' rows score the network's per-sample argmax instead. "
         f"Localisation settings: {study.levels.to_dict()}.\n"
     )

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from spinefuse.evaluate.calibration import (
+from spinefuse.fusion.calibration import (
     expected_calibration_error,
     fit_temperature,
     reliability_bins,

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from spinefuse.errors import ConfigError
-from spinefuse.evaluate.decode import (
+from spinefuse.fusion.decode import (
     CHAIN,
     CHAIN_NAMES,
     DEFAULT_DURATIONS,
@@ -17,9 +17,9 @@ from spinefuse.evaluate.decode import (
     decode_levels,
     learn_durations,
 )
-from spinefuse.evaluate.levels import BACKGROUND, GAP, predicted_levels
-from spinefuse.evaluate.segments import Segment, segments_from_classes
 from spinefuse.io import Labels, LevelSegment
+from spinefuse.levels.scheme import BACKGROUND, GAP, predicted_levels
+from spinefuse.levels.segments import Segment, segments_from_classes
 
 L5, L4, L3, L2, L1 = 1, 2, 3, 4, 5
 SHORT = Durations(LengthStats(8.0, 10.0, 1), LengthStats(8.0, 10.0, 1), "test")

@@ -9,7 +9,7 @@ from pathlib import Path
 import pytest
 
 from spinefuse.models import SHIPPED_BUNDLE
-from spinefuse.provenance import (
+from spinefuse.studies.provenance import (
     Provenance,
     bundle_sha256,
     git_commit,

@@ -23,13 +23,14 @@ import numpy as np
 from ..checks import check_options
 from ..errors import ConfigError
 from ..fsutil import write_atomic
+from ..io.manifest import read_manifest
 from ..models.frames import TRAINING_MODES, TrainingMode, architecture
 from ..notice import data_description
 from ..paper import CV_FOLDS, TABLE_II, TABLE_III, table_ii_dict
 from ..progress import CountProgress, StageProgress
 from ..table import Table, markdown_table
-from .cnn import CNNTrainConfig, evaluate_checkpoint, train_model
-from .data import FrameSet, balanced, load_frames, read_manifest, subject_folds
+from ..train.cnn import CNNTrainConfig, evaluate_checkpoint, train_model
+from ..train.data import FrameSet, balanced, load_frames, subject_folds
 
 MODE_TITLES = {"random": "random init", "finetune": "fine-tune all", "last-layer": "last layer"}
 PAPER_FOLDS = CV_FOLDS

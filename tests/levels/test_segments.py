@@ -7,7 +7,7 @@ from itertools import pairwise
 import numpy as np
 import pytest
 
-from spinefuse.evaluate.segments import (
+from spinefuse.levels.segments import (
     OVERLAPS,
     Segment,
     SegmentCounts,

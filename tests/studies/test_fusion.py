@@ -13,8 +13,8 @@ from spinefuse.models.checkpoint import save_checkpoint
 from spinefuse.models.frames import Preprocessing, build_frame_model
 from spinefuse.models.mstcn import MSTCNConfig
 from spinefuse.sim.cohort import CohortSpec, simulate_cohort
+from spinefuse.studies.fusion import load_sequences, run_fusion_study
 from spinefuse.train.fusion import FusionTrainConfig
-from spinefuse.train.fusion_study import load_sequences, run_fusion_study
 
 
 def _cnn(tmp_path: Path) -> Path:
@@ -98,7 +98,7 @@ def test_fusion_study_writes_table_iv_for_each_variant(tmp_path: Path) -> None:
 
 
 def test_the_seed_is_chosen_on_validation_levels_then_loss() -> None:
-    from spinefuse.train.fusion_study import choose_seed
+    from spinefuse.studies.fusion import choose_seed
 
     assert choose_seed({0: {"val_correct": 4, "val_loss": 0.1}, 1: {"val_correct": 5, "val_loss": 0.9}}) == 1
     assert choose_seed({0: {"val_correct": 5, "val_loss": 0.3}, 2: {"val_correct": 5, "val_loss": 0.2}}) == 2
