@@ -8,7 +8,8 @@ from pathlib import Path
 def make_bundle(root: Path, input_px: int = 64) -> Path:
     """A bundle with untrained weights of the real architectures (ResNet18 at `input_px`, paper MS-TCNs)."""
     from spinefuse.fusion.bundle import write_bundle
-    from spinefuse.fusion.sequence import CHANNELS, VARIANTS
+    from spinefuse.fusion.sequence import CHANNELS
+    from spinefuse.levels.scheme import TRUSTED_FIRST
     from spinefuse.models.checkpoint import save_checkpoint
     from spinefuse.models.frames import CLASSES, Preprocessing, build_frame_model
     from spinefuse.models.mstcn import MSTCN, MSTCNConfig
@@ -26,7 +27,7 @@ def make_bundle(root: Path, input_px: int = 64) -> Path:
         },
     )
     localisers = {}
-    for variant in VARIANTS:
+    for variant in TRUSTED_FIRST:
         network = MSTCNConfig(in_channels=len(CHANNELS[variant]))
         localisers[variant] = save_checkpoint(
             root / variant,

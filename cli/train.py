@@ -114,12 +114,13 @@ def fusion_cmd(
     ] = "optimal",
 ) -> None:
     """Train force-only, US-only and fusion MS-TCNs alike and score held-out subjects (Table IV)."""
+    from spinefuse.levels.scheme import TRUSTED_FIRST
     from spinefuse.signals.settings import SignalSettings
     from spinefuse.studies.fusion import TEST_SESSIONS, load_sequences, run_fusion_study, table_iv_markdown
-    from spinefuse.train.fusion import VARIANTS, FusionTrainConfig
+    from spinefuse.train.fusion import FusionTrainConfig
 
     with user_errors():
-        chosen = check_options("variant", variant or VARIANTS, VARIANTS)
+        chosen = check_options("variant", variant or TRUSTED_FIRST, TRUSTED_FIRST)
         check_at_least("--seeds", seeds, 1)
         check_at_least("--epochs", epochs, 1)
         chosen_tests = check_option("test sessions", test_sessions, TEST_SESSIONS)

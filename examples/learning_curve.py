@@ -32,7 +32,7 @@ from typing import Any
 
 from spinefuse.errors import SpinefuseError
 from spinefuse.fusion.bundle import load_bundle, read_trained_on
-from spinefuse.fusion.sequence import Variant
+from spinefuse.levels.scheme import Method
 from spinefuse.models import SHIPPED_BUNDLE
 from spinefuse.notice import SIMULATED
 from spinefuse.sim import list_families
@@ -42,7 +42,7 @@ from spinefuse.train.cnn import CNNTrainConfig
 from spinefuse.train.default import DefaultModelsConfig, recipe_cohort
 from spinefuse.train.heldout import SCORED_BY, HeldOutRecording, pipeline_scores, summary
 
-METHODS: tuple[Variant, ...] = ("us", "fusion")
+SCORED: tuple[Method, ...] = ("us", "fusion")
 
 
 @dataclass
@@ -120,10 +120,10 @@ def run(args: argparse.Namespace) -> list[Point]:
         start = time.perf_counter()
         found = pipeline_scores(load_bundle(SHIPPED_BUNDLE), test_recs)
         shipped = Point(family, 0, "shipped bundle (not retrained)")
-        shipped.scores = {m: summary(found.decoded[m]) for m in METHODS}
+        shipped.scores = {m: summary(found.decoded[m]) for m in SCORED}
         shipped.seconds = time.perf_counter() - start
         points.append(shipped)
-        logging.info("%s: shipped bundle %s", family, {m: shipped.cell(m) for m in METHODS})
+        logging.info("%s: shipped bundle %s", family, {m: shipped.cell(m) for m in SCORED})
         inits = [("shipped bundle", str(SHIPPED_BUNDLE))] + ([("random", None)] if args.random_init else [])
         for k in subjects:
             splits = {"train": pool[:k], "val": [val], "test": tests}
@@ -135,11 +135,9 @@ def run(args: argparse.Namespace) -> list[Point]:
                     manifest, args.work / "bundles" / f"{family}-{k}-{tag}", _recipe(args, init)
                 )
                 held = read_trained_on(bundle_json)["held_out"]["localisers"]
-                point = Point(family, k, name, {m: held[m] for m in METHODS}, time.perf_counter() - start)
+                point = Point(family, k, name, {m: held[m] for m in SCORED}, time.perf_counter() - start)
                 points.append(point)
-                logging.info(
-                    "%s, %d subject(s), %s: %s", family, k, name, {m: point.cell(m) for m in METHODS}
-                )
+                logging.info("%s, %d subject(s), %s: %s", family, k, name, {m: point.cell(m) for m in SCORED})
     return points
 
 

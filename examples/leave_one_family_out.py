@@ -41,8 +41,7 @@ from spinefuse import __version__
 from spinefuse.evaluate.compare import CompareConfig, PairedComparison, adjust_claims, fusion_claim
 from spinefuse.evaluate.levels import table_iv
 from spinefuse.fsutil import CacheStamp, cached
-from spinefuse.fusion.sequence import VARIANTS
-from spinefuse.levels.scheme import METHOD_NAMES
+from spinefuse.levels.scheme import METHOD_NAMES, TRUSTED_FIRST
 from spinefuse.studies.fusion import comparison_caption
 from spinefuse.studies.provenance import provenance
 from spinefuse.train.default import (
@@ -108,7 +107,7 @@ def _models_stamp(work: Path, config: DefaultModelsConfig, cohorts: dict[str, st
     }
     needs = (
         work / "frame_cnn.safetensors",
-        *(work / f"{v}.safetensors" for v in VARIANTS),
+        *(work / f"{v}.safetensors" for v in TRUSTED_FIRST),
         work / f"{DROPOUT_CHECKPOINT}.safetensors",
         work / DESIGN_FILE,
     )
@@ -121,7 +120,7 @@ def _rescored(work: Path, test: Path, config: DefaultModelsConfig, trained_on: l
     design = refit_design(work, trained_on, config)
     trained = TrainedModels(
         work / "frame_cnn.safetensors",
-        {v: work / f"{v}.safetensors" for v in VARIANTS},
+        {v: work / f"{v}.safetensors" for v in TRUSTED_FIRST},
         {},
         {},
         {},

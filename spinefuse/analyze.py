@@ -35,17 +35,18 @@ from .fusion.bundle import ModelBundle
 from .fusion.designs import DesignName, FusionDesign, fuse
 from .fusion.localiser import Localisation, LocaliseConfig, Localiser, localisation_of, localise
 from .fusion.ranges import RangeCheckConfig, range_warnings, scan_figures
-from .fusion.sequence import CHANNEL_NAMES, CHANNELS, VARIANTS, Sequence1D, Variant, signals_sequence
+from .fusion.sequence import CHANNEL_NAMES, CHANNELS, Sequence1D, signals_sequence
 from .imports import import_in_background
 from .io import OpenOptions, Session, open_session
 from .io.fingerprint import input_sha256
+from .levels.scheme import MODALITY_NAMES, TRUSTED_FIRST, Method
 from .models.scoring import ScoringConfig
 from .notice import SIMULATED
 from .progress import StageProgress
 from .results import Analysis, LevelResult, MethodResult
 from .signals.convention import ConventionChoice, check_choice
 from .signals.grid import position_along_mm
-from .signals.quality import MODALITY_NAMES, SignalCheckConfig, SignalQuality, dominant_period
+from .signals.quality import SignalCheckConfig, SignalQuality, dominant_period
 from .signals.session import SessionSignals, check_signals, session_signals
 from .versions import software_versions
 
@@ -135,7 +136,7 @@ def locate_levels(
     progress: StageProgress | None = None,
     config: LocaliseConfig | None = None,
     quality: dict[str, SignalQuality] | None = None,
-) -> dict[Variant, MethodResult]:
+) -> dict[Method, MethodResult]:
     """Run every localiser of `bundle` that the signals allow; score against the session's labels.
 
     `quality`: the signal check of each modality; a method whose every input failed it abstains. Fusion
@@ -150,11 +151,11 @@ def locate_levels(
     design = bundle.design  # its fitted parameters serve every design asked for instead
     if config.fusion_design is not None and config.fusion_design != design.name:
         design = replace(design, name=config.fusion_design)
-    methods: dict[Variant, MethodResult] = {}
-    order: tuple[Variant, ...] = ("force", "us", "fusion")  # fusion may pool the other two
+    methods: dict[Method, MethodResult] = {}
+    order: tuple[Method, ...] = ("force", "us", "fusion")  # fusion may pool the other two
     for k, variant in enumerate(order, start=1):
         if progress:
-            progress("locating levels", k - 1, len(VARIANTS))
+            progress("locating levels", k - 1, len(TRUSTED_FIRST))
         localiser = _localiser_of(bundle, variant, design)
         if localiser is None and not (variant == "fusion" and design.pools):
             what = (
@@ -210,10 +211,10 @@ def locate_levels(
             inputs_removed=tuple(sorted(removed)),
             design=design.name if variant == "fusion" else None,
         )
-    return {v: methods[v] for v in VARIANTS if v in methods}
+    return {v: methods[v] for v in TRUSTED_FIRST if v in methods}
 
 
-def _localiser_of(bundle: ModelBundle, variant: Variant, design: FusionDesign) -> Localiser | None:
+def _localiser_of(bundle: ModelBundle, variant: Method, design: FusionDesign) -> Localiser | None:
     """The network that runs `variant`: for fusion, the one of its design (None for a pooling design)."""
     if variant != "fusion":
         return bundle.localisers.get(variant)
@@ -224,7 +225,7 @@ def _localiser_of(bundle: ModelBundle, variant: Variant, design: FusionDesign) -
 
 def _pooled(
     design: FusionDesign,
-    methods: dict[Variant, MethodResult],
+    methods: dict[Method, MethodResult],
     seq: Sequence1D,
     bundle: ModelBundle,
     reliance: bool,
@@ -251,7 +252,7 @@ def _pooled(
     )
 
 
-def _single(removed: frozenset[str]) -> Variant:
+def _single(removed: frozenset[str]) -> Method:
     """The single-modality variant left when fusion loses the one input in `removed`."""
     return "us" if "force" in removed else "force"
 

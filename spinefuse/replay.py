@@ -32,10 +32,9 @@ from .analyze import AnalyzeOptions, analyze_session, locate_levels
 from .config import Config
 from .errors import ConfigError, SignalError
 from .fusion.bundle import ModelBundle
-from .fusion.sequence import Variant
 from .fusion.streaming import CommittedLevel, StreamingConfig, StreamingLocaliser
 from .io import OpenOptions, Session, open_session
-from .levels.scheme import METHOD_NAMES
+from .levels.scheme import METHOD_NAMES, Method
 from .models.scoring import FrameScores, IncrementalScorer
 from .progress import CountProgress
 from .results import MethodResult
@@ -104,8 +103,8 @@ class ReplayResult:
     busy_s: float
     """Compute time of all scoring and updates [s]."""
     wall_s: float
-    final: dict[Variant, MethodResult]
-    offline: dict[Variant, MethodResult]
+    final: dict[Method, MethodResult]
+    offline: dict[Method, MethodResult]
     max_centre_difference_mm: float | None
     same_levels: bool
 
@@ -157,7 +156,7 @@ class ReplayResult:
 
 
 def compare(
-    online: dict[Variant, MethodResult], offline: dict[Variant, MethodResult]
+    online: dict[Method, MethodResult], offline: dict[Method, MethodResult]
 ) -> tuple[bool, float | None]:
     """Whether both found the same levels per method, and the largest centre difference [mm]."""
     same, worst = True, None

@@ -18,7 +18,7 @@ from .fusion.designs import DesignName
 from .fusion.localiser import Localisation
 from .fusion.ranges import ScanFigures, TrainedRanges
 from .io import Labels
-from .levels.scheme import METHOD_NAMES, Method
+from .levels.scheme import METHOD_NAMES, TRUSTED_FIRST, Method
 from .signals.quality import SignalQuality
 from .signals.session import SessionSignals
 
@@ -86,13 +86,9 @@ class MethodResult:
         return self.localisation is not None
 
 
-TRUST_ORDER: tuple[Method, ...] = ("fusion", "force", "us")
-"""Whose levels to act on: fusion when it ran, else force-only, else US-only."""
-
-
 def by_trust(methods: dict[Method, MethodResult]) -> list[MethodResult]:
-    """The methods that ran, in `TRUST_ORDER`."""
-    return [methods[v] for v in TRUST_ORDER if v in methods and methods[v].ran]
+    """The methods that ran, in `TRUSTED_FIRST`."""
+    return [methods[v] for v in TRUSTED_FIRST if v in methods and methods[v].ran]
 
 
 @dataclass(frozen=True, eq=False)

@@ -128,7 +128,9 @@ def test_imports_run_down_the_layers() -> None:
             if here == there or (here in GROUND and there in GROUND):
                 continue
             if RANK[there] >= RANK[here]:
-                upward.append(f"{MODULES[module].relative_to(ROOT)}:{line} imports {target} ({here} → {there})")
+                upward.append(
+                    f"{MODULES[module].relative_to(ROOT)}:{line} imports {target} ({here} → {there})"
+                )
     assert upward == []
 
 

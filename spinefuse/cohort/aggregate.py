@@ -24,13 +24,11 @@ from typing import Any, NamedTuple
 
 from ..errors import ConfigError
 from ..evaluate.levels import SessionScores, scores_from_dict, table_iv
-from ..paper import TABLE_IV
+from ..levels.scheme import METHODS
 from ..protocol import BMI_THRESHOLD, is_optimal
 from .cache import RESULT_FILE
 from .run import RUN_KIND, SUMMARY_FILE
 
-METHODS: tuple[str, ...] = tuple(TABLE_IV)
-"""force, us, fusion: the paper's order (`paper.TABLE_IV`)."""
 GROUPINGS: tuple[str, ...] = ("all", "split", "subject", "bmi", "set point", "speed", "parameters")
 UNKNOWN = "unknown"
 

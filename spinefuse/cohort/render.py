@@ -20,11 +20,11 @@ from pathlib import Path
 from typing import NamedTuple
 
 from ..fsutil import write_folder
-from ..levels.scheme import METHOD_NAMES
+from ..levels.scheme import METHOD_NAMES, METHODS
 from ..notice import SIMULATED, SIMULATOR
 from ..protocol import BMI_THRESHOLD, HIGH_SETPOINT_N, LOW_SETPOINT_N
 from ..table import Table, html_table, markdown_table
-from .aggregate import GROUPINGS, METHODS, UNKNOWN, CohortResults, GroupRow, group_rows, load_results
+from .aggregate import GROUPINGS, UNKNOWN, CohortResults, GroupRow, group_rows, load_results
 
 REPORT_DIR = "report"
 REPORT_FILES = ("groups.csv", "sessions.csv", "failures.csv", "report.md", "report.html")
@@ -202,10 +202,10 @@ def _sections(results: CohortResults, rows: Sequence[GroupRow]) -> list[Section]
     for s in results.completed:
         if not s.labelled:
             unscored.append((s.session_id, "all", "the session has no level labels"))
-        for m, reason in s.not_run.items():
-            if m in s.scores:  # abstained as a whole: scored, every level abstained
+        for method, reason in s.not_run.items():
+            if method in s.scores:  # abstained as a whole: scored, every level abstained
                 continue
-            unscored.append((s.session_id, METHOD_NAMES.get(m, m), f"not run: {reason}"))
+            unscored.append((s.session_id, METHOD_NAMES.get(method, method), f"not run: {reason}"))
     if unscored:
         sections.append(Section("Not scored", Table(("Session", "Method", "Why"), tuple(unscored))))
     return sections

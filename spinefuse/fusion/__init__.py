@@ -6,6 +6,7 @@ confidence, which modality was relied on). `bundle`: a folder of models that `an
 
 from __future__ import annotations
 
+from ..levels.scheme import TRUSTED_FIRST, Method
 from .localiser import (
     LevelEstimate,
     Localisation,
@@ -14,17 +15,17 @@ from .localiser import (
     load_localiser,
     localise,
 )
-from .sequence import CHANNELS, VARIANTS, Sequence1D, Variant, make_sequence, predict
+from .sequence import CHANNELS, Sequence1D, make_sequence, predict
 
 __all__ = [
     "CHANNELS",
-    "VARIANTS",
+    "TRUSTED_FIRST",
     "LevelEstimate",
     "Localisation",
     "LocaliseConfig",
     "Localiser",
+    "Method",
     "Sequence1D",
-    "Variant",
     "load_localiser",
     "localise",
     "make_sequence",

@@ -41,6 +41,7 @@ from typing import TYPE_CHECKING, Any, NamedTuple
 
 from ..errors import ConfigError, DocumentError
 from ..fsutil import read_json, write_json
+from ..levels.scheme import TRUSTED_FIRST, Method
 from ..log import logger
 from ..models import SHIPPED_BUNDLE
 from ..schema import require_valid
@@ -48,7 +49,6 @@ from ..signals.settings import SignalSettings
 from .designs import FusionDesign
 from .localiser import Localiser, load_localiser
 from .ranges import TrainedRanges
-from .sequence import VARIANTS, Variant
 
 if TYPE_CHECKING:
     from ..models.frame_model import FrameModel
@@ -232,7 +232,7 @@ class ModelBundle:
 
     root: Path
     frame_model: FrameModel | None
-    localisers: dict[Variant, Localiser]
+    localisers: dict[Method, Localiser]
     settings: SignalSettings
     info: BundleDocument
     """bundle.json, typed."""
@@ -297,7 +297,7 @@ def _int8_record(path: Path) -> dict[str, Any]:
 def write_bundle(
     root: str | Path,
     *,
-    localisers: dict[Variant, Path],
+    localisers: dict[Method, Path],
     settings: SignalSettings,
     frame_cnn: Path | None = None,
     trained_on: dict[str, Any] | None = None,
@@ -375,9 +375,9 @@ def load_bundle(root: str | Path, *, source: str = "given") -> ModelBundle:
         )
     doc = read_bundle_document(doc_path)
     settings = SignalSettings.from_dict(dict(doc.signals))
-    localisers: dict[Variant, Localiser] = {}
+    localisers: dict[Method, Localiser] = {}
     for variant, rel in doc.localisers.items():
-        if variant not in VARIANTS:
+        if variant not in TRUSTED_FIRST:
             raise ConfigError(f"{doc_path}: unknown localiser variant {variant!r}")
         if rel is None:
             continue

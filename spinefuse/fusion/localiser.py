@@ -24,13 +24,13 @@ import numpy.typing as npt
 
 from ..checks import check_option
 from ..errors import ConfigError
-from ..levels.scheme import LEVEL_CLASSES, N_CLASSES, PredictedLevel, predicted_levels
+from ..levels.scheme import LEVEL_CLASSES, N_CLASSES, TRUSTED_FIRST, Method, PredictedLevel, predicted_levels
 from ..models.checkpoint import LocaliserSidecar, load_state, sidecar_of
 from ..models.mstcn_numpy import MSTCNConfig, NumpyMSTCN
 from .calibration import softmax
 from .decode import DecodeConfig, Durations, decode_levels
 from .designs import DESIGNS, PAPER_DESIGN, DesignName
-from .sequence import CHANNEL_NAMES, CHANNELS, VARIANTS, Sequence1D, Variant, network_inputs
+from .sequence import CHANNEL_NAMES, CHANNELS, Sequence1D, network_inputs
 
 FloatArray = npt.NDArray[np.float64]
 RELIANCE_MIN_DROP = 0.05
@@ -92,7 +92,7 @@ class Localiser:
     """A trained level localiser: the network (eval mode, numpy) and what travels with its weights."""
 
     network: SequenceNetwork
-    variant: Variant
+    variant: Method
     sidecar: LocaliserSidecar
     weights_sha256: str
     path: Path
@@ -151,7 +151,7 @@ def load_localiser(path: str | Path) -> Localiser:
     weights = Path(path).with_suffix(".safetensors")
     sidecar = LocaliserSidecar.from_dict(doc, sidecar_of(weights))
     variant = sidecar.variant
-    if variant not in VARIANTS:
+    if variant not in TRUSTED_FIRST:
         raise ConfigError(f"{weights}: unknown variant {variant!r} in its sidecar")
     try:
         config = MSTCNConfig(**sidecar.network)  # type: ignore[arg-type]
@@ -186,7 +186,7 @@ class LevelEstimate(NamedTuple):
 class Localisation:
     """What one variant predicts for one sequence."""
 
-    variant: Variant
+    variant: Method
     probabilities: FloatArray
     """Class probabilities C×T (last stage, calibrated when `temperature` ≠ 1)."""
     classes: npt.NDArray[np.int64]
@@ -264,7 +264,7 @@ def localise(
 
 
 def localisation_of(
-    variant: Variant,
+    variant: Method,
     probs: FloatArray,
     seq: Sequence1D,
     *,

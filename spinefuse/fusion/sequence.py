@@ -7,20 +7,18 @@ Invalid samples are 0 in the inputs and masked out of the network and the loss.
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, Any, Literal
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import numpy.typing as npt
 
 from ..io import Labels
-from ..levels.scheme import labels_to_classes
+from ..levels.scheme import Method, labels_to_classes
 
 if TYPE_CHECKING:
     from ..signals.session import SessionSignals
 
-Variant = Literal["fusion", "force", "us"]
-VARIANTS: tuple[Variant, ...] = ("fusion", "force", "us")
-CHANNELS: dict[Variant, tuple[int, ...]] = {"fusion": (0, 1), "force": (0,), "us": (1,)}
+CHANNELS: dict[Method, tuple[int, ...]] = {"fusion": (0, 1), "force": (0,), "us": (1,)}
 CHANNEL_NAMES: tuple[str, str] = ("force", "us")
 Float32Array = npt.NDArray[np.float32]
 IGNORE = -100
@@ -59,13 +57,13 @@ def make_sequence(
     return Sequence1D(session_id, subject_id, positions_mm, inputs, classes, valid, labels)
 
 
-def network_inputs(seq: Sequence1D, variant: Variant) -> tuple[Float32Array, Float32Array]:
+def network_inputs(seq: Sequence1D, variant: Method) -> tuple[Float32Array, Float32Array]:
     """(x 1×C×T, mask 1×1×T) float32 arrays of `seq` for `variant`: what the network reads."""
     x = np.ascontiguousarray(seq.inputs[list(CHANNELS[variant])], dtype=np.float32)[None]
     return x, seq.valid.astype(np.float32)[None, None]
 
 
-def tensors(seq: Sequence1D, variant: Variant) -> tuple[Any, Any, Any]:
+def tensors(seq: Sequence1D, variant: Method) -> tuple[Any, Any, Any]:
     """(x 1×C×T, classes 1×T, mask 1×1×T) torch tensors of `seq` for `variant` (training)."""
     import torch
 
@@ -73,7 +71,7 @@ def tensors(seq: Sequence1D, variant: Variant) -> tuple[Any, Any, Any]:
     return torch.from_numpy(x), torch.from_numpy(seq.classes)[None], torch.from_numpy(mask)
 
 
-def logits(model: Any, seq: Sequence1D, variant: Variant) -> npt.NDArray[np.float64]:
+def logits(model: Any, seq: Sequence1D, variant: Method) -> npt.NDArray[np.float64]:
     """Class logits C×T of the last stage of the torch network `model` (training and validation), in eval
     mode without gradients. A loaded localiser runs in numpy: `fusion.localiser.Localiser.logits`."""
     import torch
@@ -86,7 +84,7 @@ def logits(model: Any, seq: Sequence1D, variant: Variant) -> npt.NDArray[np.floa
 
 
 def probabilities(
-    model: Any, seq: Sequence1D, variant: Variant, temperature: float = 1.0
+    model: Any, seq: Sequence1D, variant: Method, temperature: float = 1.0
 ) -> npt.NDArray[np.float64]:
     """Class probabilities C×T of the last stage of the torch network `model`: softmax of the logits
     divided by `temperature`."""
@@ -95,14 +93,14 @@ def probabilities(
     return softmax(logits(model, seq, variant), temperature)
 
 
-def predict(model: Any, seq: Sequence1D, variant: Variant) -> npt.NDArray[np.int64]:
+def predict(model: Any, seq: Sequence1D, variant: Method) -> npt.NDArray[np.int64]:
     """Per-sample classes from the last stage of the torch network `model`."""
     return np.asarray(probabilities(model, seq, variant).argmax(axis=0), dtype=np.int64)
 
 
 def signals_sequence(
     signals: SessionSignals,
-    variant: Variant,
+    variant: Method,
     session_id: str = "",
     labels: Labels | None = None,
     removed: frozenset[str] = frozenset(),

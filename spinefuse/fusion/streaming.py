@@ -35,18 +35,16 @@ import numpy.typing as npt
 from ..config import Config
 from ..errors import ConfigError, SignalError
 from ..io import Session
-from ..levels.scheme import LEVELS
+from ..levels.scheme import LEVELS, TRUSTED_FIRST, Method
 from ..log import logger
 from ..signals.grid import position_along_mm
 from ..signals.session import SessionSignals
 from .bundle import ModelBundle
 from .calibration import softmax
 from .localiser import LocaliseConfig, Localiser, localisation_of
-from .sequence import Sequence1D, Variant, network_inputs, signals_sequence
+from .sequence import Sequence1D, network_inputs, signals_sequence
 
 FloatArray = npt.NDArray[np.float64]
-TRUST_ORDER: tuple[Variant, ...] = ("fusion", "force", "us")
-"""Which localiser streams: the first of these the bundle has and the signals allow (as `analyze`)."""
 
 
 @dataclass(frozen=True)
@@ -229,7 +227,7 @@ def decode_runs(
     return sorted(out, key=lambda r: r.start_mm)
 
 
-def stream_sequence(signals: SessionSignals, variant: Variant) -> Sequence1D | None:
+def stream_sequence(signals: SessionSignals, variant: Method) -> Sequence1D | None:
     """The input sequence of `variant` from the signals so far, or None when an input is missing or no
     sample is valid (as `analyze` builds it, without labels)."""
     seq = signals_sequence(signals, variant, "stream")
@@ -255,7 +253,7 @@ class StreamUpdate:
     probe_mm: float | None
     committed: tuple[CommittedLevel, ...]
     pending: str | None
-    method: Variant | None
+    method: Method | None
     note: str = ""
 
     def to_dict(self) -> dict[str, Any]:
@@ -270,7 +268,7 @@ class StreamUpdate:
 
 
 class StreamingLocaliser:
-    """Streams one bundle's localiser (the first of `TRUST_ORDER` that can run) through `CommitRule`."""
+    """Streams one bundle's localiser (the first of `TRUSTED_FIRST` that can run) through `CommitRule`."""
 
     def __init__(
         self,
@@ -299,7 +297,7 @@ class StreamingLocaliser:
         ended, so the whole scan is known and the network sees it unpadded (as offline)."""
         probe = probe_position_mm(session, signals)
         config = replace(self.config, expected_span_mm=0.0, min_lookahead_mm=0.0) if final else self.config
-        for variant in TRUST_ORDER:
+        for variant in TRUSTED_FIRST:
             localiser = self.bundle.localisers.get(variant)
             seq = stream_sequence(signals, variant) if localiser is not None else None
             if localiser is None or seq is None:

@@ -40,8 +40,12 @@ Method = Literal["force", "us", "fusion"]
 """A level-locating method: force-only, ultrasound-only or their fusion."""
 METHODS: tuple[Method, ...] = ("force", "us", "fusion")
 """The methods, in the order of the paper's tables."""
+TRUSTED_FIRST: tuple[Method, ...] = ("fusion", "force", "us")
+"""The methods in the order whose levels to act on: fusion when it ran, else force-only, else US-only."""
 METHOD_NAMES: dict[str, str] = {"force": "Force", "us": "US", "fusion": "Fusion"}
 """Each method's name in tables and figures."""
+MODALITY_NAMES: dict[str, str] = {"force": "force", "us": "ultrasound"}
+"""Each input's name in sentences ('the ultrasound signal')."""
 
 BACKGROUND = 0
 LEVEL_CLASSES: dict[str, int] = {"L5": 1, "L4": 2, "L3": 3, "L2": 4, "L1": 5}

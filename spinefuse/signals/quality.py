@@ -55,10 +55,10 @@ import numpy.typing as npt
 
 from ..checks import check_option
 from ..errors import ConfigError
+from ..levels.scheme import MODALITY_NAMES
 
 FloatArray = npt.NDArray[np.float64]
 Modality = Literal["force", "us"]
-MODALITY_NAMES: dict[str, str] = {"force": "force", "us": "ultrasound"}
 
 
 @dataclass(frozen=True)

@@ -29,14 +29,14 @@ from ..fsutil import write_atomic
 from ..fusion.localiser import LocaliseConfig, load_localiser
 from ..io import open_session
 from ..io.manifest import ManifestSession, read_manifest
-from ..levels.scheme import BACKGROUND, METHOD_NAMES, N_CLASSES
+from ..levels.scheme import BACKGROUND, METHOD_NAMES, N_CLASSES, TRUSTED_FIRST, Method
 from ..models.scoring import load_frame_model
 from ..notice import data_description
 from ..progress import CountProgress, StageProgress
 from ..protocol import is_optimal
 from ..signals.settings import SignalSettings
 from ..table import Table, markdown_table
-from ..train.fusion import VARIANTS, FusionTrainConfig, Sequence1D, Variant, session_sequence, train_fusion
+from ..train.fusion import FusionTrainConfig, Sequence1D, session_sequence, train_fusion
 from ..train.reliability import CalibrationRecord, evaluate_localiser, reliability_figure
 from .cnn import _split_names
 
@@ -49,25 +49,25 @@ PRIOR = "position prior"
 class FusionStudy:
     """Per variant and seed: the checkpoint and the test scores of every test session."""
 
-    scores: dict[Variant, dict[int, list[SessionScores]]] = field(default_factory=dict)
-    checkpoints: dict[Variant, dict[int, str]] = field(default_factory=dict)
+    scores: dict[Method, dict[int, list[SessionScores]]] = field(default_factory=dict)
+    checkpoints: dict[Method, dict[int, str]] = field(default_factory=dict)
     simulated: bool = False
     prior: list[SessionScores] = field(default_factory=list)
     """Test scores of the no-signal `position_prior` baseline."""
     conditions: dict[str, str] = field(default_factory=dict)
     """Per test session: subject, protocol and the corruptions drawn (from its metadata)."""
-    raw_scores: dict[Variant, dict[int, list[SessionScores]]] = field(default_factory=dict)
+    raw_scores: dict[Method, dict[int, list[SessionScores]]] = field(default_factory=dict)
     """As `scores`, for the raw per-sample argmax (not decoded)."""
-    calibration: dict[Variant, dict[int, CalibrationRecord]] = field(default_factory=dict)
+    calibration: dict[Method, dict[int, CalibrationRecord]] = field(default_factory=dict)
     levels: LocaliseConfig = field(default_factory=LocaliseConfig)
     """How the levels were decoded, calibrated and abstained."""
     subjects: dict[str, str] = field(default_factory=dict)
     """Test session → subject (the paired comparison's unit: its test and bootstrap are over subjects)."""
-    validation: dict[Variant, dict[int, dict[str, float]]] = field(default_factory=dict)
+    validation: dict[Method, dict[int, dict[str, float]]] = field(default_factory=dict)
     """Per variant and seed, the chosen epoch's validation scores: `val_correct` (levels), `val_loss`,
     `best_epoch`. Seeds and bundles are chosen on these, never on the test scores."""
 
-    def correct_by_seed(self, *, raw: bool = False) -> dict[Variant, list[int]]:
+    def correct_by_seed(self, *, raw: bool = False) -> dict[Method, list[int]]:
         source = self.raw_scores if raw else self.scores
         return {
             v: [sum(s.n_correct for s in per) for per in by_seed.values()] for v, by_seed in source.items()
@@ -83,7 +83,7 @@ class FusionStudy:
         """Fusion against each single modality on the test levels of one seed (paired, over subjects),
         Holm-adjusted between the two unless `adjust` is False, and the conclusion; None when a variant is
         missing. `all_comparisons` adjusts over every seed of the study instead."""
-        names: tuple[Variant, ...] = ("fusion", "force", "us")
+        names: tuple[Method, ...] = ("fusion", "force", "us")
         if any(v not in self.scores or seed not in self.scores[v] for v in names):
             return None
         by_method = {METHOD_NAMES[v]: self.scores[v][seed] for v in names}
@@ -236,7 +236,7 @@ def run_fusion_study(
     sequences: dict[str, list[Sequence1D]],
     out_dir: str | Path,
     *,
-    variants: Sequence[Variant] = VARIANTS,
+    variants: Sequence[Method] = TRUSTED_FIRST,
     seeds: Sequence[int] = (0, 1, 2),
     base: FusionTrainConfig | None = None,
     simulated: bool = False,

@@ -41,7 +41,7 @@ from ..evaluate.compare import CompareConfig, PairedComparison, adjust_claims, f
 from ..evaluate.levels import LevelScore, SessionScores, TableIV, TableIVRow, missed_scores, table_iv
 from ..fsutil import CacheStamp, cached
 from ..io.session import Labels
-from ..levels.scheme import CORRECT_IOU, METHOD_NAMES
+from ..levels.scheme import CORRECT_IOU, METHOD_NAMES, METHODS
 from ..log import logger
 from ..notice import UNSEEN_STUDY_NOTICE, simulated_title
 from ..paper import SETPOINT_RULE
@@ -54,8 +54,6 @@ if TYPE_CHECKING:
     from ..sim.families import Family
     from ..sim.session import SimulationConfig
 
-METHODS: tuple[str, ...] = ("force", "us", "fusion")
-"""The methods of Table IV, in its order."""
 NA = "n/a"
 SIMULATED_NOTICE = UNSEEN_STUDY_NOTICE
 """The study's notice (`notice.UNSEEN_STUDY_NOTICE`)."""
@@ -249,7 +247,7 @@ def session_outcome(
         raise ConfigError(f"{analysis.source}: the session has no level labels to score against")
     session_id = str(analysis.session.get("metadata", {}).get("session_id") or Path(analysis.source).stem)
     in_bundle = (analysis.models or {}).get("localisers") or {}
-    methods = {  # a method the bundle has no localiser for is left out, not counted as wrong
+    methods: dict[str, MethodOutcome] = {  # a method without a localiser in the bundle is left out
         m: method_outcome(analysis.methods[m], labels, session_id)
         for m in METHODS
         if m in analysis.methods and m in in_bundle
@@ -964,7 +962,6 @@ def run_unseen_study(
 
 
 __all__ = [
-    "METHODS",
     "SIMULATED_NOTICE",
     "AbstentionCounts",
     "BundleInfo",

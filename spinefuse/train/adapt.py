@@ -70,9 +70,10 @@ from ..evaluate.levels import score_levels
 from ..fsutil import swap_folder
 from ..fusion.bundle import BUNDLE_FILE, ModelBundle, bundle_files, load_bundle, write_bundle
 from ..fusion.localiser import load_localiser
-from ..fusion.sequence import VARIANTS, Sequence1D, Variant, make_sequence
+from ..fusion.sequence import Sequence1D, make_sequence
 from ..io import Labels, open_session
 from ..io.session import LevelSegment
+from ..levels.scheme import TRUSTED_FIRST, Method
 from ..log import logger
 from ..models.frame_region import session_frame_region
 from ..models.scoring import load_frame_model
@@ -734,8 +735,8 @@ def _write(
         assert rel is not None
         _put(us_path, folder / rel)
         kept["us"] = "adapted"
-    localisers: dict[Variant, Path] = {
-        v: folder / str(doc.localisers[v]) for v in VARIANTS if doc.localisers.get(v)
+    localisers: dict[Method, Path] = {
+        v: folder / str(doc.localisers[v]) for v in TRUSTED_FIRST if doc.localisers.get(v)
     }
     simulated = source.trained_on_simulated is True and all(r.simulated for r in (*adapt, *val))
     if chosen == "source":

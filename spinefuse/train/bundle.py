@@ -42,10 +42,10 @@ from ..fusion.bundle import write_bundle
 from ..fusion.designs import FusionDesign
 from ..fusion.localiser import load_localiser
 from ..fusion.ranges import ranges_of_sessions
-from ..fusion.sequence import VARIANTS, Sequence1D, Variant
+from ..fusion.sequence import Sequence1D
 from ..io import open_session
 from ..io.manifest import Manifest, ManifestSession, read_manifest
-from ..levels.scheme import METHOD_NAMES
+from ..levels.scheme import METHOD_NAMES, TRUSTED_FIRST, Method
 from ..models.scoring import load_frame_model
 from ..notice import SIMULATED
 from ..progress import StageProgress
@@ -101,7 +101,7 @@ class InitWeights:
 
     root: Path
     frame_cnn: Path
-    localisers: dict[Variant, Path]
+    localisers: dict[Method, Path]
     dropout: Path
     """What the `early-dropout` network starts from: the bundle's design checkpoint, else its fusion."""
     record: dict[str, Any]
@@ -118,7 +118,7 @@ class InitWeights:
         root = Path(root)
         bundle = load_bundle(root)
         doc = bundle.info
-        missing = [v for v in VARIANTS if not doc.localisers.get(v)]
+        missing = [v for v in TRUSTED_FIRST if not doc.localisers.get(v)]
         if doc.frame_cnn is None or missing:
             what = ", ".join(
                 (["frame CNN"] if doc.frame_cnn is None else []) + [f"{v} localiser" for v in missing]
@@ -126,7 +126,7 @@ class InitWeights:
             raise ConfigError(
                 f"{root}: --init needs a bundle with a frame CNN and all three localisers ({what} missing)"
             )
-        localisers: dict[Variant, Path] = {v: root / str(doc.localisers[v]) for v in VARIANTS}
+        localisers: dict[Method, Path] = {v: root / str(doc.localisers[v]) for v in TRUSTED_FIRST}
         design = bundle.design
         dropout = root / design.checkpoint if design.checkpoint else localisers["fusion"]
         trained = doc.trained_on
@@ -141,7 +141,7 @@ class InitWeights:
 
 
 def _fusion_config(
-    variant: Variant, config: BundleTrainConfig, init: Path | None, **extra: Any
+    variant: Method, config: BundleTrainConfig, init: Path | None, **extra: Any
 ) -> FusionTrainConfig:
     """The localiser recipe of `variant`, with the network of `init` when fine-tuning from it."""
     base = FusionTrainConfig(variant=variant, epochs=config.fusion_epochs, seed=config.seed, **extra)
@@ -339,10 +339,10 @@ def train_bundle(
         )
         report("signals of the sessions", done, len(todo))
 
-    localisers: dict[Variant, Path] = {}
+    localisers: dict[Method, Path] = {}
     held_out: dict[str, Any] = {}
     retrained = False
-    for variant in VARIANTS:
+    for variant in TRUSTED_FIRST:
         path = work / f"{variant}.safetensors"
         result = stages.get(variant)
         if result is None or not path.is_file():

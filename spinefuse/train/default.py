@@ -32,10 +32,10 @@ from ..fusion.bundle import BUNDLE_FILE, bundle_files, write_bundle
 from ..fusion.designs import DESIGNS, FusionDesign
 from ..fusion.localiser import load_localiser
 from ..fusion.ranges import ranges_of_sessions
-from ..fusion.sequence import VARIANTS, Sequence1D, Variant
+from ..fusion.sequence import Sequence1D
 from ..io import open_session
 from ..io.manifest import ManifestSession, read_manifest
-from ..levels.scheme import METHOD_NAMES
+from ..levels.scheme import METHOD_NAMES, TRUSTED_FIRST, Method
 from ..models.scoring import load_frame_model
 from ..notice import SIMULATED, SIMULATOR
 from ..progress import StageProgress
@@ -306,11 +306,11 @@ class TrainedModels:
     and the held-out scores (`held_out['localisers'][variant]`, per test session in `test_scores`)."""
 
     frame_cnn: Path
-    localisers: dict[Variant, Path]
+    localisers: dict[Method, Path]
     subjects: dict[str, list[str]]
     sessions: dict[str, list[str]]
     held_out: dict[str, Any]
-    test_scores: dict[Variant, list[SessionScores]]
+    test_scores: dict[Method, list[SessionScores]]
     test_subjects: dict[str, str]
     """Test session → subject."""
     design: FusionDesign = field(default_factory=FusionDesign)
@@ -409,11 +409,11 @@ def train_models(
 
     frame_model = load_frame_model(cnn_path)
     seqs = {part: _sequences(parts[part], frame_model, config, say) for part in ("train", "val")}
-    localisers: dict[Variant, Path] = {}
+    localisers: dict[Method, Path] = {}
     runs: dict[str, Any] = {}
-    for variant in VARIANTS:
+    for variant in TRUSTED_FIRST:
 
-        def on_epoch(d: int, t: int, v: Variant = variant) -> None:
+        def on_epoch(d: int, t: int, v: Method = variant) -> None:
             say(f"training the {METHOD_NAMES[v]} localiser", d, t)
 
         run = train_fusion(
@@ -493,7 +493,7 @@ class ScoredModels(NamedTuple):
     """Held-out scores of a trained bundle's models on some sessions."""
 
     held_out: dict[str, Any]
-    test_scores: dict[Variant, list[SessionScores]]
+    test_scores: dict[Method, list[SessionScores]]
     test_subjects: dict[str, str]
     design_scores: dict[str, list[SessionScores]]
     removed: dict[str, InputRemoved]

@@ -42,7 +42,8 @@ from ..fusion.designs import (
     reliability,
 )
 from ..fusion.localiser import LocaliseConfig, Localiser, load_localiser, localisation_of
-from ..fusion.sequence import VARIANTS, Sequence1D, Variant
+from ..fusion.sequence import Sequence1D
+from ..levels.scheme import TRUSTED_FIRST, Method
 
 FloatArray = npt.NDArray[np.float64]
 LATE_GRID = np.round(np.arange(0.0, 2.01, 0.25), 2)
@@ -142,7 +143,7 @@ def fit_gate(posteriors: Sequence[Posteriors]) -> tuple[tuple[float, float], flo
 
 
 def validation_posteriors(
-    localisers: Mapping[Variant, Localiser], val: Sequence[Sequence1D], dropout: Localiser | None = None
+    localisers: Mapping[Method, Localiser], val: Sequence[Sequence1D], dropout: Localiser | None = None
 ) -> list[Posteriors]:
     """Every design's inputs on every validation sequence under every perturbation."""
     for needed in ("force", "us", "fusion"):
@@ -210,7 +211,7 @@ def correct_levels(
 
 
 def choose_design(
-    localisers: Mapping[Variant, Localiser],
+    localisers: Mapping[Method, Localiser],
     val: Sequence[Sequence1D],
     *,
     dropout: Localiser | None = None,
@@ -260,7 +261,7 @@ DROPOUT_CHECKPOINT = "fusion_dropout"
 def choose_folder_design(work: Path, val: Sequence[Sequence1D]) -> FusionDesign:
     """`choose_design` for the localisers trained into `work` (`<variant>.safetensors` and the
     early-dropout network `DROPOUT_CHECKPOINT`), on the validation sequences `val`."""
-    loaded = {v: load_localiser(work / f"{v}.safetensors") for v in VARIANTS}
+    loaded = {v: load_localiser(work / f"{v}.safetensors") for v in TRUSTED_FIRST}
     dropout = work / f"{DROPOUT_CHECKPOINT}.safetensors"
     return choose_design(loaded, val, dropout=load_localiser(dropout), dropout_checkpoint=dropout.name)
 

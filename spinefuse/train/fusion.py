@@ -26,17 +26,8 @@ from ..errors import ConfigError
 from ..evaluate.levels import score_levels
 from ..fusion.calibration import fit_temperature
 from ..fusion.decode import class_priors, learn_durations
-from ..fusion.sequence import (
-    CHANNELS,
-    VARIANTS,
-    Sequence1D,
-    Variant,
-    logits,
-    make_sequence,
-    predict,
-    tensors,
-)
-from ..levels.scheme import N_CLASSES
+from ..fusion.sequence import CHANNELS, Sequence1D, logits, make_sequence, predict, tensors
+from ..levels.scheme import N_CLASSES, TRUSTED_FIRST, Method
 from ..models.checkpoint import save_checkpoint
 from ..models.mstcn import MSTCN, MSTCNConfig, mstcn_loss
 from ..progress import CountProgress
@@ -44,11 +35,11 @@ from ..signals.settings import SignalSettings
 
 __all__ = [
     "CHANNELS",
-    "VARIANTS",
+    "TRUSTED_FIRST",
     "FusionRun",
     "FusionTrainConfig",
+    "Method",
     "Sequence1D",
-    "Variant",
     "make_sequence",
     "predict",
     "session_sequence",
@@ -60,7 +51,7 @@ __all__ = [
 class FusionTrainConfig(Config):
     """Settings shared by the three variants (the paper's values by default)."""
 
-    variant: Variant = "fusion"
+    variant: Method = "fusion"
     epochs: int = 110
     lr: float = 5e-4
     seed: int = 0
@@ -187,7 +178,7 @@ def train_fusion(
     return run
 
 
-def load_initial_localiser(model: Any, init: Path, variant: Variant, network: MSTCNConfig) -> dict[str, str]:
+def load_initial_localiser(model: Any, init: Path, variant: Method, network: MSTCNConfig) -> dict[str, str]:
     """Load the level-localiser checkpoint `init` into `model` (an MS-TCN of `network` for `variant`);
     returns its path and weights' SHA-256. `ConfigError` naming the file when it is another variant's or
     another network's."""
@@ -238,7 +229,7 @@ def corrupt_input(seq: Sequence1D, rng: np.random.Generator) -> Sequence1D:
     return replace(seq, inputs=inputs)
 
 
-def calibrate(model: Any, val: Sequence[Sequence1D], variant: Variant) -> dict[str, Any]:
+def calibrate(model: Any, val: Sequence[Sequence1D], variant: Method) -> dict[str, Any]:
     """Temperature scaling of the last stage's logits on the labelled valid samples of `val`, with the mean
     negative log-likelihood before (T = 1) and after."""
     from ..fusion.calibration import softmax

@@ -24,8 +24,8 @@ from ..evaluate.levels import SessionScores, missed_scores
 from ..fusion.bundle import BundleDocument, ModelBundle, TrainingRecord
 from ..fusion.designs import DesignName, FusionDesign
 from ..fusion.localiser import load_localiser
-from ..fusion.sequence import Variant
 from ..io import Labels, open_session
+from ..levels.scheme import Method
 from ..models.scoring import load_frame_model
 from ..progress import StageProgress
 from ..results import Analysis, MethodResult
@@ -50,7 +50,7 @@ class HeldOutRecording(NamedTuple):
 def training_bundle(
     root: Path,
     frame_cnn: Path | None,
-    localisers: dict[Variant, Path],
+    localisers: dict[Method, Path],
     settings: SignalSettings,
     *,
     simulated: bool | None = None,
@@ -83,8 +83,8 @@ class PipelineScores(NamedTuple):
     """Per method, one `SessionScores` per recording: the decoded levels and the raw per-sample argmax
     (None for a method that did not run on the recording)."""
 
-    decoded: dict[Variant, list[SessionScores]]
-    raw: dict[Variant, list[SessionScores | None]]
+    decoded: dict[Method, list[SessionScores]]
+    raw: dict[Method, list[SessionScores | None]]
     designs: dict[str, list[SessionScores]]
     """Fusion by each design asked for (`pipeline_scores(designs=...)`)."""
     removed: dict[str, InputRemoved]
@@ -154,8 +154,8 @@ def pipeline_scores(
     scores every level missed. Raises `ConfigError` for a recording without labels. `designs`: fusion
     designs scored as well, on the same signals (`PipelineScores.designs`); `removals`: fusion with each
     input taken out as well (`PipelineScores.removed`)."""
-    decoded: dict[Variant, list[SessionScores]] = {v: [] for v in bundle.localisers}
-    raw: dict[Variant, list[SessionScores | None]] = {v: [] for v in bundle.localisers}
+    decoded: dict[Method, list[SessionScores]] = {v: [] for v in bundle.localisers}
+    raw: dict[Method, list[SessionScores | None]] = {v: [] for v in bundle.localisers}
     by_design: dict[str, list[SessionScores]] = {d: [] for d in designs}
     removed = {m: InputRemoved() for m in (("force", "us") if removals else ())}
     for done, rec in enumerate(recordings, start=1):
@@ -206,7 +206,7 @@ def _remove_each_input(
             config=options.levels,
             quality=quality if options.signal_check.enabled else None,
         )
-        other: Variant = "us" if modality == "force" else "force"
+        other: Method = "us" if modality == "force" else "force"
         record.add(methods["fusion"], methods[other], analysis.labels, rec.session_id)
 
 

@@ -15,8 +15,8 @@ import pytest
 from spinefuse.analyze import AnalyzeOptions, analyze_session
 from spinefuse.fusion.bundle import ModelBundle, load_bundle, write_bundle
 from spinefuse.fusion.localiser import LocaliseConfig
-from spinefuse.fusion.sequence import VARIANTS, Variant
 from spinefuse.io import open_session
+from spinefuse.levels.scheme import TRUSTED_FIRST, Method
 from spinefuse.models.checkpoint import save_checkpoint
 from spinefuse.models.frames import Preprocessing, build_frame_model
 from spinefuse.models.mstcn import MSTCNConfig
@@ -85,12 +85,12 @@ def built(tmp_path_factory: pytest.TempPathFactory) -> Built:
         },
     )
     settings = SignalSettings()
-    localisers: dict[Variant, Path] = {}
+    localisers: dict[Method, Path] = {}
     with one_thread():
         seq = session_sequence(
             open_session(path), load_frame_model(cnn), session_id="S1", subject_id="S1", settings=settings
         )
-        for variant in VARIANTS:
+        for variant in TRUSTED_FIRST:
             config = FusionTrainConfig(variant=variant, epochs=40, lr=2e-2, network=NETWORK)
             run = train_fusion([seq], [seq], config, models / variant, signals=settings, simulated=True)
             assert run.checkpoint is not None

@@ -17,7 +17,7 @@ from spinefuse.studies.provenance import (
     read_provenance,
 )
 
-RESULTS = Path(__file__).resolve().parents[1] / "examples" / "results"
+RESULTS = Path(__file__).resolve().parents[2] / "examples" / "results"
 
 
 def test_header_round_trips() -> None:

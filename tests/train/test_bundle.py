@@ -91,7 +91,7 @@ def test_bundle_trains_analyses_and_resumes(cohort: Path, tmp_path: Path) -> Non
 
     def interrupting(stage: str, done: int, total: int) -> None:
         seen.append(stage)
-        if stage.startswith("US localiser"):  # the last of VARIANTS
+        if stage.startswith("US localiser"):  # the last of TRUSTED_FIRST
             raise StopTrainingError
 
     with pytest.raises(StopTrainingError):
