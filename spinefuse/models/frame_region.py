@@ -303,10 +303,24 @@ def _gray255(image: npt.NDArray[Any], chroma_gray: float) -> tuple[FloatArray, B
 
 
 def _box_mean(x: FloatArray, k: int = 5) -> FloatArray:
-    """Mean over a k × k window (edges: the window is cut)."""
-    from scipy.ndimage import uniform_filter
+    """Mean over the odd k × k window centred on each pixel, the image's edge pixels repeated beyond it
+    (summed-area table: a handful of numpy passes, no scipy import at start-up)."""
+    half = k // 2
+    padded = np.pad(np.asarray(x, dtype=np.float64), half, mode="edge")
+    table = np.zeros((padded.shape[0] + 1, padded.shape[1] + 1))
+    table[1:, 1:] = padded.cumsum(axis=0).cumsum(axis=1)
+    window = table[k:, k:] - table[:-k, k:] - table[k:, :-k] + table[:-k, :-k]
+    return np.asarray(window / float(k * k), dtype=np.float64)
 
-    return np.asarray(uniform_filter(x, size=k, mode="nearest"), dtype=np.float64)
+
+def _dilate(mask: BoolArray) -> BoolArray:
+    """`mask` grown by one pixel to its 4 neighbours (nothing beyond the image's edge)."""
+    out = mask.copy()
+    out[1:, :] |= mask[:-1, :]
+    out[:-1, :] |= mask[1:, :]
+    out[:, 1:] |= mask[:, :-1]
+    out[:, :-1] |= mask[:, 1:]
+    return out
 
 
 def texture(gray: FloatArray) -> FloatArray:
@@ -485,9 +499,7 @@ def find_frame_region(
     )
     overlay: BoolArray | None = None
     if 0 < steady.sum() <= config.max_overlay_fraction * steady.size:
-        from scipy.ndimage import binary_dilation
-
-        overlay = np.asarray(binary_dilation(steady, iterations=1), dtype=bool)
+        overlay = _dilate(steady)
     height, width = rows[1] - rows[0], cols[1] - cols[0]
     spacing, source, note = resolve_spacing(height, width, pixel_spacing_mm, depth_mm)
     output: tuple[int, int] | None = None

@@ -21,7 +21,6 @@ import numpy.typing as npt
 from ..errors import ConfigError
 from ..io import Labels, Session, open_session
 from ..io.manifest import ManifestSession
-from ..models.frame_region import session_frame_region
 from ..models.frames import to_gray
 from ..progress import CountProgress
 
@@ -131,8 +130,12 @@ def load_frames(
     margin_mm: float = 1.0,
     progress: CountProgress | None = None,
 ) -> FrameSet:
-    """Every labelled frame of `sessions`, prepared as `analyze` prepares it before scoring (cropped to the
-    image region, `models.frame_region`), resized to `input_size` (height, width) and kept as uint8."""
+    """Every labelled frame of `sessions`, resized to `input_size` (height, width) and kept as uint8.
+
+    Frames are not cropped to their image region here although `analyze` crops them before scoring
+    (`models.frame_region`): trained on cropped frames, the default recipe's frame CNN scored lower on the
+    held-out subjects (accuracy 0.742 against 0.792 with seed 0, 0.718 against 0.763 with seed 1; SIMULATED)
+    and lower on the letterboxed `grabber` family (US-only 5 and 2 of 20 levels against 5 and 11)."""
     images: list[npt.NDArray[np.uint8]] = []
     classes: list[npt.NDArray[np.int64]] = []
     subjects: list[str] = []
@@ -144,9 +147,7 @@ def load_frames(
             raise ConfigError(f"{entry.path}: training needs frames and level labels")
         cls = frame_classes(session, session.labels, margin_mm)
         wanted = np.flatnonzero(cls >= 0)
-        region = session_frame_region(session)
-        frames = region.prepared_stream(session.frames) if region is not None else session.frames
-        batch = [np.asarray(frame.image) for frame in frames.iter_indices(wanted.tolist())]
+        batch = [np.asarray(frame.image) for frame in session.frames.iter_indices(wanted.tolist())]
         images.append(resize_frames(batch, input_size))
         classes.append(cls[wanted])
         subjects.extend([entry.subject_id] * len(wanted))

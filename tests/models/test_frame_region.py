@@ -182,3 +182,16 @@ def test_the_real_plus_sweep_region_and_its_unbelievable_spacing() -> None:
     inside = images[:, region.rows[0] : region.rows[1], region.cols[0] : region.cols[1]]
     assert images[:, outside].mean() < 2.0 < 20.0 < inside.mean()  # black surround out, the image in
     assert 400 < region.width < 460 and region.height > 560
+
+
+@pytest.mark.parametrize(("shape", "k"), [((48, 64), 5), ((48, 64), 7), ((7, 5), 7), ((120, 90), 5)])
+def test_box_mean_and_dilation_equal_scipy(shape: tuple[int, int], k: int) -> None:
+    from scipy.ndimage import binary_dilation, uniform_filter
+
+    from spinefuse.models.frame_region import _box_mean, _dilate
+
+    rng = np.random.default_rng(k)
+    x = rng.normal(size=shape) * 50.0
+    np.testing.assert_allclose(_box_mean(x, k), uniform_filter(x, size=k, mode="nearest"), atol=1e-9)
+    mask = rng.random(shape) > 0.9
+    np.testing.assert_array_equal(_dilate(mask), binary_dilation(mask, iterations=1))
