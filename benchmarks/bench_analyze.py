@@ -43,7 +43,7 @@ import time
 from pathlib import Path
 from typing import Any
 
-from common import make_bundle
+from common import make_bundle, report_targets
 
 GENERATOR_VERSION = 1
 CLI = r"""
@@ -132,7 +132,7 @@ def analyze_run(
 def prepare_exports(bundle: Path) -> dict[str, float]:
     """Export the bundle's frame CNN once (and compile it with OpenVINO once, filling its cache)."""
     from spinefuse.models.backends import OpenVinoRunner, available, export_onnx
-    from spinefuse.models.scoring import load_frame_model
+    from spinefuse.models.loading import load_frame_model
 
     model = load_frame_model(bundle / "frame_cnn")
     size = model.preprocessing.input_size
@@ -281,10 +281,7 @@ def main() -> None:
     results["targets"] = targets
     print("ratios:", ", ".join(f"{k} {v:.3f}" for k, v in targets.items()))
     results["machine"]["load_after"] = os.getloadavg()
-    for line in results["missed"]:
-        print(f"TARGET MISSED: {line}")
-    if args.out:
-        args.out.write_text(json.dumps(results, indent=2) + "\n")
+    report_targets(results, args.out)
 
 
 if __name__ == "__main__":

@@ -49,7 +49,8 @@ def main() -> None:
     from spinefuse.analyze import AnalyzeOptions, analyze_session
     from spinefuse.fusion.bundle import load_bundle
     from spinefuse.io import open_session
-    from spinefuse.models.scoring import ScoringConfig, score_frames
+    from spinefuse.models.scoring import score_frames
+    from spinefuse.models.scoring_config import ScoringConfig
     from spinefuse.report import write_report
 
     width, height = (int(v) for v in args.frame_size.lower().split("x"))

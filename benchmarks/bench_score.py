@@ -37,7 +37,8 @@ from spinefuse.io import open_session
 from spinefuse.io.session import FrameStream, Session
 from spinefuse.models.frame_model import FrameModel
 from spinefuse.models.frames import CLASSES, IMAGENET_MEAN, IMAGENET_STD, Preprocessing, build_frame_model
-from spinefuse.models.scoring import DEFAULT_STRIDE, ScoringConfig, score_frames
+from spinefuse.models.scoring import score_frames
+from spinefuse.models.scoring_config import DEFAULT_STRIDE, ScoringConfig
 from spinefuse.signals.grid import fit_spine_axis, make_grid, position_along_mm
 from spinefuse.signals.ultrasound import (
     UltrasoundFilterConfig,

@@ -45,6 +45,7 @@ from typing import Any
 from bench_analyze import simulate
 from bench_cohort import compare_results, make_cohort, results_of
 from bench_startup import baseline_tree
+from common import report_targets
 
 GENERATOR_VERSION = 1
 RUN = 'import sys\nfrom spinefuse_cli.main import run\nsys.argv = ["spinefuse", *sys.argv[1:]]\nrun()\n'
@@ -266,10 +267,7 @@ def main() -> None:
         + "; after "
         + ", ".join(f"{v:.1f}" for v in results["machine"]["load_after"])
     )
-    for line in results["missed"]:
-        print(f"TARGET MISSED: {line}")
-    if args.out:
-        args.out.write_text(json.dumps(results, indent=2) + "\n")
+    report_targets(results, args.out)
 
 
 if __name__ == "__main__":

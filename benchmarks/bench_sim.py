@@ -22,7 +22,8 @@ import numpy as np
 
 from spinefuse.io.writer import SessionWriter
 from spinefuse.sim.anatomy import cross_section, sample_subject
-from spinefuse.sim.bmode import BModeConfig, BModeRenderer
+from spinefuse.sim.bmode import BModeRenderer
+from spinefuse.sim.bmode_config import BModeConfig
 from spinefuse.sim.corruptions import CorruptionRates
 from spinefuse.sim.dynamics import ScanProtocol, simulate_scan
 from spinefuse.sim.session import SimulationConfig, simulate_session

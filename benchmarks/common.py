@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
+from typing import Any
 
 
 def make_bundle(root: Path, input_px: int = 64) -> Path:
@@ -41,3 +43,12 @@ def make_bundle(root: Path, input_px: int = 64) -> Path:
         )
     write_bundle(root, localisers=localisers, settings=settings, frame_cnn=cnn)
     return root
+
+
+def report_targets(results: dict[str, Any], out: Path | None) -> None:
+    """Print each target `results["missed"]` lists as ``TARGET MISSED: ...`` and write `results` as JSON to
+    `out` (when given)."""
+    for line in results["missed"]:
+        print(f"TARGET MISSED: {line}")
+    if out:
+        out.write_text(json.dumps(results, indent=2) + "\n")

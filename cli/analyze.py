@@ -89,7 +89,7 @@ def analyze(
     from spinefuse.fusion.designs import DESIGNS
     from spinefuse.fusion.localiser import LocaliseConfig
     from spinefuse.models.backends import PRECISIONS
-    from spinefuse.models.scoring import ScoringConfig
+    from spinefuse.models.scoring_config import ScoringConfig
     from spinefuse.report import FIGURE_MODULES, report_dict, terminal_table, write_report
     from spinefuse.signals.convention import check_choice
     from spinefuse.signals.quality import SignalCheckConfig
@@ -106,6 +106,12 @@ def analyze(
         bundle = load_default_bundle(models)
         loaded = time.perf_counter()
         target = out if out is not None else default_report_dir(recording)
+        session = None
+        if annotate is not None:  # opened here and kept: analysed, then annotated, read once
+            from spinefuse.io import open_session
+
+            session = open_session(recording, options, fmt=fmt)
+        opened = time.perf_counter()
         with progress_bar() as bar:
             task = bar.add_task("analysing", total=None)
             analysis = analyze_session(
@@ -124,22 +130,23 @@ def analyze(
                 ),
                 fmt=fmt,
                 background_imports=FIGURE_MODULES,  # matplotlib's import overlaps the frame scoring
+                session=session,
             )
         before = {
             "startup": entered - STARTED,
             "imports": imported - entered,
             "load_models": loaded - imported,
         }
+        if session is not None:
+            before["open"] = opened - loaded
         stages = dict(analysis.timings_s)
         analysis.timings_s.clear()
         analysis.timings_s.update(before | stages)  # in the order they ran
         files = write_report(analysis, target, timed=True)
         annotated = None
-        if annotate is not None:
-            from spinefuse.io import open_session
+        if annotate is not None and session is not None:
             from spinefuse.report.annotate import write_annotated_mcap
 
-            session = open_session(recording, options, fmt=fmt)
             annotated = write_annotated_mcap(analysis, session, annotate)
     if json_out:
         print_json(report_dict(analysis))

@@ -70,7 +70,8 @@ def capture(
         str | None,
         typer.Option(
             "--target",
-            help="Then go to this level (L5…L1, found by `analyze`), turn 90° and record the facet sweep.",
+            help="Scan until this level (L5…L1) is found online, stop over its centre, turn 90° and record "
+            "the facet sweep there.",
         ),
     ] = None,
     models: Annotated[
@@ -84,7 +85,9 @@ def capture(
     ] = None,
 ) -> None:
     """Capture one transverse scan from the sacrum (approach, scan at the set point and speed, write MCAP);
-    with --target, then locate that level, turn 90° and record the paramedian-sagittal facet sweep."""
+    with --target, the levels are located as the scan runs: it stops once that level is committed (the
+    probe has passed it), moves back over its centre, turns 90° and records the paramedian-sagittal facet
+    sweep. A target the scan does not reach ends it with the reason (the scan is kept)."""
     # the robot stack (scipy, the simulator) only when a capture runs, not for `spinefuse --help`
     from spinefuse.analyze import default_report_dir
     from spinefuse.fusion.bundle import find_bundle
@@ -157,9 +160,16 @@ def capture(
     )
     if result is not None:
         x, y, z = (1e3 * v for v in result.position_base_m)
+        error = result.stop_error_mm
+        truth = (
+            f" ({error:+.1f} mm from its labelled centre, {SIMULATED} truth)"
+            if error is not None and meta.get("simulated")
+            else ""
+        )
         console.print(
-            f"{result.level} found by {result.method} at {result.centre_mm:.1f} mm along the scan "
-            f"(confidence {result.confidence:.2f}); swept there (base {x:.1f}, {y:.1f}, {z:.1f} mm): "
-            f"{result.sweep_path}; scan report in {result.report_dir}",
+            f"{result.level} committed online by {result.method} at {result.centre_mm:.1f} mm along the scan "
+            f"(confidence {result.confidence:.2f}); the scan stopped at {result.scan_end_mm:.1f} mm and the "
+            f"probe moved back over the centre to {result.stopped_mm:.1f} mm{truth}; swept there (base "
+            f"{x:.1f}, {y:.1f}, {z:.1f} mm): {result.sweep_path}; scan report in {result.report_dir}",
             markup=False,
         )

@@ -22,8 +22,8 @@ from .common import (
     RelianceOpt,
     StrideOpt,
     console,
+    count_bar,
     err_console,
-    progress_bar,
     user_errors,
 )
 
@@ -120,7 +120,7 @@ def run_cmd(
     from spinefuse.cohort import run_cohort, write_cohort_report
     from spinefuse.fusion.bundle import find_bundle
     from spinefuse.models.backends import PRECISIONS
-    from spinefuse.models.scoring import ScoringConfig
+    from spinefuse.models.scoring_config import ScoringConfig
     from spinefuse.signals.convention import check_choice
 
     with user_errors():
@@ -132,11 +132,10 @@ def run_cmd(
             force_convention=check_choice(force_convention, "--force-convention"),
         )
         try:
-            with progress_bar() as bar:
-                task = bar.add_task("analysing sessions", total=None)
+            with count_bar("analysing sessions") as sessions_done:
 
                 def on_done(outcome: SessionOutcome, done: int, total: int) -> None:
-                    bar.update(task, completed=done, total=total)
+                    sessions_done(done, total)
 
                 result = run_cohort(
                     manifest,

@@ -1,4 +1,4 @@
-"""Pieces every command shares: recording options, error mapping, consoles."""
+"""Pieces every command shares: recording options, error mapping, consoles, progress bars."""
 
 from __future__ import annotations
 
@@ -21,6 +21,7 @@ if TYPE_CHECKING:  # imported where used: `--help` and start-up stay free of num
     from rich.progress import Progress
 
     from spinefuse.io import OpenOptions
+    from spinefuse.progress import CountProgress, StageProgress
 
 console = Console(highlight=False)
 err_console = Console(stderr=True, highlight=False)
@@ -51,6 +52,46 @@ def progress_bar() -> Progress:
         console=console,
         transient=True,
     )
+
+
+def stage_task(bar: Progress, first: str, *, visible: bool = True) -> StageProgress:
+    """A task on `bar` showing `first` until the work names its stage; returns the
+    ``progress(stage, done, total)`` callback that moves it (and shows it, when added hidden)."""
+    task = bar.add_task(first, total=None, visible=visible)
+
+    def update(stage: str, done: int, total: int) -> None:
+        bar.update(task, description=stage, completed=done, total=total, visible=True)
+
+    return update
+
+
+def count_task(bar: Progress, description: str) -> CountProgress:
+    """A task on `bar` named `description`; returns the ``progress(done, total)`` callback that moves it."""
+    task = bar.add_task(description, total=None)
+
+    def update(done: int, total: int) -> None:
+        bar.update(task, completed=done, total=total)
+
+    return update
+
+
+@contextmanager
+def stage_bar(first: str) -> Iterator[StageProgress]:
+    """`progress_bar` with one `stage_task`: yields its ``progress(stage, done, total)`` callback."""
+    with progress_bar() as bar:
+        yield stage_task(bar, first)
+
+
+@contextmanager
+def count_bar(description: str) -> Iterator[CountProgress]:
+    """`progress_bar` with one `count_task`: yields its ``progress(done, total)`` callback."""
+    with progress_bar() as bar:
+        yield count_task(bar, description)
+
+
+def dataset_key(dataset: str) -> int | str:
+    """A manifest dataset as given on the command line: a number ('2') as the int, else the name."""
+    return int(dataset) if dataset.isdigit() else dataset
 
 
 def print_json(doc: Any) -> None:

@@ -12,7 +12,7 @@ from rich.table import Table
 from spinefuse.facet.evaluate import CLINICAL_THRESHOLD_MM, DEFAULT_MIN_SEPARATION_MM, SIDES
 from spinefuse.notice import simulated_notice
 
-from .common import console, print_json, progress_bar, user_errors
+from .common import console, count_bar, print_json, user_errors
 
 
 def facet(
@@ -38,7 +38,7 @@ def facet(
 ) -> None:
     """Score every frame with the facet classifier; the two most probable frames are the facet planes."""
     from spinefuse.facet import detect_facets
-    from spinefuse.models.scoring import ScoringConfig
+    from spinefuse.models.scoring_config import ScoringConfig
 
     with user_errors():
         scoring = ScoringConfig(stride=stride)
@@ -47,15 +47,14 @@ def facet(
                 sweep, model, min_separation_mm=min_separation, scoring=scoring, first_side=first_side
             )
         else:
-            with progress_bar() as bar:
-                task = bar.add_task("scoring frames", total=None)
+            with count_bar("scoring frames") as progress:
                 result = detect_facets(
                     sweep,
                     model,
                     min_separation_mm=min_separation,
                     scoring=scoring,
                     first_side=first_side,
-                    progress=lambda done, total: bar.update(task, completed=done, total=total),
+                    progress=progress,
                 )
     if json_out:
         print_json(result.to_dict())

@@ -37,7 +37,7 @@ def replay(
     from spinefuse.checks import check_option
     from spinefuse.fusion.bundle import load_default_bundle
     from spinefuse.models.backends import PRECISIONS
-    from spinefuse.models.scoring import ScoringConfig
+    from spinefuse.models.scoring_config import ScoringConfig
     from spinefuse.replay import FINAL_TOLERANCE_MM, ReplayOptions, replay_session
     from spinefuse.signals.convention import check_choice
 
@@ -71,6 +71,8 @@ def replay(
         ) or (u.note or "no level committed yet")
         probe = f"probe {u.probe_mm:.0f} mm" if u.probe_mm is not None else "probe unknown"
         pending = f"; next {u.pending}" if u.pending else ""
+        if u.fallback:
+            pending += f"; fusion by {u.fallback} only"
         console.print(
             f"t = {u.t_s:5.1f} s ({probe}, {u.compute_s * 1e3:.0f} ms): {found}{pending}", markup=False
         )
@@ -91,4 +93,20 @@ def replay(
         + f" offline analyze (same levels: {result.same_levels}; largest centre difference "
         + (f"{worst:.3f} mm" if worst is not None else "—")
         + f"; tolerance {FINAL_TOLERANCE_MM:g} mm)"
+    )
+    offline = result.offline_method
+    same, worst = result.stream_difference()
+    console.print(
+        "the last update's streamed levels "
+        + ("equal" if result.stream_agrees_with_offline else "DIFFER from")
+        + f" the levels analyze acts on ({offline.name if offline else 'no method ran'}; "
+        + f"same levels: {same}; largest centre difference "
+        + (f"{worst:.3f} mm" if worst is not None else "—")
+        + ")"
+        + (
+            "; the image region of the whole stream differed from the online one"
+            if result.region_rescored
+            else ""
+        ),
+        markup=False,
     )

@@ -9,7 +9,7 @@ import typer
 
 from spinefuse.notice import SIMULATED
 
-from .common import console, progress_bar, user_errors
+from .common import console, stage_bar, user_errors
 
 
 def reproduce(
@@ -43,13 +43,8 @@ def reproduce(
         config = ReproduceConfig.preset(preset, quick=quick, workers=workers, seed=seed, facet=not no_facet)
         if imagenet_weights:
             config = replace(config, cnn=replace(config.cnn, imagenet=imagenet_weights))
-        with progress_bar() as bar:
-            task = bar.add_task("starting", total=None)
-
-            def on_progress(what: str, done: int, total: int) -> None:
-                bar.update(task, description=what, completed=done, total=total)
-
-            result = run(out, config, progress=on_progress)
+        with stage_bar("starting") as progress:
+            result = run(out, config, progress=progress)
     for stage in result.skipped:
         console.print(f"{stage}: already complete, skipped", markup=False)
     for stage, why in result.failed.items():

@@ -16,7 +16,7 @@ from spinefuse.sim.corruptions import CorruptionRates
 from spinefuse.sim.families import get_family, list_families
 from spinefuse.sim.request import SessionRequest, simulate_requested_session
 
-from .common import console, progress_bar, user_errors
+from .common import console, count_bar, user_errors
 
 app = typer.Typer(
     help="Simulate subjects and robotic scans (output is marked as simulated).", no_args_is_help=True
@@ -75,11 +75,8 @@ def session_cmd(
             subject_id=subject_id,
             family=family,
         )
-        with progress_bar() as bar:
-            task = bar.add_task("simulating frames", total=None)
-            result, fam, force = simulate_requested_session(
-                out, request, progress=lambda done, total: bar.update(task, completed=done, total=total)
-            )
+        with count_bar("simulating frames") as progress:
+            result, fam, force = simulate_requested_session(out, request, progress=progress)
     subject = result.subject
     console.print(
         f"wrote {result.path}: {SIMULATED} subject {subject.subject_id} (BMI {subject.bmi}, "
@@ -111,8 +108,7 @@ def cohort_cmd(
                 f"datasets must be a comma-separated list of 1, 2, 3, not {datasets!r}"
             ) from None
         spec = CohortSpec.preset(preset, datasets=chosen, subjects_per_dataset=subjects)
-        with progress_bar() as bar:
-            task = bar.add_task("simulating sessions", total=None)
+        with count_bar("simulating sessions") as progress:
             manifest = simulate_cohort(
                 out,
                 spec=spec,
@@ -120,7 +116,7 @@ def cohort_cmd(
                 frame_size=parse_frame_size(frame_size),
                 corruptions=CorruptionRates.preset(corruptions),
                 workers=workers,
-                progress=lambda done, total: bar.update(task, completed=done, total=total),
+                progress=progress,
                 family=None if family is None else get_family(family),
             )
     console.print(f"wrote {SIMULATED} cohort {manifest} (family {family or 'none'})")

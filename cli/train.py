@@ -13,7 +13,7 @@ from spinefuse.notice import simulated_notice
 from spinefuse.studies.cnn import run_cnn_study, study_folds, table_ii_markdown, table_iii_markdown
 from spinefuse.train.cnn import CNNTrainConfig
 
-from .common import console, progress_bar, user_errors
+from .common import console, count_task, dataset_key, progress_bar, stage_bar, stage_task, user_errors
 
 app = typer.Typer(help="Train the models on labelled sessions.", no_args_is_help=True)
 
@@ -68,12 +68,7 @@ def cnn_cmd(
         base = replace(base, **overrides)  # type: ignore[arg-type]
         folds_used = study_folds(folds, quick=quick)
         with progress_bar() as bar:
-            loading = bar.add_task("reading labelled frames", total=None)
-            training = bar.add_task("training", total=None, visible=False)
-
-            def on_epoch(label: str, done: int, total: int) -> None:
-                bar.update(training, description=label, completed=done, total=total, visible=True)
-
+            loading = count_task(bar, "reading labelled frames")
             result = run_cnn_study(
                 manifest,
                 out,
@@ -81,9 +76,9 @@ def cnn_cmd(
                 modes=modes,
                 folds=folds_used,
                 base=base,
-                dataset=int(dataset) if dataset.isdigit() else dataset,
-                progress=on_epoch,
-                load_progress=lambda done, total: bar.update(loading, completed=done, total=total),
+                dataset=dataset_key(dataset),
+                progress=stage_task(bar, "training", visible=False),
+                load_progress=loading,
             )
     assert result.best is not None and result.test is not None
     if result.simulated:
@@ -126,16 +121,14 @@ def fusion_cmd(
         chosen_tests = check_option("test sessions", test_sessions, TEST_SESSIONS)
         settings = SignalSettings.preset(signals)
         with progress_bar() as bar:
-            loading = bar.add_task("signals of the sessions", total=None)
             data = load_sequences(
                 manifest,
                 cnn,
-                int(dataset) if dataset.isdigit() else dataset,
-                progress=lambda done, total: bar.update(loading, completed=done, total=total),
+                dataset_key(dataset),
+                progress=count_task(bar, "signals of the sessions"),
                 settings=settings,
                 test_sessions=chosen_tests,
             )
-            training = bar.add_task("training", total=None)
             study = run_fusion_study(
                 data.sequences,
                 out,
@@ -145,9 +138,7 @@ def fusion_cmd(
                 simulated=data.simulated,
                 settings=settings,
                 conditions=data.conditions,
-                progress=lambda label, done, total: bar.update(
-                    training, description=label, completed=done, total=total
-                ),
+                progress=stage_task(bar, "training"),
             )
     if data.simulated:
         console.print(f"Data: {simulated_notice()}.")
@@ -179,15 +170,8 @@ def default_cmd(
     with user_errors():
         check_at_least("--epochs", epochs, 1)
         config = replace(DefaultModelsConfig(), subjects=subjects, fusion_epochs=epochs, seed=seed)
-        with progress_bar() as bar:
-            task = bar.add_task("simulating", total=None)
-            path = train_default_models(
-                out,
-                config,
-                progress=lambda stage, done, total: bar.update(
-                    task, description=stage, completed=done, total=total
-                ),
-            )
+        with stage_bar("simulating") as progress:
+            path = train_default_models(out, config, progress=progress)
         trained_on = read_trained_on(path)
     held_out = trained_on["held_out"]
     console.print(f"Trained on {simulated_notice()}.")
@@ -242,17 +226,8 @@ def facet_cmd(
         if imagenet_weights is not None:
             overrides |= {"mode": "finetune", "imagenet": imagenet_weights}
         config = facet_train_config(quick, **overrides)
-        with progress_bar() as bar:
-            task = bar.add_task("reading frames", total=None)
-            result = train_facet(
-                manifest,
-                out,
-                config,
-                int(dataset) if dataset.isdigit() else dataset,
-                progress=lambda label, done, total: bar.update(
-                    task, description=label, completed=done, total=total
-                ),
-            )
+        with stage_bar("reading frames") as progress:
+            result = train_facet(manifest, out, config, dataset_key(dataset), progress=progress)
     if result.simulated:
         console.print(f"Data: {simulated_notice()}.")
     console.print(result.table.markdown(), markup=False, soft_wrap=True)
@@ -300,17 +275,8 @@ def quantize_cmd(
     with user_errors():
         check_at_least("--frames", frames, 1)
         config = QuantizeConfig(frames=frames, backend=backend)
-        with progress_bar() as bar:
-            task = bar.add_task("quantising", total=None)
-            result = quantize_bundle(
-                bundle,
-                calibration,
-                config,
-                test=test or (),
-                progress=lambda stage, done, total: bar.update(
-                    task, description=stage, completed=done, total=total
-                ),
-            )
+        with stage_bar("quantising") as progress:
+            result = quantize_bundle(bundle, calibration, config, test=test or (), progress=progress)
     record = result.record
     console.print(
         f"int8 model: {result.path} ({record['calibration_frames']} calibration frames from "
@@ -369,7 +335,8 @@ def adapt_cmd(
     """Adapt a bundle to a lab's unlabelled scans: where the force localiser is confident its levels label
     the frames; the frame CNN (and the US-only localiser) are fine-tuned on them and kept only when
     validation on held-out subjects prefers them. Refused when the force is not informative."""
-    from spinefuse.train.adapt import AdaptConfig, adapt_bundle
+    from spinefuse.train.adapt.config import AdaptConfig
+    from spinefuse.train.adapt.run import adapt_bundle
 
     with user_errors():
         config = AdaptConfig(
@@ -381,17 +348,8 @@ def adapt_cmd(
             seed=seed,
             threads=threads,
         )
-        with progress_bar() as bar:
-            task = bar.add_task("analysing the recordings", total=None)
-            path = adapt_bundle(
-                bundle,
-                recordings,
-                out,
-                config,
-                progress=lambda stage, done, total: bar.update(
-                    task, description=stage, completed=done, total=total
-                ),
-            )
+        with stage_bar("analysing the recordings") as progress:
+            path = adapt_bundle(bundle, recordings, out, config, progress=progress)
         from spinefuse.fusion.bundle import read_trained_on
 
         trained = read_trained_on(path)

@@ -7,7 +7,7 @@ from typing import Annotated
 
 import typer
 
-from .common import console, progress_bar, user_errors
+from .common import console, dataset_key, stage_bar, user_errors
 
 
 def train_bundle_cmd(
@@ -68,19 +68,11 @@ def train_bundle_cmd(
             folds=folds,
             fusion_epochs=fusion_epochs,
             seed=seed,
-            dataset=int(dataset) if dataset is not None and dataset.isdigit() else dataset,
+            dataset=None if dataset is None else dataset_key(dataset),
             init=None if init is None else str(init),
         )
-        with progress_bar() as bar:
-            task = bar.add_task("reading the manifest", total=None)
-            path = train_bundle(
-                manifest,
-                out,
-                config,
-                progress=lambda stage, done, total: bar.update(
-                    task, description=stage, completed=done, total=total
-                ),
-            )
+        with stage_bar("reading the manifest") as progress:
+            path = train_bundle(manifest, out, config, progress=progress)
         trained = read_trained_on(path)
     cv = trained["frame_cnn_cv"]
     if cv.get("folds"):

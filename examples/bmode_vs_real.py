@@ -66,7 +66,8 @@ def main() -> int:
     from PIL import Image
 
     from spinefuse.sim.anatomy import cross_section, sample_subject
-    from spinefuse.sim.bmode import BModeConfig, BModeRenderer
+    from spinefuse.sim.bmode import BModeRenderer
+    from spinefuse.sim.bmode_config import BModeConfig
 
     rows, cols = image_area(real)
     real_area = real[:, rows, cols]

@@ -38,7 +38,8 @@ from spinefuse.io import open_session
 from spinefuse.io.session import ScalarTrack
 from spinefuse.models import SHIPPED_BUNDLE
 from spinefuse.models.frame_region import session_frame_region
-from spinefuse.models.scoring import ScoringConfig, score_frames
+from spinefuse.models.scoring import score_frames
+from spinefuse.models.scoring_config import ScoringConfig
 from spinefuse.notice import SIMULATED
 from spinefuse.signals.bone_cue import bone_cue_track
 from spinefuse.signals.grid import position_along_mm

@@ -27,7 +27,8 @@ import numpy as np
 import numpy.typing as npt
 
 from spinefuse.io import Session, open_session
-from spinefuse.signals.force import ForceFilterConfig, ForceSignal, force_signal
+from spinefuse.signals.force import ForceSignal, force_signal
+from spinefuse.signals.force_config import ForceFilterConfig
 from spinefuse.signals.grid import SpatialGrid, fit_spine_axis, make_grid, position_along_mm
 from spinefuse.sim.anatomy import Subject, sample_subject
 from spinefuse.sim.dynamics import ScanProtocol

@@ -20,27 +20,18 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from bmode_vs_real import read_real  # examples/bmode_vs_real.py
 
 from spinefuse.fusion.bundle import load_bundle
 from spinefuse.io import open_session
 from spinefuse.models import SHIPPED_BUNDLE
 from spinefuse.models.frame_region import FrameRegion, find_frame_region, session_frame_region
-from spinefuse.models.scoring import ScoringConfig, score_frames
+from spinefuse.models.scoring import score_frames
+from spinefuse.models.scoring_config import ScoringConfig
 from spinefuse.signals.bone_cue import FrameCue, frame_cue
 
 ROOT = Path(__file__).resolve().parents[1]
 EXTERNAL = ROOT.parent / "shared" / "external" / "spine-us"
-
-
-def read_avi(path: Path) -> list[np.ndarray]:
-    try:
-        import av
-    except ImportError:
-        sys.exit("Error: PyAV (`pip install av`) is needed to read the real AVI; it is not installed.")
-    if not path.is_file():
-        sys.exit(f"Error: real frames not found at {path} (pass --avi PATH).")
-    with av.open(str(path)) as container:
-        return [f.to_ndarray(format="gray") for f in container.decode(video=0)]
 
 
 def cnn_scores(model: Any, images: list[np.ndarray]) -> np.ndarray:
@@ -94,7 +85,7 @@ def main() -> int:
 
     model = load_bundle(args.models).frame_model
     sets: list[tuple[str, list[np.ndarray], FrameRegion]] = []
-    avi = read_avi(args.avi)
+    avi = list(read_real(args.avi))
     sets.append(("AVI", avi, find_frame_region(avi)))
     if args.plus.is_file():
         session = open_session(args.plus)

@@ -68,7 +68,8 @@ def simulate(out: Path, per_family: int, seed: int) -> list[Path]:
     mm/s (the family's own speed where it draws one)."""
     from spinefuse.sim.anatomy import sample_subject
     from spinefuse.sim.dynamics import ScanProtocol
-    from spinefuse.sim.families import draw_session_config, get_family, list_families, session_rng
+    from spinefuse.sim.families import get_family, list_families
+    from spinefuse.sim.randomise import draw_session_config, session_rng
     from spinefuse.sim.session import SimulationConfig, simulate_session
 
     paths: list[Path] = []
@@ -91,9 +92,9 @@ def simulate(out: Path, per_family: int, seed: int) -> list[Path]:
 
 def convention_arrays(session: Session) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray, FloatArray]:
     """(band-passed along, band-passed normal on the steady grid cells; along, normal on the uniform time
-    base over the steady phase; normal) as `signals.force.force_convention` measures them (its private
-    helpers: this script repeats what it does, it does not change it)."""
-    from spinefuse.signals import force as force_module
+    base over the steady phase; normal) as `signals.force_convention.force_convention` measures them (its
+    private helpers: this script repeats what it does, it does not change it)."""
+    from spinefuse.signals import force_convention as force_module
     from spinefuse.signals.filters import band_filter
     from spinefuse.signals.grid import fit_spine_axis, make_grid, position_along_mm, resample
     from spinefuse.signals.settings import SignalSettings
@@ -265,9 +266,9 @@ def signal_check_section(count: int, seed: int, sims: Sequence[Path], lines: lis
 
 
 def convention_section(sims: Sequence[Path], count: int, seed: int, lines: list[str]) -> None:
-    from spinefuse.signals.force import session_force_convention
+    from spinefuse.signals.force_convention import session_force_convention
     from spinefuse.signals.settings import SignalSettings
-    from spinefuse.studies.unseen import true_convention
+    from spinefuse.studies.unseen.outcomes import true_convention
 
     config = ConventionConfig()
     rng = np.random.default_rng(seed + 300)

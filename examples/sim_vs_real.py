@@ -213,7 +213,8 @@ def measure_family(
     from spinefuse.sim.anatomy import sample_subject
     from spinefuse.sim.corruptions import CorruptionRates
     from spinefuse.sim.dynamics import ScanProtocol
-    from spinefuse.sim.families import draw_session_config, get_family, session_rng
+    from spinefuse.sim.families import get_family
+    from spinefuse.sim.randomise import draw_session_config, session_rng
     from spinefuse.sim.session import SensorConfig, SimulationConfig, simulate_session
 
     fam = get_family(name)

@@ -25,7 +25,8 @@ from pathlib import Path
 
 from spinefuse.errors import SpinefuseError
 from spinefuse.sim import list_families
-from spinefuse.studies.unseen import UnseenConfig, run_unseen_study, write_study
+from spinefuse.studies.unseen.report import write_study
+from spinefuse.studies.unseen.run import UnseenConfig, run_unseen_study
 
 
 def frame_size(text: str) -> tuple[int, int]:

@@ -40,7 +40,7 @@ from .imports import import_in_background
 from .io import OpenOptions, Session, open_session
 from .io.fingerprint import input_sha256
 from .levels.scheme import MODALITY_NAMES, TRUSTED_FIRST, Method
-from .models.scoring import ScoringConfig
+from .models.scoring_config import ScoringConfig
 from .notice import SIMULATED
 from .progress import StageProgress
 from .results import Analysis, LevelResult, MethodResult
@@ -335,6 +335,7 @@ def analyze_session(
     progress: StageProgress | None = None,
     background_imports: tuple[str, ...] = (),
     designs: tuple[DesignName, ...] = (),
+    session: Session | None = None,
 ) -> Analysis:
     """Analyse one recording with the models of `bundle`. Raises `SpinefuseError` (e.g. `RecordingError`)
     when the recording cannot be read or has no probe pose; a missing force or ultrasound stream only
@@ -345,13 +346,18 @@ def analyze_session(
     time in native code that releases the GIL, while opening the recording and the force signal (which
     imports scipy) hold it (queued after the signals when no frame is scored).
 
-    `designs`: fusion designs to run as well, for comparison (`Analysis.designs`)."""
+    `designs`: fusion designs to run as well, for comparison (`Analysis.designs`).
+
+    `session`: the recording at `path` already open (e.g. kept by the caller to annotate it afterwards,
+    `report.annotate`); it is not opened again, and its opening time is the caller's to record
+    (`timings_s` has no 'open' then)."""
     options = options or AnalyzeOptions()
     timings: dict[str, float] = {}
-    start = time.perf_counter()
     path = Path(path)
-    session = open_session(path, open_options, fmt=fmt)
-    timings["open"] = time.perf_counter() - start
+    if session is None:
+        start = time.perf_counter()
+        session = open_session(path, open_options, fmt=fmt)
+        timings["open"] = time.perf_counter() - start
     hashing = _in_background(input_sha256, path)
 
     def on_frames(done: int, total: int) -> None:
@@ -407,7 +413,7 @@ def analyze_session(
         *_check_warnings(quality, options.signal_check.enabled),
     ]
     period = dominant_period(quality)
-    scan = scan_figures(session, *(period if period else (None, "")))
+    scan = scan_figures(session, signals, *(period if period else (None, "")))
     warnings += range_warnings(scan, bundle.trained_ranges, options.ranges)
     simulated = bool(session.metadata.get("simulated", False))
     if bundle.trained_on_simulated and not simulated:

@@ -18,7 +18,7 @@ from spinefuse.io import Session, open_session
 from spinefuse.io.fingerprint import input_sha256
 from spinefuse.io.session import ScalarTrack
 from spinefuse.levels.scheme import lumbar_extents
-from spinefuse.models.scoring import ScoringConfig
+from spinefuse.models.scoring_config import ScoringConfig
 from spinefuse.report import report_dict, report_markdown
 from spinefuse.signals.quality import SignalCheckConfig, check_signal
 from spinefuse.signals.session import session_signals

@@ -19,11 +19,11 @@ from spinefuse.errors import ConfigError
 from spinefuse.fusion.decode import DecodeConfig
 from spinefuse.fusion.localiser import LocaliseConfig
 from spinefuse.reproduce import ReproduceConfig
-from spinefuse.signals.force import ForceFilterConfig
+from spinefuse.signals.force_config import ForceFilterConfig
 from spinefuse.signals.quality import SignalCheckConfig
 from spinefuse.signals.settings import SignalSettings
 from spinefuse.signals.ultrasound import UltrasoundFilterConfig
-from spinefuse.sim.bmode import BModeConfig
+from spinefuse.sim.bmode_config import BModeConfig
 from spinefuse.sim.cohort import CohortSpec
 from spinefuse.sim.corruptions import CorruptionRates
 from spinefuse.train.cnn import CNNTrainConfig

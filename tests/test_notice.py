@@ -8,7 +8,7 @@ from pathlib import Path
 from spinefuse import notice
 from spinefuse.figures.result import sim_prefix
 from spinefuse.report.content import SIMULATED_BANNER
-from spinefuse.studies.unseen import SIMULATED_NOTICE
+from spinefuse.studies.unseen.study import SIMULATED_NOTICE
 
 ROOT = Path(__file__).resolve().parents[1]
 

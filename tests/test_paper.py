@@ -17,7 +17,7 @@ from spinefuse.figures import figure_facet_errors, table_facets, table_ii, table
 from spinefuse.figures.force import ForceFigureConfig
 from spinefuse.levels.scheme import CORRECT_IOU
 from spinefuse.reproduce import ReproduceConfig
-from spinefuse.signals.force import ForceFilterConfig
+from spinefuse.signals.force_config import ForceFilterConfig
 from spinefuse.signals.ultrasound import UltrasoundFilterConfig
 from spinefuse.sim.cohort import PAPER_SPLITS, CohortSpec
 from spinefuse.studies.cnn import PAPER_FOLDS, table_ii_markdown, table_iii_markdown

@@ -56,9 +56,13 @@ def test_online_updates_see_only_the_past_and_end_as_offline(
     session = open_session(labelled_session)
     assert session.frames is not None
     assert frames == sorted(frames) and frames[-1] == len(session.frames)  # the last update sees every frame
-    # each scored frame: every 3rd (default stride); the fake clock makes latency a few 1 ms ticks
-    assert result.frame_latency_ms.size >= frames[-1] // 3
-    assert np.all(result.frame_latency_ms > 0) and np.all(result.frame_latency_ms < 50)
+    # each scored frame: every 3rd (default stride); the fake clock makes latency a few 1 ms ticks, but
+    # the frames of the first `region_after_s` wait for the image region to be decided (then in order)
+    lat = result.frame_latency_ms
+    assert lat.size >= frames[-1] // 3 and np.all(lat > 0)
+    waited = lat > 50
+    assert waited.sum() <= 3.1 * 30 / 3 and np.all(waited[: int(waited.sum())])  # 3 s of 30 fps, every 3rd
+    assert np.all(lat[waited] < 3200) and np.all(lat[~waited] < 50)
     assert result.same_levels and result.agrees_with_offline
     assert result.max_centre_difference_mm is None or result.max_centre_difference_mm <= FINAL_TOLERANCE_MM
     for variant, method in result.offline.items():
@@ -113,7 +117,7 @@ def test_json_gives_probe_committed_and_pending_per_update(labelled_session: Pat
     assert len(updates) >= 2 and doc["update_compute_ms"]["p50_ms"] > 0
     levels = ("L5", "L4", "L3", "L2", "L1")
     for u in updates:
-        assert {"t_s", "probe_mm", "committed", "pending", "levels_mm"} <= u.keys()
+        assert {"t_s", "probe_mm", "committed", "pending", "levels_mm", "runs", "fallback"} <= u.keys()
         names = [c["level"] for c in u["committed"]]
         if names:  # consecutive levels in anatomical order
             first = levels.index(names[0])
@@ -122,3 +126,23 @@ def test_json_gives_probe_committed_and_pending_per_update(labelled_session: Pat
             assert c["end_mm"] <= u["probe_mm"] and c["committed_probe_mm"] <= u["probe_mm"] + 1e-9
         if names and names[-1] != "L1":
             assert u["pending"] == levels[levels.index(names[-1]) + 1]
+
+
+def test_letterboxed_frames_are_prepared_online_as_offline(tmp_path: Path, tiny_bundle: Path) -> None:
+    """A grabber capture beside a side panel: the online pipeline crops the frames to the image region it
+    decided from the first seconds, the one `analyze` finds on the whole stream, so the end is offline's."""
+    from spinefuse.sim.anatomy import sample_subject
+    from spinefuse.sim.display import DisplayConfig
+    from spinefuse.sim.session import SimulationConfig, simulate_session
+
+    path = tmp_path / "boxed.mcap"
+    config = SimulationConfig(frame_size=(96, 72), display=DisplayConfig(image_box=(0.3, 0.0, 1.0, 1.0)))
+    simulate_session(sample_subject(np.random.default_rng(8), "S-box"), path, config=config, seed=8)
+    options = ReplayOptions(
+        rate=0.0, update_every_s=1.0, analyze=AnalyzeOptions(reliance=False, signal_check=OFF)
+    )
+    result = replay_session(path, load_bundle(tiny_bundle), options)
+    assert result.region is not None and result.region["applied"]
+    assert result.region["cols"][0] >= 0.3 * 96 - 3 and result.region["cols"][1] == 96  # the panel is cut off
+    assert not result.region_rescored and result.agrees_with_offline
+    assert result.to_dict()["region"] == result.region

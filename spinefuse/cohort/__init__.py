@@ -12,9 +12,11 @@
 from __future__ import annotations
 
 from .aggregate import GROUPINGS, CohortResults, CohortSession, GroupRow, group_rows, load_results
-from .cache import CacheKey, config_sha256, is_complete, models_sha256, session_dir
+from .cache import CacheKey, config_sha256, is_complete, session_dir
+from .records import CohortJob, CohortRun, CohortTask, SessionOutcome
 from .render import REPORT_DIR, CohortReport, CohortReportFiles, write_cohort_report
-from .run import SUMMARY_FILE, CohortJob, CohortRun, CohortTask, SessionOutcome, process_session, run_cohort
+from .run import SUMMARY_FILE, run_cohort
+from .worker import process_session
 
 __all__ = [
     "GROUPINGS",
@@ -34,7 +36,6 @@ __all__ = [
     "group_rows",
     "is_complete",
     "load_results",
-    "models_sha256",
     "process_session",
     "run_cohort",
     "session_dir",

@@ -8,7 +8,9 @@ the paper's set-point rule (`protocol.BMI_THRESHOLD`): below 23 and from 23 kg/m
 sessions where it ran and the session has level labels; failed sessions are listed, never counted.
 
 BMI, set point and speed come from the manifest, completed (never overridden) by the recording's metadata.
-The tables cover the sessions of the latest run in the folder (`run.json`).
+The tables cover the sessions of the latest run in the folder (`run.json`). A result.json's method records
+are read as report.json's (`report.reader.methods_from_dict`); a result that cannot be read makes its
+session a failure, with the file named.
 
 This module computes the numbers (`load_results`, `group_rows`); `cohort.render` lays them out and writes
 them (`write_cohort_report`: groups.csv, sessions.csv, failures.csv, report.md and report.html).
@@ -22,10 +24,12 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, NamedTuple
 
-from ..errors import ConfigError
-from ..evaluate.levels import SessionScores, scores_from_dict, table_iv
+from ..errors import ConfigError, SpinefuseError
+from ..evaluate.levels import SessionScores, table_iv
+from ..fsutil import read_json
 from ..levels.scheme import METHODS
 from ..protocol import BMI_THRESHOLD, is_optimal
+from ..report.reader import methods_from_dict
 from .cache import RESULT_FILE
 from .run import RUN_KIND, SUMMARY_FILE
 
@@ -114,9 +118,9 @@ def _session(entry: dict[str, Any], out_dir: Path) -> CohortSession:
         return CohortSession(**base)
     result = out_dir / str(entry.get("result") or "") / RESULT_FILE
     try:
-        doc = json.loads(result.read_text())
-        methods = doc["methods"]
-    except (OSError, ValueError, KeyError, TypeError):
+        doc = read_json(result, what="session result")
+        methods = methods_from_dict(doc.get("methods"), result)
+    except SpinefuseError:
         base["status"] = "failed"
         base["error"] = f"{result}: result missing or unreadable; run `spinefuse cohort run` again"
         return CohortSession(**base)
@@ -126,8 +130,8 @@ def _session(entry: dict[str, Any], out_dir: Path) -> CohortSession:
             base[key] = _number(recording.get(key))
     base["simulated"] = doc.get("simulated")
     base["labelled"] = bool(doc.get("labelled"))
-    scores = {v: scores_from_dict(m["scores"]) for v, m in methods.items() if m.get("scores") is not None}
-    not_run = {v: str(m.get("reason")) for v, m in methods.items() if not m.get("ran")}
+    scores = {v: m.scores for v, m in methods.items() if m.scores is not None}
+    not_run = {v: str(m.reason) for v, m in methods.items() if not m.ran}
     return CohortSession(**base, scores=scores, not_run=not_run)
 
 

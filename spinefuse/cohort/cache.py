@@ -5,9 +5,9 @@ A session's result depends on three things, each hashed (SHA-256):
 - its input: the recording's content (`io.fingerprint.input_sha256`), not its path or mtime;
 - the configuration: `AnalyzeOptions.to_dict()` and the bundle's signal settings, less the torch thread
   count (`ScoringConfig.threads`), which changes how fast, not what is computed;
-- the models: every weight hash of the bundle with the architecture and preprocessing around it (and, for a
-  bundle with an int8 frame CNN, its calibration hash), not the bundle's path (a bundle copied to a
-  cluster's shared disk keeps its key).
+- the models: the bundle's fingerprint (`fusion.bundle.models_sha256`): every weight hash with the
+  architecture and preprocessing around it (and, for a bundle with an int8 frame CNN, its calibration
+  hash), not the bundle's path (a bundle copied to a cluster's shared disk keeps its key).
 
 The session's key is the SHA-256 of the three (and of `CACHE_VERSION`). Its results live in
 ``OUT/sessions/<session>/``: the report files of `spinefuse.report.write_report`, `result.json` (what the
@@ -67,34 +67,6 @@ def config_document(options: AnalyzeOptions, settings: SignalSettings) -> dict[s
 
 def config_sha256(options: AnalyzeOptions, settings: SignalSettings) -> str:
     return sha256_json(config_document(options, settings))
-
-
-def models_document(description: dict[str, Any]) -> dict[str, Any]:
-    """What of a bundle (`ModelBundle.describe()`) a result depends on: weights hashes, architectures,
-    preprocessing, signal settings; no paths and no training notes."""
-    cnn = description.get("frame_cnn")
-    cnn_keys = ("architecture", "classes", "preprocessing", "weights_sha256", "positive_class")
-    doc: dict[str, Any] = {
-        "frame_cnn": None if cnn is None else {k: cnn.get(k) for k in cnn_keys},
-        "localisers": {
-            variant: {k: loc.get(k) for k in ("variant", "weights_sha256", "network", "signals")}
-            for variant, loc in sorted((description.get("localisers") or {}).items())
-        },
-        "signals": description.get("signals"),
-    }
-    design = description.get("fusion_design") or {"name": "early"}
-    localiser = design.get("localiser") or {}
-    doc["fusion_design"] = {k: v for k, v in design.items() if k != "localiser"} | {
-        "weights_sha256": localiser.get("weights_sha256")
-    }
-    int8 = description.get("frame_cnn_int8")
-    if int8:  # only bundles with an int8 model (`spinefuse train quantize`): older keys stay as they were
-        doc["frame_cnn_int8"] = {k: int8.get(k) for k in ("fp32_weights_sha256", "calibration_sha256")}
-    return doc
-
-
-def models_sha256(description: dict[str, Any]) -> str:
-    return sha256_json(models_document(description))
 
 
 @dataclass(frozen=True)

@@ -1,9 +1,9 @@
 """`run_cohort`: `analyze` over every session of a cohort manifest, cached, on one machine or a cluster.
 
-Each session is one task, `process_session(task, job)`: hash its recording, reuse its result when the
-cache holds a complete one for the same key (`cache`), else analyse it with the bundle's models and write
-its report folder atomically. The same function runs on every executor, so the results do not depend on
-which one ran them:
+Each session is one task, `process_session(task, job)` (`worker`): hash its recording, reuse its result
+when the cache holds a complete one for the same key (`cache`), else analyse it with the bundle's models
+and write its report folder atomically. The same function runs on every executor (`executors`), so the
+results do not depend on which one ran them:
 
 - serial (`workers=1`, no `scheduler`): in this process, with the bundle loaded here;
 - a local process pool (`workers` > 1): `concurrent.futures.ProcessPoolExecutor` ('spawn' processes, safe
@@ -15,312 +15,41 @@ which one ran them:
 A session that cannot be analysed (unreadable recording, no probe pose, …: a `SpinefuseError`) is recorded
 as failed with the error's message and the run goes on; so is an unexpected exception in one session (as an
 internal error). What the run did is written to ``OUT/run.json``: per session computed, cached or failed,
-its split, the configuration and model hashes; `spinefuse.cohort.aggregate` tabulates from it.
+its split, the configuration and model hashes (the records in `records`); `spinefuse.cohort.aggregate`
+tabulates from it.
 """
 
 from __future__ import annotations
 
-import importlib
 import os
-import secrets
-import sys
-import threading
 import time
-from collections.abc import Callable, Iterator, Sequence
-from concurrent.futures import Future, ProcessPoolExecutor, as_completed
-from concurrent.futures.process import BrokenProcessPool
-from contextlib import contextmanager, suppress
-from dataclasses import dataclass, field, replace
+from collections.abc import Iterator, Sequence
+from contextlib import contextmanager
+from dataclasses import replace
 from datetime import UTC, datetime
-from multiprocessing import get_context
 from pathlib import Path
-from typing import TYPE_CHECKING, Any, Literal
+from typing import TYPE_CHECKING, Any
 
-from ..analyze import AnalyzeOptions, analyze_session
-from ..errors import ConfigError, DocumentError, SpinefuseError
-from ..fsutil import json_text, read_json, write_json, write_new_file
-from ..fusion.bundle import ModelBundle, load_bundle
-from ..io.fingerprint import input_sha256
+from ..analyze import AnalyzeOptions
+from ..errors import ConfigError
+from ..fsutil import write_json
+from ..fusion.bundle import load_bundle, models_sha256
 from ..io.manifest import Manifest, read_manifest
-from ..models.scoring import reuse_runners, reusing_runners, torch_threads
-from ..report import FIGURE_MODULES, json_ready, write_report
-from ..results import Analysis
+from ..models.scoring import reusing_runners
+from ..report import json_ready
 from ..versions import software_versions
-from .cache import (
-    RESULT_FILE,
-    SESSIONS_DIR,
-    CacheKey,
-    commit,
-    config_document,
-    config_sha256,
-    discard,
-    fresh_partial,
-    is_complete,
-    models_sha256,
-    session_dir,
-    session_dirname,
-    write_key,
-)
+from .cache import SESSIONS_DIR, config_document, config_sha256, session_dirname
+from .executors import run_dask, run_pool
+from .records import CohortJob, CohortRun, CohortTask, SessionOutcome, SessionProgress
+from .worker import process_session, remember_bundle
 
 if TYPE_CHECKING:
     from distributed import Client
 
     from ..signals.settings import SignalSettings
 
-Status = Literal["computed", "cached", "failed"]
 SUMMARY_FILE = "run.json"
 RUN_KIND = "spinefuse-cohort-run"
-RESULT_KIND = "spinefuse-cohort-session"
-RECORDING_FIELDS = ("session_id", "subject_id", "dataset", "bmi", "force_setpoint_n", "speed_mm_s")
-"""Metadata of the recording kept in result.json: they complete what the manifest leaves out."""
-
-
-@dataclass(frozen=True)
-class CohortTask:
-    """One session of the manifest to analyse, with what the tables need to know of it."""
-
-    index: int
-    """Position in the manifest (outcomes keep the manifest's order)."""
-    session_id: str
-    subject_id: str
-    path: Path
-    dataset: int | str | None = None
-    split: str | None = None
-    """The manifest split (subject-level) the session's subject is in; None when in none."""
-    bmi: float | None = None
-    force_setpoint_n: float | None = None
-    speed_mm_s: float | None = None
-
-    def to_dict(self) -> dict[str, Any]:
-        return {
-            "session_id": self.session_id,
-            "subject_id": self.subject_id,
-            "path": str(self.path),
-            "dataset": self.dataset,
-            "split": self.split,
-            "bmi": self.bmi,
-            "force_setpoint_n": self.force_setpoint_n,
-            "speed_mm_s": self.speed_mm_s,
-        }
-
-
-@dataclass(frozen=True)
-class CohortJob:
-    """What every session of a run shares (sent with each task)."""
-
-    out_dir: Path
-    bundle_dir: Path
-    options: AnalyzeOptions
-    config_sha256: str
-    models_sha256: str
-    threads: int | None = None
-    """Torch threads of the process while a session runs (None: as they are)."""
-    restore_threads: bool = True
-    """Restore the torch thread count after each session (serial runs in the caller's process)."""
-
-
-@dataclass(frozen=True)
-class SessionOutcome:
-    """What became of one session."""
-
-    task: CohortTask
-    status: Status
-    error: str | None = None
-    key: str | None = None
-    result_dir: Path | None = None
-    simulated: bool | None = None
-    seconds: float = 0.0
-    worker: tuple[int, int] | None = None
-    """Who ran it: (process id, bundles that process had loaded by then: 1 for a warm worker); None when it
-    was cached or failed before the models were needed. Not in run.json (executor-dependent)."""
-
-    @property
-    def session_id(self) -> str:
-        return self.task.session_id
-
-    @property
-    def path(self) -> Path:
-        return self.task.path
-
-    @property
-    def ok(self) -> bool:
-        return self.status != "failed"
-
-    def to_dict(self) -> dict[str, Any]:
-        return self.task.to_dict() | {
-            "status": self.status,
-            "error": self.error,
-            "key": self.key,
-            "result": None if self.result_dir is None else f"{SESSIONS_DIR}/{self.result_dir.name}",
-            "simulated": self.simulated,
-            "seconds": round(self.seconds, 3),
-        }
-
-
-SessionProgress = Callable[[SessionOutcome, int, int], None]
-"""``progress(outcome, done, total)``: called as each session of a cohort run finishes."""
-
-
-@dataclass(frozen=True)
-class CohortRun:
-    """A finished run: every selected session's outcome (manifest order) and where the summary is."""
-
-    manifest: Path
-    out_dir: Path
-    models: Path
-    executor: str
-    outcomes: tuple[SessionOutcome, ...]
-    summary: Path
-    wall_s: float
-    selection: dict[str, Any] = field(default_factory=dict)
-
-    def _with(self, status: Status) -> tuple[SessionOutcome, ...]:
-        return tuple(o for o in self.outcomes if o.status == status)
-
-    @property
-    def computed(self) -> tuple[SessionOutcome, ...]:
-        return self._with("computed")
-
-    @property
-    def cached(self) -> tuple[SessionOutcome, ...]:
-        return self._with("cached")
-
-    @property
-    def failed(self) -> tuple[SessionOutcome, ...]:
-        return self._with("failed")
-
-    @property
-    def counts(self) -> dict[str, int]:
-        return {s: len(self._with(s)) for s in ("computed", "cached", "failed")}
-
-    @property
-    def ok(self) -> bool:
-        """Whether at least one session has a result."""
-        return any(o.ok for o in self.outcomes)
-
-    @property
-    def sessions_per_min(self) -> float:
-        """Sessions (computed, cached or failed) per minute of the run's wall time."""
-        return 60.0 * len(self.outcomes) / self.wall_s if self.wall_s > 0 else float("inf")
-
-
-# --- one session (runs on any executor) -------------------------------------------------------------
-
-_BUNDLES: dict[tuple[str, str], ModelBundle] = {}
-_BUNDLES_LOCK = threading.Lock()
-_LOADS = [0]
-"""Bundles this process has loaded from disk (`worker_bundle` or handed over by `_remember_bundle`)."""
-
-
-def worker_bundle(bundle_dir: Path, expected_sha256: str) -> ModelBundle:
-    """The bundle in `bundle_dir`, loaded once per process; it must be the one the run started with."""
-    cache_key = (str(bundle_dir), expected_sha256)
-    with _BUNDLES_LOCK:
-        bundle = _BUNDLES.get(cache_key)
-        if bundle is None:
-            bundle = load_bundle(bundle_dir)
-            _LOADS[0] += 1
-            if models_sha256(bundle.describe()) != expected_sha256:
-                raise ConfigError(
-                    f"{bundle_dir}: the model bundle seen here is not the one the run started with "
-                    "(changed on disk, or another copy on this worker)"
-                )
-            _BUNDLES[cache_key] = bundle
-    return bundle
-
-
-def _remember_bundle(bundle: ModelBundle, sha: str, bundle_dir: Path) -> None:
-    with _BUNDLES_LOCK:
-        if (str(bundle_dir), sha) not in _BUNDLES:
-            _LOADS[0] += 1
-        _BUNDLES[(str(bundle_dir), sha)] = bundle
-
-
-def naming_file(message: str, path: Path) -> str:
-    """`message`, prefixed with the recording's path unless it already names it."""
-    return message if str(path) in message else f"{path}: {message}"
-
-
-def result_document(analysis: Analysis, task: CohortTask) -> dict[str, Any]:
-    """result.json: what the cohort tables need of one analysis (no paths, times or timings, so that the
-    same inputs give the same file whichever executor ran them)."""
-    meta = analysis.session.get("metadata") or {}
-    return {
-        "kind": RESULT_KIND,
-        "version": 1,
-        "session_id": task.session_id,
-        "input_sha256": analysis.input_sha256,
-        "simulated": analysis.simulated,
-        "labelled": analysis.labels is not None,
-        "recording": {k: meta.get(k) for k in RECORDING_FIELDS},
-        "duration_s": analysis.duration_s,
-        "methods": {
-            variant: {
-                "name": m.name,
-                "ran": m.ran,
-                "reason": m.reason,
-                "abstained": m.abstained,
-                "levels": [level.to_dict() for level in m.levels],
-                "scores": None if m.scores is None else m.scores.to_dict(),
-            }
-            for variant, m in analysis.methods.items()
-        },
-        "warnings": list(analysis.warnings),
-    }
-
-
-def _read_simulated(result_dir: Path) -> bool | None:
-    try:
-        value = read_json(result_dir / RESULT_FILE, what="session result").get("simulated")
-    except DocumentError:
-        return None
-    return bool(value) if value is not None else None
-
-
-def process_session(task: CohortTask, job: CohortJob) -> SessionOutcome:
-    """Reuse or compute one session's result; never raises for a broken session (see the module)."""
-    start = time.perf_counter()
-    final = session_dir(job.out_dir, task.session_id)
-    partial: Path | None = None
-
-    def done(status: Status, **kw: Any) -> SessionOutcome:
-        return SessionOutcome(task, status, seconds=time.perf_counter() - start, **kw)
-
-    try:
-        key = CacheKey(input_sha256(task.path), job.config_sha256, job.models_sha256)
-        if is_complete(final, key):
-            return done("cached", key=key.digest, result_dir=final, simulated=_read_simulated(final))
-        bundle = worker_bundle(job.bundle_dir, job.models_sha256)
-        partial = fresh_partial(job.out_dir, task.session_id)
-        with torch_threads(job.threads, restore=job.restore_threads):
-            analysis = analyze_session(task.path, bundle, job.options, background_imports=FIGURE_MODULES)
-        key = replace(key, input_sha256=analysis.input_sha256)  # what was analysed, should the file change
-        write_report(analysis, partial)
-        doc = json_ready(result_document(analysis, task))
-        write_new_file(partial / RESULT_FILE, json_text(doc, allow_nan=False).encode())
-        write_key(partial, key, session_id=task.session_id, source=str(task.path))
-        commit(partial, final)
-        partial = None
-        return done(
-            "computed",
-            key=key.digest,
-            result_dir=final,
-            simulated=analysis.simulated,
-            worker=(os.getpid(), _LOADS[0]),
-        )
-    except SpinefuseError as exc:
-        return done("failed", error=naming_file(str(exc), task.path))
-    except Exception as exc:  # a bug, met on this session only: keep it from stopping the others
-        return done(
-            "failed",
-            error=naming_file(f"internal error ({type(exc).__name__}: {exc}); please report it", task.path),
-        )
-    finally:
-        if partial is not None:
-            discard(partial)
-
-
-# --- selection -----------------------------------------------------------------------------------
 
 
 def select_tasks(
@@ -358,141 +87,6 @@ def select_tasks(
         )
     return tasks
 
-
-# --- executors -----------------------------------------------------------------------------------
-
-
-_BLAS_LIMITS: list[Any] = []
-
-
-def _limit_blas(threads: int) -> None:
-    """numpy's BLAS (OpenBLAS, MKL) held to `threads` threads for the rest of this worker process: with one
-    worker per core, each worker's BLAS would otherwise start a thread per core, whose idle threads spin
-    against the other workers (the localisers and resizing use BLAS). Nothing without threadpoolctl."""
-    try:
-        from threadpoolctl import threadpool_limits
-    except ImportError:
-        return
-    _BLAS_LIMITS.append(threadpool_limits(limits=threads, user_api="blas"))
-
-
-def _init_pool_worker(bundle_dir: Path, expected_sha256: str, threads: int | None) -> None:
-    """Initializer of a pool worker process, which stays warm for every session it is given: torch threads
-    (when torch is loaded: see `models.scoring.torch_threads`; scoring sets its own) and numpy's BLAS
-    threads, the bundle loaded once, and the frame CNN's runner made once (`models.scoring.reuse_runners`)."""
-    reuse_runners()
-    if threads is not None:
-        _limit_blas(threads)
-    if threads is not None and "torch" in sys.modules:
-        import torch
-
-        torch.set_num_threads(threads)
-    with suppress(SpinefuseError):  # each session will report it
-        worker_bundle(bundle_dir, expected_sha256)
-
-
-def _run_pool(
-    tasks: Sequence[CohortTask], job: CohortJob, workers: int, on_done: Callable[[SessionOutcome], None]
-) -> None:
-    pool = ProcessPoolExecutor(
-        max_workers=min(workers, len(tasks)),
-        mp_context=get_context("spawn"),
-        initializer=_init_pool_worker,
-        initargs=(job.bundle_dir, job.models_sha256, job.threads),
-    )
-    try:
-        futures: dict[Future[SessionOutcome], CohortTask] = {
-            pool.submit(process_session, t, job): t for t in tasks
-        }
-        for fut in as_completed(futures):
-            try:
-                outcome = fut.result()
-            except BrokenProcessPool as exc:
-                outcome = SessionOutcome(
-                    futures[fut],
-                    "failed",
-                    error=naming_file(
-                        f"not analysed: a worker process died ({exc or 'killed, perhaps out of memory'})",
-                        futures[fut].path,
-                    ),
-                )
-            on_done(outcome)
-    except BaseException:
-        pool.shutdown(wait=False, cancel_futures=True)
-        raise
-    pool.shutdown(wait=True)
-
-
-def _distributed() -> Any:
-    """`dask.distributed`, imported on first use (an optional dependency: the 'cluster' extra)."""
-    try:
-        return importlib.import_module("dask.distributed")
-    except ImportError as exc:
-        raise ConfigError(
-            "running on a Dask cluster needs dask.distributed: pip install 'spinefuse[cluster]' "
-            f"(or 'dask[distributed]') ({exc})"
-        ) from None
-
-
-def _dask_client(scheduler: str | Client) -> tuple[Any, bool]:
-    """A client for `scheduler` and whether this run owns it (and closes it)."""
-    distributed = _distributed()
-    if not isinstance(scheduler, str):
-        return scheduler, False
-    try:
-        return distributed.Client(scheduler, timeout="20s"), True
-    except (OSError, TimeoutError, ValueError) as exc:
-        raise ConfigError(
-            f"cannot reach the Dask scheduler at {scheduler} ({type(exc).__name__}: {exc})"
-        ) from None
-
-
-def _run_dask(
-    tasks: Sequence[CohortTask],
-    job: CohortJob,
-    scheduler: str | Client,
-    on_done: Callable[[SessionOutcome], None],
-) -> str:
-    """Run the sessions as Dask tasks; returns the scheduler's address."""
-    client, owned = _dask_client(scheduler)
-    address = str(getattr(client.scheduler, "address", None) or scheduler)
-    futures: dict[Any, CohortTask] = {}
-    finished = False
-    try:
-        token = secrets.token_hex(4)
-        for t in tasks:
-            fut = client.submit(
-                process_session,
-                t,
-                job,
-                key=f"spinefuse-cohort-{session_dirname(t.session_id)}-{token}",
-                pure=False,
-            )
-            futures[fut] = t
-        for fut in _distributed().as_completed(list(futures)):
-            task = futures[fut]
-            try:
-                outcome = fut.result()
-            except Exception as exc:  # the worker died (KilledWorker) or was lost: infrastructure, not data
-                outcome = SessionOutcome(
-                    task,
-                    "failed",
-                    error=naming_file(
-                        f"not analysed: the Dask worker running it failed ({type(exc).__name__}: {exc})",
-                        task.path,
-                    ),
-                )
-            on_done(outcome)
-        finished = True
-    finally:
-        if not finished and futures:
-            client.cancel(list(futures))
-        if owned:
-            client.close()
-    return address
-
-
-# --- the run -------------------------------------------------------------------------------------
 
 LOCK_FILE = ".run.lock"
 
@@ -558,7 +152,7 @@ def run_cohort(
     description = bundle.describe()
     models_sha = models_sha256(description)
     bundle_root = bundle.root.resolve()
-    _remember_bundle(bundle, models_sha, bundle_root)
+    remember_bundle(bundle, models_sha, bundle_root)
 
     if scheduler is not None:
         executor_threads: int | None = threads or 1
@@ -591,10 +185,10 @@ def run_cohort(
 
     with _run_lock(out):
         if scheduler is not None:
-            executor = f"dask ({_run_dask(tasks, job, scheduler, on_done)})"
+            executor = f"dask ({run_dask(tasks, job, scheduler, on_done)})"
         elif workers > 1:
             executor = f"local process pool ({min(workers, len(tasks))} workers)"
-            _run_pool(tasks, job, workers, on_done)
+            run_pool(tasks, job, workers, on_done)
         else:
             executor = "serial (this process)"
             with reusing_runners():

@@ -21,7 +21,9 @@ from ..checks import check_option
 from ..errors import ConfigError, SignalError
 from ..io import Labels, OpenOptions, Session, open_session
 from ..models.frame_model import FrameModel
-from ..models.scoring import FrameScores, ScoringConfig, load_frame_model, score_frames
+from ..models.loading import load_frame_model
+from ..models.scoring import FrameScores, score_frames
+from ..models.scoring_config import ScoringConfig
 from ..progress import CountProgress
 from ..signals.grid import fit_spine_axis, position_along_mm
 from .evaluate import (

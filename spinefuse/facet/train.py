@@ -34,7 +34,8 @@ from ..io import Labels, Session, open_session
 from ..io.manifest import ManifestSession, read_manifest
 from ..models.checkpoint import load_state, save_tensors
 from ..models.frames import Preprocessing
-from ..models.scoring import ScoringConfig, load_frame_model
+from ..models.loading import load_frame_model
+from ..models.scoring_config import ScoringConfig
 from ..notice import data_description
 from ..progress import CountProgress, StageProgress
 from ..studies.cnn import MODE_TITLES, _split_names, confusion_table

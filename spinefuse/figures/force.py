@@ -2,7 +2,7 @@
 and 15 N for a subject with BMI < 23 and one with BMI > 23, and the force trace over a single vertebra.
 
 Positions and the tangential force are the force signal's own (`signals.grid.fit_spine_axis`,
-`signals.force.tangential_component`): the principal axis of the probe positions, the label coordinate,
+`signals.tangential.tangential_component`): the principal axis of the probe positions, the label coordinate,
 and the force projected on it through the probe's orientation and the sensor's declared mounting yaw."""
 
 from __future__ import annotations
@@ -20,8 +20,8 @@ from ..errors import SignalError
 from ..io import Session, open_session
 from ..notice import SIMULATED, simulated_caption
 from ..paper import SETPOINT_RULE, table_i
-from ..signals.force import metadata_sensor_yaw_deg, tangential_component
 from ..signals.grid import fit_spine_axis, position_along_mm
+from ..signals.tangential import metadata_sensor_yaw_deg, tangential_component
 from ..sim.anatomy import Subject, sample_subject
 from ..sim.dynamics import ScanProtocol
 from ..sim.session import SimulationConfig, simulate_session

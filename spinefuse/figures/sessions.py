@@ -9,45 +9,51 @@ why (`studies.fusion.describe_conditions`)."""
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from ..errors import DocumentError
-from ..fsutil import read_json
+from ..errors import SpinefuseError
 from ..log import logger
+from ..report.reader import LabelledLevel, LevelRecord, ReportDocument, read_report
 from ..studies.fusion import describe_conditions
 from .result import FigureResult, sim_prefix
 from .style import LEVEL_COLOURS, METHOD_COLOURS, SIGNAL_COLOURS, mark_simulated, new_figure
 
+if TYPE_CHECKING:
+    from matplotlib.figure import Figure
+
 CASES = ("good", "noisy US", "noisy force")
 METHOD_ORDER = ("force", "us", "fusion")
+Cases = dict[str, tuple[ReportDocument, str]]
+"""Per case, the session's report and why it was chosen."""
 
 
-def load_reports(cohort_dir: str | Path, unreadable: list[str] | None = None) -> list[dict[str, Any]]:
-    """Every session's report.json under ``cohort_dir/sessions`` (sorted by session id). One that cannot
-    be read is skipped with a warning in the log, and what was wrong with it is appended to `unreadable`."""
+def load_reports(cohort_dir: str | Path, unreadable: list[str] | None = None) -> list[ReportDocument]:
+    """Every session's report.json under ``cohort_dir/sessions`` (sorted by session id), typed
+    (`report.reader`). One that cannot be read is skipped with a warning in the log, and what was wrong
+    with it is appended to `unreadable`."""
     root = Path(cohort_dir) / "sessions"
     out = []
     for path in sorted(root.glob("*/report.json")) if root.is_dir() else []:
         try:
-            out.append(read_json(path, what="session report"))
-        except DocumentError as exc:
+            out.append(read_report(path))
+        except SpinefuseError as exc:
             logger.warning("figures: skipped %s", exc)
             if unreadable is not None:
                 unreadable.append(str(exc))
     return out
 
 
-def _corruptions(report: dict[str, Any]) -> dict[str, Any]:
-    meta = (report.get("session") or {}).get("metadata") or {}
-    extra = meta.get("extra")
+def _corruptions(report: ReportDocument) -> dict[str, Any]:
+    extra = report.metadata.get("extra")
     c = extra.get("corruptions") if isinstance(extra, dict) else None
     return c if isinstance(c, dict) else {}
 
 
-def us_noise(report: dict[str, Any]) -> float:
+def us_noise(report: ReportDocument) -> float:
     """How much the ultrasound was up against: (1 − visibility) + (1 − coupling) + device noise."""
     c = _corruptions(report)
     return (
@@ -57,7 +63,7 @@ def us_noise(report: dict[str, Any]) -> float:
     )
 
 
-def force_noise(report: dict[str, Any]) -> float:
+def force_noise(report: ReportDocument) -> float:
     """How much the force was up against: subject-motion events + 2 × the muscularity boost."""
     c = _corruptions(report)
     motion = c.get("motion")
@@ -65,22 +71,22 @@ def force_noise(report: dict[str, Any]) -> float:
     return float(events) + 2.0 * float(c.get("muscularity_boost", 0.0))
 
 
-def conditions(report: dict[str, Any]) -> str:
-    return describe_conditions((report.get("session") or {}).get("metadata") or {})
+def conditions(report: ReportDocument) -> str:
+    return describe_conditions(dict(report.metadata))
 
 
-def choose_cases(reports: list[dict[str, Any]]) -> dict[str, tuple[dict[str, Any], str]]:
+def choose_cases(reports: list[ReportDocument]) -> Cases:
     """A good, a noisy-US and a noisy-force session (labelled ones first), each with why it was chosen."""
-    pool = [r for r in reports if r.get("labels")] or list(reports)
+    pool = [r for r in reports if r.labelled] or list(reports)
     if not pool:
         return {}
-    chosen: dict[str, tuple[dict[str, Any], str]] = {}
+    chosen: Cases = {}
     used: set[str] = set()
 
-    def pick(case: str, key: Any, why: str) -> None:
-        free = [r for r in pool if r.get("session_id") not in used] or pool
+    def pick(case: str, key: Callable[[ReportDocument], tuple[float, float]], why: str) -> None:
+        free = [r for r in pool if r.session_id not in used] or pool
         best = max(free, key=key)
-        used.add(str(best.get("session_id")))
+        used.add(best.session_id)
         chosen[case] = (best, why)
 
     pick("noisy US", lambda r: (us_noise(r), -force_noise(r)), "the worst ultrasound conditions")
@@ -94,35 +100,50 @@ def choose_cases(reports: list[dict[str, Any]]) -> dict[str, tuple[dict[str, Any
     return {case: chosen[case] for case in CASES if case in chosen}
 
 
-def _lumbar(report: dict[str, Any]) -> list[dict[str, Any]]:
-    labels = report.get("labels") or {}
-    return [
-        {"level": lv["level"], "start_mm": float(lv["start_mm"]), "end_mm": float(lv["end_mm"])}
-        for lv in labels.get("levels", [])
-        if lv.get("level") in LEVEL_COLOURS and lv.get("start_mm") is not None
-    ]
+def _lumbar(report: ReportDocument) -> list[dict[str, Any]]:
+    return [_extent(lv) for lv in report.labels if lv.level in LEVEL_COLOURS]
 
 
-def _values(signal: dict[str, Any] | None) -> list[float] | None:
-    if not signal or signal.get("values") is None:
-        return None
-    return [float("nan") if v is None else float(v) for v in signal["values"]]
+def _extent(level: LabelledLevel | LevelRecord) -> dict[str, Any]:
+    """A level's name and extent along the scan [mm], as the figures' data give it."""
+    return {"level": level.level, "start_mm": level.start_mm, "end_mm": level.end_mm}
 
 
-def _chosen_caption(cases: dict[str, tuple[dict[str, Any], str]]) -> str:
-    return "; ".join(f"{case}: {r.get('session_id')}, chosen for {why}" for case, (r, why) in cases.items())
+def _values(signal: tuple[float, ...] | None) -> list[float] | None:
+    return None if signal is None else list(signal)
 
 
-def figure_signals(cases: dict[str, tuple[dict[str, Any], str]]) -> FigureResult:
+def _panels(cases: Cases, panel_in: float, margin_in: float) -> tuple[Figure, Any]:
+    """A figure with one panel per case, `panel_in` high each plus `margin_in` [in], and its axes."""
+    fig = new_figure(7.0, panel_in * len(cases) + margin_in)
+    return fig, np.atleast_1d(fig.subplots(len(cases), 1, sharex=False))
+
+
+def _case(ax: Any, case: str, report: ReportDocument, why: str, **plotted: Any) -> dict[str, Any]:
+    """Title the case's panel; its entry in the figure's data: the session, why it was chosen, `plotted`."""
+    ax.set_title(f"{case}: {report.session_id}", loc="left")
+    return {"session_id": report.session_id, "why": why, **plotted}
+
+
+def _result(
+    name: str, what: str, cases: Cases, fig: Figure, xlabel: str, data: dict[str, Any]
+) -> FigureResult:
+    """The figure of `cases` finished: its x label, the SIMULATED mark and a caption saying `what` it shows
+    and which sessions were chosen and why."""
+    simulated = all(r.simulated for r, _ in cases.values())
+    fig.axes[-1].set_xlabel(xlabel)
+    mark_simulated(fig, simulated)
+    chosen = "; ".join(f"{case}: {r.session_id}, chosen for {why}" for case, (r, why) in cases.items())
+    return FigureResult(name, f"{sim_prefix(simulated)}{what} — {chosen}.", fig, data, simulated=simulated)
+
+
+def figure_signals(cases: Cases) -> FigureResult:
     """Force and US signals along the scan with the labelled level extents, one panel per case."""
-    simulated = all(bool(r.get("simulated")) for r, _ in cases.values())
-    fig = new_figure(7.0, 1.9 * len(cases) + 0.4)
-    axes = np.atleast_1d(fig.subplots(len(cases), 1, sharex=False))
+    fig, axes = _panels(cases, 1.9, 0.4)
     data: dict[str, Any] = {"cases": {}}
     for ax, (case, (report, why)) in zip(axes, cases.items(), strict=True):
-        sig = report.get("signals") or {}
-        x = [float(v) for v in sig.get("positions_mm") or []]
-        force, us = _values(sig.get("force")), _values(sig.get("us"))
+        x = list(report.signals.positions_mm)
+        force, us = _values(report.signals.force), _values(report.signals.us)
         labelled = _lumbar(report)
         for lv in labelled:
             ax.axvspan(lv["start_mm"], lv["end_mm"], color=LEVEL_COLOURS[lv["level"]], alpha=0.18, lw=0)
@@ -133,60 +154,48 @@ def figure_signals(cases: dict[str, tuple[dict[str, Any], str]]) -> FigureResult
             ax.plot(x, us, color=SIGNAL_COLOURS["us"], label="US")
         ax.set_ylim(-0.05, 1.15)
         ax.set_ylabel("normalised")
-        ax.set_title(f"{case}: {report.get('session_id')}", loc="left")
         ax.legend(loc="upper right", ncol=2)
-        data["cases"][case] = {
-            "session_id": report.get("session_id"),
-            "why": why,
-            "positions_mm": x,
-            "force": force,
-            "us": us,
-            "labelled": labelled,
-        }
-    axes[-1].set_xlabel("position along the scan [mm] (shaded: labelled levels)")
-    mark_simulated(fig, simulated)
-    caption = (
-        f"{sim_prefix(simulated)}Force and ultrasound signals (normalised, on the spatial grid) with the "
-        f"labelled lumbar levels for three sessions of the cohort run — {_chosen_caption(cases)}."
+        data["cases"][case] = _case(
+            ax, case, report, why, positions_mm=x, force=force, us=us, labelled=labelled
+        )
+    what = (
+        "Force and ultrasound signals (normalised, on the spatial grid) with the labelled lumbar levels "
+        "for three sessions of the cohort run"
     )
-    return FigureResult("signals_cases", caption, fig, data, simulated=simulated)
+    xlabel = "position along the scan [mm] (shaded: labelled levels)"
+    return _result("signals_cases", what, cases, fig, xlabel, data)
 
 
-def figure_predictions(cases: dict[str, tuple[dict[str, Any], str]]) -> FigureResult:
+def figure_predictions(cases: Cases) -> FigureResult:
     """Per case, one row per method with its predicted level extents above the labelled ones."""
-    simulated = all(bool(r.get("simulated")) for r, _ in cases.values())
-    fig = new_figure(7.0, 1.6 * len(cases) + 0.5)
-    axes = np.atleast_1d(fig.subplots(len(cases), 1, sharex=False))
+    fig, axes = _panels(cases, 1.6, 0.5)
     data: dict[str, Any] = {"cases": {}}
     for ax, (case, (report, why)) in zip(axes, cases.items(), strict=True):
-        methods = report.get("methods") or {}
+        methods = report.methods
         labelled = _lumbar(report)
         rows: dict[str, Any] = {}
         names = [v for v in METHOD_ORDER if v in methods] + [v for v in methods if v not in METHOD_ORDER]
         for k, variant in enumerate(names):
             m = methods[variant]
             y = len(names) - k
-            segs = [
-                {"level": lv["level"], "start_mm": float(lv["start_mm"]), "end_mm": float(lv["end_mm"])}
-                for lv in m.get("levels") or []
-            ]
+            segs = [_extent(lv) for lv in m.levels]
             for seg in segs:
                 ax.broken_barh(
                     [(seg["start_mm"], seg["end_mm"] - seg["start_mm"])],
                     (y - 0.35, 0.7),
                     color=LEVEL_COLOURS.get(seg["level"], "0.5"),
                 )
-            scores = m.get("scores") or {}
+            scores = m.scores
             rows[variant] = {
-                "name": m.get("name", variant),
-                "ran": bool(m.get("ran")),
+                "name": m.name,
+                "ran": m.ran,
                 "segments": segs,
-                "n_correct": scores.get("n_correct"),
-                "n_levels": scores.get("n_levels"),
+                "n_correct": None if scores is None else scores.n_correct,
+                "n_levels": None if scores is None else scores.n_levels,
             }
-            label = m.get("name", variant)
-            if scores:
-                label += f" {scores.get('n_correct')}/{scores.get('n_levels')}"
+            label = m.name
+            if scores is not None:
+                label += f" {scores.n_correct}/{scores.n_levels}"
             ax.text(
                 -0.01,
                 y,
@@ -208,18 +217,9 @@ def figure_predictions(cases: dict[str, tuple[dict[str, Any], str]]) -> FigureRe
         ax.text(-0.01, 0, "labelled", ha="right", va="center", transform=ax.get_yaxis_transform(), fontsize=7)
         ax.set_yticks([])
         ax.set_ylim(-0.6, len(names) + 0.6)
-        ax.set_title(f"{case}: {report.get('session_id')}", loc="left")
-        data["cases"][case] = {
-            "session_id": report.get("session_id"),
-            "why": why,
-            "methods": rows,
-            "labelled": labelled,
-        }
-    axes[-1].set_xlabel("position along the scan [mm]")
-    mark_simulated(fig, simulated)
-    caption = (
-        f"{sim_prefix(simulated)}Predicted level extents of each method (force only, US only, fusion; "
-        "correct/labelled levels beside the name) above the labelled extents, for the sessions of the "
-        f"signals figure — {_chosen_caption(cases)}."
+        data["cases"][case] = _case(ax, case, report, why, methods=rows, labelled=labelled)
+    what = (
+        "Predicted level extents of each method (force only, US only, fusion; correct/labelled levels "
+        "beside the name) above the labelled extents, for the sessions of the signals figure"
     )
-    return FigureResult("predictions_cases", caption, fig, data, simulated=simulated)
+    return _result("predictions_cases", what, cases, fig, "position along the scan [mm]", data)

@@ -29,11 +29,19 @@ with the ranges unknown.
 
 bundle.json follows data_schema/model_bundle.schema.json; it is read as a `BundleDocument` (its training
 record as a `TrainingRecord`), and one that does not follow the schema raises `DocumentError` naming it.
+`write_bundle` writes it and `copy_checkpoint` puts a checkpoint with its sidecar into a bundle's folder.
+
+A bundle's fingerprint (`models_sha256` of `ModelBundle.describe()`, `models_document` is what it hashes):
+its weights hashes with the architectures, preprocessing and signal settings around them, not its folder,
+so a copied bundle keeps it. Cohort caches and results files name bundles by it.
 """
 
 from __future__ import annotations
 
+import hashlib
+import json
 import os
+import shutil
 from collections.abc import Mapping
 from dataclasses import dataclass, field, replace
 from pathlib import Path
@@ -331,6 +339,15 @@ def write_bundle(
     return write_json(root / BUNDLE_FILE, doc.to_dict(), default=str)
 
 
+def copy_checkpoint(checkpoint: Path, target: Path) -> Path:
+    """Copy `checkpoint` (its .safetensors and JSON sidecar) to `target` (a .safetensors path, in a bundle's
+    folder, made if missing); returns `target`."""
+    target.parent.mkdir(parents=True, exist_ok=True)
+    shutil.copy(checkpoint.with_suffix(".safetensors"), target)
+    shutil.copy(checkpoint.with_suffix(".json"), target.with_suffix(".json"))
+    return target
+
+
 def bundle_files(root: Path) -> set[str] | None:
     """Names of the entries of folder `root` that belong to the bundle there (bundle.json, the checkpoints
     it names and their sidecars, the folders holding them); None when `root` holds no readable bundle."""
@@ -363,7 +380,7 @@ def bundle_files(root: Path) -> set[str] | None:
 def load_bundle(root: str | Path, *, source: str = "given") -> ModelBundle:
     """Load every model of the bundle in `root`; each localiser must have been trained with the bundle's
     signal settings."""
-    from ..models.scoring import load_frame_model
+    from ..models.loading import load_frame_model
 
     root = Path(root)
     doc_path = root / BUNDLE_FILE if root.is_dir() or not root.suffix else root
@@ -417,3 +434,36 @@ def read_trained_on(bundle_json: str | Path) -> dict[str, Any]:
     if document.trained_on is None:
         raise DocumentError(Path(bundle_json), "corrupt", "a bundle.json must hold a 'trained_on' object")
     return dict(document.trained_on.record)
+
+
+def models_document(description: Mapping[str, Any]) -> dict[str, Any]:
+    """What of a bundle (`ModelBundle.describe()`) a result depends on: weights hashes, architectures,
+    preprocessing, signal settings; no paths and no training notes."""
+    cnn = description.get("frame_cnn")
+    cnn_keys = ("architecture", "classes", "preprocessing", "weights_sha256", "positive_class")
+    doc: dict[str, Any] = {
+        "frame_cnn": None if cnn is None else {k: cnn.get(k) for k in cnn_keys},
+        "localisers": {
+            variant: {k: loc.get(k) for k in ("variant", "weights_sha256", "network", "signals")}
+            for variant, loc in sorted((description.get("localisers") or {}).items())
+        },
+        "signals": description.get("signals"),
+    }
+    design = description.get("fusion_design") or {"name": "early"}
+    localiser = design.get("localiser") or {}
+    doc["fusion_design"] = {k: v for k, v in design.items() if k != "localiser"} | {
+        "weights_sha256": localiser.get("weights_sha256")
+    }
+    int8 = description.get("frame_cnn_int8")
+    if int8:  # only bundles with an int8 model (`spinefuse train quantize`): older keys stay as they were
+        doc["frame_cnn_int8"] = {k: int8.get(k) for k in ("fp32_weights_sha256", "calibration_sha256")}
+    return doc
+
+
+def models_sha256(description: Mapping[str, Any]) -> str:
+    """The bundle's fingerprint: SHA-256 of `models_document(description)` as canonical JSON (sorted keys,
+    no spaces)."""
+    text = json.dumps(
+        models_document(description), sort_keys=True, separators=(",", ":"), default=str, allow_nan=True
+    )
+    return hashlib.sha256(text.encode()).hexdigest()

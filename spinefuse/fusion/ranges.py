@@ -26,10 +26,10 @@ from typing import Any
 import numpy as np
 
 from ..errors import ConfigError, SchemaError, SignalError
-from ..io import Labels, Session, open_session
+from ..io import Labels, PoseTrack, Session, open_session
 from ..levels.scheme import lumbar_extents
-from ..signals.grid import fit_spine_axis, position_along_mm
-from ..signals.ultrasound import cruise_speed_mm_s
+from ..signals.grid import SpineAxis, cruise_speed_mm_s, fit_spine_axis, position_along_mm
+from ..signals.session import SessionSignals
 
 FIGURES: dict[str, tuple[str, str]] = {
     "vertebral_period_mm": ("vertebral period", "mm"),
@@ -70,29 +70,59 @@ def label_spacing_mm(labels: Labels | None) -> float | None:
     return float(np.median(np.diff(centres))) if len(centres) >= 2 else None
 
 
-def scan_figures(session: Session, period_mm: float | None = None, period_source: str = "") -> ScanFigures:
-    """The figures of `session`; `period_mm` given (e.g. a dominant period) or else from its labels."""
+def scan_figures(
+    session: Session,
+    signals: SessionSignals | None = None,
+    period_mm: float | None = None,
+    period_source: str = "",
+) -> ScanFigures:
+    """The figures of `session`; `period_mm` given (e.g. a dominant period) or else from its labels.
+
+    `signals`: what `analyze` made of the session; its spine axis gives the scan length and its force signal
+    the scan speed (the force filter's cruise speed: the pose's, along the same axis), so neither is
+    computed again. Without them the axis is fitted to the pose, and without a force signal the speed is
+    measured on the pose."""
     if period_mm is None:
         period_mm = label_spacing_mm(session.labels)
         period_source = "labels" if period_mm is not None else ""
     speed: float | None = None
     length: float | None = None
-    if session.pose is not None:
-        try:
-            axis = fit_spine_axis(session.pose)
-        except SignalError:
-            pass
-        else:
-            s = position_along_mm(axis, session.pose, session.pose.t_ns)
-            ok = np.isfinite(s)
-            value = cruise_speed_mm_s(session.pose.t_ns[ok], s[ok]) if int(ok.sum()) >= 2 else float("nan")
-            speed = value if np.isfinite(value) else None
-            length = axis.span_mm
+    axis = signals.axis if signals is not None else _spine_axis(session)
+    if axis is not None and session.pose is not None:
+        carried = _force_speed(signals)
+        value = _pose_speed(session.pose, axis) if carried is None else carried
+        speed = value if np.isfinite(value) else None
+        length = axis.span_mm
     width = height = None
     frames = session.frames
     if frames is not None and len(frames) > 0 and frames.shape is not None and len(frames.shape) >= 2:
         height, width = float(frames.shape[0]), float(frames.shape[1])
     return ScanFigures(period_mm, speed, width, height, length, period_source)
+
+
+def _spine_axis(session: Session) -> SpineAxis | None:
+    """The spine axis fitted to the session's pose; None without a pose or when the probe does not move."""
+    if session.pose is None:
+        return None
+    try:
+        return fit_spine_axis(session.pose)
+    except SignalError:
+        return None
+
+
+def _force_speed(signals: SessionSignals | None) -> float | None:
+    """The cruise speed [mm/s] the force signal was filtered at; None without a force signal."""
+    if signals is None or signals.force is None:
+        return None
+    value = (signals.force.config.get("effective") or {}).get("cruise_speed_mm_s")
+    return None if value is None else float(value)
+
+
+def _pose_speed(pose: PoseTrack, axis: SpineAxis) -> float:
+    """The cruise speed [mm/s] of the pose along `axis` (NaN with fewer than two finite positions)."""
+    s = position_along_mm(axis, pose, pose.t_ns)
+    ok = np.isfinite(s)
+    return cruise_speed_mm_s(pose.t_ns[ok], s[ok]) if int(ok.sum()) >= 2 else float("nan")
 
 
 @dataclass(frozen=True)

@@ -19,8 +19,18 @@ ones it passed (issue 23). The streaming localiser keeps the offline network and
    name for good; its extent is refined while the decode keeps a run of that name overlapping it
    (IoU > `refine_iou`) that does not cross its neighbours.
 
+The posterior streamed is the one `analyze` acts on (`TRUSTED_FIRST`), made as `analyze.locate_levels`
+makes it: fusion combines force and US as the bundle's design says (`fusion.designs`: the early network,
+the early-dropout network, or the late or gated pool of the force and US localisers' calibrated
+posteriors, each network seeing its own input padded), and a modality whose signal fails the vertebral-
+pattern check (`signals.quality`) or is missing leaves fusion to the other modality's own localiser;
+with both failed nothing is named. A check on the first centimetres of a scan fails for want of length,
+not of a pattern, so it is acted on only once the signals seen span `check_from_mm`. At the stream's
+last update the whole scan is known: unpadded, checked as `analyze` checks it, the decoded runs are
+`analyze`'s levels of the same method (`StreamUpdate.runs`).
+
 Positions are along the scan [mm] (the label coordinate, `signals.grid`); times [s] from the stream's start.
-The thresholds were chosen on validation sessions (`examples/online_levels.py`), not test ones.
+The thresholds were chosen on validation sessions (`examples/online_levels.py --choose`), not test ones.
 """
 
 from __future__ import annotations
@@ -38,13 +48,17 @@ from ..io import Session
 from ..levels.scheme import LEVELS, TRUSTED_FIRST, Method
 from ..log import logger
 from ..signals.grid import position_along_mm
-from ..signals.session import SessionSignals
+from ..signals.quality import SignalCheckConfig
+from ..signals.session import SessionSignals, check_signals
 from .bundle import ModelBundle
 from .calibration import softmax
+from .decode import Durations
+from .designs import FusionDesign, fuse
 from .localiser import LocaliseConfig, Localiser, localisation_of
 from .sequence import Sequence1D, network_inputs, signals_sequence
 
 FloatArray = npt.NDArray[np.float64]
+MODALITIES: tuple[Method, Method] = ("force", "us")
 
 
 @dataclass(frozen=True)
@@ -65,6 +79,9 @@ class StreamingConfig(Config):
     """Length of the last stretch of input repeated as the continuation (about one vertebral period)."""
     refine_iou: float = 0.5
     """A committed level's extent follows a decoded run of its name overlapping it by more than this."""
+    check_from_mm: float = 100.0
+    """A failed signal check removes a modality once the signals seen span this far [mm] (the final
+    update always acts on it, as `analyze`); before, both inputs are used as they are."""
 
     def __post_init__(self) -> None:
         if self.margin_mm < 0 or self.min_lookahead_mm < 0 or self.expected_span_mm < 0:
@@ -75,6 +92,8 @@ class StreamingConfig(Config):
             raise ConfigError("min_confidence must lie in [0, 1] and refine_iou in [0, 1)")
         if self.confirm_updates < 1:
             raise ConfigError(f"confirm_updates must be at least 1, not {self.confirm_updates}")
+        if not self.check_from_mm >= 0:
+            raise ConfigError(f"check_from_mm must be ≥ 0 mm, not {self.check_from_mm!r}")
 
 
 class Run(NamedTuple):
@@ -84,6 +103,9 @@ class Run(NamedTuple):
     start_mm: float
     end_mm: float
     confidence: float
+
+    def to_dict(self) -> dict[str, Any]:
+        return self._asdict()
 
 
 class CommittedLevel(NamedTuple):
@@ -147,15 +169,11 @@ class CommitRule:
                 start_mm=r.start_mm, end_mm=r.end_mm, confidence=r.confidence, refinements=c.refinements + 1
             )
 
-    def update(self, t_s: float, probe_mm: float, runs: Sequence[Run]) -> list[CommittedLevel]:
-        """Apply one update's decoded runs (any order) with the probe at `probe_mm` [mm] at `t_s` [s]; the
-        newly committed levels (at most one per update)."""
+    def _commit_next(self, t_s: float, probe_mm: float, ordered: Sequence[Run]) -> CommittedLevel | None:
         cfg = self.config
-        ordered = sorted(runs, key=lambda r: r.start_mm)
-        self._refine(ordered)
         nxt = self.pending
         if nxt is None:
-            return []
+            return None
         after = self.committed[-1].end_mm if self.committed else -np.inf
         later = [r for r in ordered if r.start_mm >= after - 1e-9]
         cand = later[0] if later else None
@@ -167,7 +185,7 @@ class CommitRule:
         )
         if not ok or cand is None:
             self._streak = []
-            return []
+            return None
         if self._streak and not (
             self._streak[-1].level == cand.level
             and _iou(cand.start_mm, cand.end_mm, self._streak[-1].start_mm, self._streak[-1].end_mm) > 0.5
@@ -175,12 +193,23 @@ class CommitRule:
             self._streak = []
         self._streak.append(cand)
         if len(self._streak) < cfg.confirm_updates:
-            return []
+            return None
         self._streak = []
         level = CommittedLevel(cand.level, cand.start_mm, cand.end_mm, cand.confidence, t_s, probe_mm)
         self.committed.append(level)
         logger.debug("streaming: committed %s [%.1f, %.1f] mm at probe %.1f mm", *level[:3], probe_mm)
-        return [level]
+        return level
+
+    def update(self, t_s: float, probe_mm: float, runs: Sequence[Run]) -> list[CommittedLevel]:
+        """Apply one update's decoded runs (any order) with the probe at `probe_mm` [mm] at `t_s` [s]; the
+        newly committed levels, in order (several when several have passed the rule: a level is committed
+        as soon as it passes, with `confirm_updates` 1, also right after its predecessor)."""
+        ordered = sorted(runs, key=lambda r: r.start_mm)
+        self._refine(ordered)
+        new: list[CommittedLevel] = []
+        while (level := self._commit_next(t_s, probe_mm, ordered)) is not None:
+            new.append(level)
+        return new
 
 
 def padded_probabilities(
@@ -203,6 +232,36 @@ def padded_probabilities(
     return softmax(logits, temperature)[:, : pos.size]
 
 
+class Posterior(NamedTuple):
+    """What one update decodes: the class probabilities C×T on `seq`'s grid and how to decode them
+    (`localisation_of`), the method they stand for and, for fusion by one modality, which one."""
+
+    method: Method
+    probabilities: FloatArray
+    seq: Sequence1D
+    durations: Durations
+    priors: FloatArray | None
+    temperature: float
+    fallback: Method | None = None
+
+
+def decode_posterior(posterior: Posterior, localise: LocaliseConfig | None = None) -> list[Run]:
+    """The level runs of `posterior` under the anatomical order, with their confidences (as `localise`;
+    always constrained: the commit rule reads ordered runs)."""
+    localise = localise or LocaliseConfig()
+    loc = localisation_of(
+        posterior.method,
+        posterior.probabilities,
+        posterior.seq,
+        durations=posterior.durations,
+        priors=posterior.priors,
+        config=replace(localise, constrained=True),
+        temperature=posterior.temperature,
+    )
+    out = [Run(name, est.start_mm, est.end_mm, est.confidence) for name, est in loc.levels.items()]
+    return sorted(out, key=lambda r: r.start_mm)
+
+
 def decode_runs(
     localiser: Localiser,
     seq: Sequence1D,
@@ -210,21 +269,14 @@ def decode_runs(
     config: StreamingConfig,
     localise: LocaliseConfig | None = None,
 ) -> list[Run]:
-    """The level runs of the padded probabilities under the anatomical order (as `localise` decodes)."""
+    """The level runs of one localiser's padded probabilities under the anatomical order."""
     localise = localise or LocaliseConfig()
     temperature = localiser.temperature if localise.calibrated else 1.0
     probs = padded_probabilities(localiser, seq, probe_mm, config, temperature)
-    loc = localisation_of(
-        localiser.variant,
-        probs,
-        seq,
-        durations=localiser.durations,
-        priors=localiser.class_priors,
-        config=replace(localise, constrained=True),
-        temperature=temperature,
+    posterior = Posterior(
+        localiser.variant, probs, seq, localiser.durations, localiser.class_priors, temperature
     )
-    out = [Run(name, est.start_mm, est.end_mm, est.confidence) for name, est in loc.levels.items()]
-    return sorted(out, key=lambda r: r.start_mm)
+    return decode_posterior(posterior, localise)
 
 
 def stream_sequence(signals: SessionSignals, variant: Method) -> Sequence1D | None:
@@ -247,7 +299,9 @@ def probe_position_mm(session: Session, signals: SessionSignals) -> float:
 @dataclass(frozen=True)
 class StreamUpdate:
     """The streaming estimate at session time `t_s` [s] with the probe at `probe_mm` [mm]: the committed
-    levels, the level expected next (`pending`), the method that streamed, and a note when none could."""
+    levels, the level expected next (`pending`), the method that streamed (`fallback`: the modality
+    fusion fell back to), this update's decoded runs, and a note (why none could stream, which input a
+    failed check removed)."""
 
     t_s: float
     probe_mm: float | None
@@ -255,6 +309,8 @@ class StreamUpdate:
     pending: str | None
     method: Method | None
     note: str = ""
+    runs: tuple[Run, ...] = ()
+    fallback: Method | None = None
 
     def to_dict(self) -> dict[str, Any]:
         return {
@@ -263,46 +319,135 @@ class StreamUpdate:
             "committed": [c.to_dict() for c in self.committed],
             "pending": self.pending,
             "method": self.method,
+            "fallback": self.fallback,
+            "runs": [r.to_dict() for r in self.runs],
             "note": self.note,
         }
 
 
 class StreamingLocaliser:
-    """Streams one bundle's localiser (the first of `TRUSTED_FIRST` that can run) through `CommitRule`."""
+    """Streams the posterior `analyze` acts on (module docstring) through `CommitRule`."""
 
     def __init__(
         self,
         bundle: ModelBundle,
         config: StreamingConfig | None = None,
         localise: LocaliseConfig | None = None,
+        signal_check: SignalCheckConfig | None = None,
     ) -> None:
         self.bundle = bundle
         self.config = config or StreamingConfig()
         self.localise = localise or LocaliseConfig()
+        self.signal_check = signal_check or SignalCheckConfig()
         if self.config.min_confidence < self.localise.abstain_below:
             raise ConfigError(
                 f"streaming min_confidence {self.config.min_confidence:g} is below the localiser's abstain "
                 f"threshold {self.localise.abstain_below:g}"
             )
+        design = bundle.design  # its fitted parameters serve a design asked for instead (as analyze)
+        chosen = self.localise.fusion_design
+        self.design: FusionDesign = design if chosen in (None, design.name) else replace(design, name=chosen)
         self.rule = CommitRule(self.config)
 
     @property
     def committed(self) -> tuple[CommittedLevel, ...]:
         return tuple(self.rule.committed)
 
+    def failed_inputs(self, signals: SessionSignals, final: bool = False) -> dict[str, str]:
+        """The modalities whose signal fails the check (with why), once it is acted on (`check_from_mm`)."""
+        if not self.signal_check.enabled:
+            return {}
+        grid = signals.grid
+        if not final and grid.end_mm - grid.start_mm < self.config.check_from_mm:
+            return {}
+        quality = check_signals(signals, self.signal_check)
+        return {m: str(q.reason) for m, q in quality.items() if not q.informative}
+
+    def posterior(
+        self, signals: SessionSignals, probe_mm: float, *, final: bool = False
+    ) -> tuple[Posterior | None, str]:
+        """The posterior of this update (None when no method can run) and a note on what was left out."""
+        failed = self.failed_inputs(signals, final)
+        note = "; ".join(failed.values())
+        for variant in TRUSTED_FIRST:
+            found = self._posterior(variant, signals, probe_mm, final, failed)
+            if found is not None:
+                return found, note
+        return None, note or "no localiser could run yet"
+
+    def _probabilities(
+        self, localiser: Localiser, seq: Sequence1D, probe_mm: float, final: bool
+    ) -> Posterior:
+        """`localiser`'s calibrated probabilities on `seq`: padded past the probe, or as offline (`final`)."""
+        temperature = localiser.temperature if self.localise.calibrated else 1.0
+        if final:
+            probs = localiser.probabilities(seq, temperature)
+        else:
+            probs = padded_probabilities(localiser, seq, probe_mm, self.config, temperature)
+        return Posterior(
+            localiser.variant, probs, seq, localiser.durations, localiser.class_priors, temperature
+        )
+
+    def _posterior(
+        self,
+        variant: Method,
+        signals: SessionSignals,
+        probe_mm: float,
+        final: bool,
+        failed: dict[str, str],
+    ) -> Posterior | None:
+        """`variant`'s posterior as `analyze.locate_levels` makes it, or None where it would not run."""
+        localisers = self.bundle.localisers
+        inputs = MODALITIES if variant == "fusion" else (variant,)
+        weak = frozenset(m for m in inputs if m in failed)
+        lost = weak | {m for m in inputs if getattr(signals, m) is None}
+        if len(lost) == len(inputs):
+            return None
+        if variant == "fusion" and len(lost) == 1:
+            other: Method = "us" if "force" in lost else "force"
+            if other in localisers:
+                single = self._posterior(other, signals, probe_mm, final, failed)
+                return None if single is None else single._replace(method="fusion", fallback=other)
+        seq = signals_sequence(signals, variant, "stream", removed=weak)
+        if isinstance(seq, str):
+            return None
+        if variant != "fusion":
+            own = localisers.get(variant)
+            return None if own is None else self._probabilities(own, seq, probe_mm, final)
+        design = self.design
+        if design.pools:
+            if lost or not all(m in localisers for m in MODALITIES):
+                return None
+            force_seq, us_seq = stream_sequence(signals, "force"), stream_sequence(signals, "us")
+            if force_seq is None or us_seq is None:
+                return None
+            p_force = self._probabilities(localisers["force"], force_seq, probe_mm, final).probabilities
+            p_us = self._probabilities(localisers["us"], us_seq, probe_mm, final).probabilities
+            reference = localisers["force"]
+            pooled = fuse(design, p_force, p_us, seq.positions_mm)
+            return Posterior("fusion", pooled, seq, reference.durations, reference.class_priors, 1.0)
+        network = self.bundle.design_localiser if design.name == "early-dropout" else localisers.get("fusion")
+        return None if network is None else self._probabilities(network, seq, probe_mm, final)
+
     def update(
         self, t_s: float, session: Session, signals: SessionSignals, *, final: bool = False
     ) -> StreamUpdate:
         """One update from the session and its signals as known at `t_s` [s]. `final`: the stream has
-        ended, so the whole scan is known and the network sees it unpadded (as offline)."""
+        ended, so the whole scan is known: the network sees it unpadded and the signal check acts (as
+        offline)."""
         probe = probe_position_mm(session, signals)
-        config = replace(self.config, expected_span_mm=0.0, min_lookahead_mm=0.0) if final else self.config
-        for variant in TRUSTED_FIRST:
-            localiser = self.bundle.localisers.get(variant)
-            seq = stream_sequence(signals, variant) if localiser is not None else None
-            if localiser is None or seq is None:
-                continue
-            runs = decode_runs(localiser, seq, probe, config, self.localise)
-            self.rule.update(t_s, probe, runs)
-            return StreamUpdate(t_s, probe, self.committed, self.rule.pending, variant)
-        return StreamUpdate(t_s, probe, self.committed, self.rule.pending, None, "no localiser could run yet")
+        posterior, note = self.posterior(signals, probe, final=final)
+        if posterior is None:
+            return StreamUpdate(t_s, probe, self.committed, self.rule.pending, None, note)
+        runs = decode_posterior(posterior, self.localise)
+        self.rule.update(t_s, probe, runs)
+        return StreamUpdate(
+            t_s,
+            probe,
+            self.committed,
+            self.rule.pending,
+            posterior.method,
+            note,
+            tuple(runs),
+            posterior.fallback,
+        )

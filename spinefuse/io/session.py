@@ -8,9 +8,9 @@ removed is counted in the stream's `StreamInfo`.
 from __future__ import annotations
 
 from collections.abc import Callable, Iterator, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
-from typing import Any, Literal, NamedTuple, overload
+from typing import Any, Literal, NamedTuple, TypeVar, overload
 
 import numpy as np
 import numpy.typing as npt
@@ -343,6 +343,20 @@ class Labels:
         }
 
 
+_Track = TypeVar("_Track", PoseTrack, WrenchTrack, ScalarTrack)
+
+
+def _count_until(times: Int64Array, t_ns: int) -> int:
+    """How many of the sorted `times` [ns] are at or before `t_ns` [ns]."""
+    return int(np.searchsorted(times, t_ns, side="right"))
+
+
+def _until(track: _Track, t_ns: int, *per_sample: str) -> _Track:
+    """`track` cut to its samples stamped at or before `t_ns` [ns]: `t_ns` and the `per_sample` arrays."""
+    k = _count_until(track.t_ns, t_ns)
+    return replace(track, **{name: getattr(track, name)[:k] for name in ("t_ns", *per_sample)})
+
+
 @dataclass
 class Session:
     """One recording: metadata, pose, wrench, lazy frames, optional probability stream and labels."""
@@ -378,34 +392,10 @@ class Session:
     def until(self, t_ns: int) -> Session:
         """The session as it was known at time `t_ns` [ns]: every sample and frame stamped at or before it
         (what an online system has seen). Metadata, labels and stream descriptions are kept."""
-        from dataclasses import replace
-
-        def upto(times: Int64Array) -> int:
-            return int(np.searchsorted(times, t_ns, side="right"))
-
-        pose = wrench = probability = None
-        if self.pose is not None:
-            k = upto(self.pose.t_ns)
-            pose = replace(
-                self.pose,
-                t_ns=self.pose.t_ns[:k],
-                position_m=self.pose.position_m[:k],
-                orientation_xyzw=self.pose.orientation_xyzw[:k],
-            )
-        if self.wrench is not None:
-            k = upto(self.wrench.t_ns)
-            wrench = replace(
-                self.wrench,
-                t_ns=self.wrench.t_ns[:k],
-                force_n=self.wrench.force_n[:k],
-                torque_nm=self.wrench.torque_nm[:k],
-            )
-        if self.probability is not None:
-            k = upto(self.probability.t_ns)
-            probability = replace(
-                self.probability, t_ns=self.probability.t_ns[:k], values=self.probability.values[:k]
-            )
-        frames = self.frames[: upto(self.frames.t_ns)] if self.frames is not None else None
+        pose = None if self.pose is None else _until(self.pose, t_ns, "position_m", "orientation_xyzw")
+        wrench = None if self.wrench is None else _until(self.wrench, t_ns, "force_n", "torque_nm")
+        probability = None if self.probability is None else _until(self.probability, t_ns, "values")
+        frames = self.frames[: _count_until(self.frames.t_ns, t_ns)] if self.frames is not None else None
         return replace(self, pose=pose, wrench=wrench, probability=probability, frames=frames)
 
     def stream(self, role: Role) -> StreamInfo | None:

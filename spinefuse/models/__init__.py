@@ -1,6 +1,10 @@
 """Models: the per-frame CNNs, the MS-TCN level localiser, frame scoring, and their checkpoints."""
 
+from __future__ import annotations
+
 from pathlib import Path
 
 SHIPPED_BUNDLE = Path(__file__).resolve().parent / "default_bundle"
-"""The default bundle installed with the package (package data; `fusion.bundle` finds and loads it)."""
+"""Where the package installs the default bundle's files (package data of this package). Only the location
+lives here, since `models.runners` (below `fusion`) names it in its int8 advice; `fusion.bundle` finds,
+loads, writes and fingerprints bundles, the shipped one included."""

@@ -20,7 +20,7 @@ int8 (`precision='int8'`): `quantize_frame_model` makes a post-training static i
 export from calibration frames (ONNX Runtime's quantiser, per-channel weights) and stores it beside the
 fp32 export, or where `out` says (a bundle's `frame_cnn.int8.onnx`: `train.quantize.quantize_bundle`,
 `spinefuse train quantize`); both ONNX Runtime and OpenVINO run it. Which int8 model runs
-(`scoring.make_runner`): the one attached to the frame model (a bundle's, `FrameModel.int8_model`) when its
+(`runners.make_runner`): the one attached to the frame model (a bundle's, `FrameModel.int8_model`) when its
 sidecar's fp32 weights hash and input size match (`check_int8_model`), else the export cache's
 (`int8_path`); without either, scoring runs fp32 and says why. Its cost in frame accuracy is measured by
 `spinefuse train quantize --test` and stated in benchmarks/README.md.

@@ -120,7 +120,7 @@ class _Sidecar:
 @dataclass(frozen=True)
 class FrameSidecar(_Sidecar):
     """The sidecar of a frame classifier ('frame-classifier', or 'facet-classifier' for the facet CNN):
-    what `models.scoring.load_frame_model` needs to rebuild and feed the network."""
+    what `models.loading.load_frame_model` needs to rebuild and feed the network."""
 
     architecture: str
     preprocessing: Preprocessing

@@ -1,11 +1,11 @@
 """Scoring ultrasound frames with a trained frame CNN: per-frame vertebra probabilities, streamed in batches.
 
-`load_frame_model` rebuilds the architecture named in a checkpoint's sidecar and loads its safetensors
-weights (nothing is ever unpickled). `score_frames` streams a `FrameStream` through the network in batches,
+`score_frames` streams a `FrameStream` through the network (`models.loading.load_frame_model`) in batches,
 optionally scoring only every `stride`-th frame and interpolating the others in time; only the scored frames
-are decoded, a background thread decodes and preprocesses the next batches while the network runs, and
-memory stays at a few batches whatever the recording's length. The network runs on the backend
-`models.backends` picks (torch on a CUDA GPU; OpenVINO, else ONNX Runtime, else torch on the CPU).
+are decoded, a background thread (`models.prefetch`) decodes and preprocesses the next batches while the
+network runs, and memory stays at a few batches whatever the recording's length. The network runs on the
+backend `models.runners.make_runner` picks (torch on a CUDA GPU; OpenVINO, else ONNX Runtime, else torch on
+the CPU); `IncrementalScorer` scores frames as they arrive.
 
 Default `ScoringConfig`: batch 32, stride 3, the checkpoint's input size. On a 2-core CPU this keeps a
 ResNet18 at 224 px at ~2x the 30 fps acquisition rate (DenseNet121 ~1x; VGG11-bn needs a 128 px checkpoint);
@@ -16,105 +16,27 @@ Measurements: benchmarks/README.md, "Frame scoring".
 
 from __future__ import annotations
 
-import os
-import queue
-import sys
 import threading
 from collections.abc import Iterator
-from contextlib import contextmanager, suppress
-from dataclasses import asdict, dataclass, field, replace
-from functools import cache
-from pathlib import Path
+from contextlib import contextmanager
+from dataclasses import dataclass, replace
 from typing import Any
 
 import numpy as np
 import numpy.typing as npt
 
-from ..errors import ConfigError
 from ..io.session import Frame, FrameStream, ScalarTrack
 from ..log import logger
 from ..progress import CountProgress
-from . import SHIPPED_BUNDLE
-from .backends import (
-    BACKENDS,
-    OnnxRuntimeRunner,
-    OpenVinoRunner,
-    Precision,
-    Runner,
-    TorchRunner,
-    check_int8_model,
-    export_dir,
-    export_onnx,
-    int8_path,
-    select_backend,
-)
-from .checkpoint import FrameSidecar, file_sha256, load_state, sidecar_of
-from .frame_model import VERTEBRA, FrameModel
-from .frames import Preprocessing, architecture, build_frame_model
+from .backends import Runner
+from .frame_model import FrameModel
+from .frames import Preprocessing
+from .prefetch import prefetched
+from .runners import make_runner, one_blas_thread, torch_threads
+from .scoring_config import ScoringConfig
 
 Int64Array = npt.NDArray[np.int64]
 FloatArray = npt.NDArray[np.float64]
-
-DEFAULT_STRIDE = 3
-"""Score every 3rd frame by default (see the module docstring for why)."""
-_PICKLE_SUFFIXES = (".pt", ".pth", ".ckpt", ".pkl", ".pickle", ".bin", ".tar")
-
-
-def _cpu_count() -> int:
-    return os.cpu_count() or 1
-
-
-@dataclass(frozen=True)
-class ScoringConfig:
-    """How frames are scored. Every field is recorded with the scores."""
-
-    batch_size: int = 32
-    """Frames per forward pass."""
-    stride: int = DEFAULT_STRIDE
-    """Score every `stride`-th frame (and always the last); the others are interpolated in time."""
-    input_size: tuple[int, int] | None = None
-    """(height, width) [px] override of the network input; None: the checkpoint's preprocessing."""
-    threads: int = field(default_factory=_cpu_count)
-    """Torch intra-op threads while scoring (restored afterwards)."""
-    device: str = "auto"
-    """'auto' (CUDA when available, else CPU), 'cpu', 'cuda' or 'cuda:N'."""
-    optimize: bool = True
-    """Torch: fold batch norms into the convolutions before them, run channels-last (outputs equal ~1e-6)."""
-    backend: str = "auto"
-    """'auto', 'torch', 'openvino' or 'onnxruntime' (`models.backends`: order and fallbacks)."""
-    precision: Precision = "fp32"
-    """'int8' runs the model's int8 model (a bundle's `frame_cnn.int8.onnx`, else the export cache's;
-    `backends.quantize_frame_model`) where there is one, with OpenVINO or ONNX Runtime; else fp32 (says
-    why)."""
-    gpu_batch_size: int = 128
-    """Frames per forward pass on a CUDA device (`batch_size` is the CPU's)."""
-    prefetch: int = 2
-    """Batches decoded and preprocessed ahead by a background thread while the network runs; 0: none."""
-    export_root: str | None = None
-    """Folder of the cached ONNX exports; None: `backends.export_root()`."""
-
-    def __post_init__(self) -> None:
-        if self.batch_size < 1:
-            raise ConfigError(f"batch_size must be at least 1, got {self.batch_size}")
-        if self.gpu_batch_size < 1:
-            raise ConfigError(f"gpu_batch_size must be at least 1, got {self.gpu_batch_size}")
-        if self.backend not in BACKENDS:
-            raise ConfigError(f"unknown backend {self.backend!r} (one of {', '.join(BACKENDS)})")
-        if self.precision not in ("fp32", "int8"):
-            raise ConfigError(f"precision must be 'fp32' or 'int8', got {self.precision!r}")
-        if self.prefetch < 0:
-            raise ConfigError(f"prefetch must be 0 or more batches, got {self.prefetch}")
-        if self.stride < 1:
-            raise ConfigError(f"stride must be at least 1, got {self.stride}")
-        if self.threads < 1:
-            raise ConfigError(f"threads must be at least 1, got {self.threads}")
-        if self.input_size is not None and (len(self.input_size) != 2 or min(self.input_size) < 8):
-            raise ConfigError(f"input_size must be (height, width) of at least 8 px, got {self.input_size}")
-
-    def to_dict(self) -> dict[str, Any]:
-        doc = asdict(self)
-        doc["input_size"] = list(self.input_size) if self.input_size else None
-        return doc
 
 
 @dataclass(frozen=True)
@@ -154,186 +76,12 @@ class FrameScores:
         return ScalarTrack(t_ns=self.frame_t_ns.copy(), values=self.per_frame(), name=name, topic="scored")
 
 
-def _refuse_pickle(path: Path) -> None:
-    suffix = path.suffix.lower()
-    if suffix in _PICKLE_SUFFIXES:
-        raise ConfigError(
-            f"{path}: a pickle-based PyTorch checkpoint ({suffix}); spinefuse never unpickles model files "
-            "(unpickling runs arbitrary code). Give a safetensors checkpoint with its JSON sidecar "
-            "(model.safetensors + model.json, as spinefuse's training writes)"
-        )
-    weights = path.with_suffix(".safetensors")
-    if weights.is_file():
-        with weights.open("rb") as f:
-            head = f.read(9)
-        if head[:2] == b"PK" or head[:1] == b"\x80" or (len(head) == 9 and head[8:9] != b"{"):
-            raise ConfigError(
-                f"{weights}: not a safetensors file (it looks like a pickle or zip archive, e.g. a renamed "
-                "torch.save file); spinefuse never unpickles model files"
-            )
-
-
-def load_frame_model(path: str | Path, *, positive_class: str = VERTEBRA) -> FrameModel:
-    """Load a frame classifier from `path` (.safetensors, its .json sidecar, or the stem of both).
-
-    The sidecar names the architecture, classes and preprocessing; the weights must match its hash.
-    `positive_class` (one of the sidecar's classes) is the class `score_frames` gives the probability of.
-    Pickle-based files (.pt, .pth, ...) are refused with a `ConfigError`.
-    """
-    path = Path(path)
-    _refuse_pickle(path)
-    weights = path.with_suffix(".safetensors")
-    state, doc = load_state(weights, framework="numpy")  # torch only once the network is built
-    sidecar = FrameSidecar.from_dict(doc, sidecar_of(weights))  # architecture, preprocessing: schema-checked
-    classes = sidecar.class_names
-    if positive_class not in classes:
-        raise ConfigError(
-            f"{weights}: the sidecar's classes {list(classes)} have no {positive_class!r} class"
-        )
-    preprocessing = sidecar.preprocessing
-    arch = architecture(sidecar.architecture)
-
-    def build() -> Any:
-        import torch
-
-        module = build_frame_model(arch.name, mode="random", num_classes=len(classes))
-        try:
-            module.load_state_dict({k: torch.from_numpy(v) for k, v in state.items()}, strict=True)
-        except RuntimeError as exc:
-            first = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
-            raise ConfigError(
-                f"{weights}: the weights do not fit a {arch.name} with {len(classes)} classes ({first})"
-            ) from exc
-        return module.eval()
-
-    sha = sidecar.weights_sha256 or file_sha256(weights)
-    model = FrameModel(
-        None, preprocessing, arch.name, classes, sidecar, sha, weights, positive_class, loader=build
-    )
-    if not (export_dir(model, preprocessing.input_size) / "model.onnx").is_file():
-        # no export of these weights yet: build now, so that weights that do not fit fail at loading
-        model = replace(model, module=build(), loader=None)
-    return model
-
-
-NVIDIA_DRIVER = Path("/proc/driver/nvidia/version")
-"""Present where an NVIDIA kernel driver is loaded (Linux)."""
-
-
-def cuda_may_be_present() -> bool:
-    """Whether a CUDA GPU could be here, without importing torch: an NVIDIA driver is loaded
-    (`NVIDIA_DRIVER`) or the CUDA driver library (libcuda) can be found."""
-    return NVIDIA_DRIVER.exists() or _libcuda_found()
-
-
-@cache
-def _libcuda_found() -> bool:
-    """Whether libcuda can be found; looked up once per process (`find_library` runs `ldconfig`, ~15 ms,
-    and every scorer resolves its device)."""
-    import ctypes.util
-
-    return ctypes.util.find_library("cuda") is not None
-
-
-def resolve_device(device: str) -> str:
-    """'auto' → 'cuda' when torch sees a GPU, else 'cpu' (torch is imported only when `cuda_may_be_present`);
-    other names are checked and returned."""
-    if device == "auto":
-        if not cuda_may_be_present():
-            return "cpu"
-        import torch
-
-        return "cuda" if torch.cuda.is_available() else "cpu"
-    if device == "cpu":
-        return device
-    if device.startswith("cuda"):
-        import torch
-
-        if not torch.cuda.is_available():
-            raise ConfigError(f"device {device!r} asked for, but torch sees no CUDA GPU")
-        return device
-    raise ConfigError(f"unknown device {device!r} (auto, cpu, cuda, cuda:N)")
-
-
-def _prepared_module(model: FrameModel, device: str, optimize: bool) -> Any:
-    """The network to run on `device`: the model's own module, or an optimised copy (cached per model)."""
-    key = (device, optimize)
-    if key in model._prepared:
-        return model._prepared[key]
-    import torch
-
-    module = original = model.network()
-    if optimize:
-        try:
-            from torch.fx.experimental.optimization import fuse
-
-            module = fuse(module)  # a copy with conv → batch-norm pairs folded (eval semantics)
-        except Exception as exc:  # untraceable modules score unfused
-            logger.debug("batch-norm folding skipped for %s: %s", model.architecture, exc)
-        module = module.to(memory_format=torch.channels_last) if module is not original else module
-    if device != "cpu":
-        module = (module if module is not original else _copy(module)).to(device)
-    module.eval()
-    model._prepared[key] = module
-    return module
-
-
-def _copy(module: Any) -> Any:
-    import copy
-
-    return copy.deepcopy(module)
-
-
 def _strided_indices(n: int, stride: int) -> list[int]:
     """Every `stride`-th index of `n` frames and the last one."""
     indices = list(range(0, n, stride))
     if n and indices[-1] != n - 1:
         indices.append(n - 1)
     return indices
-
-
-_DONE = object()
-
-
-def _prefetched(items: Iterator[Any], depth: int) -> Iterator[Any]:
-    """`items`, produced by a background thread up to `depth` ahead (bounded queue); `depth` 0: inline.
-    An exception of the producer is raised here; stopping early stops the producer."""
-    if depth == 0:
-        yield from items
-        return
-    slots: queue.Queue[Any] = queue.Queue(maxsize=depth)
-    stop = threading.Event()
-
-    def produce() -> None:
-        try:
-            for item in items:
-                while not stop.is_set():
-                    try:
-                        slots.put((item, None), timeout=0.1)
-                        break
-                    except queue.Full:
-                        continue
-                if stop.is_set():
-                    return
-            slots.put((_DONE, None))
-        except BaseException as exc:  # handed to the consumer, which raises it
-            slots.put((_DONE, exc))
-
-    worker = threading.Thread(target=produce, name="spinefuse-frame-prefetch", daemon=True)
-    worker.start()
-    try:
-        while True:
-            item, error = slots.get()
-            if item is _DONE:
-                if error is not None:
-                    raise error
-                return
-            yield item
-    finally:
-        stop.set()
-        while worker.is_alive():  # unblock a producer waiting on a full queue
-            with suppress(queue.Empty):
-                slots.get(timeout=0.1)
 
 
 def score_frames(
@@ -365,8 +113,8 @@ def score_frames(
                 yield indices[k], times, scorer.runner.prepare(images)
                 times, images = [], []
 
-    with torch_threads(scorer.config.threads), _one_blas_thread(scorer.runner.backend != "torch"):
-        for last, times, prepared in _prefetched(batches(), scorer.config.prefetch):
+    with torch_threads(scorer.config.threads), one_blas_thread(scorer.runner.backend != "torch"):
+        for last, times, prepared in prefetched(batches(), scorer.config.prefetch):
             scorer.score_prepared(times, prepared)
             if progress and last != n - 1:
                 progress(last + 1, n)
@@ -375,108 +123,11 @@ def score_frames(
     return scorer.scores(frames.t_ns)
 
 
-@contextmanager
-def torch_threads(threads: int | None, *, restore: bool = True) -> Iterator[None]:
-    """Torch intra-op threads set to `threads` inside (restored afterwards when `restore`); nothing when
-    `threads` is None or torch is not imported (the network runs on another backend, and torch is not
-    loaded for this)."""
-    if threads is None or "torch" not in sys.modules:
-        yield
-        return
-    import torch
-
-    previous = torch.get_num_threads()
-    torch.set_num_threads(threads)
-    try:
-        yield
-    finally:
-        if restore:
-            torch.set_num_threads(previous)
-
-
-@contextmanager
-def _one_blas_thread(enabled: bool) -> Iterator[None]:
-    """numpy's BLAS limited to one thread inside, when `enabled`: while OpenVINO or ONNX Runtime run the
-    network on every core, the numpy preprocessing's BLAS threads only compete with it (idle OpenBLAS
-    threads spin). Measured at 224 px with OpenVINO int8: frame scoring 8.2 → 7.5 s for a 60-s session
-    (benchmarks/README.md). Nothing without threadpoolctl."""
-    try:
-        from threadpoolctl import threadpool_limits
-    except ImportError:
-        enabled = False
-    if not enabled:
-        yield
-        return
-    with threadpool_limits(limits=1, user_api="blas"):
-        yield
-
-
 def _softmax_column(logits: npt.NDArray[np.float32], column: int) -> FloatArray:
     z = logits.astype(np.float64)
     z -= z.max(axis=1, keepdims=True)
     e = np.exp(z)
     return np.asarray(e[:, column] / e.sum(axis=1), dtype=np.float64)
-
-
-def _int8_choice(
-    model: FrameModel, preprocessing: Preprocessing, root: Path | None, reasons: list[str]
-) -> tuple[Path, str] | None:
-    """The int8 model to run: the model's own (a bundle's) when it matches these weights, else the export
-    cache's; None (fp32 runs) when there is neither. Why the first choices were passed over goes to
-    `reasons`."""
-    attached, why = check_int8_model(model, preprocessing.input_size)
-    if attached is not None:
-        return attached, "int8"
-    if why:
-        reasons.append(why)
-    cached = int8_path(model, preprocessing.input_size, root)
-    if cached.is_file():
-        if why:
-            reasons.append(f"using the export cache's int8 model {cached}")
-        return cached, "int8"
-    bundle_has = "the bundle's cannot be used" if model.int8_model else "none in the bundle"
-    folder = model.path.parent if model.path is not None else "BUNDLE"
-    how = f"`spinefuse train quantize {folder} --calibration RECORDING`"
-    if model.path is not None and model.path.parent.resolve() == SHIPPED_BUNDLE:
-        how = f"a copy of the shipped bundle (cp -r {folder} MODELS), `spinefuse train quantize MODELS "
-        how += "--calibration RECORDING`, then --models MODELS"
-    reasons.append(
-        f"no int8 model of these weights ({bundle_has}, none cached at {cached}); running fp32 (make one "
-        f"with {how})"
-    )
-    return None
-
-
-def make_runner(model: FrameModel, config: ScoringConfig, preprocessing: Preprocessing) -> tuple[Runner, str]:
-    """The runner `config` asks for on this machine, and why it differs from the request ('' if not)."""
-    device = resolve_device(config.device)
-    choice = select_backend(config.backend, device, model.architecture)
-    reasons = [choice.reason] if choice.reason else []
-    if choice.backend in ("openvino", "onnxruntime"):
-        root = Path(config.export_root) if config.export_root else None
-        try:
-            path, precision = export_onnx(model, preprocessing.input_size, root), "fp32"
-            if config.precision == "int8":
-                path, precision = _int8_choice(model, preprocessing, root, reasons) or (path, precision)
-            runner: Runner
-            if choice.backend == "openvino":
-                cache = export_dir(model, preprocessing.input_size, root) / "openvino-cache"
-                runner = OpenVinoRunner(path, preprocessing, config.threads, precision, cache)  # type: ignore[arg-type]
-            else:
-                runner = OnnxRuntimeRunner(path, preprocessing, config.threads, precision)  # type: ignore[arg-type]
-            return runner, "; ".join(reasons)
-        except Exception as exc:  # export or compilation failed: torch runs the module itself
-            reasons.append(
-                f"backend {choice.backend!r} could not run {model.architecture} ({exc}); using torch"
-            )
-    elif config.precision == "int8":
-        reasons.append("int8 runs with openvino or onnxruntime only; running torch fp32")
-    module = _prepared_module(model, device, config.optimize)
-    if device != "cpu":
-        import torch
-
-        torch.backends.cudnn.benchmark = True  # fixed input size: let cuDNN pick its fastest kernels
-    return TorchRunner(module, device, preprocessing, config.optimize), "; ".join(reasons)
 
 
 _reuse = threading.local()

@@ -11,8 +11,9 @@
 - report.md and report.html: the same readable report, the HTML self-contained (`report_markdown`,
   `report_html`).
 
-`terminal_table` is the short level × method table the CLI prints. Positions are along the scan [mm] from
-the first probe pose; robot base positions in metres in the data files and millimetres in the pages.
+`terminal_table` is the short level × method table the CLI prints. `reader.read_report` reads report.json
+back, typed (what the figures and the cohort tables use). Positions are along the scan [mm] from the first
+probe pose; robot base positions in metres in the data files and millimetres in the pages.
 """
 
 from __future__ import annotations

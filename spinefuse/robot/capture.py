@@ -10,6 +10,9 @@ Phases (each a function over a `RobotDriver`, so that a capture is a sequence of
 3. `retract`: lift off (not recorded).
 
 `run_capture` = approach to the protocol's start + `scan_line` along the spine + retract, written to one MCAP.
+A `LineWatcher` given to `scan_line` (`run_capture`) sees every sample and frame of the line as it arrives
+and may end the line early (`robot.online`: stop once a target level is found); the probe then
+decelerates at the protocol's acceleration and holds.
 `sweep_at` = the second phase of the paper's facet application: move to a position along the scan, turn the
 probe by `paramedian_rotation_deg` about its axis, sweep across the back, recorded into a given recorder.
 The driver checks every command and sample against the safety limits throughout; any failure stops the
@@ -36,6 +39,7 @@ from .driver import RobotDriver
 from .protocol import UP, CaptureProtocol
 from .recorder import Recorder
 from .safety import SafetyLimits
+from .watcher import LineWatcher, Tee
 
 FloatArray = npt.NDArray[np.float64]
 
@@ -62,6 +66,8 @@ class LineResult(NamedTuple):
     force_mean_n: float
     force_std_n: float
     cruise_speed_mm_s: float
+    stopped_early: bool = False
+    """A `LineWatcher` ended the line before its length."""
 
 
 def as_driver(robot: RobotBackend | RobotDriver, limits: SafetyLimits | None = None) -> RobotDriver:
@@ -227,15 +233,18 @@ def scan_line(
     *,
     recorder: Recorder | None = None,
     progress: DistanceProgress | None = None,
+    watcher: LineWatcher | None = None,
 ) -> LineResult:
     """The recorded part: settle at the set point, move `length_mm` along `direction` (horizontal) with a
-    trapezoidal profile under force control, hold; the recorder writes from the settle to the hold's end."""
+    trapezoidal profile under force control, hold; the recorder writes from the settle to the hold's end.
+    `watcher` (with a recorder) sees what is recorded and may end the motion early: the probe then
+    decelerates at `accel_mm_s2` to a stop and holds."""
     d = np.asarray(direction, dtype=np.float64)
     d = d - UP * float(d @ UP)
     d = d / np.linalg.norm(d)
     dt = 1.0 / protocol.control_rate_hz
     if recorder is not None:
-        driver.sink = recorder
+        driver.sink = recorder if watcher is None else Tee(recorder, watcher)
         recorder.start()
     start_state = driver.state()
     origin = start_state.position_m.copy()
@@ -254,6 +263,7 @@ def scan_line(
     cruise_s: list[float] = []
     deadline = 2.0 * length_mm / speed_mm_s + 10.0
     elapsed = 0.0
+    stopping: float | None = None  # the speed [mm/s] being ramped down once the watcher ended the line
     while True:
         state = driver.state()
         offset = state.position_m - origin
@@ -268,7 +278,14 @@ def scan_line(
         ramp = accel_mm_s2 * (elapsed + dt)
         v = min(speed_mm_s, ramp, math.sqrt(2.0 * accel_mm_s2 * remaining))
         v = max(v, min(1.0, speed_mm_s))  # never stall just short of the end
-        if ramp >= speed_mm_s and math.sqrt(2.0 * accel_mm_s2 * remaining) >= speed_mm_s:
+        if stopping is None and watcher is not None and watcher.should_stop():
+            stopping = min(v, float(np.linalg.norm(state.velocity_m_s)) * 1e3)
+        if stopping is not None:
+            stopping = max(stopping - accel_mm_s2 * dt, 0.0)
+            v = stopping
+            if v <= 0.0:
+                break
+        elif ramp >= speed_mm_s and math.sqrt(2.0 * accel_mm_s2 * remaining) >= speed_mm_s:
             forces.append(state.contact_force_n)
             cruise_t.append(elapsed)
             cruise_s.append(done_mm)
@@ -293,6 +310,7 @@ def scan_line(
         force_mean_n=float(np.mean(forces)) if forces else float("nan"),
         force_std_n=float(np.std(forces)) if forces else float("nan"),
         cruise_speed_mm_s=speed,
+        stopped_early=stopping is not None,
     )
 
 
@@ -381,6 +399,7 @@ def _measured(line: LineResult, driver: RobotDriver) -> dict[str, Any]:
         "max_force_n": num(driver.monitor.max_force_seen_n),
         "clamped_commands": driver.monitor.clamped_commands,
         "duration_s": round((line.end_ns - line.start_ns) / 1e9, 3),
+        "stopped_early": line.stopped_early,
     }
 
 
@@ -407,8 +426,13 @@ def run_capture(
     session_id: str | None = None,
     extra_metadata: dict[str, Any] | None = None,
     progress: DistanceProgress | None = None,
+    watcher: LineWatcher | None = None,
+    lift_off: bool = True,
 ) -> Path:
     """Approach the start, scan at the set point and speed, stop, lift off, write `out_path` (MCAP).
+
+    `watcher` sees the scan as it is recorded and may end it early (`scan_line`); what it found goes into
+    the metadata (`extra.online`). Without `lift_off` the probe stays on the skin where the scan ended.
 
     The whole plan (start, end, lift-off) is checked against the workspace before anything moves; the set
     point must be below the force limit. The file appears only when the capture completed (temporary name,
@@ -461,9 +485,14 @@ def run_capture(
             protocol,
             recorder=recorder,
             progress=progress,
+            watcher=watcher,
         )
         _finish_labels(recorder, truth, line)
-        retract(driver, protocol)
+        if watcher is not None:
+            watcher.finish()
+            recorder.update_extra(online=watcher.describe())
+        if lift_off:
+            retract(driver, protocol)
         recorder.update_extra(measured=_measured(line, driver))
         return recorder.close()
     except BaseException:

@@ -517,7 +517,8 @@ class SimBackend:
         transverse = abs(float(self._r[:, 1] @ self.spine_direction)) >= math.cos(math.radians(45.0))
         if transverse:
             if "transverse" not in self._renderers:
-                from ..sim.bmode import BModeConfig, BModeRenderer
+                from ..sim.bmode import BModeRenderer
+                from ..sim.bmode_config import BModeConfig
 
                 self._renderers["transverse"] = BModeRenderer(
                     BModeConfig(width_px=width, height_px=height), seed=self.seed

@@ -4,7 +4,7 @@ spinefuse's along-spine force is the **reaction** convention: the force the tiss
 projected on the direction of travel (what `spinefuse.sim` writes). A sensor that reports the force the
 probe exerts on the tissue (**applied**) gives the opposite sign, and so does a sensor frame turned 180°
 about the probe axis that nobody declared; the along-travel force alone cannot tell these two apart, so
-the decision is about the along-travel force as `signals.force.tangential_component` projects it, and the
+the decision is about the along-travel force as `signals.tangential.tangential_component` projects it, and the
 correction is the same: flip its sign.
 
 Evidence, none of it from the simulator (each over the steady-contact phase, `signals.contact`). The lag
@@ -46,7 +46,7 @@ a warning is raised when the evidence is weak, absent or contradicts what was de
 **Verification.** The evidence is a model of the physics, tested only against nulls; a recording has no
 label of its convention, so every decision is `unverified` (`ConventionDecision.verified` False,
 `verification`, `evidence_basis`) unless a ground truth is attached with `with_truth` (a simulated session's
-sensor, `studies.unseen.true_convention`). Power on simulated scans shows that the tests detect the physics
+sensor, `studies.unseen.outcomes.true_convention`). Power on simulated scans shows that the tests detect the physics
 as the simulator models it, not that real sensors behave so.
 """
 

@@ -132,6 +132,15 @@ def position_along_mm(axis: SpineAxis, pose: PoseTrack, t_ns: npt.ArrayLike) -> 
     return out
 
 
+def cruise_speed_mm_s(t_ns: Int64Array, s_mm: FloatArray) -> float:
+    """Mean speed [mm/s] over the middle 90 % of the scanned range (to quote cut-offs in both units)."""
+    lo, hi = float(np.min(s_mm)), float(np.max(s_mm))
+    a = int(np.argmax(s_mm > lo + 0.05 * (hi - lo)))
+    b = len(s_mm) - 1 - int(np.argmax(s_mm[::-1] < lo + 0.95 * (hi - lo)))
+    duration = (int(t_ns[b]) - int(t_ns[a])) * 1e-9
+    return float((s_mm[b] - s_mm[a]) / duration) if duration > 0 else float("nan")
+
+
 @dataclass(frozen=True)
 class SpatialGrid:
     """Equally spaced positions along the scan: `start_mm` + i · `step_mm`, i = 0 … n − 1 [mm].

@@ -14,7 +14,8 @@ from ..errors import SignalError
 from ..io.session import Session
 from ..progress import CountProgress
 from .convention import ConventionChoice, ConventionDecision
-from .force import ForceSignal, force_signal, session_force_convention
+from .force import ForceSignal, force_signal
+from .force_convention import session_force_convention
 from .grid import SpatialGrid, SpineAxis, fit_spine_axis, make_grid, position_along_mm
 from .quality import SignalCheckConfig, SignalQuality, check_signal
 from .settings import SignalSettings
@@ -23,7 +24,8 @@ from .ultrasound import UltrasoundSignal, session_ultrasound_signal
 if TYPE_CHECKING:
     from ..models.frame_model import FrameModel
     from ..models.frame_region import FrameRegion
-    from ..models.scoring import FrameScores, ScoringConfig
+    from ..models.scoring import FrameScores
+    from ..models.scoring_config import ScoringConfig
 
 
 @dataclass(frozen=True, eq=False)

@@ -12,7 +12,7 @@ from typing import Any, ClassVar
 from ..checks import check_option
 from ..errors import ConfigError
 from .contact import SteadyContactConfig
-from .force import ForceFilterConfig
+from .force_config import ForceFilterConfig
 from .ultrasound import UltrasoundFilterConfig
 
 DEFAULT_PRESET = "spatial"
@@ -21,9 +21,9 @@ frame rate do not move them (examples/results/filter_presets_simulated.md). The 
 presets: `PAPER_PRESET`, and 'paper' (its text values, 0.3 Hz on the time axis, which erase the vertebral
 pattern above ~10 mm/s)."""
 PAPER_PRESET = "authors-code"
-"""What the paper's authors' code runs (see `signals.force`): cut-offs as fractions of the Nyquist of a grid
-with one point per sample, so the spatial cut-off moves with speed and frame rate. Used to reproduce the
-paper's Table IV (`spinefuse reproduce`, `spinefuse train fusion`)."""
+"""What the paper's authors' code runs (see `signals.force_config`): cut-offs as fractions of the Nyquist of
+a grid with one point per sample, so the spatial cut-off moves with speed and frame rate. Used to reproduce
+the paper's Table IV (`spinefuse reproduce`, `spinefuse train fusion`)."""
 
 
 _STEADY_FIELDS = {f.name for f in fields(SteadyContactConfig)}

@@ -30,7 +30,15 @@ from ..errors import ConfigError, SignalError
 from ..io.session import ScalarTrack, Session
 from ..paper import AUTHORS_US_FILTER, US_FILTER
 from .filters import FilterDomain, check_filter_settings, cutoff_unit, lowpass
-from .grid import SpatialGrid, SpineAxis, fit_spine_axis, make_grid, position_along_mm, resample
+from .grid import (
+    SpatialGrid,
+    SpineAxis,
+    cruise_speed_mm_s,
+    fit_spine_axis,
+    make_grid,
+    position_along_mm,
+    resample,
+)
 
 if TYPE_CHECKING:
     from ..models.scoring import FrameScores
@@ -192,15 +200,6 @@ def _uniform(t_ns: Int64Array, dt_ns: int, max_bridge_s: float) -> tuple[Int64Ar
     in_hole = hole > 2 * dt_ns
     long_hole = hole > max_bridge_s * 1e9
     return t_u, in_hole & ~long_hole, in_hole & long_hole
-
-
-def cruise_speed_mm_s(t_ns: Int64Array, s_mm: FloatArray) -> float:
-    """Mean speed [mm/s] over the middle 90 % of the scanned range (to quote cut-offs in both units)."""
-    lo, hi = float(np.min(s_mm)), float(np.max(s_mm))
-    a = int(np.argmax(s_mm > lo + 0.05 * (hi - lo)))
-    b = len(s_mm) - 1 - int(np.argmax(s_mm[::-1] < lo + 0.95 * (hi - lo)))
-    duration = (int(t_ns[b]) - int(t_ns[a])) * 1e-9
-    return float((s_mm[b] - s_mm[a]) / duration) if duration > 0 else float("nan")
 
 
 def ultrasound_signal(

@@ -24,7 +24,8 @@ from pathlib import Path
 from typing import TYPE_CHECKING
 
 from ..progress import CountProgress
-from .families import FAMILIES, Family, get_family, list_families
+from .families import FAMILIES, get_family, list_families
+from .family_ranges import Family
 
 if TYPE_CHECKING:
     from .cohort import CohortSpec

@@ -36,7 +36,9 @@ from ..protocol import SWEEP_SETPOINT_N, SWEEP_SPEED_MM_S
 from .anatomy import LEVELS, AnatomyRanges, Subject, sample_subject
 from .corruptions import CorruptionRates
 from .dynamics import ScanProtocol
-from .families import Family, draw_session_config, get_family, session_rng
+from .families import get_family
+from .family_ranges import Family
+from .randomise import draw_session_config, session_rng
 from .session import SimulationConfig, simulate_session
 
 FAMILY_FILE = "family.json"

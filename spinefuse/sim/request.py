@@ -16,7 +16,9 @@ from ..protocol import OPTIMAL_SPEED_MM_S, optimal_setpoint_n
 from .anatomy import check_bmi, sample_subject
 from .corruptions import CorruptionRates
 from .dynamics import ScanProtocol
-from .families import Family, draw_session_config, get_family, session_rng
+from .families import get_family
+from .family_ranges import Family
+from .randomise import draw_session_config, session_rng
 from .session import SimulatedSession, SimulationConfig, simulate_session
 
 SEXES: tuple[str, ...] = ("female", "male")

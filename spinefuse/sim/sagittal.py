@@ -29,7 +29,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from spinefuse.sim.anatomy import Subject, cross_section
-from spinefuse.sim.bmode import F32, U8, BModeConfig, BModeCore, EchoSurface
+from spinefuse.sim.bmode_config import BModeConfig
+from spinefuse.sim.bmode_core import F32, U8, BModeCore, EchoSurface
 
 FACET_BELOW_LAMINA_MM = 3.0  # articular pillar below the lamina surface [mm] (estimate; see module docstring)
 

@@ -22,7 +22,7 @@ from ..errors import InputError
 from ..io.writer import SessionWriter
 from ..progress import CountProgress
 from .anatomy import Subject, cross_section
-from .bmode import BModeConfig
+from .bmode_config import BModeConfig
 from .corruptions import CorruptionRates, SessionCorruptions, draw_corruptions
 from .display import DisplayConfig, FrameGrabber
 from .dynamics import ContactModel, ScanProtocol, ScanState, simulate_scan

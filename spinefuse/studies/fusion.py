@@ -30,7 +30,7 @@ from ..fusion.localiser import LocaliseConfig, load_localiser
 from ..io import open_session
 from ..io.manifest import ManifestSession, read_manifest
 from ..levels.scheme import BACKGROUND, METHOD_NAMES, N_CLASSES, TRUSTED_FIRST, Method
-from ..models.scoring import load_frame_model
+from ..models.loading import load_frame_model
 from ..notice import data_description
 from ..progress import CountProgress, StageProgress
 from ..protocol import is_optimal

@@ -1,7 +1,7 @@
 """What made a results file: the header every file in examples/results/ starts with.
 
 A results file states the command that wrote it, the commit of the code that ran (marked when the working
-tree had uncommitted changes), and the bundle it used with its models SHA-256 (`cohort.cache.models_sha256`:
+tree had uncommitted changes), and the bundle it used with its models SHA-256 (`fusion.bundle.models_sha256`:
 weights, architectures, preprocessing and signal settings), or that it used none (a study that trains its
 own models). A file kept for the record after the code or the bundle moved on says so in a `Historical:`
 line. In Markdown the header is a block of `> Key: value` lines; in JSON a `provenance` object.
@@ -71,9 +71,8 @@ def git_commit(root: Path = _ROOT) -> str:
 
 
 def bundle_sha256(root: str | Path) -> str:
-    """The models SHA-256 of the bundle in `root` (`cohort.cache.models_sha256`)."""
-    from ..cohort.cache import models_sha256
-    from ..fusion.bundle import load_bundle
+    """The models SHA-256 of the bundle in `root` (`fusion.bundle.models_sha256`)."""
+    from ..fusion.bundle import load_bundle, models_sha256
 
     return models_sha256(load_bundle(root).describe())
 

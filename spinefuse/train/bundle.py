@@ -38,15 +38,15 @@ import numpy as np
 
 from ..errors import ConfigError
 from ..fsutil import swap_folder
-from ..fusion.bundle import write_bundle
+from ..fusion.bundle import copy_checkpoint, load_bundle, models_sha256, write_bundle
 from ..fusion.designs import FusionDesign
 from ..fusion.localiser import load_localiser
-from ..fusion.ranges import ranges_of_sessions
+from ..fusion.ranges import ScanFigures, TrainedRanges, scan_figures
 from ..fusion.sequence import Sequence1D
 from ..io import open_session
 from ..io.manifest import Manifest, ManifestSession, read_manifest
 from ..levels.scheme import METHOD_NAMES, TRUSTED_FIRST, Method
-from ..models.scoring import load_frame_model
+from ..models.loading import load_frame_model
 from ..notice import SIMULATED
 from ..progress import StageProgress
 from ..signals.settings import SignalSettings
@@ -112,9 +112,6 @@ class InitWeights:
     def of(cls, root: str | Path) -> InitWeights:
         """The weights of the bundle in `root`; `ConfigError` naming it when it lacks a frame CNN or a
         localiser of each variant."""
-        from ..cohort.cache import models_sha256
-        from ..fusion.bundle import load_bundle
-
         root = Path(root)
         bundle = load_bundle(root)
         doc = bundle.info
@@ -310,8 +307,7 @@ def train_bundle(
             init=None if init is None else init.frame_cnn,
         )
         assert run.checkpoint is not None
-        shutil.copy(run.checkpoint, cnn_path)
-        shutil.copy(run.checkpoint.with_suffix(".json"), cnn_path.with_suffix(".json"))
+        copy_checkpoint(run.checkpoint, cnn_path)
         test = evaluate_checkpoint(cnn_path, frames_of(entries["test"]))
         frame_cnn = {
             "best_epoch": run.best_epoch,
@@ -325,9 +321,12 @@ def train_bundle(
     seqs: dict[str, list[Sequence1D]] = {part: [] for part in SPLITS}
     todo = [(part, e) for part in SPLITS for e in entries[part]]
     simulated = True
+    trained_figures: list[ScanFigures] = []  # what the localisers learn from: the train sessions
     for done, (part, entry) in enumerate(todo, start=1):
         session = open_session(entry.path)
         simulated &= bool(session.metadata.get("simulated", False))
+        if part == "train":
+            trained_figures.append(scan_figures(session))
         seqs[part].append(
             session_sequence(
                 session,
@@ -424,7 +423,7 @@ def train_bundle(
         | started,
         created_by="spinefuse train bundle",
         design=design,
-        ranges=ranges_of_sessions(s.path for s in entries["train"]),
+        ranges=TrainedRanges.covering(trained_figures),
     )
     (work / "stages.json").unlink(missing_ok=True)
     check_bundle_target(out)

@@ -36,7 +36,7 @@ from ..fusion.sequence import Sequence1D
 from ..io import open_session
 from ..io.manifest import ManifestSession, read_manifest
 from ..levels.scheme import METHOD_NAMES, TRUSTED_FIRST, Method
-from ..models.scoring import load_frame_model
+from ..models.loading import load_frame_model
 from ..notice import SIMULATED, SIMULATOR
 from ..progress import StageProgress
 from ..signals.settings import SignalSettings

@@ -26,7 +26,7 @@ from ..fusion.designs import DesignName, FusionDesign
 from ..fusion.localiser import load_localiser
 from ..io import Labels, open_session
 from ..levels.scheme import Method
-from ..models.scoring import load_frame_model
+from ..models.loading import load_frame_model
 from ..progress import StageProgress
 from ..results import Analysis, MethodResult
 from ..signals.settings import SignalSettings

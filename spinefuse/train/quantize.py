@@ -17,7 +17,7 @@
    probability, and the levels each method of `analyze` finds correctly; recorded in the sidecar
    (`evaluation`).
 
-`spinefuse analyze --precision int8` then runs that model (`models.scoring.make_runner`).
+`spinefuse analyze --precision int8` then runs that model (`models.runners.make_runner`).
 """
 
 from __future__ import annotations
@@ -43,7 +43,9 @@ from ..io.session import FrameStream, Labels, Session
 from ..log import logger
 from ..models import SHIPPED_BUNDLE
 from ..models.frame_model import FrameModel
-from ..models.scoring import DEFAULT_STRIDE, ScoringConfig, load_frame_model, score_frames
+from ..models.loading import load_frame_model
+from ..models.scoring import score_frames
+from ..models.scoring_config import DEFAULT_STRIDE, ScoringConfig
 from ..progress import StageProgress
 from ..schema import require_valid
 from ..versions import software_versions

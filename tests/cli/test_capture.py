@@ -51,3 +51,38 @@ def test_bad_options_are_one_error_line(tmp_path: Path, args: list[str], message
         assert lines[0] == message
     assert "Traceback" not in result.output
     assert list(tmp_path.iterdir()) == []
+
+
+def test_capture_target_stops_over_the_level_found_online(tmp_path: Path) -> None:
+    from spinefuse.models import SHIPPED_BUNDLE
+
+    out = tmp_path / "t.mcap"
+    args = ["--backend", "sim", "--seed", "1", "--frame-size", "128x96", "--out", str(out)]
+    result = runner.invoke(app, ["capture", *args, "--target", "l2", "--models", str(SHIPPED_BUNDLE)])
+    assert result.exit_code == 0, result.output
+    text = " ".join(result.stdout.split())
+    assert "L2 committed online by Fusion" in text and "SIMULATED truth" in text
+    error = float(text.split(" mm from its labelled centre")[0].rsplit("(", 1)[1])
+    assert abs(error) < 5.0
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["t-report", "t-sweep-L2.mcap", "t.mcap"]
+    online = open_session(out).metadata["extra"]["online"]
+    assert online["outcome"] == "found" and [c["level"] for c in online["committed"]] == [
+        "L5",
+        "L4",
+        "L3",
+        "L2",
+    ]
+
+
+def test_capture_target_the_scan_does_not_reach_is_one_error_line(tmp_path: Path) -> None:
+    from spinefuse.models import SHIPPED_BUNDLE
+
+    out = tmp_path / "t.mcap"
+    args = ["--backend", "sim", "--seed", "1", "--frame-size", "128x96", "--length", "80", "--out", str(out)]
+    result = runner.invoke(app, ["capture", *args, "--target", "L1", "--models", str(SHIPPED_BUNDLE)])
+    assert result.exit_code == 1
+    lines = result.stderr.strip().splitlines()
+    assert len(lines) == 1 and "L1 was not committed by the end of the scan" in lines[0], lines
+    assert "no sweep was recorded" in lines[0] and "Traceback" not in result.output
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["t.mcap"]  # the scan is kept
+    assert open_session(out).metadata["extra"]["online"]["outcome"] == "not reached"

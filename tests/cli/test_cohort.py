@@ -16,6 +16,11 @@ runner = CliRunner()
 FAST = ["--threads", "1", "--no-reliance"]
 
 
+def _run(manifest: Path, models: Path, out: Path) -> list[str]:
+    """The arguments of `spinefuse cohort run MANIFEST --models MODELS --out OUT`."""
+    return ["cohort", "run", str(manifest), "--models", str(models), "--out", str(out)]
+
+
 @pytest.fixture(scope="module")
 def cohort(tmp_path_factory: pytest.TempPathFactory) -> Path:
     spec = CohortSpec(datasets=(2,), subjects={2: 3}, setpoints_n=(10.0,), speeds_mm_s=(20.0,))
@@ -26,18 +31,7 @@ def cohort(tmp_path_factory: pytest.TempPathFactory) -> Path:
 def test_split_run(cohort: Path, tiny_bundle: Path, tmp_path_factory: pytest.TempPathFactory) -> Path:
     """`cohort run` of the test split (one session); its output folder."""
     out = tmp_path_factory.mktemp("cli-out") / "out"
-    args = [
-        "cohort",
-        "run",
-        str(cohort),
-        "--models",
-        str(tiny_bundle),
-        "--out",
-        str(out),
-        "--split",
-        "d2-test",
-    ]
-    result = runner.invoke(app, [*args, *FAST])
+    result = runner.invoke(app, [*_run(cohort, tiny_bundle, out), "--split", "d2-test", *FAST])
     assert result.exit_code == 0, result.output
     assert "1 sessions: 1 computed, 0 cached, 0 failed" in result.stdout
     assert "SIMULATED" in result.stdout
@@ -55,18 +49,9 @@ def test_a_rerun_is_all_cached_and_the_report_command_tabulates(
     cohort: Path, tiny_bundle: Path, test_split_run: Path, tmp_path: Path
 ) -> None:
     manifest, out = _copy(cohort, test_split_run, tmp_path)
-    args = [
-        "cohort",
-        "run",
-        str(manifest),
-        "--models",
-        str(tiny_bundle),
-        "--out",
-        str(out),
-        "--split",
-        "d2-test",
-    ]
-    result = runner.invoke(app, [*args, *FAST, "--no-report"])
+    result = runner.invoke(
+        app, [*_run(manifest, tiny_bundle, out), "--split", "d2-test", *FAST, "--no-report"]
+    )
     assert result.exit_code == 0, result.output
     assert "1 sessions: 0 computed, 1 cached, 0 failed" in result.stdout
     report = runner.invoke(app, ["cohort", "report", str(out)])
@@ -84,9 +69,7 @@ def test_broken_sessions_are_error_lines_and_the_run_still_succeeds(
     broken = [s for s in parsed.sessions if s.subject_id != test_subject]
     for s in broken:
         s.path.write_bytes(b"garbage" * 50)  # the only good session is the cached one
-    result = runner.invoke(
-        app, ["cohort", "run", str(manifest), "--models", str(tiny_bundle), "--out", str(out), *FAST]
-    )
+    result = runner.invoke(app, [*_run(manifest, tiny_bundle, out), *FAST])
     assert result.exit_code == 0, result.output
     assert "3 sessions: 0 computed, 1 cached, 2 failed" in result.stdout
     errors = [line for line in result.stderr.splitlines() if line.startswith("Error: ")]
@@ -103,9 +86,7 @@ def test_all_sessions_failing_exits_non_zero(cohort: Path, tiny_bundle: Path, tm
     for s in read_manifest(manifest).sessions:
         s.path.unlink()
     out = tmp_path / "out"
-    result = runner.invoke(
-        app, ["cohort", "run", str(manifest), "--models", str(tiny_bundle), "--out", str(out)]
-    )
+    result = runner.invoke(app, _run(manifest, tiny_bundle, out))
     assert result.exit_code == 1, result.output
     assert "0 computed, 0 cached, 3 failed" in result.stdout
     assert result.stderr.count(".mcap: no such file or folder") == 3
@@ -125,17 +106,13 @@ def test_all_sessions_failing_exits_non_zero(cohort: Path, tiny_bundle: Path, tm
 def test_bad_options_are_one_line_errors(
     cohort: Path, tiny_bundle: Path, tmp_path: Path, extra: list[str], message: str
 ) -> None:
-    args = ["cohort", "run", str(cohort), "--models", str(tiny_bundle), "--out", str(tmp_path / "o"), *extra]
-    result = runner.invoke(app, args)
+    result = runner.invoke(app, [*_run(cohort, tiny_bundle, tmp_path / "o"), *extra])
     assert result.exit_code == 1, result.output
     assert result.stderr.startswith("Error: ") and message in result.stderr
 
 
 def test_missing_inputs_are_errors(tiny_bundle: Path, tmp_path: Path) -> None:
-    result = runner.invoke(
-        app,
-        ["cohort", "run", str(tmp_path / "none.json"), "--models", str(tiny_bundle), "--out", str(tmp_path)],
-    )
+    result = runner.invoke(app, _run(tmp_path / "none.json", tiny_bundle, tmp_path))
     assert result.exit_code == 1 and "Error: " in result.stderr and "none.json" in result.stderr
     report = runner.invoke(app, ["cohort", "report", str(tmp_path)])
     assert report.exit_code == 1 and "no cohort run here" in report.stderr

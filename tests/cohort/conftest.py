@@ -11,7 +11,7 @@ import pytest
 
 from spinefuse.analyze import AnalyzeOptions
 from spinefuse.cohort import CohortRun, run_cohort
-from spinefuse.models.scoring import ScoringConfig
+from spinefuse.models.scoring_config import ScoringConfig
 from spinefuse.signals.quality import SignalCheckConfig
 from spinefuse.sim.cohort import CohortSpec, simulate_cohort
 

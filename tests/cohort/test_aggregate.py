@@ -258,3 +258,20 @@ def test_the_real_tiny_cohort_sums_its_sessions(reference) -> None:
         assert rows[("bmi", group, "fusion")].n_sessions == len(members) > 0
         assert rows[("bmi", group, "fusion")].n_correct == sum(per_subject[(s, "fusion")] for s in members)
     assert results.simulated == "yes"
+
+
+def test_an_unreadable_result_makes_its_session_a_failure(tmp_path: Path) -> None:
+    _write_run(tmp_path)
+    s2 = tmp_path / "sessions" / "s2" / "result.json"
+    doc = json.loads(s2.read_text())
+    doc["methods"]["force"]["ran"] = "yes"  # not a method record
+    s2.write_text(json.dumps(doc))
+    (tmp_path / "sessions" / "s3" / "result.json").write_text("[]")
+    results = load_results(tmp_path)
+    failed = {s.session_id: s.error for s in results.failures}
+    assert sorted(failed) == ["s2", "s3", "s4"]
+    for sid in ("s2", "s3"):
+        result = tmp_path / "sessions" / sid / "result.json"
+        assert failed[sid] == f"{result}: result missing or unreadable; run `spinefuse cohort run` again"
+    rows = {(r.grouping, r.group, r.method): r for r in group_rows(results)}
+    assert (rows[("subject", "A", "force")].n_sessions, rows[("subject", "A", "force")].n_correct) == (1, 2)

@@ -13,13 +13,12 @@ from spinefuse.cohort.cache import (
     CacheKey,
     config_sha256,
     is_complete,
-    models_sha256,
     session_dir,
     session_dirname,
 )
 from spinefuse.fusion.bundle import load_bundle
 from spinefuse.io.fingerprint import input_sha256
-from spinefuse.models.scoring import ScoringConfig
+from spinefuse.models.scoring_config import ScoringConfig
 from spinefuse.signals.settings import SignalSettings
 
 
@@ -92,19 +91,13 @@ def test_an_incomplete_result_is_computed_again(
     assert (session_dir(workspace.out, target) / "levels.png").is_file()
 
 
-def test_the_key_depends_on_input_config_and_models_but_not_threads(tiny_bundle: Path) -> None:
+def test_the_key_depends_on_input_config_and_models_but_not_threads() -> None:
     settings = SignalSettings()
     one, four = (AnalyzeOptions(scoring=ScoringConfig(threads=n)) for n in (1, 4))
     assert config_sha256(one, settings) == config_sha256(four, settings)
     assert config_sha256(one, settings) != config_sha256(AnalyzeOptions(ScoringConfig(stride=2)), settings)
     assert config_sha256(one, settings) != config_sha256(AnalyzeOptions(reliance=False), settings)
     assert config_sha256(one, settings) != config_sha256(one, replace(settings, step_mm=2.0))
-    description = load_bundle(tiny_bundle).describe()
-    moved = description | {"root": "/elsewhere"}
-    assert models_sha256(moved) == models_sha256(description)  # a copied bundle keeps its key
-    changed = json.loads(json.dumps(description))
-    changed["localisers"]["fusion"]["weights_sha256"] = "0" * 64
-    assert models_sha256(changed) != models_sha256(description)
     key = CacheKey("a", "b", "c")
     assert (
         len({key.digest, replace(key, input_sha256="x").digest, replace(key, models_sha256="x").digest}) == 3

@@ -12,7 +12,7 @@ from pathlib import Path
 
 import pytest
 
-import spinefuse.cohort.run as run_module
+import spinefuse.cohort.worker as worker_module
 from spinefuse.analyze import AnalyzeOptions
 from spinefuse.cohort import load_results, run_cohort, session_dir
 from spinefuse.cohort.run import select_tasks
@@ -77,7 +77,7 @@ def test_a_crash_mid_session_leaves_no_result_and_the_next_run_resumes(
     """The first two sessions are done (cached); the third one crashes while its report is written."""
     last = workspace.run.outcomes[2].session_id
     shutil.rmtree(session_dir(workspace.out, last))
-    real = run_module.write_report
+    real = worker_module.write_report
 
     def half_then(exc: BaseException) -> object:
         def write(analysis: object, out_dir: Path) -> object:
@@ -86,18 +86,18 @@ def test_a_crash_mid_session_leaves_no_result_and_the_next_run_resumes(
 
         return write
 
-    monkeypatch.setattr(run_module, "write_report", half_then(RuntimeError("disk on fire")))
+    monkeypatch.setattr(worker_module, "write_report", half_then(RuntimeError("disk on fire")))
     run = run_cohort(workspace.manifest, tiny_bundle, workspace.out, options=options, threads=1)
     assert [o.status for o in run.outcomes] == ["cached", "cached", "failed"]
     assert "internal error (RuntimeError: disk on fire)" in (run.outcomes[2].error or "")
     assert not session_dir(workspace.out, last).exists() and _hidden(workspace.out) == []
 
-    monkeypatch.setattr(run_module, "write_report", half_then(KeyboardInterrupt()))
+    monkeypatch.setattr(worker_module, "write_report", half_then(KeyboardInterrupt()))
     with pytest.raises(KeyboardInterrupt):
         run_cohort(workspace.manifest, tiny_bundle, workspace.out, options=options, threads=1)
     assert not session_dir(workspace.out, last).exists() and _hidden(workspace.out) == []
 
-    monkeypatch.setattr(run_module, "write_report", real)
+    monkeypatch.setattr(worker_module, "write_report", real)
     run = run_cohort(workspace.manifest, tiny_bundle, workspace.out, options=options, threads=1)
     assert [o.status for o in run.outcomes] == ["cached", "cached", "computed"]
     assert _result(workspace.out, last) == _result(workspace.run.out_dir, last)
@@ -105,21 +105,22 @@ def test_a_crash_mid_session_leaves_no_result_and_the_next_run_resumes(
 
 KILLED_CHILD = r"""
 import os, signal, sys
-import spinefuse.cohort.run as run_module
+import spinefuse.cohort.worker as worker_module
 from spinefuse.analyze import AnalyzeOptions
-from spinefuse.models.scoring import ScoringConfig
+from spinefuse.cohort.run import run_cohort
+from spinefuse.models.scoring_config import ScoringConfig
 from spinefuse.signals.quality import SignalCheckConfig
 
-real = run_module.write_report
+real = worker_module.write_report
 
 def write_then_die(analysis, out_dir):
     real(analysis, out_dir)
     os.kill(os.getpid(), signal.SIGKILL)  # killed after the report files, before key.json and the rename
 
-run_module.write_report = write_then_die
-run_module.run_cohort(sys.argv[1], sys.argv[2], sys.argv[3], threads=1,
-                      options=AnalyzeOptions(scoring=ScoringConfig(threads=1), reliance=False,
-                                             signal_check=SignalCheckConfig.preset("off")))
+worker_module.write_report = write_then_die
+run_cohort(sys.argv[1], sys.argv[2], sys.argv[3], threads=1,
+           options=AnalyzeOptions(scoring=ScoringConfig(threads=1), reliance=False,
+                                  signal_check=SignalCheckConfig.preset("off")))
 """  # the same options as the reference run (conftest.OPTIONS), so its finished sessions are cached
 
 
@@ -254,7 +255,7 @@ import json, sys
 from pathlib import Path
 from spinefuse.analyze import AnalyzeOptions
 from spinefuse.cohort.run import run_cohort
-from spinefuse.models.scoring import ScoringConfig
+from spinefuse.models.scoring_config import ScoringConfig
 from spinefuse.signals.quality import SignalCheckConfig
 options = AnalyzeOptions(
     scoring=ScoringConfig(threads=1, backend="onnxruntime"), signal_check=SignalCheckConfig.preset("off")

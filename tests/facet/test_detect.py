@@ -15,7 +15,8 @@ from spinefuse.facet import detect_facets, first_side_of, frame_positions, locat
 from spinefuse.io import Session, open_session
 from spinefuse.models.frame_model import FrameModel
 from spinefuse.models.frames import Preprocessing
-from spinefuse.models.scoring import FrameScores, ScoringConfig
+from spinefuse.models.scoring import FrameScores
+from spinefuse.models.scoring_config import ScoringConfig
 from spinefuse.sim.anatomy import Subject, sample_subject
 from spinefuse.sim.session import SimulationConfig, _rotation
 from spinefuse.sim.sweep import SWEEP_PROTOCOL, simulate_sweep

@@ -21,7 +21,7 @@ from spinefuse.facet.train import (
 from spinefuse.io import FacetPlane, Labels, open_session
 from spinefuse.io.manifest import read_manifest
 from spinefuse.models.checkpoint import load_state
-from spinefuse.models.scoring import load_frame_model
+from spinefuse.models.loading import load_frame_model
 from spinefuse.sim.cohort import CohortSpec, simulate_cohort
 
 QUICK = facet_train_config(

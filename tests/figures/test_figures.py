@@ -9,6 +9,7 @@ from typing import Any
 import numpy as np
 import pytest
 
+from spinefuse.evaluate.levels import LevelScore, SessionScores
 from spinefuse.figures import (
     FigureResult,
     choose_cases,
@@ -68,12 +69,21 @@ def _report(sid: str, corruptions: dict[str, Any], rng: np.random.Generator) -> 
     ]
     for lv in levels:
         lv["level"] = "L" + lv["level"]
+    scored = [LevelScore("L5", (20.0, 40.0), (21.0, 41.0), 0.9, True, 1.0, 1)] + [
+        LevelScore(f"L{k}", (30.0 * (5 - k) + 20, 30.0 * (5 - k) + 40), None, 0.0, False, None, 0)
+        for k in (4, 3, 2, 1)
+    ]
     methods = {
         v: {
+            "variant": v,
             "name": v.title(),
             "ran": True,
-            "levels": [{"level": "L5", "start_mm": 21.0, "end_mm": 41.0}],
-            "scores": {"n_correct": 1, "n_levels": 5},
+            "reason": None,
+            "abstained": False,
+            "levels": [
+                {"level": "L5", "start_mm": 21.0, "end_mm": 41.0, "centre_mm": 31.0, "confidence": 0.9}
+            ],
+            "scores": SessionScores(tuple(scored), session=sid).to_dict(),
         }
         for v in ("force", "us", "fusion")
     }
@@ -176,7 +186,7 @@ def test_cases_chosen_by_conditions_and_signals_plotted_exactly(tmp_path: Path) 
 
     reports = _cohort(tmp_path)
     cases = choose_cases(load_reports(tmp_path))
-    assert {c: r["session_id"] for c, (r, _) in cases.items()} == {
+    assert {c: r.session_id for c, (r, _) in cases.items()} == {
         "good": "clean",
         "noisy US": "blurry",
         "noisy force": "moving",
@@ -185,7 +195,7 @@ def test_cases_chosen_by_conditions_and_signals_plotted_exactly(tmp_path: Path) 
     by_id = {r["session_id"]: r for r in reports}
     for case, (report, _why) in cases.items():
         plotted = fig.data["cases"][case]
-        src = by_id[report["session_id"]]["signals"]
+        src = by_id[report.session_id]["signals"]
         assert plotted["positions_mm"] == src["positions_mm"]
         assert plotted["force"] == src["force"]["values"]
         assert plotted["us"] == src["us"]["values"]
@@ -195,7 +205,10 @@ def test_cases_chosen_by_conditions_and_signals_plotted_exactly(tmp_path: Path) 
     assert "blurry" in fig.caption and "US visibility 0.30" in fig.caption
     assert "2 subject-motion events" in fig.caption
     pred = figure_predictions(cases)
-    assert pred.data["cases"]["good"]["methods"]["fusion"]["segments"][0]["level"] == "L5"
+    fusion = pred.data["cases"]["good"]["methods"]["fusion"]
+    assert fusion["segments"] == [{"level": "L5", "start_mm": 21.0, "end_mm": 41.0}]
+    assert (fusion["name"], fusion["ran"], fusion["n_correct"], fusion["n_levels"]) == ("Fusion", True, 1, 5)
+    assert list(pred.data["cases"]["noisy US"]["methods"]) == ["force", "us", "fusion"]
 
 
 def test_write_figures_writes_every_format_and_indexes_every_caption(tmp_path: Path) -> None:
@@ -301,9 +314,15 @@ def test_one_corrupt_session_report_is_skipped_with_a_warning(
     bad = tmp_path / "sessions" / "zz-broken" / "report.json"
     bad.parent.mkdir()
     bad.write_text("[]")
+    odd = tmp_path / "sessions" / "zz-odd" / "report.json"  # JSON, but not a report's
+    odd.parent.mkdir()
+    odd.write_text(json.dumps(reports[0] | {"methods": {"us": {"ran": "yes", "levels": []}}}))
     unreadable: list[str] = []
     with caplog.at_level("WARNING", logger="spinefuse"):
         loaded = load_reports(tmp_path, unreadable)
-    assert [r["session_id"] for r in loaded] == sorted(r["session_id"] for r in reports)
-    assert unreadable == [f"{bad}: a session report must hold a JSON object, not array"]
-    assert [r.getMessage() for r in caplog.records] == [f"figures: skipped {unreadable[0]}"]
+    assert [r.session_id for r in loaded] == sorted(r["session_id"] for r in reports)
+    assert unreadable == [
+        f"{bad}: a session report must hold a JSON object, not array",
+        f"{odd}: methods/us/ran: must be true or false",
+    ]
+    assert [r.getMessage() for r in caplog.records] == [f"figures: skipped {u}" for u in unreadable]

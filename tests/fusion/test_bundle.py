@@ -1,4 +1,4 @@
-"""Model bundles: written relative to their folder, loaded whole, refused when inconsistent."""
+"""Model bundles: written relative to their folder, loaded whole, refused when inconsistent, fingerprinted."""
 
 from __future__ import annotations
 
@@ -14,9 +14,12 @@ from spinefuse.fusion.bundle import (
     SHIPPED_BUNDLE,
     TrainingRecord,
     bundle_files,
+    copy_checkpoint,
     default_models_dir,
     find_bundle,
     load_bundle,
+    models_document,
+    models_sha256,
     read_bundle_document,
     read_trained_on,
     write_bundle,
@@ -254,3 +257,42 @@ def test_a_bundle_json_against_its_schema_is_a_document_error_naming_it(tmp_path
     assert bundle_files(root) is None
     with pytest.raises(DocumentError, match="must hold a JSON object"):
         load_bundle(root)
+
+
+SHIPPED_SHA256 = "3ba8539d0918176f1a59b369b688b0dcee6b634a1c86f91e0c0db0734290c292"
+"""The shipped bundle's fingerprint, as the results files in examples/results/ name it."""
+
+
+def test_the_fingerprint_follows_the_weights_not_the_folder() -> None:
+    description = load_bundle(SHIPPED_BUNDLE).describe()
+    assert models_sha256(description) == SHIPPED_SHA256
+    moved = description | {"root": "/elsewhere", "source": "--models", "created_by": "someone"}
+    assert models_sha256(moved) == SHIPPED_SHA256  # a copied bundle keeps its key
+    doc = models_document(description)
+    assert sorted(doc) == ["frame_cnn", "fusion_design", "localisers", "signals"]
+    assert sorted(doc["localisers"]) == ["force", "fusion", "us"]
+    assert doc["localisers"]["us"]["weights_sha256"] == description["localisers"]["us"]["weights_sha256"]
+    assert (
+        doc["fusion_design"]["weights_sha256"] == description["fusion_design"]["localiser"]["weights_sha256"]
+    )
+    assert "path" not in doc["frame_cnn"] and "root" not in doc
+    changed = json.loads(json.dumps(description))
+    changed["localisers"]["fusion"]["weights_sha256"] = "0" * 64
+    assert models_sha256(changed) != SHIPPED_SHA256
+    int8 = description | {
+        "frame_cnn_int8": {"path": "x", "fp32_weights_sha256": "a", "calibration_sha256": "b"}
+    }
+    assert models_document(int8)["frame_cnn_int8"] == {"fp32_weights_sha256": "a", "calibration_sha256": "b"}
+    assert models_sha256(int8) != SHIPPED_SHA256
+
+
+def test_copy_checkpoint_brings_its_sidecar(tmp_path: Path) -> None:
+    settings = SignalSettings()
+    source = _localiser(tmp_path / "run" / "best", settings)
+    target = copy_checkpoint(source, tmp_path / "b" / "force.safetensors")
+    assert target == tmp_path / "b" / "force.safetensors"
+    assert sorted(p.name for p in target.parent.iterdir()) == ["force.json", "force.safetensors"]
+    assert target.read_bytes() == source.with_suffix(".safetensors").read_bytes()
+    assert target.with_suffix(".json").read_bytes() == source.with_suffix(".json").read_bytes()
+    write_bundle(target.parent, localisers={"force": target}, settings=settings)
+    assert set(load_bundle(target.parent).localisers) == {"force"}

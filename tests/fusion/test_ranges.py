@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -20,6 +21,7 @@ from spinefuse.fusion.ranges import (
 from spinefuse.io import Labels, open_session
 from spinefuse.io.session import LevelSegment
 from spinefuse.signals.quality import check_signal, dominant_period
+from spinefuse.signals.session import session_signals
 
 TRAINED = TrainedRanges(
     vertebral_period_mm=(32.0, 40.0),
@@ -56,11 +58,36 @@ def test_scan_figures_of_a_simulated_session(labelled_session: Path) -> None:
     assert figures.speed_mm_s == pytest.approx(20.0, rel=0.03)  # the protocol's 20 mm/s
     assert (figures.frame_width_px, figures.frame_height_px) == (48.0, 36.0)
     assert figures.scan_length_mm is not None and 150.0 < figures.scan_length_mm < 300.0
-    given = scan_figures(session, 18.0, "force")
+    given = scan_figures(session, period_mm=18.0, period_source="force")
     assert (given.vertebral_period_mm, given.period_source) == (18.0, "force")
     ranges = ranges_of_sessions([labelled_session, labelled_session])
     assert ranges.n_sessions == 2 and ranges.frame_width_px == (48.0, 48.0)
     assert ranges.vertebral_period_mm == (figures.vertebral_period_mm, figures.vertebral_period_mm)
+
+
+def test_scan_figures_take_the_axis_and_the_speed_the_signals_carry(
+    labelled_session: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    session = open_session(labelled_session)
+    signals = session_signals(session, None)
+    alone = scan_figures(session)
+    assert signals.force is not None and alone.speed_mm_s is not None
+
+    def refit(*_: object) -> None:
+        raise AssertionError("the spine axis is fitted again")
+
+    monkeypatch.setattr("spinefuse.fusion.ranges.fit_spine_axis", refit)
+    assert scan_figures(session, signals) == alone  # the same figures, from what the signals hold
+    assert scan_figures(session, signals).scan_length_mm == signals.axis.span_mm
+    effective = signals.force.config["effective"]
+    assert effective["cruise_speed_mm_s"] == alone.speed_mm_s
+    slow = replace(
+        signals.force, config=signals.force.config | {"effective": effective | {"cruise_speed_mm_s": 7.5}}
+    )
+    assert scan_figures(session, replace(signals, force=slow)).speed_mm_s == 7.5
+    shorter = replace(signals, axis=replace(signals.axis, span_mm=123.0))
+    assert scan_figures(session, shorter).scan_length_mm == 123.0
+    assert scan_figures(session, replace(signals, force=None)).speed_mm_s == alone.speed_mm_s  # from the pose
 
 
 def test_ranges_cover_the_figures_and_round_trip() -> None:

@@ -1,16 +1,34 @@
 """Streaming localiser: the commit rule names a level only once the probe has passed it, in order, never
-renames; on a simulated session replayed with the shipped bundle the commits are behind the probe and agree
-with offline."""
+renames; it streams what `analyze` acts on (fusion as the bundle's design says, the fallback of a failed or
+missing input), so its last update decodes `analyze`'s levels; on a simulated session replayed with the
+shipped bundle the commits are behind the probe and agree with offline."""
 
 from __future__ import annotations
 
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
 import pytest
 
+from spinefuse.analyze import locate_levels
 from spinefuse.errors import ConfigError
-from spinefuse.fusion.streaming import CommitRule, Run, StreamingConfig
+from spinefuse.fusion.bundle import ModelBundle, load_bundle
+from spinefuse.fusion.designs import DESIGNS, fuse
+from spinefuse.fusion.streaming import (
+    CommitRule,
+    Run,
+    StreamingConfig,
+    StreamingLocaliser,
+    padded_probabilities,
+    probe_position_mm,
+    stream_sequence,
+)
+from spinefuse.io import Session, open_session
+from spinefuse.models import SHIPPED_BUNDLE
+from spinefuse.results import by_trust
+from spinefuse.signals.quality import SignalCheckConfig
+from spinefuse.signals.session import SessionSignals, check_signals, session_signals
 
 
 def _rule(**kw: float) -> CommitRule:
@@ -22,13 +40,10 @@ def test_the_issue_example_commits_nothing_ahead_of_the_probe_and_never_renames(
     # nothing committed yet: the earliest decoded run may be any level, but it must pass the threshold
     rule.update(6.0, 115.0, [Run("L5", 34.0, 45.0, 0.55), Run("L4", 70.0, 80.0, 0.9)])
     assert rule.committed == []  # the earliest run (L5) is below the confidence threshold: wait
-    new = rule.update(6.25, 120.0, [Run("L5", 30.0, 48.0, 0.8), Run("L4", 70.0, 82.0, 0.9)])
-    assert [c.level for c in new] == ["L5"] and rule.pending == "L4"
-    # at most one commit per update; the next must be L4 and start after L5's end
+    new = rule.update(6.25, 86.0, [Run("L5", 30.0, 48.0, 0.8), Run("L4", 70.0, 82.0, 0.9)])
+    assert [c.level for c in new] == ["L5"] and rule.pending == "L4"  # 82 mm is not 5 mm behind 86 mm
     new = rule.update(6.5, 125.0, [Run("L5", 30.0, 48.0, 0.8), Run("L3", 70.0, 82.0, 0.9)])
     assert new == [] and rule.pending == "L4"  # the run after L5 is called L3: not the next level, wait
-    new = rule.update(6.75, 86.0, [Run("L5", 31.0, 49.0, 0.8), Run("L4", 70.0, 82.0, 0.9)])
-    assert new == []  # 82 mm is not 5 mm behind a probe at 86 mm
     new = rule.update(7.0, 87.5, [Run("L5", 31.0, 49.0, 0.8), Run("L4", 70.0, 82.0, 0.9)])
     assert [c.level for c in new] == ["L4"] and new[0].committed_probe_mm == 87.5
     # a later decode that calls the first run L4 does not rename L5; a consistent L5 run refines it
@@ -40,6 +55,18 @@ def test_the_issue_example_commits_nothing_ahead_of_the_probe_and_never_renames(
     # a refinement that would overlap the next committed level is refused
     rule.update(7.75, 104.0, [Run("L5", 40.0, 72.0, 0.85)])
     assert rule.committed[0][:3] == ("L5", 33.0, 50.0)
+
+
+def test_every_level_that_passed_commits_in_one_update_in_order() -> None:
+    rule = _rule(margin_mm=5.0, min_confidence=0.7)
+    runs = [Run("L5", 30.0, 50.0, 0.9), Run("L4", 65.0, 85.0, 0.8), Run("L3", 100.0, 118.0, 0.9)]
+    new = rule.update(9.0, 120.0, runs)  # L3 ends 2 mm behind the probe: not yet
+    assert [(c.level, c.committed_probe_mm) for c in new] == [("L5", 120.0), ("L4", 120.0)]
+    assert rule.pending == "L3" and rule.update(9.25, 123.0, runs)[0].level == "L3"
+    # a weak run stops the chain there: nothing after it is named either
+    weak = _rule(min_confidence=0.7)
+    new = weak.update(9.0, 200.0, [Run("L5", 30.0, 50.0, 0.9), Run("L4", 65.0, 85.0, 0.65), runs[2]])
+    assert [c.level for c in new] == ["L5"]
 
 
 def test_confirmation_and_the_end_of_the_chain() -> None:
@@ -62,6 +89,8 @@ def test_bad_settings() -> None:
         StreamingConfig(confirm_updates=0)
     with pytest.raises(ConfigError):
         StreamingConfig(min_confidence=1.5)
+    with pytest.raises(ConfigError, match="check_from_mm"):
+        StreamingConfig(check_from_mm=-5.0)
 
 
 @pytest.fixture(scope="module")
@@ -76,12 +105,102 @@ def sim_scan(tmp_path_factory: pytest.TempPathFactory) -> Path:
     return path
 
 
-def test_replayed_simulated_session_commits_behind_the_probe_and_agrees_with_offline(sim_scan: Path) -> None:
-    from spinefuse.fusion.bundle import load_default_bundle
-    from spinefuse.io import open_session
-    from spinefuse.replay import ReplayOptions, replay_session
+@pytest.fixture(scope="module")
+def shipped() -> ModelBundle:
+    return load_bundle(SHIPPED_BUNDLE)
 
-    result = replay_session(sim_scan, load_default_bundle(None), ReplayOptions(rate=0.0, update_every_s=0.25))
+
+@pytest.fixture(scope="module")
+def scan(sim_scan: Path, shipped: ModelBundle) -> tuple[Session, SessionSignals]:
+    session = open_session(sim_scan)
+    return session, session_signals(session, shipped.frame_model, shipped.settings)
+
+
+def _with_design(bundle: ModelBundle, name: str) -> ModelBundle:
+    doc = dict(bundle.info.fusion_design or {}) | {"name": name}
+    return replace(bundle, info=replace(bundle.info, fusion_design=doc))
+
+
+def _levels(runs: tuple[Run, ...]) -> list[tuple[str, float, float]]:
+    return [(r.level, r.start_mm, r.end_mm) for r in runs]
+
+
+@pytest.mark.parametrize("design", DESIGNS)
+def test_the_last_update_decodes_the_levels_analyze_acts_on_for_every_design(
+    design: str, shipped: ModelBundle, scan: tuple[Session, SessionSignals]
+) -> None:
+    session, signals = scan
+    bundle = _with_design(shipped, design)
+    update = StreamingLocaliser(bundle).update(12.0, session, signals, final=True)
+    methods = locate_levels(session, signals, bundle, "s", reliance=False, quality=check_signals(signals))
+    trusted = by_trust(methods)[0]
+    assert trusted.variant == "fusion" and trusted.design == design and trusted.fallback is None
+    assert update.method == "fusion" and update.fallback is None
+    assert _levels(update.runs) == [(lv.level, lv.start_mm, lv.end_mm) for lv in trusted.levels]
+    assert [r.confidence for r in update.runs] == pytest.approx([lv.confidence for lv in trusted.levels])
+    assert len(update.runs) == 5  # a whole paper-like scan: L5 … L1
+
+
+def test_mid_scan_the_gated_design_pools_the_padded_single_posteriors(
+    shipped: ModelBundle, scan: tuple[Session, SessionSignals]
+) -> None:
+    session, _ = scan
+    assert shipped.design.name == "gated"
+    assert session.pose is not None
+    seen = session.until(int(session.pose.t_ns[0] + 7e9))  # 7 s in: about 110 mm of the scan
+    signals = session_signals(seen, shipped.frame_model, shipped.settings)
+    stream = StreamingLocaliser(shipped, StreamingConfig(check_from_mm=1e9))  # both inputs whatever they show
+    probe = probe_position_mm(seen, signals)
+    assert 80.0 < probe < 140.0
+    posterior, _ = stream.posterior(signals, probe)
+    assert posterior is not None and posterior.method == "fusion" and posterior.fallback is None
+    single = []
+    for modality in ("force", "us"):
+        loc = shipped.localisers[modality]  # type: ignore[index]
+        seq = stream_sequence(signals, modality)  # type: ignore[arg-type]
+        assert seq is not None
+        single.append(padded_probabilities(loc, seq, probe, stream.config, loc.temperature))
+    expected = fuse(shipped.design, single[0], single[1], signals.grid.positions_mm)
+    np.testing.assert_allclose(posterior.probabilities, expected)
+    assert posterior.probabilities.shape == (7, signals.grid.n)  # the padding is not decoded
+
+
+def test_a_failed_check_leaves_fusion_to_the_other_modality_once_acted_on(
+    shipped: ModelBundle, scan: tuple[Session, SessionSignals]
+) -> None:
+    session, signals = scan
+    check = SignalCheckConfig(min_contrast=1.0)  # no ultrasound signal spans the whole probability range
+    update = StreamingLocaliser(shipped, signal_check=check).update(12.0, session, signals, final=True)
+    methods = locate_levels(
+        session, signals, shipped, "s", reliance=False, quality=check_signals(signals, check)
+    )
+    assert methods["fusion"].fallback == "force" and methods["us"].abstained
+    assert (update.method, update.fallback) == ("fusion", "force") and "contrast" in update.note
+    assert _levels(update.runs) == [(lv.level, lv.start_mm, lv.end_mm) for lv in methods["force"].levels]
+    # mid-stream, before the signals span `check_from_mm`, the check does not act
+    late = StreamingLocaliser(shipped, StreamingConfig(check_from_mm=1e9), signal_check=check)
+    posterior, note = late.posterior(signals, probe_position_mm(session, signals))
+    assert posterior is not None and posterior.fallback is None and note == ""
+    # a missing ultrasound stream: fusion is the force localiser's, as offline
+    no_us = replace(signals, us=None, missing={"us": "the session has no ultrasound frames"})
+    update = StreamingLocaliser(shipped).update(12.0, session, no_us, final=True)
+    assert (update.method, update.fallback) == ("fusion", "force")
+    # both inputs failed: nothing is named, as offline
+    none = SignalCheckConfig(min_band_fraction=1.0)
+    stream = StreamingLocaliser(shipped, signal_check=none)
+    update = stream.update(12.0, session, signals, final=True)
+    assert update.method is None and update.runs == () and stream.committed == ()
+    assert "force" in update.note and "ultrasound" in update.note
+    quality = check_signals(signals, none)
+    assert not any(m.ran for m in locate_levels(session, signals, shipped, "s", quality=quality).values())
+
+
+def test_replayed_simulated_session_commits_behind_the_probe_and_agrees_with_offline(
+    sim_scan: Path, shipped: ModelBundle
+) -> None:
+    from spinefuse.replay import FINAL_TOLERANCE_MM, ReplayOptions, replay_session
+
+    result = replay_session(sim_scan, shipped, ReplayOptions(rate=0.0, update_every_s=0.25))
     session = open_session(sim_scan)
     assert session.labels is not None
     truth = {s.level: (s.start_mm, s.end_mm) for s in session.labels.levels}
@@ -93,15 +212,22 @@ def test_replayed_simulated_session_commits_behind_the_probe_and_agrees_with_off
             end = truth[c.level][1]
             assert end is not None and c.committed_probe_mm >= end  # named only once the probe passed it
     final = result.updates[-1].committed
-    assert [c.level for c in final] == sorted((c.level for c in final), reverse=True)  # L5 first
-    assert len(final) >= 3, final
-    fusion = result.offline["fusion"]
-    offline = {lv.level: lv for lv in fusion.found}
-    for c in final:
-        if c.level in offline:
-            lv = offline[c.level]
-            inter = max(0.0, min(c.end_mm, lv.end_mm) - max(c.start_mm, lv.start_mm))
-            assert inter / (max(c.end_mm, lv.end_mm) - min(c.start_mm, lv.start_mm)) > 0.5, (c, lv)
+    assert [c.level for c in final] == ["L5", "L4", "L3", "L2", "L1"]
+    latency = []
+    for c in final:  # correct at the end
+        start, end = truth[c.level]
+        assert start is not None and end is not None
+        inter = min(c.end_mm, end) - max(c.start_mm, start)
+        assert inter / (max(c.end_mm, end) - min(c.start_mm, start)) > 0.5, (c, truth[c.level])
+        latency.append(c.committed_probe_mm - end)
+    assert max(latency) < 20.0 and float(np.median(latency)) <= 10.0, latency  # mm after the level's end
+    # the last update streamed the levels analyze reports; committed extents ended as offline's
+    assert not result.region_rescored and result.stream_agrees_with_offline
+    offline = {lv.level: lv for lv in result.offline["fusion"].levels}
+    same, worst = result.stream_difference()
+    assert same and worst is not None and worst <= FINAL_TOLERANCE_MM
+    assert all(abs(c.centre_mm - offline[c.level].centre_mm) <= FINAL_TOLERANCE_MM for c in final)
     doc = result.to_dict()
     assert doc["updates"][-1]["committed"][0]["level"] == final[0].level
-    assert {"probe_mm", "committed", "pending"} <= doc["updates"][-1].keys()
+    assert {"probe_mm", "committed", "pending", "runs", "fallback"} <= doc["updates"][-1].keys()
+    assert doc["offline_method"] == "fusion" and doc["stream_agrees_with_offline"] is True

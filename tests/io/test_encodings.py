@@ -149,36 +149,31 @@ def _mcap(
         writer.finish()
 
 
-def test_ros1_encoded_mcap_with_custom_iiwa_types(tmp_path: Path) -> None:
-    store = _ros1_store()
-    msgs = _messages(store, ros1=True)
+def _iiwa_mcap(path: Path, *, ros1: bool) -> Path:
+    """An MCAP of the custom iiwa messages, ROS 1 encoded (`ros1`) or CDR (ROS 2), with their definitions."""
+    store = _ros1_store() if ros1 else _ros2_store()
+    msgs = _messages(store, ros1=ros1)
     defs = {
-        name: store.generate_msgdef(name, ros_version=1)[0]
+        name: store.generate_msgdef(name, ros_version=1 if ros1 else 2)[0]
         for name in ("iiwa_msgs/msg/CartesianPose", "iiwa_msgs/msg/CartesianWrench")
     }
+    serialize = store.serialize_ros1 if ros1 else store.serialize_cdr
     items = [
-        (topic, msgtype, bytes(store.serialize_ros1(msg, msgtype)), defs[msgtype])
-        for topic, msgtype, _, msg in msgs
+        (topic, msgtype, bytes(serialize(msg, msgtype)), defs[msgtype]) for topic, msgtype, _, msg in msgs
     ]
-    path = tmp_path / "ros1.mcap"
-    _mcap(path, "ros1", "ros1msg", "ros1", items, [t for _, _, t, _ in msgs])
-    _check_iiwa(open_session(path))
+    profile, schema_encoding, message_encoding = (
+        ("ros1", "ros1msg", "ros1") if ros1 else ("ros2", "ros2msg", "cdr")
+    )
+    _mcap(path, profile, schema_encoding, message_encoding, items, [t for _, _, t, _ in msgs])
+    return path
+
+
+def test_ros1_encoded_mcap_with_custom_iiwa_types(tmp_path: Path) -> None:
+    _check_iiwa(open_session(_iiwa_mcap(tmp_path / "ros1.mcap", ros1=True)))
 
 
 def test_ros2_mcap_with_custom_iiwa_types(tmp_path: Path) -> None:
-    store = _ros2_store()
-    msgs = _messages(store, ros1=False)
-    defs = {
-        name: store.generate_msgdef(name, ros_version=2)[0]
-        for name in ("iiwa_msgs/msg/CartesianPose", "iiwa_msgs/msg/CartesianWrench")
-    }
-    items = [
-        (topic, msgtype, bytes(store.serialize_cdr(msg, msgtype)), defs[msgtype])
-        for topic, msgtype, _, msg in msgs
-    ]
-    path = tmp_path / "ros2.mcap"
-    _mcap(path, "ros2", "ros2msg", "cdr", items, [t for _, _, t, _ in msgs])
-    _check_iiwa(open_session(path))
+    _check_iiwa(open_session(_iiwa_mcap(tmp_path / "ros2.mcap", ros1=False)))
 
 
 def test_ros1_bag_with_custom_types(tmp_path: Path) -> None:

@@ -26,7 +26,9 @@ from spinefuse.models.backends import (
 )
 from spinefuse.models.checkpoint import save_checkpoint
 from spinefuse.models.frames import Preprocessing, build_frame_model
-from spinefuse.models.scoring import IncrementalScorer, ScoringConfig, load_frame_model, score_frames
+from spinefuse.models.loading import load_frame_model
+from spinefuse.models.scoring import IncrementalScorer, score_frames
+from spinefuse.models.scoring_config import ScoringConfig
 from spinefuse_cli.main import app
 
 FRAME_NS = 33_333_333
@@ -138,7 +140,7 @@ def test_a_failing_export_falls_back_to_torch(checkpoint: Path, monkeypatch: pyt
     def broken(*_args: Any, **_kwargs: Any) -> Path:
         raise RuntimeError("exporter exploded")
 
-    monkeypatch.setattr("spinefuse.models.scoring.export_onnx", broken)
+    monkeypatch.setattr("spinefuse.models.runners.export_onnx", broken)
     scorer = IncrementalScorer(load_frame_model(checkpoint), ScoringConfig(backend=CPU_BACKENDS[0]))
     assert scorer.runner.backend == "torch"
     assert "exporter exploded" in scorer.backend_note and "using torch" in scorer.backend_note

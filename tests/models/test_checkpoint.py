@@ -23,8 +23,8 @@ from spinefuse.models.checkpoint import (
     sidecar_of,
 )
 from spinefuse.models.frames import CLASSES, Preprocessing
+from spinefuse.models.loading import load_frame_model
 from spinefuse.models.mstcn import MSTCN, MSTCNConfig
-from spinefuse.models.scoring import load_frame_model
 from spinefuse.schema import validate_document
 
 

@@ -19,13 +19,9 @@ from spinefuse.io.session import CallableFrameSource, FrameStream, ScalarTrack
 from spinefuse.models.checkpoint import save_checkpoint
 from spinefuse.models.frame_model import FrameModel
 from spinefuse.models.frames import CLASSES, IMAGENET_MEAN, IMAGENET_STD, Preprocessing, build_frame_model
-from spinefuse.models.scoring import (
-    DEFAULT_STRIDE,
-    ScoringConfig,
-    load_frame_model,
-    resolve_device,
-    score_frames,
-)
+from spinefuse.models.loading import load_frame_model
+from spinefuse.models.scoring import score_frames
+from spinefuse.models.scoring_config import DEFAULT_STRIDE, ScoringConfig
 from spinefuse.signals.ultrasound import UltrasoundFilterConfig, session_ultrasound_signal
 from spinefuse.sim.anatomy import sample_subject
 from spinefuse.sim.corruptions import CorruptionRates
@@ -176,44 +172,6 @@ def test_input_size_override_and_threads_restored(checkpoint: tuple[Path, nn.Mod
     assert scores.config["threads"] == 1
     assert torch.get_num_threads() == before
     assert np.all((scores.probability >= 0) & (scores.probability <= 1))
-
-
-def test_config_validation_and_device() -> None:
-    with pytest.raises(ConfigError, match="stride"):
-        ScoringConfig(stride=0)
-    with pytest.raises(ConfigError, match="batch_size"):
-        ScoringConfig(batch_size=0)
-    assert ScoringConfig().stride == DEFAULT_STRIDE
-    assert resolve_device("auto") == ("cuda" if torch.cuda.is_available() else "cpu")
-    with pytest.raises(ConfigError, match="unknown device"):
-        resolve_device("tpu")
-
-
-def test_auto_device_asks_torch_only_where_a_driver_is(
-    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
-) -> None:
-    import ctypes.util
-
-    from spinefuse.models import scoring
-
-    asked: list[bool] = []
-    monkeypatch.setattr(torch.cuda, "is_available", lambda: asked.append(True) or True)
-    monkeypatch.setattr(scoring, "NVIDIA_DRIVER", tmp_path / "absent")
-    monkeypatch.setattr(ctypes.util, "find_library", lambda name: None)
-    scoring._libcuda_found.cache_clear()  # looked up once per process: forget this process's answer
-    monkeypatch.setattr(scoring, "_libcuda_found", scoring._libcuda_found.__wrapped__)
-    assert not scoring.cuda_may_be_present()
-    assert resolve_device("auto") == "cpu" and asked == []  # no driver: torch not asked
-    assert resolve_device("cpu") == "cpu" and asked == []
-    monkeypatch.setattr(ctypes.util, "find_library", lambda name: "libcuda.so.1" if name == "cuda" else None)
-    assert resolve_device("auto") == "cuda" and asked == [True]  # libcuda found: torch decides
-    monkeypatch.setattr(ctypes.util, "find_library", lambda name: None)
-    (tmp_path / "version").write_text("NVRM version: 550\n")
-    monkeypatch.setattr(scoring, "NVIDIA_DRIVER", tmp_path / "version")
-    assert resolve_device("auto") == "cuda" and asked == [True, True]  # a loaded driver: torch decides
-    monkeypatch.setattr(torch.cuda, "is_available", lambda: False)
-    with pytest.raises(ConfigError, match="torch sees no CUDA GPU"):
-        resolve_device("cuda:0")  # an explicit CUDA device is always checked through torch
 
 
 def test_loading_never_unpickles(

@@ -19,8 +19,9 @@ from spinefuse.io import open_session
 from spinefuse.levels.scheme import TRUSTED_FIRST, Method
 from spinefuse.models.checkpoint import save_checkpoint
 from spinefuse.models.frames import Preprocessing, build_frame_model
+from spinefuse.models.loading import load_frame_model
 from spinefuse.models.mstcn import MSTCNConfig
-from spinefuse.models.scoring import ScoringConfig, load_frame_model
+from spinefuse.models.scoring_config import ScoringConfig
 from spinefuse.results import Analysis
 from spinefuse.signals.quality import SignalCheckConfig
 from spinefuse.signals.settings import SignalSettings

@@ -54,8 +54,8 @@ def _read(path: Path) -> tuple[dict[str, list[Any]], list[Any], str]:
 @pytest.fixture(scope="module")
 def annotated(labelled_session: Path, tiny_bundle: Path, tmp_path_factory: pytest.TempPathFactory) -> Any:
     bundle = load_bundle(tiny_bundle)
-    analysis = analyze_session(labelled_session, bundle)
     session = open_session(labelled_session)
+    analysis = analyze_session(labelled_session, bundle, session=session)
     out = tmp_path_factory.mktemp("annotate") / "annotated.mcap"
     written = write_annotated_mcap(analysis, session, out)
     return analysis, session, written
@@ -152,7 +152,20 @@ def test_refuses_to_overwrite_the_input_and_leaves_nothing(
     assert not list(labelled_session.parent.glob(".*.partial"))
 
 
-def test_cli_annotate(labelled_session: Path, tiny_bundle: Path, tmp_path: Path) -> None:
+def test_cli_annotate(
+    labelled_session: Path, tiny_bundle: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    import spinefuse.analyze
+    import spinefuse.io
+
+    opened: list[Path] = []
+
+    def counted(path: Any, *args: Any, **kwargs: Any) -> Any:
+        opened.append(Path(path))
+        return open_session(path, *args, **kwargs)
+
+    monkeypatch.setattr(spinefuse.io, "open_session", counted)
+    monkeypatch.setattr(spinefuse.analyze, "open_session", counted)
     out = tmp_path / "a.mcap"
     result = CliRunner().invoke(
         app,
@@ -169,6 +182,10 @@ def test_cli_annotate(labelled_session: Path, tiny_bundle: Path, tmp_path: Path)
     )
     assert result.exit_code == 0, result.output
     assert "annotated:" in result.output and out.is_file()
+    assert opened == [labelled_session]  # analysed and annotated from one opening
+    timings = json.loads((tmp_path / "r" / "report.json").read_text())["timings_s"]
+    assert list(timings)[:5] == ["startup", "imports", "load_models", "open", "signals"]
+    assert timings["open"] > 0
     messages, _, _ = _read(out)
     assert {ANNOTATIONS_TOPIC, SCAN_TOPIC, EVENTS_TOPIC} <= set(messages)
 

@@ -223,3 +223,52 @@ def test_a_captured_sweep_gives_each_facet_on_its_side(
         lateral_mm = float((np.asarray(where) - centre) @ sim.left_direction) * 1e3
         assert lateral_mm == pytest.approx(sign * level.facet_offset_mm, abs=2.0), side
         assert found.planes[side].error_mm is not None and found.planes[side].error_mm < 3.0, side
+
+
+class _StopAfter:
+    """A line watcher ending the scan once the probe has travelled `mm` (as the recorded poses say)."""
+
+    def __init__(self, mm: float) -> None:
+        self.mm, self.first, self.travel, self.asked, self.frames = mm, None, 0.0, 0, 0
+        self.finished = False
+
+    def __call__(self, samples: Any, frames: Any) -> None:
+        for p in samples.poses:
+            pos = np.asarray(p.position_m)
+            self.first = pos if self.first is None else self.first
+            self.travel = max(self.travel, float(np.linalg.norm(pos - self.first)) * 1e3)
+        self.frames += len(frames)
+
+    def should_stop(self) -> bool:
+        self.asked += 1
+        return self.travel >= self.mm
+
+    def finish(self) -> None:
+        self.finished = True
+
+    def describe(self) -> dict[str, Any]:
+        return {"stopped_after_mm": round(self.travel, 1)}
+
+
+def test_a_watcher_ends_the_scan_early_and_the_probe_stays_on_the_skin(
+    tmp_path: Path, make_sim: Callable[..., Any], protocol_for: Callable[..., Any]
+) -> None:
+    sim: SimBackend = make_sim()
+    protocol = protocol_for(sim, length_mm=90.0)
+    watcher = _StopAfter(30.0)
+    path = run_capture(
+        sim, protocol, SafetyLimits(), tmp_path / "short.mcap", watcher=watcher, lift_off=False
+    )
+    session = open_session(path)
+    assert session.pose is not None and session.frames is not None
+    travel_mm = float(np.linalg.norm(session.pose.position_m[-1] - session.pose.position_m[0])) * 1e3
+    # it decelerated from 20 mm/s at the protocol's acceleration: v² / 2a more than 30 mm, then held
+    braking_mm = protocol.speed_mm_s**2 / (2 * protocol.accel_mm_s2)
+    assert 30.0 + 0.5 * braking_mm < travel_mm < 30.0 + braking_mm + 1.5
+    assert watcher.finished and watcher.asked > 50 and watcher.frames == len(session.frames)
+    measured = session.metadata["extra"]["measured"]
+    assert measured["stopped_early"] is True and measured["travelled_mm"] == pytest.approx(travel_mm, abs=0.5)
+    assert session.metadata["extra"]["online"] == watcher.describe()
+    assert session.labels is not None
+    assert all(lv.end_mm is not None and lv.end_mm <= travel_mm for lv in session.labels.levels)
+    assert abs(sim.state().contact_force_n - protocol.force_setpoint_n) < 1.5  # not lifted off

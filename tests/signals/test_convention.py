@@ -28,7 +28,8 @@ from spinefuse.signals.convention import (
     friction_evidence,
     lag_evidence,
 )
-from spinefuse.signals.force import ForceSignal, force_signal, session_force_convention
+from spinefuse.signals.force import ForceSignal, force_signal
+from spinefuse.signals.force_convention import session_force_convention
 from spinefuse.signals.settings import SignalSettings
 
 FloatArray = npt.NDArray[np.float64]

@@ -8,7 +8,7 @@ import pytest
 
 from spinefuse.errors import ConfigError
 from spinefuse.signals.filters import band_filter, lowpass, remove_drift
-from spinefuse.signals.force import ForceFilterConfig
+from spinefuse.signals.force_config import ForceFilterConfig
 
 FloatArray = npt.NDArray[np.float64]
 

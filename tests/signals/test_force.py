@@ -1,4 +1,5 @@
-"""The force signal: presets, tangential component, gaps, real data (filter responses: test_filters)."""
+"""The force signal: tangential component, gaps, robustness, real data (presets: test_force_config; filter
+responses: test_filters)."""
 
 from __future__ import annotations
 
@@ -9,16 +10,13 @@ import numpy as np
 import numpy.typing as npt
 import pytest
 
-from spinefuse.errors import ConfigError, SignalError
+from spinefuse.errors import SignalError
 from spinefuse.io import Session, open_session
 from spinefuse.io.session import WrenchTrack
-from spinefuse.signals.force import (
-    ForceFilterConfig,
-    ForceSignal,
-    force_signal,
-    tangential_component,
-)
+from spinefuse.signals.force import ForceSignal, force_signal
+from spinefuse.signals.force_config import ForceFilterConfig
 from spinefuse.signals.grid import fit_spine_axis, position_along_mm
+from spinefuse.signals.tangential import tangential_component
 from spinefuse.sim.anatomy import sample_subject
 from spinefuse.sim.dynamics import ScanProtocol
 from spinefuse.sim.session import SimulationConfig, simulate_session
@@ -26,29 +24,6 @@ from spinefuse.sim.session import SimulationConfig, simulate_session
 FloatArray = npt.NDArray[np.float64]
 EXTERNAL = Path(__file__).resolve().parents[2] / ".." / "shared" / "external"
 REAL_SCAN = EXTERNAL / "spine-us" / "Move_thread_output0.csv"
-
-
-# ------------------------------------------------------------------------------------ presets, config
-
-
-def test_presets_and_their_record() -> None:
-    paper = ForceFilterConfig.preset("paper")
-    assert (paper.domain, paper.drift_cutoff, paper.lowpass_cutoff, paper.order) == ("time", 0.05, 0.3, 2)
-    assert paper.zero_phase
-    assert not ForceFilterConfig.preset("paper-causal").zero_phase
-    authors = ForceFilterConfig.preset("authors-code")
-    assert (authors.drift_cutoff, authors.lowpass_cutoff, authors.normalised) == (0.01, 0.05, True)
-    spatial = ForceFilterConfig.preset("spatial")
-    assert spatial.domain == "space"
-    assert spatial.drift_cutoff < 1 / 45 and spatial.lowpass_cutoff > 1 / 30  # passes the level band
-    record = authors.to_dict()
-    assert record["name"] == "authors-code" and record["cutoff_unit"] == "fraction of Nyquist"
-    with pytest.raises(ConfigError, match="unknown force filter preset"):
-        ForceFilterConfig.preset("nope")
-    with pytest.raises(ConfigError):
-        ForceFilterConfig(normalised=True, drift_cutoff=0.01, lowpass_cutoff=1.5)
-    with pytest.raises(ConfigError):
-        ForceFilterConfig(domain="frequency")  # type: ignore[arg-type]
 
 
 # ------------------------------------------------------------------------------------ simulated sessions
@@ -252,30 +227,3 @@ def test_robust_signal_ignores_spikes_and_transients(sessions: dict[str, Session
     assert spread(robust.values) == pytest.approx(spread(clean.values), abs=0.05)
     assert spread(legacy.values) < 0.5 * spread(robust.values)  # the spike and transient set the scale
     assert legacy.config["ran"] == {"robust": False, "steady": steady, "normalisation": {"method": "min-max"}}
-
-
-def test_numpy_slerp_and_running_median_equal_scipys() -> None:
-    """`_rotations_at` (numpy slerp, shortest arc, held at the ends) rotates as scipy's Slerp does, for
-    unnormalised quaternions of either sign; `running_median` is ndimage's median_filter, exactly."""
-    from types import SimpleNamespace
-
-    from scipy.ndimage import median_filter
-    from scipy.spatial.transform import Rotation, Slerp
-
-    from spinefuse.signals.force import _apply, _rotations_at, running_median
-
-    rng = np.random.default_rng(5)
-    n = 40
-    q = Rotation.from_rotvec(np.cumsum(rng.normal(0.0, 0.3, (n, 3)), axis=0)).as_quat()
-    q *= rng.uniform(0.5, 2.0, (n, 1)) * np.where(rng.random((n, 1)) < 0.3, -1.0, 1.0)
-    t = np.cumsum(rng.integers(5_000_000, 20_000_000, n)).astype(np.int64)
-    at = np.concatenate([t, rng.integers(t[0] - 10**8, t[-1] + 10**8, 300)]).astype(np.int64)
-    mine = _rotations_at(SimpleNamespace(orientation_xyzw=q, t_ns=t), at)  # type: ignore[arg-type]
-    span = (t[-1] - t[0]) * 1e-9
-    ref = Slerp((t - t[0]) * 1e-9, Rotation.from_quat(q))(np.clip((at - t[0]) * 1e-9, 0.0, span))
-    v = rng.normal(size=(len(at), 3))
-    np.testing.assert_allclose(_apply(mine, v), ref.apply(v), atol=1e-12)
-    np.testing.assert_allclose(_apply(mine, np.eye(3)[0]), ref.apply(np.eye(3)[0]), atol=1e-12)
-    x = rng.normal(size=9001)
-    for window in (5, 51):
-        assert np.array_equal(running_median(x, window), median_filter(x, size=window, mode="nearest"))

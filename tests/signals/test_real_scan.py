@@ -11,7 +11,8 @@ import pytest
 from scipy.signal import find_peaks
 
 from spinefuse.io import Session, open_session
-from spinefuse.signals.force import ForceFilterConfig, force_signal
+from spinefuse.signals.force import force_signal
+from spinefuse.signals.force_config import ForceFilterConfig
 from spinefuse.signals.grid import fit_spine_axis, make_grid, position_along_mm
 from spinefuse.signals.ultrasound import session_ultrasound_signal
 

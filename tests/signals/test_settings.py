@@ -9,7 +9,7 @@ import pytest
 
 from spinefuse.errors import ConfigError
 from spinefuse.signals.contact import SteadyContactConfig
-from spinefuse.signals.force import ForceFilterConfig
+from spinefuse.signals.force_config import ForceFilterConfig
 from spinefuse.signals.settings import SignalSettings
 
 

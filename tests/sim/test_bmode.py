@@ -6,7 +6,8 @@ import numpy as np
 import pytest
 
 from spinefuse.sim.anatomy import Subject, cross_section, sample_subject
-from spinefuse.sim.bmode import BModeConfig, BModeRenderer
+from spinefuse.sim.bmode import BModeRenderer
+from spinefuse.sim.bmode_config import BModeConfig
 from spinefuse.sim.sagittal import SagittalRenderer, sagittal_config, sagittal_section
 
 FAST = BModeConfig.preset("fast")  # 256×192: the physics is the same, the tests are quicker

@@ -18,7 +18,9 @@ from spinefuse.sim.dynamics import (
     breathing_displacement,
     simulate_scan,
 )
-from spinefuse.sim.families import FAMILIES, ContactRanges, draw_session_config, get_family, session_rng
+from spinefuse.sim.families import FAMILIES, get_family
+from spinefuse.sim.family_ranges import ContactRanges
+from spinefuse.sim.randomise import draw_session_config, session_rng
 from spinefuse.sim.session import SimulationConfig
 
 SUBJECT = sample_subject(np.random.default_rng(5), "S5")

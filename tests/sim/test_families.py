@@ -16,7 +16,9 @@ from spinefuse.sim.anatomy import Subject, sample_subject
 from spinefuse.sim.cohort import FAMILY_FILE, CohortSpec, simulate_cohort
 from spinefuse.sim.display import DisplayConfig, FrameGrabber
 from spinefuse.sim.dynamics import ScanProtocol
-from spinefuse.sim.families import FAMILIES, Family, draw_session_config, get_family, session_rng
+from spinefuse.sim.families import FAMILIES, get_family
+from spinefuse.sim.family_ranges import Family
+from spinefuse.sim.randomise import draw_session_config, session_rng
 from spinefuse.sim.session import SimulationConfig, simulate_session
 
 

@@ -11,6 +11,7 @@ from typer.testing import CliRunner
 from spinefuse.analyze import analyze_session
 from spinefuse.errors import ConfigError
 from spinefuse.fusion.bundle import load_bundle
+from spinefuse.fusion.ranges import ranges_of_sessions
 from spinefuse.io.manifest import read_manifest
 from spinefuse.sim.cohort import CohortSpec, simulate_cohort
 from spinefuse.train.bundle import BundleTrainConfig, split_subjects, train_bundle
@@ -133,6 +134,7 @@ def test_bundle_trains_analyses_and_resumes(cohort: Path, tmp_path: Path) -> Non
     train_sessions = [s for s in read_manifest(cohort).sessions if s.subject_id in split["train"]]
     assert ranges is not None and ranges.n_sessions == len(train_sessions)
     assert ranges.vertebral_period_mm is not None and ranges.speed_mm_s is not None
+    assert ranges == ranges_of_sessions(s.path for s in train_sessions)  # the recordings' own figures
     test_session = read_manifest(cohort).sessions
     entry = next(s for s in test_session if s.subject_id in split["test"])
     analysis = analyze_session(entry.path, bundle)

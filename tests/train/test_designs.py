@@ -43,6 +43,12 @@ def _localiser(variant: str, channel: int, scale: float) -> Localiser:
     return Localiser(_reader(channel, scale), variant, LocaliserSidecar(variant, {}), "", Path(variant))  # type: ignore[arg-type]
 
 
+def _truth_readers() -> dict[str, Localiser]:
+    """Force-only, US-only and fusion localisers, each reading its classes off the first channel it is given
+    (`_reader`, logits 4 × one-hot): its own signal for a single modality, force for the fusion network."""
+    return {v: _localiser(v, 0, 4.0) for v in ("force", "us", "fusion")}
+
+
 def _sequence(name: str) -> Any:
     positions = np.arange(0.0, 221.0)
     labels = Labels(tuple(LevelSegment(k, a, b) for k, (a, b) in LEVELS.items()))
@@ -64,11 +70,7 @@ def test_perturbations_add_noise_or_flatten_one_input() -> None:
 
 def test_late_pool_weights_the_informative_modality_more() -> None:
     # force reads the truth; US reads a channel of noise codes, confidently wrong everywhere
-    localisers = {
-        "force": _localiser("force", 0, 4.0),
-        "us": _localiser("us", 0, 4.0),
-        "fusion": _localiser("fusion", 0, 4.0),
-    }
+    localisers = _truth_readers()
     val = [_sequence("a"), _sequence("b")]
     for k, seq in enumerate(val):
         seq.inputs[1] = np.random.default_rng(k).integers(0, 7, seq.inputs.shape[1]) / 10
@@ -81,11 +83,7 @@ def test_late_pool_weights_the_informative_modality_more() -> None:
 def test_pooling_recovers_where_the_paper_network_relies_on_one_input() -> None:
     # the paper's fusion network reads only force (it learnt to ignore US): where force is noisy or flat
     # it has nothing, while pooling with US keeps the levels
-    localisers = {
-        "force": _localiser("force", 0, 4.0),
-        "us": _localiser("us", 0, 4.0),
-        "fusion": _localiser("fusion", 0, 4.0),
-    }
+    localisers = _truth_readers()
     val = [_sequence("a"), _sequence("b")]
     design = choose_design(localisers, val)  # type: ignore[arg-type]
     figures = design.validation["candidates"]

@@ -119,7 +119,7 @@ def test_a_simulated_session_becomes_a_labelled_sequence(tmp_path: Path) -> None
     from spinefuse.io import open_session
     from spinefuse.models.checkpoint import save_checkpoint
     from spinefuse.models.frames import Preprocessing, build_frame_model
-    from spinefuse.models.scoring import load_frame_model
+    from spinefuse.models.loading import load_frame_model
     from spinefuse.sim.anatomy import sample_subject
     from spinefuse.sim.session import SimulationConfig, simulate_session
     from spinefuse.train.fusion import session_sequence

@@ -15,7 +15,8 @@ from spinefuse.fusion.bundle import bundle_files, load_bundle, read_bundle_docum
 from spinefuse.io import open_session
 from spinefuse.io.fingerprint import input_sha256
 from spinefuse.models.checkpoint import file_sha256
-from spinefuse.models.scoring import ScoringConfig, score_frames
+from spinefuse.models.scoring import score_frames
+from spinefuse.models.scoring_config import ScoringConfig
 from spinefuse.schema import validate_document
 from spinefuse.train.quantize import (
     INT8_FILE,

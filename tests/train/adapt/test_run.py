@@ -17,14 +17,9 @@ from spinefuse.io.writer import SessionWriter
 from spinefuse.models import SHIPPED_BUNDLE
 from spinefuse.models.checkpoint import file_sha256
 from spinefuse.sim.cohort import CohortSpec, simulate_cohort
-from spinefuse.train.adapt import (
-    CANDIDATES,
-    AdaptConfig,
-    PseudoLabelled,
-    adapt_bundle,
-    choose,
-    split_recordings,
-)
+from spinefuse.train.adapt.choice import CANDIDATES, choose
+from spinefuse.train.adapt.config import AdaptConfig
+from spinefuse.train.adapt.run import adapt_bundle
 from spinefuse_cli.main import app
 
 TINY = AdaptConfig(epochs=2, localiser_epochs=2, max_frames_per_class=60, seed=1)
@@ -51,55 +46,6 @@ def _flat_force(source: Path, target: Path) -> Path:
         writer.write_wrench(t, force, np.zeros((len(t), 3)))
         writer.write_frames((f.t_ns, np.asarray(f.image)) for f in session.frames)
     return target
-
-
-def _rec(session: str, subject: str, levels: int = 5, **figures: object) -> PseudoLabelled:
-    spans = tuple(
-        (name, 30.0 * k, 30.0 * k + 20.0, 0.9) for k, name in enumerate(("L5", "L4", "L3", "L2", "L1"))
-    )
-    return PseudoLabelled(f"/x/{session}.mcap", session, subject, True, spans[:levels], **figures)  # type: ignore[arg-type]
-
-
-def test_split_is_by_subject_or_by_recording_of_one_subject() -> None:
-    recs = [_rec(f"s{i}-{j}", f"S{i}") for i in range(3) for j in range(2)]
-    adapt, val, by = split_recordings(recs, AdaptConfig(seed=3))
-    assert by == "subject" and len(val) == 2 and len(adapt) == 4  # round(0.34 × 3) = 1 of 3 subjects
-    assert not {r.subject_id for r in adapt} & {r.subject_id for r in val}
-    one = [_rec(f"r{j}", "S0") for j in range(2)]
-    adapt, val, by = split_recordings(one, AdaptConfig())
-    assert by == "recording" and len(adapt) == len(val) == 1
-
-
-def _figures(us: int, fusion: int, check: int, frames: float, n: int = 0) -> dict[str, float]:
-    return {
-        "frames": n,
-        "us_levels_agreeing": us,
-        "fusion_levels_agreeing": fusion,
-        "us_signal_check_passed": check,
-        "pseudo_levels": 10,
-        "recordings": 2,
-        "frame_agreement": frames,
-    }
-
-
-def test_choice_keeps_the_source_unless_validation_strictly_prefers_a_change() -> None:
-    tie = {"source": _figures(6, 9, 2, 0.8), "frame CNN": _figures(6, 9, 2, 0.8)}
-    assert choose(tie)[0] == "source"
-    better = {
-        "source": _figures(6, 9, 1, 0.8),
-        "frame CNN": _figures(8, 9, 2, 0.7),
-        "frame CNN + US localiser": _figures(8, 9, 2, 0.7),  # no better than the simpler candidate
-    }
-    name, why = choose(better)
-    assert name == "frame CNN" and "US-only 8/10 levels agreeing" in why
-    # frame agreement breaks ties only by more than √(p(1 − p)/n): √(0.8 · 0.2 / 100) = 0.04
-    noise = {"source": _figures(6, 9, 2, 0.80, 100), "frame CNN": _figures(6, 9, 2, 0.83, 100)}
-    assert choose(noise)[0] == "source"
-    noise["frame CNN"] = _figures(6, 9, 2, 0.85, 100)
-    assert choose(noise)[0] == "frame CNN"
-    worse_fusion = {"source": _figures(6, 9, 2, 0.8), "frame CNN": _figures(10, 8, 2, 0.9)}
-    name, why = choose(worse_fusion)
-    assert name == "source" and "not eligible" in why and "agrees on 8 levels" in why
 
 
 def test_refused_with_the_reason_when_force_is_not_informative(scans: list[Path], tmp_path: Path) -> None:
