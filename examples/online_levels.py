@@ -57,6 +57,7 @@ CHECK_FROM_MM = (0.0, 60.0, 120.0, 1e9)
 MARGINS_MM = (3.0, 5.0, 8.0)
 CONFIDENCES = (0.6, 0.7, 0.8, 0.9)
 CONFIRMS = (1, 2)
+MAX_RUN_RATIOS = (1.3, 1.5, 2.0, 100.0)
 TARGETS = ("L5", "L4", "L3", "L2", "L1")
 Labels = dict[str, tuple[float, float]]
 Trace = list[tuple[float, float, tuple[Run, ...]]]
@@ -104,8 +105,8 @@ def score_commits(committed: list[Any], labels: Labels) -> dict[str, Any]:
     }
 
 
-def rerun_rule(trace: Trace, config: StreamingConfig) -> list[Any]:
-    rule = CommitRule(config)
+def rerun_rule(trace: Trace, config: StreamingConfig, typical_level_mm: float) -> list[Any]:
+    rule = CommitRule(config, typical_level_mm)
     for t_s, probe, runs in trace:
         rule.update(t_s, probe, runs)
     return rule.committed
@@ -175,18 +176,25 @@ def _pooled(rows: list[dict[str, Any]]) -> dict[str, Any]:
     }
 
 
-def choose(traces: dict[float, list[tuple[Trace, Labels]]]) -> tuple[StreamingConfig, list[dict[str, Any]]]:
+def choose(
+    traces: dict[float, list[tuple[Trace, Labels]]], typical_level_mm: float
+) -> tuple[StreamingConfig, list[dict[str, Any]]]:
     """The streaming settings chosen on the validation traces (module docstring, point 1), and every
     candidate's pooled figures."""
     table = []
     for check_from, sessions in traces.items():
-        for margin, confidence, confirm in itertools.product(MARGINS_MM, CONFIDENCES, CONFIRMS):
+        grid = itertools.product(MARGINS_MM, CONFIDENCES, CONFIRMS, MAX_RUN_RATIOS)
+        for margin, confidence, confirm, ratio in grid:
             config = StreamingConfig(
-                margin_mm=margin, min_confidence=confidence, confirm_updates=confirm, check_from_mm=check_from
+                margin_mm=margin,
+                min_confidence=confidence,
+                confirm_updates=confirm,
+                check_from_mm=check_from,
+                max_run_ratio=ratio,
             )
             rows = []
             for trace, labels in sessions:
-                committed = rerun_rule(trace, config)
+                committed = rerun_rule(trace, config, typical_level_mm)
                 rows.append(score_commits(committed, labels) | {"n_committed": len(committed)})
             table.append({"config": config, **_pooled(rows)})
 
@@ -463,7 +471,8 @@ def main() -> int:
                         result = replay_session(path, bundle, replace(base, streaming=streaming))
                         traces[check_from].append((trace_of(result), labels))
                     log.info("validation %s %s", family, path)
-            chosen, table = choose(traces)
+            typical = next(iter(bundle.localisers.values())).durations.level.typical_mm
+            chosen, table = choose(traces, typical)
             best = next(r for r in table if r["config"] == chosen)
             results |= {
                 "chosen": chosen.to_dict(),

@@ -20,13 +20,14 @@ import hashlib
 import json
 import shutil
 import time
-from collections.abc import Callable
-from dataclasses import asdict, dataclass, field, replace
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass, field, replace
 from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any, ClassVar
 
 from .checks import check_option
+from .config import Config
 from .errors import ConfigError, DocumentError, SpinefuseError
 from .fsutil import read_json, write_atomic
 from .log import logger
@@ -52,11 +53,13 @@ OUTPUTS = {
 
 
 @dataclass(frozen=True)
-class ReproduceConfig:
+class ReproduceConfig(Config):
     """Every setting of the experiment (defaults: the paper's, preset 'paper'; ``preset('paper',
-    quick=True)``: ≤ 20 min on a 2-core CPU). Frozen; recorded in stages.json and summary.md."""
+    quick=True)``: ≤ 20 min on a 2-core CPU). Frozen; recorded in stages.json and summary.md (the preset's
+    name under ``preset``, as stages.json has always recorded it)."""
 
     PRESETS: ClassVar[tuple[str, ...]] = ("paper",)
+    DICT_RENAME: ClassVar[Mapping[str, str]] = {"preset_name": "preset"}
 
     preset_name: str = "paper"
     """The preset these settings started from (recorded as ``preset``)."""
@@ -104,11 +107,6 @@ class ReproduceConfig:
     @property
     def modes(self) -> tuple[str, ...]:
         return ("random", "finetune", "last-layer") if self.cnn.imagenet else ("random",)
-
-    def to_dict(self) -> dict[str, Any]:
-        """Every setting; the preset's name under ``preset`` (as stages.json has always recorded it)."""
-        doc = asdict(self)
-        return {"preset": doc.pop("preset_name"), **doc}
 
     def key(self) -> str:
         doc = self.to_dict() | {"workers": None}

@@ -6,17 +6,21 @@ from __future__ import annotations
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Literal
+from typing import Any, ClassVar, Literal
 
 from ..analyze import AnalyzeOptions
+from ..config import Config
 from .cache import SESSIONS_DIR
 
 Status = Literal["computed", "cached", "failed"]
 
 
 @dataclass(frozen=True)
-class CohortTask:
-    """One session of the manifest to analyse, with what the tables need to know of it."""
+class CohortTask(Config):
+    """One session of the manifest to analyse, with what the tables need to know of it (its record: every
+    field but `index`)."""
+
+    DICT_OMIT: ClassVar[tuple[str, ...]] = ("index",)
 
     index: int
     """Position in the manifest (outcomes keep the manifest's order)."""
@@ -29,18 +33,6 @@ class CohortTask:
     bmi: float | None = None
     force_setpoint_n: float | None = None
     speed_mm_s: float | None = None
-
-    def to_dict(self) -> dict[str, Any]:
-        return {
-            "session_id": self.session_id,
-            "subject_id": self.subject_id,
-            "path": str(self.path),
-            "dataset": self.dataset,
-            "split": self.split,
-            "bmi": self.bmi,
-            "force_setpoint_n": self.force_setpoint_n,
-            "speed_mm_s": self.speed_mm_s,
-        }
 
 
 @dataclass(frozen=True)

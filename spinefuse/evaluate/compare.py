@@ -43,8 +43,8 @@ from __future__ import annotations
 
 import math
 from collections.abc import Hashable, Mapping, Sequence
-from dataclasses import asdict, dataclass, field, replace
-from typing import Any, Literal, TypeVar
+from dataclasses import dataclass, field, replace
+from typing import ClassVar, Literal, TypeVar
 
 import numpy as np
 import numpy.typing as npt
@@ -91,8 +91,11 @@ class CompareConfig(Config):
 
 
 @dataclass(frozen=True)
-class PairedComparison:
-    """A against B on `n_pairs` labelled levels of `n_subjects` subjects."""
+class PairedComparison(Config):
+    """A against B on `n_pairs` labelled levels of `n_subjects` subjects (its record: every field, the
+    difference and the sentence)."""
+
+    DICT_EXTRA: ClassVar[tuple[str, ...]] = ("difference", "sentence")
 
     a: str
     b: str
@@ -165,10 +168,6 @@ class PairedComparison:
         if self.verdict == "no significant difference":
             return f"No significant difference between {self.a} and {self.b} ({detail})."
         return f"{self.a} is significantly {self.verdict} than {self.b} ({detail})."
-
-    def to_dict(self) -> dict[str, Any]:
-        """Every field (the config as a dict), the difference and the sentence: JSON-ready."""
-        return asdict(self) | {"difference": self.difference, "sentence": self.sentence()}
 
 
 def sign_test_p(a_only: int, b_only: int) -> float:

@@ -12,12 +12,13 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, ClassVar
 
 import numpy as np
 import numpy.typing as npt
 
 from ..checks import check_option
+from ..config import Config
 from ..errors import ConfigError, SignalError
 from ..io import Labels, OpenOptions, Session, open_session
 from ..models.frame_model import FrameModel
@@ -43,9 +44,13 @@ FACET = "facet"
 
 
 @dataclass(frozen=True)
-class FacetPlaneResult:
+class FacetPlaneResult(Config):
     """One detected plane: side, position along the sweep [mm], facet probability, the frame's time [ns]
-    and where the probe was in the robot base frame [m]; with labels, the labelled position and the error."""
+    and where the probe was in the robot base frame [m]; with labels, the labelled position and the error.
+    Its record: every field (tuples as lists) and `within_threshold`."""
+
+    DICT_EXTRA: ClassVar[tuple[str, ...]] = ("within_threshold",)
+    DICT_LISTS: ClassVar[bool] = True
 
     side: str
     position_mm: float
@@ -55,17 +60,10 @@ class FacetPlaneResult:
     labelled_mm: float | None = None
     error_mm: float | None = None
 
-    def to_dict(self) -> dict[str, Any]:
-        return {
-            "side": self.side,
-            "position_mm": self.position_mm,
-            "probability": self.probability,
-            "t_ns": self.t_ns,
-            "base_position_m": list(self.base_position_m) if self.base_position_m else None,
-            "labelled_mm": self.labelled_mm,
-            "error_mm": self.error_mm,
-            "within_threshold": None if self.error_mm is None else self.error_mm < CLINICAL_THRESHOLD_MM,
-        }
+    @property
+    def within_threshold(self) -> bool | None:
+        """Whether the error is below the clinical threshold; None without labels."""
+        return None if self.error_mm is None else self.error_mm < CLINICAL_THRESHOLD_MM
 
 
 @dataclass(frozen=True, eq=False)

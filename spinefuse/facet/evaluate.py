@@ -34,6 +34,7 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
+from ..config import Config
 from ..errors import ConfigError, InputError, SignalError
 from ..io.session import FacetPlane
 from ..log import logger
@@ -52,7 +53,7 @@ CLINICAL_THRESHOLD_MM = FACETS.threshold_mm
 
 
 @dataclass(frozen=True)
-class DetectedPlane:
+class DetectedPlane(Config):
     """One detected facet plane: the side, its position along the sweep [mm], its probability and the index
     of its sample in the arrays given to `detect_facet_planes`."""
 
@@ -60,14 +61,6 @@ class DetectedPlane:
     position_mm: float
     probability: float
     index: int
-
-    def to_dict(self) -> dict[str, Any]:
-        return {
-            "side": self.side,
-            "position_mm": self.position_mm,
-            "probability": self.probability,
-            "index": self.index,
-        }
 
 
 def first_side_of(metadata: Mapping[str, Any] | str | None) -> str:
@@ -186,7 +179,7 @@ def facet_errors(
 
 
 @dataclass(frozen=True)
-class FacetTable:
+class FacetTable(Config):
     """The paper's facet summary: planes within the threshold with their error mean ± std [mm], and the
     others with theirs. Means and stds are None where a group is empty."""
 
@@ -199,19 +192,6 @@ class FacetTable:
     beyond_std_mm: float | None
     threshold_mm: float = CLINICAL_THRESHOLD_MM
     ddof: int = 0
-
-    def to_dict(self) -> dict[str, Any]:
-        return {
-            "n": self.n,
-            "within": self.within,
-            "within_mean_mm": self.within_mean_mm,
-            "within_std_mm": self.within_std_mm,
-            "beyond": self.beyond,
-            "beyond_mean_mm": self.beyond_mean_mm,
-            "beyond_std_mm": self.beyond_std_mm,
-            "threshold_mm": self.threshold_mm,
-            "ddof": self.ddof,
-        }
 
     def to_table(self, paper: FacetTable | None = None, title: str = "ours") -> Table:
         """Rows within / beyond the threshold: planes of n and error mean ± std [mm], ours (columns named

@@ -12,12 +12,13 @@ with accuracy_b the fraction of that bin's predictions that were correct. 0 is p
 
 from __future__ import annotations
 
-from typing import NamedTuple
+from typing import Any, NamedTuple
 
 import numpy as np
 import numpy.typing as npt
 
-from spinefuse.errors import InputError
+from ..config import record_dict
+from ..errors import InputError
 
 FloatArray = npt.NDArray[np.float64]
 Int64Array = npt.NDArray[np.int64]
@@ -86,14 +87,9 @@ class ReliabilityBins(NamedTuple):
         gaps = np.abs(self.accuracy[full] - self.confidence[full])
         return float(np.sum(self.counts[full] * gaps) / total)
 
-    def to_dict(self) -> dict[str, list[float] | list[int] | float]:
-        return {
-            "edges": self.edges.tolist(),
-            "confidence": self.confidence.tolist(),
-            "accuracy": self.accuracy.tolist(),
-            "counts": self.counts.tolist(),
-            "ece": self.ece,
-        }
+    def to_dict(self) -> dict[str, Any]:
+        """Every field (`record_dict`: arrays as lists) and the `ece`."""
+        return record_dict(self) | {"ece": self.ece}
 
 
 def reliability_bins(

@@ -38,6 +38,7 @@ import numpy as np
 import numpy.typing as npt
 
 from ..checks import check_option
+from ..config import Config
 from ..errors import ConfigError, InputError
 from ..io.session import Labels
 from ..levels.scheme import BACKGROUND, GAP, LEVEL_CLASSES, LEVELS, N_CLASSES, lumbar_extents
@@ -76,15 +77,15 @@ def _stats(values: list[float], default: LengthStats) -> LengthStats:
 
 
 @dataclass(frozen=True)
-class Durations:
-    """Typical lengths [mm] of the level and gap runs, and where they come from."""
+class Durations(Config):
+    """Typical lengths [mm] of the level and gap runs, and where they come from (recorded under
+    ``level_mm`` and ``gap_mm``)."""
+
+    DICT_RENAME: ClassVar[Mapping[str, str]] = {"level": "level_mm", "gap": "gap_mm"}
 
     level: LengthStats
     gap: LengthStats
     source: str
-
-    def to_dict(self) -> dict[str, Any]:
-        return {"level_mm": self.level._asdict(), "gap_mm": self.gap._asdict(), "source": self.source}
 
     @classmethod
     def from_dict(cls, doc: Mapping[str, Any] | None) -> Durations:
@@ -147,7 +148,7 @@ _DECODE_PRESETS: dict[str, dict[str, Any]] = {
 
 
 @dataclass(frozen=True)
-class DecodeConfig:
+class DecodeConfig(Config):
     """Settings of the constrained decoding (see the module docstring)."""
 
     min_fraction: float = 0.5
@@ -174,14 +175,6 @@ class DecodeConfig:
         network's probabilities as they are (no division by the class priors)."""
         check_option("decoding preset", name, cls.PRESETS)
         return cls(**_DECODE_PRESETS[name])
-
-    def to_dict(self) -> dict[str, Any]:
-        return {
-            "min_fraction": self.min_fraction,
-            "divide_by_priors": self.divide_by_priors,
-            "prob_floor": self.prob_floor,
-            "max_substates": self.max_substates,
-        }
 
 
 class Decoded(NamedTuple):

@@ -18,11 +18,12 @@ from __future__ import annotations
 
 from collections.abc import Mapping
 from dataclasses import dataclass, field
-from typing import Any, Literal, get_args
+from typing import Any, ClassVar, Literal, get_args
 
 import numpy as np
 import numpy.typing as npt
 
+from ..config import Config
 from ..errors import ConfigError
 
 FloatArray = npt.NDArray[np.float64]
@@ -37,8 +38,11 @@ PROB_FLOOR = 1e-6
 
 
 @dataclass(frozen=True)
-class FusionDesign:
-    """The design a bundle fuses with and its learned parameters (bundle.json `fusion_design`)."""
+class FusionDesign(Config):
+    """The design a bundle fuses with and its learned parameters (bundle.json `fusion_design`; tuples as
+    lists)."""
+
+    DICT_LISTS: ClassVar[bool] = True
 
     name: DesignName = PAPER_DESIGN
     weights: tuple[float, float] = (1.0, 1.0)
@@ -68,15 +72,6 @@ class FusionDesign:
             checkpoint=doc.get("checkpoint"),
             validation=dict(doc.get("validation") or {}),
         )
-
-    def to_dict(self) -> dict[str, Any]:
-        return {
-            "name": self.name,
-            "weights": list(self.weights),
-            "gate": list(self.gate),
-            "checkpoint": self.checkpoint,
-            "validation": dict(self.validation),
-        }
 
     @property
     def pools(self) -> bool:

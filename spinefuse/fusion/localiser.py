@@ -23,6 +23,7 @@ import numpy as np
 import numpy.typing as npt
 
 from ..checks import check_option
+from ..config import Config
 from ..errors import ConfigError
 from ..levels.scheme import LEVEL_CLASSES, N_CLASSES, TRUSTED_FIRST, Method, PredictedLevel, predicted_levels
 from ..models.checkpoint import LocaliserSidecar, load_state, sidecar_of
@@ -38,7 +39,7 @@ RELIANCE_MIN_DROP = 0.05
 
 
 @dataclass(frozen=True)
-class LocaliseConfig:
+class LocaliseConfig(Config):
     """How a localiser's probabilities become levels."""
 
     constrained: bool = True
@@ -67,15 +68,6 @@ class LocaliseConfig:
         if name == "raw":
             return cls(constrained=False, calibrated=False, abstain_below=0.0, fusion_design=PAPER_DESIGN)
         return cls()
-
-    def to_dict(self) -> dict[str, Any]:
-        return {
-            "constrained": self.constrained,
-            "decode": self.decode.to_dict(),
-            "calibrated": self.calibrated,
-            "abstain_below": self.abstain_below,
-            "fusion_design": self.fusion_design,
-        }
 
 
 class SequenceNetwork(Protocol):

@@ -4,8 +4,9 @@ The offline localiser (MS-TCN + ordered decoder, `fusion.localiser`) sees a trun
 scan: it fits L1 near the truncation point and so names levels the probe has not reached and renames the
 ones it passed (issue 23). The streaming localiser keeps the offline network and changes two things:
 
-1. **Future padding.** Before the network runs, the sequence seen so far is continued past the probe by
-   repeating its last `period_mm` of input (a periodic continuation, one vertebral period) up to
+1. **Future padding.** Before the network runs, the sequence seen so far is continued past the probe
+   (`padding`: 'periodic' repeats its last `period_mm` of input, about one vertebral period; 'reflect'
+   mirrors that stretch back and forth, so the probe's surroundings continue as they were) up to
    `expected_span_mm` from the start of the scan, and at least `min_lookahead_mm` past the probe. The
    network then sees a scan that goes on, as the scans it was trained on did, rather than one that ends
    at the probe. At the stream's last update (`final`) the scan is whole and runs unpadded. Only the
@@ -17,7 +18,9 @@ ones it passed (issue 23). The streaming localiser keeps the offline network and
    its calibrated confidence (mean class probability over the run, as `localise`) is at least
    `min_confidence`, and it was so for `confirm_updates` updates in a row. A committed level keeps its
    name for good; its extent is refined while the decode keeps a run of that name overlapping it
-   (IoU > `refine_iou`) that does not cross its neighbours.
+   (IoU > `refine_iou`) that does not cross its neighbours. A run longer than `max_run_ratio` times the
+   typical level length (the decoder's, learned from the training labels) is two levels decoded as one
+   (the next level's start not yet told apart): it is neither committed nor taken as a refinement.
 
 The posterior streamed is the one `analyze` acts on (`TRUSTED_FIRST`), made as `analyze.locate_levels`
 makes it: fusion combines force and US as the bundle's design says (`fusion.designs`: the early network,
@@ -37,7 +40,7 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass, replace
-from typing import Any, NamedTuple
+from typing import Any, Literal, NamedTuple
 
 import numpy as np
 import numpy.typing as npt
@@ -76,22 +79,31 @@ class StreamingConfig(Config):
     min_lookahead_mm: float = 40.0
     """... and at least this far past the probe."""
     period_mm: float = 35.0
-    """Length of the last stretch of input repeated as the continuation (about one vertebral period)."""
+    """Length of the last stretch of input repeated as the periodic continuation (about one vertebral
+    period)."""
+    padding: Literal["periodic", "reflect"] = "periodic"
+    """How the input is continued past the probe (module docstring, point 1)."""
     refine_iou: float = 0.5
     """A committed level's extent follows a decoded run of its name overlapping it by more than this."""
     check_from_mm: float = 100.0
     """A failed signal check removes a modality once the signals seen span this far [mm] (the final
     update always acts on it, as `analyze`); before, both inputs are used as they are."""
+    max_run_ratio: float = 1.5
+    """A run longer than this times the typical level length is not committed nor refines one."""
 
     def __post_init__(self) -> None:
         if self.margin_mm < 0 or self.min_lookahead_mm < 0 or self.expected_span_mm < 0:
             raise ConfigError("streaming margin, look-ahead and expected span must be ≥ 0 mm")
+        if self.padding not in ("periodic", "reflect"):
+            raise ConfigError(f"streaming padding must be 'periodic' or 'reflect', not {self.padding!r}")
         if not self.period_mm > 0:
             raise ConfigError(f"streaming padding period must be positive, not {self.period_mm!r} mm")
         if not 0.0 <= self.min_confidence <= 1.0 or not 0.0 <= self.refine_iou < 1.0:
             raise ConfigError("min_confidence must lie in [0, 1] and refine_iou in [0, 1)")
         if self.confirm_updates < 1:
             raise ConfigError(f"confirm_updates must be at least 1, not {self.confirm_updates}")
+        if not self.max_run_ratio > 1.0:
+            raise ConfigError(f"max_run_ratio must exceed 1, not {self.max_run_ratio!r}")
         if not self.check_from_mm >= 0:
             raise ConfigError(f"check_from_mm must be ≥ 0 mm, not {self.check_from_mm!r}")
 
@@ -137,8 +149,10 @@ def _iou(a0: float, a1: float, b0: float, b1: float) -> float:
 class CommitRule:
     """The commit state machine over decoded runs (module docstring, point 2). Pure: no model."""
 
-    def __init__(self, config: StreamingConfig | None = None) -> None:
+    def __init__(self, config: StreamingConfig | None = None, typical_level_mm: float = 18.5) -> None:
         self.config = config or StreamingConfig()
+        self.max_run_mm = self.config.max_run_ratio * typical_level_mm
+        """Longest run [mm] committed or taken as a refinement."""
         self.committed: list[CommittedLevel] = []
         self._streak: list[Run] = []
 
@@ -165,6 +179,8 @@ class CommitRule:
             hi = self.committed[i + 1].start_mm if i + 1 < len(self.committed) else np.inf
             if r.start_mm < lo or r.end_mm > hi or (r.start_mm, r.end_mm) == (c.start_mm, c.end_mm):
                 continue
+            if r.end_mm - r.start_mm > self.max_run_mm:
+                continue
             self.committed[i] = c._replace(
                 start_mm=r.start_mm, end_mm=r.end_mm, confidence=r.confidence, refinements=c.refinements + 1
             )
@@ -182,6 +198,7 @@ class CommitRule:
             and (not self.committed or cand.level == nxt)
             and cand.end_mm <= probe_mm - cfg.margin_mm
             and cand.confidence >= cfg.min_confidence
+            and cand.end_mm - cand.start_mm <= self.max_run_mm
         )
         if not ok or cand is None:
             self._streak = []
@@ -216,16 +233,18 @@ def padded_probabilities(
     localiser: Localiser, seq: Sequence1D, probe_mm: float, config: StreamingConfig, temperature: float
 ) -> FloatArray:
     """Calibrated class probabilities C×T of the samples of `seq`, the network having seen `seq`
-    continued periodically past the probe (module docstring, point 1)."""
+    continued past the probe as `config.padding` says (module docstring, point 1)."""
     pos = seq.positions_mm
     step = float(np.median(np.diff(pos))) if pos.size > 1 else 1.0
     reach = max(config.expected_span_mm, probe_mm + config.min_lookahead_mm)
     n_pad = max(0, round((reach - float(pos[-1])) / step))
     period = max(1, round(config.period_mm / step))
     x, mask = network_inputs(seq, localiser.variant)
-    if n_pad and x.shape[2] >= period:
-        tail = x[:, :, -period:]
-        reps = np.tile(tail, (1, 1, n_pad // period + 1))[:, :, :n_pad]
+    if n_pad and x.shape[2] >= max(period, 2):
+        if config.padding == "reflect":
+            reps = np.pad(x[:, :, -period:], ((0, 0), (0, 0), (0, n_pad)), mode="reflect")[:, :, -n_pad:]
+        else:
+            reps = np.tile(x[:, :, -period:], (1, 1, n_pad // period + 1))[:, :, :n_pad]
         x = np.ascontiguousarray(np.concatenate([x, reps], axis=2), dtype=np.float32)
         mask = np.concatenate([mask, np.ones((1, 1, n_pad), dtype=np.float32)], axis=2)
     logits = np.asarray(localiser.network(x, mask)[-1, 0], dtype=np.float64)
@@ -347,7 +366,8 @@ class StreamingLocaliser:
         design = bundle.design  # its fitted parameters serve a design asked for instead (as analyze)
         chosen = self.localise.fusion_design
         self.design: FusionDesign = design if chosen in (None, design.name) else replace(design, name=chosen)
-        self.rule = CommitRule(self.config)
+        typical = next(iter(bundle.localisers.values())).durations.level.typical_mm
+        self.rule = CommitRule(self.config, typical)
 
     @property
     def committed(self) -> tuple[CommittedLevel, ...]:

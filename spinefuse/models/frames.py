@@ -11,13 +11,14 @@ statistics (what the ImageNet-initialised backbones expect).
 from __future__ import annotations
 
 from collections.abc import Callable
-from dataclasses import asdict, dataclass, field
+from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Literal
+from typing import Any, ClassVar, Literal
 
 import numpy as np
 import numpy.typing as npt
 
+from ..config import Config
 from ..errors import ConfigError
 from .resize import resize_bilinear
 
@@ -32,8 +33,10 @@ IMAGENET_STD = (0.229, 0.224, 0.225)
 
 
 @dataclass(frozen=True)
-class Preprocessing:
-    """How frames become network input; stored in every checkpoint's sidecar."""
+class Preprocessing(Config):
+    """How frames become network input; stored in every checkpoint's sidecar (tuples as lists)."""
+
+    DICT_LISTS: ClassVar[bool] = True
 
     input_size: tuple[int, int] = (224, 224)
     """(height, width) [px] the frames are resized to."""
@@ -41,9 +44,6 @@ class Preprocessing:
     std: tuple[float, float, float] = IMAGENET_STD
     channels: int = 3
     """Grayscale frames are replicated to this many channels."""
-
-    def to_dict(self) -> dict[str, Any]:
-        return {k: list(v) if isinstance(v, tuple) else v for k, v in asdict(self).items()}
 
     @classmethod
     def from_dict(cls, doc: dict[str, Any]) -> Preprocessing:

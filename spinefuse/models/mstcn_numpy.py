@@ -16,13 +16,14 @@ from __future__ import annotations
 
 from collections.abc import Iterator, Mapping
 from contextlib import contextmanager
-from dataclasses import asdict, dataclass
+from dataclasses import dataclass
 from functools import cache
 from typing import Any, NamedTuple
 
 import numpy as np
 import numpy.typing as npt
 
+from ..config import Config
 from ..errors import ConfigError
 
 Float32Array = npt.NDArray[np.float32]
@@ -50,7 +51,7 @@ def _one_blas_thread() -> Iterator[None]:
 
 
 @dataclass(frozen=True)
-class MSTCNConfig:
+class MSTCNConfig(Config):
     """Architecture of the fusion network."""
 
     in_channels: int = 2
@@ -59,9 +60,6 @@ class MSTCNConfig:
     n_layers: int = 9
     n_maps: int = 32
     dropout: float = 0.5
-
-    def to_dict(self) -> dict[str, Any]:
-        return asdict(self)
 
     @property
     def receptive_field(self) -> int:

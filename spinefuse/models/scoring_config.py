@@ -6,9 +6,10 @@ Every field is recorded with the scores; `models.scoring` explains the defaults.
 from __future__ import annotations
 
 import os
-from dataclasses import asdict, dataclass, field
-from typing import Any
+from dataclasses import dataclass, field
+from typing import ClassVar
 
+from ..config import Config
 from ..errors import ConfigError
 from .backends import BACKENDS, Precision
 
@@ -21,8 +22,10 @@ def _cpu_count() -> int:
 
 
 @dataclass(frozen=True)
-class ScoringConfig:
-    """How frames are scored. Every field is recorded with the scores."""
+class ScoringConfig(Config):
+    """How frames are scored. Every field is recorded with the scores (tuples as lists)."""
+
+    DICT_LISTS: ClassVar[bool] = True
 
     batch_size: int = 32
     """Frames per forward pass."""
@@ -66,8 +69,3 @@ class ScoringConfig:
             raise ConfigError(f"threads must be at least 1, got {self.threads}")
         if self.input_size is not None and (len(self.input_size) != 2 or min(self.input_size) < 8):
             raise ConfigError(f"input_size must be (height, width) of at least 8 px, got {self.input_size}")
-
-    def to_dict(self) -> dict[str, Any]:
-        doc = asdict(self)
-        doc["input_size"] = list(self.input_size) if self.input_size else None
-        return doc

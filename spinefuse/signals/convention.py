@@ -45,9 +45,9 @@ a warning is raised when the evidence is weak, absent or contradicts what was de
 
 **Verification.** The evidence is a model of the physics, tested only against nulls; a recording has no
 label of its convention, so every decision is `unverified` (`ConventionDecision.verified` False,
-`verification`, `evidence_basis`) unless a ground truth is attached with `with_truth` (a simulated session's
-sensor, `studies.unseen.outcomes.true_convention`). Power on simulated scans shows that the tests detect the physics
-as the simulator models it, not that real sensors behave so.
+`verification`, `evidence_basis`) unless a ground truth is attached with `with_truth` (a simulated
+session's sensor, `studies.unseen.outcomes.true_convention`). Power on simulated scans shows that the tests
+detect the physics as the simulator models it, not that real sensors behave so.
 """
 
 from __future__ import annotations

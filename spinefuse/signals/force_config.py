@@ -6,10 +6,11 @@ signal); `signals.force` runs them.
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass, field
-from typing import Any, ClassVar
+from dataclasses import dataclass, field
+from typing import ClassVar
 
 from ..checks import check_option
+from ..config import Config
 from ..errors import ConfigError
 from ..paper import AUTHORS_FORCE_FILTER, AUTHORS_PAIRING_RATE_HZ, FORCE_FILTER
 from .contact import SteadyContactConfig
@@ -17,7 +18,7 @@ from .filters import FilterDomain, check_filter_settings, cutoff_unit
 
 
 @dataclass(frozen=True)
-class ForceFilterConfig:
+class ForceFilterConfig(Config):
     """How the force signal is filtered. Presets: `paper`, `paper-causal`, `authors-code`, `spatial`.
 
     `drift_cutoff` and `lowpass_cutoff` are in Hz for `domain='time'` and in cycles/mm for
@@ -25,7 +26,11 @@ class ForceFilterConfig:
     for 'time', of the wrench's own (uniformly resampled) rate, so Wn = 0.05 at 500 Hz is 12.5 Hz; for
     'space', of an equally spaced position grid with as many points as the recording has samples at
     `pairing_rate_hz` (the wrench's own sample count when None), i.e. step = scanned range / (n − 1).
+    Recorded with tuples as lists and its `cutoff_unit`.
     """
+
+    DICT_EXTRA: ClassVar[tuple[str, ...]] = ("cutoff_unit",)
+    DICT_LISTS: ClassVar[bool] = True
 
     name: str = "paper"
     domain: FilterDomain = "time"
@@ -123,14 +128,3 @@ class ForceFilterConfig:
             "level fundamental, the 1/15 cycles/mm low-pass >= 0.94 of it and some of the "
             "spinous-process flank shape (15-22 mm extents) while removing what is shorter.",
         )
-
-    def to_dict(self) -> dict[str, Any]:
-        out = asdict(self)
-        out["selection_band_mm"] = list(self.selection_band_mm)
-        out["percentiles"] = list(self.percentiles)
-        out["steady"] = self.steady.to_dict() | {
-            "speed_band": list(self.steady.speed_band),
-            "normal_band": list(self.steady.normal_band),
-        }
-        out["cutoff_unit"] = self.cutoff_unit
-        return out

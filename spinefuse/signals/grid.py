@@ -15,11 +15,11 @@ equally spaced `SpatialGrid` with `resample`.
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Any
 
 import numpy as np
 import numpy.typing as npt
 
+from ..config import Config
 from ..errors import ConfigError, InputError, SignalError
 from ..io.session import PoseTrack
 
@@ -35,7 +35,7 @@ MAX_EXTRAPOLATION_S = 0.5
 
 
 @dataclass(frozen=True, eq=False)
-class SpineAxis:
+class SpineAxis(Config):
     """The scan direction in the robot base frame.
 
     `origin_m` is the first finite pose sample [m] (the zero of positions along the scan), `direction` a
@@ -48,15 +48,6 @@ class SpineAxis:
     method: str
     lateral_rms_mm: float
     span_mm: float = 0.0
-
-    def to_dict(self) -> dict[str, Any]:
-        return {
-            "origin_m": [float(v) for v in self.origin_m],
-            "direction": [float(v) for v in self.direction],
-            "method": self.method,
-            "lateral_rms_mm": self.lateral_rms_mm,
-            "span_mm": self.span_mm,
-        }
 
 
 def _finite_positions(pose: PoseTrack | None) -> tuple[Int64Array, FloatArray]:
@@ -142,7 +133,7 @@ def cruise_speed_mm_s(t_ns: Int64Array, s_mm: FloatArray) -> float:
 
 
 @dataclass(frozen=True)
-class SpatialGrid:
+class SpatialGrid(Config):
     """Equally spaced positions along the scan: `start_mm` + i · `step_mm`, i = 0 … n − 1 [mm].
 
     Sample i stands for the cell [position − step/2, position + step/2).
@@ -160,9 +151,6 @@ class SpatialGrid:
     def end_mm(self) -> float:
         """The last grid position [mm]."""
         return self.start_mm + self.step_mm * (self.n - 1)
-
-    def to_dict(self) -> dict[str, Any]:
-        return {"start_mm": self.start_mm, "step_mm": self.step_mm, "n": self.n}
 
 
 def make_grid(s_mm: npt.ArrayLike, step_mm: float = 1.0) -> SpatialGrid:

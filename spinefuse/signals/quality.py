@@ -47,13 +47,14 @@ than 5 % of its scale between vertebrae and gaps, and the CNN does not tell them
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass
-from typing import Any, ClassVar, Literal
+from dataclasses import dataclass
+from typing import ClassVar, Literal
 
 import numpy as np
 import numpy.typing as npt
 
 from ..checks import check_option
+from ..config import Config
 from ..errors import ConfigError
 from ..levels.scheme import MODALITY_NAMES
 
@@ -62,11 +63,14 @@ Modality = Literal["force", "us"]
 
 
 @dataclass(frozen=True)
-class SignalCheckConfig:
+class SignalCheckConfig(Config):
     """Thresholds of the signal check (see the module docstring). Presets: `default`, `off`.
 
-    `enabled=False` still measures every figure (for the report) but no method abstains on them.
+    `enabled=False` still measures every figure (for the report) but no method abstains on them. Recorded
+    with tuples as lists.
     """
+
+    DICT_LISTS: ClassVar[bool] = True
 
     name: str = "default"
     enabled: bool = True
@@ -111,15 +115,9 @@ class SignalCheckConfig:
             return cls(name="off", enabled=False)
         return cls()
 
-    def to_dict(self) -> dict[str, Any]:
-        out = asdict(self)
-        out["band_mm"] = list(self.band_mm)
-        out["contrast_percentiles"] = list(self.contrast_percentiles)
-        return out
-
 
 @dataclass(frozen=True)
-class SignalQuality:
+class SignalQuality(Config):
     """The check of one modality's signal: the figures measured, the thresholds, the verdict.
 
     `dominant_period_mm` is None when the autocorrelation has no peak inside the band; `contrast` is None
@@ -152,9 +150,6 @@ class SignalQuality:
         if self.contrast is not None:
             text += f", contrast {self.contrast:.3f}"
         return text
-
-    def to_dict(self) -> dict[str, Any]:
-        return asdict(self)
 
 
 def _contiguous(values: FloatArray, valid: npt.NDArray[np.bool_]) -> FloatArray:

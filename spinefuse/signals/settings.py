@@ -10,6 +10,7 @@ from dataclasses import dataclass, field, fields
 from typing import Any, ClassVar
 
 from ..checks import check_option
+from ..config import Config
 from ..errors import ConfigError
 from .contact import SteadyContactConfig
 from .force_config import ForceFilterConfig
@@ -48,7 +49,7 @@ def _from_dict(cls: type[Any], doc: dict[str, Any], what: str) -> Any:
 
 
 @dataclass(frozen=True)
-class SignalSettings:
+class SignalSettings(Config):
     """Force filter, ultrasound filter and grid step [mm] of the signals along the spine.
 
     Settings recorded before the robust force signal existed (no `robust` key) load with today's
@@ -71,9 +72,6 @@ class SignalSettings:
         """Both filters from the same named preset (`PRESETS`), on a grid of `step_mm` [mm]."""
         check_option("signal preset", name, cls.PRESETS)
         return cls(ForceFilterConfig.preset(name), UltrasoundFilterConfig.preset(name), step_mm)
-
-    def to_dict(self) -> dict[str, Any]:
-        return {"force": self.force.to_dict(), "us": self.us.to_dict(), "step_mm": self.step_mm}
 
     @classmethod
     def from_dict(cls, doc: dict[str, Any]) -> SignalSettings:

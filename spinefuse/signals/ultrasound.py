@@ -19,13 +19,14 @@ Frame drops up to `max_bridge_s` are bridged; grid cells reached only across lon
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass, field, replace
+from dataclasses import dataclass, field, replace
 from typing import TYPE_CHECKING, Any, ClassVar, Literal
 
 import numpy as np
 import numpy.typing as npt
 
 from ..checks import check_option
+from ..config import Config
 from ..errors import ConfigError, SignalError
 from ..io.session import ScalarTrack, Session
 from ..paper import AUTHORS_US_FILTER, US_FILTER
@@ -50,12 +51,14 @@ Source = Literal["frames", "precomputed"]
 
 
 @dataclass(frozen=True)
-class UltrasoundFilterConfig:
+class UltrasoundFilterConfig(Config):
     """How the probability stream is low-passed. Presets: `paper`, `paper-causal`, `authors-code`, `spatial`.
 
     `lowpass_cutoff` is in Hz for `domain='time'`, in cycles/mm for `domain='space'`, and a fraction of the
-    Nyquist frequency with `normalised=True` (see the module docstring).
+    Nyquist frequency with `normalised=True` (see the module docstring). Recorded with its `cutoff_unit`.
     """
+
+    DICT_EXTRA: ClassVar[tuple[str, ...]] = ("cutoff_unit",)
 
     name: str = "paper"
     domain: FilterDomain = "time"
@@ -120,9 +123,6 @@ class UltrasoundFilterConfig:
             note="Cut-off fixed along the spine (1/15 cycles/mm, as the force 'spatial' preset), so the "
             "scan speed does not move it.",
         )
-
-    def to_dict(self) -> dict[str, Any]:
-        return asdict(self) | {"cutoff_unit": self.cutoff_unit}
 
 
 @dataclass(frozen=True, eq=False)

@@ -14,13 +14,14 @@ import csv
 import io
 import json
 from collections.abc import Sequence
-from dataclasses import asdict, dataclass, field, replace
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 from ..checks import check_options
+from ..config import Config
 from ..errors import ConfigError
 from ..fsutil import write_atomic
 from ..io.manifest import read_manifest
@@ -68,7 +69,7 @@ def inner_split(
 
 
 @dataclass(frozen=True)
-class FoldResult:
+class FoldResult(Config):
     """One cross-validation fold: the epoch chosen on the inner validation subjects, and the accuracy of
     that epoch's model on the held-out fold."""
 
@@ -78,9 +79,6 @@ class FoldResult:
     inner_train: tuple[str, ...]
     inner_val: tuple[str, ...]
     heldout: tuple[str, ...]
-
-    def to_dict(self) -> dict[str, Any]:
-        return asdict(self)
 
 
 def cross_validate_fold(

@@ -20,11 +20,12 @@ import os
 import shutil
 import tempfile
 from collections.abc import Mapping, Sequence
-from dataclasses import asdict, dataclass, field, replace
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any, NamedTuple
 
 from .. import __version__
+from ..config import Config
 from ..errors import ConfigError
 from ..evaluate.levels import SessionScores
 from ..fsutil import write_json
@@ -57,7 +58,7 @@ from .reliability import LocaliserEvaluation, evaluate_localiser
 
 
 @dataclass(frozen=True)
-class DefaultModelsConfig:
+class DefaultModelsConfig(Config):
     """The recipe of the default bundle (every field is recorded in bundle.json)."""
 
     subjects: int = 3
@@ -89,9 +90,6 @@ class DefaultModelsConfig:
     """Share of training sequences per epoch that the `early-dropout` fusion network sees with one input
     removed or corrupted (`train.fusion.corrupt_input`); the paper's fusion network is trained without."""
     signals: SignalSettings = field(default_factory=SignalSettings)
-
-    def to_dict(self) -> dict[str, Any]:
-        return asdict(self) | {"signals": self.signals.to_dict()}
 
 
 def train_default_models(

@@ -26,7 +26,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass, field
 from datetime import UTC, datetime
 from pathlib import Path
-from typing import Any
+from typing import Any, ClassVar
 
 import numpy as np
 import numpy.typing as npt
@@ -80,15 +80,20 @@ class QuantizeConfig(Config):
 
 
 @dataclass(frozen=True)
-class CalibrationSource:
-    """One recording's share of the calibration frames."""
+class CalibrationSource(Config):
+    """One recording's share of the calibration frames (recorded with their count, not their indices)."""
+
+    DICT_OMIT: ClassVar[tuple[str, ...]] = ("frame_indices",)
+    DICT_EXTRA: ClassVar[tuple[str, ...]] = ("frames",)
 
     name: str
     input_sha256: str
     frame_indices: tuple[int, ...]
 
-    def to_dict(self) -> dict[str, Any]:
-        return {"name": self.name, "input_sha256": self.input_sha256, "frames": len(self.frame_indices)}
+    @property
+    def frames(self) -> int:
+        """How many calibration frames the recording gives."""
+        return len(self.frame_indices)
 
 
 @dataclass(frozen=True)

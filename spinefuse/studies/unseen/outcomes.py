@@ -7,8 +7,9 @@ from __future__ import annotations
 from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, NamedTuple
+from typing import Any, ClassVar, NamedTuple
 
+from ...config import Config
 from ...errors import ConfigError
 from ...evaluate.levels import LevelScore, SessionScores, missed_scores
 from ...io.session import Labels
@@ -81,8 +82,11 @@ class ConventionOutcome(NamedTuple):
 
 
 @dataclass(frozen=True)
-class SessionOutcome:
-    """One session of one family: its conditions and the outcome of each method."""
+class SessionOutcome(Config):
+    """One session of one family: its conditions and the outcome of each method (recorded with tuples as
+    lists)."""
+
+    DICT_LISTS: ClassVar[bool] = True
 
     family: str
     session_id: str
@@ -94,18 +98,6 @@ class SessionOutcome:
     result carries no check."""
     warnings: tuple[str, ...] = ()
     analysis_s: float | None = None
-
-    def to_dict(self) -> dict[str, Any]:
-        return {
-            "family": self.family,
-            "session_id": self.session_id,
-            "conditions": self.conditions,
-            "methods": {m: o.to_dict() for m, o in self.methods.items()},
-            "convention": None if self.convention is None else self.convention._asdict(),
-            "informative": self.informative,
-            "warnings": list(self.warnings),
-            "analysis_s": self.analysis_s,
-        }
 
 
 def _flag(value: Any) -> bool | None:

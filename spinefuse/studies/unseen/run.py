@@ -8,8 +8,9 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, ClassVar
 
+from ...config import Config
 from ...errors import ConfigError
 from ...fsutil import CacheStamp, cached
 from ...log import logger
@@ -45,8 +46,10 @@ def optimal_plans(family: str, seed: int, subjects: int) -> list[Any]:
 
 
 @dataclass(frozen=True)
-class UnseenConfig:
-    """Settings of the study (recorded in the report)."""
+class UnseenConfig(Config):
+    """Settings of the study (recorded in the report, tuples as lists)."""
+
+    DICT_LISTS: ClassVar[bool] = True
 
     families: tuple[str, ...] = ()
     """Families to evaluate; empty: every family (`sim.list_families()`)."""
@@ -54,15 +57,6 @@ class UnseenConfig:
     seed: int = 1000
     frame_size: tuple[int, int] = (128, 96)
     low_confidence: float = 0.5
-
-    def to_dict(self) -> dict[str, Any]:
-        return {
-            "families": list(self.families),
-            "subjects": self.subjects,
-            "seed": self.seed,
-            "frame_size": list(self.frame_size),
-            "low_confidence": self.low_confidence,
-        }
 
 
 def recording_parts(plan: SessionPlan, base: SimulationConfig, family: Family) -> dict[str, Any]:

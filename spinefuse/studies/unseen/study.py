@@ -5,8 +5,9 @@ from __future__ import annotations
 
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, ClassVar
 
+from ...config import Config
 from ...evaluate.levels import TableIV, table_iv
 from ...levels.scheme import CORRECT_IOU, METHOD_NAMES, METHODS
 from ...notice import UNSEEN_STUDY_NOTICE
@@ -17,7 +18,7 @@ SIMULATED_NOTICE = UNSEEN_STUDY_NOTICE
 
 
 @dataclass(frozen=True)
-class AbstentionCounts:
+class AbstentionCounts(Config):
     """Per family and method, over its labelled levels. Fields that are None were not carried by the
     analysis results ('n/a')."""
 
@@ -40,9 +41,6 @@ class AbstentionCounts:
     confident_wrong: int
     raw_correct: int | None
     not_run_sessions: int
-
-    def to_dict(self) -> dict[str, Any]:
-        return dict(self.__dict__)
 
 
 def abstention_counts(outcomes: Sequence[MethodOutcome], low_confidence: float = 0.5) -> AbstentionCounts:
@@ -105,8 +103,11 @@ def family_table(sessions: Sequence[SessionOutcome], *, ddof: int = 0) -> TableI
 
 
 @dataclass(frozen=True)
-class BundleInfo:
-    """What the report says of the bundle: where, its models' hash, what it was trained on."""
+class BundleInfo(Config):
+    """What the report says of the bundle: where, its models' hash, what it was trained on (recorded with
+    tuples as lists)."""
+
+    DICT_LISTS: ClassVar[bool] = True
 
     root: str
     models_sha256: str
@@ -115,9 +116,6 @@ class BundleInfo:
     families_source: str
     recipe: dict[str, Any] = field(default_factory=dict)
     created_by: str = ""
-
-    def to_dict(self) -> dict[str, Any]:
-        return dict(self.__dict__) | {"families": list(self.families)}
 
 
 def _find_families(doc: Any) -> list[str]:

@@ -2,14 +2,14 @@
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass
-from typing import Any
+from dataclasses import dataclass
 
+from ...config import Config
 from ...errors import ConfigError
 
 
 @dataclass(frozen=True)
-class AdaptConfig:
+class AdaptConfig(Config):
     """The recipe of `train.adapt.run.adapt_bundle` (recorded in bundle.json `trained_on.recipe`)."""
 
     epochs: int = 4
@@ -44,6 +44,3 @@ class AdaptConfig:
             raise ConfigError(f"val_fraction must lie strictly between 0 and 1, not {self.val_fraction}")
         if self.localiser_epochs < 0:
             raise ConfigError(f"localiser_epochs cannot be negative ({self.localiser_epochs})")
-
-    def to_dict(self) -> dict[str, Any]:
-        return asdict(self)
