@@ -6,6 +6,7 @@ as the work advances; the CLI passes one that updates its progress bar."""
 from __future__ import annotations
 
 from collections.abc import Callable
+from typing import TypeVar
 
 CountProgress = Callable[[int, int], None]
 """``progress(done, total)``: items (frames, sessions, files) done out of `total`."""
@@ -18,3 +19,9 @@ DistanceProgress = Callable[[float, float], None]
 
 StageDistanceProgress = Callable[[str, float, float], None]
 """``progress(stage, done_mm, total_mm)``: the named stage (scanning, sweeping) and its distance [mm]."""
+
+Outcome = TypeVar("Outcome")
+
+OutcomeProgress = Callable[[Outcome, int, int], None]
+"""``progress(outcome, done, total)``: called with each item's outcome as it finishes (a cohort run's
+sessions: ``OutcomeProgress[SessionOutcome]``)."""

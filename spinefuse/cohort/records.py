@@ -3,7 +3,6 @@
 
 from __future__ import annotations
 
-from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, ClassVar, Literal
@@ -86,10 +85,6 @@ class SessionOutcome:
             "simulated": self.simulated,
             "seconds": round(self.seconds, 3),
         }
-
-
-SessionProgress = Callable[[SessionOutcome, int, int], None]
-"""``progress(outcome, done, total)``: called as each session of a cohort run finishes."""
 
 
 @dataclass(frozen=True)

@@ -36,11 +36,12 @@ from ..fsutil import write_json
 from ..fusion.bundle import load_bundle, models_sha256
 from ..io.manifest import Manifest, read_manifest
 from ..models.scoring import reusing_runners
+from ..progress import OutcomeProgress
 from ..report import json_ready
 from ..versions import software_versions
 from .cache import SESSIONS_DIR, config_document, config_sha256, session_dirname
 from .executors import run_dask, run_pool
-from .records import CohortJob, CohortRun, CohortTask, SessionOutcome, SessionProgress
+from .records import CohortJob, CohortRun, CohortTask, SessionOutcome
 from .worker import process_session, remember_bundle
 
 if TYPE_CHECKING:
@@ -119,7 +120,7 @@ def run_cohort(
     options: AnalyzeOptions | None = None,
     workers: int = 1,
     scheduler: str | Client | None = None,
-    progress: SessionProgress | None = None,
+    progress: OutcomeProgress[SessionOutcome] | None = None,
     dataset: int | str | None = None,
     split: str | None = None,
     threads: int | None = None,

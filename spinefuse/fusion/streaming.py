@@ -4,9 +4,8 @@ The offline localiser (MS-TCN + ordered decoder, `fusion.localiser`) sees a trun
 scan: it fits L1 near the truncation point and so names levels the probe has not reached and renames the
 ones it passed (issue 23). The streaming localiser keeps the offline network and changes two things:
 
-1. **Future padding.** Before the network runs, the sequence seen so far is continued past the probe
-   (`padding`: 'periodic' repeats its last `period_mm` of input, about one vertebral period; 'reflect'
-   mirrors that stretch back and forth, so the probe's surroundings continue as they were) up to
+1. **Future padding.** Before the network runs, the sequence seen so far is continued past the probe by
+   repeating its last `period_mm` of input (a periodic continuation, one vertebral period) up to
    `expected_span_mm` from the start of the scan, and at least `min_lookahead_mm` past the probe. The
    network then sees a scan that goes on, as the scans it was trained on did, rather than one that ends
    at the probe. At the stream's last update (`final`) the scan is whole and runs unpadded. Only the
@@ -27,20 +26,22 @@ makes it: fusion combines force and US as the bundle's design says (`fusion.desi
 the early-dropout network, or the late or gated pool of the force and US localisers' calibrated
 posteriors, each network seeing its own input padded), and a modality whose signal fails the vertebral-
 pattern check (`signals.quality`) or is missing leaves fusion to the other modality's own localiser;
-with both failed nothing is named. A check on the first centimetres of a scan fails for want of length,
-not of a pattern, so it is acted on only once the signals seen span `check_from_mm`. At the stream's
-last update the whole scan is known: unpadded, checked as `analyze` checks it, the decoded runs are
-`analyze`'s levels of the same method (`StreamUpdate.runs`).
+with both failed nothing is named. The check is acted on once the signals seen span `check_from_mm`
+(a check of the first centimetres fails for want of length, not of a pattern; acting on it from the start
+delays the first commits but keeps an uninformative modality out, which validation preferred). At the
+stream's last update the whole scan is known: unpadded, checked as `analyze` checks it, the decoded runs
+are `analyze`'s levels of the same method (`StreamUpdate.runs`).
 
 Positions are along the scan [mm] (the label coordinate, `signals.grid`); times [s] from the stream's start.
-The thresholds were chosen on validation sessions (`examples/online_levels.py --choose`), not test ones.
+The defaults of `StreamingConfig` are the settings `examples/online_levels.py` chose on validation
+sessions (its point 1; `examples/results/online_levels_simulated.md`), not on test ones.
 """
 
 from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass, replace
-from typing import Any, Literal, NamedTuple
+from typing import Any, NamedTuple
 
 import numpy as np
 import numpy.typing as npt
@@ -70,7 +71,7 @@ class StreamingConfig(Config):
 
     margin_mm: float = 5.0
     """A level is committed only when its decoded end lies at least this far behind the probe."""
-    min_confidence: float = 0.7
+    min_confidence: float = 0.8
     """Calibrated confidence [0, 1] a level needs to be committed (≥ the localiser's abstain threshold)."""
     confirm_updates: int = 1
     """Consecutive updates the candidate must pass the rule in (same name, overlapping extent)."""
@@ -79,23 +80,18 @@ class StreamingConfig(Config):
     min_lookahead_mm: float = 40.0
     """... and at least this far past the probe."""
     period_mm: float = 35.0
-    """Length of the last stretch of input repeated as the periodic continuation (about one vertebral
-    period)."""
-    padding: Literal["periodic", "reflect"] = "periodic"
-    """How the input is continued past the probe (module docstring, point 1)."""
+    """Length of the last stretch of input repeated as the continuation (about one vertebral period)."""
     refine_iou: float = 0.5
     """A committed level's extent follows a decoded run of its name overlapping it by more than this."""
-    check_from_mm: float = 100.0
+    check_from_mm: float = 0.0
     """A failed signal check removes a modality once the signals seen span this far [mm] (the final
     update always acts on it, as `analyze`); before, both inputs are used as they are."""
-    max_run_ratio: float = 1.5
+    max_run_ratio: float = 1.3
     """A run longer than this times the typical level length is not committed nor refines one."""
 
     def __post_init__(self) -> None:
         if self.margin_mm < 0 or self.min_lookahead_mm < 0 or self.expected_span_mm < 0:
             raise ConfigError("streaming margin, look-ahead and expected span must be ≥ 0 mm")
-        if self.padding not in ("periodic", "reflect"):
-            raise ConfigError(f"streaming padding must be 'periodic' or 'reflect', not {self.padding!r}")
         if not self.period_mm > 0:
             raise ConfigError(f"streaming padding period must be positive, not {self.period_mm!r} mm")
         if not 0.0 <= self.min_confidence <= 1.0 or not 0.0 <= self.refine_iou < 1.0:
@@ -185,6 +181,10 @@ class CommitRule:
                 start_mm=r.start_mm, end_mm=r.end_mm, confidence=r.confidence, refinements=c.refinements + 1
             )
 
+    def _passed(self, run: Run, probe_mm: float) -> bool:
+        """Whether `run` ends `margin_mm` behind the probe and is not two levels in one."""
+        return run.end_mm <= probe_mm - self.config.margin_mm and run.end_mm - run.start_mm <= self.max_run_mm
+
     def _commit_next(self, t_s: float, probe_mm: float, ordered: Sequence[Run]) -> CommittedLevel | None:
         cfg = self.config
         nxt = self.pending
@@ -196,9 +196,8 @@ class CommitRule:
         ok = (
             cand is not None
             and (not self.committed or cand.level == nxt)
-            and cand.end_mm <= probe_mm - cfg.margin_mm
+            and self._passed(cand, probe_mm)
             and cand.confidence >= cfg.min_confidence
-            and cand.end_mm - cand.start_mm <= self.max_run_mm
         )
         if not ok or cand is None:
             self._streak = []
@@ -233,18 +232,15 @@ def padded_probabilities(
     localiser: Localiser, seq: Sequence1D, probe_mm: float, config: StreamingConfig, temperature: float
 ) -> FloatArray:
     """Calibrated class probabilities C×T of the samples of `seq`, the network having seen `seq`
-    continued past the probe as `config.padding` says (module docstring, point 1)."""
+    continued periodically past the probe (module docstring, point 1)."""
     pos = seq.positions_mm
     step = float(np.median(np.diff(pos))) if pos.size > 1 else 1.0
     reach = max(config.expected_span_mm, probe_mm + config.min_lookahead_mm)
     n_pad = max(0, round((reach - float(pos[-1])) / step))
     period = max(1, round(config.period_mm / step))
     x, mask = network_inputs(seq, localiser.variant)
-    if n_pad and x.shape[2] >= max(period, 2):
-        if config.padding == "reflect":
-            reps = np.pad(x[:, :, -period:], ((0, 0), (0, 0), (0, n_pad)), mode="reflect")[:, :, -n_pad:]
-        else:
-            reps = np.tile(x[:, :, -period:], (1, 1, n_pad // period + 1))[:, :, :n_pad]
+    if n_pad and x.shape[2] >= period:
+        reps = np.tile(x[:, :, -period:], (1, 1, n_pad // period + 1))[:, :, :n_pad]
         x = np.ascontiguousarray(np.concatenate([x, reps], axis=2), dtype=np.float32)
         mask = np.concatenate([mask, np.ones((1, 1, n_pad), dtype=np.float32)], axis=2)
     logits = np.asarray(localiser.network(x, mask)[-1, 0], dtype=np.float64)
