@@ -10,10 +10,11 @@ streaming localiser replayed on held-out SIMULATED sessions of every randomisati
    simulated with cohort seed `--val-seed` (one scan per subject at the paper's optimal parameters, frames
    128×96) and replayed with `spinefuse.replay.replay_session` (rate 0, an update every `--update-every` s)
    once per candidate `check_from_mm`, keeping every update's decoded runs. The commit rule is pure, so each
-   candidate (`margin_mm`, `min_confidence`, `confirm_updates`) is run over those runs again. Chosen: among
-   the candidates that name nothing before the probe passed its labelled end, with ≥ 95 % of committed
-   levels correct and a median latency ≤ 10 mm, the one committing the most correct levels (then the lowest
-   latency); when none meets all three, the most precise (then the most correct).
+   candidate (`margin_mm`, `min_confidence`, `confirm_updates`, `max_run_ratio`) is run over those runs
+   again. Chosen: among the candidates that name nothing before the probe passed its labelled end, with
+   ≥ 95 % of committed levels correct and a median latency ≤ 10 mm, the one committing the most correct
+   levels (then the lowest latency); when none meets all three, the most precise of those naming nothing
+   early (then the most correct): a wrong level is what the robot must not act on.
 2. **Test.** Cohorts of `--subjects` subjects per family with cohort seed `--seed` (neither the bundle's
    training seed 0 nor the validation seed) are replayed with the chosen settings. Reported per family:
    committed levels and the share correct at the end (IoU > 0.5 with the label of that name), levels named
@@ -89,11 +90,13 @@ def score_commits(committed: list[Any], labels: Labels) -> dict[str, Any]:
     """Correct, premature and latency figures of the levels committed at the end of a stream."""
     correct = before_start = before_end = 0
     latency: list[float] = []
+    latency_levels: list[str] = []
     for c in committed:
         lab = labels.get(c.level)
         if lab is not None and _iou((c.start_mm, c.end_mm), lab) > 0.5:
             correct += 1
             latency.append(c.committed_probe_mm - lab[1])
+            latency_levels.append(c.level)
         before_start += lab is None or c.committed_probe_mm < lab[0]
         before_end += lab is None or c.committed_probe_mm < lab[1]
     return {
@@ -102,6 +105,7 @@ def score_commits(committed: list[Any], labels: Labels) -> dict[str, Any]:
         "before_start": before_start,
         "before_end": before_end,
         "latency_mm": latency,
+        "latency_levels": latency_levels,
     }
 
 
@@ -178,9 +182,9 @@ def _pooled(rows: list[dict[str, Any]]) -> dict[str, Any]:
 
 def choose(
     traces: dict[float, list[tuple[Trace, Labels]]], typical_level_mm: float
-) -> tuple[StreamingConfig, list[dict[str, Any]]]:
-    """The streaming settings chosen on the validation traces (module docstring, point 1), and every
-    candidate's pooled figures."""
+) -> tuple[StreamingConfig, list[dict[str, Any]], bool]:
+    """The streaming settings chosen on the validation traces (module docstring, point 1), every
+    candidate's pooled figures, and whether the chosen one met all three conditions."""
     table = []
     for check_from, sessions in traces.items():
         grid = itertools.product(MARGINS_MM, CONFIDENCES, CONFIRMS, MAX_RUN_RATIOS)
@@ -206,7 +210,7 @@ def choose(
         best = max(met, key=lambda r: (r["correct"], -r["median_latency_mm"]))
     else:
         best = max(table, key=lambda r: (r["before_end"] == 0, r["precision"], r["correct"]))
-    return best["config"], table
+    return best["config"], table, bool(met)
 
 
 def capture_targets(
@@ -268,6 +272,82 @@ def _pct(k: int, n: int) -> str:
     return f"{k}/{n} ({100 * k / n:.0f} %)" if n else "0/0"
 
 
+def _against_targets(results: dict[str, Any], args: argparse.Namespace) -> list[str]:
+    """The test figures against the targets of issue 23, as a table."""
+    flat = [s for ss in results["families"].values() for s in ss]
+    com = sum(len(s["committed"]) for s in flat)
+    ok = sum(s["correct"] for s in flat)
+    lat = [v for s in flat for v in s["latency_mm"]]
+    ms = [v for s in flat for v in s["update_ms"]]
+    caps = results["captures"]
+    within = sum(c.get("error_mm") is not None and abs(c["error_mm"]) <= 5.0 for c in caps)
+    p50 = statistics.median(ms) if ms else float("nan")
+    by_level = {
+        level: _median(
+            [v for s in flat for v, n in zip(s["latency_mm"], s["latency_levels"], strict=True) if n == level]
+        )
+        for level in TARGETS
+    }
+
+    def verdict(met: bool) -> str:
+        return "met" if met else "**not met**"
+
+    rows = [
+        (
+            "committed levels correct at the end (IoU > 0.5)",
+            "≥ 95 %",
+            _pct(ok, com),
+            com and ok / com >= 0.95,
+        ),
+        (
+            "named before the probe reached them (labelled start)",
+            "0",
+            str(sum(s["before_start"] for s in flat)),
+            sum(s["before_start"] for s in flat) == 0,
+        ),
+        (
+            "named before the probe passed their labelled end",
+            "0 (the rule's aim)",
+            str(sum(s["before_end"] for s in flat)),
+            sum(s["before_end"] for s in flat) == 0,
+        ),
+        ("renamings", "0", str(sum(s["renamings"] for s in flat)), sum(s["renamings"] for s in flat) == 0),
+        (
+            "median commit latency after a level's labelled end",
+            "≤ 10 mm",
+            f"{_median(lat)} mm (by level: " + ", ".join(f"{k} {v}" for k, v in by_level.items()) + ")",
+            bool(lat) and statistics.median(lat) <= 10.0,
+        ),
+        (
+            "`capture --target` within 5 mm of the labelled centre",
+            "≥ 90 % of captures",
+            _pct(within, len(caps)),
+            bool(caps) and within / len(caps) >= 0.9,
+        ),
+        (
+            "per-update compute vs the update interval (2 shared cores)",
+            "≥ 10× real time",
+            f"{args.update_every * 1e3 / p50:.1f}× at the median "
+            f"({p50:.0f} ms per {args.update_every * 1e3:.0f} ms)",
+            args.update_every * 1e3 / p50 >= 10.0,
+        ),
+        (
+            "last update's levels = `analyze`'s",
+            "all sessions",
+            f"{sum(bool(s['stream_agrees_with_offline']) for s in flat)}/{len(flat)}",
+            all(s["stream_agrees_with_offline"] for s in flat),
+        ),
+    ]
+    return [
+        "## Against the targets (test sessions and captures, SIMULATED)",
+        "",
+        "| measure | target | measured | |",
+        "|---|---|---|---|",
+        *(f"| {a} | {b} | {c} | {verdict(bool(d))} |" for a, b, c, d in rows),
+        "",
+    ]
+
+
 def report(results: dict[str, Any], args: argparse.Namespace, header: Provenance) -> str:
     chosen = results["chosen"]
     val = results["validation_chosen"]
@@ -280,18 +360,32 @@ def report(results: dict[str, Any], args: argparse.Namespace, header: Provenance
         "SIMULATED: every labelled figure below comes from `spinefuse.sim` sessions, not recordings of "
         "people.",
         "",
+        *_against_targets(results, args),
         "## Settings chosen on validation",
         "",
         f"Validation cohorts: {args.val_subjects} subjects per family, cohort seed {args.val_seed}; "
         f"{results['validation_sessions']} sessions, {val['labelled']} labelled levels. Candidates: "
-        f"`check_from_mm` {', '.join(f'{v:g}' for v in CHECK_FROM_MM)} × `margin_mm` "
-        f"{', '.join(f'{v:g}' for v in MARGINS_MM)} × `min_confidence` "
+        f"`check_from_mm` {', '.join(f'{v:g}' for v in CHECK_FROM_MM)} (1e9: the last update only) × "
+        f"`margin_mm` {', '.join(f'{v:g}' for v in MARGINS_MM)} × `min_confidence` "
         f"{', '.join(f'{v:g}' for v in CONFIDENCES)} × `confirm_updates` "
-        f"{', '.join(str(v) for v in CONFIRMS)}; rule: the script's docstring (point 1).",
+        f"{', '.join(str(v) for v in CONFIRMS)} × `max_run_ratio` "
+        f"{', '.join(f'{v:g}' for v in MAX_RUN_RATIOS)}; rule: the script's docstring (point 1). "
+        + (
+            "A candidate met all three conditions."
+            if results["validation_met"]
+            else "No candidate met all three conditions; every candidate's figures are in the JSON file."
+        ),
         "",
         f"Chosen: `margin_mm={chosen['margin_mm']:g}, min_confidence={chosen['min_confidence']:g}, "
-        f"confirm_updates={chosen['confirm_updates']}, check_from_mm={chosen['check_from_mm']:g}` (the other "
-        "settings: `StreamingConfig` defaults, `spinefuse/fusion/streaming.py`) — on validation "
+        f"confirm_updates={chosen['confirm_updates']}, check_from_mm={chosen['check_from_mm']:g}, "
+        f"max_run_ratio={chosen['max_run_ratio']:g}` (the other settings: `StreamingConfig` defaults, "
+        "`spinefuse/fusion/streaming.py`; "
+        + (
+            "its defaults are these"
+            if chosen == StreamingConfig().to_dict()
+            else "its defaults DIFFER from these"
+        )
+        + ") — on validation "
         f"{_pct(val['correct'], val['committed'])} of committed levels "
         f"correct, {val['correct']}/{val['labelled']} labelled levels committed correctly, "
         f"{val['before_end']} named before the probe passed their end, median latency "
@@ -472,11 +566,12 @@ def main() -> int:
                         traces[check_from].append((trace_of(result), labels))
                     log.info("validation %s %s", family, path)
             typical = next(iter(bundle.localisers.values())).durations.level.typical_mm
-            chosen, table = choose(traces, typical)
+            chosen, table, met = choose(traces, typical)
             best = next(r for r in table if r["config"] == chosen)
             results |= {
                 "chosen": chosen.to_dict(),
                 "validation_sessions": n_val,
+                "validation_met": met,
                 "validation_chosen": {k: v for k, v in best.items() if k != "config"},
                 "validation_table": [{**r, "config": r["config"].to_dict()} for r in table],
             }
