@@ -1,4 +1,4 @@
-"""Reports of one analysed session (`spinefuse.analyze.Analysis`).
+"""Reports of one analysed session (`spinefuse.results.Analysis`).
 
 `write_report(analysis, out_dir)` writes, whole or not at all:
 

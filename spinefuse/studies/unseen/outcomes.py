@@ -105,7 +105,7 @@ def _flag(value: Any) -> bool | None:
 
 
 def method_outcome(result: Any, labels: Labels, session: str = "") -> MethodOutcome:
-    """The outcome of one `analyze.MethodResult` (read with getattr: fields it lacks are 'n/a')."""
+    """The outcome of one `results.MethodResult` (read with getattr: fields it lacks are 'n/a')."""
     method = str(result.variant)
     ran = bool(getattr(result, "ran", False))
     scores = getattr(result, "scores", None)  # a method that abstained as a whole: every level abstained
@@ -189,7 +189,7 @@ def describe_randomisation(metadata: Mapping[str, Any]) -> str:
 def session_outcome(
     analysis: Any, family: str, conditions: str = "", analysis_s: float | None = None
 ) -> SessionOutcome:
-    """The outcome of one `analyze.Analysis` of a labelled session of `family`."""
+    """The outcome of one `results.Analysis` of a labelled session of `family`."""
     labels = analysis.labels
     if labels is None:
         raise ConfigError(f"{analysis.source}: the session has no level labels to score against")
