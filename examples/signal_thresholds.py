@@ -103,7 +103,7 @@ def convention_arrays(session: Session) -> tuple[FloatArray, FloatArray, FloatAr
     assert session.pose is not None and session.wrench is not None
     axis = fit_spine_axis(session.pose)
     grid = make_grid(position_along_mm(axis, session.pose, session.pose.t_ns))
-    along = force_module._along_travel(session, session.pose, session.wrench, axis, config, None)
+    along = force_module.along_travel(session, session.pose, session.wrench, axis, config, None)
     steady_grid = resample(along.s_u, along.steady.mask.astype(np.float64), grid) >= 0.5
     short, long = sorted(config.selection_band_mm)
     on_grid = [force_module._on_grid(along.s_u, v, grid) for v in (along.x_u, along.normal_u)]

@@ -29,7 +29,7 @@ from ..io.session import Session
 from .convention import ConventionChoice, ConventionConfig, ConventionDecision
 from .filters import band_filter
 from .force_config import ForceFilterConfig
-from .force_convention import _along_travel, force_convention
+from .force_convention import along_travel, force_convention
 from .grid import (
     SpatialGrid,
     SpineAxis,
@@ -147,7 +147,7 @@ def force_signal(
     axis = axis or fit_spine_axis(pose)
     if grid is None:
         grid = make_grid(position_along_mm(axis, pose, pose.t_ns))
-    along = _along_travel(session, pose, wrench, axis, config, sensor_yaw_deg)
+    along = along_travel(session, pose, wrench, axis, config, sensor_yaw_deg)
     t_w, t_u, x_u, normal_u, s_u, steady = (
         along.t_w,
         along.t_u,

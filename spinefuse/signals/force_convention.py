@@ -1,6 +1,6 @@
 """The along-travel force of a session on a uniform time base, and the force convention decided from it.
 
-`_along_travel` projects the wrench on the spine axis (`signals.tangential`), puts it and the normal force on
+`along_travel` projects the wrench on the spine axis (`signals.tangential`), puts it and the normal force on
 a uniform time base (short holes bridged, longer ones masked) and finds the steady-contact phase: what both
 the force signal and its sign convention start from. `force_convention` weighs the friction and lag evidence
 of `signals.convention` over that phase against what was declared.
@@ -104,7 +104,7 @@ def force_convention(
 
 
 @dataclass(frozen=True, eq=False)
-class _AlongTravel:
+class AlongTravel:
     """The projected along-travel force on a uniform time base, with what the signal needs besides."""
 
     t_w: Int64Array
@@ -120,14 +120,14 @@ class _AlongTravel:
     sensor_yaw_deg: float | None
 
 
-def _along_travel(
+def along_travel(
     session: Session,
     pose: PoseTrack,
     wrench: WrenchTrack,
     axis: SpineAxis,
     config: ForceFilterConfig,
     sensor_yaw_deg: float | None,
-) -> _AlongTravel:
+) -> AlongTravel:
     """The along-travel force [N] of `session` (`tangential_component`; `sensor_yaw_deg` None: as the metadata
     declares it) and the normal force on a uniform time base, positions along `axis` and the steady phase."""
     if sensor_yaw_deg is None:
@@ -141,7 +141,7 @@ def _along_travel(
     _, normal_u, _, _, _ = _uniform(t_w, np.where(np.isfinite(tangential), normal_w, np.nan), np.inf)
     s_u = position_along_mm(axis, pose, t_u)
     steady = steady_contact(t_u, s_u, normal_u, config.steady)
-    return _AlongTravel(
+    return AlongTravel(
         t_w, t_u, x_u, normal_u, s_u, bridged_u, masked_u, rate, steady, description, sensor_yaw_deg
     )
 
@@ -163,7 +163,7 @@ def session_force_convention(
         raise SignalError(f"{session.source}: no {missing}; the force convention needs pose and force")
     axis = fit_spine_axis(pose)
     grid = make_grid(position_along_mm(axis, pose, pose.t_ns))
-    along = _along_travel(session, pose, wrench, axis, config, sensor_yaw_deg)
+    along = along_travel(session, pose, wrench, axis, config, sensor_yaw_deg)
     return force_convention(
         along.t_u,
         along.x_u,

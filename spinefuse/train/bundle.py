@@ -179,7 +179,7 @@ def split_subjects(manifest: Manifest, subjects: Sequence[str], seed: int) -> di
     }
 
 
-class _Stages:
+class ResumableStages:
     """`stages.json` in the work folder: what finished, under which recipe hash."""
 
     def __init__(self, work: Path, key: str) -> None:
@@ -216,7 +216,7 @@ def _recipe_key(config: BundleTrainConfig, manifest: Path, sessions: Sequence[Ma
     return hashlib.sha256(json.dumps(doc, sort_keys=True, default=str).encode()).hexdigest()[:16]
 
 
-def _stage(report: StageProgress, stage: str) -> Callable[..., None]:
+def stage_progress(report: StageProgress, stage: str) -> Callable[..., None]:
     """A progress callback (`(done, total)` or `(label, done, total)`) reporting under `stage`."""
 
     def callback(*args: Any) -> None:
@@ -258,7 +258,7 @@ def train_bundle(
         check_init(init.frame_cnn, config.cnn)
     work = out.with_name(f".{out.name}.building")
     work.mkdir(parents=True, exist_ok=True)
-    stages = _Stages(work, _recipe_key(config, manifest_path, sessions))
+    stages = ResumableStages(work, _recipe_key(config, manifest_path, sessions))
 
     def report(stage: str, done: int, total: int) -> None:
         if progress:
@@ -284,7 +284,7 @@ def train_bundle(
                     frames_of(held),
                     cnn,
                     work / "cv" / f"fold{k}",
-                    progress=_stage(report, f"frame CNN, fold {k}/{config.folds}"),
+                    progress=stage_progress(report, f"frame CNN, fold {k}/{config.folds}"),
                     label=f"fold {k}",
                     init=None if init is None else init.frame_cnn,
                 )
@@ -352,7 +352,7 @@ def train_bundle(
                 seqs["val"],
                 _fusion_config(variant, config, start),
                 work / variant,
-                progress=_stage(report, f"{METHOD_NAMES[variant]} localiser"),
+                progress=stage_progress(report, f"{METHOD_NAMES[variant]} localiser"),
                 signals=config.signals,
                 simulated=simulated,
                 init=start,
@@ -373,7 +373,7 @@ def train_bundle(
             seqs["val"],
             _fusion_config("fusion", config, start, modality_dropout=config.fusion_dropout),
             work / DROPOUT_CHECKPOINT,
-            progress=_stage(report, "fusion localiser with modality dropout"),
+            progress=stage_progress(report, "fusion localiser with modality dropout"),
             signals=config.signals,
             simulated=simulated,
             init=start,

@@ -17,7 +17,7 @@ from ...fusion.sequence import Sequence1D, make_sequence
 from ...io import open_session
 from ...models.frame_region import session_frame_region
 from ...progress import StageProgress
-from ..bundle import _stage
+from ..bundle import stage_progress
 from ..cnn import CNNTrainConfig, evaluate_checkpoint, train_model
 from ..data import FrameSet, balanced, frame_classes, resize_frames
 from ..fusion import FusionTrainConfig, localiser_network, train_fusion
@@ -101,7 +101,7 @@ def fine_tune_cnn(
         val_frames,
         cnn,
         run_dir,
-        progress=_stage(report, "fine-tuning the frame CNN"),
+        progress=stage_progress(report, "fine-tuning the frame CNN"),
         label="adapted frame CNN",
         init=source_cnn,
     )
@@ -176,7 +176,7 @@ def fine_tune_us(
             network=localiser_network(start),
         ),
         us_path,
-        progress=_stage(report, "fine-tuning the US-only localiser"),
+        progress=stage_progress(report, "fine-tuning the US-only localiser"),
         signals=source.settings,
         simulated=simulated,
         init=start,

@@ -18,7 +18,7 @@ from ...fusion.localiser import load_localiser
 from ...log import logger
 from ...models.loading import load_frame_model
 from ...progress import StageProgress
-from ..bundle import _Stages
+from ..bundle import ResumableStages
 from ..default import check_bundle_target
 from .choice import CHOICE_RULE, Candidate, choose, validation_figures
 from .config import AdaptConfig
@@ -67,7 +67,7 @@ def adapt_bundle(
 
     work = out.with_name(f".{out.name}.building")
     work.mkdir(parents=True, exist_ok=True)
-    stages = _Stages(work, _recipe_key(source, paths, config))
+    stages = ResumableStages(work, _recipe_key(source, paths, config))
 
     done_pseudo = stages.get("pseudo_labels")
     if done_pseudo is None:

@@ -9,7 +9,14 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
-from ...fusion.bundle import BUNDLE_FILE, ModelBundle, bundle_files, models_sha256, write_bundle
+from ...fusion.bundle import (
+    BUNDLE_FILE,
+    ModelBundle,
+    bundle_files,
+    copy_checkpoint,
+    models_sha256,
+    write_bundle,
+)
 from ...levels.scheme import TRUSTED_FIRST, Method
 from ...notice import SIMULATED
 from .config import AdaptConfig
@@ -48,12 +55,12 @@ def write_adapted(
     kept: dict[str, str] = {v: "source" for v in source.localisers}
     kept |= {"frame_cnn": "source", "fusion_design": "source"}
     if chosen != "source":
-        _put(cnn_path, folder / doc.frame_cnn)
+        copy_checkpoint(cnn_path, folder / doc.frame_cnn)
         kept["frame_cnn"] = "adapted"
     if chosen == "frame CNN + US localiser":
         rel = doc.localisers["us"]
         assert rel is not None
-        _put(us_path, folder / rel)
+        copy_checkpoint(us_path, folder / rel)
         kept["us"] = "adapted"
     localisers: dict[Method, Path] = {
         v: folder / str(doc.localisers[v]) for v in TRUSTED_FIRST if doc.localisers.get(v)
@@ -102,10 +109,3 @@ def write_adapted(
         ranges=source.trained_ranges,
         design=source.design if doc.fusion_design is not None else None,
     )
-
-
-def _put(checkpoint: Path, target: Path) -> None:
-    """Copy `checkpoint` (.safetensors and its sidecar) over `target`'s."""
-    target.parent.mkdir(parents=True, exist_ok=True)
-    shutil.copy(checkpoint.with_suffix(".safetensors"), target.with_suffix(".safetensors"))
-    shutil.copy(checkpoint.with_suffix(".json"), target.with_suffix(".json"))
