@@ -38,7 +38,7 @@ from ..models.loading import load_frame_model
 from ..models.scoring_config import ScoringConfig
 from ..notice import data_description
 from ..progress import CountProgress, StageProgress
-from ..studies.cnn import MODE_TITLES, _split_names, confusion_table
+from ..studies.cnn import MODE_TITLES, confusion_table, split_names
 from ..table import Table, markdown_table
 from ..train.cnn import CNNTrainConfig, RunResult, evaluate_checkpoint, train_model
 from ..train.data import FrameSet, balanced, resize_frames
@@ -201,7 +201,7 @@ def train_facet(
     if config.epochs < 1:
         raise ConfigError(f"training needs at least 1 epoch, not {config.epochs}")
     doc = read_manifest(manifest)
-    train_name, val_name, test_name = _split_names(doc.splits, dataset)
+    train_name, val_name, test_name = split_names(doc.splits, dataset)
     subjects = {name: doc.subjects(name, dataset) for name in (train_name, val_name, test_name)}
     for name, ids in subjects.items():
         if not ids:

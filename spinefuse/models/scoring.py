@@ -76,7 +76,7 @@ class FrameScores:
         return ScalarTrack(t_ns=self.frame_t_ns.copy(), values=self.per_frame(), name=name, topic="scored")
 
 
-def _strided_indices(n: int, stride: int) -> list[int]:
+def strided_indices(n: int, stride: int) -> list[int]:
     """Every `stride`-th index of `n` frames and the last one."""
     indices = list(range(0, n, stride))
     if n and indices[-1] != n - 1:
@@ -100,7 +100,7 @@ def score_frames(
     """
     scorer = IncrementalScorer(model, config)
     n = len(frames)
-    indices = _strided_indices(n, scorer.config.stride)
+    indices = strided_indices(n, scorer.config.stride)
     size = scorer.batch_size
 
     def batches() -> Iterator[tuple[int, list[int], Any]]:

@@ -111,7 +111,7 @@ class SimulatedSession:
     metadata: dict[str, Any]
 
 
-def _rotation(heading_deg: float) -> FloatArray:
+def heading_rotation(heading_deg: float) -> FloatArray:
     """Probe frame in the base frame: z down into the patient, y along the scan, x = y × z."""
     h = np.deg2rad(heading_deg)
     y = np.array([np.cos(h), np.sin(h), 0.0])
@@ -276,13 +276,13 @@ def simulate_session(
     start_ns = EPOCH_NS + int(rng.integers(0, 365 * 86_400)) * 1_000_000_000
     duration = float(state.t_s[-1])
     labels = level_labels(subject, state, start_ns)
-    metadata = _metadata(subject, config, seed, session_id, dataset, corruptions, duration)
+    metadata = session_metadata(subject, config, seed, session_id, dataset, corruptions, duration)
 
     n_frames = 0
     with SessionWriter(
         out_path, metadata=metadata, labels=labels, frame_id="base", sensor_frame_id="ft_sensor"
     ) as w:
-        heading = _rotation(config.heading_deg)[:, 1]
+        heading = heading_rotation(config.heading_deg)[:, 1]
         write_robot_streams(
             w,
             state,
@@ -291,7 +291,7 @@ def simulate_session(
             start_ns,
             origin_m=np.asarray(config.start_position_m),
             path_dir=heading,
-            probe_rotation=_rotation(config.heading_deg),
+            probe_rotation=heading_rotation(config.heading_deg),
             wander_mm=0.6,
         )
         if config.frames:
@@ -368,7 +368,7 @@ def _transverse_renderer(
     return render
 
 
-def _metadata(
+def session_metadata(
     subject: Subject,
     config: SimulationConfig,
     seed: int,

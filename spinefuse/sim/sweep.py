@@ -39,8 +39,8 @@ from .session import (
     FloatArray,
     SimulatedSession,
     SimulationConfig,
-    _metadata,
-    _rotation,
+    heading_rotation,
+    session_metadata,
     write_frame_stream,
     write_robot_streams,
 )
@@ -167,12 +167,14 @@ def simulate_sweep(
     labels = facet_labels(subject, level, state, half_width_mm, start_ns, first_side)
     session_id = session_id or f"{subject.subject_id}-sweep-{level}"
     sweep_config = replace(config, protocol=protocol)
-    metadata = _metadata(subject, sweep_config, seed, session_id, dataset, corruptions, float(state.t_s[-1]))
+    metadata = session_metadata(
+        subject, sweep_config, seed, session_id, dataset, corruptions, float(state.t_s[-1])
+    )
     metadata["sweep_id"] = level
     metadata["scan_direction"] = f"{first_side} to {last_side} (lateral)"
     metadata["sweep_first_side"] = first_side
     metadata["probe"] = sweep_probe()
-    spine_dir = _rotation(config.heading_deg)[:, 1]
+    spine_dir = heading_rotation(config.heading_deg)[:, 1]
     left = np.array([-spine_dir[1], spine_dir[0], 0.0])  # the prone subject's left, seen from above
     travel = left if first_side == SIDES[0] else -left
     origin = (
@@ -192,7 +194,7 @@ def simulate_sweep(
             start_ns,
             origin_m=origin,
             path_dir=travel,
-            probe_rotation=_rotation(config.heading_deg + 90.0),
+            probe_rotation=heading_rotation(config.heading_deg + 90.0),
             wander_mm=0.3,
         )
         if config.frames:

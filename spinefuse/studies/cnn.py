@@ -139,7 +139,7 @@ class StudyResult:
         return rows
 
 
-def _split_names(manifest_splits: dict[str, list[str]], dataset: int | str | None) -> tuple[str, str, str]:
+def split_names(manifest_splits: dict[str, list[str]], dataset: int | str | None) -> tuple[str, str, str]:
     prefix = f"d{dataset}-" if dataset is not None and f"d{dataset}-train" in manifest_splits else ""
     names = (f"{prefix}train", f"{prefix}val", f"{prefix}test")
     missing = [n for n in names if n not in manifest_splits]
@@ -183,7 +183,7 @@ def run_cnn_study(
         for arch in archs:  # fail before hours of training if the weights do not fit an architecture
             build_frame_model(arch, mode="finetune", imagenet=base.imagenet)
     manifest = read_manifest(manifest_path)
-    train_name, val_name, test_name = _split_names(manifest.splits, dataset)
+    train_name, val_name, test_name = split_names(manifest.splits, dataset)
     train_subjects, val_subjects = (
         manifest.subjects(train_name, dataset),
         manifest.subjects(val_name, dataset),

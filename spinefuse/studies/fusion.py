@@ -38,7 +38,7 @@ from ..signals.settings import SignalSettings
 from ..table import Table, markdown_table
 from ..train.fusion import FusionTrainConfig, Sequence1D, session_sequence, train_fusion
 from ..train.reliability import CalibrationRecord, evaluate_localiser, reliability_figure
-from .cnn import _split_names
+from .cnn import split_names
 
 Int64Array = npt.NDArray[np.int64]
 PRIOR = "position prior"
@@ -141,7 +141,7 @@ def load_sequences(
     `test_sessions='optimal'` keeps, of the test subjects, only the sessions at the paper's optimal
     parameters (`protocol.is_optimal`: 10 or 15 N by BMI, 20 mm/s), as the paper tested."""
     manifest = read_manifest(manifest_path)
-    names = _split_names(manifest.splits, dataset)
+    names = split_names(manifest.splits, dataset)
     frame_model = load_frame_model(cnn_checkpoint)
     out: dict[str, list[Sequence1D]] = {}
     chosen: list[tuple[str, ManifestSession]] = []

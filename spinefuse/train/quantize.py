@@ -224,7 +224,7 @@ def calibration_frames(
     open_options: OpenOptions | None = None,
 ) -> tuple[list[npt.NDArray[Any]], list[CalibrationSource]]:
     """The raw calibration images (module docstring, step 1) and where they came from."""
-    from ..models.scoring import _strided_indices
+    from ..models.scoring import strided_indices
 
     if not recordings:
         raise ConfigError("int8 calibration needs at least one recording (--calibration)")
@@ -234,7 +234,7 @@ def calibration_frames(
         if session.frames is None or len(session.frames) == 0:
             raise RecordingError(path, "no ultrasound frames to calibrate the int8 model on")
         sessions.append((Path(path), session.frames))
-    candidates = [_strided_indices(len(frames), config.stride) for _, frames in sessions]
+    candidates = [strided_indices(len(frames), config.stride) for _, frames in sessions]
     quotas = _quotas([len(c) for c in candidates], config.frames)
     images: list[npt.NDArray[Any]] = []
     sources = []
@@ -369,7 +369,7 @@ def measure_int8_cost(
     from ..analyze import locate_levels
     from ..levels.scheme import lumbar_extents
     from ..models.backends import PRECISIONS
-    from ..models.scoring import _strided_indices
+    from ..models.scoring import strided_indices
     from ..signals.quality import SignalCheckConfig
     from ..signals.session import check_signals, session_signals
 
@@ -396,7 +396,7 @@ def measure_int8_cost(
         session, frames, labels = _require_labelled(path, open_options)
         simulated &= bool(session.metadata.get("simulated", False))
         classes = frame_classes(session, labels)
-        indices = _strided_indices(len(frames), config.stride)
+        indices = strided_indices(len(frames), config.stride)
         probs: dict[str, npt.NDArray[np.float64]] = {}
         mine: dict[str, Any] = {}
         found: dict[str, dict[str, Any]] = {}

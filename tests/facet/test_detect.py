@@ -18,7 +18,7 @@ from spinefuse.models.frames import Preprocessing
 from spinefuse.models.scoring import FrameScores
 from spinefuse.models.scoring_config import ScoringConfig
 from spinefuse.sim.anatomy import Subject, sample_subject
-from spinefuse.sim.session import SimulationConfig, _rotation
+from spinefuse.sim.session import SimulationConfig, heading_rotation
 from spinefuse.sim.sweep import SWEEP_PROTOCOL, simulate_sweep
 
 HALF_WIDTH_MM = 30.0
@@ -52,7 +52,7 @@ def _across_mm(
     session: Session, subject: Subject, config: SimulationConfig, base_m: np.ndarray
 ) -> np.ndarray:
     """Offset [mm] to the subject's left of the L3 midline of base positions (the simulated geometry)."""
-    spine = _rotation(config.heading_deg)[:, 1]
+    spine = heading_rotation(config.heading_deg)[:, 1]
     left = np.array([-spine[1], spine[0], 0.0])
     centre_mm = next(v.centre_mm for v in subject.vertebrae if v.level == "L3")
     centre = np.asarray(config.start_position_m) + spine * centre_mm * 1e-3
