@@ -253,6 +253,13 @@ def canonical_parts(parts: Mapping[str, Any]) -> dict[str, Any]:
     return doc
 
 
+def sha256_json(doc: Any) -> str:
+    """SHA-256 of a JSON document in canonical form (sorted keys, no spaces; what JSON cannot hold by its
+    ``str``)."""
+    text = json.dumps(doc, sort_keys=True, separators=(",", ":"), default=str, allow_nan=True)
+    return hashlib.sha256(text.encode()).hexdigest()
+
+
 def cache_key(parts: Mapping[str, Any]) -> str:
     """Hex SHA-256 of `parts` (what made a cached item: recipe or config dict, seed, subjects, frame size,
     family, input hashes, ...) as canonical JSON: keys sorted, no spaces, tuples as lists, configs by their

@@ -22,7 +22,6 @@ removes the leftover and analyses the session again.
 from __future__ import annotations
 
 import hashlib
-import json
 import re
 import shutil
 from dataclasses import dataclass
@@ -32,7 +31,7 @@ from typing import TYPE_CHECKING, Any
 
 from .. import __version__
 from ..errors import DocumentError
-from ..fsutil import json_text, read_json, swap_folder, write_new_file
+from ..fsutil import json_text, read_json, sha256_json, swap_folder, write_new_file
 
 if TYPE_CHECKING:
     from ..analyze import AnalyzeOptions
@@ -50,12 +49,6 @@ EXECUTION_ONLY_SCORING = ("threads",)
 """`ScoringConfig` fields left out of the configuration hash: they do not change the results."""
 
 _UNSAFE = re.compile(r"[^A-Za-z0-9._-]")
-
-
-def sha256_json(doc: Any) -> str:
-    """SHA-256 of a JSON document in canonical form (sorted keys, no spaces)."""
-    text = json.dumps(doc, sort_keys=True, separators=(",", ":"), default=str, allow_nan=True)
-    return hashlib.sha256(text.encode()).hexdigest()
 
 
 def config_document(options: AnalyzeOptions, settings: SignalSettings) -> dict[str, Any]:

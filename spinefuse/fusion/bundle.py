@@ -38,8 +38,6 @@ so a copied bundle keeps it. Cohort caches and results files name bundles by it.
 
 from __future__ import annotations
 
-import hashlib
-import json
 import os
 import shutil
 from collections.abc import Mapping
@@ -48,7 +46,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any, NamedTuple
 
 from ..errors import ConfigError, DocumentError
-from ..fsutil import read_json, write_json
+from ..fsutil import read_json, sha256_json, write_json
 from ..levels.scheme import TRUSTED_FIRST, Method
 from ..log import logger
 from ..models import SHIPPED_BUNDLE
@@ -463,7 +461,4 @@ def models_document(description: Mapping[str, Any]) -> dict[str, Any]:
 def models_sha256(description: Mapping[str, Any]) -> str:
     """The bundle's fingerprint: SHA-256 of `models_document(description)` as canonical JSON (sorted keys,
     no spaces)."""
-    text = json.dumps(
-        models_document(description), sort_keys=True, separators=(",", ":"), default=str, allow_nan=True
-    )
-    return hashlib.sha256(text.encode()).hexdigest()
+    return sha256_json(models_document(description))
