@@ -53,12 +53,26 @@ def cnn_cmd(
     ] = False,
     seed: Annotated[int, typer.Option(help="Random seed.")] = 0,
     threads: Annotated[int | None, typer.Option(help="Torch CPU threads.")] = None,
+    augment: Annotated[
+        bool,
+        typer.Option(
+            "--augment",
+            help="Redraw each training frame's gain, contrast, zoom, shift and mirror (not the paper's).",
+        ),
+    ] = False,
 ) -> None:
     """Cross-validate the frame CNNs (Table II) and test the best on held-out subjects (Table III)."""
     with user_errors():
         modes = check_options("training mode", mode or TRAINING_MODES, TRAINING_MODES)
         base = CNNTrainConfig.preset("quick" if quick else "paper")
-        overrides: dict[str, object] = {"seed": seed, "threads": threads, "imagenet": imagenet_weights}
+        from spinefuse.train.augment import FrameAugmentation
+
+        overrides: dict[str, object] = {
+            "seed": seed,
+            "threads": threads,
+            "imagenet": imagenet_weights,
+            "augment": FrameAugmentation() if augment else None,
+        }
         if epochs is not None:
             overrides["epochs"] = epochs
         if input_size is not None:

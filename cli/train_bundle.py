@@ -31,6 +31,13 @@ def train_bundle_cmd(
     ] = None,
     dataset: Annotated[str | None, typer.Option(help="Only this manifest dataset (default: all).")] = None,
     seed: Annotated[int, typer.Option(help="Random seed (splits, initialisation, shuffles).")] = 0,
+    augment: Annotated[
+        bool,
+        typer.Option(
+            "--augment/--no-augment",
+            help="Redraw each training frame's gain, contrast, zoom, shift and mirror (train.augment).",
+        ),
+    ] = True,
     init: Annotated[
         Path | None,
         typer.Option(
@@ -43,12 +50,14 @@ def train_bundle_cmd(
     from dataclasses import replace
 
     from spinefuse.fusion.bundle import read_trained_on
+    from spinefuse.train.augment import FrameAugmentation
     from spinefuse.train.bundle import BundleTrainConfig, train_bundle
     from spinefuse.train.cnn import CNNTrainConfig
 
     with user_errors():
-        if init is not None and (arch is None or input_size is None):
-            init_arch, init_size = _init_frame_cnn(init)
+        standardise = False
+        if init is not None:
+            init_arch, init_size, standardise = _init_frame_cnn(init)
             arch = arch or init_arch
             input_size = input_size or init_size
         arch = arch or "resnet18"
@@ -64,6 +73,8 @@ def train_bundle_cmd(
                 input_size=(input_size, input_size),
                 max_frames_per_class=base.cnn.max_frames_per_class,
                 seed=seed,
+                augment=FrameAugmentation() if augment else None,
+                standardise=standardise,
             ),
             folds=folds,
             fusion_epochs=fusion_epochs,
@@ -87,8 +98,9 @@ def train_bundle_cmd(
     console.print(f"bundle: {path}", markup=False)
 
 
-def _init_frame_cnn(init: Path) -> tuple[str, int]:
-    """Architecture and (square) input size [px] of the frame CNN of the bundle `init`."""
+def _init_frame_cnn(init: Path) -> tuple[str, int, bool]:
+    """Architecture, (square) input size [px] and whether frames are standardised, of the frame CNN of
+    the bundle `init`."""
     from spinefuse.errors import ConfigError
     from spinefuse.fusion.bundle import read_bundle_document
     from spinefuse.models.checkpoint import read_sidecar
@@ -102,4 +114,4 @@ def _init_frame_cnn(init: Path) -> tuple[str, int]:
         raise ConfigError(
             f"{init}: its frame CNN reads {height}×{width} px frames; train bundle trains square ones"
         )
-    return str(side["architecture"]), height
+    return str(side["architecture"]), height, bool(side["preprocessing"].get("standardise", False))

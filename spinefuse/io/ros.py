@@ -303,7 +303,7 @@ def _trailing_doubles(
     lengths = np.fromiter((len(p) for p in payloads), dtype=np.int64, count=count)
     stamp_at = 4  # CDR: after the 4-byte encapsulation header; ROS 1: after the uint32 seq
     shortest = after + (stamp_at + 12 + 8 * n if stamped else 8 * n + (4 if encoding == "cdr" else 0))
-    for length in np.unique(lengths):
+    for length in sorted(set(lengths.tolist())):  # np.unique would import numpy.ma (~60 ms)
         idx = np.flatnonzero(lengths == length)
         if length < shortest:
             return None

@@ -34,7 +34,7 @@ import json
 import os
 import secrets
 from collections.abc import Callable, Iterable, Mapping
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, Literal
 
@@ -224,9 +224,7 @@ def quantize_frame_model(
     from onnxruntime.quantization.shape_inference import quant_pre_process
 
     size = input_size or model.preprocessing.input_size
-    preprocessing = Preprocessing(
-        size, model.preprocessing.mean, model.preprocessing.std, model.preprocessing.channels
-    )
+    preprocessing = replace(model.preprocessing, input_size=size)
     images = [np.asarray(img) for img in calibration]
     if not images:
         raise ConfigError("int8 calibration needs at least one frame")

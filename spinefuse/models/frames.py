@@ -5,7 +5,9 @@ ones small enough to ship inside the package (torchvision's MobileNetV3-Small, a
 four-stage ResNet with one basic block per stage and 16/32/64/128 channels), each with a 2-class head,
 and the preprocessing that travels with their weights: B-mode frames (H×W, grayscale) are resized to the
 input size, scaled to [0, 1], replicated to three channels and normalised with the ImageNet
-statistics (what the ImageNet-initialised backbones expect).
+statistics (what the ImageNet-initialised backbones expect), or, where the weights were trained so
+(`Preprocessing.standardise`), each frame brought to zero mean and unit standard deviation instead: what a
+network sees then does not depend on the scanner's gain or dynamic range.
 """
 
 from __future__ import annotations
@@ -30,6 +32,8 @@ TRAINING_MODES: tuple[TrainingMode, ...] = ("finetune", "last-layer", "random")
 Float32Array = npt.NDArray[np.float32]
 IMAGENET_MEAN = (0.485, 0.456, 0.406)
 IMAGENET_STD = (0.229, 0.224, 0.225)
+STANDARDISE_FLOOR = 1e-3
+"""Least standard deviation a standardised frame is divided by (a blank frame stays blank, not noise)."""
 
 
 @dataclass(frozen=True)
@@ -44,6 +48,9 @@ class Preprocessing(Config):
     std: tuple[float, float, float] = IMAGENET_STD
     channels: int = 3
     """Grayscale frames are replicated to this many channels."""
+    standardise: bool = False
+    """Each resized frame to zero mean and unit standard deviation (over its pixels) in place of the
+    ImageNet statistics; False for weights trained before it existed."""
 
     @classmethod
     def from_dict(cls, doc: dict[str, Any]) -> Preprocessing:
@@ -52,10 +59,16 @@ class Preprocessing(Config):
             mean=(float(doc["mean"][0]), float(doc["mean"][1]), float(doc["mean"][2])),
             std=(float(doc["std"][0]), float(doc["std"][1]), float(doc["std"][2])),
             channels=int(doc.get("channels", 3)),
+            standardise=bool(doc.get("standardise", False)),
         )
 
     def batch(self, images: list[npt.NDArray[Any]]) -> Any:
         """A float32 tensor N×C×H×W from frames (H×W grayscale uint8/uint16, or H×W×3 RGB), on the CPU."""
+        return self.normalise(self.resized(images))
+
+    def resized(self, images: list[npt.NDArray[Any]]) -> Any:
+        """The frames grayscale in [0, 1] at the input size, not yet normalised: a float32 tensor N×1×H×W
+        (what training augments before `normalise`)."""
         import torch
 
         gray = [to_gray(img) for img in images]
@@ -67,7 +80,7 @@ class Preprocessing(Config):
         out = torch.empty((len(images), 1, *self.input_size), dtype=torch.float32)
         for idx, t in tensors:
             out[idx] = t
-        return self._normalise(out)
+        return out
 
     def batch_array(self, images: list[npt.NDArray[Any]]) -> Float32Array:
         """`batch` in numpy (no torch): a float32 array N×C×H×W equal to `batch`'s tensor to float32
@@ -79,6 +92,11 @@ class Preprocessing(Config):
             stacked = np.stack([gray[i] for i in idx])
             out[idx] = resize_bilinear(stacked, self.input_size, antialias=self.antialias(shape[0]))
         k = self.channels
+        if self.standardise:
+            mu = out.mean(axis=(1, 2), keepdims=True)
+            sd = out.std(axis=(1, 2), keepdims=True)
+            z = (out - mu) / np.maximum(sd, np.float32(STANDARDISE_FLOOR))
+            return np.ascontiguousarray(np.broadcast_to(z[:, None], (len(out), k, *self.input_size)))
         mean = np.asarray(self.mean[:k], dtype=np.float32).reshape(1, -1, 1, 1)
         std = np.asarray(self.std[:k], dtype=np.float32).reshape(1, -1, 1, 1)
         return np.asarray((out[:, None] - mean) / std, dtype=np.float32)
@@ -103,7 +121,7 @@ class Preprocessing(Config):
     def from_raw(self, raw: Any, scale: float) -> Any:
         """`batch`'s output from `stack_raw`'s tensor (on any device): scaled by 1/`scale`, resized,
         normalised; equal to `batch` to float32 rounding."""
-        return self._normalise(self._resize(raw.float() / scale))
+        return self.normalise(self._resize(raw.float() / scale))
 
     def _resize(self, stacked: Any) -> Any:
         import torch.nn.functional as F  # noqa: N812
@@ -120,9 +138,14 @@ class Preprocessing(Config):
         """Whether frames `height` px high are resized with antialias: when they are downscaled in height."""
         return height > self.input_size[0]
 
-    def _normalise(self, x: Any) -> Any:
+    def normalise(self, x: Any) -> Any:
+        """N×1×H×W in [0, 1] to the network's N×C×H×W input."""
         import torch
 
+        if self.standardise:
+            mu = x.mean(dim=(2, 3), keepdim=True)
+            sd = x.std(dim=(2, 3), keepdim=True, correction=0).clamp_min(STANDARDISE_FLOOR)
+            return ((x - mu) / sd).expand(-1, self.channels, -1, -1)
         x = x.expand(-1, self.channels, -1, -1)
         k = self.channels
         mean = torch.tensor(self.mean[:k], dtype=torch.float32, device=x.device).view(1, -1, 1, 1)

@@ -50,6 +50,7 @@ from ..models.loading import load_frame_model
 from ..notice import SIMULATED
 from ..progress import StageProgress
 from ..signals.settings import SignalSettings
+from .augment import FrameAugmentation
 from .cnn import CNNTrainConfig, check_init, evaluate_checkpoint, train_model
 from .data import balanced, load_frames, subject_folds
 from .default import check_bundle_target
@@ -68,7 +69,7 @@ class BundleTrainConfig:
 
     cnn: CNNTrainConfig = field(
         default_factory=lambda: CNNTrainConfig.preset(
-            "quick", mode="random", epochs=6, max_frames_per_class=600
+            "quick", mode="random", epochs=6, max_frames_per_class=600, augment=FrameAugmentation()
         )
     )
     folds: int = 3

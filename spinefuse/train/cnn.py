@@ -32,6 +32,7 @@ from ..models.checkpoint import (
 )
 from ..models.frames import CLASSES, Preprocessing, TrainingMode, architecture, build_frame_model
 from ..progress import StageProgress
+from .augment import FrameAugmentation, augment_frames
 from .data import FrameSet
 
 
@@ -52,6 +53,15 @@ class CNNTrainConfig(Config):
     threads: int | None = None
     imagenet: str | None = None
     """ImageNet weights: a local state-dict file, or 'download' (torchvision's download, needs a network)."""
+    augment: FrameAugmentation | None = None
+    """Each training frame redrawn per batch (`train.augment`); None: as recorded (the paper's recipe)."""
+    standardise: bool = False
+    """Frames standardised one by one instead of normalised with the ImageNet statistics
+    (`Preprocessing.standardise`, recorded with the weights)."""
+
+    def preprocessing(self) -> Preprocessing:
+        """How this run's frames become network input (what its checkpoints record)."""
+        return Preprocessing(input_size=self.input_size, standardise=self.standardise)
 
     PRESETS: ClassVar[tuple[str, ...]] = ("paper", "quick")
 
@@ -94,10 +104,12 @@ def _torch_setup(config: CNNTrainConfig) -> Any:
     return torch
 
 
-def _tensors(frames: FrameSet, preprocessing: Preprocessing) -> tuple[Any, Any]:
+def _tensors(frames: FrameSet, preprocessing: Preprocessing, *, normalised: bool = True) -> tuple[Any, Any]:
+    """The frames as network input N×C×H×W (or, not `normalised`, resized N×1×H×W in [0, 1]) and classes."""
     import torch
 
-    x = preprocessing.batch([img for img in frames.images])
+    images = [img for img in frames.images]
+    x = preprocessing.batch(images) if normalised else preprocessing.resized(images)
     return x, torch.from_numpy(frames.classes.astype(np.int64))
 
 
@@ -140,7 +152,7 @@ def train_model(
                 f"({part.counts()}); check the splits and labels"
             )
     torch = _torch_setup(config)
-    preprocessing = Preprocessing(input_size=config.input_size)
+    preprocessing = config.preprocessing()
     data_key = (
         ",".join(sorted(set(train.subjects.tolist()))) + "|" + ",".join(sorted(set(val.subjects.tolist())))
     )
@@ -154,7 +166,7 @@ def train_model(
     scheduler = torch.optim.lr_scheduler.StepLR(
         optimiser, step_size=config.lr_step_epochs, gamma=config.lr_gamma
     )
-    x_train, y_train = _tensors(train, preprocessing)
+    x_train, y_train = _tensors(train, preprocessing, normalised=False)
     x_val, y_val = _tensors(val, preprocessing)
     result = RunResult(config, best_epoch=0, val_accuracy=-1.0)
     start_epoch = _resume(run_dir, config, data_key, model, optimiser, scheduler, result)
@@ -167,11 +179,15 @@ def train_model(
     for epoch in range(start_epoch, config.epochs):
         model.train()
         order = torch.randperm(len(x_train), generator=generator)
+        augment_rng = torch.Generator().manual_seed(config.seed + 7919 * (epoch + 1))  # resumable per epoch
         total = 0.0
         for start in range(0, len(order), config.batch_size):
             idx = order[start : start + config.batch_size]
+            x = x_train[idx]
+            if config.augment is not None:
+                x = augment_frames(x, config.augment, augment_rng)
             optimiser.zero_grad()
-            loss = loss_fn(model(x_train[idx]), y_train[idx])
+            loss = loss_fn(model(preprocessing.normalise(x)), y_train[idx])
             loss.backward()
             optimiser.step()
             total += float(loss.detach()) * len(idx)
@@ -206,12 +222,13 @@ def check_init(init: Path, config: CNNTrainConfig) -> dict[str, Any]:
             f"{doc.get('architecture')})"
         )
     theirs = Preprocessing.from_dict(doc["preprocessing"])
-    if theirs != Preprocessing(input_size=config.input_size):
+    if theirs != config.preprocessing():
         h, w = theirs.input_size
         raise ConfigError(
             f"{init}: its frame CNN reads {h}×{w} px frames (preprocessing {theirs.to_dict()}); a run at "
-            f"{config.input_size[0]}×{config.input_size[1]} px with the default preprocessing cannot start "
-            f"from it (choose --input-size {h})"
+            f"{config.input_size[0]}×{config.input_size[1]} px with preprocessing "
+            f"{config.preprocessing().to_dict()} cannot start from it (choose --input-size {h} and its "
+            "preprocessing)"
         )
     return doc
 

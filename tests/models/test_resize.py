@@ -54,10 +54,15 @@ def test_numpy_preprocessing_equals_torch(
 def test_a_mixed_shape_batch_and_one_channel() -> None:
     images = _frames("uint8", 600, 800, 2, seed=1) + _frames("rgb", 90, 120, 1, seed=2)
     images = [images[0], images[2], images[1], *_frames("uint16", 40, 30, 1, seed=3)]
-    for prep in (Preprocessing(input_size=(64, 64)), Preprocessing(input_size=(48, 40), channels=1)):
+    for prep in (
+        Preprocessing(input_size=(64, 64)),
+        Preprocessing(input_size=(48, 40), channels=1),
+        Preprocessing(input_size=(40, 48), standardise=True),
+    ):
         got, expected = prep.batch_array(images), _torch_batch(prep, images)
         assert got.shape == (4, prep.channels, *prep.input_size)
-        np.testing.assert_allclose(got, expected, rtol=0, atol=1e-5)
+        # standardised values run to several units; float32 sums of the mean and std differ in the 5th digit
+        np.testing.assert_allclose(got, expected, rtol=0, atol=5e-5 if prep.standardise else 1e-5)
 
 
 def test_weights_by_hand() -> None:
@@ -84,3 +89,26 @@ def test_resize_applies_both_axes() -> None:
     out = resize_bilinear(x, (20, 70), antialias=True)
     rows, cols = resize_weights(37, 20, True), resize_weights(53, 70, True)
     np.testing.assert_allclose(out, rows @ x @ cols.T, rtol=0, atol=1e-6)  # the blocks give the full product
+
+
+def test_standardised_frames_do_not_depend_on_gain_or_dynamic_range() -> None:
+    rng = np.random.default_rng(5)
+    frame = rng.random((96, 128)).astype(np.float32) * 0.5
+    darker = 0.4 * frame + 0.1  # another gain and dynamic range: an affine map of the display level
+    prep = Preprocessing(input_size=(48, 48), standardise=True)
+    a, b = prep.batch_array([frame, darker])
+    np.testing.assert_allclose(a, b, atol=2e-4)
+    np.testing.assert_allclose(a.mean(axis=(1, 2)), 0.0, atol=1e-5)
+    np.testing.assert_allclose(a.std(axis=(1, 2)), 1.0, atol=1e-4)
+    imagenet = Preprocessing(input_size=(48, 48)).batch_array([frame, darker])
+    assert np.abs(imagenet[0] - imagenet[1]).max() > 0.5  # what the ImageNet statistics leave in
+    blank = prep.batch_array([np.full((20, 20), 0.3, dtype=np.float32)])
+    assert np.abs(blank).max() < 1e-3  # a constant frame stays flat, not amplified rounding noise
+
+
+def test_checkpoints_from_before_standardisation_read_as_not_standardised() -> None:
+    doc = Preprocessing(input_size=(48, 48)).to_dict()
+    assert doc["standardise"] is False
+    del doc["standardise"]
+    assert Preprocessing.from_dict(doc) == Preprocessing(input_size=(48, 48))
+    assert Preprocessing.from_dict(doc | {"standardise": True}).standardise

@@ -17,6 +17,7 @@ from ...fusion.sequence import Sequence1D, make_sequence
 from ...io import open_session
 from ...models.frame_region import session_frame_region
 from ...progress import StageProgress
+from ..augment import FrameAugmentation
 from ..bundle import stage_progress
 from ..cnn import CNNTrainConfig, evaluate_checkpoint, train_model
 from ..data import FrameSet, balanced, frame_classes, resize_frames
@@ -61,7 +62,8 @@ def pooled_frames(recs: Sequence[PseudoLabelled], cnn: CNNTrainConfig, config: A
 
 def fine_tune_config(source: ModelBundle, config: AdaptConfig) -> CNNTrainConfig:
     """The fine-tuning recipe of the source bundle's frame CNN: its architecture and input size, every
-    layer trained (`mode='random'` builds it; the weights then come from the bundle)."""
+    layer trained (`mode='random'` builds it; the weights then come from the bundle), its preprocessing, and
+    augmentation where it was trained with it."""
     assert source.frame_model is not None
     from ...models.checkpoint import read_sidecar
 
@@ -79,6 +81,8 @@ def fine_tune_config(source: ModelBundle, config: AdaptConfig) -> CNNTrainConfig
         max_frames_per_class=config.max_frames_per_class,
         seed=config.seed,
         threads=config.threads,
+        augment=FrameAugmentation() if side.get("training", {}).get("config", {}).get("augment") else None,
+        standardise=bool(side["preprocessing"].get("standardise", False)),
     )
 
 
