@@ -184,6 +184,8 @@ QUICK_CNN = {
     "seed": 0,
     "threads": None,
     "imagenet": None,
+    "augment": None,
+    "standardise": False,
 }
 """`CNNTrainConfig.preset("quick", mode="random").to_dict()`."""
 STEADY_LISTED = {
@@ -454,6 +456,7 @@ def _records() -> list[tuple[str, Any, dict[str, Any]]]:
                 "mean": [0.485, 0.456, 0.406],
                 "std": [0.229, 0.224, 0.225],
                 "channels": 1,
+                "standardise": False,
             },
         ),
         (
@@ -732,9 +735,19 @@ def _records() -> list[tuple[str, Any, dict[str, Any]]]:
                 "cnn": QUICK_CNN
                 | {
                     "architecture": "small_resnet",
-                    "epochs": 4,
+                    "epochs": 12,
+                    "lr_step_epochs": 6,
                     "input_size": (48, 48),
                     "max_frames_per_class": 300,
+                    "augment": {
+                        "zoom": [0.85, 1.15],
+                        "shift": 0.1,
+                        "mirror_probability": 0.5,
+                        "gamma": [0.7, 1.4],
+                        "contrast": [0.7, 1.3],
+                        "gain": [-0.15, 0.15],
+                        "noise_std": 0.04,
+                    },
                 },
                 "fusion_epochs": 40,
                 "fusion_dropout": 0.5,

@@ -41,6 +41,7 @@ from ..models.loading import load_frame_model
 from ..notice import SIMULATED, SIMULATOR
 from ..progress import StageProgress
 from ..signals.settings import SignalSettings
+from .augment import FrameAugmentation
 from .cnn import CNNTrainConfig, evaluate_checkpoint, train_model
 from .data import balanced, load_frames
 from .designs import DROPOUT_CHECKPOINT, choose_folder_design
@@ -78,13 +79,18 @@ class DefaultModelsConfig(Config):
             "quick",
             architecture="small_resnet",
             mode="random",
-            epochs=4,
+            epochs=12,
+            lr_step_epochs=6,
             max_frames_per_class=300,
             input_size=(48, 48),
+            augment=FrameAugmentation(),
         )
     )
     """The compact `small_resnet` at 48×48 px (1.2 MB in float32), the candidate with the best validation
-    accuracy in `examples/compact_cnn_study.py --subjects 12` (examples/results/compact_cnn_simulated.md)."""
+    accuracy in `examples/compact_cnn_study.py --subjects 12` (examples/results/compact_cnn_simulated.md),
+    trained on augmented frames for 12 epochs: chosen over 4 epochs without augmentation, with per-frame
+    standardisation, and 4 or 8 epochs on new subjects of the training families
+    (examples/results/cnn_augmentation_simulated.md)."""
     fusion_epochs: int = 40
     fusion_dropout: float = 0.5
     """Share of training sequences per epoch that the `early-dropout` fusion network sees with one input

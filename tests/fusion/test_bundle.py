@@ -259,7 +259,7 @@ def test_a_bundle_json_against_its_schema_is_a_document_error_naming_it(tmp_path
         load_bundle(root)
 
 
-SHIPPED_SHA256 = "3ba8539d0918176f1a59b369b688b0dcee6b634a1c86f91e0c0db0734290c292"
+SHIPPED_SHA256 = "a5c656d7f1189c670e0e829092e767ae5b2930b6f8cab15b47928a75a4e32617"
 """The shipped bundle's fingerprint, as the results files in examples/results/ name it."""
 
 
