@@ -13,8 +13,10 @@ streaming localiser replayed on held-out SIMULATED sessions of every randomisati
    candidate (`margin_mm`, `min_confidence`, `confirm_updates`, `max_run_ratio`) is run over those runs
    again. Chosen: among the candidates that name nothing before the probe passed its labelled end, with
    ≥ 95 % of committed levels correct and a median latency ≤ 10 mm, the one committing the most correct
-   levels (then the lowest latency); when none meets all three, the most precise of those naming nothing
-   early (then the most correct): a wrong level is what the robot must not act on.
+   levels (then the lowest latency); when none meets all three, of those naming nothing early the one
+   whose precision is surest (the highest lower end of its 95 % Clopper-Pearson interval, then the most
+   correct): a wrong level is what the robot must not act on, and a precision measured on a dozen commits
+   vouches for little.
 2. **Test.** Cohorts of `--subjects` subjects per family with cohort seed `--seed` (neither the bundle's
    training seed 0 nor the validation seed) are replayed with the chosen settings. Reported per family:
    committed levels and the share correct at the end (IoU > 0.5 with the label of that name), levels named
@@ -48,6 +50,7 @@ from typing import Any
 from spinefuse.errors import SpinefuseError
 from spinefuse.fusion.streaming import CommitRule, Run, StreamingConfig
 from spinefuse.replay import ReplayOptions, ReplayResult, replay_session
+from spinefuse.signals.nulls import binomial_interval
 from spinefuse.studies.provenance import Provenance
 
 REAL_CSV = (
@@ -205,11 +208,16 @@ def choose(
     def meets(r: dict[str, Any]) -> bool:
         return r["before_end"] == 0 and r["precision"] >= 0.95 and r["median_latency_mm"] <= 10.0
 
+    def sure_precision(r: dict[str, Any]) -> float:
+        """The precision the validation commits vouch for: the lower end of its 95 % Clopper-Pearson
+        interval (12 of 12 vouches for less than 127 of 136)."""
+        return binomial_interval(r["correct"], r["committed"])[0]
+
     met = [r for r in table if meets(r)]
     if met:
         best = max(met, key=lambda r: (r["correct"], -r["median_latency_mm"]))
     else:
-        best = max(table, key=lambda r: (r["before_end"] == 0, r["precision"], r["correct"]))
+        best = max(table, key=lambda r: (r["before_end"] == 0, sure_precision(r), r["correct"]))
     return best["config"], table, bool(met)
 
 

@@ -69,7 +69,7 @@ MODALITIES: tuple[Method, Method] = ("force", "us")
 class StreamingConfig(Config):
     """Settings of the streaming localiser (module docstring); lengths along the scan [mm]."""
 
-    margin_mm: float = 5.0
+    margin_mm: float = 3.0
     """A level is committed only when its decoded end lies at least this far behind the probe."""
     min_confidence: float = 0.8
     """Calibrated confidence [0, 1] a level needs to be committed (≥ the localiser's abstain threshold)."""

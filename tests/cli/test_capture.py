@@ -58,20 +58,15 @@ def test_capture_target_stops_over_the_level_found_online(tmp_path: Path) -> Non
 
     out = tmp_path / "t.mcap"
     args = ["--backend", "sim", "--seed", "1", "--frame-size", "128x96", "--out", str(out)]
-    result = runner.invoke(app, ["capture", *args, "--target", "l2", "--models", str(SHIPPED_BUNDLE)])
+    result = runner.invoke(app, ["capture", *args, "--target", "l4", "--models", str(SHIPPED_BUNDLE)])
     assert result.exit_code == 0, result.output
     text = " ".join(result.stdout.split())
-    assert "L2 committed online by Fusion" in text and "SIMULATED truth" in text
+    assert "L4 committed online by Fusion" in text and "SIMULATED truth" in text
     error = float(text.split(" mm from its labelled centre")[0].rsplit("(", 1)[1])
     assert abs(error) < 5.0
-    assert sorted(p.name for p in tmp_path.iterdir()) == ["t-report", "t-sweep-L2.mcap", "t.mcap"]
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["t-report", "t-sweep-L4.mcap", "t.mcap"]
     online = open_session(out).metadata["extra"]["online"]
-    assert online["outcome"] == "found" and [c["level"] for c in online["committed"]] == [
-        "L5",
-        "L4",
-        "L3",
-        "L2",
-    ]
+    assert online["outcome"] == "found" and [c["level"] for c in online["committed"]] == ["L5", "L4"]
 
 
 def test_capture_target_the_scan_does_not_reach_is_one_error_line(tmp_path: Path) -> None:
