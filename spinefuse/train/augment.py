@@ -19,7 +19,8 @@ range); they were set before any study ran and are not fitted to one.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from collections.abc import Mapping
+from dataclasses import dataclass, fields
 from typing import Any, ClassVar
 
 from ..config import Config
@@ -44,6 +45,15 @@ class FrameAugmentation(Config):
     """Offset of the display level (intensities in [0, 1])."""
     noise_std: float = 0.04
     """Largest standard deviation of the additive noise (intensities in [0, 1])."""
+
+    @classmethod
+    def from_dict(cls, doc: Mapping[str, Any]) -> FrameAugmentation:
+        """The augmentation a checkpoint's training record holds (`to_dict`: ranges as lists)."""
+        known = {f.name for f in fields(cls)}
+        values: dict[str, Any] = {
+            k: tuple(v) if isinstance(v, list) else v for k, v in doc.items() if k in known
+        }
+        return cls(**values)
 
     def __post_init__(self) -> None:
         for name in ("zoom", "gamma", "contrast", "gain"):

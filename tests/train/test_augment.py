@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import json
+
 import pytest
 import torch
 
@@ -64,3 +66,11 @@ def test_backwards_or_impossible_ranges_are_refused() -> None:
         FrameAugmentation(mirror_probability=1.5)
     with pytest.raises(ConfigError, match="positive"):
         FrameAugmentation(zoom=(0.0, 1.0))
+
+
+def test_the_record_in_a_checkpoint_gives_back_the_same_ranges() -> None:
+    custom = FrameAugmentation(zoom=(0.9, 1.3), shift=0.05, gain=(-0.2, 0.1), noise_std=0.0)
+    doc = json.loads(json.dumps(custom.to_dict()))  # as a sidecar holds it: lists, not tuples
+    assert doc["zoom"] == [0.9, 1.3]
+    assert FrameAugmentation.from_dict(doc) == custom
+    assert FrameAugmentation.from_dict({**doc, "from_a_later_version": 1}) == custom

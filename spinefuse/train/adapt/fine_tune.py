@@ -70,6 +70,7 @@ def fine_tune_config(source: ModelBundle, config: AdaptConfig) -> CNNTrainConfig
     assert source.info.frame_cnn is not None
     side = read_sidecar(source.root / source.info.frame_cnn)
     size = side["preprocessing"]["input_size"]
+    recorded = side.get("training", {}).get("config", {}).get("augment")
     return CNNTrainConfig(
         architecture=str(side["architecture"]),
         mode="random",
@@ -81,7 +82,7 @@ def fine_tune_config(source: ModelBundle, config: AdaptConfig) -> CNNTrainConfig
         max_frames_per_class=config.max_frames_per_class,
         seed=config.seed,
         threads=config.threads,
-        augment=FrameAugmentation() if side.get("training", {}).get("config", {}).get("augment") else None,
+        augment=FrameAugmentation.from_dict(recorded) if recorded else None,
         standardise=bool(side["preprocessing"].get("standardise", False)),
     )
 
