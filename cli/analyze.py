@@ -81,6 +81,9 @@ def analyze(
 ) -> None:
     """Locate L5…L1 by force only, ultrasound only and fusion; score them when labelled; write reports."""
     entered = time.perf_counter()
+    from spinefuse.report.figure_process import FigureProcess
+
+    figure = FigureProcess()  # first: the helper imports matplotlib while this process works
     from rich.table import Table
 
     from spinefuse.analyze import AnalyzeOptions, analyze_session, default_report_dir
@@ -90,14 +93,14 @@ def analyze(
     from spinefuse.fusion.localiser import LocaliseConfig
     from spinefuse.models.backends import PRECISIONS
     from spinefuse.models.scoring_config import ScoringConfig
-    from spinefuse.report import FIGURE_MODULES, report_dict, terminal_table, write_report
+    from spinefuse.report import report_dict, terminal_table, write_report
     from spinefuse.signals.convention import check_choice
     from spinefuse.signals.quality import SignalCheckConfig
 
     from . import STARTED
 
     imported = time.perf_counter()
-    with user_errors():
+    with user_errors(), figure:
         chosen_precision = check_option("--precision", precision, PRECISIONS)
         design = None if fusion_design is None else check_option("--fusion-design", fusion_design, DESIGNS)
         options = reading.open_options()
@@ -129,7 +132,6 @@ def analyze(
                     task, description=stage, completed=done, total=total
                 ),
                 fmt=fmt,
-                background_imports=FIGURE_MODULES,  # matplotlib's import overlaps the frame scoring
                 session=session,
             )
         before = {
@@ -142,7 +144,7 @@ def analyze(
         stages = dict(analysis.timings_s)
         analysis.timings_s.clear()
         analysis.timings_s.update(before | stages)  # in the order they ran
-        files = write_report(analysis, target, timed=True)
+        files = write_report(analysis, target, timed=True, figure=figure.png)
         annotated = None
         if annotate is not None and session is not None:
             from spinefuse.report.annotate import write_annotated_mcap

@@ -9,6 +9,7 @@ report is refused (`ConfigError`) rather than replaced.
 from __future__ import annotations
 
 import time
+from collections.abc import Callable
 from pathlib import Path
 from typing import TYPE_CHECKING, NamedTuple
 
@@ -37,15 +38,18 @@ FILE_NAMES = ReportFiles(
 )
 
 
-def render_report(analysis: Analysis, *, timed: bool = False) -> tuple[bytes, bytes, bytes, bytes, bytes]:
-    """The five files' contents, in `ReportFiles` order.
+def render_report(
+    analysis: Analysis, *, timed: bool = False, figure: Callable[[Analysis], bytes] = figure_png
+) -> tuple[bytes, bytes, bytes, bytes, bytes]:
+    """The five files' contents, in `ReportFiles` order; levels.png from `figure` (e.g.
+    `figure_process.FigureProcess.png`).
 
     `timed`: first record in `analysis.timings_s` what rendering takes [s]: `report.figure` (levels.png)
     and `report` (the figure, levels.csv, report.md and report.html); the two small text files that show
     the timings are rendered again (~2 ms each) and report.json (~10–40 ms, not counted) last, so that
     every file shows the analysis' timings. Without it the files depend on the analysis only."""
     start = time.perf_counter()
-    png = figure_png(analysis)
+    png = figure(analysis)
     if timed:
         analysis.timings_s["report.figure"] = time.perf_counter() - start
         report_markdown(analysis, figure_name=FILE_NAMES.png.name)
@@ -58,11 +62,18 @@ def render_report(analysis: Analysis, *, timed: bool = False) -> tuple[bytes, by
     return (report_json(analysis).encode(), csv, png, md, html)
 
 
-def write_report(analysis: Analysis, out_dir: str | Path, *, timed: bool = False) -> ReportFiles:
+def write_report(
+    analysis: Analysis,
+    out_dir: str | Path,
+    *,
+    timed: bool = False,
+    figure: Callable[[Analysis], bytes] = figure_png,
+) -> ReportFiles:
     """Write the report of `analysis` into `out_dir` (created if missing), whole or not at all; returns the
     files' paths. A folder holding anything but a report's files is refused (`ConfigError`). `timed`:
-    the report's own rendering time enters `analysis.timings_s` and the files (`render_report`)."""
-    contents = render_report(analysis, timed=timed)
+    the report's own rendering time enters `analysis.timings_s` and the files (`render_report`); `figure`
+    draws levels.png."""
+    contents = render_report(analysis, timed=timed, figure=figure)
     out_dir = Path(out_dir)
     write_folder(out_dir, dict(zip((p.name for p in FILE_NAMES), contents, strict=True)))
     return ReportFiles(*(out_dir / name for name in FILE_NAMES))
