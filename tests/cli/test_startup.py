@@ -88,7 +88,8 @@ def test_help_of_every_command_imports_no_heavy_package() -> None:
 
 
 def test_scoring_does_import_them(labelled_session: Path, tiny_bundle: Path, tmp_path: Path) -> None:
-    """The check above can fail: `analyze` without an export of the frame CNN imports torch (to make one)."""
+    """The check above can fail: `analyze` without an export of the frame CNN imports torch (to make one).
+    matplotlib is imported by the figure helper (`report.figure_process`), not by the analysing process."""
     loaded = _modules_after(
         "analyze",
         str(labelled_session),
@@ -99,8 +100,9 @@ def test_scoring_does_import_them(labelled_session: Path, tiny_bundle: Path, tmp
         "--no-reliance",
         export_cache=tmp_path / "empty-cache",
     )
-    assert {"torch", "matplotlib"} <= loaded
+    assert "torch" in loaded and "matplotlib" not in loaded
     assert (tmp_path / "r" / "report.html").is_file()
+    assert (tmp_path / "r" / "levels.png").read_bytes().startswith(b"\x89PNG")
     assert any((tmp_path / "empty-cache").glob("*/model.onnx"))  # ... and left the export for next time
 
 
