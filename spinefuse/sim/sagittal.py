@@ -28,7 +28,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from spinefuse.sim.anatomy import Subject, cross_section
+from spinefuse.sim.anatomy import Subject, Vertebra, cross_section
 from spinefuse.sim.bmode_config import BModeConfig
 from spinefuse.sim.bmode_core import F32, U8, BModeCore, EchoSurface
 
@@ -53,17 +53,11 @@ def sagittal_config() -> BModeConfig:
 
 
 @dataclass(frozen=True)
-class SagittalVertebra:
-    """One vertebra in a sagittal view: positions along the spine [mm], depths below the skin [mm], the
-    lateral offset of its facet joints from the midline [mm]."""
+class SagittalVertebra(Vertebra):
+    """One vertebra in a sagittal view: `Vertebra`'s positions along the spine [mm] and lateral facet
+    offset [mm], its depths below the skin under the (compressing) probe [mm], and the depth of its facet
+    joints [mm]."""
 
-    level: str
-    centre_mm: float
-    extent_mm: float
-    tip_depth_mm: float
-    tip_width_mm: float
-    lamina_depth_mm: float
-    facet_offset_mm: float
     facet_depth_mm: float
 
 
