@@ -104,6 +104,7 @@ def _init_frame_cnn(init: Path) -> tuple[str, int, bool]:
     from spinefuse.errors import ConfigError
     from spinefuse.fusion.bundle import read_bundle_document
     from spinefuse.models.checkpoint import read_sidecar
+    from spinefuse.models.frames import Preprocessing
 
     doc = read_bundle_document(init)
     if doc.frame_cnn is None:
@@ -114,4 +115,4 @@ def _init_frame_cnn(init: Path) -> tuple[str, int, bool]:
         raise ConfigError(
             f"{init}: its frame CNN reads {height}×{width} px frames; train bundle trains square ones"
         )
-    return str(side["architecture"]), height, bool(side["preprocessing"].get("standardise", False))
+    return str(side["architecture"]), height, Preprocessing.from_dict(side["preprocessing"]).standardise

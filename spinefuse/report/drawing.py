@@ -183,8 +183,23 @@ def data_png(data: dict[str, Any], dpi: int = PNG_DPI) -> bytes:
     return buf.getvalue()
 
 
+def _plain(value: Any) -> Any:
+    """numpy scalars and arrays elsewhere in the data as JSON values."""
+    import numpy as np
+
+    if isinstance(value, np.ndarray | np.generic):
+        return value.tolist()
+    raise TypeError(f"cannot send {type(value).__name__} to the figure helper")
+
+
+def encode_request(data: dict[str, Any], dpi: int) -> bytes:
+    """`figure_data`'s output and the dpi as a request to the helper (`decode_request` reads it)."""
+    doc = {k: (v.tolist() if k in ARRAYS and v is not None else v) for k, v in data.items()}
+    return json.dumps({"dpi": dpi, "data": doc}, default=_plain).encode()
+
+
 def decode_request(raw: bytes) -> tuple[dict[str, Any], int]:
-    """The figure data and dpi of a request to the helper (`figure_process.encode_request`)."""
+    """The figure data and dpi of a request to the helper (`encode_request`)."""
     import numpy as np
 
     doc = json.loads(raw)

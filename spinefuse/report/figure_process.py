@@ -4,8 +4,8 @@ In a fresh `spinefuse analyze` of a short recording, matplotlib's import and the
 of a 1.7-s process (benchmarks/README.md): the import is Python holding the GIL, so in a background thread
 it slowed the localisers beside it and the figure still waited for it. `FigureProcess` starts
 `python -m spinefuse.report.drawing` before the analysis: the helper imports matplotlib on the other core,
-then reads `figure_data`'s output on its stdin and answers with the PNG on its stdout, drawn by the same
-code (`drawing.data_png`), so the bytes are those drawn here.
+then reads `figure_data`'s output on its stdin (`drawing.encode_request`) and answers with the PNG on its
+stdout, drawn by the same code (`drawing.data_png`), so the bytes are those drawn here.
 
 Whatever goes wrong with the helper (it cannot start, dies, answers with something else, takes longer
 than `timeout_s`), the figure is drawn in this process instead: the report is the same, only slower.
@@ -13,36 +13,20 @@ than `timeout_s`), the figure is drawn in this process instead: the report is th
 
 from __future__ import annotations
 
-import json
 import os
 import subprocess
 import sys
 from collections.abc import Sequence
 from types import TracebackType
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING
 
 from ..log import logger
-from .drawing import ARRAYS, PNG_DPI
+from .drawing import PNG_DPI, encode_request
 
 if TYPE_CHECKING:
     from ..results import Analysis
 
 PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
-
-
-def _plain(value: Any) -> Any:
-    """numpy scalars and arrays elsewhere in the data as JSON values."""
-    import numpy as np
-
-    if isinstance(value, np.ndarray | np.generic):
-        return value.tolist()
-    raise TypeError(f"cannot send {type(value).__name__} to the figure helper")
-
-
-def encode_request(data: dict[str, Any], dpi: int) -> bytes:
-    """`figure_data`'s output and the dpi as the helper reads them (`drawing.decode_request`)."""
-    doc = {k: (v.tolist() if k in ARRAYS and v is not None else v) for k, v in data.items()}
-    return json.dumps({"dpi": dpi, "data": doc}, default=_plain).encode()
 
 
 class FigureProcess:

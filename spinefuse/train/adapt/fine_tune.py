@@ -16,6 +16,7 @@ from ...fusion.bundle import ModelBundle
 from ...fusion.sequence import Sequence1D, make_sequence
 from ...io import open_session
 from ...models.frame_region import session_frame_region
+from ...models.frames import Preprocessing
 from ...progress import StageProgress
 from ..augment import FrameAugmentation
 from ..bundle import stage_progress
@@ -83,7 +84,7 @@ def fine_tune_config(source: ModelBundle, config: AdaptConfig) -> CNNTrainConfig
         seed=config.seed,
         threads=config.threads,
         augment=FrameAugmentation.from_dict(recorded) if recorded else None,
-        standardise=bool(side["preprocessing"].get("standardise", False)),
+        standardise=Preprocessing.from_dict(side["preprocessing"]).standardise,
     )
 
 
