@@ -6,8 +6,9 @@ refuses an unknown name with `ConfigError` (through `checks.check_option`).
 
 One serialisation serves every config and record: `record_dict`. A dataclass gets it as ``to_dict()`` by
 inheriting `Config`, and declares on the class where its record differs from its fields (``DICT_OMIT``,
-``DICT_RENAME``, ``DICT_EXTRA``, ``DICT_LISTS``); a named tuple is passed to `record_dict` (or `plain`)
-directly. A class keeps a ``to_dict`` of its own only where its record is shaped otherwise."""
+``DICT_OMIT_DEFAULT``, ``DICT_RENAME``, ``DICT_EXTRA``, ``DICT_LISTS``); a named tuple is passed to
+`record_dict` (or `plain`) directly. A class keeps a ``to_dict`` of its own only where its record is
+shaped otherwise."""
 
 from __future__ import annotations
 
@@ -54,9 +55,9 @@ def _listed(value: Any) -> Any:
 
 def record_dict(record: Any) -> dict[str, Any]:
     """A dataclass or named tuple as a dict: its fields in order (each through `plain`), less the class's
-    ``DICT_OMIT``, each under its ``DICT_RENAME`` key, then its ``DICT_EXTRA`` attributes (a method is
-    called); tuples as lists at every depth where ``DICT_LISTS``. Without these class variables: every
-    field by name."""
+    ``DICT_OMIT`` (and its ``DICT_OMIT_DEFAULT`` fields where they hold their default), each under its
+    ``DICT_RENAME`` key, then its ``DICT_EXTRA`` attributes (a method is called); tuples as lists at every
+    depth where ``DICT_LISTS``. Without these class variables: every field by name."""
     cls = type(record)
     if dataclasses.is_dataclass(record) and not isinstance(record, type):
         names = [f.name for f in dataclasses.fields(record)]
@@ -64,7 +65,10 @@ def record_dict(record: Any) -> dict[str, Any]:
         names = list(record._fields)
     else:
         raise TypeError(f"{cls.__name__} is neither a dataclass nor a named tuple")
-    omit: tuple[str, ...] = getattr(cls, "DICT_OMIT", ())
+    omit = set(getattr(cls, "DICT_OMIT", ()))
+    if defaults := getattr(cls, "DICT_OMIT_DEFAULT", ()):
+        declared = {f.name: f.default for f in dataclasses.fields(record)}
+        omit |= {n for n in defaults if getattr(record, n) == declared[n]}
     rename: Mapping[str, str] = getattr(cls, "DICT_RENAME", {})
     doc = {rename.get(n, n): plain(getattr(record, n)) for n in names if n not in omit}
     for name in getattr(cls, "DICT_EXTRA", ()):
@@ -79,6 +83,9 @@ class Config:
 
     DICT_OMIT: ClassVar[tuple[str, ...]] = ()
     """Fields left out of ``to_dict()``."""
+    DICT_OMIT_DEFAULT: ClassVar[tuple[str, ...]] = ()
+    """Fields (dataclasses only) written only where they differ from their default: a field added later
+    leaves the records, and the hashes of records, made before it as they were."""
     DICT_RENAME: ClassVar[Mapping[str, str]] = {}
     """Field name → the key it is written under (in the field's place)."""
     DICT_EXTRA: ClassVar[tuple[str, ...]] = ()

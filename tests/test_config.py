@@ -121,11 +121,13 @@ def _config_classes() -> list[type[Config]]:
 
 
 def _declared_keys(cls: type[Config]) -> list[str]:
-    """The keys ``to_dict()`` gives, in order, from the fields and the class's DICT_* variables."""
+    """The keys ``to_dict()`` gives a config built with its defaults, in order, from the fields and the
+    class's DICT_* variables."""
     assert dataclasses.is_dataclass(cls), cls
     names = [f.name for f in dataclasses.fields(cls)]
-    assert set(cls.DICT_OMIT) | set(cls.DICT_RENAME) <= set(names), cls
-    kept = [cls.DICT_RENAME.get(n, n) for n in names if n not in cls.DICT_OMIT]
+    omitted = set(cls.DICT_OMIT) | set(cls.DICT_OMIT_DEFAULT)  # the latter: configs built with defaults
+    assert omitted | set(cls.DICT_RENAME) <= set(names), cls
+    kept = [cls.DICT_RENAME.get(n, n) for n in names if n not in omitted]
     return kept + list(cls.DICT_EXTRA)
 
 
@@ -456,7 +458,6 @@ def _records() -> list[tuple[str, Any, dict[str, Any]]]:
                 "mean": [0.485, 0.456, 0.406],
                 "std": [0.229, 0.224, 0.225],
                 "channels": 1,
-                "standardise": False,
             },
         ),
         (

@@ -38,9 +38,12 @@ STANDARDISE_FLOOR = 1e-3
 
 @dataclass(frozen=True)
 class Preprocessing(Config):
-    """How frames become network input; stored in every checkpoint's sidecar (tuples as lists)."""
+    """How frames become network input; stored in every checkpoint's sidecar (tuples as lists), and part
+    of a bundle's fingerprint (`fusion.bundle.models_sha256`): `standardise` is written only when set, so
+    the bundles made before it keep theirs."""
 
     DICT_LISTS: ClassVar[bool] = True
+    DICT_OMIT_DEFAULT: ClassVar[tuple[str, ...]] = ("standardise",)
 
     input_size: tuple[int, int] = (224, 224)
     """(height, width) [px] the frames are resized to."""

@@ -259,7 +259,7 @@ def test_a_bundle_json_against_its_schema_is_a_document_error_naming_it(tmp_path
         load_bundle(root)
 
 
-SHIPPED_SHA256 = "a5c656d7f1189c670e0e829092e767ae5b2930b6f8cab15b47928a75a4e32617"
+SHIPPED_SHA256 = "c828f65214322fa0bea7a37f562d339865618f49d4746f6fc2093148b6067c81"
 """The shipped bundle's fingerprint, as the results files in examples/results/ name it."""
 
 

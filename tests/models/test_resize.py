@@ -107,8 +107,11 @@ def test_standardised_frames_do_not_depend_on_gain_or_dynamic_range() -> None:
 
 
 def test_checkpoints_from_before_standardisation_read_as_not_standardised() -> None:
+    """`standardise` is written only when set (`DICT_OMIT_DEFAULT`): a sidecar, and the fingerprint of a
+    bundle, made before it existed stay as they were."""
     doc = Preprocessing(input_size=(48, 48)).to_dict()
-    assert doc["standardise"] is False
-    del doc["standardise"]
+    assert "standardise" not in doc and doc["input_size"] == [48, 48]
     assert Preprocessing.from_dict(doc) == Preprocessing(input_size=(48, 48))
-    assert Preprocessing.from_dict(doc | {"standardise": True}).standardise
+    standardised = Preprocessing(input_size=(48, 48), standardise=True)
+    assert standardised.to_dict() == doc | {"standardise": True}
+    assert Preprocessing.from_dict(standardised.to_dict()) == standardised
