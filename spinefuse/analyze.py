@@ -11,7 +11,9 @@ localisers' calibrated posteriors); `LocaliseConfig.fusion_design` overrides it.
 Before a modality is used its signal is checked for a vertebral pattern (`signals.quality`): a method
 reading only a signal that fails abstains (no levels, the reason with the measured figures), fusion gives
 the other modality's own localiser's levels (`MethodResult.fallback`; likewise when the recording lacks
-one of the two streams), and abstains when both fail. The
+one of the two streams). When both fail, fusion still reads both if the two signals agree with each other
+(`signals.quality.check_agreement`: two weak patterns from different physics that line up;
+`MethodResult.on_agreement`), and abstains otherwise. The
 recording's vertebral period, scan speed, frame size and scan length are compared with the ranges the
 bundle was trained on (`fusion.ranges`); each figure outside gets a warning.
 """
@@ -46,8 +48,8 @@ from .progress import StageProgress
 from .results import Analysis, LevelResult, MethodResult
 from .signals.convention import ConventionChoice, check_choice
 from .signals.grid import position_along_mm
-from .signals.quality import SignalCheckConfig, SignalQuality, dominant_period
-from .signals.session import SessionSignals, check_signals, session_signals
+from .signals.quality import SignalAgreement, SignalCheckConfig, SignalQuality, dominant_period
+from .signals.session import SessionSignals, check_signals, session_signals, signals_agreement
 from .versions import software_versions
 
 FloatArray = npt.NDArray[np.float64]
@@ -136,6 +138,7 @@ def locate_levels(
     progress: StageProgress | None = None,
     config: LocaliseConfig | None = None,
     quality: dict[str, SignalQuality] | None = None,
+    agreement: SignalAgreement | None = None,
 ) -> dict[Method, MethodResult]:
     """Run every localiser of `bundle` that the signals allow; score against the session's labels.
 
@@ -143,10 +146,13 @@ def locate_levels(
     with one failed input degrades to its other input: it gives that modality's own localiser's levels
     (`MethodResult.fallback`; a network trained on both inputs is outside its training with one of them
     zeroed, and fell below the remaining modality there). Without that localiser in the bundle, the fusion
-    network runs with the failed input entering as a missing one."""
+    network runs with the failed input entering as a missing one. With both failed, fusion reads both when
+    `agreement` (acted on) says the two signals agree (`MethodResult.on_agreement`)."""
     where = _base_positions(session, signals)
     labelled = session.labels is not None and bool(session.labels.levels)
     failed = {m: q for m, q in (quality or {}).items() if not q.informative}
+    agreed = agreement is not None and agreement.acted_on and agreement.agrees and len(failed) == 2
+    hidden: dict[Method, Localisation] = {}  # single localisers that abstained, for a pooling fusion
     config = config or LocaliseConfig()
     design = bundle.design  # its fitted parameters serve every design asked for instead
     if config.fusion_design is not None and config.fusion_design != design.name:
@@ -168,13 +174,20 @@ def locate_levels(
         removed = frozenset(q.modality for q in weak)
         absent = frozenset(m for m in inputs if getattr(signals, m) is None)
         lost = removed | absent
-        if weak and len(lost) == len(inputs):  # every input failed the check or is missing
+        if weak and len(lost) == len(inputs) and not (variant == "fusion" and agreed):
+            # every input failed the check or is missing
             none_found = abstained_scores(session.labels, session_id) if session.labels and labelled else None
             missing = "".join(f"{signals.missing.get(m, f'no {m} signal')}; " for m in sorted(absent))
             methods[variant] = MethodResult(
                 variant, reason=missing + _abstention(weak), scores=none_found, abstained=True
             )
+            if agreed and design.pools and localiser is not None:
+                hidden_seq = signals_sequence(signals, variant, session_id, session.labels)
+                if not isinstance(hidden_seq, str):
+                    hidden[variant] = localise(localiser, hidden_seq, reliance=False, config=config)
             continue
+        if variant == "fusion" and agreed:
+            removed = frozenset()
         if variant == "fusion" and len(lost) == 1 and _single(lost) in bundle.localisers:
             methods["fusion"] = _fallback(methods[_single(lost)], next(iter(lost)), reliance, bool(absent))
             continue
@@ -183,7 +196,8 @@ def locate_levels(
             methods[variant] = MethodResult(variant, reason=seq)
             continue
         if variant == "fusion" and design.pools:
-            loc_or_reason = _pooled(design, methods, seq, bundle, reliance, config)
+            locs = hidden | {v: m.localisation for v, m in methods.items() if m.localisation is not None}
+            loc_or_reason = _pooled(design, locs, seq, bundle, reliance, config)
             if isinstance(loc_or_reason, str):
                 methods[variant] = MethodResult(variant, reason=loc_or_reason)
                 continue
@@ -210,6 +224,7 @@ def locate_levels(
             raw_scores,
             inputs_removed=tuple(sorted(removed)),
             design=design.name if variant == "fusion" else None,
+            on_agreement=variant == "fusion" and agreed,
         )
     return {v: methods[v] for v in TRUSTED_FIRST if v in methods}
 
@@ -225,17 +240,15 @@ def _localiser_of(bundle: ModelBundle, variant: Method, design: FusionDesign) ->
 
 def _pooled(
     design: FusionDesign,
-    methods: dict[Method, MethodResult],
+    locs: dict[Method, Localisation],
     seq: Sequence1D,
     bundle: ModelBundle,
     reliance: bool,
     config: LocaliseConfig,
 ) -> Localisation | str:
-    """Fusion by a pooling design from the force and US localisations (or why it cannot run). Removing
-    one input leaves the other's posterior: that is the reliance measured."""
-    single = {v: methods.get(v) for v in ("force", "us")}
-    locs = {v: m.localisation for v, m in single.items() if m is not None and m.localisation is not None}
-    if len(locs) < 2:
+    """Fusion by a pooling design from the force and US localisations `locs` (or why it cannot run).
+    Removing one input leaves the other's posterior: that is the reliance measured."""
+    if "force" not in locs or "us" not in locs:
         missing = [v for v in ("force", "us") if v not in locs]
         return f"{design.name} fusion pools the force and US posteriors; {' and '.join(missing)} did not run"
     p_force, p_us = locs["force"].probabilities, locs["us"].probabilities
@@ -286,7 +299,9 @@ def _fallback(
     )
 
 
-def _check_warnings(quality: dict[str, SignalQuality], enabled: bool) -> list[str]:
+def _check_warnings(
+    quality: dict[str, SignalQuality], enabled: bool, agreement: SignalAgreement | None = None
+) -> list[str]:
     out = []
     for modality, q in quality.items():
         if q.informative:
@@ -301,6 +316,13 @@ def _check_warnings(quality: dict[str, SignalQuality], enabled: bool) -> list[st
         else:
             consequence = f"{MODALITY_NAMES[modality]}-only abstains"
         out.append(f"not informative here: {q.reason}; {consequence}")
+    if enabled and agreement is not None and len(out) == 2 and agreement.acted_on:
+        if agreement.agrees:
+            out.append(
+                f"fusion reads both signals: neither passes alone, but they agree ({agreement.figures()})"
+            )
+        else:
+            out.append(f"fusion abstains: {agreement.reason}")
     return out
 
 
@@ -381,6 +403,8 @@ def analyze_session(
     session_id = str(session.metadata.get("session_id") or path.stem)
     start = time.perf_counter()
     quality = check_signals(signals, options.signal_check)
+    agreement = signals_agreement(signals, options.signal_check)
+    acting = options.signal_check.enabled
     methods = locate_levels(
         session,
         signals,
@@ -389,7 +413,8 @@ def analyze_session(
         reliance=options.reliance,
         progress=progress,
         config=options.levels,
-        quality=quality if options.signal_check.enabled else None,
+        quality=quality if acting else None,
+        agreement=agreement if acting else None,
     )
     timings["localise"] = time.perf_counter() - start
     compared = {
@@ -400,7 +425,8 @@ def analyze_session(
             session_id,
             reliance=False,
             config=replace(options.levels, fusion_design=name),
-            quality=quality if options.signal_check.enabled else None,
+            quality=quality if acting else None,
+            agreement=agreement if acting else None,
         )["fusion"]
         for name in designs
     }
@@ -410,7 +436,7 @@ def analyze_session(
     warnings = [
         *(signals.force.warnings if signals.force else []),
         *(signals.us.warnings if signals.us else []),
-        *_check_warnings(quality, options.signal_check.enabled),
+        *_check_warnings(quality, acting, agreement),
     ]
     period = dominant_period(quality)
     scan = scan_figures(session, signals, *(period if period else (None, "")))
@@ -435,6 +461,7 @@ def analyze_session(
         created=datetime.now(UTC).isoformat(timespec="seconds"),
         warnings=tuple(warnings),
         signal_quality=quality,
+        signal_agreement=agreement,
         scan=scan,
         trained_ranges=bundle.trained_ranges,
         designs=compared,

@@ -47,7 +47,7 @@ from .models.frame_region import FrameRegion, session_frame_region
 from .models.scoring import FrameScores, IncrementalScorer
 from .progress import CountProgress
 from .results import MethodResult, by_trust
-from .signals.session import check_signals, session_signals
+from .signals.session import check_signals, session_signals, signals_agreement
 
 FloatArray = npt.NDArray[np.float64]
 FINAL_TOLERANCE_MM = 1.0
@@ -400,8 +400,16 @@ def replay_session(
     )
     check = options.analyze.signal_check  # the whole stream is checked as `analyze` checks it
     quality = check_signals(signals, check) if check.enabled else None
+    agreement = signals_agreement(signals, check) if check.enabled else None
     final = locate_levels(
-        session, signals, bundle, session_id, reliance=False, config=options.analyze.levels, quality=quality
+        session,
+        signals,
+        bundle,
+        session_id,
+        reliance=False,
+        config=options.analyze.levels,
+        quality=quality,
+        agreement=agreement,
     )
     busy += clock() - start
     wall = clock() - wall_start

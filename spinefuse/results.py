@@ -19,7 +19,7 @@ from .fusion.localiser import Localisation
 from .fusion.ranges import ScanFigures, TrainedRanges
 from .io import Labels
 from .levels.scheme import METHOD_NAMES, TRUSTED_FIRST, Method
-from .signals.quality import SignalQuality
+from .signals.quality import SignalAgreement, SignalQuality
 from .signals.session import SessionSignals
 
 FloatArray = npt.NDArray[np.float64]
@@ -71,6 +71,9 @@ class MethodResult:
     design: DesignName | None = None
     """Fusion only: the design that combined the inputs (`fusion.designs`); None for the single
     modalities and when fusion gave a single modality's levels (`fallback`)."""
+    on_agreement: bool = False
+    """Fusion only: neither input passed the signal check alone, and fusion read both because they agree
+    (`Analysis.signal_agreement`)."""
 
     @property
     def found(self) -> tuple[LevelResult, ...]:
@@ -110,6 +113,9 @@ class Analysis:
     warnings: tuple[str, ...] = ()
     signal_quality: dict[str, SignalQuality] = field(default_factory=dict)
     """The vertebral-pattern check of each signal the session has ('force', 'us')."""
+    signal_agreement: SignalAgreement | None = None
+    """Whether the force and ultrasound signals share a pattern (None without both): what fusion reads when
+    neither passes alone."""
     scan: ScanFigures | None = None
     """The recording's period, speed, frame size and length, as compared with `trained_ranges`."""
     trained_ranges: TrainedRanges | None = None

@@ -370,3 +370,67 @@ def test_the_recording_is_hashed_beside_frame_scoring_and_its_error_reaches_the_
     with pytest.raises(RecordingError, match="disk error"):
         analyze_session(labelled_session, load_bundle(tiny_bundle))
     assert len(threads) == 1 and threads[0].startswith("spinefuse-hash")
+
+
+def test_fusion_reads_both_signals_when_neither_passes_alone_but_they_agree(
+    labelled_session: Path, tiny_bundle: Path
+) -> None:
+    bundle = load_bundle(tiny_bundle)
+    # no autocorrelation peak reaches 1; the tiny fixture's ultrasound has 0.59 of its power in the band
+    no_signal_alone = SignalCheckConfig(min_autocorrelation=1.0, min_band_fraction=0.5)
+    analysis = analyze_session(labelled_session, bundle, AnalyzeOptions(signal_check=no_signal_alone))
+    agreement = analysis.signal_agreement
+    assert agreement is not None and agreement.acted_on and agreement.agrees
+    assert agreement.statistic > no_signal_alone.min_agreement
+    force, us, fusion = (analysis.methods[m] for m in ("force", "us", "fusion"))
+    assert force.abstained and us.abstained and not force.ran and not us.ran
+    assert fusion.ran and fusion.on_agreement and fusion.fallback is None and fusion.inputs_removed == ()
+    # fusion then reads what it reads with the check off: both inputs, nothing removed
+    off = analyze_session(
+        labelled_session, bundle, AnalyzeOptions(signal_check=SignalCheckConfig.preset("off"))
+    )
+    assert fusion.localisation is not None and off.methods["fusion"].localisation is not None
+    assert np.array_equal(fusion.localisation.classes, off.methods["fusion"].localisation.classes)
+    assert fusion.scores == off.methods["fusion"].scores
+    assert any(
+        w.startswith("fusion reads both signals: neither passes alone, but they agree")
+        for w in analysis.warnings
+    )
+    doc = report_dict(analysis)
+    assert doc["methods"]["fusion"]["on_agreement"] is True
+    assert doc["signal_check"]["agreement"]["agrees"] is True
+    assert "Fusion reads both signals when neither passes alone but they agree." in report_markdown(analysis)
+    # with an agreement they cannot reach, fusion abstains with the others
+    unreachable = replace(no_signal_alone, min_agreement=1e6)
+    refused = analyze_session(labelled_session, bundle, AnalyzeOptions(signal_check=unreachable))
+    assert refused.methods["fusion"].abstained and not refused.methods["fusion"].ran
+    assert any(
+        w.startswith("fusion abstains: the force and ultrasound signals do not agree")
+        for w in refused.warnings
+    )
+
+
+def test_agreement_is_not_acted_on_for_filters_its_threshold_was_not_set_for(
+    labelled_session: Path, tiny_bundle: Path
+) -> None:
+    from spinefuse.signals.session import signals_agreement
+    from spinefuse.signals.settings import SignalSettings
+
+    session = open_session(labelled_session)
+    bundle = load_bundle(tiny_bundle)
+    spatial = session_signals(session, bundle.frame_model, SignalSettings.preset("spatial"))
+    authors = session_signals(session, bundle.frame_model, SignalSettings.preset("authors-code"))
+    found, other = signals_agreement(spatial), signals_agreement(authors)
+    assert found is not None and found.acted_on
+    assert other is not None and not other.acted_on
+    # without one of the two signals there is nothing to agree
+    assert signals_agreement(replace(spatial, us=None)) is None
+    methods = locate_levels(
+        session,
+        authors,
+        bundle,
+        "scan",
+        quality={m: check_signal([], 1.0, m) for m in ("force", "us")},  # type: ignore[misc]
+        agreement=other,
+    )
+    assert methods["fusion"].abstained

@@ -53,7 +53,7 @@ from ..levels.scheme import LEVELS, TRUSTED_FIRST, Method
 from ..log import logger
 from ..signals.grid import position_along_mm
 from ..signals.quality import SignalCheckConfig
-from ..signals.session import SessionSignals, check_signals
+from ..signals.session import SessionSignals, check_signals, signals_agreement
 from .bundle import ModelBundle
 from .calibration import softmax
 from .decode import Durations
@@ -385,8 +385,14 @@ class StreamingLocaliser:
         """The posterior of this update (None when no method can run) and a note on what was left out."""
         failed = self.failed_inputs(signals, final)
         note = "; ".join(failed.values())
+        agreement = signals_agreement(signals, self.signal_check) if len(failed) == 2 else None
+        agreed = agreement is not None and agreement.acted_on and agreement.agrees
+        if agreed:
+            note += "; fusion reads both: they agree"
         for variant in TRUSTED_FIRST:
-            found = self._posterior(variant, signals, probe_mm, final, failed)
+            found = self._posterior(
+                variant, signals, probe_mm, final, {} if agreed and variant == "fusion" else failed
+            )
             if found is not None:
                 return found, note
         return None, note or "no localiser could run yet"

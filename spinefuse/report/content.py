@@ -198,6 +198,21 @@ def _signal_check(analysis: Analysis) -> list[Block]:
                 tuple(rows),
             ),
         ]
+        agreement = analysis.signal_agreement
+        if agreement is not None:
+            verdict = "they agree" if agreement.agrees else "they do not agree"
+            use = (
+                "Fusion reads both signals when neither passes alone but they agree."
+                if agreement.acted_on
+                else "Not acted on: its threshold holds for the spatial filters only."
+            )
+            out.append(
+                Paragraph(
+                    f"Force against ultrasound: {agreement.figures()}, threshold |r|·√mm ≥ "
+                    f"{agreement.thresholds['agreement']:g} with each band fraction ≥ "
+                    f"{agreement.thresholds['band_fraction']:g}: {verdict}. {use}"
+                )
+            )
     scan, trained = analysis.scan, analysis.trained_ranges
     if scan is None:
         return out
@@ -276,6 +291,13 @@ def _predictions(analysis: Analysis) -> list[Block]:
             verdict = "Abstained (no levels reported)" if method.abstained else "Not run"
             out.append(Paragraph(f"{verdict}: {method.reason}"))
             continue
+        if method.on_agreement:
+            out.append(
+                Paragraph(
+                    "Neither input passes the signal check alone; fusion reads both because they agree "
+                    "(Signal check)."
+                )
+            )
         if method.inputs_removed:
             removed = " and ".join("ultrasound" if m == "us" else m for m in method.inputs_removed)
             if method.fallback:

@@ -145,6 +145,7 @@ def _method(method: MethodResult) -> dict[str, Any]:
         "inputs_removed": list(method.inputs_removed),
         "fallback": method.fallback,
         "design": method.design,
+        "on_agreement": method.on_agreement,
         "levels": [level.to_dict() for level in method.levels],
         "classes": None if loc is None else loc.classes,
         "raw_classes": None if loc is None else loc.raw_classes,
@@ -167,6 +168,7 @@ def _signal_check(analysis: Analysis) -> dict[str, Any]:
         "signal_check": {
             "config": analysis.options.get("signal_check"),
             "signals": {m: q.to_dict() for m, q in analysis.signal_quality.items()},
+            "agreement": None if analysis.signal_agreement is None else analysis.signal_agreement.to_dict(),
         },
         "scan_ranges": {
             "measured": None if analysis.scan is None else analysis.scan.to_dict(),

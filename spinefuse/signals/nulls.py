@@ -34,6 +34,12 @@ thing of a real signal and destroys another; what it can and cannot reject follo
   test friction; the null serves the measurement of what the fixed friction threshold means. No null
   made from the recording can reject a sensor offset, thermal drift or the back's mean slope either.
 
+**Agreement** (`quality.check_agreement`, a statistic of two signals): *independent pairs of filter-chain
+noise* (`agreement_null`): each signal white noise through its own chain (`spatial_chains`: the default
+filters), drawn independently. Rejects "neither signal carries anything the other does". It cannot reject
+a cause both share at vertebral wavelengths (an oscillating controller moving the probe), and a pattern in
+one signal with noise in the other is a null it also holds for (measured beside it, `pattern_records`).
+
 **Signal check** (statistics of one signal along the spine, both functions of its power spectrum alone,
 so no surrogate that keeps the spectrum can ever fail a signal that passes): the null must be noise with
 the spectrum of a signal *without* a vertebral pattern:
@@ -478,3 +484,48 @@ def detection_power(
     names = np.array([c for c, _ in records])
     per = {str(c): float(np.mean(ok[names == c])) for c in dict.fromkeys(names)}
     return (float(np.mean(ok)) if ok.size else float("nan")), per
+
+
+# ---------------------------------------------------------------------------- the agreement check's null
+
+
+def spatial_chains(step_mm: float = 1.0) -> tuple[Chain, Chain]:
+    """The force and ultrasound chains of the default `spatial` filters (cut-offs fixed in cycles/mm, so
+    one chain serves every scan speed), the force scaled as the robust normalisation scales it."""
+    from .settings import SignalSettings
+
+    settings = SignalSettings.preset("spatial", step_mm)
+    force, us = settings.force, settings.us
+    return (
+        Chain("force spatial", force.lowpass_cutoff, force.drift_cutoff, clip=True),
+        Chain("us spatial", us.lowpass_cutoff),
+    )
+
+
+def agreement_null(
+    count: int,
+    seed: Seed,
+    *,
+    lengths_mm: Sequence[float] = (150.0, 200.0, 250.0, 300.0),
+    chains: tuple[Chain, Chain] | None = None,
+    step_mm: float = 1.0,
+    band_mm: tuple[float, float] = (15.0, 60.0),
+) -> dict[str, tuple[FloatArray, npt.NDArray[np.bool_]]]:
+    """Per scan length ('<length> mm'): the agreement statistic |r|·√mm (`quality.check_agreement`) of
+    `count` independent pairs of noise through `chains` (force, ultrasound; default `spatial_chains`), and
+    whether each pair's two band fractions reach the default `min_band_fraction`."""
+    from .quality import SignalCheckConfig, check_agreement
+
+    config = SignalCheckConfig(band_mm=band_mm)
+    force_chain, us_chain = chains or spatial_chains(step_mm)
+    rng = generator(seed)
+    out: dict[str, tuple[FloatArray, npt.NDArray[np.bool_]]] = {}
+    for length in lengths_mm:
+        n = round(length / step_mm) + 1
+        forces = chain_noise(n, count, force_chain, rng, step_mm)
+        uss = chain_noise(n, count, us_chain, rng, step_mm)
+        checks = [check_agreement(f, u, step_mm, config) for f, u in zip(forces, uss, strict=True)]
+        stats = np.array([c.statistic for c in checks], dtype=np.float64)
+        banded = np.array([min(c.band_fractions.values()) >= config.min_band_fraction for c in checks])
+        out[f"{length:g} mm"] = (stats, banded)
+    return out

@@ -43,6 +43,19 @@ an RMS signal-to-noise ratio of 0 / 0.5 / 1 / 2 / 4: 0.06 / 0.08 / 0.35 / 0.77 /
 SNR 2 at 10-20 mm/s; low at 40 mm/s, where the chain's low-pass erases a 25-45 mm pattern). The contrast
 threshold is a least effect size, not a test: a contrast below 0.05 means the probability moves by less
 than 5 % of its scale between vertebrae and gaps, and the CNN does not tell them apart.
+
+**Agreement** (`check_agreement`, what fusion reads when neither signal passes alone): a weak pattern in
+each of two signals measured by different physics is still evidence when the two line up. The figure is
+the peak |r| of the force–ultrasound cross-correlation (both detrended, over the span both were sampled,
+lags within a quarter of the longest band wavelength: the along-spine force is close to the derivative of
+the bone's profile, a quarter period from the probability) times √(span / 1 mm): for two independent
+noises r shrinks as 1/√span, so one threshold serves every scan length. Set at 5 % against pairs of
+independent white noise through the default `spatial` chains (7.0 derived: 95th percentile, pooled over
+150-300 mm, each length within 6.9-7.1); 7.1 kept. Each signal must also put ≥ `min_band_fraction` of its
+power in the band (the red-noise test above), so a shared drift or breathing does not pass. The threshold
+holds for those chains only: filters whose cut-offs move with speed (`authors-code`: 5.0-10.9 at 5-40
+mm/s) have other nulls, so there the figure is reported and not acted on. A shared cause of both signals
+at vertebral wavelengths (an oscillating controller moving the probe) passes it as a shared pattern would.
 """
 
 from __future__ import annotations
@@ -85,6 +98,10 @@ class SignalCheckConfig(Config):
     min_contrast: float = 0.05
     """Least robust range (5th–95th percentile) of the ultrasound probability [0, 1]: an effect size, not
     set against a null."""
+    min_agreement: float = 7.1
+    """Least |r|·√(overlap / 1 mm) of the force–ultrasound cross-correlation peak (`check_agreement`). Set
+    at a 5 % false-positive rate against pairs of independent white noise through the default `spatial`
+    chains, 150-300 mm (derived 7.0; `signals.nulls.agreement_statistics`)."""
     contrast_percentiles: tuple[float, float] = (5.0, 95.0)
 
     PRESETS: ClassVar[tuple[str, ...]] = ("default", "off")
@@ -93,6 +110,8 @@ class SignalCheckConfig(Config):
     NULLS: ClassVar[dict[str, str]] = {
         "min_band_fraction": "red noise, AR(1) φ 0.8-0.98, 150-300 mm",
         "min_autocorrelation": "white noise through the default authors-code chain, 5-40 mm/s, 150-300 mm",
+        "min_agreement": "independent pairs of white noise through the spatial force and ultrasound "
+        "chains, 150-300 mm",
     }
     """The null each pattern threshold was set against."""
 
@@ -102,6 +121,8 @@ class SignalCheckConfig(Config):
             raise ConfigError(f"the vertebral band must be 0 < shortest < longest mm, got {self.band_mm!r}")
         if not 0.0 <= self.min_band_fraction <= 1.0 or not 0.0 <= self.min_contrast <= 1.0:
             raise ConfigError("min_band_fraction and min_contrast must lie in [0, 1]")
+        if not self.min_agreement >= 0.0:
+            raise ConfigError(f"min_agreement must be ≥ 0, got {self.min_agreement!r}")
         if not -1.0 <= self.min_autocorrelation <= 1.0:
             raise ConfigError(f"min_autocorrelation must lie in [-1, 1], got {self.min_autocorrelation!r}")
         p_lo, p_hi = self.contrast_percentiles
@@ -295,3 +316,96 @@ def dominant_period(quality: dict[str, SignalQuality]) -> tuple[float, str] | No
     best = max(usable, key=lambda q: q.autocorrelation)
     assert best.dominant_period_mm is not None
     return best.dominant_period_mm, best.name
+
+
+AGREEMENT_PRESET = "spatial"
+"""The filter preset whose force and ultrasound chains `SignalCheckConfig.min_agreement` was set against."""
+
+
+@dataclass(frozen=True)
+class SignalAgreement(Config):
+    """Whether the force and ultrasound signals share one pattern (see the module docstring).
+
+    `correlation` is the signed r at the peak, `lag_mm` [mm] how far along the spine the force pattern
+    lies from the ultrasound's there, `statistic` = |r|·√(overlap_mm / 1 mm). `acted_on` is False where the
+    threshold does not hold (other filters): the figure is reported, fusion does not use it. `reason` says
+    why the signals do not agree, when they do not.
+    """
+
+    agrees: bool
+    acted_on: bool
+    correlation: float
+    lag_mm: float
+    statistic: float
+    overlap_mm: float
+    band_fractions: dict[str, float]
+    thresholds: dict[str, float]
+    reason: str | None = None
+
+    def figures(self) -> str:
+        """The measured figures in one line, e.g. for a report."""
+        return (
+            f"cross-correlation {self.correlation:+.2f} at {self.lag_mm:+.0f} mm over {self.overlap_mm:.0f} "
+            f"mm (|r|·√mm {self.statistic:.1f})"
+        )
+
+
+def correlation_peak(a: FloatArray, b: FloatArray, step_mm: float, max_lag_mm: float) -> tuple[float, float]:
+    """(r, lag [mm]) of the largest |r| between `a` and `b` (equally spaced by `step_mm`, same length) at
+    lags up to `max_lag_mm` either way: each standardised, r(k) = Σ a[i + k]·b[i] / n (the biased estimate,
+    as the autocorrelation above); (0, 0) when either is flat."""
+    n = len(a)
+    sa, sb = float(np.std(a)), float(np.std(b))
+    if n < 2 or sa <= 0.0 or sb <= 0.0:
+        return 0.0, 0.0
+    za, zb = (a - a.mean()) / sa, (b - b.mean()) / sb
+    most = min(int(np.floor(max_lag_mm / step_mm)), n - 1)
+    full = np.correlate(za, zb, "full")[n - 1 - most : n + most] / n
+    k = int(np.argmax(np.abs(full)))
+    return float(full[k]), float((k - most) * step_mm)
+
+
+def check_agreement(
+    force: npt.ArrayLike,
+    us: npt.ArrayLike,
+    step_mm: float,
+    config: SignalCheckConfig | None = None,
+    *,
+    force_valid: npt.ArrayLike | None = None,
+    us_valid: npt.ArrayLike | None = None,
+    acted_on: bool = True,
+) -> SignalAgreement:
+    """Do `force` and `us` (sampled every `step_mm` [mm] on one grid; NaN or valid False: not sampled)
+    share a vertebral pattern? Measured over the span both were sampled (inner gaps filled linearly).
+    `acted_on`: whether the signals come from the chains the threshold holds for."""
+    config = config or SignalCheckConfig()
+    f, u = (np.asarray(v, dtype=np.float64).ravel() for v in (force, us))
+    both = np.isfinite(f) & np.isfinite(u)
+    for valid in (force_valid, us_valid):
+        if valid is not None:
+            both &= np.asarray(valid, dtype=bool).ravel()
+    thresholds = {"agreement": config.min_agreement, "band_fraction": config.min_band_fraction}
+    x, y = _contiguous(f, both), _contiguous(u, both)
+    overlap_mm = max(len(x) - 1, 0) * step_mm
+    needed_mm = 2.0 * config.band_mm[0]
+    if overlap_mm < needed_mm or len(x) < 4:
+        return SignalAgreement(
+            False, acted_on, 0.0, 0.0, 0.0, overlap_mm, {}, thresholds,
+            f"the force and ultrasound signals overlap over {overlap_mm:.0f} mm; {needed_mm:g} mm are needed",
+        )  # fmt: skip
+    dx, dy = _detrended(x), _detrended(y)
+    r, lag = correlation_peak(dx, dy, step_mm, config.band_mm[1] / 4.0)
+    statistic = abs(r) * float(np.sqrt(overlap_mm))
+    fractions = {
+        "force": band_fraction(dx, step_mm, config.band_mm),
+        "us": band_fraction(dy, step_mm, config.band_mm),
+    }
+    short = [
+        f"{MODALITY_NAMES[m]} band fraction {v:.2f} < {config.min_band_fraction:g}"
+        for m, v in fractions.items()
+        if v < config.min_band_fraction
+    ]
+    if statistic < config.min_agreement:
+        short.insert(0, f"|r|·√mm {statistic:.1f} < {config.min_agreement:g} (r {r:+.2f} at {lag:+.0f} mm)")
+    reason = "the force and ultrasound signals do not agree: " + "; ".join(short) if short else None
+    return SignalAgreement(not short, acted_on, r, lag, statistic, overlap_mm, fractions, thresholds, reason)

@@ -17,7 +17,14 @@ from .convention import ConventionChoice, ConventionDecision
 from .force import ForceSignal, force_signal
 from .force_convention import session_force_convention
 from .grid import SpatialGrid, SpineAxis, fit_spine_axis, make_grid, position_along_mm
-from .quality import SignalCheckConfig, SignalQuality, check_signal
+from .quality import (
+    AGREEMENT_PRESET,
+    SignalAgreement,
+    SignalCheckConfig,
+    SignalQuality,
+    check_agreement,
+    check_signal,
+)
 from .settings import SignalSettings
 from .ultrasound import UltrasoundSignal, session_ultrasound_signal
 
@@ -124,6 +131,32 @@ def check_signals(
     if signals.us is not None:
         out["us"] = check_signal(signals.us.values, step, "us", config, signals.us.valid)
     return out
+
+
+def signals_agreement(
+    signals: SessionSignals, config: SignalCheckConfig | None = None
+) -> SignalAgreement | None:
+    """Whether the session's force and ultrasound signals share a pattern (`quality.check_agreement`);
+    None without both. Acted on only where both were filtered as the `spatial` preset filters (the chains
+    its threshold was set against)."""
+    if signals.force is None or signals.us is None:
+        return None
+    settings = signals.settings
+    spatial = SignalSettings.preset(AGREEMENT_PRESET, settings.step_mm)
+    same_chains = (settings.force.name, settings.force.drift_cutoff, settings.force.lowpass_cutoff) == (
+        AGREEMENT_PRESET,
+        spatial.force.drift_cutoff,
+        spatial.force.lowpass_cutoff,
+    ) and (settings.us.name, settings.us.lowpass_cutoff) == (AGREEMENT_PRESET, spatial.us.lowpass_cutoff)
+    return check_agreement(
+        signals.force.values,
+        signals.us.values,
+        signals.grid.step_mm,
+        config,
+        force_valid=signals.force.valid,
+        us_valid=signals.us.valid,
+        acted_on=same_chains,
+    )
 
 
 def inspect_force_convention(

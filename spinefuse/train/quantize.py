@@ -371,7 +371,7 @@ def measure_int8_cost(
     from ..models.backends import PRECISIONS
     from ..models.scoring import strided_indices
     from ..signals.quality import SignalCheckConfig
-    from ..signals.session import check_signals, session_signals
+    from ..signals.session import check_signals, session_signals, signals_agreement
 
     config = config or QuantizeConfig()
     loaded = load_bundle(bundle)
@@ -420,8 +420,15 @@ def measure_int8_cost(
                 mine["frames"] = n_labelled
             signals = session_signals(session, model, loaded.settings, scores=scores, force_convention="auto")
             quality = check_signals(signals, check)
+            agreement = signals_agreement(signals, check)
             methods = locate_levels(
-                session, signals, loaded, Path(path).stem, reliance=False, quality=quality
+                session,
+                signals,
+                loaded,
+                Path(path).stem,
+                reliance=False,
+                quality=quality,
+                agreement=agreement,
             )
             # a method that abstained as a whole has scores (every level abstained) but no result
             found[precision] = {m.name: m.scores if m.ran else None for m in methods.values()}

@@ -28,7 +28,7 @@ from spinefuse.io import Session, open_session
 from spinefuse.models import SHIPPED_BUNDLE
 from spinefuse.results import by_trust
 from spinefuse.signals.quality import SignalCheckConfig
-from spinefuse.signals.session import SessionSignals, check_signals, session_signals
+from spinefuse.signals.session import SessionSignals, check_signals, session_signals, signals_agreement
 
 
 def _rule(**kw: float) -> CommitRule:
@@ -242,3 +242,26 @@ def test_replayed_simulated_session_commits_behind_the_probe_and_agrees_with_off
     assert doc["updates"][-1]["committed"][0]["level"] == final[0].level
     assert {"probe_mm", "committed", "pending", "runs", "fallback"} <= doc["updates"][-1].keys()
     assert doc["offline_method"] == "fusion" and doc["stream_agrees_with_offline"] is True
+
+
+def test_both_inputs_failing_alone_but_agreeing_still_stream_fusion_as_offline(
+    shipped: ModelBundle, scan: tuple[Session, SessionSignals]
+) -> None:
+    session, signals = scan
+    check = SignalCheckConfig(min_autocorrelation=1.0)  # no signal passes alone
+    agreement = signals_agreement(signals, check)
+    assert agreement is not None and agreement.agrees
+    stream = StreamingLocaliser(shipped, signal_check=check)
+    update = stream.update(12.0, session, signals, final=True)
+    methods = locate_levels(
+        session,
+        signals,
+        shipped,
+        "s",
+        reliance=False,
+        quality=check_signals(signals, check),
+        agreement=agreement,
+    )
+    assert methods["fusion"].on_agreement and methods["force"].abstained and methods["us"].abstained
+    assert (update.method, update.fallback) == ("fusion", None) and "they agree" in update.note
+    assert _levels(update.runs) == [(lv.level, lv.start_mm, lv.end_mm) for lv in methods["fusion"].levels]

@@ -154,3 +154,21 @@ def test_the_lag_test_holds_its_rate_on_unrelated_forces() -> None:
     claims = [lag_evidence(a, b, steady, config).strength for a, b in zip(along, normal, strict=True)]
     assert _interval_holds(sum(c != "none" for c in claims), len(claims))
     assert sum(c == "strong" for c in claims) <= 0.03 * len(claims)
+
+
+def test_the_agreement_threshold_holds_about_5_percent_on_its_null() -> None:
+    null = nulls.agreement_null(300, 11, lengths_mm=(150.0, 300.0))
+    assert set(null) == {"150 mm", "300 mm"}
+    stats = np.concatenate([v for v, _ in null.values()])
+    # √mm scaling: one threshold for both lengths (the 95th percentiles within 1 of each other)
+    p95 = [float(np.percentile(v, 95)) for v, _ in null.values()]
+    assert abs(p95[0] - p95[1]) < 1.0
+    derived = nulls.upper_threshold(stats, 0.05, 0.1)
+    assert abs(derived - SignalCheckConfig().min_agreement) <= 0.8
+    assert 0.02 <= nulls.exceedance_rate(stats, SignalCheckConfig().min_agreement) <= 0.08
+    # the spatial chains are the default filters' cut-offs
+    force_chain, us_chain = nulls.spatial_chains()
+    assert force_chain.lowpass_cutoff == pytest.approx(1 / 15) and force_chain.drift_cutoff == pytest.approx(
+        1 / 150
+    )
+    assert force_chain.clip and us_chain.drift_cutoff is None

@@ -1,4 +1,5 @@
-"""The vertebral-pattern check: periodic signals pass with their period, flat, noisy and dull ones fail."""
+"""The vertebral-pattern check: periodic signals pass with their period, flat, noisy and dull ones fail;
+force and ultrasound sharing one pattern agree, independent noises do not."""
 
 from __future__ import annotations
 
@@ -6,12 +7,15 @@ import numpy as np
 import pytest
 
 from spinefuse.errors import ConfigError
+from spinefuse.signals import nulls
 from spinefuse.signals.filters import lowpass
 from spinefuse.signals.quality import (
     SignalCheckConfig,
     SignalQuality,
     autocorrelation_peak,
+    check_agreement,
     check_signal,
+    correlation_peak,
     dominant_period,
 )
 
@@ -137,3 +141,69 @@ def test_pattern_statistics_are_the_checks_figures() -> None:
     bf, ac, period = pattern_statistics(x, 1.0)
     assert (bf, ac, period) == (q.band_fraction, q.autocorrelation, q.dominant_period_mm)
     assert pattern_statistics(np.full(50, 0.3), 1.0) == (0.0, 0.0, None)
+
+
+def _shared_pattern(n: int, seed: int, snr: float) -> tuple[np.ndarray, np.ndarray]:
+    """A force and a probability over the same spinous processes, each through its spatial chain and mixed
+    with its own chain's noise at `snr`."""
+    rng = np.random.default_rng(seed)
+    force_chain, us_chain = nulls.spatial_chains()
+    force, _ = nulls.vertebral_pattern(n, seed, spacing_mm=(36.0, 36.0), jitter=0.0, kind="force")
+    prob, _ = nulls.vertebral_pattern(n, seed, spacing_mm=(36.0, 36.0), jitter=0.0)
+    f = nulls.mix(force_chain.apply(force), force_chain.apply(rng.standard_normal(n)), snr)
+    u = nulls.mix(us_chain.apply(prob), us_chain.apply(rng.standard_normal(n)), snr)
+    return f, u
+
+
+def test_a_shared_pattern_agrees_a_quarter_period_apart() -> None:
+    f, u = _shared_pattern(241, 3, snr=4.0)
+    agreement = check_agreement(f, u, 1.0)
+    assert agreement.agrees and agreement.acted_on and agreement.reason is None
+    # the along-travel force is minus the slope of the bone's profile: a quarter of the 36 mm period away
+    assert abs(abs(agreement.lag_mm) - 9.0) <= 2.0
+    assert abs(agreement.correlation) > 0.7
+    assert agreement.statistic == pytest.approx(abs(agreement.correlation) * np.sqrt(240.0))
+    assert agreement.overlap_mm == 240.0 and set(agreement.band_fractions) == {"force", "us"}
+    # the lag has the sign of where the force pattern lies: shifting the force moves it by as much
+    moved = check_agreement(np.roll(f, 5), u, 1.0)
+    assert moved.lag_mm == pytest.approx(agreement.lag_mm + 5.0)
+
+
+def test_independent_noises_do_not_agree_and_say_why() -> None:
+    force_chain, us_chain = nulls.spatial_chains()
+    rng = np.random.default_rng(0)
+    verdicts = [
+        check_agreement(
+            force_chain.apply(rng.standard_normal(201)), us_chain.apply(rng.standard_normal(201)), 1.0
+        )
+        for _ in range(200)
+    ]
+    assert sum(v.agrees for v in verdicts) <= 20  # 5 % expected, 10 % allowed
+    refused = next(v for v in verdicts if not v.agrees)
+    assert refused.reason is not None and refused.reason.startswith(
+        "the force and ultrasound signals do not agree"
+    )
+
+
+def test_agreement_is_measured_where_both_were_sampled() -> None:
+    f, u = _shared_pattern(241, 5, snr=4.0)
+    u_gappy = u.copy()
+    u_gappy[:60] = np.nan
+    valid = np.ones(241, dtype=bool)
+    valid[200:] = False
+    agreement = check_agreement(f, u_gappy, 1.0, force_valid=valid)
+    assert agreement.overlap_mm == 139.0 and agreement.agrees
+    short = check_agreement(f[:20], u[:20], 1.0)
+    assert not short.agrees and short.reason is not None and "overlap over 19 mm" in short.reason
+    # a drift shared by both is not a vertebral pattern: the band fractions refuse it
+    drift = np.linspace(0.0, 1.0, 241) ** 2
+    assert not check_agreement(drift, drift, 1.0).agrees
+
+
+def test_correlation_peak_finds_a_known_shift() -> None:
+    x = np.sin(2 * np.pi * np.arange(300) / 40.0) + 0.1 * np.random.default_rng(1).standard_normal(300)
+    r, lag = correlation_peak(np.roll(x, 7), x, 1.0, 15.0)
+    assert lag == 7.0 and r > 0.9
+    r, lag = correlation_peak(-x, x, 0.5, 15.0)  # an inverted copy: r near −1 at no lag
+    assert lag == 0.0 and r < -0.95
+    assert correlation_peak(np.zeros(50), x[:50], 1.0, 15.0) == (0.0, 0.0)

@@ -117,6 +117,7 @@ def validation_figures(
                     reliance=False,
                     config=PIPELINE_OPTIONS.levels,
                     quality=analysis.signal_quality,
+                    agreement=analysis.signal_agreement,
                 )
             sums[cand.name]["us"] += levels_agreeing(methods, "us", labels, positions)
             sums[cand.name]["fusion"] += levels_agreeing(methods, "fusion", labels, positions)
