@@ -175,6 +175,25 @@ def add_definition(store: Any, msgtype: str, fmt: str, text: str) -> str | None:
     return None
 
 
+def defines_all(store: Any, msgtype: str) -> bool:
+    """Whether `store` defines `msgtype` and every type it embeds, at any depth."""
+    seen: set[str] = set()
+    todo = [msgtype]
+    while todo:
+        name = todo.pop()
+        if name in seen:
+            continue
+        seen.add(name)
+        if name not in store.fielddefs:
+            return False
+        for _, (kind, desc) in store.fielddefs[name][1]:
+            while kind in (3, 4):  # an array or sequence: (element (kind, desc), length)
+                (kind, desc), _ = desc
+            if kind == 2:  # another message type
+                todo.append(desc)
+    return True
+
+
 GENERIC_PRIORITY = 5
 """Rank of a type that topics.json does not list, found by structure alone: after every listed type."""
 

@@ -415,3 +415,25 @@ def test_role_override_of_the_wrong_type_is_refused(two_wrenches: Path) -> None:
         r"which cannot be frames",
     ):
         open_session(two_wrenches, OpenOptions(frames_topic="/other"))
+
+
+def test_a_recording_that_defines_its_types_does_not_load_the_standard_ones(tmp_path: Path) -> None:
+    from spinefuse.io.mcap import _Scan
+    from spinefuse.io.ros import defines_all, new_typestore
+
+    standard = new_typestore("cdr")
+    assert defines_all(standard, "sensor_msgs/msg/Image") and defines_all(standard, "tf2_msgs/msg/TFMessage")
+    assert not defines_all(new_typestore("ros1"), "sensor_msgs/msg/Image")
+    path = tmp_path / "scan.mcap"
+    path.write_bytes(b"")
+    with path.open("rb") as f:
+        scan = _Scan(path, f, 0)
+        image = standard.generate_msgdef("sensor_msgs/msg/Image", ros_version=2)[0]
+        scan.schemas[1] = ("sensor_msgs/msg/Image", "ros2msg", image.encode())
+        scan.add_channel(1, 1, "/us", "cdr")
+        assert not scan.standard_types and defines_all(scan._store("cdr"), "sensor_msgs/msg/Image")
+        # a schema without its definition text: the standard types join the store
+        scan.schemas[2] = ("geometry_msgs/msg/PoseStamped", "ros2msg", b"")
+        scan.add_channel(2, 2, "/pose", "cdr")
+        assert scan.standard_types and defines_all(scan._store("cdr"), "geometry_msgs/msg/PoseStamped")
+        assert scan.channels[2].raw is not None and scan.channels[2].raw.error is None
