@@ -290,10 +290,13 @@ class _PreparedSource(FrameSource):
             yield self._region.prepare(frame.image)
 
 
-def _gray255(image: npt.NDArray[Any], chroma_gray: float) -> tuple[FloatArray, BoolArray | None]:
-    """A frame as float gray levels 0–255 and, for RGB, its chromatic pixels (channels differing by more
-    than `chroma_gray`)."""
+def _gray255(image: npt.NDArray[Any], chroma_gray: float) -> tuple[npt.NDArray[Any], BoolArray | None]:
+    """A frame as gray levels 0–255 (float; a uint8 grayscale frame as it is, whose integer levels the
+    texture and the median take exactly and faster) and, for RGB, its chromatic pixels (channels differing
+    by more than `chroma_gray`)."""
     img = np.asarray(image)
+    if img.ndim == 2 and img.dtype == np.uint8:
+        return img, None
     scale = 255.0 / 65535.0 if img.dtype == np.uint16 else 255.0 if img.dtype.kind == "f" else 1.0
     if img.ndim == 3:
         rgb = img[..., :3].astype(np.float64) * scale
@@ -323,13 +326,50 @@ def _dilate(mask: BoolArray) -> BoolArray:
     return out
 
 
-def texture(gray: FloatArray) -> FloatArray:
+def _box_sum_int16(x: npt.NDArray[np.int16], k: int = 5) -> npt.NDArray[np.int16]:
+    """Sum over the odd k × k window centred on each pixel, edge pixels repeated beyond the image, by shifted
+    adds (the caller keeps k² · max(x) within int16)."""
+    padded = np.pad(x, k // 2, mode="edge")
+    rows, cols = x.shape
+    across = padded[:, :cols].copy()
+    for j in range(1, k):
+        across += padded[:, j : cols + j]
+    out = across[:rows].copy()
+    for i in range(1, k):
+        out += across[i : rows + i]
+    return out
+
+
+def texture(gray: npt.NDArray[Any]) -> FloatArray:
     """Local variation [gray levels] of one frame: the mean absolute difference of each pixel to its right
-    and lower neighbours, averaged over 5 × 5 px."""
-    d = np.zeros_like(gray)
+    and lower neighbours, averaged over 5 × 5 px. A uint8 frame is summed in integers (the same values,
+    each the exact window sum divided once)."""
+    if gray.dtype == np.uint8:
+        g = gray.astype(np.int16)
+        d16 = np.zeros(g.shape, dtype=np.int16)
+        d16[:, :-1] += np.abs(np.diff(g, axis=1))
+        d16[:-1, :] += np.abs(np.diff(g, axis=0))
+        return np.asarray(_box_sum_int16(d16, 5) / 50.0, dtype=np.float64)  # ≤ 25 · 510 fits int16
+    d = np.zeros_like(gray, dtype=np.float64)
     d[:, :-1] += np.abs(np.diff(gray, axis=1))
     d[:-1, :] += np.abs(np.diff(gray, axis=0))
     return _box_mean(d / 2.0, 5)
+
+
+def _quantile_reaches(stack: FloatArray, q: float, threshold: float) -> BoolArray:
+    """`np.quantile(stack, q, axis=0) >= threshold` (linear interpolation), from counts: only the pixels
+    whose quantile falls between a value below the threshold and one at or above it are interpolated."""
+    k = stack.shape[0]
+    position = (k - 1) * q
+    low = int(np.floor(position))
+    above = (stack >= threshold).sum(axis=0)  # the top `above` of the sorted values reach it
+    first_reaching = k - above
+    out = low >= first_reaching
+    if position > low:
+        between = low + 1 == first_reaching
+        if np.any(between):
+            out[between] = np.quantile(stack[:, between], q, axis=0) >= threshold
+    return np.asarray(out, dtype=bool)
 
 
 def _shrink_to_image(
@@ -464,7 +504,7 @@ def find_frame_region(
         grays.append(gray)
     k = len(images)
     stack = np.stack(grays)
-    active = np.quantile(np.stack(textures), 1.0 - config.active_fraction, axis=0) >= config.texture_gray
+    active = _quantile_reaches(np.stack(textures), 1.0 - config.active_fraction, config.texture_gray)
     del textures
     median = np.median(stack, axis=0)
     col_run = _longest_run(active.mean(axis=0) >= config.line_fraction)

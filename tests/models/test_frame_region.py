@@ -195,3 +195,15 @@ def test_box_mean_and_dilation_equal_scipy(shape: tuple[int, int], k: int) -> No
     np.testing.assert_allclose(_box_mean(x, k), uniform_filter(x, size=k, mode="nearest"), atol=1e-9)
     mask = rng.random(shape) > 0.9
     np.testing.assert_array_equal(_dilate(mask), binary_dilation(mask, iterations=1))
+
+
+def test_integer_texture_and_counted_quantile_equal_their_float_definitions() -> None:
+    from spinefuse.models.frame_region import _quantile_reaches, texture
+
+    rng = np.random.default_rng(4)
+    frame = rng.integers(0, 256, (37, 53)).astype(np.uint8)
+    frame[:, :6] = 0  # a bar: flat and edged
+    assert np.array_equal(texture(frame), texture(frame.astype(np.float64)))
+    stack = rng.choice([0.0, 0.5, 0.98, 1.0, 1.02, 3.0], size=(10, 30, 40))
+    for q in (0.9, 0.5, 0.75, 1.0, 0.0):
+        assert np.array_equal(_quantile_reaches(stack, q, 1.0), np.quantile(stack, q, axis=0) >= 1.0), q
