@@ -528,6 +528,7 @@ def _records() -> list[tuple[str, Any, dict[str, Any]]]:
                 "min_band_fraction": 0.6,
                 "min_autocorrelation": 0.35,
                 "min_contrast": 0.05,
+                "min_agreement": 7.1,
                 "contrast_percentiles": [10.0, 90.0],
             },
         ),

@@ -142,4 +142,7 @@ def test_bundle_trains_analyses_and_resumes(cohort: Path, tmp_path: Path) -> Non
     assert all(m.ran or m.abstained for m in analysis.methods.values())
     for variant in ("force", "us"):
         assert analysis.methods[variant].ran == analysis.signal_quality[variant].informative, variant
-    assert analysis.methods["fusion"].ran == any(q.informative for q in analysis.signal_quality.values())
+    agreed = analysis.signal_agreement is not None and analysis.signal_agreement.agrees
+    either = any(q.informative for q in analysis.signal_quality.values())
+    assert analysis.methods["fusion"].ran == (either or agreed)  # neither alone: read both if they agree
+    assert analysis.methods["fusion"].on_agreement == (agreed and not either)
