@@ -14,6 +14,7 @@ equally spaced `SpatialGrid` with `resample`.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -60,13 +61,17 @@ def _finite_positions(pose: PoseTrack | None) -> tuple[Int64Array, FloatArray]:
 
 
 def _deduplicate(points: FloatArray, min_step: float) -> FloatArray:
-    """Keep a point only when it lies at least `min_step` from the last kept one (same unit as points)."""
+    """Keep a point only when it lies at least `min_step` from the last kept one (same unit as points).
+    The walk is sequential (each test depends on the last kept point), so it runs over Python floats:
+    numpy's per-element overhead made it the costliest step of an online update."""
+    rows = points.tolist()  # N × 3 positions
     kept = [0]
-    last = points[0]
-    for i in range(1, len(points)):
-        if float(np.linalg.norm(points[i] - last)) >= min_step:
+    lx, ly, lz = rows[0]
+    for i in range(1, len(rows)):
+        x, y, z = rows[i]
+        if math.sqrt((x - lx) * (x - lx) + (y - ly) * (y - ly) + (z - lz) * (z - lz)) >= min_step:
             kept.append(i)
-            last = points[i]
+            lx, ly, lz = x, y, z
     return points[kept]
 
 
