@@ -141,13 +141,6 @@ def signals_agreement(
     its threshold was set against)."""
     if signals.force is None or signals.us is None:
         return None
-    settings = signals.settings
-    spatial = SignalSettings.preset(AGREEMENT_PRESET, settings.step_mm)
-    same_chains = (settings.force.name, settings.force.drift_cutoff, settings.force.lowpass_cutoff) == (
-        AGREEMENT_PRESET,
-        spatial.force.drift_cutoff,
-        spatial.force.lowpass_cutoff,
-    ) and (settings.us.name, settings.us.lowpass_cutoff) == (AGREEMENT_PRESET, spatial.us.lowpass_cutoff)
     return check_agreement(
         signals.force.values,
         signals.us.values,
@@ -155,7 +148,21 @@ def signals_agreement(
         config,
         force_valid=signals.force.valid,
         us_valid=signals.us.valid,
-        acted_on=same_chains,
+        acted_on=_chain(signals.settings) == _chain(SignalSettings.preset(AGREEMENT_PRESET)),
+    )
+
+
+def _chain(settings: SignalSettings) -> tuple[object, ...]:
+    """What shapes the noise of both signals along the grid: each filter's domain, units and cut-offs."""
+    f, u = settings.force, settings.us
+    return (
+        f.domain,
+        f.normalised,
+        f.drift_cutoff,
+        f.lowpass_cutoff,
+        u.domain,
+        u.normalised,
+        u.lowpass_cutoff,
     )
 
 
