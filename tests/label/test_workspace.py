@@ -3,7 +3,6 @@ the ultrasound trace whenever the bundle has a frame CNN."""
 
 from __future__ import annotations
 
-import _thread
 import json
 import threading
 from pathlib import Path
@@ -118,8 +117,11 @@ def test_cli_on_a_simulated_recording_starts_from_its_labels(
 
     def serve(self: LabelServer) -> None:
         pages.append(self.workspace.page_data())
-        threading.Timer(0.3, _thread.interrupt_main).start()  # Ctrl-C while serving
+        # Ctrl-C while serving, raised where Ctrl-C raises it. Not by `_thread.interrupt_main`: the main
+        # thread may take that flag inside a finaliser, which swallows it, and the server then never stops.
+        threading.Timer(0.3, self.httpd.shutdown).start()
         serve_forever(self)
+        raise KeyboardInterrupt
 
     monkeypatch.setattr(LabelServer, "serve_forever", serve)
     result = CliRunner().invoke(app, ["label", str(scan), "--port", "0", "--no-browser"])
