@@ -186,7 +186,16 @@ def smoke(bin_dir: Path, work: Path) -> None:
         start = time.perf_counter()
         log = run_dir / f"{cmd[1]}.log"
         with log.open("w") as sink:
-            proc = subprocess.Popen(cmd, cwd=run_dir, env=env, stdout=sink, stderr=subprocess.STDOUT)
+            # SIGINT at its default in the child, so that Python turns it into KeyboardInterrupt: a CI that
+            # runs this as a background job hands its children SIGINT ignored, and Ctrl-C would do nothing
+            proc = subprocess.Popen(
+                cmd,
+                cwd=run_dir,
+                env=env,
+                stdout=sink,
+                stderr=subprocess.STDOUT,
+                preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL),
+            )
             while proc.poll() is None and not ready(log.read_text()):
                 if time.perf_counter() - start > timeout:
                     proc.kill()

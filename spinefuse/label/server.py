@@ -53,6 +53,7 @@ class LabelServer:
         self.workspace = workspace
         self.annotator = annotator
         self.saves = 0
+        self._serving = False
         self._lock = threading.Lock()
         handler = _handler(self)
         try:
@@ -69,10 +70,18 @@ class LabelServer:
         return f"http://{host!s}:{port}/"
 
     def serve_forever(self) -> None:
-        self.httpd.serve_forever(poll_interval=0.2)
+        self._serving = True
+        try:
+            self.httpd.serve_forever(poll_interval=0.2)
+        finally:
+            self._serving = False
 
     def shutdown(self) -> None:
-        self.httpd.shutdown()
+        """Stop serving and close the socket. `http.server`'s shutdown waits for a serve loop to end, so it
+        is asked only while one runs (from another thread): a Ctrl-C that lands just before the loop has
+        started would otherwise leave it waiting forever."""
+        if self._serving:
+            self.httpd.shutdown()
         self.httpd.server_close()
 
     def _frame_png(self, index: int) -> bytes:

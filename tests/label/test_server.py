@@ -238,3 +238,23 @@ def test_page_in_headless_chromium(served: LabelServer, recording: Path) -> None
         assert height > 0
     finally:
         page.quit()
+
+
+def test_shutdown_after_a_ctrl_c_that_beat_the_serve_loop_does_not_wait_forever(recording: Path) -> None:
+    server = LabelServer(open_workspace(recording), port=0)
+
+    def interrupted(poll_interval: float = 0.5) -> None:
+        raise KeyboardInterrupt  # as a Ctrl-C landing before `http.server`'s loop has begun
+
+    server.httpd.serve_forever = interrupted  # type: ignore[method-assign]
+    with pytest.raises(KeyboardInterrupt):
+        server.serve_forever()
+    closing = threading.Thread(target=server.shutdown, daemon=True)
+    closing.start()
+    closing.join(5)
+    assert not closing.is_alive()  # `http.server`'s own shutdown would wait here for good
+    assert server.httpd.socket.fileno() == -1  # the socket is closed
+    # never served at all: closing is as prompt
+    unused = LabelServer(open_workspace(recording), port=0)
+    unused.shutdown()
+    assert unused.httpd.socket.fileno() == -1

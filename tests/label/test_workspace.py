@@ -117,8 +117,9 @@ def test_cli_on_a_simulated_recording_starts_from_its_labels(
 
     def serve(self: LabelServer) -> None:
         pages.append(self.workspace.page_data())
-        # Ctrl-C while serving, raised where Ctrl-C raises it. Not by `_thread.interrupt_main`: the main
-        # thread may take that flag inside a finaliser, which swallows it, and the server then never stops.
+        # Ctrl-C while serving, raised where Ctrl-C raises it. Not by `_thread.interrupt_main`, which does
+        # nothing where SIGINT is ignored (a test run as a background job inherits it so): the server then
+        # never stops.
         threading.Timer(0.3, self.httpd.shutdown).start()
         serve_forever(self)
         raise KeyboardInterrupt
