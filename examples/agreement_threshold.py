@@ -23,6 +23,7 @@ from pathlib import Path
 
 import numpy as np
 
+from spinefuse.fsutil import write_atomic
 from spinefuse.signals import nulls
 from spinefuse.signals.quality import SignalCheckConfig, check_agreement, check_signal
 from spinefuse.studies.provenance import provenance
@@ -135,8 +136,7 @@ def main(argv: list[str] | None = None) -> int:
         )
     lines += ["", f"Ran in {time.time() - t0:.0f} s."]
     text = "\n".join(lines) + "\n"
-    args.out.parent.mkdir(parents=True, exist_ok=True)
-    args.out.write_text(text, encoding="utf-8")
+    write_atomic(args.out, text)
     print(text)
     return 0
 

@@ -21,6 +21,7 @@ from pathlib import Path
 import numpy as np
 
 from spinefuse.analyze import locate_levels
+from spinefuse.fsutil import write_atomic
 from spinefuse.fusion.bundle import load_bundle
 from spinefuse.io import open_session
 from spinefuse.signals.nulls import spatial_chains
@@ -94,8 +95,7 @@ def main(argv: list[str] | None = None) -> int:
             f"{np.max(c):.2f} |"
         )
     text = "\n".join(lines) + "\n"
-    args.out.parent.mkdir(parents=True, exist_ok=True)
-    args.out.write_text(text, encoding="utf-8")
+    write_atomic(args.out, text)
     print(text)
     return 0
 
