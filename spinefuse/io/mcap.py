@@ -156,21 +156,20 @@ class _Scan:
     # --- channels and types -------------------------------------------------------------------------
     def _store(self, encoding: str) -> Any:
         """The typestore of 'ros1' or 'cdr' payloads: empty at first, every type from the recording's
-        schemas (`_standard_types` adds the standard ROS 2 ones where a CDR schema does not define all)."""
+        schemas (`_add_standard_types` adds the standard ROS 2 ones where a CDR schema defines too few)."""
         if encoding not in self.stores:
             self.stores[encoding] = new_typestore("ros1")
         return self.stores[encoding]
 
-    def _standard_types(self) -> Any:
-        """The CDR store with the standard ROS 2 types added: loading them costs ~60 ms, which a recording
+    def _add_standard_types(self) -> None:
+        """Add the standard ROS 2 types to the CDR store (once): loading them costs ~60 ms, which a recording
         whose schemas define every type they use does not pay. A type the recording defined stays as it
         defined it."""
-        store = self._store("cdr")
         if not self.standard_types:
+            store = self._store("cdr")
             standard = new_typestore("cdr")
             store.register({k: v for k, v in standard.fielddefs.items() if k not in store.fielddefs})
             self.standard_types = True
-        return store
 
     def add_channel(self, cid: int, schema_id: int, topic: str, message_encoding: str) -> None:
         if cid in self.channels:
@@ -194,7 +193,7 @@ class _Scan:
             else:
                 failure = None
             if encoding == "cdr" and not defines_all(self._store("cdr"), msgtype):
-                self._standard_types()
+                self._add_standard_types()
             if failure and msgtype not in self._store(store_key).fielddefs:
                 raw.error = failure
             raw.specs = role_specs(msgtype, self._store(store_key) if encoding != "json" else None)

@@ -37,8 +37,9 @@ thing of a real signal and destroys another; what it can and cannot reject follo
 **Agreement** (`quality.check_agreement`, a statistic of two signals): *independent pairs of filter-chain
 noise* (`agreement_null`): each signal white noise through its own chain (`spatial_chains`: the default
 filters), drawn independently. Rejects "neither signal carries anything the other does". It cannot reject
-a cause both share at vertebral wavelengths (an oscillating controller moving the probe), and a pattern in
-one signal with noise in the other is a null it also holds for (measured beside it, `pattern_records`).
+a cause both share at vertebral wavelengths (an oscillating controller moving the probe). A pattern in one
+signal with noise in the other passes a little more often than 5 % (6.8 % at SNR 2, measured by
+`examples/agreement_threshold.py`); the check acts only where both signals fail alone.
 
 **Signal check** (statistics of one signal along the spine, both functions of its power spectrum alone,
 so no surrogate that keeps the spectrum can ever fail a signal that passes): the null must be noise with

@@ -53,7 +53,7 @@ noises r shrinks as 1/√span, so one threshold serves every scan length. Set at
 independent white noise through the default `spatial` chains (7.0 derived: 95th percentile, pooled over
 150-300 mm, each length within 6.9-7.1); 7.1 kept. Each signal must also put ≥ `min_band_fraction` of its
 power in the band (the red-noise test above), so a shared drift or breathing does not pass. The threshold
-holds for those chains only: filters whose cut-offs move with speed (`authors-code`: 5.0-10.9 at 5-40
+holds for those chains only: filters whose cut-offs move with speed (`authors-code`: 4.9-10.8 at 5-40
 mm/s) have other nulls, so there the figure is reported and not acted on. A shared cause of both signals
 at vertebral wavelengths (an oscillating controller moving the probe) passes it as a shared pattern would.
 """
@@ -101,7 +101,7 @@ class SignalCheckConfig(Config):
     min_agreement: float = 7.1
     """Least |r|·√(overlap / 1 mm) of the force–ultrasound cross-correlation peak (`check_agreement`). Set
     at a 5 % false-positive rate against pairs of independent white noise through the default `spatial`
-    chains, 150-300 mm (derived 7.0; `signals.nulls.agreement_statistics`)."""
+    chains, 150-300 mm (derived 7.0; `signals.nulls.agreement_null`)."""
     contrast_percentiles: tuple[float, float] = (5.0, 95.0)
 
     PRESETS: ClassVar[tuple[str, ...]] = ("default", "off")
