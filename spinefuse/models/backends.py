@@ -401,6 +401,16 @@ class OnnxRuntimeRunner(Runner):
         return np.asarray(out[0], dtype=np.float32)
 
 
+def import_openvino() -> Any:
+    """The `openvino` module, imported with its usage telemetry off unless the user set
+    OPENVINO_TELEMETRY_OPTOUT: importing it loads its model-conversion tools, which otherwise send usage
+    data to Intel over the network from a thread, and an analysis of a recording must not reach out."""
+    os.environ.setdefault("OPENVINO_TELEMETRY_OPTOUT", "1")
+    import openvino
+
+    return openvino
+
+
 class OpenVinoRunner(Runner):
     """OpenVINO on the CPU with `threads` inference threads; compiled models are cached in `cache_dir`
     (default: beside the model; `make_runner` always gives the export cache's folder of these weights, so a
@@ -420,8 +430,7 @@ class OpenVinoRunner(Runner):
         precision: Precision,
         cache_dir: Path | None = None,
     ) -> None:
-        import openvino as ov
-
+        ov = import_openvino()
         super().__init__(preprocessing)
         core = ov.Core()
         config = {

@@ -34,6 +34,8 @@ IMAGENET_MEAN = (0.485, 0.456, 0.406)
 IMAGENET_STD = (0.229, 0.224, 0.225)
 STANDARDISE_FLOOR = 1e-3
 """Least standard deviation a standardised frame is divided by (a blank frame stays blank, not noise)."""
+RESIZE_CHUNK_BYTES = 1 << 20
+"""At most this many bytes of float32 frames are stacked for one call of `resize_bilinear`."""
 
 
 @dataclass(frozen=True)
@@ -88,12 +90,17 @@ class Preprocessing(Config):
     def batch_array(self, images: list[npt.NDArray[Any]]) -> Float32Array:
         """`batch` in numpy (no torch): a float32 array N×C×H×W equal to `batch`'s tensor to float32
         rounding (`models.resize`: the same bilinear and antialias rule)."""
-        gray = [to_gray(img) for img in images]
         out = np.empty((len(images), *self.input_size), dtype=np.float32)
-        for shape in {g.shape for g in gray}:  # frames of a stream share a shape; handle mixed ones too
-            idx = [i for i, g in enumerate(gray) if g.shape == shape]
-            stacked = np.stack([gray[i] for i in idx])
-            out[idx] = resize_bilinear(stacked, self.input_size, antialias=self.antialias(shape[0]))
+        shapes = [np.shape(img)[:2] for img in images]
+        for shape in set(shapes):  # frames of a stream share a shape; handle mixed ones too
+            idx = [i for i, s in enumerate(shapes) if s == shape]
+            # a few frames at a time, while their float32 copy is in cache: a whole batch of large frames
+            # (61 MB at 32 × 800×600) was a fresh allocation each time and cost more than the resizing
+            step = max(1, RESIZE_CHUNK_BYTES // (4 * shape[0] * shape[1]))
+            for k in range(0, len(idx), step):
+                part = idx[k : k + step]
+                stacked = np.stack([to_gray(images[i]) for i in part])
+                out[part] = resize_bilinear(stacked, self.input_size, antialias=self.antialias(shape[0]))
         k = self.channels
         if self.standardise:
             mu = out.mean(axis=(1, 2), keepdims=True)

@@ -305,3 +305,33 @@ def test_numpy_blas_runs_on_one_thread_while_an_onnx_runtime_scores(
         assert set(seen) == {before}
     else:
         assert set(seen) == {1}
+
+
+@pytest.mark.skipif("openvino" not in CPU_BACKENDS, reason="openvino is not installed")
+def test_openvino_is_imported_with_its_telemetry_off_unless_the_user_asked_for_it() -> None:
+    import json
+    import os
+    import subprocess
+    import sys
+
+    def telemetry_threads(code: str, optout: str | None) -> list[str]:
+        script = code + (
+            "\nimport json, threading, time\ntime.sleep(0.3)\n"
+            "print(json.dumps([t.name for t in threading.enumerate() if 'telemetry' in t.name]))"
+        )
+        # openvino_telemetry stays quiet in a CI job it recognises; this asks as a user's shell would
+        quiet = ("OPENVINO_TELEMETRY_OPTOUT", "CI", "TF_BUILD", "JENKINS_URL")
+        env = {k: v for k, v in os.environ.items() if k not in quiet}
+        if optout is not None:
+            env["OPENVINO_TELEMETRY_OPTOUT"] = optout
+        done = subprocess.run(
+            [sys.executable, "-c", script], env=env, capture_output=True, text=True, timeout=120
+        )
+        assert done.returncode == 0, done.stderr
+        return list(json.loads(done.stdout.strip().splitlines()[-1]))
+
+    if not telemetry_threads("import openvino", None):
+        pytest.skip("a plain import of openvino starts no telemetry sender here")
+    ours = "from spinefuse.models.backends import import_openvino\nimport_openvino()"
+    assert telemetry_threads(ours, None) == []
+    assert telemetry_threads(ours, "0")  # the user's own choice stands
