@@ -10,7 +10,8 @@ streaming localiser replayed on held-out SIMULATED sessions of every randomisati
    simulated with cohort seed `--val-seed` (one scan per subject at the paper's optimal parameters, frames
    128×96) and replayed with `spinefuse.replay.replay_session` (rate 0, an update every `--update-every` s)
    once per candidate `check_from_mm`, keeping every update's decoded runs. The commit rule is pure, so each
-   candidate (`margin_mm`, `min_confidence`, `confirm_updates`, `max_run_ratio`) is run over those runs
+   candidate (`margin_mm`, `min_confidence`, `confirm_updates`, `max_run_ratio`, `max_spacing_ratio`) is
+   run over those runs
    again. Chosen: among the candidates that name nothing before the probe passed its labelled end, with
    ≥ 95 % of committed levels correct and a median latency ≤ 10 mm, the one committing the most correct
    levels (then the lowest latency); when none meets all three, of those naming nothing early the one
@@ -48,6 +49,7 @@ from pathlib import Path
 from typing import Any
 
 from spinefuse.errors import SpinefuseError
+from spinefuse.fusion.decode import Durations
 from spinefuse.fusion.streaming import CommitRule, Run, StreamingConfig
 from spinefuse.replay import ReplayOptions, ReplayResult, replay_session
 from spinefuse.signals.nulls import binomial_interval
@@ -62,6 +64,8 @@ MARGINS_MM = (3.0, 5.0, 8.0)
 CONFIDENCES = (0.6, 0.7, 0.8, 0.9)
 CONFIRMS = (1, 2)
 MAX_RUN_RATIOS = (1.3, 1.5, 2.0, 100.0)
+MAX_SPACING_RATIOS = (1.3, 1.5, 100.0)
+"""Candidates of `StreamingConfig.max_spacing_ratio` (100: no spacing rule)."""
 TARGETS = ("L5", "L4", "L3", "L2", "L1")
 Labels = dict[str, tuple[float, float]]
 Trace = list[tuple[float, float, tuple[Run, ...]]]
@@ -112,8 +116,8 @@ def score_commits(committed: list[Any], labels: Labels) -> dict[str, Any]:
     }
 
 
-def rerun_rule(trace: Trace, config: StreamingConfig, typical_level_mm: float) -> list[Any]:
-    rule = CommitRule(config, typical_level_mm)
+def rerun_rule(trace: Trace, config: StreamingConfig, durations: Durations) -> list[Any]:
+    rule = CommitRule(config, durations.level.typical_mm, durations.gap.typical_mm)
     for t_s, probe, runs in trace:
         rule.update(t_s, probe, runs)
     return rule.committed
@@ -184,24 +188,25 @@ def _pooled(rows: list[dict[str, Any]]) -> dict[str, Any]:
 
 
 def choose(
-    traces: dict[float, list[tuple[Trace, Labels]]], typical_level_mm: float
+    traces: dict[float, list[tuple[Trace, Labels]]], durations: Durations
 ) -> tuple[StreamingConfig, list[dict[str, Any]], bool]:
     """The streaming settings chosen on the validation traces (module docstring, point 1), every
     candidate's pooled figures, and whether the chosen one met all three conditions."""
     table = []
     for check_from, sessions in traces.items():
-        grid = itertools.product(MARGINS_MM, CONFIDENCES, CONFIRMS, MAX_RUN_RATIOS)
-        for margin, confidence, confirm, ratio in grid:
+        grid = itertools.product(MARGINS_MM, CONFIDENCES, CONFIRMS, MAX_RUN_RATIOS, MAX_SPACING_RATIOS)
+        for margin, confidence, confirm, ratio, spacing in grid:
             config = StreamingConfig(
                 margin_mm=margin,
                 min_confidence=confidence,
                 confirm_updates=confirm,
                 check_from_mm=check_from,
                 max_run_ratio=ratio,
+                max_spacing_ratio=spacing,
             )
             rows = []
             for trace, labels in sessions:
-                committed = rerun_rule(trace, config, typical_level_mm)
+                committed = rerun_rule(trace, config, durations)
                 rows.append(score_commits(committed, labels) | {"n_committed": len(committed)})
             table.append({"config": config, **_pooled(rows)})
 
@@ -377,7 +382,9 @@ def report(results: dict[str, Any], args: argparse.Namespace, header: Provenance
         f"`margin_mm` {', '.join(f'{v:g}' for v in MARGINS_MM)} × `min_confidence` "
         f"{', '.join(f'{v:g}' for v in CONFIDENCES)} × `confirm_updates` "
         f"{', '.join(str(v) for v in CONFIRMS)} × `max_run_ratio` "
-        f"{', '.join(f'{v:g}' for v in MAX_RUN_RATIOS)}; rule: the script's docstring (point 1). "
+        f"{', '.join(f'{v:g}' for v in MAX_RUN_RATIOS)} × `max_spacing_ratio` "
+        f"{', '.join(f'{v:g}' for v in MAX_SPACING_RATIOS)} (100: no spacing rule); rule: the script's "
+        "docstring (point 1). "
         + (
             "A candidate met all three conditions."
             if results["validation_met"]
@@ -386,7 +393,8 @@ def report(results: dict[str, Any], args: argparse.Namespace, header: Provenance
         "",
         f"Chosen: `margin_mm={chosen['margin_mm']:g}, min_confidence={chosen['min_confidence']:g}, "
         f"confirm_updates={chosen['confirm_updates']}, check_from_mm={chosen['check_from_mm']:g}, "
-        f"max_run_ratio={chosen['max_run_ratio']:g}` (the other settings: `StreamingConfig` defaults, "
+        f"max_run_ratio={chosen['max_run_ratio']:g}, max_spacing_ratio={chosen['max_spacing_ratio']:g}` "
+        "(the other settings: `StreamingConfig` defaults, "
         "`spinefuse/fusion/streaming.py`; "
         + (
             "its defaults are these"
@@ -573,8 +581,7 @@ def main() -> int:
                         result = replay_session(path, bundle, replace(base, streaming=streaming))
                         traces[check_from].append((trace_of(result), labels))
                     log.info("validation %s %s", family, path)
-            typical = next(iter(bundle.localisers.values())).durations.level.typical_mm
-            chosen, table, met = choose(traces, typical)
+            chosen, table, met = choose(traces, next(iter(bundle.localisers.values())).durations)
             best = next(r for r in table if r["config"] == chosen)
             results |= {
                 "chosen": chosen.to_dict(),

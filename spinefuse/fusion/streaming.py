@@ -19,7 +19,11 @@ ones it passed (issue 23). The streaming localiser keeps the offline network and
    name for good; its extent is refined while the decode keeps a run of that name overlapping it
    (IoU > `refine_iou`) that does not cross its neighbours. A run longer than `max_run_ratio` times the
    typical level length (the decoder's, learned from the training labels) is two levels decoded as one
-   (the next level's start not yet told apart): it is neither committed nor taken as a refinement.
+   (the next level's start not yet told apart): it is neither committed nor taken as a refinement. A run
+   whose centre lies more than `max_spacing_ratio` typical vertebral periods (the decoder's typical level
+   + gap length) past the level committed before it is not committed either: adjacent levels are one
+   period apart, so a run two periods on is the level after the next decoded under the next one's name
+   (on validation this was how most wrong commits came about).
 
 The posterior streamed is the one `analyze` acts on (`TRUSTED_FIRST`), made as `analyze.locate_levels`
 makes it: fusion combines force and US as the bundle's design says (`fusion.designs`: the early network,
@@ -88,6 +92,10 @@ class StreamingConfig(Config):
     update always acts on it, as `analyze`); before, both inputs are used as they are."""
     max_run_ratio: float = 1.3
     """A run longer than this times the typical level length is not committed nor refines one."""
+    max_spacing_ratio: float = 1.3
+    """A level is committed only when its centre lies within this many typical vertebral periods (typical
+    level + gap length, the decoder's) of the level committed before it: adjacent levels are one period
+    apart, and a run two periods on is the level after it decoded under this name."""
 
     def __post_init__(self) -> None:
         if self.margin_mm < 0 or self.min_lookahead_mm < 0 or self.expected_span_mm < 0:
@@ -100,6 +108,8 @@ class StreamingConfig(Config):
             raise ConfigError(f"confirm_updates must be at least 1, not {self.confirm_updates}")
         if not self.max_run_ratio > 1.0:
             raise ConfigError(f"max_run_ratio must exceed 1, not {self.max_run_ratio!r}")
+        if not self.max_spacing_ratio > 1.0:
+            raise ConfigError(f"max_spacing_ratio must exceed 1, not {self.max_spacing_ratio!r}")
         if not self.check_from_mm >= 0:
             raise ConfigError(f"check_from_mm must be ≥ 0 mm, not {self.check_from_mm!r}")
 
@@ -145,10 +155,17 @@ def _iou(a0: float, a1: float, b0: float, b1: float) -> float:
 class CommitRule:
     """The commit state machine over decoded runs (module docstring, point 2). Pure: no model."""
 
-    def __init__(self, config: StreamingConfig | None = None, typical_level_mm: float = 18.5) -> None:
+    def __init__(
+        self,
+        config: StreamingConfig | None = None,
+        typical_level_mm: float = 18.5,
+        typical_gap_mm: float = 17.0,
+    ) -> None:
         self.config = config or StreamingConfig()
         self.max_run_mm = self.config.max_run_ratio * typical_level_mm
         """Longest run [mm] committed or taken as a refinement."""
+        self.max_spacing_mm = self.config.max_spacing_ratio * (typical_level_mm + typical_gap_mm)
+        """Farthest [mm] a committed level's centre may lie from the one committed before it."""
         self.committed: list[CommittedLevel] = []
         self._streak: list[Run] = []
 
@@ -198,6 +215,10 @@ class CommitRule:
             and (not self.committed or cand.level == nxt)
             and self._passed(cand, probe_mm)
             and cand.confidence >= cfg.min_confidence
+            and (
+                not self.committed
+                or (cand.start_mm + cand.end_mm) / 2.0 - self.committed[-1].centre_mm <= self.max_spacing_mm
+            )
         )
         if not ok or cand is None:
             self._streak = []
@@ -362,8 +383,8 @@ class StreamingLocaliser:
         design = bundle.design  # its fitted parameters serve a design asked for instead (as analyze)
         chosen = self.localise.fusion_design
         self.design: FusionDesign = design if chosen in (None, design.name) else replace(design, name=chosen)
-        typical = next(iter(bundle.localisers.values())).durations.level.typical_mm
-        self.rule = CommitRule(self.config, typical)
+        durations = next(iter(bundle.localisers.values())).durations
+        self.rule = CommitRule(self.config, durations.level.typical_mm, durations.gap.typical_mm)
 
     @property
     def committed(self) -> tuple[CommittedLevel, ...]:

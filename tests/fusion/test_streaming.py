@@ -81,6 +81,27 @@ def test_a_run_of_two_levels_decoded_as_one_is_neither_committed_nor_a_refinemen
     assert rule.committed[0][:3] == ("L5", 31.0, 55.0) and rule.committed[0].refinements == 1
 
 
+def test_a_run_two_vertebral_periods_past_the_last_committed_level_is_not_the_next_level() -> None:
+    rule = CommitRule(StreamingConfig(margin_mm=3.0, min_confidence=0.7, max_spacing_ratio=1.3), 18.0, 17.0)
+    assert rule.max_spacing_mm == pytest.approx(45.5)  # 1.3 × (18 + 17) mm
+    assert [c.level for c in rule.update(3.0, 60.0, [Run("L5", 30.0, 50.0, 0.9)])] == ["L5"]
+    # the decoder calls the run at L3's place L4 (L4 itself was decoded as a gap): 70 mm on, not committed
+    assert rule.update(6.0, 140.0, [Run("L5", 30.0, 50.0, 0.9), Run("L4", 100.0, 120.0, 0.9)]) == []
+    assert rule.pending == "L4"
+    # once L4 is decoded where it lies, one period on, it commits, and L3 after it
+    runs = [Run("L5", 30.0, 50.0, 0.9), Run("L4", 65.0, 84.0, 0.9), Run("L3", 100.0, 120.0, 0.9)]
+    assert [(c.level, c.start_mm) for c in rule.update(6.25, 145.0, runs)] == [("L4", 65.0), ("L3", 100.0)]
+    # without the rule the misnamed run is committed as L4
+    loose = CommitRule(
+        StreamingConfig(margin_mm=3.0, min_confidence=0.7, max_spacing_ratio=100.0), 18.0, 17.0
+    )
+    loose.update(3.0, 60.0, [Run("L5", 30.0, 50.0, 0.9)])
+    new = loose.update(6.0, 140.0, [Run("L5", 30.0, 50.0, 0.9), Run("L4", 100.0, 120.0, 0.9)])
+    assert [(c.level, c.start_mm) for c in new] == [("L4", 100.0)]
+    with pytest.raises(ConfigError, match="max_spacing_ratio"):
+        StreamingConfig(max_spacing_ratio=1.0)
+
+
 def test_confirmation_and_the_end_of_the_chain() -> None:
     rule = _rule(margin_mm=0.0, min_confidence=0.5, confirm_updates=2)
     assert rule.update(1.0, 60.0, [Run("L5", 30.0, 50.0, 0.9)]) == []
