@@ -10,11 +10,10 @@ streaming localiser replayed on held-out SIMULATED sessions of every randomisati
    simulated with cohort seed `--val-seed` (one scan per subject at the paper's optimal parameters, frames
    128×96) and replayed with `spinefuse.replay.replay_session` (rate 0, an update every `--update-every` s)
    once per candidate `check_from_mm`, keeping every update's decoded runs. The commit rule is pure, so each
-   candidate (`margin_mm`, `min_confidence`, `confirm_updates`, `max_run_ratio`, `max_spacing_ratio`) is
-   run over those runs
-   again. Chosen: among the candidates that name nothing before the probe passed its labelled end, with
-   ≥ 95 % of committed levels correct and a median latency ≤ 10 mm, the one committing the most correct
-   levels (then the lowest latency); when none meets all three, of those naming nothing early the one
+   candidate (`margin_mm`, `min_confidence`, `confirm_updates`, `max_run_ratio`, `max_spacing_ratio`,
+   `name_by_order`) is run over those runs again. Chosen: among the candidates that name nothing before
+   the probe passed its labelled end, with ≥ 95 % of committed levels correct and a median latency
+   ≤ 10 mm, the one committing the most correct levels (then the lowest latency); when none meets all three, of those naming nothing early the one
    whose precision is surest (the highest lower end of its 95 % Clopper-Pearson interval, then the most
    correct): a wrong level is what the robot must not act on, and a precision measured on a dozen commits
    vouches for little.
@@ -66,6 +65,7 @@ CONFIRMS = (1, 2)
 MAX_RUN_RATIOS = (1.3, 1.5, 2.0, 100.0)
 MAX_SPACING_RATIOS = (1.3, 1.5, 100.0)
 """Candidates of `StreamingConfig.max_spacing_ratio` (100: no spacing rule)."""
+NAME_BY_ORDER = (False, True)
 TARGETS = ("L5", "L4", "L3", "L2", "L1")
 Labels = dict[str, tuple[float, float]]
 Trace = list[tuple[float, float, tuple[Run, ...]]]
@@ -194,8 +194,10 @@ def choose(
     candidate's pooled figures, and whether the chosen one met all three conditions."""
     table = []
     for check_from, sessions in traces.items():
-        grid = itertools.product(MARGINS_MM, CONFIDENCES, CONFIRMS, MAX_RUN_RATIOS, MAX_SPACING_RATIOS)
-        for margin, confidence, confirm, ratio, spacing in grid:
+        grid = itertools.product(
+            MARGINS_MM, CONFIDENCES, CONFIRMS, MAX_RUN_RATIOS, MAX_SPACING_RATIOS, NAME_BY_ORDER
+        )
+        for margin, confidence, confirm, ratio, spacing, by_order in grid:
             config = StreamingConfig(
                 margin_mm=margin,
                 min_confidence=confidence,
@@ -203,6 +205,7 @@ def choose(
                 check_from_mm=check_from,
                 max_run_ratio=ratio,
                 max_spacing_ratio=spacing,
+                name_by_order=by_order,
             )
             rows = []
             for trace, labels in sessions:
@@ -383,7 +386,8 @@ def report(results: dict[str, Any], args: argparse.Namespace, header: Provenance
         f"{', '.join(f'{v:g}' for v in CONFIDENCES)} × `confirm_updates` "
         f"{', '.join(str(v) for v in CONFIRMS)} × `max_run_ratio` "
         f"{', '.join(f'{v:g}' for v in MAX_RUN_RATIOS)} × `max_spacing_ratio` "
-        f"{', '.join(f'{v:g}' for v in MAX_SPACING_RATIOS)} (100: no spacing rule); rule: the script's "
+        f"{', '.join(f'{v:g}' for v in MAX_SPACING_RATIOS)} (100: no spacing rule) × `name_by_order` "
+        f"{', '.join(str(v) for v in NAME_BY_ORDER)}; rule: the script's "
         "docstring (point 1). "
         + (
             "A candidate met all three conditions."
@@ -393,7 +397,8 @@ def report(results: dict[str, Any], args: argparse.Namespace, header: Provenance
         "",
         f"Chosen: `margin_mm={chosen['margin_mm']:g}, min_confidence={chosen['min_confidence']:g}, "
         f"confirm_updates={chosen['confirm_updates']}, check_from_mm={chosen['check_from_mm']:g}, "
-        f"max_run_ratio={chosen['max_run_ratio']:g}, max_spacing_ratio={chosen['max_spacing_ratio']:g}` "
+        f"max_run_ratio={chosen['max_run_ratio']:g}, max_spacing_ratio={chosen['max_spacing_ratio']:g}, "
+        f"name_by_order={chosen['name_by_order']}` "
         "(the other settings: `StreamingConfig` defaults, "
         "`spinefuse/fusion/streaming.py`; "
         + (

@@ -23,7 +23,11 @@ ones it passed (issue 23). The streaming localiser keeps the offline network and
    whose centre lies more than `max_spacing_ratio` typical vertebral periods (the decoder's typical level
    + gap length) past the level committed before it is not committed either: adjacent levels are one
    period apart, so a run two periods on is the level after the next decoded under the next one's name
-   (on validation this was how most wrong commits came about).
+   (on validation this was how most wrong commits came about). After the first commit, levels are
+   counted (`name_by_order`): the run that passes the rule next is the next level whatever the decode
+   called it. Past L1 the padding shows the network the start of a sixth bump, and the decode then
+   shifts its names by one (L1's run called L2) until the scan ends; counted, L1 need not wait for the
+   end (its extent is still refined only by runs decoded under its name).
 
 The posterior streamed is the one `analyze` acts on (`TRUSTED_FIRST`), made as `analyze.locate_levels`
 makes it: fusion combines force and US as the bundle's design says (`fusion.designs`: the early network,
@@ -96,6 +100,10 @@ class StreamingConfig(Config):
     """A level is committed only when its centre lies within this many typical vertebral periods (typical
     level + gap length, the decoder's) of the level committed before it: adjacent levels are one period
     apart, and a run two periods on is the level after it decoded under this name."""
+    name_by_order: bool = True
+    """After the first commit, the run that follows the last committed level takes the next level's name
+    in anatomical order whatever name the decode gave it (the levels counted from the first committed
+    one); otherwise it must be decoded under that name."""
 
     def __post_init__(self) -> None:
         if self.margin_mm < 0 or self.min_lookahead_mm < 0 or self.expected_span_mm < 0:
@@ -212,7 +220,7 @@ class CommitRule:
         cand = later[0] if later else None
         ok = (
             cand is not None
-            and (not self.committed or cand.level == nxt)
+            and (not self.committed or cand.level == nxt or cfg.name_by_order)
             and self._passed(cand, probe_mm)
             and cand.confidence >= cfg.min_confidence
             and (
@@ -232,7 +240,8 @@ class CommitRule:
         if len(self._streak) < cfg.confirm_updates:
             return None
         self._streak = []
-        level = CommittedLevel(cand.level, cand.start_mm, cand.end_mm, cand.confidence, t_s, probe_mm)
+        name = nxt if self.committed else cand.level
+        level = CommittedLevel(name, cand.start_mm, cand.end_mm, cand.confidence, t_s, probe_mm)
         self.committed.append(level)
         logger.debug("streaming: committed %s [%.1f, %.1f] mm at probe %.1f mm", *level[:3], probe_mm)
         return level

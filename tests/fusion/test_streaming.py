@@ -31,12 +31,12 @@ from spinefuse.signals.quality import SignalCheckConfig
 from spinefuse.signals.session import SessionSignals, check_signals, session_signals, signals_agreement
 
 
-def _rule(**kw: float) -> CommitRule:
+def _rule(**kw: float | bool) -> CommitRule:
     return CommitRule(StreamingConfig(**kw))  # type: ignore[arg-type]
 
 
 def test_the_issue_example_commits_nothing_ahead_of_the_probe_and_never_renames() -> None:
-    rule = _rule(margin_mm=5.0, min_confidence=0.6)
+    rule = _rule(margin_mm=5.0, min_confidence=0.6, name_by_order=False)
     # nothing committed yet: the earliest decoded run may be any level, but it must pass the threshold
     rule.update(6.0, 115.0, [Run("L5", 34.0, 45.0, 0.55), Run("L4", 70.0, 80.0, 0.9)])
     assert rule.committed == []  # the earliest run (L5) is below the confidence threshold: wait
@@ -100,6 +100,29 @@ def test_a_run_two_vertebral_periods_past_the_last_committed_level_is_not_the_ne
     assert [(c.level, c.start_mm) for c in new] == [("L4", 100.0)]
     with pytest.raises(ConfigError, match="max_spacing_ratio"):
         StreamingConfig(max_spacing_ratio=1.0)
+
+
+def test_after_the_first_commit_the_next_run_is_named_by_counting_not_by_the_decode() -> None:
+    runs = [Run("L5", 30.0, 50.0, 0.9), Run("L4", 65.0, 84.0, 0.9), Run("L2", 100.0, 119.0, 0.85)]
+    counted = CommitRule(StreamingConfig(margin_mm=3.0, min_confidence=0.7), 18.0, 17.0)
+    new = counted.update(6.0, 125.0, runs)  # the decode calls L3's run L2: it is the third level all the same
+    assert [(c.level, c.start_mm, c.confidence) for c in new] == [
+        ("L5", 30.0, 0.9),
+        ("L4", 65.0, 0.9),
+        ("L3", 100.0, 0.85),
+    ]
+    assert counted.pending == "L2"
+    # its extent follows only a run decoded under its own name
+    counted.update(6.25, 130.0, [*runs[:2], Run("L2", 101.0, 121.0, 0.9)])
+    assert counted.committed[2][:3] == ("L3", 100.0, 119.0) and counted.committed[2].refinements == 0
+    counted.update(6.5, 135.0, [*runs[:2], Run("L3", 101.0, 121.0, 0.9)])
+    assert counted.committed[2][:3] == ("L3", 101.0, 121.0) and counted.committed[2].refinements == 1
+    # decoded names only: the misnamed run waits
+    named = CommitRule(StreamingConfig(margin_mm=3.0, min_confidence=0.7, name_by_order=False), 18.0, 17.0)
+    assert [c.level for c in named.update(6.0, 125.0, runs)] == ["L5", "L4"] and named.pending == "L3"
+    # the first level is named as decoded (a partial scan may start anywhere)
+    first = CommitRule(StreamingConfig(margin_mm=3.0, min_confidence=0.7), 18.0, 17.0)
+    assert [c.level for c in first.update(2.0, 60.0, [Run("L3", 30.0, 50.0, 0.9)])] == ["L3"]
 
 
 def test_confirmation_and_the_end_of_the_chain() -> None:
