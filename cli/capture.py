@@ -166,8 +166,9 @@ def capture(
             if error is not None and meta.get("simulated")
             else ""
         )
+        how = "online" if result.outcome == "found" else "by the whole scan's decode at its end"
         console.print(
-            f"{result.level} committed online by {result.method} at {result.centre_mm:.1f} mm along the scan "
+            f"{result.level} committed {how} by {result.method} at {result.centre_mm:.1f} mm along the scan "
             f"(confidence {result.confidence:.2f}); the scan stopped at {result.scan_end_mm:.1f} mm and the "
             f"probe moved back over the centre to {result.stopped_mm:.1f} mm{truth}; swept there (base "
             f"{x:.1f}, {y:.1f}, {z:.1f} mm): {result.sweep_path}; scan report in {result.report_dir}",

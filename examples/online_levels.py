@@ -6,15 +6,15 @@ streaming localiser replayed on held-out SIMULATED sessions of every randomisati
         [--captures 10] [--capture-seed 5000] [--update-every 0.25] [--families paper,invivo] \
         [--work /tmp/online-levels] [--out examples/results/online_levels_simulated.md]
 
-1. **Choice on validation.** For each family a Dataset-2-like cohort of `--val-subjects` subjects is
-   simulated with cohort seed `--val-seed` (one scan per subject at the paper's optimal parameters, frames
-   128×96) and replayed with `spinefuse.replay.replay_session` (rate 0, an update every `--update-every` s)
-   once per candidate `check_from_mm`, keeping every update's decoded runs. The commit rule is pure, so each
-   candidate (`margin_mm`, `min_confidence`, `confirm_updates`, `max_run_ratio`, `max_spacing_ratio`,
-   `name_by_order`) is run over those runs again. Chosen: among the candidates that name nothing before
-   the probe passed its labelled end, with ≥ 95 % of committed levels correct and a median latency
-   ≤ 10 mm, the one committing the most correct levels (then the lowest latency); when none meets all three, of those naming nothing early the one
-   whose precision is surest (the highest lower end of its 95 % Clopper-Pearson interval, then the most
+1. **Choice on validation.** For each family a Dataset-2-like cohort of `--val-subjects` subjects is simulated
+   with cohort seed `--val-seed` (one scan per subject at the paper's optimal parameters, frames 128×96) and
+   replayed with `spinefuse.replay.replay_session` (rate 0, an update every `--update-every` s) once per
+   candidate `check_from_mm`, keeping every update's decoded runs. The commit rule is pure, so each candidate
+   (`margin_mm`, `min_confidence`, `confirm_updates`, `max_run_ratio`, `max_spacing_ratio`, `name_by_order`)
+   is run over those runs again. Chosen: among the candidates that name nothing before the probe passed its
+   labelled end, with ≥ 95 % of committed levels correct and a median latency ≤ 10 mm, the one committing the
+   most correct levels (then the lowest latency); when none meets all three, of those naming nothing early the
+   one whose precision is surest (the highest lower end of its 95 % Clopper-Pearson interval, then the most
    correct): a wrong level is what the robot must not act on, and a precision measured on a dozen commits
    vouches for little.
 2. **Test.** Cohorts of `--subjects` subjects per family with cohort seed `--seed` (neither the bundle's
@@ -27,7 +27,8 @@ streaming localiser replayed on held-out SIMULATED sessions of every randomisati
 3. **capture --target.** `--captures` simulated subjects (`CaptureSetup(seed=k)`, k from `--capture-seed`,
    frames 128×96), each scanned once per target L5 … L1 by `robot.target.capture_at_level` with the chosen
    settings, without the facet sweep (the stop is what is measured): the distance from where the robot
-   stopped to the target's labelled centre.
+   stopped to the target's labelled centre. A target found only by the whole scan's decode at the scan's
+   end ('found after the scan') is stopped over as well and counted apart.
 4. **Real CSV** (`../shared/external/spine-us/Move_thread_output0.csv`, no labels): its commits, renamings
    and agreement with the offline levels at the end.
 """
@@ -260,7 +261,7 @@ def capture_targets(
                     sweep=False,
                 )
                 row |= {
-                    "outcome": "found",
+                    "outcome": r.outcome,
                     "method": r.method,
                     "centre_mm": r.centre_mm,
                     "stopped_mm": r.stopped_mm,
@@ -486,19 +487,23 @@ def report(results: dict[str, Any], args: argparse.Namespace, header: Provenance
             "target's labelled centre [mm].",
             "",
             f"Within 5 mm of the labelled centre: {_pct(within, len(caps))} of captures (target ≥ 90 %); "
-            f"found {len(errors)}/{len(caps)}; |error| median {_median(errors)} mm, max "
-            f"{max(errors, default=float('nan')):.1f} mm.",
+            f"found {len(errors)}/{len(caps)} (of them after the scan, by the whole scan's decode: "
+            f"{sum(c['outcome'] == 'found after the scan' for c in caps)}); |error| median "
+            f"{_median(errors)} mm, max {max(errors, default=float('nan')):.1f} mm.",
             "",
-            "| target | captures | found | within 5 mm | median abs error [mm] | not found (outcome) |",
-            "|---|---|---|---|---|---|",
+            "| target | captures | found | of them after the scan | within 5 mm | median abs error [mm] "
+            "| not found (outcome) |",
+            "|---|---|---|---|---|---|---|",
         ]
         for target in TARGETS:
             mine = [c for c in caps if c["target"] == target]
             errs = [abs(c["error_mm"]) for c in mine if c.get("error_mm") is not None]
             missed = ", ".join(f"s{c['seed']}: {c['outcome']}" for c in mine if c.get("error_mm") is None)
             lines.append(
-                f"| {target} | {len(mine)} | {len(errs)} | {sum(e <= 5.0 for e in errs)} | {_median(errs)} | "
-                f"{missed or '—'} |"
+                f"| {target} | {len(mine)} | {len(errs)} | "
+                f"{sum(c['outcome'] == 'found after the scan' for c in mine)} | "
+                f"{sum(e <= 5.0 for e in errs)} | "
+                f"{_median(errs)} | {missed or '—'} |"
             )
         lines.append("")
     real = results["real"]

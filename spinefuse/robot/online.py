@@ -11,9 +11,13 @@ renamed) on the session so far. The scan ends as soon as
 * the target is committed (`outcome` 'found'), or
 * the first committed level lies past the target (a scan that began beyond it: 'before the start');
 
-a scan that reaches its planned end first gets one last update on the whole scan (as offline) and, if
-the target is still not committed, ends 'not reached'. Positions are along the scan [mm] from the first
-recorded pose (the label coordinate); times [s] from the recording's start.
+a scan that reaches its planned end first gets one last update on the whole scan (as offline). If the
+target is still not committed (a level before it could not be committed during the scan, e.g. its
+confidence stayed below the streaming threshold), that update's decode is `analyze`'s: the target's run
+there, found by `analyze`'s rule (confidence at least its abstain threshold) and lying after the last
+committed level, is the level ('found after the scan'); otherwise the scan ends 'not reached'.
+Positions are along the scan [mm] from the first recorded pose (the label coordinate); times [s] from the
+recording's start.
 """
 
 from __future__ import annotations
@@ -36,7 +40,7 @@ from ..signals.grid import fit_spine_axis, position_along_mm
 from .backend import CapturedFrame, Samples
 
 FloatArray = npt.NDArray[np.float64]
-Outcome = Literal["scanning", "found", "before the start", "not reached"]
+Outcome = Literal["scanning", "found", "found after the scan", "before the start", "not reached"]
 
 
 class LiveSession:
@@ -91,6 +95,18 @@ class LiveSession:
             source = CallableFrameSource(np.asarray(self.frame_t_ns, dtype=np.int64), lambda i: images[i])
             frames = FrameStream(source, shape=tuple(images[0].shape))
         return Session(self.source, "live", "header", self.metadata, pose, wrench, frames)
+
+
+def level_after_the_scan(update: ReplayUpdate, target: str, abstain_below: float) -> CommittedLevel | None:
+    """The `target` run of a stream's last update (the whole scan decoded as `analyze` decodes it) as a
+    level committed at the scan's end, when `analyze` finds it (confidence ≥ `abstain_below`) and it lies
+    after the last level committed during the scan; else None."""
+    after = update.committed[-1].end_mm if update.committed else -np.inf
+    for run in update.runs:
+        if run.level == target and run.confidence >= abstain_below and run.start_mm >= after - 1e-9:
+            probe = update.probe_mm if update.probe_mm is not None else run.end_mm
+            return CommittedLevel(run.level, run.start_mm, run.end_mm, run.confidence, update.t_s, probe)
+    return None
 
 
 class TargetWatcher:
@@ -169,14 +185,24 @@ class TargetWatcher:
         self.frame_latency_ms += self.pipeline.flush(self.live.session)
         update = self._update(final=True)
         self._judge(update)
-        if self.outcome == "scanning":
-            self.outcome = "not reached"
-            names = ", ".join(c.level for c in update.committed) or "none"
-            reach = f"{update.probe_mm:.0f} mm" if update.probe_mm is not None else "its end"
-            why = f"; {update.note}" if update.note else ""
+        if self.outcome != "scanning":
+            return
+        self.found = level_after_the_scan(update, self.target, self.options.analyze.levels.abstain_below)
+        if self.found is not None:
+            self.outcome = "found after the scan"
             self.reason = (
-                f"{self.target} was not committed by the end of the scan at {reach} (committed: {names}{why})"
+                f"{self.target} was not committed during the scan; the whole scan's decode ({update.method}) "
+                f"finds it at {self.found.start_mm:.0f}–{self.found.end_mm:.0f} mm "
+                f"(confidence {self.found.confidence:.2f})"
             )
+            return
+        self.outcome = "not reached"
+        names = ", ".join(c.level for c in update.committed) or "none"
+        reach = f"{update.probe_mm:.0f} mm" if update.probe_mm is not None else "its end"
+        why = f"; {update.note}" if update.note else ""
+        self.reason = (
+            f"{self.target} was not committed by the end of the scan at {reach} (committed: {names}{why})"
+        )
 
     def base_position_m(self, s_mm: float) -> FloatArray:
         """Where the probe was [m, base frame] when it passed `s_mm` along the scan (the nearest pose)."""

@@ -6,8 +6,10 @@ design says, else the single modality that can run, named in the result), and th
 target level is committed (a level is committed only once the probe has passed its end). The probe then
 slides back on the skin, under force control, to where it passed the level's committed centre, so that it
 stops over it; there it lifts, turns by `paramedian_rotation_deg` and records the paramedian-sagittal
-sweep (`sweep_at`) into a second file. A target the scan never reaches (not committed by the scan's end,
-or lying before where the scan started) ends the scan with that reason (`SignalError`, the scan file kept
+sweep (`sweep_at`) into a second file. A target not committed during the scan but found by the whole
+scan's decode at its end (`robot.online`: 'found after the scan') is stopped over the same way. A target
+the scan never reaches (found by neither, or lying before where the scan started) ends the scan with that
+reason (`SignalError`, the scan file kept
 with the reason in its metadata, `extra.online`). With the simulator's truth the result gives the labelled
 centre of the level, so the stop can be scored (SIMULATED).
 """
@@ -56,6 +58,8 @@ class TargetResult:
     """Every level committed when the scan ended."""
     scan_end_mm: float = float("nan")
     """How far along the scan the probe went before it slid back [mm]."""
+    outcome: str = "found"
+    """'found' (committed during the scan) or 'found after the scan' (`robot.online`)."""
 
     @property
     def stop_error_mm(self) -> float | None:
@@ -100,7 +104,8 @@ def capture_at_level(
     """Scan until `level` (e.g. 'L3') is committed online, stop over its centre, sweep there (module
     docstring). `options`: the online pipeline's settings (update interval, streaming thresholds);
     without `sweep` the robot stops over the level and lifts off. Raises `SignalError` when the scan did
-    not reach the level (the robot does not move to a guess); the scan file is kept in that case. With
+    not reach the level (found neither during the scan nor by the whole scan's decode at its end: the robot
+    does not move to a guess); the scan file is kept in that case. With
     `report_dir`, the scan's offline analysis is written there after the sweep."""
     from ..fusion.bundle import load_bundle
 
@@ -185,4 +190,5 @@ def capture_at_level(
         _labelled_centre(scan, level),
         tuple(watcher.updates[-1].committed),
         end_mm,
+        watcher.outcome,
     )

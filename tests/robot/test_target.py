@@ -3,6 +3,7 @@ robot with the shipped bundle; a target the scan never reaches ends it with the 
 
 from __future__ import annotations
 
+from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
@@ -11,13 +12,13 @@ import pytest
 
 from spinefuse.errors import ConfigError, SignalError
 from spinefuse.fusion.bundle import load_bundle
-from spinefuse.fusion.streaming import CommittedLevel
+from spinefuse.fusion.streaming import CommittedLevel, Run
 from spinefuse.io import open_session
 from spinefuse.io.validate import validate_recording
 from spinefuse.models import SHIPPED_BUNDLE
 from spinefuse.replay import ReplayUpdate
 from spinefuse.robot import SimBackend, SimBackendConfig
-from spinefuse.robot.online import TargetWatcher
+from spinefuse.robot.online import TargetWatcher, level_after_the_scan
 from spinefuse.robot.target import capture_at_level
 
 
@@ -105,3 +106,23 @@ def test_the_watcher_decides_on_the_committed_levels(tiny_bundle: Path) -> None:
     assert late.should_stop()
     with pytest.raises(ConfigError, match="target"):
         TargetWatcher(bundle, "T12", {})
+
+
+def test_a_target_found_only_by_the_whole_scan_s_decode_is_taken_from_the_last_update() -> None:
+    last = replace(
+        _update("L5", "L4"),
+        probe_mm=230.0,
+        runs=(
+            Run("L5", 30.0, 50.0, 0.9),
+            Run("L4", 65.0, 85.0, 0.9),
+            Run("L3", 100.0, 129.0, 0.78),  # too long and too unsure to commit online
+            Run("L2", 140.0, 160.0, 0.45),
+        ),
+    )
+    found = level_after_the_scan(last, "L3", abstain_below=0.5)
+    assert found is not None and found[:4] == ("L3", 100.0, 129.0, 0.78)
+    assert found.committed_probe_mm == 230.0 and found.committed_t_s == 5.0
+    assert level_after_the_scan(last, "L2", abstain_below=0.5) is None  # analyze abstains on it
+    assert level_after_the_scan(last, "L1", abstain_below=0.5) is None  # not decoded at all
+    # a decoded run lying inside the levels committed during the scan is not taken
+    assert level_after_the_scan(replace(last, runs=(Run("L3", 70.0, 80.0, 0.9),)), "L3", 0.5) is None
