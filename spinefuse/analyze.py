@@ -29,8 +29,8 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-import numpy.typing as npt
 
+from .arrays import FloatArray
 from .errors import SignalError
 from .evaluate.levels import abstained_scores, score_session
 from .fusion.bundle import ModelBundle
@@ -51,8 +51,6 @@ from .signals.grid import position_along_mm
 from .signals.quality import SignalAgreement, SignalCheckConfig, SignalQuality, dominant_period
 from .signals.session import SessionSignals, check_signals, session_signals, signals_agreement
 from .versions import software_versions
-
-FloatArray = npt.NDArray[np.float64]
 
 
 @dataclass(frozen=True)

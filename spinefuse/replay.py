@@ -33,9 +33,9 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-import numpy.typing as npt
 
 from .analyze import AnalyzeOptions, analyze_session, locate_levels
+from .arrays import FloatArray
 from .config import Config
 from .errors import ConfigError, SignalError
 from .fusion.bundle import ModelBundle
@@ -49,7 +49,6 @@ from .progress import CountProgress
 from .results import MethodResult, by_trust
 from .signals.session import check_signals, session_signals, signals_agreement
 
-FloatArray = npt.NDArray[np.float64]
 FINAL_TOLERANCE_MM = 1.0
 """Online and offline level centres may differ by at most this [mm] (one grid step) at the end."""
 

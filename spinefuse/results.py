@@ -10,9 +10,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, NamedTuple
 
-import numpy as np
-import numpy.typing as npt
-
+from .arrays import FloatArray
 from .evaluate.levels import SessionScores
 from .fusion.designs import DesignName
 from .fusion.localiser import Localisation
@@ -21,8 +19,6 @@ from .io import Labels
 from .levels.scheme import METHOD_NAMES, TRUSTED_FIRST, Method
 from .signals.quality import SignalAgreement, SignalQuality
 from .signals.session import SessionSignals
-
-FloatArray = npt.NDArray[np.float64]
 
 
 class LevelResult(NamedTuple):

@@ -36,6 +36,7 @@ LAYERS: tuple[tuple[str, ...], ...] = (
     ("io",),
     # The shared ground: errors, logging, configs, constants of the paper, small utilities.
     (
+        "arrays",
         "checks",
         "config",
         "errors",

@@ -47,15 +47,14 @@ from dataclasses import dataclass, field, replace
 from typing import ClassVar, Literal, TypeVar
 
 import numpy as np
-import numpy.typing as npt
 
+from ..arrays import Int64Array
 from ..config import Config
 from ..errors import InputError
 from .levels import SessionScores
 
 Verdict = Literal["tie", "better", "worse", "no significant difference", "insufficient data"]
 PermutationMethod = Literal["exact", "monte carlo"]
-Int64Array = npt.NDArray[np.int64]
 K = TypeVar("K", bound=Hashable)
 
 MAX_EXACT_LIMIT = 24

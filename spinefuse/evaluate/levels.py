@@ -35,6 +35,7 @@ from typing import Any, Literal, NamedTuple
 import numpy as np
 import numpy.typing as npt
 
+from ..arrays import FloatArray, Int64Array
 from ..errors import InputError
 from ..io.session import Labels
 from ..levels.scheme import (
@@ -62,9 +63,6 @@ from ..levels.segments import (
 )
 from ..paper import TABLE_IV, LevelResult
 from ..table import Table, markdown_table
-
-FloatArray = npt.NDArray[np.float64]
-Int64Array = npt.NDArray[np.int64]
 
 LevelStatus = Literal["correct", "wrong", "abstained", "missed"]
 STATUSES: tuple[LevelStatus, ...] = ("correct", "abstained", "wrong", "missed")

@@ -17,6 +17,7 @@ from typing import Any, ClassVar
 import numpy as np
 import numpy.typing as npt
 
+from ..arrays import FloatArray, Int64Array
 from ..checks import check_option
 from ..config import Config
 from ..errors import ConfigError, SignalError
@@ -37,8 +38,6 @@ from .evaluate import (
     first_side_of,
 )
 
-FloatArray = npt.NDArray[np.float64]
-Int64Array = npt.NDArray[np.int64]
 FACET = "facet"
 """The positive class of the facet classifier."""
 

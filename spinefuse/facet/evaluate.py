@@ -34,6 +34,7 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
+from ..arrays import FloatArray
 from ..config import Config
 from ..errors import ConfigError, InputError, SignalError
 from ..io.session import FacetPlane
@@ -42,8 +43,6 @@ from ..paper import FACETS
 from ..protocol import SIDES as SIDES
 from ..protocol import other_side
 from ..table import Table, markdown_table
-
-FloatArray = npt.NDArray[np.float64]
 
 DEFAULT_MIN_SEPARATION_MM = 15.0
 """Default minimum distance [mm] between the two planes: about half the smallest expected distance

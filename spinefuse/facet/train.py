@@ -28,6 +28,7 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
+from ..arrays import FloatArray, Int64Array
 from ..errors import ConfigError
 from ..fsutil import write_atomic
 from ..io import Labels, Session, open_session
@@ -60,9 +61,6 @@ NON_FACET_MARGIN_MM = 6.0
 """A frame farther than this [mm] from every labelled facet plane is a non-facet frame."""
 CHANCE_DRAWS = 200
 """Draws of random frame probabilities per test sweep for the chance baseline."""
-
-Int64Array = npt.NDArray[np.int64]
-FloatArray = npt.NDArray[np.float64]
 
 
 def facet_train_config(quick: bool = False, **overrides: Any) -> CNNTrainConfig:

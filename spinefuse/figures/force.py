@@ -13,8 +13,8 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-import numpy.typing as npt
 
+from ..arrays import FloatArray
 from ..config import Config
 from ..errors import SignalError
 from ..io import Session, open_session
@@ -27,8 +27,6 @@ from ..sim.dynamics import ScanProtocol
 from ..sim.session import SimulationConfig, simulate_session
 from .result import FigureResult
 from .style import mark_simulated, new_figure, setpoint_colour
-
-FloatArray = npt.NDArray[np.float64]
 
 
 @dataclass(frozen=True)

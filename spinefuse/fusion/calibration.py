@@ -17,11 +17,9 @@ from typing import Any, NamedTuple
 import numpy as np
 import numpy.typing as npt
 
+from ..arrays import FloatArray, Int64Array
 from ..config import record_dict
 from ..errors import InputError
-
-FloatArray = npt.NDArray[np.float64]
-Int64Array = npt.NDArray[np.int64]
 
 N_BINS = 15
 """Bins of the ECE and the reliability diagram (Guo et al. use 15)."""

@@ -37,14 +37,12 @@ from typing import Any, ClassVar, NamedTuple
 import numpy as np
 import numpy.typing as npt
 
+from ..arrays import FloatArray, Int64Array
 from ..checks import check_option
 from ..config import Config
 from ..errors import ConfigError, InputError
 from ..io.session import Labels
 from ..levels.scheme import BACKGROUND, GAP, LEVEL_CLASSES, LEVELS, N_CLASSES, lumbar_extents
-
-FloatArray = npt.NDArray[np.float64]
-Int64Array = npt.NDArray[np.int64]
 
 CHAIN: tuple[int, ...] = (
     BACKGROUND,

@@ -21,12 +21,11 @@ from dataclasses import dataclass, field
 from typing import Any, ClassVar, Literal, get_args
 
 import numpy as np
-import numpy.typing as npt
 
+from ..arrays import FloatArray
 from ..config import Config
 from ..errors import ConfigError
 
-FloatArray = npt.NDArray[np.float64]
 DesignName = Literal["early", "early-dropout", "late", "gated"]
 DESIGNS: tuple[DesignName, ...] = get_args(DesignName)
 PAPER_DESIGN: DesignName = "early"

@@ -22,6 +22,7 @@ from typing import Any, ClassVar, NamedTuple, Protocol
 import numpy as np
 import numpy.typing as npt
 
+from ..arrays import FloatArray
 from ..checks import check_option
 from ..config import Config
 from ..errors import ConfigError
@@ -33,7 +34,6 @@ from .decode import DecodeConfig, Durations, decode_levels
 from .designs import DESIGNS, PAPER_DESIGN, DesignName
 from .sequence import CHANNEL_NAMES, CHANNELS, Sequence1D, network_inputs
 
-FloatArray = npt.NDArray[np.float64]
 RELIANCE_MIN_DROP = 0.05
 """Probability drop [0, 1] below which removing a channel is taken as changing nothing."""
 

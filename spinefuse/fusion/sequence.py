@@ -12,6 +12,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 import numpy.typing as npt
 
+from ..arrays import Float32Array
 from ..io import Labels
 from ..levels.scheme import Method, labels_to_classes
 
@@ -20,7 +21,6 @@ if TYPE_CHECKING:
 
 CHANNELS: dict[Method, tuple[int, ...]] = {"fusion": (0, 1), "force": (0,), "us": (1,)}
 CHANNEL_NAMES: tuple[str, str] = ("force", "us")
-Float32Array = npt.NDArray[np.float32]
 IGNORE = -100
 """Class of samples without a label (ignored by the loss)."""
 

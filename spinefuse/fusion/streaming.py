@@ -52,8 +52,8 @@ from dataclasses import dataclass, replace
 from typing import Any, NamedTuple
 
 import numpy as np
-import numpy.typing as npt
 
+from ..arrays import FloatArray
 from ..config import Config
 from ..errors import ConfigError, SignalError
 from ..io import Session
@@ -69,7 +69,6 @@ from .designs import FusionDesign, fuse
 from .localiser import LocaliseConfig, Localiser, localisation_of
 from .sequence import Sequence1D, network_inputs, signals_sequence
 
-FloatArray = npt.NDArray[np.float64]
 MODALITIES: tuple[Method, Method] = ("force", "us")
 
 

@@ -24,21 +24,11 @@ import numpy as np
 import numpy.typing as npt
 import pandas as pd
 
+from ..arrays import FloatArray, Int64Array
 from ..errors import ConfigError, RecordingError
 from ..log import logger
 from .options import OpenOptions
-from .session import (
-    ROLES,
-    FloatArray,
-    Int64Array,
-    PoseTrack,
-    Role,
-    RoleChoice,
-    ScalarTrack,
-    Session,
-    StreamInfo,
-    WrenchTrack,
-)
+from .session import ROLES, PoseTrack, Role, RoleChoice, ScalarTrack, Session, StreamInfo, WrenchTrack
 from .sidecar import attach_sidecars
 from .timing import Ordering, find_gaps, order_samples, rate_hz
 

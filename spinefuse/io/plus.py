@@ -19,18 +19,10 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
+from ..arrays import FloatArray, Int64Array
 from ..errors import DecodeError, RecordingError, RoleError
 from .options import OpenOptions
-from .session import (
-    FloatArray,
-    FrameSource,
-    FrameStream,
-    Int64Array,
-    PoseTrack,
-    RoleChoice,
-    Session,
-    StreamInfo,
-)
+from .session import FrameSource, FrameStream, PoseTrack, RoleChoice, Session, StreamInfo
 from .sidecar import attach_sidecars
 from .timing import find_gaps, order_samples, rate_hz
 

@@ -17,12 +17,11 @@ import numpy.typing as npt
 
 from spinefuse.errors import InputError
 
+from ..arrays import FloatArray, Int64Array
+
 TimeBase = Literal["log", "header"]
 Role = Literal["pose", "wrench", "frames", "probability"]
 ROLES: tuple[Role, ...] = ("pose", "wrench", "frames", "probability")
-
-Int64Array = npt.NDArray[np.int64]
-FloatArray = npt.NDArray[np.float64]
 
 
 class Frame(NamedTuple):

@@ -7,7 +7,8 @@ from typing import NamedTuple
 import numpy as np
 import numpy.typing as npt
 
-from .session import Gap, Int64Array
+from ..arrays import Int64Array
+from .session import Gap
 
 GAP_FACTOR = 1.5
 """An interval longer than this many typical sample periods is reported as a gap (one dropped frame at a

@@ -28,13 +28,11 @@ from typing import Any, Literal, NamedTuple
 import numpy as np
 import numpy.typing as npt
 
+from ..arrays import FloatArray, Int64Array
 from ..errors import InputError, SchemaError
 from ..io.session import Labels, LevelSegment
 from ..paper import OVERLAP_THRESHOLD
 from .segments import Segment, as_classes, segments_from_classes
-
-FloatArray = npt.NDArray[np.float64]
-Int64Array = npt.NDArray[np.int64]
 
 Method = Literal["force", "us", "fusion"]
 """A level-locating method: force-only, ultrasound-only or their fusion."""

@@ -33,7 +33,7 @@ import numpy.typing as npt
 
 from spinefuse.errors import InputError
 
-Int64Array = npt.NDArray[np.int64]
+from ..arrays import Int64Array
 
 OVERLAPS: tuple[float, ...] = (0.10, 0.25, 0.50)
 """The IoU thresholds k of F1@k reported by MS-TCN (and here)."""

@@ -41,6 +41,7 @@ from typing import TYPE_CHECKING, Any, Literal
 import numpy as np
 import numpy.typing as npt
 
+from ..arrays import Float32Array
 from ..errors import ConfigError
 from ..log import logger
 from .checkpoint import file_sha256
@@ -49,7 +50,6 @@ from .frames import ARCHITECTURES, Preprocessing
 if TYPE_CHECKING:
     from .frame_model import FrameModel
 
-Float32Array = npt.NDArray[np.float32]
 Precision = Literal["fp32", "int8"]
 PRECISIONS: tuple[Precision, ...] = ("fp32", "int8")
 """Names `ScoringConfig.precision` (and `--precision`) accepts."""

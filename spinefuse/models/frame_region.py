@@ -44,13 +44,12 @@ from typing import Any, Literal
 import numpy as np
 import numpy.typing as npt
 
+from ..arrays import BoolArray, FloatArray
 from ..config import Config
 from ..errors import InputError
 from ..io.session import FrameSource, FrameStream
 from .resize import resize_bilinear
 
-FloatArray = npt.NDArray[np.float64]
-BoolArray = npt.NDArray[np.bool_]
 Shape = Literal["linear", "sector"]
 SpacingSource = Literal["recording", "depth", "none"]
 PLAUSIBLE_EXTENT_MM = (5.0, 300.0)

@@ -20,6 +20,7 @@ from typing import Any, ClassVar, Literal
 import numpy as np
 import numpy.typing as npt
 
+from ..arrays import Float32Array
 from ..config import Config
 from ..errors import ConfigError
 from .resize import resize_bilinear
@@ -29,7 +30,6 @@ CLASSES: tuple[str, ...] = ("gap", "vertebra")
 TrainingMode = Literal["finetune", "last-layer", "random"]
 TRAINING_MODES: tuple[TrainingMode, ...] = ("finetune", "last-layer", "random")
 """The paper's modes: ImageNet init + fine-tune all layers; ImageNet init + last layer only; random init."""
-Float32Array = npt.NDArray[np.float32]
 IMAGENET_MEAN = (0.485, 0.456, 0.406)
 IMAGENET_STD = (0.229, 0.224, 0.225)
 STANDARDISE_FLOOR = 1e-3

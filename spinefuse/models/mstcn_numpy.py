@@ -23,10 +23,9 @@ from typing import Any, NamedTuple
 import numpy as np
 import numpy.typing as npt
 
+from ..arrays import Float32Array
 from ..config import Config
 from ..errors import ConfigError
-
-Float32Array = npt.NDArray[np.float32]
 
 
 @cache

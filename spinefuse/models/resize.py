@@ -24,9 +24,9 @@ from functools import lru_cache
 from typing import NamedTuple
 
 import numpy as np
-import numpy.typing as npt
 
-Float32Array = npt.NDArray[np.float32]
+from ..arrays import Float32Array
+
 BLOCK_OUTPUTS = 16
 """Output pixels per dense block of a banded weight matrix."""
 

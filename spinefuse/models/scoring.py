@@ -25,6 +25,7 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
+from ..arrays import FloatArray, Int64Array
 from ..io.session import Frame, FrameStream, ScalarTrack
 from ..log import logger
 from ..progress import CountProgress
@@ -34,9 +35,6 @@ from .frames import Preprocessing
 from .prefetch import prefetched
 from .runners import make_runner, one_blas_thread, torch_threads
 from .scoring_config import ScoringConfig
-
-Int64Array = npt.NDArray[np.int64]
-FloatArray = npt.NDArray[np.float64]
 
 
 @dataclass(frozen=True)

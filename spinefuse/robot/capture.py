@@ -31,6 +31,7 @@ import numpy.typing as npt
 from scipy.spatial.transform import Rotation
 
 from .. import __version__
+from ..arrays import FloatArray
 from ..errors import ConfigError, SafetyStop
 from ..progress import DistanceProgress
 from ..protocol import other_side
@@ -40,8 +41,6 @@ from .protocol import UP, CaptureProtocol
 from .recorder import Recorder
 from .safety import SafetyLimits
 from .watcher import LineWatcher, Tee
-
-FloatArray = npt.NDArray[np.float64]
 
 POSITION_GAIN_1_S = 4.0
 """Proportional gain of moves through the air [1/s] (m/s per m of error)."""

@@ -13,12 +13,12 @@ from collections.abc import Callable, Sequence
 import numpy as np
 import numpy.typing as npt
 
+from ..arrays import FloatArray
 from ..errors import SafetyStop
 from ..log import logger
 from .backend import CapturedFrame, RobotBackend, RobotState, Samples
 from .safety import SafetyLimits, SafetyMonitor
 
-FloatArray = npt.NDArray[np.float64]
 Sink = Callable[[Samples, Sequence[CapturedFrame]], None]
 
 _ZERO = np.zeros(3)

@@ -30,6 +30,7 @@ from typing import Any, Literal
 import numpy as np
 import numpy.typing as npt
 
+from ..arrays import FloatArray
 from ..errors import ConfigError
 from ..fusion.bundle import ModelBundle
 from ..fusion.streaming import CommittedLevel
@@ -39,7 +40,6 @@ from ..replay import OnlinePipeline, ReplayOptions, ReplayUpdate
 from ..signals.grid import fit_spine_axis, position_along_mm
 from .backend import CapturedFrame, Samples
 
-FloatArray = npt.NDArray[np.float64]
 Outcome = Literal["scanning", "found", "found after the scan", "before the start", "not reached"]
 
 

@@ -18,8 +18,8 @@ from dataclasses import dataclass, fields, replace
 from typing import Any
 
 import numpy as np
-import numpy.typing as npt
 
+from ..arrays import FloatArray
 from ..config import Config
 from ..errors import ConfigError
 from ..protocol import (
@@ -39,7 +39,6 @@ from ..protocol import (
 )
 
 Vec3 = tuple[float, float, float]
-FloatArray = npt.NDArray[np.float64]
 
 UP = np.array([0.0, 0.0, 1.0])
 """Base +z: the probe axis points the other way, into the patient."""

@@ -19,14 +19,12 @@ from types import TracebackType
 from typing import Any
 
 import numpy as np
-import numpy.typing as npt
 
+from ..arrays import FloatArray
 from ..errors import InputError, SchemaError
 from ..io.writer import SessionWriter
 from ..schema import validate_document
 from .backend import CapturedFrame, Samples
-
-FloatArray = npt.NDArray[np.float64]
 
 
 class Recorder:

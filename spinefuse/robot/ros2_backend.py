@@ -33,16 +33,14 @@ from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
-import numpy.typing as npt
 from scipy.spatial.transform import Rotation
 
+from ..arrays import FloatArray
 from ..config import Config
 from ..errors import ConfigError
 from ..log import logger
 from .backend import BackendInfo, CapturedFrame, PoseSample, RobotState, Samples, WrenchSample
 from .grabber import FrameGrabber
-
-FloatArray = npt.NDArray[np.float64]
 
 
 @dataclass(frozen=True)

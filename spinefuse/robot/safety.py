@@ -22,12 +22,11 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
+from ..arrays import FloatArray
 from ..config import Config
 from ..errors import ConfigError, SafetyStop
 from ..log import logger
 from .protocol import Vec3
-
-FloatArray = npt.NDArray[np.float64]
 
 
 @dataclass(frozen=True)

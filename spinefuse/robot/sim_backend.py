@@ -31,6 +31,7 @@ import numpy as np
 import numpy.typing as npt
 
 from .. import __version__
+from ..arrays import FloatArray
 from ..config import Config
 from ..sim.anatomy import Subject, cross_section, sample_subject
 from ..sim.dynamics import ContactModel, surface_height
@@ -46,7 +47,6 @@ from ..sim.sweep import lateral_surface, sweep_probe
 from .backend import BackendInfo, CapturedFrame, PoseSample, RobotState, Samples, WrenchSample
 from .protocol import UP, Vec3
 
-FloatArray = npt.NDArray[np.float64]
 _SIM = SimulationConfig()
 
 

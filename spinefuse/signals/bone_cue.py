@@ -33,12 +33,11 @@ from typing import Any, NamedTuple
 import numpy as np
 import numpy.typing as npt
 
+from ..arrays import FloatArray
 from ..config import Config
 from ..errors import InputError
 from ..io.session import FrameStream, ScalarTrack
 from ..progress import CountProgress
-
-FloatArray = npt.NDArray[np.float64]
 
 
 @dataclass(frozen=True)

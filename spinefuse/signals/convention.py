@@ -56,15 +56,13 @@ from dataclasses import dataclass, field, replace
 from typing import Any, Literal
 
 import numpy as np
-import numpy.typing as npt
 
+from ..arrays import BoolArray, FloatArray
 from ..config import Config
 from ..errors import ConfigError
 from ..log import logger
 from .nulls import p_value, shift_correlations, upper_threshold
 
-FloatArray = npt.NDArray[np.float64]
-BoolArray = npt.NDArray[np.bool_]
 ForceConvention = Literal["reaction", "applied"]
 ConventionChoice = Literal["auto", "reaction", "applied"]
 Strength = Literal["strong", "weak", "contradicting", "none"]

@@ -25,9 +25,9 @@ from typing import Literal
 import numpy as np
 import numpy.typing as npt
 
+from ..arrays import FloatArray
 from ..errors import ConfigError, InputError
 
-FloatArray = npt.NDArray[np.float64]
 FilterDomain = Literal["time", "space"]
 
 

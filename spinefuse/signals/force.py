@@ -22,8 +22,8 @@ from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
-import numpy.typing as npt
 
+from ..arrays import BoolArray, FloatArray
 from ..errors import SignalError
 from ..io.session import Session
 from .convention import ConventionChoice, ConventionConfig, ConventionDecision
@@ -40,9 +40,6 @@ from .grid import (
     resample,
 )
 from .robust import despike, hold_transients, robust_normalise
-
-FloatArray = npt.NDArray[np.float64]
-BoolArray = npt.NDArray[np.bool_]
 
 
 @dataclass(frozen=True, eq=False)

@@ -12,8 +12,8 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
-import numpy.typing as npt
 
+from ..arrays import BoolArray, FloatArray, Int64Array
 from ..errors import SignalError
 from ..io.session import PoseTrack, Session, WrenchTrack
 from .contact import SteadyContact, steady_contact
@@ -31,10 +31,6 @@ from .filters import band_filter
 from .force_config import ForceFilterConfig
 from .grid import SpatialGrid, SpineAxis, fit_spine_axis, make_grid, position_along_mm, resample
 from .tangential import metadata_sensor_yaw_deg, tangential_component
-
-FloatArray = npt.NDArray[np.float64]
-Int64Array = npt.NDArray[np.int64]
-BoolArray = npt.NDArray[np.bool_]
 
 
 def _uniform(

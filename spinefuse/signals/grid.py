@@ -20,12 +20,10 @@ from dataclasses import dataclass
 import numpy as np
 import numpy.typing as npt
 
+from ..arrays import FloatArray, Int64Array
 from ..config import Config
 from ..errors import ConfigError, InputError, SignalError
 from ..io.session import PoseTrack
-
-FloatArray = npt.NDArray[np.float64]
-Int64Array = npt.NDArray[np.int64]
 
 MIN_TRAVEL_MM = 5.0
 """Below this extent along the axis [mm] the probe is taken as not moving: no axis can be fitted."""

@@ -72,11 +72,10 @@ from typing import Literal
 import numpy as np
 import numpy.typing as npt
 
+from ..arrays import FloatArray, Int64Array
 from ..errors import ConfigError
 from .filters import band_filter, lowpass
 
-FloatArray = npt.NDArray[np.float64]
-IntArray = npt.NDArray[np.int64]
 Seed = int | np.random.Generator
 PatternKind = Literal["probability", "force"]
 
@@ -113,7 +112,7 @@ def phase_randomised(x: npt.ArrayLike, count: int, seed: Seed) -> FloatArray:
     return np.asarray(np.fft.irfft(spectrum * np.exp(1j * phases), data.size, axis=1), dtype=np.float64)
 
 
-def admissible_shifts(n: int, min_shift: int) -> IntArray:
+def admissible_shifts(n: int, min_shift: int) -> Int64Array:
     """Circular shifts k of a record of `n` samples with `min_shift` ≤ k ≤ n − `min_shift` (at least 1)."""
     lo = max(1, int(min_shift))
     return np.arange(lo, n - lo + 1, dtype=np.int64)

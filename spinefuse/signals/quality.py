@@ -66,12 +66,12 @@ from typing import ClassVar, Literal
 import numpy as np
 import numpy.typing as npt
 
+from ..arrays import FloatArray
 from ..checks import check_option
 from ..config import Config
 from ..errors import ConfigError
 from ..levels.scheme import MODALITY_NAMES
 
-FloatArray = npt.NDArray[np.float64]
 Modality = Literal["force", "us"]
 
 

@@ -7,12 +7,9 @@ import, and these equal `scipy.spatial.transform.Slerp` and `Rotation.apply`.
 from __future__ import annotations
 
 import numpy as np
-import numpy.typing as npt
 
+from ..arrays import FloatArray, Int64Array
 from ..io.session import PoseTrack
-
-FloatArray = npt.NDArray[np.float64]
-Int64Array = npt.NDArray[np.int64]
 
 _IDENTITY_XYZW = np.array([0.0, 0.0, 0.0, 1.0])
 

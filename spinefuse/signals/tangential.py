@@ -10,16 +10,13 @@ from __future__ import annotations
 from typing import Any
 
 import numpy as np
-import numpy.typing as npt
 
+from ..arrays import FloatArray, Int64Array
 from ..errors import ConfigError, SignalError
 from ..io.session import PoseTrack, Session, WrenchTrack
 from .filters import band_filter
 from .grid import SpineAxis, make_grid, position_along_mm, resample
 from .rotation import apply_rotations, orientation_known, rotations_at
-
-FloatArray = npt.NDArray[np.float64]
-Int64Array = npt.NDArray[np.int64]
 
 
 def _band_rms(s_mm: FloatArray, values: FloatArray, band_mm: tuple[float, float]) -> float:

@@ -25,6 +25,7 @@ from typing import TYPE_CHECKING, Any, ClassVar, Literal
 import numpy as np
 import numpy.typing as npt
 
+from ..arrays import BoolArray, FloatArray, Int64Array
 from ..checks import check_option
 from ..config import Config
 from ..errors import ConfigError, SignalError
@@ -44,9 +45,6 @@ from .grid import (
 if TYPE_CHECKING:
     from ..models.scoring import FrameScores
 
-Int64Array = npt.NDArray[np.int64]
-FloatArray = npt.NDArray[np.float64]
-BoolArray = npt.NDArray[np.bool_]
 Source = Literal["frames", "precomputed"]
 
 

@@ -20,13 +20,13 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 import numpy as np
-import numpy.typing as npt
 
 from spinefuse.checks import check_range
 from spinefuse.config import Config
 
+from ..arrays import FloatArray
+
 LEVELS: tuple[str, ...] = ("L5", "L4", "L3", "L2", "L1")
-FloatArray = npt.NDArray[np.float64]
 
 
 @dataclass(frozen=True)

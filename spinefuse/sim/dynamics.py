@@ -41,13 +41,12 @@ from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
-import numpy.typing as npt
 
+from ..arrays import FloatArray
 from ..config import Config
 from ..protocol import LOW_SETPOINT_N, OPTIMAL_SPEED_MM_S, SCAN_ACCEL_MM_S2, SCAN_HOLD_END_S, SCAN_SETTLE_S
 from .anatomy import Subject
 
-FloatArray = npt.NDArray[np.float64]
 SurfaceFunction = Callable[[FloatArray, float], FloatArray]
 """Back surface height [mm] at positions along the path [mm], given the tissue compression [mm]."""
 

@@ -17,6 +17,7 @@ import numpy as np
 import numpy.typing as npt
 
 from .. import __version__
+from ..arrays import FloatArray
 from ..config import Config
 from ..errors import InputError
 from ..io.writer import SessionWriter
@@ -27,7 +28,6 @@ from .corruptions import CorruptionRates, SessionCorruptions, draw_corruptions
 from .display import DisplayConfig, FrameGrabber
 from .dynamics import ContactModel, ScanProtocol, ScanState, simulate_scan
 
-FloatArray = npt.NDArray[np.float64]
 EPOCH_NS = 1_767_225_600_000_000_000  # 2026-01-01T00:00:00Z, the start of simulated time
 SIM_ROBOT_MODEL = "simulated (KUKA LBR iiwa 7 R800 protocol)"
 """The robot model the simulator (and the simulated capture backend) records."""

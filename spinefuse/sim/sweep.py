@@ -20,6 +20,7 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
+from ..arrays import FloatArray
 from ..errors import InputError
 from ..io.writer import SessionWriter
 from ..protocol import (
@@ -36,7 +37,6 @@ from .corruptions import draw_corruptions
 from .dynamics import ScanProtocol, ScanState, simulate_scan
 from .session import (
     EPOCH_NS,
-    FloatArray,
     SimulatedSession,
     SimulationConfig,
     heading_rotation,

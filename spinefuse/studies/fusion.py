@@ -22,6 +22,7 @@ from typing import Any, Literal, NamedTuple
 import numpy as np
 import numpy.typing as npt
 
+from ..arrays import Int64Array
 from ..errors import ConfigError
 from ..evaluate.compare import CompareConfig, PairedComparison, adjust_claims, fusion_claim
 from ..evaluate.levels import SessionScores, score_session, table_iv
@@ -40,7 +41,6 @@ from ..train.fusion import FusionTrainConfig, Sequence1D, session_sequence, trai
 from ..train.reliability import CalibrationRecord, evaluate_localiser, reliability_figure
 from .cnn import split_names
 
-Int64Array = npt.NDArray[np.int64]
 PRIOR = "position prior"
 """Name of the no-signal baseline row (`position_prior`)."""
 

@@ -29,6 +29,7 @@ from typing import Any, NamedTuple
 import numpy as np
 import numpy.typing as npt
 
+from ..arrays import FloatArray
 from ..errors import ConfigError
 from ..evaluate.levels import score_session
 from ..fusion.designs import (
@@ -45,7 +46,6 @@ from ..fusion.localiser import LocaliseConfig, Localiser, load_localiser, locali
 from ..fusion.sequence import Sequence1D
 from ..levels.scheme import TRUSTED_FIRST, Method
 
-FloatArray = npt.NDArray[np.float64]
 LATE_GRID = np.round(np.arange(0.0, 2.01, 0.25), 2)
 """Exponents tried for each modality in the late pool."""
 GATE_BIAS_GRID = np.round(np.arange(-3.0, 3.01, 0.5), 2)
