@@ -70,8 +70,8 @@ def capture(
         str | None,
         typer.Option(
             "--target",
-            help="Scan until this level (L5…L1) is found online, stop over its centre, turn 90° and record "
-            "the facet sweep there.",
+            help="Scan until this level (L5…L1) is found online (or, failing that, by the whole scan's "
+            "decode at its end), stop over its centre, turn 90° and record the facet sweep there.",
         ),
     ] = None,
     models: Annotated[
@@ -87,7 +87,8 @@ def capture(
     """Capture one transverse scan from the sacrum (approach, scan at the set point and speed, write MCAP);
     with --target, the levels are located as the scan runs: it stops once that level is committed (the
     probe has passed it), moves back over its centre, turns 90° and records the paramedian-sagittal facet
-    sweep. A target the scan does not reach ends it with the reason (the scan is kept)."""
+    sweep. A target not committed by the scan's end but found by the whole scan's decode there is stopped
+    over the same way; one the scan does not reach ends it with the reason (the scan is kept)."""
     # the robot stack (scipy, the simulator) only when a capture runs, not for `spinefuse --help`
     from spinefuse.analyze import default_report_dir
     from spinefuse.fusion.bundle import find_bundle

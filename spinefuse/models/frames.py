@@ -35,7 +35,8 @@ IMAGENET_STD = (0.229, 0.224, 0.225)
 STANDARDISE_FLOOR = 1e-3
 """Least standard deviation a standardised frame is divided by (a blank frame stays blank, not noise)."""
 RESIZE_CHUNK_BYTES = 1 << 20
-"""At most this many bytes of float32 frames are stacked for one call of `resize_bilinear`."""
+"""At most this many bytes of float32 frames (but at least one frame) are stacked for one call of
+`resize_bilinear`."""
 
 
 @dataclass(frozen=True)
@@ -94,8 +95,9 @@ class Preprocessing(Config):
         shapes = [np.shape(img)[:2] for img in images]
         for shape in set(shapes):  # frames of a stream share a shape; handle mixed ones too
             idx = [i for i, s in enumerate(shapes) if s == shape]
-            # a few frames at a time, while their float32 copy is in cache: a whole batch of large frames
-            # (61 MB at 32 × 800×600) was a fresh allocation each time and cost more than the resizing
+            # a few frames at a time (one at 800×600), while their float32 copy is in cache: a whole batch
+            # of large frames (61 MB at 32 × 800×600) was a fresh allocation each time and cost more than
+            # the resizing; the outputs differ from a whole batch's in float32 rounding at most
             step = max(1, RESIZE_CHUNK_BYTES // (4 * shape[0] * shape[1]))
             for k in range(0, len(idx), step):
                 part = idx[k : k + step]

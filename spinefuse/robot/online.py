@@ -11,11 +11,11 @@ renamed) on the session so far. The scan ends as soon as
 * the target is committed (`outcome` 'found'), or
 * the first committed level lies past the target (a scan that began beyond it: 'before the start');
 
-a scan that reaches its planned end first gets one last update on the whole scan (as offline). If the
-target is still not committed (a level before it could not be committed during the scan, e.g. its
-confidence stayed below the streaming threshold), that update's decode is `analyze`'s: the target's run
-there, found by `analyze`'s rule (confidence at least its abstain threshold) and lying after the last
-committed level, is the level ('found after the scan'); otherwise the scan ends 'not reached'.
+a scan that reaches its planned end first gets one last update on the whole scan (as offline). If the target
+is still not committed (a level before it could not be committed during the scan, e.g. its confidence stayed
+below the streaming threshold), that update's decode is `analyze`'s: the target's run there (named as the
+streaming rule names levels), found by `analyze`'s rule (confidence at least its abstain threshold) and lying
+after the last committed level, is the level ('found after the scan'); otherwise the scan ends 'not reached'.
 Positions are along the scan [mm] from the first recorded pose (the label coordinate); times [s] from the
 recording's start.
 """
@@ -97,16 +97,26 @@ class LiveSession:
         return Session(self.source, "live", "header", self.metadata, pose, wrench, frames)
 
 
-def level_after_the_scan(update: ReplayUpdate, target: str, abstain_below: float) -> CommittedLevel | None:
+def level_after_the_scan(
+    update: ReplayUpdate, target: str, abstain_below: float, *, by_order: bool = True
+) -> CommittedLevel | None:
     """The `target` run of a stream's last update (the whole scan decoded as `analyze` decodes it) as a
     level committed at the scan's end, when `analyze` finds it (confidence ≥ `abstain_below`) and it lies
-    after the last level committed during the scan; else None."""
-    after = update.committed[-1].end_mm if update.committed else -np.inf
-    for run in update.runs:
-        if run.level == target and run.confidence >= abstain_below and run.start_mm >= after - 1e-9:
-            probe = update.probe_mm if update.probe_mm is not None else run.end_mm
-            return CommittedLevel(run.level, run.start_mm, run.end_mm, run.confidence, update.t_s, probe)
-    return None
+    after the last level committed during the scan; else None. The runs after that level are named as the
+    streaming rule names them: counted on from it (`by_order`, `StreamingConfig.name_by_order`), or by
+    the decode."""
+    committed = update.committed
+    after = committed[-1].end_mm if committed else -np.inf
+    later = sorted((r for r in update.runs if r.start_mm >= after - 1e-9), key=lambda r: r.start_mm)
+    if committed and by_order:
+        k = LEVELS.index(target) - LEVELS.index(committed[-1].level) - 1
+        run = later[k] if 0 <= k < len(later) else None
+    else:
+        run = next((r for r in later if r.level == target), None)
+    if run is None or run.confidence < abstain_below:
+        return None
+    probe = update.probe_mm if update.probe_mm is not None else run.end_mm
+    return CommittedLevel(target, run.start_mm, run.end_mm, run.confidence, update.t_s, probe)
 
 
 class TargetWatcher:
@@ -187,7 +197,12 @@ class TargetWatcher:
         self._judge(update)
         if self.outcome != "scanning":
             return
-        self.found = level_after_the_scan(update, self.target, self.options.analyze.levels.abstain_below)
+        self.found = level_after_the_scan(
+            update,
+            self.target,
+            self.options.analyze.levels.abstain_below,
+            by_order=self.options.streaming.name_by_order,
+        )
         if self.found is not None:
             self.outcome = "found after the scan"
             self.reason = (

@@ -28,7 +28,7 @@ from ..replay import ReplayOptions
 from .backend import RobotBackend
 from .capture import as_driver, capture_metadata, open_recorder, retract, run_capture, scan_line, sweep_at
 from .driver import RobotDriver
-from .online import TargetWatcher
+from .online import Outcome, TargetWatcher
 from .protocol import CaptureProtocol
 from .safety import SafetyLimits
 
@@ -38,14 +38,15 @@ CENTRE_TOLERANCE_MM = 0.5
 
 @dataclass(frozen=True)
 class TargetResult:
-    """The two recordings, the level the robot stopped over (as committed online) and where it stopped."""
+    """The two recordings, the level the robot stopped over (as committed online, or found by the whole
+    scan's decode at its end: `outcome`) and where it stopped."""
 
     scan_path: Path
     sweep_path: Path
     level: str
     method: str
     centre_mm: float
-    """The committed centre of the level along the scan [mm] (from the first recorded pose)."""
+    """The level's centre along the scan [mm] (from the first recorded pose), as committed."""
     confidence: float
     position_base_m: tuple[float, float, float]
     """Where the probe passed that centre [m, base frame]: where it stopped and swept."""
@@ -58,7 +59,7 @@ class TargetResult:
     """Every level committed when the scan ended."""
     scan_end_mm: float = float("nan")
     """How far along the scan the probe went before it slid back [mm]."""
-    outcome: str = "found"
+    outcome: Outcome = "found"
     """'found' (committed during the scan) or 'found after the scan' (`robot.online`)."""
 
     @property
@@ -159,7 +160,13 @@ def capture_at_level(
             subject_id=subject_id,
             recorded_ns=driver.now_ns(),
             extra={
-                "target": {"level": level, "method": method, "centre_mm": found.centre_mm, "scan": scan.name}
+                "target": {
+                    "level": level,
+                    "method": method,
+                    "centre_mm": found.centre_mm,
+                    "scan": scan.name,
+                    "outcome": watcher.outcome,
+                }
             },
         )
         recorder = open_recorder(driver, sweep_path, sweep_metadata)

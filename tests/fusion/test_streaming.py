@@ -36,6 +36,7 @@ def _rule(**kw: float | bool) -> CommitRule:
 
 
 def test_the_issue_example_commits_nothing_ahead_of_the_probe_and_never_renames() -> None:
+    # names as decoded (name_by_order off); counting, the default, is the test after the spacing rule's
     rule = _rule(margin_mm=5.0, min_confidence=0.6, name_by_order=False)
     # nothing committed yet: the earliest decoded run may be any level, but it must pass the threshold
     rule.update(6.0, 115.0, [Run("L5", 34.0, 45.0, 0.55), Run("L4", 70.0, 80.0, 0.9)])

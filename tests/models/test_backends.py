@@ -308,7 +308,7 @@ def test_numpy_blas_runs_on_one_thread_while_an_onnx_runtime_scores(
 
 
 @pytest.mark.skipif("openvino" not in CPU_BACKENDS, reason="openvino is not installed")
-def test_openvino_is_imported_with_its_telemetry_off_unless_the_user_asked_for_it() -> None:
+def test_openvino_is_imported_with_its_telemetry_off_unless_the_user_asked_for_it(tmp_path: Path) -> None:
     import json
     import os
     import subprocess
@@ -321,7 +321,12 @@ def test_openvino_is_imported_with_its_telemetry_off_unless_the_user_asked_for_i
         )
         # openvino_telemetry stays quiet in a CI job it recognises; this asks as a user's shell would
         quiet = ("OPENVINO_TELEMETRY_OPTOUT", "CI", "TF_BUILD", "JENKINS_URL")
-        env = {k: v for k, v in os.environ.items() if k not in quiet}
+        env = {k: v for k, v in os.environ.items() if k not in quiet and k.lower() != "no_proxy"}
+        # whatever a sender tries goes to a closed local port (urllib honours these), and what it writes
+        # to a home folder lands here: the test sees the thread without anything leaving the machine
+        closed = "http://127.0.0.1:9"
+        env |= {"HOME": str(tmp_path), "https_proxy": closed, "HTTPS_PROXY": closed}
+        env |= {"http_proxy": closed, "HTTP_PROXY": closed}
         if optout is not None:
             env["OPENVINO_TELEMETRY_OPTOUT"] = optout
         done = subprocess.run(

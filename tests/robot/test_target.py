@@ -126,3 +126,11 @@ def test_a_target_found_only_by_the_whole_scan_s_decode_is_taken_from_the_last_u
     assert level_after_the_scan(last, "L1", abstain_below=0.5) is None  # not decoded at all
     # a decoded run lying inside the levels committed during the scan is not taken
     assert level_after_the_scan(replace(last, runs=(Run("L3", 70.0, 80.0, 0.9),)), "L3", 0.5) is None
+    # the runs after the last committed level are counted on from it, as the stream names them ...
+    shifted = replace(last, runs=(*last.runs[:2], Run("L2", 100.0, 121.0, 0.8), Run("L1", 140.0, 160.0, 0.7)))
+    counted = level_after_the_scan(shifted, "L2", abstain_below=0.5)
+    assert counted is not None and counted[:4] == ("L2", 140.0, 160.0, 0.7)
+    assert level_after_the_scan(shifted, "L1", abstain_below=0.5) is None  # no third run after L4
+    # ... or, where the stream reads the decode's names, by name
+    named = level_after_the_scan(shifted, "L2", abstain_below=0.5, by_order=False)
+    assert named is not None and named[:3] == ("L2", 100.0, 121.0)
