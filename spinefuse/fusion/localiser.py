@@ -20,9 +20,8 @@ from pathlib import Path
 from typing import Any, ClassVar, NamedTuple, Protocol
 
 import numpy as np
-import numpy.typing as npt
 
-from ..arrays import FloatArray
+from ..arrays import Float32Array, FloatArray, Int64Array
 from ..checks import check_option
 from ..config import Config
 from ..errors import ConfigError
@@ -74,9 +73,7 @@ class SequenceNetwork(Protocol):
     """What a localiser runs: x N×C×T and mask N×1×T (float32) → logits stages×N×classes×T (float32);
     `models.mstcn_numpy.NumpyMSTCN` for a loaded checkpoint."""
 
-    def __call__(
-        self, x: npt.NDArray[np.float32], mask: npt.NDArray[np.float32]
-    ) -> npt.NDArray[np.float32]: ...
+    def __call__(self, x: Float32Array, mask: Float32Array) -> Float32Array: ...
 
 
 @dataclass(frozen=True, eq=False)
@@ -181,14 +178,14 @@ class Localisation:
     variant: Method
     probabilities: FloatArray
     """Class probabilities C×T (last stage, calibrated when `temperature` ≠ 1)."""
-    classes: npt.NDArray[np.int64]
+    classes: Int64Array
     """Per-sample classes: decoded under the anatomical order (or the raw argmax when not constrained)."""
     levels: dict[str, LevelEstimate]
     runs: dict[str, PredictedLevel]
     reliance: dict[str, FloatArray] | None = None
     """Fusion only: per channel name, the per-sample drop in the predicted class's probability when that
     channel is removed."""
-    raw_classes: npt.NDArray[np.int64] | None = None
+    raw_classes: Int64Array | None = None
     """Per-sample argmax of the probabilities (not decoded)."""
     raw_runs: dict[str, PredictedLevel] = field(default_factory=dict)
     """Each level's longest run in `raw_classes`."""

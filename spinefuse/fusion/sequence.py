@@ -10,9 +10,8 @@ from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
-import numpy.typing as npt
 
-from ..arrays import Float32Array
+from ..arrays import BoolArray, Float32Array, FloatArray, Int64Array
 from ..io import Labels
 from ..levels.scheme import Method, labels_to_classes
 
@@ -31,20 +30,20 @@ class Sequence1D:
 
     session_id: str
     subject_id: str
-    positions_mm: npt.NDArray[np.float64]
-    inputs: npt.NDArray[np.float32]
-    classes: npt.NDArray[np.int64]
-    valid: npt.NDArray[np.bool_]
+    positions_mm: FloatArray
+    inputs: Float32Array
+    classes: Int64Array
+    valid: BoolArray
     labels: Labels | None
 
 
 def make_sequence(
     session_id: str,
     subject_id: str,
-    positions_mm: npt.NDArray[np.float64],
-    force: npt.NDArray[np.float64],
-    us: npt.NDArray[np.float64],
-    valid: npt.NDArray[np.bool_],
+    positions_mm: FloatArray,
+    force: FloatArray,
+    us: FloatArray,
+    valid: BoolArray,
     labels: Labels | None,
 ) -> Sequence1D:
     """Stack the two signals (NaN → 0 and masked) and derive the per-sample classes from the labels."""
@@ -71,7 +70,7 @@ def tensors(seq: Sequence1D, variant: Method) -> tuple[Any, Any, Any]:
     return torch.from_numpy(x), torch.from_numpy(seq.classes)[None], torch.from_numpy(mask)
 
 
-def logits(model: Any, seq: Sequence1D, variant: Method) -> npt.NDArray[np.float64]:
+def logits(model: Any, seq: Sequence1D, variant: Method) -> FloatArray:
     """Class logits C×T of the last stage of the torch network `model` (training and validation), in eval
     mode without gradients. A loaded localiser runs in numpy: `fusion.localiser.Localiser.logits`."""
     import torch
@@ -83,9 +82,7 @@ def logits(model: Any, seq: Sequence1D, variant: Method) -> npt.NDArray[np.float
     return np.asarray(out, dtype=np.float64)
 
 
-def probabilities(
-    model: Any, seq: Sequence1D, variant: Method, temperature: float = 1.0
-) -> npt.NDArray[np.float64]:
+def probabilities(model: Any, seq: Sequence1D, variant: Method, temperature: float = 1.0) -> FloatArray:
     """Class probabilities C×T of the last stage of the torch network `model`: softmax of the logits
     divided by `temperature`."""
     from .calibration import softmax
@@ -93,7 +90,7 @@ def probabilities(
     return softmax(logits(model, seq, variant), temperature)
 
 
-def predict(model: Any, seq: Sequence1D, variant: Method) -> npt.NDArray[np.int64]:
+def predict(model: Any, seq: Sequence1D, variant: Method) -> Int64Array:
     """Per-sample classes from the last stage of the torch network `model`."""
     return np.asarray(probabilities(model, seq, variant).argmax(axis=0), dtype=np.int64)
 

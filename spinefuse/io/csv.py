@@ -24,7 +24,7 @@ import numpy as np
 import numpy.typing as npt
 import pandas as pd
 
-from ..arrays import FloatArray, Int64Array
+from ..arrays import BoolArray, FloatArray, Int64Array
 from ..errors import ConfigError, RecordingError
 from ..log import logger
 from .options import OpenOptions
@@ -208,7 +208,7 @@ def _time_unit(column: str, values: FloatArray, option: str | None) -> tuple[str
     return unit, f"inferred from magnitude (median {m:.3g})"
 
 
-def _time_ns(text: pd.Series[str], unit: str) -> tuple[Int64Array, npt.NDArray[np.bool_]]:
+def _time_ns(text: pd.Series[str], unit: str) -> tuple[Int64Array, BoolArray]:
     """Times [ns] and which rows hold a finite time; integers convert exactly, fractions via whole µs."""
     nums = pd.to_numeric(text, errors="coerce", dtype_backend="numpy_nullable")
     valid = ~nums.isna().to_numpy(dtype=bool)

@@ -17,6 +17,7 @@ from typing import Any, Literal
 import numpy as np
 import numpy.typing as npt
 
+from ..arrays import FloatArray, Int64Array
 from .structure import MAX_DEPTH, PRIMITIVE_BYTES
 
 MAX_UNROLL = 64
@@ -85,17 +86,17 @@ class _Payloads:
         self.start = np.concatenate([[0], np.cumsum(lengths)[:-1]]).astype(np.int64) + skip
         self.size = lengths - skip
 
-    def u32(self, pos: npt.NDArray[np.int64]) -> npt.NDArray[np.int64] | None:
+    def u32(self, pos: Int64Array) -> Int64Array | None:
         if np.any(pos + 4 > self.size):
             return None
         i = self.start + pos
         b = self.buf
-        out: npt.NDArray[np.int64] = (
+        out: Int64Array = (
             b[i].astype(np.int64) | b[i + 1].astype(np.int64) << 8 | b[i + 2].astype(np.int64) << 16
         ) | b[i + 3].astype(np.int64) << 24
         return out
 
-    def take(self, at: npt.NDArray[np.int64], nbytes: int) -> npt.NDArray[np.uint8] | None:
+    def take(self, at: Int64Array, nbytes: int) -> npt.NDArray[np.uint8] | None:
         """`nbytes` from each payload's data at `at`, one row per payload."""
         if np.any(at + nbytes > self.size):
             return None
@@ -105,7 +106,7 @@ class _Payloads:
 
 def run_layout(
     ops: tuple[Op, ...], payloads: Sequence[bytes], encoding: str
-) -> tuple[_Payloads, dict[str, npt.NDArray[np.int64]]] | None:
+) -> tuple[_Payloads, dict[str, Int64Array]] | None:
     """Where each mark falls in every payload (offsets from the data start); None when a payload does not
     fit the layout (too short, too long, big-endian CDR)."""
     data = _Payloads(payloads, encoding)
@@ -113,9 +114,9 @@ def run_layout(
     if cdr and len(payloads) and np.any(data.buf[data.start - 3] != 1):
         return None  # big-endian or XCDR2 encapsulation
     pos = np.zeros(len(payloads), dtype=np.int64)
-    marks: dict[str, npt.NDArray[np.int64]] = {}
+    marks: dict[str, Int64Array] = {}
 
-    def aligned(p: npt.NDArray[np.int64], a: int) -> npt.NDArray[np.int64]:
+    def aligned(p: Int64Array, a: int) -> Int64Array:
         return (p + a - 1) // a * a if cdr and a > 1 else p
 
     for op in ops:
@@ -146,7 +147,7 @@ def batch_values(
     value: str,
     n: int,
     stamp: str | None,
-) -> tuple[npt.NDArray[np.int64], npt.NDArray[np.float64]] | None:
+) -> tuple[Int64Array, FloatArray] | None:
     """Header stamps [ns] (-1 without `stamp`) and the `n` float64 starting at the field `value` of every
     payload; None when the payloads do not fit the layout."""
     ran = run_layout(ops, payloads, encoding)

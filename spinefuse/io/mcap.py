@@ -23,6 +23,7 @@ from typing import Any, BinaryIO
 import numpy as np
 import numpy.typing as npt
 
+from ..arrays import Int64Array
 from ..errors import DecodeError, RecordingError
 from ..log import logger
 from .assemble import assemble_session
@@ -415,7 +416,7 @@ class _McapFrames(FrameSource):
     def __init__(
         self,
         path: Path,
-        t_ns: npt.NDArray[np.int64],
+        t_ns: Int64Array,
         locations: list[_Location],
         decoder: MessageDecoder,
         msgtype: str,
@@ -505,7 +506,7 @@ def open_mcap(path: Path, options: OpenOptions) -> Session:
     }
     by_topic = {ch.raw.topic: ch for ch in scan.channels.values() if ch.raw is not None}
 
-    def frame_source(raw: RawTopic, keep: npt.NDArray[np.intp], t_ns: npt.NDArray[np.int64]) -> FrameSource:
+    def frame_source(raw: RawTopic, keep: npt.NDArray[np.intp], t_ns: Int64Array) -> FrameSource:
         locations = by_topic[raw.topic].frames or []
         return _McapFrames(
             path,

@@ -31,6 +31,7 @@ from typing import Any, Literal
 import numpy as np
 import numpy.typing as npt
 
+from ..arrays import FloatArray, Int64Array
 from ..schema import topic_roles
 from .layout import batch_values, compile_layout
 from .session import ROLES, Role
@@ -291,8 +292,8 @@ class PoseSamples:
 
     def __init__(
         self,
-        stamp_ns: npt.NDArray[np.int64],
-        values: npt.NDArray[np.float64],
+        stamp_ns: Int64Array,
+        values: FloatArray,
         frame_id: str,
         child_frame_id: str = "",
         index: npt.NDArray[np.intp] | None = None,
@@ -306,7 +307,7 @@ class PoseSamples:
 
 def _trailing_doubles(
     payloads: Sequence[bytes], encoding: Encoding, n: int, stamped: bool, after: int = 0
-) -> tuple[npt.NDArray[np.int64], npt.NDArray[np.float64]] | None:
+) -> tuple[Int64Array, FloatArray] | None:
     """Header stamp and the `n` float64 that end `after` bytes before the end of each payload, vectorised
     per payload length.
 
@@ -387,7 +388,7 @@ def decode_vectors(
 
 def _walked(
     payloads: Sequence[bytes], decoder: MessageDecoder, msgtype: str, spec: RoleSpec, n_out: int
-) -> tuple[npt.NDArray[np.int64], npt.NDArray[np.float64]] | None:
+) -> tuple[Int64Array, FloatArray] | None:
     """The batch decode of layouts with variable-size fields after the values (see layout.py)."""
     stamp = None if spec.header_path is None else f"{spec.header_path}.stamp"
     marks = {spec.path: 8} | ({} if stamp is None else {stamp: 4})
@@ -453,7 +454,7 @@ def _values(part: Any, kind: str) -> list[float]:
 
 
 def _agrees(
-    result: tuple[npt.NDArray[np.int64], npt.NDArray[np.float64]],
+    result: tuple[Int64Array, FloatArray],
     payloads: Sequence[bytes],
     decoder: MessageDecoder,
     msgtype: str,
@@ -504,7 +505,7 @@ def _decode_tf(
     )
 
 
-def decode_scalar(raw: RawTopic, decoder: MessageDecoder, spec: RoleSpec) -> npt.NDArray[np.float64]:
+def decode_scalar(raw: RawTopic, decoder: MessageDecoder, spec: RoleSpec) -> FloatArray:
     """Decode a scalar topic (std_msgs Float32/Float64 `data`)."""
     value = attrgetter(spec.path)
     return np.array(

@@ -14,6 +14,7 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
+from ..arrays import Int64Array
 from ..errors import DecodeError, RecordingError
 from .assemble import assemble_session
 from .options import OpenOptions
@@ -45,9 +46,9 @@ class _BagFrames(FrameSource):
         self,
         paths: Sequence[Path],
         topic: str,
-        t_log: npt.NDArray[np.int64],
+        t_log: Int64Array,
         keep: npt.NDArray[np.intp],
-        t_ns: npt.NDArray[np.int64],
+        t_ns: Int64Array,
         spec: RoleSpec,
     ) -> None:
         super().__init__(t_ns)
@@ -165,7 +166,7 @@ def open_rosbag(path: Path, options: OpenOptions) -> Session:
     decoders: dict[str, MessageDecoder] = {encoding: MessageDecoder(typestore, encoding)}
     fmt = "rosbag2" if is2 else "rosbag1"
 
-    def frame_source(raw: RawTopic, keep: npt.NDArray[np.intp], t_ns: npt.NDArray[np.int64]) -> FrameSource:
+    def frame_source(raw: RawTopic, keep: npt.NDArray[np.intp], t_ns: Int64Array) -> FrameSource:
         spec = raw.specs["frames"]
         return _BagFrames(paths, raw.topic, np.asarray(raw.log_t_ns, dtype=np.int64), keep, t_ns, spec)
 

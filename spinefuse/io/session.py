@@ -17,7 +17,7 @@ import numpy.typing as npt
 
 from spinefuse.errors import InputError
 
-from ..arrays import FloatArray, Int64Array
+from ..arrays import BoolArray, FloatArray, Int64Array
 
 TimeBase = Literal["log", "header"]
 Role = Literal["pose", "wrench", "frames", "probability"]
@@ -72,9 +72,9 @@ class WrenchTrack:
         return int(self.t_ns.shape[0])
 
     @property
-    def finite(self) -> npt.NDArray[np.bool_]:
+    def finite(self) -> BoolArray:
         """True where all six components are finite."""
-        finite: npt.NDArray[np.bool_] = np.all(np.isfinite(self.force_n), axis=1) & np.all(
+        finite: BoolArray = np.all(np.isfinite(self.force_n), axis=1) & np.all(
             np.isfinite(self.torque_nm), axis=1
         )
         return finite

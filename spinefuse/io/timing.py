@@ -28,7 +28,7 @@ class Ordering(NamedTuple):
     conflicts: int = 0
 
 
-def order_samples(t_ns: Int64Array, payload_key: npt.NDArray[np.int64] | None = None) -> Ordering:
+def order_samples(t_ns: Int64Array, payload_key: Int64Array | None = None) -> Ordering:
     """Stable time order, keeping the first sample of each time stamp.
 
     `payload_key` (a fingerprint per sample) tells exact duplicates from conflicting samples; without it

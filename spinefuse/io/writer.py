@@ -20,6 +20,7 @@ import numpy as np
 import numpy.typing as npt
 
 from .. import __version__
+from ..arrays import FloatArray, Int64Array
 from ..errors import RecordingError
 from .mcap import LABELS_ATTACHMENT, METADATA_NAME
 from .session import Labels
@@ -37,9 +38,7 @@ _TYPES = {
 }
 
 
-def encode_stamped(
-    t_ns: npt.NDArray[np.int64], values: npt.NDArray[np.float64], frame_id: str
-) -> list[bytes]:
+def encode_stamped(t_ns: Int64Array, values: FloatArray, frame_id: str) -> list[bytes]:
     """CDR payloads (little endian) of Header-led messages ending in float64 fields, all at once.
 
     The layout is that of PoseStamped (7 doubles) and WrenchStamped (6): encapsulation, stamp, frame_id,
@@ -143,7 +142,7 @@ class SessionWriter:
         topic: str | None,
         frame_id: str,
         t_ns: npt.ArrayLike,
-        values: npt.NDArray[np.float64],
+        values: FloatArray,
         log_t_ns: npt.ArrayLike | None,
     ) -> None:
         t = np.asarray(t_ns, dtype=np.int64)

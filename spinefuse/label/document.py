@@ -27,6 +27,7 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
+from ..arrays import Int64Array
 from ..errors import SchemaError
 from ..io.sidecar import sidecar_path
 from ..schema import validate_document
@@ -188,7 +189,7 @@ def extents_from_frames(
     return check_extents(extents, source)
 
 
-def read_frame_csv(path: Path, frame_t_ns: npt.NDArray[np.int64]) -> list[str]:
+def read_frame_csv(path: Path, frame_t_ns: Int64Array) -> list[str]:
     """One class name per frame from a per-frame CSV (`frame` or `t_ns` column, and `class`); frames the
     file does not list are background."""
     try:
@@ -224,9 +225,7 @@ def read_frame_csv(path: Path, frame_t_ns: npt.NDArray[np.int64]) -> list[str]:
     return out
 
 
-def frame_csv(
-    extents: Sequence[Extent], frame_t_ns: npt.NDArray[np.int64], frame_positions_mm: npt.ArrayLike
-) -> str:
+def frame_csv(extents: Sequence[Extent], frame_t_ns: Int64Array, frame_positions_mm: npt.ArrayLike) -> str:
     """The per-frame CSV (`frame,t_ns,class`) of `extents`: each frame's class is the level whose extent
     holds the frame's position along the scan, else 'gap' between two levels, else 'background'."""
     pos = np.asarray(frame_positions_mm, dtype=np.float64)

@@ -16,8 +16,8 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
-import numpy.typing as npt
 
+from ..arrays import FloatArray, Int64Array
 from ..errors import ConfigError, SchemaError
 from ..io import OpenOptions, Session, open_session
 from ..io.fingerprint import input_sha256
@@ -54,11 +54,11 @@ class LabelWorkspace:
     sha256: str
     session: Session
     labels_file: Path
-    frame_t_ns: npt.NDArray[np.int64]
-    frame_positions_mm: npt.NDArray[np.float64]
-    grid_mm: npt.NDArray[np.float64]
-    force: npt.NDArray[np.float64] | None
-    us: npt.NDArray[np.float64] | None
+    frame_t_ns: Int64Array
+    frame_positions_mm: FloatArray
+    grid_mm: FloatArray
+    force: FloatArray | None
+    us: FloatArray | None
     initial: list[Extent]
     initial_source: str
     prediction: list[Extent] | None = None
@@ -78,7 +78,7 @@ class LabelWorkspace:
     def page_data(self) -> dict[str, Any]:
         """Everything the page draws, as plain JSON (NaN as null)."""
 
-        def clean(values: npt.NDArray[np.float64] | None) -> list[float | None] | None:
+        def clean(values: FloatArray | None) -> list[float | None] | None:
             if values is None:
                 return None
             return [float(v) if np.isfinite(v) else None for v in values]

@@ -165,7 +165,7 @@ class Preprocessing(Config):
         return (x - mean) / std
 
 
-def to_gray(image: npt.NDArray[Any]) -> npt.NDArray[np.float32]:
+def to_gray(image: npt.NDArray[Any]) -> Float32Array:
     """A frame as float32 in [0, 1], one channel."""
     img = np.asarray(image)
     scale = 65535.0 if img.dtype == np.uint16 else 255.0 if img.dtype == np.uint8 else 1.0

@@ -25,7 +25,7 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
-from ..arrays import FloatArray, Int64Array
+from ..arrays import Float32Array, FloatArray, Int64Array
 from ..io.session import Frame, FrameStream, ScalarTrack
 from ..log import logger
 from ..progress import CountProgress
@@ -121,7 +121,7 @@ def score_frames(
     return scorer.scores(frames.t_ns)
 
 
-def _softmax_column(logits: npt.NDArray[np.float32], column: int) -> FloatArray:
+def _softmax_column(logits: Float32Array, column: int) -> FloatArray:
     z = logits.astype(np.float64)
     z -= z.max(axis=1, keepdims=True)
     e = np.exp(z)

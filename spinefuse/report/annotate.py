@@ -32,6 +32,7 @@ import numpy as np
 import numpy.typing as npt
 
 from .. import __version__
+from ..arrays import FloatArray, Int64Array
 from ..errors import ConfigError
 from ..io.copy import copy_records, copy_writer
 from ..levels.scheme import CLASS_NAMES
@@ -119,7 +120,7 @@ class _Lookup:
         half_step = 0.5 * float(np.median(np.diff(self.grid_mm))) if len(self.grid_mm) > 1 else 0.5
         self.lo, self.hi = float(self.grid_mm[0]) - half_step, float(self.grid_mm[-1]) + half_step
 
-    def samples(self, t_ns: npt.NDArray[np.int64]) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.intp]]:
+    def samples(self, t_ns: Int64Array) -> tuple[FloatArray, npt.NDArray[np.intp]]:
         """Positions along the scan [mm] at `t_ns` and the nearest grid sample (-1 when off the grid)."""
         pose = self.session.pose
         if pose is None or len(t_ns) == 0:
@@ -167,7 +168,7 @@ def _annotations(lookup: _Lookup) -> Iterator[tuple[int, bytes]]:
         yield t, ImageAnnotations(texts=texts).encode()
 
 
-def _value(values: npt.NDArray[np.float64] | None, sample: int) -> float | None:
+def _value(values: FloatArray | None, sample: int) -> float | None:
     if values is None or sample < 0:
         return None
     v = float(values[sample])

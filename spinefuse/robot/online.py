@@ -30,7 +30,7 @@ from typing import Any, Literal
 import numpy as np
 import numpy.typing as npt
 
-from ..arrays import FloatArray
+from ..arrays import FloatArray, Int64Array
 from ..errors import ConfigError
 from ..fusion.bundle import ModelBundle
 from ..fusion.streaming import CommittedLevel
@@ -49,8 +49,8 @@ class LiveSession:
     def __init__(self, source: Path, metadata: dict[str, Any]) -> None:
         self.source = source
         self.metadata = metadata
-        self._pose: list[tuple[npt.NDArray[np.int64], FloatArray, FloatArray]] = []
-        self._wrench: list[tuple[npt.NDArray[np.int64], FloatArray, FloatArray]] = []
+        self._pose: list[tuple[Int64Array, FloatArray, FloatArray]] = []
+        self._wrench: list[tuple[Int64Array, FloatArray, FloatArray]] = []
         self.frame_t_ns: list[int] = []
         self.images: list[npt.NDArray[Any]] = []
         self.first_ns: int | None = None

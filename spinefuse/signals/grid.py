@@ -177,7 +177,7 @@ def make_grid(s_mm: npt.ArrayLike, step_mm: float = 1.0) -> SpatialGrid:
     return SpatialGrid(start, float(step_mm), int(n))
 
 
-def cell_index(s_mm: FloatArray, grid: SpatialGrid) -> npt.NDArray[np.int64]:
+def cell_index(s_mm: FloatArray, grid: SpatialGrid) -> Int64Array:
     """Index of the grid cell each position falls in; −1 outside the grid (or for NaN)."""
     with np.errstate(invalid="ignore"):
         idx = np.floor((s_mm - grid.start_mm) / grid.step_mm + 0.5)

@@ -72,7 +72,7 @@ from typing import Literal
 import numpy as np
 import numpy.typing as npt
 
-from ..arrays import FloatArray, Int64Array
+from ..arrays import BoolArray, FloatArray, Int64Array
 from ..errors import ConfigError
 from .filters import band_filter, lowpass
 
@@ -357,7 +357,7 @@ class CheckStatistics:
     autocorrelation: FloatArray
     condition: npt.NDArray[np.str_]
 
-    def passing(self, min_band_fraction: float, min_autocorrelation: float) -> npt.NDArray[np.bool_]:
+    def passing(self, min_band_fraction: float, min_autocorrelation: float) -> BoolArray:
         return (self.band_fraction >= min_band_fraction) & (self.autocorrelation >= min_autocorrelation)
 
     def rate(self, min_band_fraction: float, min_autocorrelation: float) -> float:
@@ -510,7 +510,7 @@ def agreement_null(
     chains: tuple[Chain, Chain] | None = None,
     step_mm: float = 1.0,
     band_mm: tuple[float, float] = (15.0, 60.0),
-) -> dict[str, tuple[FloatArray, npt.NDArray[np.bool_]]]:
+) -> dict[str, tuple[FloatArray, BoolArray]]:
     """Per scan length ('<length> mm'): the agreement statistic |r|·√mm (`quality.check_agreement`) of
     `count` independent pairs of noise through `chains` (force, ultrasound; default `spatial_chains`), and
     whether each pair's two band fractions reach the default `min_band_fraction`."""
@@ -519,7 +519,7 @@ def agreement_null(
     config = SignalCheckConfig(band_mm=band_mm)
     force_chain, us_chain = chains or spatial_chains(step_mm)
     rng = generator(seed)
-    out: dict[str, tuple[FloatArray, npt.NDArray[np.bool_]]] = {}
+    out: dict[str, tuple[FloatArray, BoolArray]] = {}
     for length in lengths_mm:
         n = round(length / step_mm) + 1
         forces = chain_noise(n, count, force_chain, rng, step_mm)

@@ -66,7 +66,7 @@ from typing import ClassVar, Literal
 import numpy as np
 import numpy.typing as npt
 
-from ..arrays import FloatArray
+from ..arrays import BoolArray, FloatArray
 from ..checks import check_option
 from ..config import Config
 from ..errors import ConfigError
@@ -173,7 +173,7 @@ class SignalQuality(Config):
         return text
 
 
-def _contiguous(values: FloatArray, valid: npt.NDArray[np.bool_]) -> FloatArray:
+def _contiguous(values: FloatArray, valid: BoolArray) -> FloatArray:
     """The valid samples from the first to the last, inner gaps filled linearly."""
     ok = valid & np.isfinite(values)
     idx = np.flatnonzero(ok)

@@ -38,7 +38,9 @@ from spinefuse.errors import InputError
 from spinefuse.sim.bmode_config import BModeConfig
 from spinefuse.sim.speckle import AlongSpine, Sampling, clutter_bank, smooth_noise, speckle_bank, tissue_bank
 
-F32 = npt.NDArray[np.float32]
+from ..arrays import Float32Array
+
+F32 = Float32Array
 U8 = npt.NDArray[np.uint8]
 
 _DB_GAUSS = 10.0 / math.log(10.0)  # a Gaussian amplitude exp(-u²/2) is -_DB_GAUSS·u² dB

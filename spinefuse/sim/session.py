@@ -17,7 +17,7 @@ import numpy as np
 import numpy.typing as npt
 
 from .. import __version__
-from ..arrays import FloatArray
+from ..arrays import FloatArray, Int64Array
 from ..config import Config
 from ..errors import InputError
 from ..io.writer import SessionWriter
@@ -132,7 +132,7 @@ def _stamps(
     start_ns: int,
     offset_ms: float = 0.0,
     skew_ppm: float = 0.0,
-) -> tuple[npt.NDArray[np.int64], npt.NDArray[np.int64]]:
+) -> tuple[Int64Array, Int64Array]:
     """Header stamps (device clock, jittered) and log times (receive times) for sample times `t_s`."""
     device = t_s * (1.0 + skew_ppm * 1e-6) + offset_ms * 1e-3
     header = device + rng.normal(0.0, sensors.stamp_jitter_ms * 1e-3, len(t_s))

@@ -21,7 +21,9 @@ import numpy.typing as npt
 
 from spinefuse.sim.bmode_config import BModeConfig
 
-F32 = npt.NDArray[np.float32]
+from ..arrays import Float32Array
+
+F32 = Float32Array
 
 _N_SEGMENTS = 4096  # segments along the spine before the tissue-fixed layouts wrap around
 

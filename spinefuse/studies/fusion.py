@@ -20,7 +20,6 @@ from pathlib import Path
 from typing import Any, Literal, NamedTuple
 
 import numpy as np
-import numpy.typing as npt
 
 from ..arrays import Int64Array
 from ..errors import ConfigError
@@ -217,7 +216,7 @@ def position_prior(train: Sequence[Sequence1D], step_mm: float = 1.0) -> Callabl
     """A baseline that ignores both signals: at each position along the scan [mm from its start], the class
     most often labelled there in the training sequences (background beyond them). It measures how much of a
     score the scan's fixed start over the sacrum gives away."""
-    votes: dict[int, npt.NDArray[np.int64]] = {}
+    votes: dict[int, Int64Array] = {}
     for seq in train:
         cells = np.round((seq.positions_mm - seq.positions_mm[0]) / step_mm).astype(np.int64)
         for cell, cls in zip(cells, seq.classes, strict=True):

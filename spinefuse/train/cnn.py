@@ -15,8 +15,8 @@ from pathlib import Path
 from typing import Any, ClassVar
 
 import numpy as np
-import numpy.typing as npt
 
+from ..arrays import Int64Array
 from ..checks import check_option
 from ..config import Config
 from ..errors import ConfigError, DocumentError
@@ -113,7 +113,7 @@ def _tensors(frames: FrameSet, preprocessing: Preprocessing, *, normalised: bool
     return x, torch.from_numpy(frames.classes.astype(np.int64))
 
 
-def accuracy(model: Any, x: Any, y: Any, batch_size: int = 128) -> tuple[float, npt.NDArray[np.int64]]:
+def accuracy(model: Any, x: Any, y: Any, batch_size: int = 128) -> tuple[float, Int64Array]:
     """Frame accuracy and predictions of `model` on tensors x, y."""
     import torch
 
@@ -347,7 +347,7 @@ def _resume(
     return epoch
 
 
-def confusion(true: npt.NDArray[np.int64], pred: npt.NDArray[np.int64]) -> list[list[int]]:
+def confusion(true: Int64Array, pred: Int64Array) -> list[list[int]]:
     """2×2 counts, rows = true class (gap, vertebra), columns = predicted class."""
     return [
         [int(np.sum((true == t) & (pred == p))) for p in range(len(CLASSES))] for t in range(len(CLASSES))

@@ -18,6 +18,7 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
+from ..arrays import BoolArray, Int64Array
 from ..errors import ConfigError
 from ..io import Labels, Session, open_session
 from ..io.manifest import ManifestSession
@@ -37,7 +38,7 @@ def subject_folds(subjects: Sequence[str], k: int, seed: int) -> list[list[str]]
     return [sorted(order[i::k]) for i in range(k)]
 
 
-def frame_classes(session: Session, labels: Labels, margin_mm: float = 1.0) -> npt.NDArray[np.int64]:
+def frame_classes(session: Session, labels: Labels, margin_mm: float = 1.0) -> Int64Array:
     """Per frame of `session`: VERTEBRA, GAP, or -1 (left out). See the module docstring."""
     if session.frames is None:
         return np.empty(0, dtype=np.int64)
@@ -81,7 +82,7 @@ class FrameSet:
     """Frames resized to the network input (uint8, N×H×W), their classes and subjects."""
 
     images: npt.NDArray[np.uint8]
-    classes: npt.NDArray[np.int64]
+    classes: Int64Array
     subjects: npt.NDArray[np.str_]
     simulated: bool = False
     """True when every session the frames come from says it is simulated."""
@@ -89,7 +90,7 @@ class FrameSet:
     def __len__(self) -> int:
         return len(self.classes)
 
-    def subset(self, mask: npt.NDArray[np.bool_]) -> FrameSet:
+    def subset(self, mask: BoolArray) -> FrameSet:
         return FrameSet(self.images[mask], self.classes[mask], self.subjects[mask], self.simulated)
 
     def counts(self) -> dict[str, int]:
@@ -137,7 +138,7 @@ def load_frames(
     held-out subjects (accuracy 0.742 against 0.792 with seed 0, 0.718 against 0.763 with seed 1; SIMULATED)
     and lower on the letterboxed `grabber` family (US-only 5 and 2 of 20 levels against 5 and 11)."""
     images: list[npt.NDArray[np.uint8]] = []
-    classes: list[npt.NDArray[np.int64]] = []
+    classes: list[Int64Array] = []
     subjects: list[str] = []
     simulated = True
     for k, entry in enumerate(sessions, start=1):

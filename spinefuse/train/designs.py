@@ -27,9 +27,8 @@ from pathlib import Path
 from typing import Any, NamedTuple
 
 import numpy as np
-import numpy.typing as npt
 
-from ..arrays import FloatArray
+from ..arrays import BoolArray, Float32Array, FloatArray
 from ..errors import ConfigError
 from ..evaluate.levels import score_session
 from ..fusion.designs import (
@@ -53,7 +52,7 @@ GATE_SLOPE_GRID = np.array([0.0, 1.0, 2.0, 4.0, 6.0, 8.0, 12.0, 16.0, 20.0, 25.0
 """Slopes tried for the gate (on the reliability difference, which lies in [-1, 1])."""
 
 
-def _noisy(values: npt.NDArray[np.float32], valid: npt.NDArray[np.bool_]) -> npt.NDArray[np.float32]:
+def _noisy(values: Float32Array, valid: BoolArray) -> Float32Array:
     out = values.copy()
     idx = np.flatnonzero(valid)
     if idx.size > 1:
@@ -62,7 +61,7 @@ def _noisy(values: npt.NDArray[np.float32], valid: npt.NDArray[np.bool_]) -> npt
     return out
 
 
-def _flatten_middle(values: npt.NDArray[np.float32], valid: npt.NDArray[np.bool_]) -> npt.NDArray[np.float32]:
+def _flatten_middle(values: Float32Array, valid: BoolArray) -> Float32Array:
     out = values.copy()
     idx = np.flatnonzero(valid)
     if idx.size > 2:
@@ -71,9 +70,7 @@ def _flatten_middle(values: npt.NDArray[np.float32], valid: npt.NDArray[np.bool_
     return out
 
 
-def _perturb(
-    seq: Sequence1D, channel: int, how: Callable[[npt.NDArray[np.float32], npt.NDArray[np.bool_]], Any]
-) -> Sequence1D:
+def _perturb(seq: Sequence1D, channel: int, how: Callable[[Float32Array, BoolArray], Any]) -> Sequence1D:
     inputs = seq.inputs.copy()
     inputs[channel] = how(inputs[channel], seq.valid)
     return replace(seq, inputs=inputs)

@@ -31,6 +31,7 @@ from typing import Any, ClassVar
 import numpy as np
 import numpy.typing as npt
 
+from ..arrays import FloatArray, Int64Array
 from ..checks import check_at_least
 from ..config import Config
 from ..errors import ConfigError, RecordingError
@@ -344,9 +345,7 @@ def _correct(scores: SessionScores | None) -> int:
     return scores.n_correct if scores is not None else 0
 
 
-def _scored_accuracy(
-    probability: npt.NDArray[np.float64], classes: npt.NDArray[np.int64], indices: Sequence[int]
-) -> tuple[int, int]:
+def _scored_accuracy(probability: FloatArray, classes: Int64Array, indices: Sequence[int]) -> tuple[int, int]:
     """(correct, labelled) of the scored frames `indices` with probabilities `probability`."""
     cls = classes[np.asarray(indices, dtype=np.int64)]
     labelled = cls >= 0
@@ -383,7 +382,7 @@ def measure_int8_cost(
     }
     correct = {"fp32": 0, "int8": 0}
     labelled = 0
-    dps: list[npt.NDArray[np.float64]] = []
+    dps: list[FloatArray] = []
     levels: dict[str, _MethodTally] = {}
     per_recording: dict[str, dict[str, Any]] = {}
     wall = {"fp32": 0.0, "int8": 0.0}
@@ -397,7 +396,7 @@ def measure_int8_cost(
         simulated &= bool(session.metadata.get("simulated", False))
         classes = frame_classes(session, labels)
         indices = strided_indices(len(frames), config.stride)
-        probs: dict[str, npt.NDArray[np.float64]] = {}
+        probs: dict[str, FloatArray] = {}
         mine: dict[str, Any] = {}
         found: dict[str, dict[str, Any]] = {}
         for precision, scoring in scorings.items():

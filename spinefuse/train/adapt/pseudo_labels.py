@@ -10,9 +10,9 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-import numpy.typing as npt
 
 from ...analyze import analyze_session
+from ...arrays import FloatArray
 from ...errors import SpinefuseError
 from ...evaluate.levels import score_levels
 from ...fusion.bundle import ModelBundle
@@ -80,7 +80,7 @@ def levels_agreeing(
     methods: Mapping[Method, MethodResult],
     method: Method,
     labels: Labels,
-    positions_mm: npt.NDArray[np.float64],
+    positions_mm: FloatArray,
 ) -> int:
     """Levels of `labels` that `methods[method]` found (not abstained) with IoU > 0.5 (`evaluate.levels`);
     0 when the analysis has no such method."""
