@@ -42,7 +42,7 @@ from ..progress import CountProgress, StageProgress
 from ..studies.cnn import MODE_TITLES, confusion_table, split_names
 from ..table import Table, markdown_table
 from ..train.cnn import CNNTrainConfig, RunResult, evaluate_checkpoint, train_model
-from ..train.data import FrameSet, balanced, resize_frames
+from ..train.data import FrameSet, balanced, collect_frames
 from .evaluate import (
     CLINICAL_THRESHOLD_MM,
     DEFAULT_MIN_SEPARATION_MM,
@@ -120,26 +120,20 @@ def load_facet_frames(
     progress: CountProgress | None = None,
 ) -> FrameSet:
     """Every facet and non-facet frame of `sessions` (classes NON_FACET / FACET), resized to `input_size`."""
-    images: list[npt.NDArray[np.uint8]] = []
-    classes: list[Int64Array] = []
-    subjects: list[str] = []
-    simulated = True
-    for k, entry in enumerate(sessions, start=1):
-        session = open_session(entry.path)
-        simulated &= bool(session.metadata.get("simulated", False))
-        if session.labels is None or session.frames is None or not session.labels.facets:
+
+    def classes_of(entry: ManifestSession, session: Session, labels: Labels) -> Int64Array:
+        if not labels.facets:
             raise ConfigError(f"{entry.path}: facet training needs frames and facet labels")
-        cls = facet_frame_classes(session, session.labels, facet_margin_mm, non_facet_margin_mm)
-        wanted = set(np.flatnonzero(cls >= 0).tolist())
-        batch = [np.asarray(f.image) for i, f in enumerate(session.frames) if i in wanted]
-        images.append(resize_frames(batch, input_size))
-        classes.append(cls[cls >= 0])
-        subjects.extend([entry.subject_id] * len(batch))
-        if progress:
-            progress(k, len(sessions))
-    if not images or sum(len(c) for c in classes) == 0:
-        raise ConfigError("no facet-labelled frames in the chosen sessions")
-    return FrameSet(np.concatenate(images), np.concatenate(classes), np.array(subjects), simulated)
+        return facet_frame_classes(session, labels, facet_margin_mm, non_facet_margin_mm)
+
+    return collect_frames(
+        sessions,
+        input_size,
+        classes_of,
+        needs="facet training needs frames and facet labels",
+        empty="no facet-labelled frames in the chosen sessions",
+        progress=progress,
+    )
 
 
 def facet_counts(frames: FrameSet) -> dict[str, int]:

@@ -11,7 +11,7 @@ Subjects, not frames, are split: a subject's frames are all in one fold.
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -124,6 +124,40 @@ def resize_frames(batch: Sequence[npt.NDArray[Any]], input_size: tuple[int, int]
     return np.concatenate(parts) if parts else np.empty((0, *input_size), dtype=np.uint8)
 
 
+def collect_frames(
+    sessions: Sequence[ManifestSession],
+    input_size: tuple[int, int],
+    classes_of: Callable[[ManifestSession, Session, Labels], Int64Array],
+    *,
+    needs: str,
+    empty: str,
+    progress: CountProgress | None = None,
+) -> FrameSet:
+    """The frames of `sessions` whose class (`classes_of`: one per frame, −1 for a frame not used) is not
+    −1, resized to `input_size` (height, width) and kept as uint8. A session without frames or labels
+    raises `ConfigError` naming its file and `needs`; none kept at all raises `empty`."""
+    images: list[npt.NDArray[np.uint8]] = []
+    classes: list[Int64Array] = []
+    subjects: list[str] = []
+    simulated = True
+    for k, entry in enumerate(sessions, start=1):
+        session = open_session(entry.path)
+        simulated &= bool(session.metadata.get("simulated", False))
+        if session.labels is None or session.frames is None:
+            raise ConfigError(f"{entry.path}: {needs}")
+        cls = classes_of(entry, session, session.labels)
+        wanted = np.flatnonzero(cls >= 0)
+        batch = [np.asarray(frame.image) for frame in session.frames.iter_indices(wanted.tolist())]
+        images.append(resize_frames(batch, input_size))
+        classes.append(cls[wanted])
+        subjects.extend([entry.subject_id] * len(wanted))
+        if progress:
+            progress(k, len(sessions))
+    if not images or sum(len(c) for c in classes) == 0:
+        raise ConfigError(empty)
+    return FrameSet(np.concatenate(images), np.concatenate(classes), np.array(subjects), simulated)
+
+
 def load_frames(
     sessions: Sequence[ManifestSession],
     input_size: tuple[int, int],
@@ -137,23 +171,11 @@ def load_frames(
     (`models.frame_region`): trained on cropped frames, the default recipe's frame CNN scored lower on the
     held-out subjects (accuracy 0.742 against 0.792 with seed 0, 0.718 against 0.763 with seed 1; SIMULATED)
     and lower on the letterboxed `grabber` family (US-only 5 and 2 of 20 levels against 5 and 11)."""
-    images: list[npt.NDArray[np.uint8]] = []
-    classes: list[Int64Array] = []
-    subjects: list[str] = []
-    simulated = True
-    for k, entry in enumerate(sessions, start=1):
-        session = open_session(entry.path)
-        simulated &= bool(session.metadata.get("simulated", False))
-        if session.labels is None or session.frames is None:
-            raise ConfigError(f"{entry.path}: training needs frames and level labels")
-        cls = frame_classes(session, session.labels, margin_mm)
-        wanted = np.flatnonzero(cls >= 0)
-        batch = [np.asarray(frame.image) for frame in session.frames.iter_indices(wanted.tolist())]
-        images.append(resize_frames(batch, input_size))
-        classes.append(cls[wanted])
-        subjects.extend([entry.subject_id] * len(wanted))
-        if progress:
-            progress(k, len(sessions))
-    if not images:
-        raise ConfigError("no labelled frames in the chosen sessions")
-    return FrameSet(np.concatenate(images), np.concatenate(classes), np.array(subjects), simulated)
+    return collect_frames(
+        sessions,
+        input_size,
+        lambda _entry, session, labels: frame_classes(session, labels, margin_mm),
+        needs="training needs frames and level labels",
+        empty="no labelled frames in the chosen sessions",
+        progress=progress,
+    )
