@@ -26,7 +26,8 @@ import secrets
 import shutil
 from collections.abc import Callable, Collection, Mapping
 from pathlib import Path
-from typing import Any, TypeVar
+from types import TracebackType
+from typing import Any, Self, TypeVar
 
 from .errors import ConfigError, DocumentError
 from .log import logger
@@ -47,6 +48,28 @@ def temp_sibling(path: Path) -> Path:
 
 def _is_temp(name: str) -> bool:
     return name.startswith(".") and name.endswith(TEMP_SUFFIX)
+
+
+class WholeOrNothing:
+    """A writer used as a context manager: `close()` when the block ends cleanly, `abort()` (drop what was
+    written) when an exception leaves it, so its output is written whole or not at all."""
+
+    def close(self) -> object:
+        raise NotImplementedError
+
+    def abort(self) -> None:
+        raise NotImplementedError
+
+    def __enter__(self) -> Self:
+        return self
+
+    def __exit__(
+        self, exc_type: type[BaseException] | None, exc: BaseException | None, tb: TracebackType | None
+    ) -> None:
+        if exc_type is None:
+            self.close()
+        else:
+            self.abort()
 
 
 def write_new_file(path: Path, data: bytes) -> None:

@@ -13,7 +13,6 @@ import json
 import os
 from collections.abc import Iterable
 from pathlib import Path
-from types import TracebackType
 from typing import Any
 
 import numpy as np
@@ -22,6 +21,7 @@ import numpy.typing as npt
 from .. import __version__
 from ..arrays import FloatArray, Int64Array
 from ..errors import RecordingError
+from ..fsutil import WholeOrNothing
 from .mcap import LABELS_ATTACHMENT, METADATA_NAME
 from .session import Labels
 
@@ -65,7 +65,7 @@ def _typestore() -> Any:
     return get_typestore(Stores.ROS2_HUMBLE)
 
 
-class SessionWriter:
+class SessionWriter(WholeOrNothing):
     """Stream a session into an MCAP file. Use as a context manager; `close()` commits the file.
 
     >>> with SessionWriter(path, metadata={...}) as w:
@@ -257,14 +257,3 @@ class SessionWriter:
         self._closed = True
         self._file.close()
         self._tmp.unlink(missing_ok=True)
-
-    def __enter__(self) -> SessionWriter:
-        return self
-
-    def __exit__(
-        self, exc_type: type[BaseException] | None, exc: BaseException | None, tb: TracebackType | None
-    ) -> None:
-        if exc_type is None:
-            self.close()
-        else:
-            self.abort()

@@ -15,19 +15,19 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from pathlib import Path
-from types import TracebackType
 from typing import Any
 
 import numpy as np
 
 from ..arrays import FloatArray
 from ..errors import InputError, SchemaError
+from ..fsutil import WholeOrNothing
 from ..io.writer import SessionWriter
 from ..schema import validate_document
 from .backend import CapturedFrame, Samples
 
 
-class Recorder:
+class Recorder(WholeOrNothing):
     """Streams pose, wrench and frames into `path`; `close()` checks the documents and commits the file.
 
     `expect_labels`: the backend knows the ground truth and `set_labels` will be called before `close`
@@ -157,14 +157,3 @@ class Recorder:
         self._done = True
         self.recording = False
         self._writer.abort()
-
-    def __enter__(self) -> Recorder:
-        return self
-
-    def __exit__(
-        self, exc_type: type[BaseException] | None, exc: BaseException | None, tb: TracebackType | None
-    ) -> None:
-        if exc_type is None:
-            self.close()
-        else:
-            self.abort()
