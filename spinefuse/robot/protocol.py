@@ -15,7 +15,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, fields, replace
-from typing import Any
+from typing import Any, ClassVar
 
 import numpy as np
 
@@ -57,6 +57,8 @@ def _vec3(value: Any, name: str) -> Vec3:
 @dataclass(frozen=True)
 class CaptureProtocol(Config):
     """One transverse scan (and the paramedian sweep that may follow it), as the capture driver runs it."""
+
+    DICT_LISTS: ClassVar[bool] = True
 
     start_position_m: Vec3
     """Probe position to start from, over the sacrum and a few mm above the skin [m, robot base frame]."""
@@ -209,8 +211,4 @@ class CaptureProtocol(Config):
 
     def describe(self) -> dict[str, Any]:
         """A JSON-ready record of every field (written into the session metadata)."""
-        out: dict[str, Any] = {}
-        for f in fields(self):
-            value = getattr(self, f.name)
-            out[f.name] = list(value) if isinstance(value, tuple) else value
-        return out
+        return self.to_dict()

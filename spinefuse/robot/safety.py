@@ -16,8 +16,8 @@ values, and every later command is refused until `SafetyMonitor.reset()` (an ope
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, fields
-from typing import Any
+from dataclasses import dataclass
+from typing import Any, ClassVar
 
 import numpy as np
 import numpy.typing as npt
@@ -32,6 +32,8 @@ from .protocol import Vec3
 @dataclass(frozen=True)
 class SafetyLimits(Config):
     """What the driver lets the robot do. The workspace box is in the robot base frame [m]."""
+
+    DICT_LISTS: ClassVar[bool] = True
 
     max_force_n: float = 25.0
     max_speed_mm_s: float = 50.0
@@ -65,11 +67,8 @@ class SafetyLimits(Config):
         )
 
     def describe(self) -> dict[str, Any]:
-        out: dict[str, Any] = {}
-        for f in fields(self):
-            value = getattr(self, f.name)
-            out[f.name] = list(value) if isinstance(value, tuple) else value
-        return out
+        """A JSON-ready record of every field (written into the session metadata)."""
+        return self.to_dict()
 
 
 def _fmt(p: npt.ArrayLike) -> str:
