@@ -159,6 +159,13 @@ def _iou(a0: float, a1: float, b0: float, b1: float) -> float:
     return inter / union if union > 0 else 0.0
 
 
+def runs_after(committed: Sequence[CommittedLevel], runs: Sequence[Run]) -> list[Run]:
+    """The runs that start at or after the end of the last committed level, in order along the scan (all
+    of them while nothing is committed)."""
+    after = committed[-1].end_mm if committed else -np.inf
+    return sorted((r for r in runs if r.start_mm >= after - 1e-9), key=lambda r: r.start_mm)
+
+
 class CommitRule:
     """The commit state machine over decoded runs (module docstring, point 2). Pure: no model."""
 
@@ -214,8 +221,7 @@ class CommitRule:
         nxt = self.pending
         if nxt is None:
             return None
-        after = self.committed[-1].end_mm if self.committed else -np.inf
-        later = [r for r in ordered if r.start_mm >= after - 1e-9]
+        later = runs_after(self.committed, ordered)
         cand = later[0] if later else None
         ok = (
             cand is not None

@@ -33,7 +33,7 @@ import numpy.typing as npt
 from ..arrays import FloatArray, Int64Array
 from ..errors import ConfigError
 from ..fusion.bundle import ModelBundle
-from ..fusion.streaming import CommittedLevel
+from ..fusion.streaming import CommittedLevel, runs_after
 from ..io.session import CallableFrameSource, Frame, FrameStream, PoseTrack, Session, WrenchTrack
 from ..levels.scheme import LEVELS
 from ..replay import OnlinePipeline, ReplayOptions, ReplayUpdate
@@ -106,8 +106,7 @@ def level_after_the_scan(
     streaming rule names them: counted on from it (`by_order`, `StreamingConfig.name_by_order`), or by
     the decode."""
     committed = update.committed
-    after = committed[-1].end_mm if committed else -np.inf
-    later = sorted((r for r in update.runs if r.start_mm >= after - 1e-9), key=lambda r: r.start_mm)
+    later = runs_after(committed, update.runs)
     if committed and by_order:
         k = LEVELS.index(target) - LEVELS.index(committed[-1].level) - 1
         run = later[k] if 0 <= k < len(later) else None
