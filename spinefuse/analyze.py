@@ -9,13 +9,13 @@ early MS-TCN, that network trained with modality dropout, or a late or gated poo
 localisers' calibrated posteriors); `LocaliseConfig.fusion_design` overrides it.
 
 Before a modality is used its signal is checked for a vertebral pattern (`signals.quality`): a method
-reading only a signal that fails abstains (no levels, the reason with the measured figures), fusion gives
-the other modality's own localiser's levels (`MethodResult.fallback`; likewise when the recording lacks
-one of the two streams). When both fail, fusion still reads both if the two signals agree with each other
-(`signals.quality.check_agreement`: two weak patterns from different physics that line up;
-`MethodResult.on_agreement`), and abstains otherwise. The
-recording's vertebral period, scan speed, frame size and scan length are compared with the ranges the
-bundle was trained on (`fusion.ranges`); each figure outside gets a warning.
+reading only a signal that fails abstains (no levels, the reason with the measured figures). Fusion reads
+both signals when one or both fail if the two agree with each other (`signals.quality.check_agreement`:
+patterns from different physics that line up; `MethodResult.on_agreement`). Otherwise, with one failed it
+gives the other modality's own localiser's levels (`MethodResult.fallback`; likewise when the recording
+lacks one of the two streams), and with both failed it abstains. The recording's vertebral period, scan
+speed, frame size and scan length are compared with the ranges the bundle was trained on
+(`fusion.ranges`); each figure outside gets a warning.
 """
 
 from __future__ import annotations
@@ -144,12 +144,13 @@ def locate_levels(
     with one failed input degrades to its other input: it gives that modality's own localiser's levels
     (`MethodResult.fallback`; a network trained on both inputs is outside its training with one of them
     zeroed, and fell below the remaining modality there). Without that localiser in the bundle, the fusion
-    network runs with the failed input entering as a missing one. With both failed, fusion reads both when
-    `agreement` (acted on) says the two signals agree (`MethodResult.on_agreement`)."""
+    network runs with the failed input entering as a missing one. With one or both failed, fusion reads
+    both when `agreement` (acted on) says the two signals agree (`MethodResult.on_agreement`): two patterns
+    measured by different physics that line up are evidence that the failed one carries the levels."""
     where = _base_positions(session, signals)
     labelled = session.labels is not None and bool(session.labels.levels)
     failed = {m: q for m, q in (quality or {}).items() if not q.informative}
-    agreed = agreement is not None and agreement.acted_on and agreement.agrees and len(failed) == 2
+    agreed = agreement is not None and agreement.acted_on and agreement.agrees and bool(failed)
     hidden: dict[Method, Localisation] = {}  # single localisers that abstained, for a pooling fusion
     config = config or LocaliseConfig()
     design = bundle.design  # its fitted parameters serve every design asked for instead
@@ -168,11 +169,12 @@ def locate_levels(
             methods[variant] = MethodResult(variant, reason=f"the model bundle has no {what}")
             continue
         inputs = [CHANNEL_NAMES[c] for c in CHANNELS[variant]]
-        weak = [failed[m] for m in inputs if m in failed]
+        reads_both = variant == "fusion" and agreed  # the agreement stands for the inputs that failed
+        weak = [] if reads_both else [failed[m] for m in inputs if m in failed]
         removed = frozenset(q.modality for q in weak)
         absent = frozenset(m for m in inputs if getattr(signals, m) is None)
         lost = removed | absent
-        if weak and len(lost) == len(inputs) and not (variant == "fusion" and agreed):
+        if weak and len(lost) == len(inputs):
             # every input failed the check or is missing
             none_found = abstained_scores(session.labels, session_id) if session.labels and labelled else None
             missing = "".join(f"{signals.missing.get(m, f'no {m} signal')}; " for m in sorted(absent))
@@ -184,8 +186,6 @@ def locate_levels(
                 if not isinstance(hidden_seq, str):
                     hidden[variant] = localise(localiser, hidden_seq, reliance=False, config=config)
             continue
-        if variant == "fusion" and agreed:
-            removed = frozenset()
         if variant == "fusion" and len(lost) == 1 and _single(lost) in bundle.localisers:
             methods["fusion"] = _fallback(methods[_single(lost)], next(iter(lost)), reliance, bool(absent))
             continue
@@ -222,7 +222,7 @@ def locate_levels(
             raw_scores,
             inputs_removed=tuple(sorted(removed)),
             design=design.name if variant == "fusion" else None,
-            on_agreement=variant == "fusion" and agreed,
+            on_agreement=reads_both,
         )
     return {v: methods[v] for v in TRUSTED_FIRST if v in methods}
 
@@ -305,8 +305,11 @@ def _check_warnings(
         if q.informative:
             continue
         other = "us" if modality == "force" else "force"
+        agrees = agreement is not None and agreement.acted_on and agreement.agrees
         if not enabled:
             consequence = "the signal check is off, so it is used anyway"
+        elif agrees:
+            consequence = f"{MODALITY_NAMES[modality]}-only abstains; fusion reads it, as the signals agree"
         elif other in quality and quality[other].informative:
             consequence = (
                 f"{MODALITY_NAMES[modality]}-only abstains; fusion uses {MODALITY_NAMES[other]} only"
@@ -314,12 +317,11 @@ def _check_warnings(
         else:
             consequence = f"{MODALITY_NAMES[modality]}-only abstains"
         out.append(f"not informative here: {q.reason}; {consequence}")
-    if enabled and agreement is not None and len(out) == 2 and agreement.acted_on:
+    if enabled and agreement is not None and out and agreement.acted_on:
         if agreement.agrees:
-            out.append(
-                f"fusion reads both signals: neither passes alone, but they agree ({agreement.figures()})"
-            )
-        else:
+            alone = "neither passes" if len(out) == 2 else "one does not pass"
+            out.append(f"fusion reads both signals: {alone} alone, but they agree ({agreement.figures()})")
+        elif len(out) == 2:
             out.append(f"fusion abstains: {agreement.reason}")
     return out
 

@@ -111,7 +111,7 @@ class Analysis:
     """The vertebral-pattern check of each signal the session has ('force', 'us')."""
     signal_agreement: SignalAgreement | None = None
     """Whether the force and ultrasound signals share a pattern (None without both): what fusion reads when
-    neither passes alone."""
+    one or neither passes alone."""
     scan: ScanFigures | None = None
     """The recording's period, speed, frame size and length, as compared with `trained_ranges`."""
     trained_ranges: TrainedRanges | None = None

@@ -399,7 +399,9 @@ def test_fusion_reads_both_signals_when_neither_passes_alone_but_they_agree(
     doc = report_dict(analysis)
     assert doc["methods"]["fusion"]["on_agreement"] is True
     assert doc["signal_check"]["agreement"]["agrees"] is True
-    assert "Fusion reads both signals when neither passes alone but they agree." in report_markdown(analysis)
+    markdown = report_markdown(analysis)
+    assert "Fusion reads both signals when one or neither passes alone but they agree." in markdown
+    assert "Neither input passes the signal check alone; fusion reads both because they agree" in markdown
     # with an agreement they cannot reach, fusion abstains with the others
     unreachable = replace(no_signal_alone, min_agreement=1e6)
     refused = analyze_session(labelled_session, bundle, AnalyzeOptions(signal_check=unreachable))
@@ -408,6 +410,47 @@ def test_fusion_reads_both_signals_when_neither_passes_alone_but_they_agree(
         w.startswith("fusion abstains: the force and ultrasound signals do not agree")
         for w in refused.warnings
     )
+
+
+@pytest.mark.parametrize("failing", ["force", "us"])
+def test_fusion_reads_an_input_that_fails_alone_when_the_two_agree(
+    labelled_session: Path, tiny_bundle: Path, failing: str
+) -> None:
+    from spinefuse.levels.scheme import MODALITY_NAMES
+    from spinefuse.signals.session import check_signals, signals_agreement
+
+    session = open_session(labelled_session)
+    bundle = load_bundle(tiny_bundle)
+    signals = session_signals(session, bundle.frame_model, bundle.settings)
+    # both pass alone (the tiny fixture's ultrasound is faint: contrast 0.045); then one is failed by hand
+    check = SignalCheckConfig(min_autocorrelation=-1.0, min_band_fraction=0.5, min_contrast=0.0)
+    quality = check_signals(signals, check)
+    assert all(q.informative for q in quality.values()), [q.reason for q in quality.values()]
+    quality[failing] = replace(quality[failing], informative=False, reason=f"{failing} fails (test)")
+    agreement = signals_agreement(signals, check)
+    assert agreement is not None and agreement.acted_on and agreement.agrees
+    kept = "us" if failing == "force" else "force"
+    read = locate_levels(session, signals, bundle, "s", quality=quality, agreement=agreement)
+    unchecked = locate_levels(session, signals, bundle, "s")
+    assert read[failing].abstained and not read[failing].ran and read[kept].ran  # single methods as before
+    fusion = read["fusion"]
+    assert fusion.on_agreement and fusion.fallback is None and fusion.inputs_removed == ()
+    assert fusion.localisation is not None and unchecked["fusion"].localisation is not None
+    assert np.array_equal(fusion.localisation.classes, unchecked["fusion"].localisation.classes)
+    assert fusion.levels == unchecked["fusion"].levels
+    # when they do not agree, fusion gives the passing modality's own localiser's levels, as before
+    apart = locate_levels(
+        session, signals, bundle, "s", quality=quality, agreement=replace(agreement, agrees=False)
+    )
+    assert apart["fusion"].fallback == kept and apart["fusion"].inputs_removed == (failing,)
+    assert not apart["fusion"].on_agreement
+    assert [lv.centre_mm for lv in apart["fusion"].levels] == [lv.centre_mm for lv in read[kept].levels]
+    warnings = analyze_module._check_warnings(quality, True, agreement)
+    assert any(w.endswith("fusion reads it, as the signals agree") for w in warnings)
+    assert any(w.startswith("fusion reads both signals: one does not pass alone") for w in warnings)
+    alone = analyze_module._check_warnings(quality, True, replace(agreement, agrees=False))
+    assert not any(w.startswith("fusion abstains") for w in alone)  # it falls back, it does not abstain
+    assert any(w.endswith(f"fusion uses {MODALITY_NAMES[kept]} only") for w in alone)
 
 
 def test_agreement_is_not_acted_on_for_filters_its_threshold_was_not_set_for(

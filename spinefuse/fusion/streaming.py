@@ -33,8 +33,9 @@ The posterior streamed is the one `analyze` acts on (`TRUSTED_FIRST`), made as `
 makes it: fusion combines force and US as the bundle's design says (`fusion.designs`: the early network,
 the early-dropout network, or the late or gated pool of the force and US localisers' calibrated
 posteriors, each network seeing its own input padded), and a modality whose signal fails the vertebral-
-pattern check (`signals.quality`) or is missing leaves fusion to the other modality's own localiser;
-with both failed nothing is named. The check is acted on once the signals seen span `check_from_mm`
+pattern check (`signals.quality`) or is missing leaves fusion to the other modality's own localiser
+unless the two signals agree (then fusion reads both, as with both failed); with both failed and no
+agreement nothing is named. The check is acted on once the signals seen span `check_from_mm`
 (a check of the first centimetres fails for want of length, not of a pattern; acting on it from the start
 delays the first commits but keeps an uninformative modality out, which validation preferred). At the
 stream's last update the whole scan is known: unpadded, checked as `analyze` checks it, the decoded runs
@@ -420,7 +421,7 @@ class StreamingLocaliser:
         """The posterior of this update (None when no method can run) and a note on what was left out."""
         failed = self.failed_inputs(signals, final)
         note = "; ".join(failed.values())
-        agreement = signals_agreement(signals, self.signal_check) if len(failed) == 2 else None
+        agreement = signals_agreement(signals, self.signal_check) if failed else None
         agreed = agreement is not None and agreement.acted_on and agreement.agrees
         if agreed:
             note += "; fusion reads both: they agree"

@@ -202,7 +202,7 @@ def _signal_check(analysis: Analysis) -> list[Block]:
         if agreement is not None:
             verdict = "they agree" if agreement.agrees else "they do not agree"
             use = (
-                "Fusion reads both signals when neither passes alone but they agree."
+                "Fusion reads both signals when one or neither passes alone but they agree."
                 if agreement.acted_on
                 else "Not acted on: its threshold holds for the spatial filters only."
             )
@@ -294,8 +294,8 @@ def _predictions(analysis: Analysis) -> list[Block]:
         if method.on_agreement:
             out.append(
                 Paragraph(
-                    "Neither input passes the signal check alone; fusion reads both because they agree "
-                    "(Signal check)."
+                    f"{_failed_alone(analysis)} the signal check alone; fusion reads both because they "
+                    "agree (Signal check)."
                 )
             )
         if method.inputs_removed:
@@ -531,3 +531,9 @@ def level_order(analysis: Analysis) -> list[str]:
     if analysis.labels is not None:
         seen |= {s.level for s in analysis.labels.levels}
     return [level for level in LEVELS if level in seen]
+
+
+def _failed_alone(analysis: Analysis) -> str:
+    """'Neither input passes' or 'The <modality> does not pass', for fusion read on agreement."""
+    failed = [q for q in analysis.signal_quality.values() if not q.informative]
+    return "Neither input passes" if len(failed) != 1 else f"The {failed[0].name} signal does not pass"

@@ -310,3 +310,22 @@ def test_both_inputs_failing_alone_but_agreeing_still_stream_fusion_as_offline(
     assert methods["fusion"].on_agreement and methods["force"].abstained and methods["us"].abstained
     assert (update.method, update.fallback) == ("fusion", None) and "they agree" in update.note
     assert _levels(update.runs) == [(lv.level, lv.start_mm, lv.end_mm) for lv in methods["fusion"].levels]
+
+
+def test_an_input_failing_alone_while_the_two_agree_streams_fusion_of_both_as_offline(
+    shipped: ModelBundle, scan: tuple[Session, SessionSignals]
+) -> None:
+    session, signals = scan
+    check = SignalCheckConfig(min_contrast=1.0)  # only the ultrasound has a contrast to fall short of
+    quality = check_signals(signals, check)
+    assert quality["force"].informative and not quality["us"].informative
+    agreement = signals_agreement(signals, check)
+    assert agreement is not None and agreement.agrees
+    update = StreamingLocaliser(shipped, signal_check=check).update(12.0, session, signals, final=True)
+    methods = locate_levels(
+        session, signals, shipped, "s", reliance=False, quality=quality, agreement=agreement
+    )
+    assert methods["fusion"].on_agreement and methods["fusion"].fallback is None
+    assert methods["us"].abstained and methods["force"].ran
+    assert (update.method, update.fallback) == ("fusion", None) and "they agree" in update.note
+    assert _levels(update.runs) == [(lv.level, lv.start_mm, lv.end_mm) for lv in methods["fusion"].levels]
