@@ -226,7 +226,8 @@ def test_a_failed_check_leaves_fusion_to_the_other_modality_once_acted_on(
     shipped: ModelBundle, scan: tuple[Session, SessionSignals]
 ) -> None:
     session, signals = scan
-    check = SignalCheckConfig(min_contrast=1.0)  # no ultrasound signal spans the whole probability range
+    # no ultrasound signal spans the whole probability range, and no pair of signals agrees that well
+    check = SignalCheckConfig(min_contrast=1.0, min_agreement=1e6)
     update = StreamingLocaliser(shipped, signal_check=check).update(12.0, session, signals, final=True)
     methods = locate_levels(
         session, signals, shipped, "s", reliance=False, quality=check_signals(signals, check)
