@@ -1,7 +1,7 @@
 """Leave one randomisation family out: train on all the others, test on the one never seen (SIMULATED).
 
     python examples/leave_one_family_out.py --out lofo/ [--families invivo,phantom,...] [--subjects 5]
-        [--fusion-epochs 40] [--results examples/results/leave_one_family_out_simulated.md]
+        [--fusion-epochs 40] [--seed 0] [--results examples/results/leave_one_family_out_simulated.md]
 
 Each family of `spinefuse.sim` (`list_families()`) gets its own simulated Dataset-2-like cohort (the default
 recipe's protocol: 10 and 15 N, 20 mm/s; corruptions on; subject-level splits). For each held-out family the
@@ -220,6 +220,12 @@ def main() -> None:
     )
     parser.add_argument("--fusion-epochs", type=int, default=None)
     parser.add_argument(
+        "--seed",
+        type=int,
+        default=None,
+        help="the recipe's seed (cohorts, initialisations, shuffles; default: the recipe's 0): a replicate",
+    )
+    parser.add_argument(
         "--hold-out", default=None, help="comma-separated families to hold out in turn (default: each family)"
     )
     parser.add_argument(
@@ -234,6 +240,8 @@ def main() -> None:
     config = DefaultModelsConfig()
     if args.fusion_epochs:
         config = replace(config, fusion_epochs=args.fusion_epochs)
+    if args.seed is not None:
+        config = replace(config, seed=args.seed)
     families = _families(args.families)
     if len(families) < 2:
         raise SystemExit("leave-one-family-out needs at least 2 families")

@@ -453,6 +453,27 @@ def test_fusion_reads_an_input_that_fails_alone_when_the_two_agree(
     assert any(w.endswith(f"fusion uses {MODALITY_NAMES[kept]} only") for w in alone)
 
 
+def test_the_report_names_the_input_fusion_read_on_agreement(
+    labelled_session: Path, tiny_bundle: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    from spinefuse.signals import session as session_module
+
+    check = SignalCheckConfig(min_autocorrelation=-1.0, min_band_fraction=0.5, min_contrast=0.0)
+    real_check = session_module.check_signals
+
+    def us_fails(signals: object, config: SignalCheckConfig) -> dict[str, object]:
+        quality = real_check(signals, config)  # type: ignore[arg-type]
+        quality["us"] = replace(quality["us"], informative=False, reason="the ultrasound fails (test)")
+        return quality  # type: ignore[return-value]
+
+    monkeypatch.setattr(analyze_module, "check_signals", us_fails)
+    analysis = analyze_session(labelled_session, load_bundle(tiny_bundle), AnalyzeOptions(signal_check=check))
+    assert analysis.methods["fusion"].on_agreement and analysis.methods["us"].abstained
+    markdown = report_markdown(analysis)
+    assert "The ultrasound signal does not pass the signal check alone; fusion reads both" in markdown
+    assert "Neither input passes" not in markdown
+
+
 def test_agreement_is_not_acted_on_for_filters_its_threshold_was_not_set_for(
     labelled_session: Path, tiny_bundle: Path
 ) -> None:
