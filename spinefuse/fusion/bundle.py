@@ -223,11 +223,25 @@ class BundleDocument:
         return FusionDesign.from_dict(self.fusion_design)
 
 
+def bundle_document_path(path: str | Path) -> Path:
+    """bundle.json of `path`, a bundle folder or the file itself (a path without a suffix is a folder)."""
+    path = Path(path)
+    return path / BUNDLE_FILE if path.is_dir() or not path.suffix else path
+
+
+def existing_bundle_document(path: str | Path, hint: str = "") -> Path:
+    """`bundle_document_path(path)`, or `ConfigError` naming the folder when it has no bundle.json (`hint`
+    appended to the message)."""
+    doc_path = bundle_document_path(path)
+    if not doc_path.is_file():
+        raise ConfigError(f"{doc_path.parent}: no model bundle here (no {BUNDLE_FILE}){hint}")
+    return doc_path
+
+
 def read_bundle_document(path: str | Path) -> BundleDocument:
     """bundle.json at `path` (a bundle folder or the file): `DocumentError` naming it when missing,
     unreadable or invalid; `ConfigError` when it is not a model bundle's."""
-    path = Path(path)
-    doc_path = path / BUNDLE_FILE if path.is_dir() or not path.suffix else path
+    doc_path = bundle_document_path(path)
     doc = read_json(doc_path, what="model bundle description")
     return BundleDocument.from_dict(doc, doc_path)
 
@@ -380,14 +394,11 @@ def load_bundle(root: str | Path, *, source: str = "given") -> ModelBundle:
     signal settings."""
     from ..models.loading import load_frame_model
 
-    root = Path(root)
-    doc_path = root / BUNDLE_FILE if root.is_dir() or not root.suffix else root
+    parent = bundle_document_path(root).parent
+    doc_path = existing_bundle_document(
+        root, f"; train one with `spinefuse train default --out {parent}` or pass --models DIR"
+    )
     root = doc_path.parent
-    if not doc_path.is_file():
-        raise ConfigError(
-            f"{root}: no model bundle here (no {BUNDLE_FILE}); train one with "
-            f"`spinefuse train default --out {root}` or pass --models DIR"
-        )
     doc = read_bundle_document(doc_path)
     settings = SignalSettings.from_dict(dict(doc.signals))
     localisers: dict[Method, Localiser] = {}

@@ -37,7 +37,7 @@ from ..config import Config
 from ..errors import ConfigError, RecordingError
 from ..evaluate.levels import SessionScores
 from ..fsutil import read_json, write_json
-from ..fusion.bundle import BUNDLE_FILE, load_bundle, read_bundle_document
+from ..fusion.bundle import BUNDLE_FILE, existing_bundle_document, load_bundle, read_bundle_document
 from ..io import OpenOptions, open_session
 from ..io.fingerprint import input_sha256
 from ..io.session import FrameStream, Labels, Session
@@ -263,11 +263,8 @@ def quantize_bundle(
     from ..models.backends import available, quantize_frame_model
 
     config = config or QuantizeConfig()
-    root = Path(bundle)
-    doc_path = root / BUNDLE_FILE if root.is_dir() or not root.suffix else root
+    doc_path = existing_bundle_document(bundle)
     root = doc_path.parent
-    if not doc_path.is_file():
-        raise ConfigError(f"{root}: no model bundle here (no {BUNDLE_FILE})")
     doc = read_bundle_document(doc_path)
     if not doc.frame_cnn:
         raise ConfigError(f"{doc_path}: the bundle has no frame CNN (frame_cnn) to quantise")
