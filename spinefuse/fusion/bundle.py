@@ -351,6 +351,32 @@ def write_bundle(
     return write_json(root / BUNDLE_FILE, doc.to_dict(), default=str)
 
 
+def check_bundle_target(out: Path) -> None:
+    """Refuse to write a bundle over anything but nothing, an empty folder, or a bundle made only of its
+    own files (bundle.json, the checkpoints it names and their sidecars): nothing else is ever replaced."""
+    if not out.exists() and not out.is_symlink():
+        return
+    if not out.is_dir():
+        raise ConfigError(f"{out} exists and is not a folder; choose another --out")
+    entries = sorted(p.name for p in out.iterdir())
+    if not entries:
+        return
+    own = bundle_files(out)
+    if own is None:
+        raise ConfigError(
+            f"{out} exists and is not a spinefuse model bundle (no {BUNDLE_FILE} of a bundle; it holds "
+            f"{', '.join(entries[:5])}{', ...' if len(entries) > 5 else ''}); nothing was changed: choose "
+            "another --out, or empty the folder"
+        )
+    foreign = [name for name in entries if name not in own]
+    if foreign:
+        raise ConfigError(
+            f"{out} is a model bundle but also holds {', '.join(foreign[:5])}"
+            f"{', ...' if len(foreign) > 5 else ''}, which replacing it would delete; nothing was changed: "
+            "move them or choose another --out"
+        )
+
+
 def copy_checkpoint(checkpoint: Path, target: Path) -> Path:
     """Copy `checkpoint` (its .safetensors and JSON sidecar) to `target` (a .safetensors path, in a bundle's
     folder, made if missing); returns `target`."""

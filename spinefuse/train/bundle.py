@@ -38,7 +38,7 @@ import numpy as np
 
 from ..errors import ConfigError
 from ..fsutil import swap_folder
-from ..fusion.bundle import copy_checkpoint, load_bundle, models_sha256, write_bundle
+from ..fusion.bundle import check_bundle_target, copy_checkpoint, load_bundle, models_sha256, write_bundle
 from ..fusion.designs import FusionDesign
 from ..fusion.localiser import load_localiser
 from ..fusion.ranges import ScanFigures, TrainedRanges, scan_figures
@@ -53,7 +53,6 @@ from ..signals.settings import SignalSettings
 from .augment import FrameAugmentation
 from .cnn import CNNTrainConfig, check_init, evaluate_checkpoint, train_model
 from .data import balanced, load_frames, subject_folds
-from .default import check_bundle_target
 from .designs import DROPOUT_CHECKPOINT, choose_folder_design
 from .fusion import FusionTrainConfig, localiser_network, session_sequence, train_fusion
 from .heldout import SCORED_BY, HeldOutRecording, pipeline_scores, summary, training_bundle

@@ -29,7 +29,7 @@ from ..config import Config
 from ..errors import ConfigError
 from ..evaluate.levels import SessionScores
 from ..fsutil import write_json
-from ..fusion.bundle import BUNDLE_FILE, bundle_files, write_bundle
+from ..fusion.bundle import BUNDLE_FILE, check_bundle_target, write_bundle
 from ..fusion.designs import DESIGNS, FusionDesign
 from ..fusion.localiser import load_localiser
 from ..fusion.ranges import ranges_of_sessions
@@ -153,32 +153,6 @@ def train_default_models(
     else:
         os.replace(work, out)
     return out / bundle.name
-
-
-def check_bundle_target(out: Path) -> None:
-    """Refuse to write a bundle over anything but nothing, an empty folder, or a bundle made only of its
-    own files (bundle.json, the checkpoints it names and their sidecars): nothing else is ever replaced."""
-    if not out.exists() and not out.is_symlink():
-        return
-    if not out.is_dir():
-        raise ConfigError(f"{out} exists and is not a folder; choose another --out")
-    entries = sorted(p.name for p in out.iterdir())
-    if not entries:
-        return
-    own = bundle_files(out)
-    if own is None:
-        raise ConfigError(
-            f"{out} exists and is not a spinefuse model bundle (no {BUNDLE_FILE} of a bundle; it holds "
-            f"{', '.join(entries[:5])}{', ...' if len(entries) > 5 else ''}); nothing was changed: choose "
-            "another --out, or empty the folder"
-        )
-    foreign = [name for name in entries if name not in own]
-    if foreign:
-        raise ConfigError(
-            f"{out} is a model bundle but also holds {', '.join(foreign[:5])}"
-            f"{', ...' if len(foreign) > 5 else ''}, which replacing it would delete; nothing was changed: "
-            "move them or choose another --out"
-        )
 
 
 def recipe_cohort(

@@ -7,7 +7,7 @@ from pathlib import Path
 
 import pytest
 
-from spinefuse.fusion.bundle import load_bundle
+from spinefuse.fusion.bundle import check_bundle_target, load_bundle
 from spinefuse.models.checkpoint import read_sidecar
 from spinefuse.signals.settings import SignalSettings
 from spinefuse.train import default as default_module
@@ -123,10 +123,10 @@ def test_a_bundle_with_foreign_files_is_refused_and_kept(tiny_bundle: Path, tmp_
         train_default_models(target, DefaultModelsConfig(subjects=3))
     assert _tree(tmp_path) == before
     (target / "my-results.csv").unlink()
-    default_module.check_bundle_target(target)  # a bundle of only its own files may be replaced
-    default_module.check_bundle_target(tmp_path / "absent")
+    check_bundle_target(target)  # a bundle of only its own files may be replaced
+    check_bundle_target(tmp_path / "absent")
     (tmp_path / "empty").mkdir()
-    default_module.check_bundle_target(tmp_path / "empty")
+    check_bundle_target(tmp_path / "empty")
 
 
 def test_the_same_seed_trains_the_same_bundle(

@@ -44,7 +44,7 @@ The output is a bundle as `train bundle` writes it: the work lives in `.<out>.bu
 with its `stages.json` (`train.bundle` stages: a rerun with the same source bundle, recordings and recipe
 skips the finished stages, the CNN run resumes inside its epoch loop) and replaces `out` whole
 (`fsutil.swap_folder`) only when complete, and only when `out` is absent or a bundle
-(`train.default.check_bundle_target`). bundle.json keeps the source's signal settings, trained ranges (the
+(`fusion.bundle.check_bundle_target`). bundle.json keeps the source's signal settings, trained ranges (the
 localisers' training ranges) and fusion design; `trained_on` records the source, every recording with its
 role or the reason it was left out, each stage, the candidates' validation figures and the choice. An
 int8 model of the source's frame CNN is not carried over (quantise the result again).

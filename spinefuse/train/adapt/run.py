@@ -13,13 +13,12 @@ from pathlib import Path
 
 from ...errors import ConfigError
 from ...fsutil import swap_folder
-from ...fusion.bundle import BUNDLE_FILE, ModelBundle, load_bundle, models_sha256
+from ...fusion.bundle import BUNDLE_FILE, ModelBundle, check_bundle_target, load_bundle, models_sha256
 from ...fusion.localiser import load_localiser
 from ...log import logger
 from ...models.loading import load_frame_model
 from ...progress import StageProgress
 from ..bundle import ResumableStages
-from ..default import check_bundle_target
 from .choice import CHOICE_RULE, Candidate, choose, validation_figures
 from .config import AdaptConfig
 from .fine_tune import fine_tune_cnn, fine_tune_config, fine_tune_us
