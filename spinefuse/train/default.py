@@ -29,7 +29,7 @@ from ..config import Config
 from ..errors import ConfigError
 from ..evaluate.levels import SessionScores
 from ..fsutil import write_json
-from ..fusion.bundle import BUNDLE_FILE, check_bundle_target, write_bundle
+from ..fusion.bundle import check_bundle_target, existing_bundle_document, write_bundle
 from ..fusion.designs import DESIGNS, FusionDesign
 from ..fusion.localiser import load_localiser
 from ..fusion.ranges import ranges_of_sessions
@@ -243,8 +243,9 @@ def rescore_default_bundle(root: str | Path, report: StageProgress | None = None
     from ..fsutil import read_json
     from ..fusion.bundle import load_bundle
 
-    root = Path(root)
-    doc = read_json(root / BUNDLE_FILE, what="model bundle description")
+    doc_path = existing_bundle_document(root)
+    root = doc_path.parent
+    doc = read_json(doc_path, what="model bundle description")
     record = doc.get("trained_on") or {}
     config = DefaultModelsConfig()
     recipe = json.loads(json.dumps(config.to_dict(), default=str))
@@ -275,7 +276,7 @@ def rescore_default_bundle(root: str | Path, report: StageProgress | None = None
             for v, per in test["localisers"].items():
                 per |= summary(found.decoded[v], found.raw[v])
             test |= _design_record(found, bundle.design.name)
-    return write_json(root / BUNDLE_FILE, doc, default=str)
+    return write_json(doc_path, doc, default=str)
 
 
 @dataclass

@@ -200,3 +200,22 @@ def test_published_scores_are_what_analyze_gives(
 
 def held_sessions(bundle_dir: Path) -> list[str]:
     return list(json.loads((bundle_dir / "bundle.json").read_text())["trained_on"]["sessions"]["test"])
+
+
+def test_rescoring_refuses_a_bundle_the_default_recipe_did_not_make(
+    tiny_bundle: Path, tmp_path: Path
+) -> None:
+    import shutil
+
+    from spinefuse.errors import ConfigError
+    from spinefuse.train.default import rescore_default_bundle
+
+    target = tmp_path / "models"
+    shutil.copytree(tiny_bundle, target)
+    before = (target / "bundle.json").read_bytes()
+    # the tiny recipe is not the default one: nothing is simulated, nothing rewritten
+    with pytest.raises(ConfigError, match="not a bundle of the default recipe with its default settings"):
+        rescore_default_bundle(target / "bundle.json")
+    assert (target / "bundle.json").read_bytes() == before
+    with pytest.raises(ConfigError, match=r"empty: no model bundle here \(no bundle.json\)"):
+        rescore_default_bundle(tmp_path / "empty")
