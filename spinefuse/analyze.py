@@ -301,11 +301,12 @@ def _check_warnings(
     quality: dict[str, SignalQuality], enabled: bool, agreement: SignalAgreement | None = None
 ) -> list[str]:
     out = []
+    acted_on = agreement is not None and agreement.acted_on
+    agrees = acted_on and agreement is not None and agreement.agrees
     for modality, q in quality.items():
         if q.informative:
             continue
         other = "us" if modality == "force" else "force"
-        agrees = agreement is not None and agreement.acted_on and agreement.agrees
         if not enabled:
             consequence = "the signal check is off, so it is used anyway"
         elif agrees:
@@ -317,8 +318,8 @@ def _check_warnings(
         else:
             consequence = f"{MODALITY_NAMES[modality]}-only abstains"
         out.append(f"not informative here: {q.reason}; {consequence}")
-    if enabled and agreement is not None and out and agreement.acted_on:
-        if agreement.agrees:
+    if enabled and agreement is not None and out and acted_on:
+        if agrees:
             alone = "neither passes" if len(out) == 2 else "one does not pass"
             out.append(f"fusion reads both signals: {alone} alone, but they agree ({agreement.figures()})")
         elif len(out) == 2:
